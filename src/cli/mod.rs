@@ -1,0 +1,380 @@
+//! The `flywheel` command line. Errors become exit codes here: 0 ok, 1 a stage failed, 2 bad
+//! input or usage.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, anyhow};
+use clap::{Args, Parser, Subcommand};
+
+use crate::pipeline::cache::short;
+use crate::pipeline::progress::Mode;
+use crate::pipeline::runner::{self, RunError, StageState};
+use crate::pipeline::{Override, Pipeline, PlanState, Registry, Reporter, RunOptions, SpecError};
+use crate::stages;
+use crate::store::Store;
+
+#[derive(Parser)]
+#[command(name = "flywheel", version, about = "World-model RL for robot manipulation: one YAML, cached stages, rounds")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Args, Clone)]
+struct PipelineArgs {
+    /// The pipeline file (e.g. pipelines/smoke.yaml).
+    pipeline: PathBuf,
+    /// Override a parameter: STAGE.params.KEY=VALUE (VALUE is YAML), STAGE.seed=N or seed=N.
+    #[arg(long = "set", value_name = "STAGE.params.KEY=VALUE")]
+    set: Vec<String>,
+    /// Use this artifact store instead of the pipeline's `store`.
+    #[arg(long, value_name = "DIR")]
+    store: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a pipeline: cached stages are reused, the rest run in parallel.
+    Run {
+        #[command(flatten)]
+        target: PipelineArgs,
+        /// How many stages may run at once.
+        #[arg(long, short, default_value_t = default_jobs())]
+        jobs: usize,
+        /// Rerun this stage and everything downstream of it.
+        #[arg(long, value_name = "STAGE")]
+        from: Option<String>,
+        /// Run only this stage (repeatable); its upstream must be cached.
+        #[arg(long, value_name = "STAGE")]
+        only: Vec<String>,
+        /// Rerun this stage even if cached (repeatable).
+        #[arg(long, value_name = "STAGE")]
+        force: Vec<String>,
+        /// Print the plan and run nothing.
+        #[arg(long)]
+        dry_run: bool,
+        /// Print errors and warnings only.
+        #[arg(long, short)]
+        quiet: bool,
+    },
+    /// Show which stages are cached, stale (and why) or new.
+    Plan {
+        #[command(flatten)]
+        target: PipelineArgs,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Say why a stage would rerun: which part of its fingerprint changed.
+    Explain {
+        /// `[PIPELINE] STAGE`; without PIPELINE, the last run's pipeline and overrides.
+        #[arg(num_args = 1..=2, required = true, value_names = ["PIPELINE", "STAGE"])]
+        args: Vec<String>,
+        #[arg(long = "set", value_name = "STAGE.params.KEY=VALUE")]
+        set: Vec<String>,
+        #[arg(long, value_name = "DIR")]
+        store: Option<PathBuf>,
+    },
+    /// Show the last run of a store.
+    Status {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, value_name = "DIR", default_value = "artifacts")]
+        store: PathBuf,
+    },
+    /// Delete artifacts that no given pipeline (default: pipelines/*.yaml) nor the last run uses.
+    Gc {
+        pipelines: Vec<PathBuf>,
+        #[arg(long, value_name = "DIR")]
+        store: Option<PathBuf>,
+        /// List what would be deleted.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// List the stage kinds.
+    Kinds,
+    /// Print the JSON Schema of pipeline files (committed as schemas/pipeline.schema.json).
+    Schema,
+}
+
+fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
+}
+
+/// Bad input or usage: exit code 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Usage(String);
+
+/// Runs the CLI and turns the outcome into an exit code.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    match dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            let usage = e.downcast_ref::<SpecError>().is_some()
+                || e.downcast_ref::<Usage>().is_some()
+                || matches!(e.downcast_ref::<RunError>(), Some(RunError::Usage(_)));
+            ExitCode::from(if usage { 2 } else { 1 })
+        }
+    }
+}
+
+fn parse_overrides(set: &[String]) -> Result<Vec<Override>> {
+    set.iter()
+        .map(|s| s.parse::<Override>().map_err(|e| Usage(format!("--set: {e}")).into()))
+        .collect()
+}
+
+fn load(registry: &Registry, path: &Path, set: &[String], store: Option<&Path>) -> Result<(Pipeline, Store)> {
+    let pipeline = Pipeline::load(path, &parse_overrides(set)?, registry)?;
+    let root = store.map_or_else(|| pipeline.store.clone(), Path::to_path_buf);
+    let store = Store::open(&root).with_context(|| format!("opening store {}", root.display()))?;
+    Ok((pipeline, store))
+}
+
+fn dispatch(cli: Cli) -> Result<ExitCode> {
+    let registry = stages::builtin();
+    match cli.command {
+        Command::Run {
+            target,
+            jobs,
+            from,
+            only,
+            force,
+            dry_run,
+            quiet,
+        } => {
+            let (pipeline, store) = load(&registry, &target.pipeline, &target.set, target.store.as_deref())?;
+            let opts = RunOptions { jobs, force, from, only };
+            if dry_run {
+                print_plan(&pipeline, &store, &opts, false)?;
+                return Ok(ExitCode::SUCCESS);
+            }
+            let reporter = Reporter::new(Mode::detect(quiet));
+            let summary = runner::run(&pipeline, &store, &opts, &target.set, &reporter)?;
+            let counts = |s: StageState| summary.record.stages.iter().filter(|r| r.state == s).count();
+            reporter.event(&format!(
+                "run {}: {} done, {} cached, {} failed, {} skipped",
+                summary.run_id,
+                counts(StageState::Done),
+                counts(StageState::Cached),
+                counts(StageState::Failed),
+                counts(StageState::Skipped),
+            ));
+            Ok(if summary.failed > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
+        }
+        Command::Plan { target, json } => {
+            let (pipeline, store) = load(&registry, &target.pipeline, &target.set, target.store.as_deref())?;
+            print_plan(&pipeline, &store, &RunOptions::default(), json)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Explain { args, set, store } => explain(&registry, &args, &set, store.as_deref()),
+        Command::Status { json, store } => status(&store, json),
+        Command::Gc {
+            pipelines,
+            store,
+            dry_run,
+        } => gc(&registry, pipelines, store, dry_run),
+        Command::Kinds => {
+            for k in registry.kinds() {
+                println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Schema => {
+            print!("{}", crate::pipeline::schema::pipeline_schema(&registry));
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_plan(pipeline: &Pipeline, store: &Store, opts: &RunOptions, json: bool) -> Result<()> {
+    let entries = runner::plan(pipeline, store, opts)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&entries)?);
+        return Ok(());
+    }
+    println!(
+        "pipeline `{}` ({} stages), store {}",
+        pipeline.name,
+        entries.len(),
+        store.root().display()
+    );
+    let width = entries.iter().map(|e| e.name.len()).max().unwrap_or(0);
+    for e in &entries {
+        let state = match e.state {
+            PlanState::Cached => "cached",
+            PlanState::Stale => "stale",
+            PlanState::New => "new",
+            PlanState::Skipped => "skipped",
+        };
+        let after = if e.parents.is_empty() {
+            String::new()
+        } else {
+            format!("  <- {}", e.parents.join(", "))
+        };
+        println!("  {state:<7} {:<width$}  {:<8}{after}", e.name, e.kind);
+        for r in &e.reasons {
+            println!("          {:<width$}    {r}", "");
+        }
+    }
+    Ok(())
+}
+
+fn explain(registry: &Registry, args: &[String], set: &[String], store: Option<&Path>) -> Result<ExitCode> {
+    let (pipeline, store, stage) = match args {
+        [pipeline, stage] => {
+            let (p, s) = load(registry, Path::new(pipeline), set, store)?;
+            (p, s, stage.clone())
+        }
+        [stage] => {
+            let root = store.map_or_else(|| PathBuf::from("artifacts"), Path::to_path_buf);
+            let last = runner::last_run(&Store::open(&root)?).ok_or_else(|| {
+                Usage(format!("no run recorded in {}; name the pipeline: flywheel explain PIPELINE STAGE", root.display()))
+            })?;
+            let mut all = last.overrides.clone();
+            all.extend(set.iter().cloned());
+            let (p, s) = load(registry, Path::new(&last.pipeline), &all, Some(&root))?;
+            (p, s, stage.clone())
+        }
+        _ => return Err(Usage("explain takes [PIPELINE] STAGE".into()).into()),
+    };
+    let selected = pipeline.select(&stage);
+    if selected.is_empty() {
+        return Err(Usage(format!("no stage `{stage}` in {}", pipeline.source.display())).into());
+    }
+    let entries = runner::plan(&pipeline, &store, &RunOptions::default())?;
+    for i in selected {
+        let e = &entries[i];
+        match e.state {
+            PlanState::Cached => println!(
+                "{}: cached, fingerprint {} matches {}",
+                e.name,
+                e.fingerprint.as_deref().unwrap_or(""),
+                e.artifact.as_ref().map(|a| a.display().to_string()).unwrap_or_default()
+            ),
+            PlanState::New => println!("{}: new, no artifact of this stage in {}", e.name, store.root().display()),
+            _ => {
+                println!("{}: stale, it will run because:", e.name);
+                for r in &e.reasons {
+                    println!("  - {r}");
+                }
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn status(store: &Path, json: bool) -> Result<ExitCode> {
+    let store = Store::open(store)?;
+    let Some(record) = runner::last_run(&store) else {
+        return Err(Usage(format!("no run recorded in {}", store.root().display())).into());
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&record)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "run {} of `{}` ({}): {}, started {}{}",
+        record.run_id,
+        record.name,
+        record.pipeline,
+        record.state,
+        record.started_at,
+        record.finished_at.as_ref().map(|f| format!(", finished {f}")).unwrap_or_default()
+    );
+    let width = record.stages.iter().map(|s| s.name.len()).max().unwrap_or(0);
+    for s in &record.stages {
+        let state = serde_json::to_value(s.state)?.as_str().unwrap_or("").to_owned();
+        println!(
+            "  {state:<8} {:<width$}  {:>7}  {}  {}",
+            s.name,
+            s.duration_s.map(|d| format!("{d:.1}s")).unwrap_or_default(),
+            s.fingerprint.as_deref().map(short).unwrap_or(""),
+            s.error.as_deref().or(s.artifact.as_deref()).unwrap_or("")
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn gc(registry: &Registry, pipelines: Vec<PathBuf>, store: Option<PathBuf>, dry_run: bool) -> Result<ExitCode> {
+    let pipelines = if pipelines.is_empty() {
+        let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
+            .context("no pipelines given and no pipelines/ directory")?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
+            .collect();
+        found.sort();
+        found
+    } else {
+        pipelines
+    };
+    let mut keep: HashSet<(String, String)> = HashSet::new();
+    let mut store_root: Option<PathBuf> = store.clone();
+    for path in &pipelines {
+        let (pipeline, s) = load(registry, path, &[], store.as_deref())?;
+        if let Some(root) = &store_root {
+            if root != s.root() {
+                // Pipelines with other stores are not about this store.
+                continue;
+            }
+        } else {
+            store_root = Some(s.root().to_path_buf());
+        }
+        for e in runner::plan(&pipeline, &s, &RunOptions::default())? {
+            if let Some(fp) = e.fingerprint {
+                keep.insert((e.name, fp));
+            }
+        }
+    }
+    let root = store_root.ok_or_else(|| anyhow!("no pipeline and no --store"))?;
+    let store = Store::open(&root)?;
+    if let Some(last) = runner::last_run(&store) {
+        for s in last.stages {
+            if let Some(fp) = s.fingerprint {
+                keep.insert((s.name, fp));
+            }
+        }
+    }
+    let verb = if dry_run { "would remove" } else { "removed" };
+    let (mut count, mut bytes) = (0, 0);
+    for (stage, fp) in store.all_artifacts() {
+        if keep.contains(&(stage.clone(), fp.clone())) {
+            continue;
+        }
+        let dir = store.artifact_dir(&stage, &fp);
+        if dry_run {
+            println!("{verb} {}", dir.display());
+        } else {
+            bytes += store.remove(&stage, &fp)?;
+            println!("{verb} {}", dir.display());
+        }
+        count += 1;
+    }
+    // A checkpoint only matters while its artifact is still to be computed by some pipeline.
+    for (stage, fp, dir) in store.checkpoint_dirs() {
+        if !keep.contains(&(stage.clone(), fp.clone())) && !store.is_being_written(&stage, &fp) {
+            println!("{verb} {}", dir.display());
+            if !dry_run {
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+        }
+    }
+    for leftover in store.leftovers() {
+        println!("{verb} {}", leftover.display());
+        if !dry_run {
+            let _ = std::fs::remove_dir_all(&leftover);
+        }
+    }
+    println!("{verb} {count} artifacts ({:.1} MB) from {}", bytes as f64 / 1e6, root.display());
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,10 @@
+//! flywheel: the data flywheel of world-model reinforcement learning for robot manipulation.
+//!
+//! See `ARCHITECTURE.md` for the map. In short: [`pipeline`] is the orchestrator (spec, DAG,
+//! cache, runner), [`store`] the content-addressed artifact store, [`stages`] the stage kinds,
+//! and [`cli`] the `flywheel` command.
+
+pub mod cli;
+pub mod pipeline;
+pub mod stages;
+pub mod store;

@@ -1,0 +1,523 @@
+//! From a parsed spec to a plain DAG: kinds looked up, parameters typed, `rounds:` unrolled,
+//! references resolved and checked for cycles. Every error points at the spec.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use super::spec::{self, Located, Node, Override, Pos, SpecError, SpecFile, StageSpec};
+use super::stage::{Prepared, Registry};
+use crate::store::RESERVED;
+
+/// Where an input comes from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum InputRef {
+    /// Output `output` of node `node` (an index into [`Pipeline::nodes`]).
+    Stage { node: usize, output: String },
+    /// A user file or directory, digested before the stage runs.
+    File(PathBuf),
+}
+
+/// One stage of the unrolled pipeline.
+#[derive(Clone)]
+pub struct StageNode {
+    /// Unique name: the YAML name, or `NAME@K` for round K of a repeated stage.
+    pub name: String,
+    /// The YAML name this node was unrolled from.
+    pub template: String,
+    pub round: Option<u32>,
+    pub kind: String,
+    pub kind_version: u32,
+    pub seed: u64,
+    pub inputs: BTreeMap<String, InputRef>,
+    pub prepared: Prepared,
+}
+
+impl StageNode {
+    pub fn outputs(&self) -> &[String] {
+        &self.prepared.ports.outputs
+    }
+
+    /// Nodes this one reads from.
+    pub fn parents(&self) -> impl Iterator<Item = usize> + '_ {
+        self.inputs.values().filter_map(|i| match i {
+            InputRef::Stage { node, .. } => Some(*node),
+            InputRef::File(_) => None,
+        })
+    }
+}
+
+/// A resolved pipeline: nodes in a topological order (parents before children).
+pub struct Pipeline {
+    pub name: String,
+    pub source: PathBuf,
+    pub seed: u64,
+    pub store: PathBuf,
+    pub nodes: Vec<StageNode>,
+    /// The spec as resolved (after `--set` and defaults), for the run record.
+    pub resolved: serde_json::Value,
+}
+
+impl Pipeline {
+    /// Reads, checks and unrolls a pipeline file.
+    pub fn load(
+        path: &Path,
+        overrides: &[Override],
+        registry: &Registry,
+    ) -> Result<Pipeline, SpecError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SpecError::new(path, Pos::UNKNOWN, format!("cannot read: {e}")))?;
+        let mut spec = spec::parse(path, &text)?;
+        spec::apply_overrides(&mut spec, path, overrides)?;
+        resolve(path, &spec, registry)
+    }
+
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.nodes.iter().position(|n| n.name == name)
+    }
+
+    /// Nodes matching a name given on the command line: an unrolled name (`train@2`) or a
+    /// YAML name, which selects every round of it.
+    pub fn select(&self, name: &str) -> Vec<usize> {
+        (0..self.nodes.len())
+            .filter(|&i| self.nodes[i].name == name || self.nodes[i].template == name)
+            .collect()
+    }
+
+    /// `roots` and every node downstream of them.
+    pub fn downstream(&self, roots: &[usize]) -> HashSet<usize> {
+        let mut set: HashSet<usize> = roots.iter().copied().collect();
+        // Topological order means one forward pass suffices.
+        for (i, node) in self.nodes.iter().enumerate() {
+            if node.parents().any(|p| set.contains(&p)) {
+                set.insert(i);
+            }
+        }
+        set
+    }
+}
+
+fn valid_name(name: &str) -> bool {
+    let mut chars = name.chars();
+    chars
+        .next()
+        .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
+/// `STAGE.OUTPUT` or `STAGE@K.OUTPUT`.
+struct StageRef<'a> {
+    stage: &'a str,
+    round: Option<u32>,
+    output: &'a str,
+}
+
+fn parse_ref(text: &str) -> Option<StageRef<'_>> {
+    let (stage, output) = text.split_once('.')?;
+    let (stage, round) = match stage.split_once('@') {
+        Some((s, k)) => (s, Some(k.parse().ok()?)),
+        None => (stage, None),
+    };
+    (!stage.is_empty() && !output.is_empty()).then_some(StageRef {
+        stage,
+        round,
+        output,
+    })
+}
+
+struct Template<'a> {
+    name: &'a Located<String>,
+    spec: &'a StageSpec,
+    kind_version: u32,
+    kind: String,
+    prepared: Prepared,
+}
+
+fn merge_defaults(defaults: Option<&Located<Node>>, params: Option<&Located<Node>>) -> Located<Node> {
+    let mut merged = defaults
+        .cloned()
+        .unwrap_or_else(|| Located::new(Node::Map(Default::default()), Pos::UNKNOWN));
+    let Some(params) = params else {
+        return merged;
+    };
+    match (&mut merged.value, &params.value) {
+        (Node::Map(base), Node::Map(own)) => {
+            for (k, v) in own.iter() {
+                match base.0.iter_mut().find(|(bk, _)| bk.value == k.value) {
+                    Some(slot) => *slot = (k.clone(), v.clone()),
+                    None => base.0.push((k.clone(), v.clone())),
+                }
+            }
+            merged.pos = params.pos;
+            merged
+        }
+        _ => params.clone(),
+    }
+}
+
+fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline, SpecError> {
+    let err = |pos: Pos, msg: String| SpecError::new(file, pos, msg);
+
+    for (kind, _) in spec.defaults.iter() {
+        if registry.get(&kind.value).is_none() {
+            return Err(err(kind.pos, format!("defaults for unknown stage kind `{}`", kind.value)));
+        }
+    }
+    if spec.stages.0.is_empty() {
+        return Err(err(spec.name.pos, "the pipeline has no stages".into()));
+    }
+
+    // 1. Each stage on its own: name, kind, typed parameters, wired inputs.
+    let mut templates: Vec<Template> = Vec::new();
+    for (name, stage) in spec.stages.iter() {
+        if !valid_name(&name.value) || RESERVED.contains(&name.value.as_str()) {
+            return Err(err(
+                name.pos,
+                format!(
+                    "stage name `{}` must start with a letter or `_` and hold only letters, digits, `_` and `-` (and not be {:?})",
+                    name.value, RESERVED
+                ),
+            ));
+        }
+        let Some(kind) = registry.get(&stage.kind.value) else {
+            let known: Vec<&str> = registry.kinds().map(|k| k.kind()).collect();
+            return Err(err(
+                stage.kind.pos,
+                format!(
+                    "stage `{}`: unknown kind `{}` (known kinds: {})",
+                    name.value,
+                    stage.kind.value,
+                    known.join(", ")
+                ),
+            ));
+        };
+        let params = merge_defaults(spec.defaults.get(&stage.kind.value), stage.params.as_ref());
+        let prepared = kind.prepare(params.value.to_json()).map_err(|e| {
+            let (pos, at) = match &e.path {
+                Some(path) if path.iter().next().is_some() => {
+                    (Node::locate(&params, path), format!(" at `{path}`"))
+                }
+                _ => (params.pos.max_known(stage.kind.pos), String::new()),
+            };
+            err(
+                pos,
+                format!(
+                    "stage `{}` (kind `{}`): bad params{at}: {}",
+                    name.value, stage.kind.value, e.message
+                ),
+            )
+        })?;
+        let ports = &prepared.ports;
+        for required in &ports.inputs {
+            if stage.inputs.get(required).is_none() {
+                return Err(err(
+                    name.pos,
+                    format!("stage `{}` (kind `{}`) needs input `{required}`", name.value, stage.kind.value),
+                ));
+            }
+        }
+        if !ports.extra_inputs {
+            for (input, _) in stage.inputs.iter() {
+                if !ports.inputs.contains(&input.value) {
+                    return Err(err(
+                        input.pos,
+                        format!(
+                            "stage `{}` (kind `{}`) has no input `{}` (its inputs: {})",
+                            name.value,
+                            stage.kind.value,
+                            input.value,
+                            ports.inputs.join(", ")
+                        ),
+                    ));
+                }
+            }
+        }
+        templates.push(Template {
+            name,
+            spec: stage,
+            kind_version: kind.version(),
+            kind: stage.kind.value.clone(),
+            prepared,
+        });
+    }
+    let by_name: HashMap<&str, usize> = templates
+        .iter()
+        .enumerate()
+        .map(|(i, t)| (t.name.value.as_str(), i))
+        .collect();
+
+    // 2. Rounds.
+    let rounds = spec.rounds.as_ref();
+    let round_count = rounds.map_or(0, |r| r.count.value);
+    let mut in_group: HashSet<usize> = HashSet::new();
+    let mut carry: HashMap<(usize, String), (usize, String)> = HashMap::new();
+    if let Some(r) = rounds {
+        if r.count.value == 0 {
+            return Err(err(r.count.pos, "rounds.count must be at least 1".into()));
+        }
+        for s in &r.stages {
+            let Some(&i) = by_name.get(s.value.as_str()) else {
+                return Err(err(s.pos, format!("rounds.stages names no stage `{}`", s.value)));
+            };
+            in_group.insert(i);
+        }
+        for (from, to) in r.carry.iter() {
+            let parsed = |l: &Located<String>, group: bool| -> Result<(usize, String), SpecError> {
+                let Some(reference) = parse_ref(&l.value).filter(|r| r.round.is_none()) else {
+                    return Err(err(l.pos, format!("rounds.carry: `{}` is not STAGE.OUTPUT", l.value)));
+                };
+                let Some(&i) = by_name.get(reference.stage) else {
+                    return Err(err(l.pos, format!("rounds.carry: no stage `{}`", reference.stage)));
+                };
+                if !templates[i].prepared.ports.outputs.iter().any(|o| o == reference.output) {
+                    return Err(err(
+                        l.pos,
+                        format!("rounds.carry: stage `{}` has no output `{}`", reference.stage, reference.output),
+                    ));
+                }
+                if in_group.contains(&i) != group {
+                    let want = if group { "one of rounds.stages" } else { "outside rounds.stages" };
+                    return Err(err(l.pos, format!("rounds.carry: `{}` must be {want}", l.value)));
+                }
+                Ok((i, reference.output.to_owned()))
+            };
+            carry.insert(parsed(from, false)?, parsed(to, true)?);
+        }
+    }
+
+    // 3. Template-level edges, checked for dangling references and cycles.
+    let mut edges: Vec<Vec<(usize, Pos)>> = vec![Vec::new(); templates.len()];
+    for (i, t) in templates.iter().enumerate() {
+        for (input, source) in t.spec.inputs.iter() {
+            if source.value.starts_with("file:") {
+                continue;
+            }
+            let Some(reference) = parse_ref(&source.value) else {
+                return Err(err(
+                    source.pos,
+                    format!(
+                        "stage `{}`: input `{}` = `{}` is neither STAGE.OUTPUT nor file:PATH",
+                        t.name.value, input.value, source.value
+                    ),
+                ));
+            };
+            let Some(&j) = by_name.get(reference.stage) else {
+                return Err(err(
+                    source.pos,
+                    format!(
+                        "stage `{}`: input `{}` refers to stage `{}`, which does not exist",
+                        t.name.value, input.value, reference.stage
+                    ),
+                ));
+            };
+            if !templates[j].prepared.ports.outputs.iter().any(|o| o == reference.output) {
+                return Err(err(
+                    source.pos,
+                    format!(
+                        "stage `{}`: input `{}` refers to output `{}` of `{}`, which only has: {}",
+                        t.name.value,
+                        input.value,
+                        reference.output,
+                        reference.stage,
+                        templates[j].prepared.ports.outputs.join(", ")
+                    ),
+                ));
+            }
+            if let Some(k) = reference.round
+                && (!in_group.contains(&j) || k == 0 || k > round_count)
+            {
+                return Err(err(
+                    source.pos,
+                    format!(
+                        "stage `{}`: `{}` names round {k} of `{}`, which has no such round",
+                        t.name.value, source.value, reference.stage
+                    ),
+                ));
+            }
+            edges[i].push((j, source.pos));
+        }
+    }
+    if let Some(cycle) = find_cycle(&edges) {
+        let names: Vec<&str> = cycle.iter().map(|&i| templates[i].name.value.as_str()).collect();
+        let first = cycle[0];
+        return Err(err(
+            templates[first].name.pos,
+            format!("the stages form a cycle: {} -> {}", names.join(" -> "), names[0]),
+        ));
+    }
+
+    // 4. Unroll: every (template, round) pair becomes a node; its parents follow from the
+    // references, with carried inputs of later rounds read from the previous round.
+    let mut virtual_nodes: Vec<(usize, Option<u32>)> = Vec::new();
+    for i in 0..templates.len() {
+        if in_group.contains(&i) {
+            virtual_nodes.extend((1..=round_count).map(|k| (i, Some(k))));
+        } else {
+            virtual_nodes.push((i, None));
+        }
+    }
+    let slot: HashMap<(usize, Option<u32>), usize> =
+        virtual_nodes.iter().enumerate().map(|(v, key)| (*key, v)).collect();
+    let mut virtual_inputs: Vec<Vec<(String, Result<(usize, String), PathBuf>)>> = Vec::new();
+    for &(t_idx, round) in &virtual_nodes {
+        let mut inputs = Vec::new();
+        for (input, source) in templates[t_idx].spec.inputs.iter() {
+            let resolved = if let Some(path) = source.value.strip_prefix("file:") {
+                Err(PathBuf::from(path))
+            } else {
+                let r = parse_ref(&source.value).expect("checked above");
+                let j = by_name[r.stage];
+                let carried = round
+                    .filter(|&k| k > 1)
+                    .and_then(|k| carry.get(&(j, r.output.to_owned())).map(|c| (k, c)));
+                match carried {
+                    Some((k, (to, to_out))) => Ok((slot[&(*to, Some(k - 1))], to_out.clone())),
+                    None => {
+                        let src_round = in_group
+                            .contains(&j)
+                            .then(|| r.round.or(round).unwrap_or(round_count));
+                        Ok((slot[&(j, src_round)], r.output.to_owned()))
+                    }
+                }
+            };
+            inputs.push((input.value.clone(), resolved));
+        }
+        virtual_inputs.push(inputs);
+    }
+    let virtual_edges: Vec<Vec<(usize, Pos)>> = virtual_inputs
+        .iter()
+        .map(|ins| {
+            ins.iter()
+                .filter_map(|(_, r)| r.as_ref().ok().map(|(p, _)| (*p, Pos::UNKNOWN)))
+                .collect()
+        })
+        .collect();
+    let order = topo_order(&virtual_edges);
+    let mut position = vec![0; virtual_nodes.len()];
+    for (at, &v) in order.iter().enumerate() {
+        position[v] = at;
+    }
+    let nodes: Vec<StageNode> = order
+        .iter()
+        .map(|&v| {
+            let (t_idx, round) = virtual_nodes[v];
+            let t = &templates[t_idx];
+            let inputs = virtual_inputs[v]
+                .iter()
+                .map(|(name, r)| {
+                    let input = match r {
+                        Ok((p, output)) => InputRef::Stage {
+                            node: position[*p],
+                            output: output.clone(),
+                        },
+                        Err(path) => InputRef::File(path.clone()),
+                    };
+                    (name.clone(), input)
+                })
+                .collect();
+            StageNode {
+                name: match round {
+                    Some(k) => format!("{}@{k}", t.name.value),
+                    None => t.name.value.clone(),
+                },
+                template: t.name.value.clone(),
+                round,
+                kind: t.kind.clone(),
+                kind_version: t.kind_version,
+                seed: t.spec.seed.unwrap_or(spec.seed),
+                inputs,
+                prepared: t.prepared.clone(),
+            }
+        })
+        .collect();
+
+    let resolved = serde_json::json!({
+        "name": spec.name.value,
+        "seed": spec.seed,
+        "stages": nodes.iter().map(|n| serde_json::json!({
+            "name": n.name,
+            "kind": n.kind,
+            "params": n.prepared.params,
+            "inputs": n.inputs.iter().map(|(k, v)| (k.clone(), match v {
+                InputRef::Stage { node, output } => serde_json::Value::String(format!("{}.{output}", nodes[*node].name)),
+                InputRef::File(p) => serde_json::Value::String(format!("file:{}", p.display())),
+            })).collect::<serde_json::Map<_, _>>(),
+        })).collect::<Vec<_>>(),
+    });
+    Ok(Pipeline {
+        name: spec.name.value.clone(),
+        source: file.to_path_buf(),
+        seed: spec.seed,
+        store: PathBuf::from(spec.store.clone().unwrap_or_else(|| "artifacts".into())),
+        nodes,
+        resolved,
+    })
+}
+
+impl Pos {
+    fn max_known(self, fallback: Pos) -> Pos {
+        if self.line == 0 { fallback } else { self }
+    }
+}
+
+/// A cycle in `edges` (child -> parents), as a path of nodes, if there is one.
+fn find_cycle(edges: &[Vec<(usize, Pos)>]) -> Option<Vec<usize>> {
+    #[derive(Clone, Copy, PartialEq)]
+    enum Mark {
+        New,
+        Open,
+        Done,
+    }
+    fn visit(n: usize, edges: &[Vec<(usize, Pos)>], marks: &mut [Mark], path: &mut Vec<usize>) -> Option<Vec<usize>> {
+        marks[n] = Mark::Open;
+        path.push(n);
+        for &(p, _) in &edges[n] {
+            match marks[p] {
+                Mark::Open => {
+                    let start = path.iter().position(|&x| x == p).unwrap_or(0);
+                    // Report in data-flow order: producer first.
+                    let mut cycle = path[start..].to_vec();
+                    cycle.reverse();
+                    return Some(cycle);
+                }
+                Mark::New => {
+                    if let Some(c) = visit(p, edges, marks, path) {
+                        return Some(c);
+                    }
+                }
+                Mark::Done => {}
+            }
+        }
+        path.pop();
+        marks[n] = Mark::Done;
+        None
+    }
+    let mut marks = vec![Mark::New; edges.len()];
+    for n in 0..edges.len() {
+        if marks[n] == Mark::New
+            && let Some(c) = visit(n, edges, &mut marks, &mut Vec::new())
+        {
+            return Some(c);
+        }
+    }
+    None
+}
+
+/// A topological order (parents first) that keeps the YAML order where it can.
+fn topo_order(edges: &[Vec<(usize, Pos)>]) -> Vec<usize> {
+    let mut done = vec![false; edges.len()];
+    let mut order = Vec::with_capacity(edges.len());
+    fn visit(n: usize, edges: &[Vec<(usize, Pos)>], done: &mut [bool], order: &mut Vec<usize>) {
+        if done[n] {
+            return;
+        }
+        done[n] = true;
+        for &(p, _) in &edges[n] {
+            visit(p, edges, done, order);
+        }
+        order.push(n);
+    }
+    for n in 0..edges.len() {
+        visit(n, edges, &mut done, &mut order);
+    }
+    order
+}

@@ -1,0 +1,771 @@
+//! Runs a resolved pipeline against a store: plans what is cached, runs the rest in parallel
+//! (parents first), and keeps a run record under `STORE/runs/<id>/`.
+
+use std::collections::{BTreeMap, HashSet};
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, mpsc};
+use std::time::{Instant, SystemTime};
+
+use serde::{Deserialize, Serialize};
+
+use super::cache::{FLYWHEEL_VERSION, FingerprintParts};
+use super::graph::{InputRef, Pipeline, StageNode};
+use super::progress::Reporter;
+use super::stage::StageContext;
+use crate::store::{self, LockEvent, Lookup, Manifest, Parent, Store, StoreError};
+
+/// Which stages to (re)compute.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// How many stages may run at once.
+    pub jobs: usize,
+    /// Recompute these even when cached (YAML names select every round).
+    pub force: Vec<String>,
+    /// Recompute this stage and everything downstream of it.
+    pub from: Option<String>,
+    /// Compute only these; their upstream must already be cached.
+    pub only: Vec<String>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The command line or the pipeline cannot be run as asked (exit code 2).
+    #[error("{0}")]
+    Usage(String),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+/// What the selection options make of each node.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Mode {
+    /// Use the cache, compute if missing.
+    Normal,
+    /// Compute even if cached.
+    Forced,
+    /// Needed by an `--only` stage: must be cached.
+    CacheOnly,
+    /// Not part of this run.
+    Skip,
+}
+
+fn modes(pipeline: &Pipeline, opts: &RunOptions) -> Result<Vec<Mode>, RunError> {
+    let select = |name: &str, flag: &str| -> Result<Vec<usize>, RunError> {
+        let found = pipeline.select(name);
+        if found.is_empty() {
+            let names: Vec<&str> = pipeline.nodes.iter().map(|n| n.name.as_str()).collect();
+            return Err(RunError::Usage(format!(
+                "{flag} {name}: no such stage (stages: {})",
+                names.join(", ")
+            )));
+        }
+        Ok(found)
+    };
+    let mut modes = vec![Mode::Normal; pipeline.nodes.len()];
+    let mut forced: HashSet<usize> = HashSet::new();
+    for name in &opts.force {
+        forced.extend(select(name, "--force")?);
+    }
+    if let Some(name) = &opts.from {
+        forced.extend(pipeline.downstream(&select(name, "--from")?));
+    }
+    if !opts.only.is_empty() {
+        let mut only: HashSet<usize> = HashSet::new();
+        for name in &opts.only {
+            only.extend(select(name, "--only")?);
+        }
+        // Ancestors of the selected nodes, walking parents backwards.
+        let mut needed: HashSet<usize> = HashSet::new();
+        let mut stack: Vec<usize> = only.iter().copied().collect();
+        while let Some(n) = stack.pop() {
+            for p in pipeline.nodes[n].parents() {
+                if needed.insert(p) {
+                    stack.push(p);
+                }
+            }
+        }
+        for (i, mode) in modes.iter_mut().enumerate() {
+            *mode = if only.contains(&i) {
+                Mode::Normal
+            } else if needed.contains(&i) {
+                Mode::CacheOnly
+            } else {
+                Mode::Skip
+            };
+        }
+    }
+    for i in forced {
+        if modes[i] != Mode::Skip && modes[i] != Mode::CacheOnly {
+            modes[i] = Mode::Forced;
+        }
+    }
+    Ok(modes)
+}
+
+/// Checks that every `file:` input exists, before anything runs.
+fn check_files(pipeline: &Pipeline) -> Result<(), RunError> {
+    for node in &pipeline.nodes {
+        for (name, input) in &node.inputs {
+            if let InputRef::File(path) = input
+                && !path.exists()
+            {
+                return Err(RunError::Usage(format!(
+                    "{}: stage `{}` input `{name}`: file:{} does not exist",
+                    pipeline.source.display(),
+                    node.name,
+                    path.display()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A node whose artifact is known (cached or just computed).
+#[derive(Clone, Debug)]
+struct Finished {
+    fingerprint: String,
+    artifact: PathBuf,
+    /// Output name -> content digest.
+    outputs: BTreeMap<String, String>,
+}
+
+impl Finished {
+    fn from_manifest(store: &Store, node: &StageNode, manifest: &Manifest) -> Finished {
+        Finished {
+            fingerprint: manifest.fingerprint.clone(),
+            artifact: store.artifact_dir(&node.name, &manifest.fingerprint),
+            outputs: manifest
+                .outputs
+                .iter()
+                .map(|(k, v)| (k.clone(), v.digest.clone()))
+                .collect(),
+        }
+    }
+}
+
+/// The fingerprint parts of a node, given its finished parents.
+fn parts_of(
+    pipeline: &Pipeline,
+    node: &StageNode,
+    finished: &[Option<Finished>],
+) -> Result<(FingerprintParts, BTreeMap<String, PathBuf>, Vec<Parent>), StoreError> {
+    let mut digests = BTreeMap::new();
+    let mut paths = BTreeMap::new();
+    let mut parents = Vec::new();
+    for (name, input) in &node.inputs {
+        match input {
+            InputRef::Stage { node: p, output } => {
+                let parent = finished[*p]
+                    .as_ref()
+                    .expect("parents finish before their children");
+                let digest = parent.outputs.get(output).cloned().unwrap_or_default();
+                paths.insert(name.clone(), parent.artifact.join(output));
+                parents.push(Parent {
+                    input: name.clone(),
+                    stage: Some(pipeline.nodes[*p].name.clone()),
+                    fingerprint: Some(parent.fingerprint.clone()),
+                    output: Some(output.clone()),
+                    path: None,
+                    digest: digest.clone(),
+                });
+                digests.insert(name.clone(), digest);
+            }
+            InputRef::File(path) => {
+                let digest = store::digest_path(path)?;
+                paths.insert(name.clone(), path.clone());
+                parents.push(Parent {
+                    input: name.clone(),
+                    stage: None,
+                    fingerprint: None,
+                    output: None,
+                    path: Some(path.display().to_string()),
+                    digest: digest.clone(),
+                });
+                digests.insert(name.clone(), digest);
+            }
+        }
+    }
+    let parts = FingerprintParts {
+        kind: node.kind.clone(),
+        kind_version: node.kind_version,
+        params: node.prepared.params.clone(),
+        inputs: digests,
+        seed: node.seed,
+        flywheel_version: FLYWHEEL_VERSION.to_owned(),
+    };
+    Ok((parts, paths, parents))
+}
+
+/// Why a stage would run, comparing with its newest artifact in the store.
+pub fn staleness(store: &Store, node: &StageNode, parts: &FingerprintParts) -> Option<Vec<String>> {
+    let previous = store.manifests_of(&node.name).into_iter().next()?;
+    let old: FingerprintParts = serde_json::from_value(previous.fingerprint_parts).ok()?;
+    let changes = parts.diff(&old);
+    Some(if changes.is_empty() {
+        vec![format!("artifact {} is missing or corrupt", previous.fingerprint)]
+    } else {
+        changes
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Plan
+
+#[derive(Clone, Debug, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanState {
+    Cached,
+    Stale,
+    New,
+    /// Not part of this run (`--only`).
+    Skipped,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PlanEntry {
+    pub name: String,
+    pub kind: String,
+    pub state: PlanState,
+    pub reasons: Vec<String>,
+    pub fingerprint: Option<String>,
+    pub artifact: Option<PathBuf>,
+    pub parents: Vec<String>,
+}
+
+/// What a run would do, without running anything.
+pub fn plan(pipeline: &Pipeline, store: &Store, opts: &RunOptions) -> Result<Vec<PlanEntry>, RunError> {
+    let modes = modes(pipeline, opts)?;
+    let mut finished: Vec<Option<Finished>> = vec![None; pipeline.nodes.len()];
+    let mut entries: Vec<PlanEntry> = Vec::new();
+    for (i, node) in pipeline.nodes.iter().enumerate() {
+        let parents: Vec<String> = node.parents().map(|p| pipeline.nodes[p].name.clone()).collect();
+        let mut entry = PlanEntry {
+            name: node.name.clone(),
+            kind: node.kind.clone(),
+            state: PlanState::New,
+            reasons: Vec::new(),
+            fingerprint: None,
+            artifact: None,
+            parents: parents.clone(),
+        };
+        let rerunning: Vec<&str> = node
+            .parents()
+            .filter(|&p| finished[p].is_none())
+            .map(|p| pipeline.nodes[p].name.as_str())
+            .collect();
+        if modes[i] == Mode::Skip {
+            entry.state = PlanState::Skipped;
+        } else if !rerunning.is_empty() {
+            let has_history = !store.manifests_of(&node.name).is_empty();
+            entry.state = if has_history { PlanState::Stale } else { PlanState::New };
+            entry.reasons = rerunning
+                .iter()
+                .map(|p| format!("upstream `{p}` will run first"))
+                .collect();
+        } else {
+            let (parts, _, _) = parts_of(pipeline, node, &finished)?;
+            let fp = parts.fingerprint();
+            entry.fingerprint = Some(fp.clone());
+            match store.lookup(&node.name, &fp) {
+                Lookup::Valid(m) if modes[i] != Mode::Forced => {
+                    entry.state = PlanState::Cached;
+                    entry.artifact = Some(store.artifact_dir(&node.name, &fp));
+                    finished[i] = Some(Finished::from_manifest(store, node, &m));
+                }
+                Lookup::Valid(_) => {
+                    entry.state = PlanState::Stale;
+                    entry.reasons = vec!["forced on the command line".into()];
+                }
+                Lookup::Corrupt(reason) => {
+                    entry.state = PlanState::Stale;
+                    entry.reasons = vec![format!("cached artifact is corrupt: {reason}")];
+                }
+                Lookup::Missing => match staleness(store, node, &parts) {
+                    Some(reasons) => {
+                        entry.state = PlanState::Stale;
+                        entry.reasons = reasons;
+                    }
+                    None => entry.state = PlanState::New,
+                },
+            }
+        }
+        entries.push(entry);
+    }
+    Ok(entries)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Run record
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum StageState {
+    Pending,
+    Running,
+    Cached,
+    Done,
+    Failed,
+    /// Not run: an upstream stage failed, or it was not selected.
+    Skipped,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StageRecord {
+    pub name: String,
+    pub kind: String,
+    pub state: StageState,
+    pub fingerprint: Option<String>,
+    /// The artifact directory.
+    pub artifact: Option<String>,
+    pub duration_s: Option<f64>,
+    pub error: Option<String>,
+    pub log: Option<String>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunRecord {
+    pub run_id: String,
+    pub pipeline: String,
+    pub name: String,
+    pub store: String,
+    /// `--set` overrides as given, so `explain` can rebuild the same pipeline.
+    pub overrides: Vec<String>,
+    pub pid: u32,
+    pub host: String,
+    pub started_at: String,
+    pub finished_at: Option<String>,
+    /// `running`, `ok`, `failed`; `status` reports a dead `running` run as `interrupted`.
+    pub state: String,
+    pub stages: Vec<StageRecord>,
+}
+
+fn now() -> String {
+    humantime::format_rfc3339_millis(SystemTime::now()).to_string()
+}
+
+/// A sortable, unique run id: UTC time, then pid.
+fn new_run_id() -> String {
+    let t = humantime::format_rfc3339_millis(SystemTime::now()).to_string();
+    let compact: String = t.chars().filter(|c| c.is_ascii_alphanumeric()).collect();
+    format!("{compact}-{}", std::process::id())
+}
+
+/// The run record's directory, open for the run's duration. The held lock file tells `status`
+/// that the run is alive.
+struct RunDir {
+    dir: PathBuf,
+    record: Mutex<RunRecord>,
+    _alive: File,
+}
+
+impl RunDir {
+    fn create(
+        store: &Store,
+        pipeline: &Pipeline,
+        overrides: &[String],
+    ) -> Result<RunDir, StoreError> {
+        let run_id = new_run_id();
+        let dir = store.runs_dir().join(&run_id);
+        fs::create_dir_all(dir.join("logs")).map_err(|e| StoreError::io(&dir, e))?;
+        let alive_path = dir.join("alive.lock");
+        let alive = File::create(&alive_path).map_err(|e| StoreError::io(&alive_path, e))?;
+        alive.lock().map_err(|e| StoreError::io(&alive_path, e))?;
+        let spec = serde_json::to_vec_pretty(&pipeline.resolved).unwrap_or_default();
+        store::write_atomic(&dir.join("spec.json"), &spec)?;
+        let record = RunRecord {
+            run_id,
+            pipeline: pipeline.source.display().to_string(),
+            name: pipeline.name.clone(),
+            store: store.root().display().to_string(),
+            overrides: overrides.to_vec(),
+            pid: std::process::id(),
+            host: gethostname::gethostname().to_string_lossy().into_owned(),
+            started_at: now(),
+            finished_at: None,
+            state: "running".into(),
+            stages: pipeline
+                .nodes
+                .iter()
+                .map(|n| StageRecord {
+                    name: n.name.clone(),
+                    kind: n.kind.clone(),
+                    state: StageState::Pending,
+                    fingerprint: None,
+                    artifact: None,
+                    duration_s: None,
+                    error: None,
+                    log: None,
+                })
+                .collect(),
+        };
+        let run = RunDir {
+            dir,
+            record: Mutex::new(record),
+            _alive: alive,
+        };
+        run.save()?;
+        Ok(run)
+    }
+
+    fn update(&self, f: impl FnOnce(&mut RunRecord)) -> Result<(), StoreError> {
+        if let Ok(mut r) = self.record.lock() {
+            f(&mut r);
+        }
+        self.save()
+    }
+
+    fn save(&self) -> Result<(), StoreError> {
+        let json = match self.record.lock() {
+            Ok(r) => serde_json::to_vec_pretty(&*r).unwrap_or_default(),
+            Err(_) => return Ok(()),
+        };
+        store::write_atomic(&self.dir.join("state.json"), &json)
+    }
+}
+
+/// The newest run record of a store, with `running` turned into `interrupted` when its
+/// process is gone.
+pub fn last_run(store: &Store) -> Option<RunRecord> {
+    let runs = store.runs_dir();
+    let mut ids: Vec<String> = fs::read_dir(&runs)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| e.file_name().into_string().ok())
+        .collect();
+    ids.sort();
+    for id in ids.iter().rev() {
+        let dir = runs.join(id);
+        let Ok(text) = fs::read_to_string(dir.join("state.json")) else {
+            continue;
+        };
+        let Ok(mut record) = serde_json::from_str::<RunRecord>(&text) else {
+            continue;
+        };
+        if record.state == "running" && run_is_dead(&dir) {
+            record.state = "interrupted".into();
+            for s in &mut record.stages {
+                if s.state == StageState::Running {
+                    s.state = StageState::Failed;
+                    s.error = Some("interrupted".into());
+                }
+            }
+        }
+        return Some(record);
+    }
+    None
+}
+
+fn run_is_dead(dir: &Path) -> bool {
+    match File::open(dir.join("alive.lock")) {
+        Ok(f) => {
+            let free = f.try_lock_shared().is_ok();
+            let _ = f.unlock();
+            free
+        }
+        Err(_) => true,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Run
+
+/// The outcome of a run.
+pub struct RunSummary {
+    pub run_id: String,
+    pub record: RunRecord,
+    pub failed: usize,
+}
+
+enum Outcome {
+    Cached(Finished),
+    Done(Finished, f64),
+    Failed(String),
+}
+
+/// Runs the pipeline. Stage failures are reported in the summary, not as an error; an error
+/// means the run could not proceed at all.
+pub fn run(
+    pipeline: &Pipeline,
+    store: &Store,
+    opts: &RunOptions,
+    overrides: &[String],
+    reporter: &Reporter,
+) -> Result<RunSummary, RunError> {
+    let modes = modes(pipeline, opts)?;
+    check_files(pipeline)?;
+    let run = RunDir::create(store, pipeline, overrides)?;
+    let run_id = run.record.lock().map(|r| r.run_id.clone()).unwrap_or_default();
+    reporter.event(&format!(
+        "run {run_id}: pipeline `{}`, {} stages, store {}",
+        pipeline.name,
+        pipeline.nodes.len(),
+        store.root().display()
+    ));
+
+    let n = pipeline.nodes.len();
+    let mut finished: Vec<Option<Finished>> = vec![None; n];
+    let mut state = vec![StageState::Pending; n];
+    for (i, m) in modes.iter().enumerate() {
+        if *m == Mode::Skip {
+            state[i] = StageState::Skipped;
+        }
+    }
+    let jobs = opts.jobs.max(1);
+    let (tx, rx) = mpsc::channel::<(usize, Outcome)>();
+    let mut failed = 0;
+
+    std::thread::scope(|scope| -> Result<(), RunError> {
+        let mut running = 0;
+        loop {
+            // Skip what cannot run any more, then start what is ready.
+            for i in 0..n {
+                if state[i] == StageState::Pending
+                    && pipeline.nodes[i]
+                        .parents()
+                        .any(|p| matches!(state[p], StageState::Failed | StageState::Skipped))
+                {
+                    state[i] = StageState::Skipped;
+                    run.update(|r| {
+                        r.stages[i].state = StageState::Skipped;
+                        r.stages[i].error = Some("an upstream stage failed".into());
+                    })?;
+                }
+            }
+            for i in 0..n {
+                if running >= jobs {
+                    break;
+                }
+                let ready = state[i] == StageState::Pending
+                    && pipeline.nodes[i].parents().all(|p| finished[p].is_some());
+                if !ready {
+                    continue;
+                }
+                state[i] = StageState::Running;
+                running += 1;
+                let log = run.dir.join("logs").join(format!("{}.log", pipeline.nodes[i].name));
+                run.update(|r| {
+                    r.stages[i].state = StageState::Running;
+                    r.stages[i].log = Some(log.display().to_string());
+                })?;
+                let parents = finished.clone();
+                let tx = tx.clone();
+                let mode = modes[i];
+                let run_id = run_id.clone();
+                scope.spawn(move || {
+                    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        execute(pipeline, i, store, &parents, mode, &run_id, &log, reporter)
+                    }))
+                    .unwrap_or_else(|panic| {
+                        let what = panic
+                            .downcast_ref::<String>()
+                            .cloned()
+                            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                            .unwrap_or_default();
+                        Outcome::Failed(format!("the stage panicked: {what}"))
+                    });
+                    let _ = tx.send((i, outcome));
+                });
+            }
+            if running == 0 {
+                break;
+            }
+            let Ok((i, outcome)) = rx.recv() else { break };
+            running -= 1;
+            let name = &pipeline.nodes[i].name;
+            match outcome {
+                Outcome::Cached(f) => {
+                    reporter.event(&format!("cached  {name}  {}", f.artifact.display()));
+                    state[i] = StageState::Cached;
+                    run.update(|r| {
+                        r.stages[i].state = StageState::Cached;
+                        r.stages[i].fingerprint = Some(f.fingerprint.clone());
+                        r.stages[i].artifact = Some(f.artifact.display().to_string());
+                        r.stages[i].duration_s = Some(0.0);
+                    })?;
+                    finished[i] = Some(f);
+                }
+                Outcome::Done(f, secs) => {
+                    reporter.event(&format!("done    {name}  {secs:.1}s  {}", f.artifact.display()));
+                    state[i] = StageState::Done;
+                    run.update(|r| {
+                        r.stages[i].state = StageState::Done;
+                        r.stages[i].fingerprint = Some(f.fingerprint.clone());
+                        r.stages[i].artifact = Some(f.artifact.display().to_string());
+                        r.stages[i].duration_s = Some(secs);
+                    })?;
+                    finished[i] = Some(f);
+                }
+                Outcome::Failed(error) => {
+                    failed += 1;
+                    reporter.warn(&format!("stage `{name}` failed: {error}"));
+                    state[i] = StageState::Failed;
+                    run.update(|r| {
+                        r.stages[i].state = StageState::Failed;
+                        r.stages[i].error = Some(error.clone());
+                    })?;
+                }
+            }
+        }
+        Ok(())
+    })?;
+
+    run.update(|r| {
+        r.finished_at = Some(now());
+        r.state = if failed == 0 { "ok" } else { "failed" }.into();
+    })?;
+    let record = run.record.lock().map(|r| r.clone()).map_err(|_| {
+        RunError::Usage("the run record's lock was poisoned".into())
+    })?;
+    Ok(RunSummary {
+        run_id,
+        record,
+        failed,
+    })
+}
+
+/// Brings one node's artifact into existence: from the cache, or by running the stage.
+#[allow(clippy::too_many_arguments)]
+fn execute(
+    pipeline: &Pipeline,
+    i: usize,
+    store: &Store,
+    finished: &[Option<Finished>],
+    mode: Mode,
+    run_id: &str,
+    log_path: &Path,
+    reporter: &Reporter,
+) -> Outcome {
+    let node = &pipeline.nodes[i];
+    let fail = |e: &dyn std::fmt::Display| Outcome::Failed(e.to_string());
+    let (parts, inputs, parents) = match parts_of(pipeline, node, finished) {
+        Ok(x) => x,
+        Err(e) => return fail(&e),
+    };
+    let fingerprint = parts.fingerprint();
+    let cached = |lookup: Lookup| -> Result<Option<Finished>, String> {
+        match lookup {
+            Lookup::Valid(m) => Ok(Some(Finished::from_manifest(store, node, &m))),
+            Lookup::Missing => Ok(None),
+            Lookup::Corrupt(reason) => {
+                reporter.warn(&format!(
+                    "artifact {}/{fingerprint} is corrupt and will be recomputed: {reason}",
+                    node.name
+                ));
+                Ok(None)
+            }
+        }
+    };
+    if mode != Mode::Forced {
+        match cached(store.lookup(&node.name, &fingerprint)) {
+            Ok(Some(f)) => return Outcome::Cached(f),
+            Ok(None) if mode == Mode::CacheOnly => {
+                return Outcome::Failed(format!(
+                    "--only needs `{}` cached, and it is not; run without --only first",
+                    node.name
+                ));
+            }
+            Ok(None) => {}
+            Err(e) => return Outcome::Failed(e),
+        }
+    }
+
+    let mut on_lock = |event: LockEvent| match event {
+        LockEvent::Waiting { holder } => reporter.event(&format!(
+            "wait    {}  another run ({holder}) is computing it",
+            node.name
+        )),
+        LockEvent::TakenOver { holder } => reporter.warn(&format!(
+            "stage `{}`: taking over the lock left by {holder}, which is no longer running",
+            node.name
+        )),
+    };
+    let _lock = match store.lock(&node.name, &fingerprint, &mut on_lock) {
+        Ok(l) => l,
+        Err(e) => return fail(&e),
+    };
+    // Another run may have finished it while we waited.
+    if mode != Mode::Forced
+        && let Ok(Some(f)) = cached(store.lookup(&node.name, &fingerprint))
+    {
+        return Outcome::Cached(f);
+    }
+
+    reporter.event(&format!("run     {}  ({})", node.name, node.kind));
+    let staging = match store.begin(&node.name, &fingerprint) {
+        Ok(s) => s,
+        Err(e) => return fail(&e),
+    };
+    let log_file = match File::create(log_path) {
+        Ok(f) => f,
+        Err(e) => return fail(&StoreError::io(log_path, e)),
+    };
+    let progress = reporter.stage(&node.name);
+    let checkpoints = store.checkpoints(&node.name, &fingerprint);
+    let started_at = now();
+    let started = Instant::now();
+    let mut ctx = StageContext {
+        stage: &node.name,
+        seed: node.seed,
+        inputs: &inputs,
+        output_dir: &staging.dir,
+        checkpoints: checkpoints.clone(),
+        progress: &progress,
+        log_path,
+        log: Mutex::new(log_file),
+    };
+    let result = node.prepared.run(&mut ctx);
+    progress.finish();
+    if let Err(e) = result {
+        store.abort(staging);
+        return Outcome::Failed(format!("{e}{}", log_tail(log_path)));
+    }
+    let outputs = match store.digest_staged(&staging, node.outputs()) {
+        Ok(o) => o,
+        Err(e) => {
+            store.abort(staging);
+            return fail(&e);
+        }
+    };
+    let duration = started.elapsed().as_secs_f64();
+    let manifest = Manifest {
+        stage: node.name.clone(),
+        kind: node.kind.clone(),
+        fingerprint: fingerprint.clone(),
+        fingerprint_parts: serde_json::to_value(&parts).unwrap_or_default(),
+        params: node.prepared.params.clone(),
+        outputs,
+        parents,
+        run_id: run_id.to_owned(),
+        started_at,
+        finished_at: now(),
+        duration_s: duration,
+        host: gethostname::gethostname().to_string_lossy().into_owned(),
+        flywheel_version: FLYWHEEL_VERSION.to_owned(),
+    };
+    match store.commit(staging, &manifest) {
+        Ok(_) => {
+            checkpoints.clear();
+            Outcome::Done(Finished::from_manifest(store, node, &manifest), duration)
+        }
+        Err(e) => fail(&e),
+    }
+}
+
+/// The last lines of a failed stage's log, to show with its error.
+fn log_tail(path: &Path) -> String {
+    let Ok(text) = fs::read_to_string(path) else {
+        return String::new();
+    };
+    let lines: Vec<&str> = text.lines().collect();
+    if lines.is_empty() {
+        return String::new();
+    }
+    let tail = &lines[lines.len().saturating_sub(15)..];
+    format!(
+        "\n  last lines of {}:\n    {}",
+        path.display(),
+        tail.join("\n    ")
+    )
+}

@@ -1,0 +1,230 @@
+//! The contract between the orchestrator and a stage kind.
+//!
+//! A kind declares typed parameters, the inputs it reads and the outputs it writes, and a
+//! version that is bumped whenever its behaviour changes (so old artifacts stop matching).
+//! The orchestrator only ever sees the type-erased [`StageKind`], so it stays ignorant of what
+//! any kind computes.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use schemars::{JsonSchema, Schema, SchemaGenerator};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use super::progress::Progress;
+use crate::store::Checkpoints;
+
+/// What a stage reads and writes, derived from its parameters.
+#[derive(Clone, Debug, Default)]
+pub struct Ports {
+    /// Input names that must be wired.
+    pub inputs: Vec<String>,
+    /// Whether inputs beyond `inputs` are accepted (e.g. "compare any number of policies").
+    pub extra_inputs: bool,
+    /// Output names; each becomes a file or directory in the artifact.
+    pub outputs: Vec<String>,
+}
+
+/// A stage kind with typed parameters.
+pub trait Stage: Send + Sync + 'static {
+    /// Parameters; unknown keys should be rejected (`#[serde(deny_unknown_fields)]`).
+    type Params: DeserializeOwned + Serialize + JsonSchema + Send + Sync + 'static;
+    /// The name used as `kind:` in the YAML.
+    const KIND: &'static str;
+    /// Bump when the same inputs and parameters would now give a different artifact.
+    const VERSION: u32;
+    /// One line for `flywheel kinds`.
+    const ABOUT: &'static str;
+
+    fn ports(&self, params: &Self::Params) -> Result<Ports, String>;
+    fn run(&self, params: &Self::Params, ctx: &mut StageContext<'_>) -> Result<(), StageError>;
+}
+
+/// Why a stage run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    #[error("{context}: {source}")]
+    Io {
+        context: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl StageError {
+    pub fn io(context: impl Into<String>, source: std::io::Error) -> Self {
+        StageError::Io {
+            context: context.into(),
+            source,
+        }
+    }
+}
+
+/// Parameters that do not fit the kind's type, with the path inside `params` that failed.
+#[derive(Debug)]
+pub struct ParamError {
+    pub path: Option<serde_path_to_error::Path>,
+    pub message: String,
+}
+
+type RunFn = dyn Fn(&mut StageContext<'_>) -> Result<(), StageError> + Send + Sync;
+
+/// A stage whose parameters have been checked: ready to fingerprint and run.
+#[derive(Clone)]
+pub struct Prepared {
+    /// The parameters after typed parsing and re-serialisation: defaults filled in, numbers
+    /// normalised. This is what the fingerprint hashes.
+    pub params: serde_json::Value,
+    pub ports: Ports,
+    run: Arc<RunFn>,
+}
+
+impl Prepared {
+    pub fn run(&self, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        (self.run)(ctx)
+    }
+}
+
+/// The type-erased face of a [`Stage`].
+pub trait StageKind: Send + Sync {
+    fn kind(&self) -> &'static str;
+    fn version(&self) -> u32;
+    fn about(&self) -> &'static str;
+    fn params_schema(&self, generator: &mut SchemaGenerator) -> Schema;
+    fn prepare(&self, params: serde_json::Value) -> Result<Prepared, ParamError>;
+}
+
+struct Erased<S: Stage>(Arc<S>);
+
+impl<S: Stage> StageKind for Erased<S> {
+    fn kind(&self) -> &'static str {
+        S::KIND
+    }
+    fn version(&self) -> u32 {
+        S::VERSION
+    }
+    fn about(&self) -> &'static str {
+        S::ABOUT
+    }
+    fn params_schema(&self, generator: &mut SchemaGenerator) -> Schema {
+        generator.subschema_for::<S::Params>()
+    }
+    fn prepare(&self, params: serde_json::Value) -> Result<Prepared, ParamError> {
+        let typed: S::Params = serde_path_to_error::deserialize(params).map_err(|e| ParamError {
+            path: Some(e.path().clone()),
+            message: e.inner().to_string(),
+        })?;
+        let canonical = serde_json::to_value(&typed).map_err(|e| ParamError {
+            path: None,
+            message: e.to_string(),
+        })?;
+        let ports = self.0.ports(&typed).map_err(|message| ParamError {
+            path: None,
+            message,
+        })?;
+        let stage = Arc::clone(&self.0);
+        let typed = Arc::new(typed);
+        Ok(Prepared {
+            params: canonical,
+            ports,
+            run: Arc::new(move |ctx| stage.run(&typed, ctx)),
+        })
+    }
+}
+
+/// The stage kinds a pipeline may use.
+#[derive(Default)]
+pub struct Registry {
+    kinds: BTreeMap<&'static str, Box<dyn StageKind>>,
+}
+
+impl Registry {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a kind; a second kind with the same name replaces the first.
+    pub fn register<S: Stage>(&mut self, stage: S) -> &mut Self {
+        self.kinds.insert(S::KIND, Box::new(Erased(Arc::new(stage))));
+        self
+    }
+
+    pub fn get(&self, kind: &str) -> Option<&dyn StageKind> {
+        self.kinds.get(kind).map(|k| k.as_ref())
+    }
+
+    pub fn kinds(&self) -> impl Iterator<Item = &dyn StageKind> {
+        self.kinds.values().map(|k| k.as_ref())
+    }
+}
+
+/// What a running stage sees: its inputs, where to write, its seed, checkpoints, progress and
+/// log. Outputs are written under a temporary directory that becomes the artifact only if the
+/// stage succeeds.
+pub struct StageContext<'a> {
+    pub(crate) stage: &'a str,
+    pub(crate) seed: u64,
+    pub(crate) inputs: &'a BTreeMap<String, PathBuf>,
+    pub(crate) output_dir: &'a Path,
+    pub(crate) checkpoints: Checkpoints,
+    pub(crate) progress: &'a Progress,
+    pub(crate) log_path: &'a Path,
+    pub(crate) log: Mutex<File>,
+}
+
+impl StageContext<'_> {
+    /// The stage's name in the unrolled pipeline (e.g. `train@2`).
+    pub fn stage(&self) -> &str {
+        self.stage
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The path of a wired input: a file or directory inside another stage's artifact, or a
+    /// user file named with `file:`. Read-only.
+    pub fn input(&self, name: &str) -> Result<&Path, StageError> {
+        self.inputs
+            .get(name)
+            .map(PathBuf::as_path)
+            .ok_or_else(|| StageError::Failed(format!("input `{name}` is not wired")))
+    }
+
+    pub fn inputs(&self) -> &BTreeMap<String, PathBuf> {
+        self.inputs
+    }
+
+    /// Where to write an output (a file or a directory, the stage decides).
+    pub fn output(&self, name: &str) -> PathBuf {
+        self.output_dir.join(name)
+    }
+
+    /// In-progress state that survives a killed run; cleared once the artifact is committed.
+    pub fn checkpoints(&self) -> &Checkpoints {
+        &self.checkpoints
+    }
+
+    pub fn progress(&self) -> &Progress {
+        self.progress
+    }
+
+    /// The file that collects this stage's log lines (and a command stage's stdout/stderr).
+    pub fn log_path(&self) -> &Path {
+        self.log_path
+    }
+
+    /// Appends a line to the stage log in the run record.
+    pub fn log(&self, line: impl AsRef<str>) {
+        if let Ok(mut f) = self.log.lock() {
+            // The log is a diagnostic aid; a full disk shows up in the artifact write anyway.
+            let _ = writeln!(f, "{}", line.as_ref());
+        }
+    }
+}

@@ -1,0 +1,234 @@
+//! `command`: runs a user's program as a stage, like a DVC or Snakemake rule, so an existing
+//! training script joins the flywheel unchanged.
+//!
+//! Inputs: any; outputs: as declared in `outputs`. In `run`, `{inputs.NAME}`,
+//! `{outputs.NAME}`, `{params.NAME}`, `{seed}`, `{checkpoint}` and `{stage}` are replaced
+//! (paths shell-quoted); other braces are left alone, so `${HOME}` still reaches the shell.
+//! The same values are in the environment as `FLYWHEEL_INPUT_<NAME>`, `FLYWHEEL_OUTPUT_<NAME>`,
+//! `FLYWHEEL_SEED`, `FLYWHEEL_CHECKPOINT_DIR` and `FLYWHEEL_STAGE`. stdout and stderr go to the
+//! stage log. A non-zero exit fails the stage; so does a declared output it did not write.
+
+use std::collections::BTreeMap;
+use std::process::{Command, Stdio};
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+pub struct CommandParams {
+    /// The command line, run with `sh -c`.
+    pub run: String,
+    /// Names of the outputs the command writes (files or directories).
+    #[serde(default)]
+    pub outputs: Vec<String>,
+    /// Extra environment variables.
+    #[serde(default)]
+    pub env: BTreeMap<String, String>,
+    /// Any other key is a parameter for `{params.KEY}`; it is part of the fingerprint.
+    #[serde(flatten)]
+    pub vars: BTreeMap<String, serde_json::Value>,
+}
+
+pub struct CommandStage;
+
+#[derive(Debug, PartialEq)]
+enum Piece<'a> {
+    Text(&'a str),
+    Input(&'a str),
+    Output(&'a str),
+    Param(&'a str),
+    Seed,
+    Checkpoint,
+    Stage,
+}
+
+/// Splits a command template into literal text and placeholders.
+fn pieces(template: &str) -> Vec<Piece<'_>> {
+    let mut out = Vec::new();
+    let mut rest = template;
+    while let Some(open) = rest.find('{') {
+        let Some(close) = rest[open..].find('}').map(|c| open + c) else {
+            break;
+        };
+        let inner = &rest[open + 1..close];
+        let piece = match inner.split_once('.') {
+            Some(("inputs", n)) => Some(Piece::Input(n)),
+            Some(("outputs", n)) => Some(Piece::Output(n)),
+            Some(("params", n)) => Some(Piece::Param(n)),
+            None if inner == "seed" => Some(Piece::Seed),
+            None if inner == "checkpoint" => Some(Piece::Checkpoint),
+            None if inner == "stage" => Some(Piece::Stage),
+            _ => None,
+        };
+        match piece {
+            Some(p) => {
+                if open > 0 {
+                    out.push(Piece::Text(&rest[..open]));
+                }
+                out.push(p);
+                rest = &rest[close + 1..];
+            }
+            None => {
+                out.push(Piece::Text(&rest[..=open]));
+                rest = &rest[open + 1..];
+            }
+        }
+    }
+    if !rest.is_empty() {
+        out.push(Piece::Text(rest));
+    }
+    out
+}
+
+fn quote(s: &str) -> String {
+    shlex::try_quote(s).map_or_else(|_| s.to_owned(), |q| q.into_owned())
+}
+
+fn param_text(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+fn env_name(name: &str) -> String {
+    name.chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_uppercase() } else { '_' })
+        .collect()
+}
+
+impl Stage for CommandStage {
+    type Params = CommandParams;
+    const KIND: &'static str = "command";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str = "run a program (sh -c) with {inputs.x} / {outputs.y} / {params.z} placeholders";
+
+    fn ports(&self, p: &CommandParams) -> Result<Ports, String> {
+        let mut inputs = Vec::new();
+        for piece in pieces(&p.run) {
+            match piece {
+                Piece::Input(n) if !inputs.iter().any(|i| i == n) => inputs.push(n.to_owned()),
+                Piece::Output(n) if !p.outputs.iter().any(|o| o == n) => {
+                    return Err(format!("`run` uses {{outputs.{n}}} but `outputs` does not list `{n}`"));
+                }
+                Piece::Param(n) if !p.vars.contains_key(n) => {
+                    return Err(format!("`run` uses {{params.{n}}} but there is no parameter `{n}`"));
+                }
+                _ => {}
+            }
+        }
+        for o in &p.outputs {
+            if o.is_empty() || o.contains('/') || o.starts_with('.') || o == crate::store::MANIFEST {
+                return Err(format!("output name `{o}` must be a plain file name"));
+            }
+        }
+        Ok(Ports {
+            inputs,
+            extra_inputs: true,
+            outputs: p.outputs.clone(),
+        })
+    }
+
+    fn run(&self, p: &CommandParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let checkpoint = ctx
+            .checkpoints()
+            .dir()
+            .map_err(|e| StageError::Failed(e.to_string()))?
+            .to_path_buf();
+        let mut line = String::new();
+        for piece in pieces(&p.run) {
+            match piece {
+                Piece::Text(t) => line.push_str(t),
+                Piece::Input(n) => line.push_str(&quote(&ctx.input(n)?.to_string_lossy())),
+                Piece::Output(n) => line.push_str(&quote(&ctx.output(n).to_string_lossy())),
+                Piece::Param(n) => line.push_str(&param_text(&p.vars[n])),
+                Piece::Seed => line.push_str(&ctx.seed().to_string()),
+                Piece::Checkpoint => line.push_str(&quote(&checkpoint.to_string_lossy())),
+                Piece::Stage => line.push_str(ctx.stage()),
+            }
+        }
+        ctx.log(format!("$ {line}"));
+        let log = std::fs::OpenOptions::new()
+            .append(true)
+            .open(ctx.log_path())
+            .map_err(|e| StageError::io(ctx.log_path().display().to_string(), e))?;
+        let log2 = log
+            .try_clone()
+            .map_err(|e| StageError::io(ctx.log_path().display().to_string(), e))?;
+        let mut cmd = Command::new("sh");
+        cmd.arg("-c")
+            .arg(&line)
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(log2)
+            .env("FLYWHEEL_SEED", ctx.seed().to_string())
+            .env("FLYWHEEL_STAGE", ctx.stage())
+            .env("FLYWHEEL_CHECKPOINT_DIR", &checkpoint)
+            .envs(&p.env);
+        for (name, path) in ctx.inputs() {
+            cmd.env(format!("FLYWHEEL_INPUT_{}", env_name(name)), path);
+        }
+        for name in &p.outputs {
+            cmd.env(format!("FLYWHEEL_OUTPUT_{}", env_name(name)), ctx.output(name));
+        }
+        kill_with_parent(&mut cmd);
+        let status = cmd
+            .status()
+            .map_err(|e| StageError::io("cannot start `sh`", e))?;
+        if !status.success() {
+            return Err(StageError::Failed(format!("`{line}` exited with {status}")));
+        }
+        Ok(())
+    }
+}
+
+/// The child gets SIGKILL if flywheel dies, so a killed run leaves no writer behind.
+#[cfg(target_os = "linux")]
+fn kill_with_parent(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        });
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn kill_with_parent(_: &mut Command) {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn placeholders_are_found_and_other_braces_kept() {
+        assert_eq!(
+            pieces("cp {inputs.a} {outputs.b} ${HOME} {seed}{x}"),
+            vec![
+                Piece::Text("cp "),
+                Piece::Input("a"),
+                Piece::Text(" "),
+                Piece::Output("b"),
+                Piece::Text(" ${"),
+                Piece::Text("HOME} "),
+                Piece::Seed,
+                Piece::Text("{"),
+                Piece::Text("x}"),
+            ]
+        );
+    }
+
+    #[test]
+    fn undeclared_outputs_and_params_are_rejected() {
+        let p: CommandParams = serde_json::from_value(serde_json::json!({"run": "x {outputs.y}"})).unwrap();
+        assert!(CommandStage.ports(&p).unwrap_err().contains("outputs"));
+        let p: CommandParams = serde_json::from_value(serde_json::json!({"run": "x {params.lr}", "lr": 0.1})).unwrap();
+        assert!(CommandStage.ports(&p).is_ok());
+        let p: CommandParams = serde_json::from_value(serde_json::json!({"run": "x {params.lr}"})).unwrap();
+        assert!(CommandStage.ports(&p).unwrap_err().contains("lr"));
+    }
+}

@@ -1,0 +1,44 @@
+//! `echo`: writes a parameter to a file. The smallest stage there is: for smoke pipelines,
+//! orchestrator tests and benchmarks.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EchoParams {
+    /// The text written to output `out`.
+    pub text: String,
+    /// Repeat the text this many times (makes artifacts of a chosen size).
+    #[serde(default = "one")]
+    pub repeat: u64,
+}
+
+fn one() -> u64 {
+    1
+}
+
+pub struct EchoStage;
+
+impl Stage for EchoStage {
+    type Params = EchoParams;
+    const KIND: &'static str = "echo";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str = "write `text` (repeated `repeat` times) to output `out`";
+
+    fn ports(&self, _: &EchoParams) -> Result<Ports, String> {
+        Ok(Ports {
+            inputs: vec![],
+            extra_inputs: false,
+            outputs: vec!["out".into()],
+        })
+    }
+
+    fn run(&self, p: &EchoParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let path = ctx.output("out");
+        let body = p.text.repeat(usize::try_from(p.repeat).unwrap_or(usize::MAX));
+        std::fs::write(&path, body).map_err(|e| StageError::io(path.display().to_string(), e))
+    }
+}

@@ -1,0 +1,421 @@
+//! The artifact store: `ROOT/<stage>/<fingerprint>/` directories, each with the outputs of one
+//! stage run and a `manifest.json` that lists every file with its size and blake3 digest.
+//!
+//! Invariants:
+//! - An artifact directory appears only by `rename` of a finished staging directory, so a
+//!   reader never sees a partial artifact; a killed writer leaves only a `.tmp-*` directory.
+//! - An artifact whose files no longer match their manifest is reported as corrupt and treated
+//!   as missing.
+//! - At most one process computes a given artifact: an OS file lock guards each one, and the
+//!   kernel releases it when the holder dies.
+//!
+//! The store knows nothing about pipelines: fingerprints and their parts are opaque to it.
+
+mod checkpoint;
+mod digest;
+mod lock;
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use serde::{Deserialize, Serialize};
+
+pub use checkpoint::Checkpoints;
+pub use digest::{FileEntry, digest_output, digest_path};
+pub use lock::{ArtifactLock, LockEvent};
+
+pub const MANIFEST: &str = "manifest.json";
+/// Names under the store root that are not stages.
+pub const RESERVED: &[&str] = &["runs"];
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {message}", path.display())]
+    Invalid { path: PathBuf, message: String },
+}
+
+impl StoreError {
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        StoreError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}
+
+pub type Result<T, E = StoreError> = std::result::Result<T, E>;
+
+/// One output of an artifact: a file or a directory tree.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct OutputEntry {
+    /// Digest over the output's files (relative paths and contents).
+    pub digest: String,
+    pub files: Vec<FileEntry>,
+}
+
+/// Where an input of this artifact came from.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Parent {
+    pub input: String,
+    /// `stage` and `fingerprint` for an artifact input; `path` for a user file.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub stage: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub fingerprint: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub output: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub path: Option<String>,
+    pub digest: String,
+}
+
+/// `manifest.json`: what an artifact holds and how it was made.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Manifest {
+    pub stage: String,
+    pub kind: String,
+    pub fingerprint: String,
+    /// Everything the fingerprint hashes, so `explain` can say what changed.
+    pub fingerprint_parts: serde_json::Value,
+    pub params: serde_json::Value,
+    pub outputs: BTreeMap<String, OutputEntry>,
+    pub parents: Vec<Parent>,
+    pub run_id: String,
+    pub started_at: String,
+    pub finished_at: String,
+    pub duration_s: f64,
+    pub host: String,
+    pub flywheel_version: String,
+}
+
+/// The result of looking an artifact up.
+#[derive(Debug)]
+pub enum Lookup {
+    Missing,
+    Valid(Box<Manifest>),
+    /// The directory exists but does not match its manifest; the reason says which file.
+    Corrupt(String),
+}
+
+/// A directory being filled by a running stage; becomes an artifact with [`Store::commit`].
+#[derive(Debug)]
+pub struct Staging {
+    pub stage: String,
+    pub fingerprint: String,
+    pub dir: PathBuf,
+}
+
+#[derive(Clone, Debug)]
+pub struct Store {
+    root: PathBuf,
+}
+
+static UNIQUE: AtomicU64 = AtomicU64::new(0);
+
+/// A name no other writer uses: pid plus a per-process counter.
+fn unique_suffix() -> String {
+    format!(
+        "{}-{}",
+        std::process::id(),
+        UNIQUE.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// Writes a file so that readers see the old content or the new, never a mix.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}", unique_suffix()));
+    let write = || -> std::io::Result<()> {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)
+    };
+    write().map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        StoreError::io(path, e)
+    })
+}
+
+impl Store {
+    /// Opens (creating if needed) a store at `root`.
+    pub fn open(root: impl Into<PathBuf>) -> Result<Store> {
+        let root = root.into();
+        fs::create_dir_all(&root).map_err(|e| StoreError::io(&root, e))?;
+        Ok(Store { root })
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn artifact_dir(&self, stage: &str, fingerprint: &str) -> PathBuf {
+        self.root.join(stage).join(fingerprint)
+    }
+
+    fn stage_dir(&self, stage: &str) -> PathBuf {
+        self.root.join(stage)
+    }
+
+    fn read_manifest(path: &Path) -> Result<Manifest> {
+        let text = fs::read_to_string(path).map_err(|e| StoreError::io(path, e))?;
+        serde_json::from_str(&text).map_err(|e| StoreError::Invalid {
+            path: path.to_path_buf(),
+            message: format!("not a manifest: {e}"),
+        })
+    }
+
+    /// Looks an artifact up and checks every file against its manifest.
+    pub fn lookup(&self, stage: &str, fingerprint: &str) -> Lookup {
+        let dir = self.artifact_dir(stage, fingerprint);
+        let manifest_path = dir.join(MANIFEST);
+        if !dir.exists() {
+            return Lookup::Missing;
+        }
+        let manifest = match Self::read_manifest(&manifest_path) {
+            Ok(m) => m,
+            Err(e) => return Lookup::Corrupt(e.to_string()),
+        };
+        if manifest.fingerprint != fingerprint {
+            return Lookup::Corrupt(format!(
+                "{} names fingerprint {}",
+                manifest_path.display(),
+                manifest.fingerprint
+            ));
+        }
+        match digest::verify(&dir, &manifest) {
+            Ok(()) => Lookup::Valid(Box::new(manifest)),
+            Err(reason) => Lookup::Corrupt(reason),
+        }
+    }
+
+    /// Takes the lock that lets this process compute `stage/fingerprint`, blocking while another
+    /// live process holds it. `on_event` hears about waits and about locks taken over from dead
+    /// processes.
+    pub fn lock(
+        &self,
+        stage: &str,
+        fingerprint: &str,
+        on_event: &mut dyn FnMut(LockEvent),
+    ) -> Result<ArtifactLock> {
+        let dir = self.root.join(".locks");
+        fs::create_dir_all(&dir).map_err(|e| StoreError::io(&dir, e))?;
+        ArtifactLock::acquire(&dir.join(format!("{stage}--{fingerprint}.lock")), on_event)
+    }
+
+    /// A fresh staging directory for `stage/fingerprint`. Leftovers of killed writers of the
+    /// same artifact are removed first; call this only while holding the artifact's lock.
+    pub fn begin(&self, stage: &str, fingerprint: &str) -> Result<Staging> {
+        let stage_dir = self.stage_dir(stage);
+        fs::create_dir_all(&stage_dir).map_err(|e| StoreError::io(&stage_dir, e))?;
+        let prefix = format!(".tmp-{fingerprint}-");
+        for entry in fs::read_dir(&stage_dir).map_err(|e| StoreError::io(&stage_dir, e))? {
+            let entry = entry.map_err(|e| StoreError::io(&stage_dir, e))?;
+            if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                let path = entry.path();
+                fs::remove_dir_all(&path).map_err(|e| StoreError::io(&path, e))?;
+            }
+        }
+        let dir = stage_dir.join(format!("{prefix}{}", unique_suffix()));
+        fs::create_dir(&dir).map_err(|e| StoreError::io(&dir, e))?;
+        Ok(Staging {
+            stage: stage.to_owned(),
+            fingerprint: fingerprint.to_owned(),
+            dir,
+        })
+    }
+
+    /// Digests the staged outputs; `outputs` are the names the stage declared, each of which
+    /// must exist.
+    pub fn digest_staged(
+        &self,
+        staging: &Staging,
+        outputs: &[String],
+    ) -> Result<BTreeMap<String, OutputEntry>> {
+        outputs
+            .iter()
+            .map(|name| {
+                let path = staging.dir.join(name);
+                if !path.exists() {
+                    return Err(StoreError::Invalid {
+                        path,
+                        message: format!("the stage did not write its output `{name}`"),
+                    });
+                }
+                Ok((name.clone(), digest_output(&staging.dir, name)?))
+            })
+            .collect()
+    }
+
+    /// Writes the manifest and renames the staging directory into place. An existing artifact
+    /// at the same place (forced rerun or corrupt copy) is moved aside first and deleted after.
+    pub fn commit(&self, staging: Staging, manifest: &Manifest) -> Result<PathBuf> {
+        let json = serde_json::to_vec_pretty(manifest).map_err(|e| StoreError::Invalid {
+            path: staging.dir.clone(),
+            message: e.to_string(),
+        })?;
+        write_atomic(&staging.dir.join(MANIFEST), &json)?;
+        let target = self.artifact_dir(&staging.stage, &staging.fingerprint);
+        let mut trash = None;
+        if target.exists() {
+            let aside = target.with_file_name(format!(
+                ".trash-{}-{}",
+                staging.fingerprint,
+                unique_suffix()
+            ));
+            fs::rename(&target, &aside).map_err(|e| StoreError::io(&target, e))?;
+            trash = Some(aside);
+        }
+        fs::rename(&staging.dir, &target).map_err(|e| StoreError::io(&target, e))?;
+        if let Some(parent) = target.parent()
+            && let Ok(d) = fs::File::open(parent)
+        {
+            let _ = d.sync_all();
+        }
+        if let Some(aside) = trash {
+            fs::remove_dir_all(&aside).map_err(|e| StoreError::io(&aside, e))?;
+        }
+        Ok(target)
+    }
+
+    /// Throws a staging directory away (the stage failed).
+    pub fn abort(&self, staging: Staging) {
+        let _ = fs::remove_dir_all(&staging.dir);
+    }
+
+    pub fn checkpoints(&self, stage: &str, fingerprint: &str) -> Checkpoints {
+        Checkpoints::new(self.stage_dir(stage).join(format!(".ckpt-{fingerprint}")))
+    }
+
+    /// Every committed artifact of a stage, newest first.
+    pub fn manifests_of(&self, stage: &str) -> Vec<Manifest> {
+        let mut found: Vec<Manifest> = self
+            .fingerprints_of(stage)
+            .into_iter()
+            .filter_map(|fp| Self::read_manifest(&self.artifact_dir(stage, &fp).join(MANIFEST)).ok())
+            .collect();
+        found.sort_by(|a, b| b.finished_at.cmp(&a.finished_at));
+        found
+    }
+
+    fn fingerprints_of(&self, stage: &str) -> Vec<String> {
+        let Ok(entries) = fs::read_dir(self.stage_dir(stage)) else {
+            return Vec::new();
+        };
+        entries
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().is_dir())
+            .filter_map(|e| e.file_name().into_string().ok())
+            .filter(|n| !n.starts_with('.'))
+            .collect()
+    }
+
+    /// Every `(stage, fingerprint)` in the store.
+    pub fn all_artifacts(&self) -> Vec<(String, String)> {
+        let Ok(entries) = fs::read_dir(&self.root) else {
+            return Vec::new();
+        };
+        let mut stages: Vec<String> = entries
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().is_dir())
+            .filter_map(|e| e.file_name().into_string().ok())
+            .filter(|n| !n.starts_with('.') && !RESERVED.contains(&n.as_str()))
+            .collect();
+        stages.sort();
+        let mut all = Vec::new();
+        for stage in stages {
+            let mut fps = self.fingerprints_of(&stage);
+            fps.sort();
+            all.extend(fps.into_iter().map(|fp| (stage.clone(), fp)));
+        }
+        all
+    }
+
+    /// Deletes an artifact (gc). The directory is renamed away first so no reader sees a
+    /// half-deleted artifact.
+    pub fn remove(&self, stage: &str, fingerprint: &str) -> Result<u64> {
+        let dir = self.artifact_dir(stage, fingerprint);
+        let bytes = digest::tree_size(&dir);
+        let aside = dir.with_file_name(format!(".trash-{fingerprint}-{}", unique_suffix()));
+        fs::rename(&dir, &aside).map_err(|e| StoreError::io(&dir, e))?;
+        fs::remove_dir_all(&aside).map_err(|e| StoreError::io(&aside, e))?;
+        let stage_dir = self.stage_dir(stage);
+        if fs::read_dir(&stage_dir).is_ok_and(|mut d| d.next().is_none()) {
+            let _ = fs::remove_dir(&stage_dir);
+        }
+        Ok(bytes)
+    }
+
+    /// Leftover staging and trash directories of killed writers. Each is only reported when its
+    /// artifact's lock is free (nobody is writing it).
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let mut found = Vec::new();
+        let Ok(stages) = fs::read_dir(&self.root) else {
+            return found;
+        };
+        for stage in stages.filter_map(|e| e.ok()) {
+            let stage_name = stage.file_name().to_string_lossy().into_owned();
+            if stage_name.starts_with('.') || RESERVED.contains(&stage_name.as_str()) {
+                continue;
+            }
+            let Ok(entries) = fs::read_dir(stage.path()) else {
+                continue;
+            };
+            for entry in entries.filter_map(|e| e.ok()) {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                let fingerprint = [".tmp-", ".trash-"]
+                    .iter()
+                    .find_map(|p| name.strip_prefix(p))
+                    .map(|rest| rest.split('-').next().unwrap_or(rest).to_owned());
+                if let Some(fp) = fingerprint
+                    && !self.is_being_written(&stage_name, &fp)
+                {
+                    found.push(entry.path());
+                }
+            }
+        }
+        found.sort();
+        found
+    }
+
+    /// Whether some live process holds the lock of `stage/fingerprint`.
+    pub fn is_being_written(&self, stage: &str, fingerprint: &str) -> bool {
+        let lock = self.root.join(".locks").join(format!("{stage}--{fingerprint}.lock"));
+        !ArtifactLock::is_free(&lock)
+    }
+
+    /// In-progress checkpoints: `(stage, fingerprint, directory)`.
+    pub fn checkpoint_dirs(&self) -> Vec<(String, String, PathBuf)> {
+        let mut found = Vec::new();
+        let Ok(stages) = fs::read_dir(&self.root) else {
+            return found;
+        };
+        for stage in stages.filter_map(|e| e.ok()) {
+            let stage_name = stage.file_name().to_string_lossy().into_owned();
+            let Ok(entries) = fs::read_dir(stage.path()) else {
+                continue;
+            };
+            for entry in entries.filter_map(|e| e.ok()) {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if let Some(fp) = name.strip_prefix(".ckpt-") {
+                    found.push((stage_name.clone(), fp.to_owned(), entry.path()));
+                }
+            }
+        }
+        found.sort();
+        found
+    }
+
+    pub fn runs_dir(&self) -> PathBuf {
+        self.root.join("runs")
+    }
+}
