@@ -477,6 +477,9 @@ fn find_cycle(edges: &[Vec<(usize, Pos)>]) -> Option<Vec<usize>> {
                     // Report in data-flow order: producer first.
                     let mut cycle = path[start..].to_vec();
                     cycle.reverse();
+                    // Start at the stage written first, so the report is stable.
+                    let first = (0..cycle.len()).min_by_key(|&i| cycle[i]).unwrap_or(0);
+                    cycle.rotate_left(first);
                     return Some(cycle);
                 }
                 Mark::New => {

@@ -168,8 +168,8 @@ impl Progress {
         }
         *last = Some((now, pos));
         let elapsed = self.started.elapsed().as_secs_f64();
-        if total > 0 && pos > 0 {
-            let eta = elapsed * (total.saturating_sub(pos)) as f64 / pos as f64;
+        if total > 0 {
+            let eta = elapsed * (total.saturating_sub(pos)) as f64 / pos.max(1) as f64;
             println!(
                 "  {}: {pos}/{total} ({:.0}%) elapsed {elapsed:.1}s eta {eta:.1}s",
                 self.name,

@@ -496,6 +496,14 @@ pub fn run(
     let modes = modes(pipeline, opts)?;
     check_files(pipeline)?;
     let run = RunDir::create(store, pipeline, overrides)?;
+    run.update(|r| {
+        for (i, m) in modes.iter().enumerate() {
+            if *m == Mode::Skip {
+                r.stages[i].state = StageState::Skipped;
+                r.stages[i].error = Some("not selected by --only".into());
+            }
+        }
+    })?;
     let run_id = run.record.lock().map(|r| r.run_id.clone()).unwrap_or_default();
     reporter.event(&format!(
         "run {run_id}: pipeline `{}`, {} stages, store {}",

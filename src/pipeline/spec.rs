@@ -387,7 +387,12 @@ pub fn parse(file: &Path, text: &str) -> Result<SpecFile, SpecError> {
 /// already says where, so keep only the message.
 fn first_line(message: &str) -> String {
     let line = message.lines().next().unwrap_or(message).trim();
-    line.to_owned()
+    let line = line.strip_prefix("error: ").unwrap_or(line);
+    // "line N column M: message" repeats what the prefix says.
+    match line.strip_prefix("line ").and_then(|rest| rest.split_once(": ")) {
+        Some((position, rest)) if position.contains(" column ") => rest.to_owned(),
+        _ => line.to_owned(),
+    }
 }
 
 /// Applies `--set` overrides to a parsed spec.

@@ -1,0 +1,439 @@
+//! The orchestrator as users meet it: the real `flywheel` binary on pipelines in a temp dir.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+struct Project {
+    dir: tempfile::TempDir,
+}
+
+impl Project {
+    fn new() -> Project {
+        Project {
+            dir: tempfile::tempdir().expect("temp dir"),
+        }
+    }
+
+    fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+
+    fn write(&self, rel: &str, text: &str) -> PathBuf {
+        let path = self.path(rel);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    fn cmd(&self, args: &[&str]) -> Command {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_flywheel"));
+        cmd.args(args).current_dir(self.dir.path());
+        cmd
+    }
+
+    fn run(&self, args: &[&str]) -> Output {
+        self.cmd(args).output().expect("flywheel runs")
+    }
+
+    fn ok(&self, args: &[&str]) -> String {
+        let out = self.run(args);
+        assert!(
+            out.status.success(),
+            "flywheel {args:?} failed:\n{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    /// `status --json`, as name -> state.
+    fn states(&self) -> Vec<(String, String)> {
+        let json: Value = serde_json::from_str(&self.ok(&["status", "--json"])).unwrap();
+        json["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| {
+                (
+                    s["name"].as_str().unwrap().to_owned(),
+                    s["state"].as_str().unwrap().to_owned(),
+                )
+            })
+            .collect()
+    }
+
+    fn state_of(&self, stage: &str) -> String {
+        self.states()
+            .into_iter()
+            .find(|(n, _)| n == stage)
+            .map(|(_, s)| s)
+            .unwrap_or_else(|| panic!("no stage {stage}"))
+    }
+
+    fn artifact_of(&self, stage: &str) -> PathBuf {
+        let json: Value = serde_json::from_str(&self.ok(&["status", "--json"])).unwrap();
+        let s = json["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == stage)
+            .unwrap();
+        self.dir.path().join(s["artifact"].as_str().unwrap())
+    }
+}
+
+const CHAIN: &str = r#"
+name: chain
+seed: 3
+stages:
+  a:
+    kind: echo
+    params: {text: "alpha"}
+  b:
+    kind: command
+    inputs: {src: a.out}
+    params:
+      run: "tr a-z A-Z < {inputs.src} > {outputs.up}; printf ' {params.tag}' >> {outputs.up}"
+      outputs: [up]
+      tag: one
+  c:
+    kind: concat
+    inputs: {x: b.up, y: a.out}
+  d:
+    kind: echo
+    params: {text: "independent"}
+"#;
+
+fn assert_states(p: &Project, expected: &[(&str, &str)]) {
+    let states = p.states();
+    for (name, state) in expected {
+        let got = states.iter().find(|(n, _)| n == name).map(|(_, s)| s.as_str());
+        assert_eq!(got, Some(*state), "stage {name}: {states:?}");
+    }
+}
+
+#[test]
+fn a_second_run_recomputes_nothing() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml"]);
+    assert_states(&p, &[("a", "done"), ("b", "done"), ("c", "done"), ("d", "done")]);
+    let c = std::fs::read_to_string(p.artifact_of("c").join("out")).unwrap();
+    assert_eq!(c, "ALPHA one\nalpha");
+    p.ok(&["run", "p.yaml"]);
+    assert_states(&p, &[("a", "cached"), ("b", "cached"), ("c", "cached"), ("d", "cached")]);
+    let plan = p.ok(&["plan", "p.yaml"]);
+    assert_eq!(plan.matches("cached").count(), 4, "{plan}");
+}
+
+#[test]
+fn a_param_change_reruns_only_the_affected_sub_dag_and_explain_says_why() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml"]);
+    let plan = p.ok(&["run", "p.yaml", "--dry-run", "--set", "b.params.tag=two"]);
+    assert!(plan.contains("params.tag: \"one\" -> \"two\""), "{plan}");
+    let explain = p.ok(&["explain", "p.yaml", "b", "--set", "b.params.tag=two"]);
+    assert!(explain.contains("b: stale") && explain.contains("params.tag: \"one\" -> \"two\""), "{explain}");
+    p.ok(&["run", "p.yaml", "--set", "b.params.tag=two"]);
+    assert_states(&p, &[("a", "cached"), ("b", "done"), ("c", "done"), ("d", "cached")]);
+    // explain without a pipeline uses the last run's pipeline and overrides.
+    let explain = p.ok(&["explain", "c"]);
+    assert!(explain.contains("c: cached"), "{explain}");
+    // Back to the original value: everything is still in the cache.
+    p.ok(&["run", "p.yaml"]);
+    assert_states(&p, &[("a", "cached"), ("b", "cached"), ("c", "cached"), ("d", "cached")]);
+}
+
+#[test]
+fn a_parent_that_reruns_to_the_same_bytes_leaves_children_cached() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml"]);
+    p.ok(&["run", "p.yaml", "--force", "a"]);
+    assert_states(&p, &[("a", "done"), ("b", "cached"), ("c", "cached")]);
+    p.ok(&["run", "p.yaml", "--from", "b"]);
+    assert_states(&p, &[("a", "cached"), ("b", "done"), ("c", "done"), ("d", "cached")]);
+    p.ok(&["run", "p.yaml", "--only", "d", "--force", "d"]);
+    assert_states(&p, &[("a", "skipped"), ("d", "done")]);
+}
+
+#[test]
+fn only_needs_its_upstream_cached() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    let out = p.run(&["run", "p.yaml", "--only", "c"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("run without --only first"));
+    let out = p.run(&["run", "p.yaml", "--only", "nope"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn spec_errors_name_file_line_column_and_exit_2() {
+    let p = Project::new();
+    let cases = [
+        (
+            "cycle.yaml",
+            "name: x\nstages:\n  a:\n    kind: concat\n    inputs: {i: c.out}\n  b:\n    kind: concat\n    inputs: {i: a.out}\n  c:\n    kind: concat\n    inputs: {i: b.out}\n",
+            "cycle.yaml:3:3: the stages form a cycle: a -> b -> c -> a",
+        ),
+        (
+            "dangling.yaml",
+            "name: x\nstages:\n  a:\n    kind: concat\n    inputs:\n      i: ghost.out\n",
+            "dangling.yaml:6:10: stage `a`: input `i` refers to stage `ghost`",
+        ),
+        (
+            "unknown.yaml",
+            "name: x\nstages:\n  a:\n    kind: echo\n    parms: {text: hi}\n",
+            "unknown.yaml:5:5: unknown field `parms`",
+        ),
+        (
+            "type.yaml",
+            "name: x\nstages:\n  a:\n    kind: echo\n    params:\n      text: hi\n      repeat: lots\n",
+            "type.yaml:7:15: stage `a` (kind `echo`): bad params at `repeat`: invalid type: string \"lots\", expected u64",
+        ),
+        (
+            "kind.yaml",
+            "name: x\nstages:\n  a:\n    kind: eccho\n",
+            "kind.yaml:4:11: stage `a`: unknown kind `eccho`",
+        ),
+        (
+            "rounds.yaml",
+            "name: x\nstages:\n  a: {kind: echo, params: {text: hi}}\nrounds:\n  count: 2\n  stages: [b]\n",
+            "rounds.yaml:6:12: rounds.stages names no stage `b`",
+        ),
+    ];
+    for (file, text, expected) in cases {
+        p.write(file, text);
+        let out = p.run(&["run", file]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{file}: {stderr}");
+        assert!(stderr.contains(expected), "{file}: expected `{expected}` in:\n{stderr}");
+    }
+    let out = p.run(&["run", "cycle.yaml", "--set", "nope"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = p.run(&["run", "missing.yaml"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn a_failing_stage_exits_1_skips_its_dependents_and_leaves_no_artifact() {
+    let p = Project::new();
+    p.write(
+        "p.yaml",
+        "name: f\nstages:\n  bad:\n    kind: command\n    params:\n      run: \"echo half > {outputs.o}; echo boom >&2; exit 3\"\n      outputs: [o]\n  after:\n    kind: concat\n    inputs: {x: bad.o}\n  fine:\n    kind: echo\n    params: {text: ok}\n",
+    );
+    let out = p.run(&["run", "p.yaml"]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("exited with exit status: 3") && stderr.contains("boom"), "{stderr}");
+    assert_states(&p, &[("bad", "failed"), ("after", "skipped"), ("fine", "done")]);
+    let bad_dir = p.path("artifacts/bad");
+    let visible: Vec<_> = std::fs::read_dir(&bad_dir)
+        .map(|d| d.filter_map(|e| e.ok()).filter(|e| !e.file_name().to_string_lossy().starts_with('.')).collect())
+        .unwrap_or_default();
+    assert!(visible.is_empty(), "{visible:?}");
+}
+
+fn steps_pipeline(p: &Project) {
+    p.write(
+        "p.yaml",
+        "name: s\nseed: 11\nstages:\n  train:\n    kind: steps\n    params: {steps: 60, sleep_ms: 25, checkpoint_every: 5}\n  after:\n    kind: concat\n    inputs: {m: train.out}\n",
+    );
+}
+
+#[test]
+fn a_stage_killed_mid_run_leaves_no_artifact_and_resumes_from_its_checkpoint() {
+    let p = Project::new();
+    steps_pipeline(&p);
+    let mut child = p
+        .cmd(&["run", "p.yaml"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for a checkpoint, then SIGKILL mid-stage.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let ckpt = loop {
+        let found = std::fs::read_dir(p.path("artifacts/train"))
+            .ok()
+            .and_then(|d| d.filter_map(|e| e.ok()).find(|e| e.file_name().to_string_lossy().starts_with(".ckpt-")))
+            .map(|e| e.path().join("state.json"));
+        if let Some(path) = found.filter(|p| p.exists()) {
+            break path;
+        }
+        assert!(Instant::now() < deadline, "no checkpoint appeared");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(150));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(ckpt.exists());
+    let visible: Vec<String> = std::fs::read_dir(p.path("artifacts/train"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.starts_with('.'))
+        .collect();
+    assert!(visible.is_empty(), "a partial artifact is visible: {visible:?}");
+    assert_eq!(p.state_of("train"), "failed"); // the dead run reads as interrupted
+
+    let out = p.run(&["run", "p.yaml"]);
+    assert!(out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("taking over the lock"), "{stderr}");
+    let status: Value = serde_json::from_str(&p.ok(&["status", "--json"])).unwrap();
+    let log = std::fs::read_to_string(p.path(status["stages"][0]["log"].as_str().unwrap())).unwrap();
+    assert!(log.contains("resuming from step"), "log: {log}");
+    assert_states(&p, &[("train", "done"), ("after", "done")]);
+    let resumed = std::fs::read_to_string(p.artifact_of("train").join("out")).unwrap();
+
+    // The same pipeline uninterrupted in another store gives the same bytes.
+    let q = Project::new();
+    q.write(
+        "p.yaml",
+        "name: s\nseed: 11\nstages:\n  train:\n    kind: steps\n    params: {steps: 60, sleep_ms: 0, checkpoint_every: 5}\n",
+    );
+    q.ok(&["run", "p.yaml"]);
+    // sleep_ms is a parameter, so compare values, not fingerprints.
+    assert_eq!(resumed, std::fs::read_to_string(q.artifact_of("train").join("out")).unwrap());
+    // And the checkpoint is gone once the artifact is committed.
+    assert!(!ckpt.exists());
+}
+
+#[test]
+fn a_corrupted_artifact_is_detected_and_recomputed() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml"]);
+    let b = p.artifact_of("b");
+    std::fs::write(b.join("up"), "tampered").unwrap();
+    let plan = p.ok(&["plan", "p.yaml"]);
+    assert!(plan.contains("corrupt"), "{plan}");
+    let out = p.run(&["run", "p.yaml"]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is corrupt and will be recomputed"));
+    assert_states(&p, &[("a", "cached"), ("b", "done"), ("c", "cached")]);
+    assert_eq!(std::fs::read_to_string(b.join("up")).unwrap(), "ALPHA one");
+}
+
+#[test]
+fn two_concurrent_runs_on_one_store_stay_correct() {
+    let p = Project::new();
+    p.write(
+        "p.yaml",
+        "name: c\nstages:\n  slow:\n    kind: steps\n    params: {steps: 30, sleep_ms: 20}\n  a:\n    kind: command\n    inputs: {m: slow.out}\n    params:\n      run: \"cp {inputs.m} {outputs.o}\"\n      outputs: [o]\n",
+    );
+    let spawn = || {
+        p.cmd(&["run", "p.yaml"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let (x, y) = (spawn(), spawn());
+    let (x, y) = (x.wait_with_output().unwrap(), y.wait_with_output().unwrap());
+    assert!(x.status.success() && y.status.success());
+    // Each stage computed once in all; the other run took it from the cache.
+    let both = format!("{}{}", String::from_utf8_lossy(&x.stdout), String::from_utf8_lossy(&y.stdout));
+    assert_eq!(both.matches("done    slow").count(), 1, "{both}");
+    assert_eq!(both.matches("done    a").count(), 1, "{both}");
+    p.ok(&["run", "p.yaml"]);
+    assert_states(&p, &[("slow", "cached"), ("a", "cached")]);
+}
+
+#[test]
+fn rounds_unroll_into_a_plain_dag_with_the_carry_wired() {
+    let p = Project::new();
+    p.write(
+        "p.yaml",
+        "name: r\nstages:\n  data: {kind: echo, params: {text: d0}}\n  train:\n    kind: concat\n    inputs: {d: data.out}\n  fold:\n    kind: concat\n    inputs: {d: data.out, m: train.out}\n  report:\n    kind: concat\n    inputs: {last: fold.out, first: fold@1.out}\nrounds:\n  count: 3\n  stages: [train, fold]\n  carry: {data.out: fold.out}\n",
+    );
+    let plan: Value = serde_json::from_str(&p.ok(&["plan", "p.yaml", "--json"])).unwrap();
+    let parents = |name: &str| -> Vec<String> {
+        let entry = plan.as_array().unwrap().iter().find(|e| e["name"] == name).unwrap();
+        entry["parents"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_owned()).collect()
+    };
+    let names: Vec<&str> = plan.as_array().unwrap().iter().map(|e| e["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["data", "train@1", "fold@1", "train@2", "fold@2", "train@3", "fold@3", "report"]);
+    assert_eq!(parents("train@1"), ["data"]);
+    assert_eq!(parents("fold@1"), ["data", "train@1"]);
+    assert_eq!(parents("train@2"), ["fold@1"]);
+    assert_eq!(parents("fold@3"), ["fold@2", "train@3"]);
+    assert_eq!(parents("report"), ["fold@1", "fold@3"]);
+    p.ok(&["run", "p.yaml"]);
+    let report = std::fs::read_to_string(p.artifact_of("report").join("out")).unwrap();
+    // first = fold@1 = d0 + train@1(d0); last grows each round.
+    assert!(report.starts_with("d0\nd0\n"), "{report}");
+    assert_eq!(report.matches("d0").count(), 2 + 8, "{report}");
+}
+
+#[test]
+fn status_json_lists_every_stage_with_its_artifact() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml", "--quiet"]);
+    let json: Value = serde_json::from_str(&p.ok(&["status", "--json"])).unwrap();
+    assert_eq!(json["state"], "ok");
+    for s in json["stages"].as_array().unwrap() {
+        let artifact = p.dir.path().join(s["artifact"].as_str().unwrap());
+        assert!(artifact.join("manifest.json").exists());
+        let manifest: Value = serde_json::from_str(&std::fs::read_to_string(artifact.join("manifest.json")).unwrap()).unwrap();
+        assert_eq!(manifest["fingerprint"], s["fingerprint"]);
+        for key in ["outputs", "parents", "params", "duration_s", "host", "flywheel_version", "fingerprint_parts"] {
+            assert!(manifest.get(key).is_some(), "manifest lacks {key}");
+        }
+    }
+}
+
+#[test]
+fn gc_removes_what_no_pipeline_uses() {
+    let p = Project::new();
+    p.write("pipelines/p.yaml", CHAIN);
+    p.ok(&["run", "pipelines/p.yaml"]);
+    p.ok(&["run", "pipelines/p.yaml", "--set", "d.params.text=other"]);
+    p.ok(&["run", "pipelines/p.yaml"]);
+    let out = p.ok(&["gc", "--dry-run"]);
+    assert!(out.contains("would remove 1 artifacts"), "{out}");
+    let out = p.ok(&["gc"]);
+    assert!(out.contains("removed 1 artifacts"), "{out}");
+    p.ok(&["run", "pipelines/p.yaml"]);
+    assert_states(&p, &[("a", "cached"), ("b", "cached"), ("c", "cached"), ("d", "cached")]);
+}
+
+#[test]
+fn file_inputs_are_digested_and_missing_ones_are_usage_errors() {
+    let p = Project::new();
+    p.write("script.sh", "echo v1");
+    p.write(
+        "p.yaml",
+        "name: f\nstages:\n  s:\n    kind: command\n    inputs: {script: \"file:script.sh\"}\n    params:\n      run: \"sh {inputs.script} > {outputs.o}\"\n      outputs: [o]\n",
+    );
+    p.ok(&["run", "p.yaml"]);
+    p.ok(&["run", "p.yaml"]);
+    assert_eq!(p.state_of("s"), "cached");
+    p.write("script.sh", "echo v2");
+    let explain = p.ok(&["explain", "p.yaml", "s"]);
+    assert!(explain.contains("input `script`: content changed"), "{explain}");
+    p.ok(&["run", "p.yaml"]);
+    assert_eq!(p.state_of("s"), "done");
+    std::fs::remove_file(p.path("script.sh")).unwrap();
+    let out = p.run(&["run", "p.yaml"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn the_smoke_pipeline_runs() {
+    let p = Project::new();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let pipeline = root.join("pipelines/smoke.yaml");
+    let store = p.path("store");
+    let args = ["run", pipeline.to_str().unwrap(), "--store", store.to_str().unwrap()];
+    p.ok(&args);
+    let out = p.ok(&args);
+    assert!(out.contains("0 done"), "{out}");
+}
