@@ -110,7 +110,10 @@ stages:
 fn assert_states(p: &Project, expected: &[(&str, &str)]) {
     let states = p.states();
     for (name, state) in expected {
-        let got = states.iter().find(|(n, _)| n == name).map(|(_, s)| s.as_str());
+        let got = states
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, s)| s.as_str());
         assert_eq!(got, Some(*state), "stage {name}: {states:?}");
     }
 }
@@ -120,11 +123,22 @@ fn a_second_run_recomputes_nothing() {
     let p = Project::new();
     p.write("p.yaml", CHAIN);
     p.ok(&["run", "p.yaml"]);
-    assert_states(&p, &[("a", "done"), ("b", "done"), ("c", "done"), ("d", "done")]);
+    assert_states(
+        &p,
+        &[("a", "done"), ("b", "done"), ("c", "done"), ("d", "done")],
+    );
     let c = std::fs::read_to_string(p.artifact_of("c").join("out")).unwrap();
     assert_eq!(c, "ALPHA one\nalpha");
     p.ok(&["run", "p.yaml"]);
-    assert_states(&p, &[("a", "cached"), ("b", "cached"), ("c", "cached"), ("d", "cached")]);
+    assert_states(
+        &p,
+        &[
+            ("a", "cached"),
+            ("b", "cached"),
+            ("c", "cached"),
+            ("d", "cached"),
+        ],
+    );
     let plan = p.ok(&["plan", "p.yaml"]);
     assert_eq!(plan.matches("cached").count(), 4, "{plan}");
 }
@@ -137,15 +151,34 @@ fn a_param_change_reruns_only_the_affected_sub_dag_and_explain_says_why() {
     let plan = p.ok(&["run", "p.yaml", "--dry-run", "--set", "b.params.tag=two"]);
     assert!(plan.contains("params.tag: \"one\" -> \"two\""), "{plan}");
     let explain = p.ok(&["explain", "p.yaml", "b", "--set", "b.params.tag=two"]);
-    assert!(explain.contains("b: stale") && explain.contains("params.tag: \"one\" -> \"two\""), "{explain}");
+    assert!(
+        explain.contains("b: stale") && explain.contains("params.tag: \"one\" -> \"two\""),
+        "{explain}"
+    );
     p.ok(&["run", "p.yaml", "--set", "b.params.tag=two"]);
-    assert_states(&p, &[("a", "cached"), ("b", "done"), ("c", "done"), ("d", "cached")]);
+    assert_states(
+        &p,
+        &[
+            ("a", "cached"),
+            ("b", "done"),
+            ("c", "done"),
+            ("d", "cached"),
+        ],
+    );
     // explain without a pipeline uses the last run's pipeline and overrides.
     let explain = p.ok(&["explain", "c"]);
     assert!(explain.contains("c: cached"), "{explain}");
     // Back to the original value: everything is still in the cache.
     p.ok(&["run", "p.yaml"]);
-    assert_states(&p, &[("a", "cached"), ("b", "cached"), ("c", "cached"), ("d", "cached")]);
+    assert_states(
+        &p,
+        &[
+            ("a", "cached"),
+            ("b", "cached"),
+            ("c", "cached"),
+            ("d", "cached"),
+        ],
+    );
 }
 
 #[test]
@@ -156,7 +189,15 @@ fn a_parent_that_reruns_to_the_same_bytes_leaves_children_cached() {
     p.ok(&["run", "p.yaml", "--force", "a"]);
     assert_states(&p, &[("a", "done"), ("b", "cached"), ("c", "cached")]);
     p.ok(&["run", "p.yaml", "--from", "b"]);
-    assert_states(&p, &[("a", "cached"), ("b", "done"), ("c", "done"), ("d", "cached")]);
+    assert_states(
+        &p,
+        &[
+            ("a", "cached"),
+            ("b", "done"),
+            ("c", "done"),
+            ("d", "cached"),
+        ],
+    );
     p.ok(&["run", "p.yaml", "--only", "d", "--force", "d"]);
     assert_states(&p, &[("a", "skipped"), ("d", "done")]);
 }
@@ -212,7 +253,10 @@ fn spec_errors_name_file_line_column_and_exit_2() {
         let out = p.run(&["run", file]);
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{file}: {stderr}");
-        assert!(stderr.contains(expected), "{file}: expected `{expected}` in:\n{stderr}");
+        assert!(
+            stderr.contains(expected),
+            "{file}: expected `{expected}` in:\n{stderr}"
+        );
     }
     let out = p.run(&["run", "cycle.yaml", "--set", "nope"]);
     assert_eq!(out.status.code(), Some(2));
@@ -230,11 +274,21 @@ fn a_failing_stage_exits_1_skips_its_dependents_and_leaves_no_artifact() {
     let out = p.run(&["run", "p.yaml"]);
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("exited with exit status: 3") && stderr.contains("boom"), "{stderr}");
-    assert_states(&p, &[("bad", "failed"), ("after", "skipped"), ("fine", "done")]);
+    assert!(
+        stderr.contains("exited with exit status: 3") && stderr.contains("boom"),
+        "{stderr}"
+    );
+    assert_states(
+        &p,
+        &[("bad", "failed"), ("after", "skipped"), ("fine", "done")],
+    );
     let bad_dir = p.path("artifacts/bad");
     let visible: Vec<_> = std::fs::read_dir(&bad_dir)
-        .map(|d| d.filter_map(|e| e.ok()).filter(|e| !e.file_name().to_string_lossy().starts_with('.')).collect())
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+                .collect()
+        })
         .unwrap_or_default();
     assert!(visible.is_empty(), "{visible:?}");
 }
@@ -261,7 +315,10 @@ fn a_stage_killed_mid_run_leaves_no_artifact_and_resumes_from_its_checkpoint() {
     let ckpt = loop {
         let found = std::fs::read_dir(p.path("artifacts/train"))
             .ok()
-            .and_then(|d| d.filter_map(|e| e.ok()).find(|e| e.file_name().to_string_lossy().starts_with(".ckpt-")))
+            .and_then(|d| {
+                d.filter_map(|e| e.ok())
+                    .find(|e| e.file_name().to_string_lossy().starts_with(".ckpt-"))
+            })
             .map(|e| e.path().join("state.json"));
         if let Some(path) = found.filter(|p| p.exists()) {
             break path;
@@ -279,7 +336,10 @@ fn a_stage_killed_mid_run_leaves_no_artifact_and_resumes_from_its_checkpoint() {
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .filter(|n| !n.starts_with('.'))
         .collect();
-    assert!(visible.is_empty(), "a partial artifact is visible: {visible:?}");
+    assert!(
+        visible.is_empty(),
+        "a partial artifact is visible: {visible:?}"
+    );
     assert_eq!(p.state_of("train"), "failed"); // the dead run reads as interrupted
 
     let out = p.run(&["run", "p.yaml"]);
@@ -287,7 +347,8 @@ fn a_stage_killed_mid_run_leaves_no_artifact_and_resumes_from_its_checkpoint() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("taking over the lock"), "{stderr}");
     let status: Value = serde_json::from_str(&p.ok(&["status", "--json"])).unwrap();
-    let log = std::fs::read_to_string(p.path(status["stages"][0]["log"].as_str().unwrap())).unwrap();
+    let log =
+        std::fs::read_to_string(p.path(status["stages"][0]["log"].as_str().unwrap())).unwrap();
     assert!(log.contains("resuming from step"), "log: {log}");
     assert_states(&p, &[("train", "done"), ("after", "done")]);
     let resumed = std::fs::read_to_string(p.artifact_of("train").join("out")).unwrap();
@@ -300,7 +361,10 @@ fn a_stage_killed_mid_run_leaves_no_artifact_and_resumes_from_its_checkpoint() {
     );
     q.ok(&["run", "p.yaml"]);
     // sleep_ms is a parameter, so compare values, not fingerprints.
-    assert_eq!(resumed, std::fs::read_to_string(q.artifact_of("train").join("out")).unwrap());
+    assert_eq!(
+        resumed,
+        std::fs::read_to_string(q.artifact_of("train").join("out")).unwrap()
+    );
     // And the checkpoint is gone once the artifact is committed.
     assert!(!ckpt.exists());
 }
@@ -339,7 +403,11 @@ fn two_concurrent_runs_on_one_store_stay_correct() {
     let (x, y) = (x.wait_with_output().unwrap(), y.wait_with_output().unwrap());
     assert!(x.status.success() && y.status.success());
     // Each stage computed once in all; the other run took it from the cache.
-    let both = format!("{}{}", String::from_utf8_lossy(&x.stdout), String::from_utf8_lossy(&y.stdout));
+    let both = format!(
+        "{}{}",
+        String::from_utf8_lossy(&x.stdout),
+        String::from_utf8_lossy(&y.stdout)
+    );
     assert_eq!(both.matches("done    slow").count(), 1, "{both}");
     assert_eq!(both.matches("done    a").count(), 1, "{both}");
     p.ok(&["run", "p.yaml"]);
@@ -355,11 +423,31 @@ fn rounds_unroll_into_a_plain_dag_with_the_carry_wired() {
     );
     let plan: Value = serde_json::from_str(&p.ok(&["plan", "p.yaml", "--json"])).unwrap();
     let parents = |name: &str| -> Vec<String> {
-        let entry = plan.as_array().unwrap().iter().find(|e| e["name"] == name).unwrap();
-        entry["parents"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_owned()).collect()
+        let entry = plan
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == name)
+            .unwrap();
+        entry["parents"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap().to_owned())
+            .collect()
     };
-    let names: Vec<&str> = plan.as_array().unwrap().iter().map(|e| e["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["data", "train@1", "fold@1", "train@2", "fold@2", "train@3", "fold@3", "report"]);
+    let names: Vec<&str> = plan
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "data", "train@1", "fold@1", "train@2", "fold@2", "train@3", "fold@3", "report"
+        ]
+    );
     assert_eq!(parents("train@1"), ["data"]);
     assert_eq!(parents("fold@1"), ["data", "train@1"]);
     assert_eq!(parents("train@2"), ["fold@1"]);
@@ -382,9 +470,19 @@ fn status_json_lists_every_stage_with_its_artifact() {
     for s in json["stages"].as_array().unwrap() {
         let artifact = p.dir.path().join(s["artifact"].as_str().unwrap());
         assert!(artifact.join("manifest.json").exists());
-        let manifest: Value = serde_json::from_str(&std::fs::read_to_string(artifact.join("manifest.json")).unwrap()).unwrap();
+        let manifest: Value =
+            serde_json::from_str(&std::fs::read_to_string(artifact.join("manifest.json")).unwrap())
+                .unwrap();
         assert_eq!(manifest["fingerprint"], s["fingerprint"]);
-        for key in ["outputs", "parents", "params", "duration_s", "host", "flywheel_version", "fingerprint_parts"] {
+        for key in [
+            "outputs",
+            "parents",
+            "params",
+            "duration_s",
+            "host",
+            "flywheel_version",
+            "fingerprint_parts",
+        ] {
             assert!(manifest.get(key).is_some(), "manifest lacks {key}");
         }
     }
@@ -402,7 +500,15 @@ fn gc_removes_what_no_pipeline_uses() {
     let out = p.ok(&["gc"]);
     assert!(out.contains("removed 1 artifacts"), "{out}");
     p.ok(&["run", "pipelines/p.yaml"]);
-    assert_states(&p, &[("a", "cached"), ("b", "cached"), ("c", "cached"), ("d", "cached")]);
+    assert_states(
+        &p,
+        &[
+            ("a", "cached"),
+            ("b", "cached"),
+            ("c", "cached"),
+            ("d", "cached"),
+        ],
+    );
 }
 
 #[test]
@@ -418,7 +524,10 @@ fn file_inputs_are_digested_and_missing_ones_are_usage_errors() {
     assert_eq!(p.state_of("s"), "cached");
     p.write("script.sh", "echo v2");
     let explain = p.ok(&["explain", "p.yaml", "s"]);
-    assert!(explain.contains("input `script`: content changed"), "{explain}");
+    assert!(
+        explain.contains("input `script`: content changed"),
+        "{explain}"
+    );
     p.ok(&["run", "p.yaml"]);
     assert_eq!(p.state_of("s"), "done");
     std::fs::remove_file(p.path("script.sh")).unwrap();
@@ -432,7 +541,12 @@ fn the_smoke_pipeline_runs() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let pipeline = root.join("pipelines/smoke.yaml");
     let store = p.path("store");
-    let args = ["run", pipeline.to_str().unwrap(), "--store", store.to_str().unwrap()];
+    let args = [
+        "run",
+        pipeline.to_str().unwrap(),
+        "--store",
+        store.to_str().unwrap(),
+    ];
     p.ok(&args);
     let out = p.ok(&args);
     assert!(out.contains("0 done"), "{out}");

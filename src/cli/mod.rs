@@ -16,7 +16,11 @@ use crate::stages;
 use crate::store::Store;
 
 #[derive(Parser)]
-#[command(name = "flywheel", version, about = "World-model RL for robot manipulation: one YAML, cached stages, rounds")]
+#[command(
+    name = "flywheel",
+    version,
+    about = "World-model RL for robot manipulation: one YAML, cached stages, rounds"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -130,11 +134,19 @@ pub fn main() -> ExitCode {
 
 fn parse_overrides(set: &[String]) -> Result<Vec<Override>> {
     set.iter()
-        .map(|s| s.parse::<Override>().map_err(|e| Usage(format!("--set: {e}")).into()))
+        .map(|s| {
+            s.parse::<Override>()
+                .map_err(|e| Usage(format!("--set: {e}")).into())
+        })
         .collect()
 }
 
-fn load(registry: &Registry, path: &Path, set: &[String], store: Option<&Path>) -> Result<(Pipeline, Store)> {
+fn load(
+    registry: &Registry,
+    path: &Path,
+    set: &[String],
+    store: Option<&Path>,
+) -> Result<(Pipeline, Store)> {
     let pipeline = Pipeline::load(path, &parse_overrides(set)?, registry)?;
     let root = store.map_or_else(|| pipeline.store.clone(), Path::to_path_buf);
     let store = Store::open(&root).with_context(|| format!("opening store {}", root.display()))?;
@@ -153,15 +165,32 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             dry_run,
             quiet,
         } => {
-            let (pipeline, store) = load(&registry, &target.pipeline, &target.set, target.store.as_deref())?;
-            let opts = RunOptions { jobs, force, from, only };
+            let (pipeline, store) = load(
+                &registry,
+                &target.pipeline,
+                &target.set,
+                target.store.as_deref(),
+            )?;
+            let opts = RunOptions {
+                jobs,
+                force,
+                from,
+                only,
+            };
             if dry_run {
                 print_plan(&pipeline, &store, &opts, false)?;
                 return Ok(ExitCode::SUCCESS);
             }
             let reporter = Reporter::new(Mode::detect(quiet));
             let summary = runner::run(&pipeline, &store, &opts, &target.set, &reporter)?;
-            let counts = |s: StageState| summary.record.stages.iter().filter(|r| r.state == s).count();
+            let counts = |s: StageState| {
+                summary
+                    .record
+                    .stages
+                    .iter()
+                    .filter(|r| r.state == s)
+                    .count()
+            };
             reporter.event(&format!(
                 "run {}: {} done, {} cached, {} failed, {} skipped",
                 summary.run_id,
@@ -170,10 +199,19 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 counts(StageState::Failed),
                 counts(StageState::Skipped),
             ));
-            Ok(if summary.failed > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
+            Ok(if summary.failed > 0 {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            })
         }
         Command::Plan { target, json } => {
-            let (pipeline, store) = load(&registry, &target.pipeline, &target.set, target.store.as_deref())?;
+            let (pipeline, store) = load(
+                &registry,
+                &target.pipeline,
+                &target.set,
+                target.store.as_deref(),
+            )?;
             print_plan(&pipeline, &store, &RunOptions::default(), json)?;
             Ok(ExitCode::SUCCESS)
         }
@@ -230,7 +268,12 @@ fn print_plan(pipeline: &Pipeline, store: &Store, opts: &RunOptions, json: bool)
     Ok(())
 }
 
-fn explain(registry: &Registry, args: &[String], set: &[String], store: Option<&Path>) -> Result<ExitCode> {
+fn explain(
+    registry: &Registry,
+    args: &[String],
+    set: &[String],
+    store: Option<&Path>,
+) -> Result<ExitCode> {
     let (pipeline, store, stage) = match args {
         [pipeline, stage] => {
             let (p, s) = load(registry, Path::new(pipeline), set, store)?;
@@ -239,7 +282,10 @@ fn explain(registry: &Registry, args: &[String], set: &[String], store: Option<&
         [stage] => {
             let root = store.map_or_else(|| PathBuf::from("artifacts"), Path::to_path_buf);
             let last = runner::last_run(&Store::open(&root)?).ok_or_else(|| {
-                Usage(format!("no run recorded in {}; name the pipeline: flywheel explain PIPELINE STAGE", root.display()))
+                Usage(format!(
+                    "no run recorded in {}; name the pipeline: flywheel explain PIPELINE STAGE",
+                    root.display()
+                ))
             })?;
             let mut all = last.overrides.clone();
             all.extend(set.iter().cloned());
@@ -250,7 +296,11 @@ fn explain(registry: &Registry, args: &[String], set: &[String], store: Option<&
     };
     let selected = pipeline.select(&stage);
     if selected.is_empty() {
-        return Err(Usage(format!("no stage `{stage}` in {}", pipeline.source.display())).into());
+        return Err(Usage(format!(
+            "no stage `{stage}` in {}",
+            pipeline.source.display()
+        ))
+        .into());
     }
     let entries = runner::plan(&pipeline, &store, &RunOptions::default())?;
     for i in selected {
@@ -260,9 +310,16 @@ fn explain(registry: &Registry, args: &[String], set: &[String], store: Option<&
                 "{}: cached, fingerprint {} matches {}",
                 e.name,
                 e.fingerprint.as_deref().unwrap_or(""),
-                e.artifact.as_ref().map(|a| a.display().to_string()).unwrap_or_default()
+                e.artifact
+                    .as_ref()
+                    .map(|a| a.display().to_string())
+                    .unwrap_or_default()
             ),
-            PlanState::New => println!("{}: new, no artifact of this stage in {}", e.name, store.root().display()),
+            PlanState::New => println!(
+                "{}: new, no artifact of this stage in {}",
+                e.name,
+                store.root().display()
+            ),
             _ => {
                 println!("{}: stale, it will run because:", e.name);
                 for r in &e.reasons {
@@ -290,11 +347,23 @@ fn status(store: &Path, json: bool) -> Result<ExitCode> {
         record.pipeline,
         record.state,
         record.started_at,
-        record.finished_at.as_ref().map(|f| format!(", finished {f}")).unwrap_or_default()
+        record
+            .finished_at
+            .as_ref()
+            .map(|f| format!(", finished {f}"))
+            .unwrap_or_default()
     );
-    let width = record.stages.iter().map(|s| s.name.len()).max().unwrap_or(0);
+    let width = record
+        .stages
+        .iter()
+        .map(|s| s.name.len())
+        .max()
+        .unwrap_or(0);
     for s in &record.stages {
-        let state = serde_json::to_value(s.state)?.as_str().unwrap_or("").to_owned();
+        let state = serde_json::to_value(s.state)?
+            .as_str()
+            .unwrap_or("")
+            .to_owned();
         println!(
             "  {state:<8} {:<width$}  {:>7}  {}  {}",
             s.name,
@@ -306,7 +375,12 @@ fn status(store: &Path, json: bool) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn gc(registry: &Registry, pipelines: Vec<PathBuf>, store: Option<PathBuf>, dry_run: bool) -> Result<ExitCode> {
+fn gc(
+    registry: &Registry,
+    pipelines: Vec<PathBuf>,
+    store: Option<PathBuf>,
+    dry_run: bool,
+) -> Result<ExitCode> {
     let pipelines = if pipelines.is_empty() {
         let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
             .context("no pipelines given and no pipelines/ directory")?
@@ -375,6 +449,10 @@ fn gc(registry: &Registry, pipelines: Vec<PathBuf>, store: Option<PathBuf>, dry_
             let _ = std::fs::remove_dir_all(&leftover);
         }
     }
-    println!("{verb} {count} artifacts ({:.1} MB) from {}", bytes as f64 / 1e6, root.display());
+    println!(
+        "{verb} {count} artifacts ({:.1} MB) from {}",
+        bytes as f64 / 1e6,
+        root.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

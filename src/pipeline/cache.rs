@@ -84,8 +84,12 @@ fn diff_values(path: &str, old: &Value, new: &Value, out: &mut Vec<String>) {
                 let child = format!("{path}.{k}");
                 match (a.get(k), b.get(k)) {
                     (Some(x), Some(y)) => diff_values(&child, x, y, out),
-                    (None, Some(y)) => out.push(format!("{child}: (unset) -> {}", canonical_json(y))),
-                    (Some(x), None) => out.push(format!("{child}: {} -> (unset)", canonical_json(x))),
+                    (None, Some(y)) => {
+                        out.push(format!("{child}: (unset) -> {}", canonical_json(y)))
+                    }
+                    (Some(x), None) => {
+                        out.push(format!("{child}: {} -> (unset)", canonical_json(x)))
+                    }
                     (None, None) => {}
                 }
             }
@@ -143,7 +147,10 @@ mod tests {
 
     #[test]
     fn canonical_json_sorts_keys() {
-        assert_eq!(canonical_json(&json!({"b": 1, "a": [{"d": 1, "c": 2}]})), r#"{"a":[{"c":2,"d":1}],"b":1}"#);
+        assert_eq!(
+            canonical_json(&json!({"b": 1, "a": [{"d": 1, "c": 2}]})),
+            r#"{"a":[{"c":2,"d":1}],"b":1}"#
+        );
     }
 
     #[test]
@@ -162,6 +169,9 @@ mod tests {
             assert_ne!(v.fingerprint(), fp);
             assert_eq!(v.diff(&base).len(), 1, "{:?}", v.diff(&base));
         }
-        assert_eq!(variants[2].diff(&base), vec![r#"params.text: "hi" -> "ho""#.to_string()]);
+        assert_eq!(
+            variants[2].diff(&base),
+            vec![r#"params.text: "hi" -> "ho""#.to_string()]
+        );
     }
 }

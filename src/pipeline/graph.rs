@@ -132,7 +132,10 @@ struct Template<'a> {
     prepared: Prepared,
 }
 
-fn merge_defaults(defaults: Option<&Located<Node>>, params: Option<&Located<Node>>) -> Located<Node> {
+fn merge_defaults(
+    defaults: Option<&Located<Node>>,
+    params: Option<&Located<Node>>,
+) -> Located<Node> {
     let mut merged = defaults
         .cloned()
         .unwrap_or_else(|| Located::new(Node::Map(Default::default()), Pos::UNKNOWN));
@@ -159,7 +162,10 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
 
     for (kind, _) in spec.defaults.iter() {
         if registry.get(&kind.value).is_none() {
-            return Err(err(kind.pos, format!("defaults for unknown stage kind `{}`", kind.value)));
+            return Err(err(
+                kind.pos,
+                format!("defaults for unknown stage kind `{}`", kind.value),
+            ));
         }
     }
     if spec.stages.0.is_empty() {
@@ -211,7 +217,10 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
             if stage.inputs.get(required).is_none() {
                 return Err(err(
                     name.pos,
-                    format!("stage `{}` (kind `{}`) needs input `{required}`", name.value, stage.kind.value),
+                    format!(
+                        "stage `{}` (kind `{}`) needs input `{required}`",
+                        name.value, stage.kind.value
+                    ),
                 ));
             }
         }
@@ -256,27 +265,52 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
         }
         for s in &r.stages {
             let Some(&i) = by_name.get(s.value.as_str()) else {
-                return Err(err(s.pos, format!("rounds.stages names no stage `{}`", s.value)));
+                return Err(err(
+                    s.pos,
+                    format!("rounds.stages names no stage `{}`", s.value),
+                ));
             };
             in_group.insert(i);
         }
         for (from, to) in r.carry.iter() {
             let parsed = |l: &Located<String>, group: bool| -> Result<(usize, String), SpecError> {
                 let Some(reference) = parse_ref(&l.value).filter(|r| r.round.is_none()) else {
-                    return Err(err(l.pos, format!("rounds.carry: `{}` is not STAGE.OUTPUT", l.value)));
-                };
-                let Some(&i) = by_name.get(reference.stage) else {
-                    return Err(err(l.pos, format!("rounds.carry: no stage `{}`", reference.stage)));
-                };
-                if !templates[i].prepared.ports.outputs.iter().any(|o| o == reference.output) {
                     return Err(err(
                         l.pos,
-                        format!("rounds.carry: stage `{}` has no output `{}`", reference.stage, reference.output),
+                        format!("rounds.carry: `{}` is not STAGE.OUTPUT", l.value),
+                    ));
+                };
+                let Some(&i) = by_name.get(reference.stage) else {
+                    return Err(err(
+                        l.pos,
+                        format!("rounds.carry: no stage `{}`", reference.stage),
+                    ));
+                };
+                if !templates[i]
+                    .prepared
+                    .ports
+                    .outputs
+                    .iter()
+                    .any(|o| o == reference.output)
+                {
+                    return Err(err(
+                        l.pos,
+                        format!(
+                            "rounds.carry: stage `{}` has no output `{}`",
+                            reference.stage, reference.output
+                        ),
                     ));
                 }
                 if in_group.contains(&i) != group {
-                    let want = if group { "one of rounds.stages" } else { "outside rounds.stages" };
-                    return Err(err(l.pos, format!("rounds.carry: `{}` must be {want}", l.value)));
+                    let want = if group {
+                        "one of rounds.stages"
+                    } else {
+                        "outside rounds.stages"
+                    };
+                    return Err(err(
+                        l.pos,
+                        format!("rounds.carry: `{}` must be {want}", l.value),
+                    ));
                 }
                 Ok((i, reference.output.to_owned()))
             };
@@ -309,7 +343,13 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                     ),
                 ));
             };
-            if !templates[j].prepared.ports.outputs.iter().any(|o| o == reference.output) {
+            if !templates[j]
+                .prepared
+                .ports
+                .outputs
+                .iter()
+                .any(|o| o == reference.output)
+            {
                 return Err(err(
                     source.pos,
                     format!(
@@ -337,11 +377,18 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
         }
     }
     if let Some(cycle) = find_cycle(&edges) {
-        let names: Vec<&str> = cycle.iter().map(|&i| templates[i].name.value.as_str()).collect();
+        let names: Vec<&str> = cycle
+            .iter()
+            .map(|&i| templates[i].name.value.as_str())
+            .collect();
         let first = cycle[0];
         return Err(err(
             templates[first].name.pos,
-            format!("the stages form a cycle: {} -> {}", names.join(" -> "), names[0]),
+            format!(
+                "the stages form a cycle: {} -> {}",
+                names.join(" -> "),
+                names[0]
+            ),
         ));
     }
 
@@ -355,14 +402,18 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
             virtual_nodes.push((i, None));
         }
     }
-    let slot: HashMap<(usize, Option<u32>), usize> =
-        virtual_nodes.iter().enumerate().map(|(v, key)| (*key, v)).collect();
-    let mut virtual_inputs: Vec<Vec<(String, Result<(usize, String), PathBuf>)>> = Vec::new();
+    let slot: HashMap<(usize, Option<u32>), usize> = virtual_nodes
+        .iter()
+        .enumerate()
+        .map(|(v, key)| (*key, v))
+        .collect();
+    // Inputs with `InputRef::Stage::node` indexing `virtual_nodes` until the final order is known.
+    let mut virtual_inputs: Vec<Vec<(String, InputRef)>> = Vec::new();
     for &(t_idx, round) in &virtual_nodes {
         let mut inputs = Vec::new();
         for (input, source) in templates[t_idx].spec.inputs.iter() {
             let resolved = if let Some(path) = source.value.strip_prefix("file:") {
-                Err(PathBuf::from(path))
+                InputRef::File(PathBuf::from(path))
             } else {
                 let r = parse_ref(&source.value).expect("checked above");
                 let j = by_name[r.stage];
@@ -370,12 +421,18 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                     .filter(|&k| k > 1)
                     .and_then(|k| carry.get(&(j, r.output.to_owned())).map(|c| (k, c)));
                 match carried {
-                    Some((k, (to, to_out))) => Ok((slot[&(*to, Some(k - 1))], to_out.clone())),
+                    Some((k, (to, to_out))) => InputRef::Stage {
+                        node: slot[&(*to, Some(k - 1))],
+                        output: to_out.clone(),
+                    },
                     None => {
                         let src_round = in_group
                             .contains(&j)
                             .then(|| r.round.or(round).unwrap_or(round_count));
-                        Ok((slot[&(j, src_round)], r.output.to_owned()))
+                        InputRef::Stage {
+                            node: slot[&(j, src_round)],
+                            output: r.output.to_owned(),
+                        }
                     }
                 }
             };
@@ -387,7 +444,10 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
         .iter()
         .map(|ins| {
             ins.iter()
-                .filter_map(|(_, r)| r.as_ref().ok().map(|(p, _)| (*p, Pos::UNKNOWN)))
+                .filter_map(|(_, r)| match r {
+                    InputRef::Stage { node, .. } => Some((*node, Pos::UNKNOWN)),
+                    InputRef::File(_) => None,
+                })
                 .collect()
         })
         .collect();
@@ -405,11 +465,11 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                 .iter()
                 .map(|(name, r)| {
                     let input = match r {
-                        Ok((p, output)) => InputRef::Stage {
-                            node: position[*p],
+                        InputRef::Stage { node, output } => InputRef::Stage {
+                            node: position[*node],
                             output: output.clone(),
                         },
-                        Err(path) => InputRef::File(path.clone()),
+                        file => file.clone(),
                     };
                     (name.clone(), input)
                 })
@@ -467,7 +527,12 @@ fn find_cycle(edges: &[Vec<(usize, Pos)>]) -> Option<Vec<usize>> {
         Open,
         Done,
     }
-    fn visit(n: usize, edges: &[Vec<(usize, Pos)>], marks: &mut [Mark], path: &mut Vec<usize>) -> Option<Vec<usize>> {
+    fn visit(
+        n: usize,
+        edges: &[Vec<(usize, Pos)>],
+        marks: &mut [Mark],
+        path: &mut Vec<usize>,
+    ) -> Option<Vec<usize>> {
         marks[n] = Mark::Open;
         path.push(n);
         for &(p, _) in &edges[n] {

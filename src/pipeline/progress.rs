@@ -67,7 +67,7 @@ impl Reporter {
     /// A warning is shown even with `--quiet`.
     pub fn warn(&self, message: &str) {
         if self.mode == Mode::Bars {
-            let _ = self.multi.suspend(|| eprintln!("warning: {message}"));
+            self.multi.suspend(|| eprintln!("warning: {message}"));
         } else {
             eprintln!("warning: {message}");
         }

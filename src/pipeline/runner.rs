@@ -145,12 +145,19 @@ impl Finished {
     }
 }
 
-/// The fingerprint parts of a node, given its finished parents.
+/// A node's inputs made concrete: what its fingerprint hashes, where it reads, its lineage.
+struct ResolvedInputs {
+    parts: FingerprintParts,
+    paths: BTreeMap<String, PathBuf>,
+    parents: Vec<Parent>,
+}
+
+/// Resolves a node's inputs, given its finished parents.
 fn parts_of(
     pipeline: &Pipeline,
     node: &StageNode,
     finished: &[Option<Finished>],
-) -> Result<(FingerprintParts, BTreeMap<String, PathBuf>, Vec<Parent>), StoreError> {
+) -> Result<ResolvedInputs, StoreError> {
     let mut digests = BTreeMap::new();
     let mut paths = BTreeMap::new();
     let mut parents = Vec::new();
@@ -195,7 +202,11 @@ fn parts_of(
         seed: node.seed,
         flywheel_version: FLYWHEEL_VERSION.to_owned(),
     };
-    Ok((parts, paths, parents))
+    Ok(ResolvedInputs {
+        parts,
+        paths,
+        parents,
+    })
 }
 
 /// Why a stage would run, comparing with its newest artifact in the store.
@@ -204,7 +215,10 @@ pub fn staleness(store: &Store, node: &StageNode, parts: &FingerprintParts) -> O
     let old: FingerprintParts = serde_json::from_value(previous.fingerprint_parts).ok()?;
     let changes = parts.diff(&old);
     Some(if changes.is_empty() {
-        vec![format!("artifact {} is missing or corrupt", previous.fingerprint)]
+        vec![format!(
+            "artifact {} is missing or corrupt",
+            previous.fingerprint
+        )]
     } else {
         changes
     })
@@ -235,12 +249,19 @@ pub struct PlanEntry {
 }
 
 /// What a run would do, without running anything.
-pub fn plan(pipeline: &Pipeline, store: &Store, opts: &RunOptions) -> Result<Vec<PlanEntry>, RunError> {
+pub fn plan(
+    pipeline: &Pipeline,
+    store: &Store,
+    opts: &RunOptions,
+) -> Result<Vec<PlanEntry>, RunError> {
     let modes = modes(pipeline, opts)?;
     let mut finished: Vec<Option<Finished>> = vec![None; pipeline.nodes.len()];
     let mut entries: Vec<PlanEntry> = Vec::new();
     for (i, node) in pipeline.nodes.iter().enumerate() {
-        let parents: Vec<String> = node.parents().map(|p| pipeline.nodes[p].name.clone()).collect();
+        let parents: Vec<String> = node
+            .parents()
+            .map(|p| pipeline.nodes[p].name.clone())
+            .collect();
         let mut entry = PlanEntry {
             name: node.name.clone(),
             kind: node.kind.clone(),
@@ -259,13 +280,17 @@ pub fn plan(pipeline: &Pipeline, store: &Store, opts: &RunOptions) -> Result<Vec
             entry.state = PlanState::Skipped;
         } else if !rerunning.is_empty() {
             let has_history = !store.manifests_of(&node.name).is_empty();
-            entry.state = if has_history { PlanState::Stale } else { PlanState::New };
+            entry.state = if has_history {
+                PlanState::Stale
+            } else {
+                PlanState::New
+            };
             entry.reasons = rerunning
                 .iter()
                 .map(|p| format!("upstream `{p}` will run first"))
                 .collect();
         } else {
-            let (parts, _, _) = parts_of(pipeline, node, &finished)?;
+            let parts = parts_of(pipeline, node, &finished)?.parts;
             let fp = parts.fingerprint();
             entry.fingerprint = Some(fp.clone());
             match store.lookup(&node.name, &fp) {
@@ -504,7 +529,11 @@ pub fn run(
             }
         }
     })?;
-    let run_id = run.record.lock().map(|r| r.run_id.clone()).unwrap_or_default();
+    let run_id = run
+        .record
+        .lock()
+        .map(|r| r.run_id.clone())
+        .unwrap_or_default();
     reporter.event(&format!(
         "run {run_id}: pipeline `{}`, {} stages, store {}",
         pipeline.name,
@@ -552,7 +581,10 @@ pub fn run(
                 }
                 state[i] = StageState::Running;
                 running += 1;
-                let log = run.dir.join("logs").join(format!("{}.log", pipeline.nodes[i].name));
+                let log = run
+                    .dir
+                    .join("logs")
+                    .join(format!("{}.log", pipeline.nodes[i].name));
                 run.update(|r| {
                     r.stages[i].state = StageState::Running;
                     r.stages[i].log = Some(log.display().to_string());
@@ -595,7 +627,10 @@ pub fn run(
                     finished[i] = Some(f);
                 }
                 Outcome::Done(f, secs) => {
-                    reporter.event(&format!("done    {name}  {secs:.1}s  {}", f.artifact.display()));
+                    reporter.event(&format!(
+                        "done    {name}  {secs:.1}s  {}",
+                        f.artifact.display()
+                    ));
                     state[i] = StageState::Done;
                     run.update(|r| {
                         r.stages[i].state = StageState::Done;
@@ -623,9 +658,11 @@ pub fn run(
         r.finished_at = Some(now());
         r.state = if failed == 0 { "ok" } else { "failed" }.into();
     })?;
-    let record = run.record.lock().map(|r| r.clone()).map_err(|_| {
-        RunError::Usage("the run record's lock was poisoned".into())
-    })?;
+    let record = run
+        .record
+        .lock()
+        .map(|r| r.clone())
+        .map_err(|_| RunError::Usage("the run record's lock was poisoned".into()))?;
     Ok(RunSummary {
         run_id,
         record,
@@ -647,7 +684,11 @@ fn execute(
 ) -> Outcome {
     let node = &pipeline.nodes[i];
     let fail = |e: &dyn std::fmt::Display| Outcome::Failed(e.to_string());
-    let (parts, inputs, parents) = match parts_of(pipeline, node, finished) {
+    let ResolvedInputs {
+        parts,
+        paths: inputs,
+        parents,
+    } = match parts_of(pipeline, node, finished) {
         Ok(x) => x,
         Err(e) => return fail(&e),
     };

@@ -170,10 +170,9 @@ impl<'de> Deserialize<'de> for Node {
                 Ok(Node::Seq(items))
             }
             fn visit_map<A: MapAccess<'de>>(self, access: A) -> Result<Node, A::Error> {
-                let map =
-                    OrderedMap::<Located<Node>>::deserialize(de::value::MapAccessDeserializer::new(
-                        access,
-                    ))?;
+                let map = OrderedMap::<Located<Node>>::deserialize(
+                    de::value::MapAccessDeserializer::new(access),
+                )?;
                 Ok(Node::Map(map))
             }
         }
@@ -389,7 +388,10 @@ fn first_line(message: &str) -> String {
     let line = message.lines().next().unwrap_or(message).trim();
     let line = line.strip_prefix("error: ").unwrap_or(line);
     // "line N column M: message" repeats what the prefix says.
-    match line.strip_prefix("line ").and_then(|rest| rest.split_once(": ")) {
+    match line
+        .strip_prefix("line ")
+        .and_then(|rest| rest.split_once(": "))
+    {
         Some((position, rest)) if position.contains(" column ") => rest.to_owned(),
         _ => line.to_owned(),
     }
@@ -402,9 +404,15 @@ pub fn apply_overrides(
     overrides: &[Override],
 ) -> Result<(), SpecError> {
     for o in overrides {
-        let bad = |msg: String| SpecError::new(file, Pos::UNKNOWN, format!("--set {}: {msg}", o.target));
-        let value: Node = serde_saphyr::from_str(&o.value)
-            .map_err(|e| bad(format!("value `{}` is not YAML: {}", o.value, first_line(&e.to_string()))))?;
+        let bad =
+            |msg: String| SpecError::new(file, Pos::UNKNOWN, format!("--set {}: {msg}", o.target));
+        let value: Node = serde_saphyr::from_str(&o.value).map_err(|e| {
+            bad(format!(
+                "value `{}` is not YAML: {}",
+                o.value,
+                first_line(&e.to_string())
+            ))
+        })?;
         let parts: Vec<&str> = o.target.split('.').collect();
         match parts.as_slice() {
             ["seed"] => match value {
@@ -439,4 +447,82 @@ pub fn apply_overrides(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SPEC: &str = "name: t\nseed: 1\nstages:\n  a:\n    kind: echo\n    params:\n      text: hi\n      nested: {x: [1, 2.5, true]}\n";
+
+    #[test]
+    fn nodes_keep_their_positions() {
+        let spec = parse(Path::new("t.yaml"), SPEC).unwrap();
+        let (name, stage) = &spec.stages.0[0];
+        assert_eq!(
+            (name.value.as_str(), name.pos),
+            ("a", Pos { line: 4, column: 3 })
+        );
+        assert_eq!(
+            stage.kind.pos,
+            Pos {
+                line: 5,
+                column: 11
+            }
+        );
+        let params = stage.params.as_ref().unwrap();
+        assert_eq!(
+            params.value.to_json(),
+            serde_json::json!({"text": "hi", "nested": {"x": [1, 2.5, true]}})
+        );
+        let path = serde_path_to_error::deserialize::<_, std::collections::BTreeMap<String, u8>>(
+            params.value.to_json(),
+        )
+        .unwrap_err();
+        assert_eq!(Node::locate(params, path.path()).line, 8); // `nested` fails first
+    }
+
+    #[test]
+    fn overrides_set_nested_params_and_seeds() {
+        let mut spec = parse(Path::new("t.yaml"), SPEC).unwrap();
+        let overrides: Vec<Override> = [
+            "a.params.nested.y=3",
+            "a.params.text=[1]",
+            "seed=9",
+            "a.seed=4",
+        ]
+        .iter()
+        .map(|s| s.parse().unwrap())
+        .collect();
+        apply_overrides(&mut spec, Path::new("t.yaml"), &overrides).unwrap();
+        let stage = &spec.stages.0[0].1;
+        let json = stage.params.as_ref().unwrap().value.to_json();
+        assert_eq!(json["nested"]["y"], 3);
+        assert_eq!(json["text"], serde_json::json!([1]));
+        assert_eq!((spec.seed, stage.seed), (9, Some(4)));
+        for bad in [
+            "b.params.x=1",
+            "a.params=1",
+            "a.params.text.deeper=1",
+            "noequals",
+        ] {
+            let parsed: Result<Override, _> = bad.parse();
+            let ok = parsed.map(|o| apply_overrides(&mut spec, Path::new("t.yaml"), &[o]).is_ok());
+            assert!(!ok.unwrap_or(false), "{bad} was accepted");
+        }
+    }
+
+    #[test]
+    fn duplicate_stage_names_are_errors() {
+        let err = parse(
+            Path::new("t.yaml"),
+            "name: t\nstages:\n  a: {kind: echo}\n  a: {kind: echo}\n",
+        )
+        .unwrap_err();
+        assert!(
+            err.to_string().contains("duplicate mapping key: a"),
+            "{err}"
+        );
+        assert_eq!(err.pos.line, 4);
+    }
 }

@@ -116,10 +116,11 @@ impl<S: Stage> StageKind for Erased<S> {
         generator.subschema_for::<S::Params>()
     }
     fn prepare(&self, params: serde_json::Value) -> Result<Prepared, ParamError> {
-        let typed: S::Params = serde_path_to_error::deserialize(params).map_err(|e| ParamError {
-            path: Some(e.path().clone()),
-            message: e.inner().to_string(),
-        })?;
+        let typed: S::Params =
+            serde_path_to_error::deserialize(params).map_err(|e| ParamError {
+                path: Some(e.path().clone()),
+                message: e.inner().to_string(),
+            })?;
         let canonical = serde_json::to_value(&typed).map_err(|e| ParamError {
             path: None,
             message: e.to_string(),
@@ -151,7 +152,8 @@ impl Registry {
 
     /// Adds a kind; a second kind with the same name replaces the first.
     pub fn register<S: Stage>(&mut self, stage: S) -> &mut Self {
-        self.kinds.insert(S::KIND, Box::new(Erased(Arc::new(stage))));
+        self.kinds
+            .insert(S::KIND, Box::new(Erased(Arc::new(stage))));
         self
     }
 

@@ -95,7 +95,13 @@ fn param_text(v: &serde_json::Value) -> String {
 
 fn env_name(name: &str) -> String {
     name.chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_uppercase() } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_uppercase()
+            } else {
+                '_'
+            }
+        })
         .collect()
 }
 
@@ -103,7 +109,8 @@ impl Stage for CommandStage {
     type Params = CommandParams;
     const KIND: &'static str = "command";
     const VERSION: u32 = 1;
-    const ABOUT: &'static str = "run a program (sh -c) with {inputs.x} / {outputs.y} / {params.z} placeholders";
+    const ABOUT: &'static str =
+        "run a program (sh -c) with {inputs.x} / {outputs.y} / {params.z} placeholders";
 
     fn ports(&self, p: &CommandParams) -> Result<Ports, String> {
         let mut inputs = Vec::new();
@@ -111,16 +118,21 @@ impl Stage for CommandStage {
             match piece {
                 Piece::Input(n) if !inputs.iter().any(|i| i == n) => inputs.push(n.to_owned()),
                 Piece::Output(n) if !p.outputs.iter().any(|o| o == n) => {
-                    return Err(format!("`run` uses {{outputs.{n}}} but `outputs` does not list `{n}`"));
+                    return Err(format!(
+                        "`run` uses {{outputs.{n}}} but `outputs` does not list `{n}`"
+                    ));
                 }
                 Piece::Param(n) if !p.vars.contains_key(n) => {
-                    return Err(format!("`run` uses {{params.{n}}} but there is no parameter `{n}`"));
+                    return Err(format!(
+                        "`run` uses {{params.{n}}} but there is no parameter `{n}`"
+                    ));
                 }
                 _ => {}
             }
         }
         for o in &p.outputs {
-            if o.is_empty() || o.contains('/') || o.starts_with('.') || o == crate::store::MANIFEST {
+            if o.is_empty() || o.contains('/') || o.starts_with('.') || o == crate::store::MANIFEST
+            {
                 return Err(format!("output name `{o}` must be a plain file name"));
             }
         }
@@ -171,7 +183,10 @@ impl Stage for CommandStage {
             cmd.env(format!("FLYWHEEL_INPUT_{}", env_name(name)), path);
         }
         for name in &p.outputs {
-            cmd.env(format!("FLYWHEEL_OUTPUT_{}", env_name(name)), ctx.output(name));
+            cmd.env(
+                format!("FLYWHEEL_OUTPUT_{}", env_name(name)),
+                ctx.output(name),
+            );
         }
         kill_with_parent(&mut cmd);
         let status = cmd
@@ -224,11 +239,14 @@ mod tests {
 
     #[test]
     fn undeclared_outputs_and_params_are_rejected() {
-        let p: CommandParams = serde_json::from_value(serde_json::json!({"run": "x {outputs.y}"})).unwrap();
+        let p: CommandParams =
+            serde_json::from_value(serde_json::json!({"run": "x {outputs.y}"})).unwrap();
         assert!(CommandStage.ports(&p).unwrap_err().contains("outputs"));
-        let p: CommandParams = serde_json::from_value(serde_json::json!({"run": "x {params.lr}", "lr": 0.1})).unwrap();
+        let p: CommandParams =
+            serde_json::from_value(serde_json::json!({"run": "x {params.lr}", "lr": 0.1})).unwrap();
         assert!(CommandStage.ports(&p).is_ok());
-        let p: CommandParams = serde_json::from_value(serde_json::json!({"run": "x {params.lr}"})).unwrap();
+        let p: CommandParams =
+            serde_json::from_value(serde_json::json!({"run": "x {params.lr}"})).unwrap();
         assert!(CommandStage.ports(&p).unwrap_err().contains("lr"));
     }
 }

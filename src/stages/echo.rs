@@ -38,7 +38,9 @@ impl Stage for EchoStage {
 
     fn run(&self, p: &EchoParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let path = ctx.output("out");
-        let body = p.text.repeat(usize::try_from(p.repeat).unwrap_or(usize::MAX));
+        let body = p
+            .text
+            .repeat(usize::try_from(p.repeat).unwrap_or(usize::MAX));
         std::fs::write(&path, body).map_err(|e| StageError::io(path.display().to_string(), e))
     }
 }

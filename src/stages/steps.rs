@@ -73,7 +73,9 @@ impl Stage for StepsStage {
             }
             if p.checkpoint_every > 0 && state.step % p.checkpoint_every == 0 {
                 let bytes = serde_json::to_vec(&state).unwrap_or_default();
-                ctx.checkpoints().save("state.json", &bytes).map_err(store_err)?;
+                ctx.checkpoints()
+                    .save("state.json", &bytes)
+                    .map_err(store_err)?;
             }
             ctx.progress().inc(1);
         }

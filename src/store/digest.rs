@@ -49,7 +49,9 @@ pub fn digest_output(root: &Path, name: &str) -> Result<OutputEntry, StoreError>
         .par_iter()
         .map(|rel| {
             let full = root.join(rel);
-            let size = fs::metadata(&full).map_err(|e| StoreError::io(&full, e))?.len();
+            let size = fs::metadata(&full)
+                .map_err(|e| StoreError::io(&full, e))?
+                .len();
             let digest = hash_file(&full).map_err(|e| StoreError::io(&full, e))?;
             Ok(FileEntry {
                 path: rel.to_string_lossy().replace('\\', "/"),
@@ -85,7 +87,11 @@ pub fn digest_path(path: &Path) -> Result<String, StoreError> {
         path: path.to_path_buf(),
         message: "not a file name".into(),
     })?;
-    let parent = if parent.as_os_str().is_empty() { Path::new(".") } else { parent };
+    let parent = if parent.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        parent
+    };
     Ok(digest_output(parent, &name.to_string_lossy())?.digest)
 }
 
@@ -111,7 +117,10 @@ pub fn verify(dir: &Path, manifest: &Manifest) -> Result<(), String> {
             }
             let digest = hash_file(&full).map_err(|e| format!("{}: {e}", full.display()))?;
             if digest != f.digest {
-                return Err(format!("{}: content differs from its digest", full.display()));
+                return Err(format!(
+                    "{}: content differs from its digest",
+                    full.display()
+                ));
             }
             Ok(())
         })

@@ -301,7 +301,9 @@ impl Store {
         let mut found: Vec<Manifest> = self
             .fingerprints_of(stage)
             .into_iter()
-            .filter_map(|fp| Self::read_manifest(&self.artifact_dir(stage, &fp).join(MANIFEST)).ok())
+            .filter_map(|fp| {
+                Self::read_manifest(&self.artifact_dir(stage, &fp).join(MANIFEST)).ok()
+            })
             .collect();
         found.sort_by(|a, b| b.finished_at.cmp(&a.finished_at));
         found
@@ -389,7 +391,10 @@ impl Store {
 
     /// Whether some live process holds the lock of `stage/fingerprint`.
     pub fn is_being_written(&self, stage: &str, fingerprint: &str) -> bool {
-        let lock = self.root.join(".locks").join(format!("{stage}--{fingerprint}.lock"));
+        let lock = self
+            .root
+            .join(".locks")
+            .join(format!("{stage}--{fingerprint}.lock"));
         !ArtifactLock::is_free(&lock)
     }
 
