@@ -1,6 +1,6 @@
-# A tiny pipeline that exercises the orchestrator in seconds: fan-out, fan-in, a checkpointed
-# "training" stage, a user command, and two flywheel rounds. Later issues grow it into the tiny
-# end-to-end flywheel.
+# A tiny pipeline that exercises the whole machinery in seconds: simulator data collection,
+# a checkpointed "training" stand-in, user commands, fan-in, and two flywheel rounds whose fold
+# output feeds the next round. Later issues swap the stand-ins for the real stages.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: smoke
 seed: 7
@@ -12,39 +12,42 @@ defaults:
 
 stages:
   collect:
-    kind: echo
+    kind: collect
     params:
-      text: "episode 0\n"
-      repeat: 3
+      task: push
+      image_size: 32
+      behaviours:
+        - {policy: expert, episodes: 4}
+        - {policy: noisy, std: 0.3, episodes: 4}
+        - {policy: random, episodes: 2}
   world_model:
-    kind: steps
+    kind: steps            # stand-in for train_world_model
     inputs:
-      data: collect.out
+      data: collect.data
     params:
       steps: 50
   refine:
-    kind: concat
+    kind: concat           # stand-in for refine
     inputs:
-      data: collect.out
       model: world_model.out
   fold:
-    kind: command
+    kind: command          # stand-in for fold: next round's data = this round's + notes
     inputs:
-      data: collect.out
+      data: collect.data
       policy: refine.out
     params:
-      run: "cat {inputs.data} {inputs.policy} | sort | uniq -c > {outputs.data}"
+      run: "mkdir -p {outputs.data} && cp -r {inputs.data}/. {outputs.data}/ && cat {inputs.policy} >> {outputs.data}/notes.txt"
       outputs: [data]
   report:
     kind: command
     inputs:
       final: fold.data
     params:
-      run: "wc -l < {inputs.final} > {outputs.summary}"
+      run: "ls {inputs.final} > {outputs.summary} && wc -l < {inputs.final}/notes.txt >> {outputs.summary}"
       outputs: [summary]
 
 rounds:
   count: 2
   stages: [world_model, refine, fold]
   carry:
-    collect.out: fold.data
+    collect.data: fold.data

@@ -1,10 +1,14 @@
 //! flywheel: the data flywheel of world-model reinforcement learning for robot manipulation.
 //!
 //! See `ARCHITECTURE.md` for the map. In short: [`pipeline`] is the orchestrator (spec, DAG,
-//! cache, runner), [`store`] the content-addressed artifact store, [`stages`] the stage kinds,
-//! and [`cli`] the `flywheel` command.
+//! cache, runner), [`store`] the content-addressed artifact store, [`data`] the trajectory
+//! table, [`sim`] the ground-truth simulator, [`viz`] Rerun recordings, [`stages`] the stage
+//! kinds, and [`cli`] the `flywheel` command.
 
 pub mod cli;
+pub mod data;
 pub mod pipeline;
+pub mod sim;
 pub mod stages;
 pub mod store;
+pub mod viz;

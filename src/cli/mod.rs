@@ -96,6 +96,11 @@ enum Command {
         #[arg(long)]
         dry_run: bool,
     },
+    /// Summarise a trajectory table: episodes, success per behaviour policy, action statistics.
+    Inspect {
+        /// A trajectory Parquet file or a dataset directory (a `collect` stage's `data`).
+        dataset: PathBuf,
+    },
     /// List the stage kinds.
     Kinds,
     /// Print the JSON Schema of pipeline files (committed as schemas/pipeline.schema.json).
@@ -222,6 +227,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             store,
             dry_run,
         } => gc(&registry, pipelines, store, dry_run),
+        Command::Inspect { dataset } => inspect(&dataset),
         Command::Kinds => {
             for k in registry.kinds() {
                 println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
@@ -454,5 +460,19 @@ fn gc(
         bytes as f64 / 1e6,
         root.display()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn inspect(dataset: &Path) -> Result<ExitCode> {
+    let summary = crate::data::inspect::summarize(dataset).map_err(Usage)?;
+    println!(
+        "{}: {} episodes, {} transitions",
+        crate::data::inspect::table_path(dataset).display(),
+        summary.episodes,
+        summary.transitions
+    );
+    println!("{}", summary.per_policy);
+    println!("action statistics (transitions only):");
+    println!("{}", summary.actions);
     Ok(ExitCode::SUCCESS)
 }

@@ -1,6 +1,7 @@
 //! The built-in stage kinds, one file each. Every kind says its inputs, outputs and parameters
 //! in its own file; [`builtin`] is the registry the CLI uses.
 
+pub mod collect;
 pub mod command;
 pub mod concat;
 pub mod echo;
@@ -12,6 +13,7 @@ use crate::pipeline::Registry;
 pub fn builtin() -> Registry {
     let mut registry = Registry::new();
     registry
+        .register(collect::CollectStage)
         .register(command::CommandStage)
         .register(concat::ConcatStage)
         .register(echo::EchoStage)

@@ -1,0 +1,43 @@
+//! Success rates of the scripted behaviour policies on held-out seeds, per task:
+//! `cargo run --release --example expert_rates [EPISODES]`.
+
+use flywheel::sim::policy::Scripted;
+use flywheel::sim::rollout::{EpisodeJob, run_episodes};
+use flywheel::sim::{EnvConfig, Split, TaskKind, episode_seed};
+
+fn main() {
+    let episodes: u64 = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(200);
+    for task in [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht] {
+        let cfg = EnvConfig {
+            task,
+            image_size: 32,
+            max_steps: task.default_max_steps(),
+        };
+        for policy in [
+            Scripted::Expert,
+            Scripted::Noisy { std: 0.3 },
+            Scripted::Random,
+        ] {
+            let jobs: Vec<EpisodeJob> = (0..episodes)
+                .map(|i| EpisodeJob {
+                    policy: &policy,
+                    seed: episode_seed(0, Split::Eval, i),
+                    index: i as i64,
+                })
+                .collect();
+            let eps = run_episodes(cfg, &jobs, &|| {});
+            let ok = eps.iter().filter(|e| e.success).count();
+            let steps: usize = eps.iter().map(|e| e.frames.len() - 1).sum();
+            println!(
+                "{:<6} {:<18} {ok:>4}/{episodes} = {:>5.1}%  mean length {:.1}",
+                task.name(),
+                format!("{policy:?}"),
+                100.0 * ok as f64 / episodes as f64,
+                steps as f64 / episodes as f64
+            );
+        }
+    }
+}

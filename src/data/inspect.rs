@@ -1,0 +1,96 @@
+//! `flywheel inspect`: a summary of a trajectory table with polars (episodes, frames, success
+//! per behaviour policy, action statistics). polars' names (`DataType`, `Schema`, ...) clash
+//! with arrow's, so polars stays inside this module.
+
+use std::path::Path;
+
+use polars::prelude::*;
+
+use super::trajectory::{TrajectoryReader, col};
+
+/// The parquet file of a dataset given as a file or a dataset directory.
+pub fn table_path(path: &Path) -> std::path::PathBuf {
+    if path.is_dir() {
+        path.join(crate::stages::collect::TRAJECTORIES)
+    } else {
+        path.to_path_buf()
+    }
+}
+
+pub struct Summary {
+    pub episodes: u32,
+    pub transitions: u32,
+    pub per_policy: DataFrame,
+    pub actions: DataFrame,
+}
+
+pub fn summarize(path: &Path) -> Result<Summary, String> {
+    let file = table_path(path);
+    // Opening with our reader first gives a clear error for a file that is not a dataset.
+    let reader = TrajectoryReader::open(&file).map_err(|e| e.to_string())?;
+    let meta = reader.meta().clone();
+    drop(reader);
+    let pl_err = |e: PolarsError| format!("{}: {e}", file.display());
+    let name = file.to_string_lossy().into_owned();
+    let lf = LazyFrame::scan_parquet(PlRefPath::from(name.as_str()), ScanArgsParquet::default())
+        .map_err(pl_err)?
+        .select([
+            col(col::EPISODE_INDEX),
+            col(col::POLICY),
+            col(col::SUCCESS),
+            col(col::TERMINAL),
+            col(col::ACTION),
+        ])
+        .filter(col(col::TERMINAL).not());
+    let episodes = lf
+        .clone()
+        .group_by([col(col::POLICY), col(col::EPISODE_INDEX)])
+        .agg([
+            col(col::SUCCESS).any(false).alias("success"),
+            len().alias("steps"),
+        ]);
+    let per_policy = episodes
+        .clone()
+        .group_by([col(col::POLICY)])
+        .agg([
+            len().alias("episodes"),
+            col("steps").sum().alias("transitions"),
+            col("success")
+                .cast(DataType::Float64)
+                .mean()
+                .alias("success_rate"),
+            col("steps")
+                .cast(DataType::Float64)
+                .mean()
+                .alias("mean_length"),
+        ])
+        .sort([col::POLICY], SortMultipleOptions::default())
+        .collect()
+        .map_err(pl_err)?;
+    let mut stats = Vec::new();
+    for (i, name) in meta.action_names.iter().enumerate() {
+        let a = col(col::ACTION).arr().get(lit(i as i64), false);
+        stats.push(a.clone().mean().alias(format!("{name}.mean")));
+        stats.push(a.clone().std(1).alias(format!("{name}.std")));
+        stats.push(a.clone().min().alias(format!("{name}.min")));
+        stats.push(a.max().alias(format!("{name}.max")));
+    }
+    let actions = lf.select(stats).collect().map_err(pl_err)?;
+    let episodes_n = per_policy
+        .column("episodes")
+        .map_err(pl_err)?
+        .sum_reduce()
+        .map_err(pl_err)?;
+    let transitions_n = per_policy
+        .column("transitions")
+        .map_err(pl_err)?
+        .sum_reduce()
+        .map_err(pl_err)?;
+    let as_u32 = |s: Scalar| s.value().extract::<u32>().unwrap_or(0);
+    Ok(Summary {
+        episodes: as_u32(episodes_n),
+        transitions: as_u32(transitions_n),
+        per_policy,
+        actions,
+    })
+}

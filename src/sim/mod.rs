@@ -1,0 +1,295 @@
+//! The built-in ground truth: a pixel manipulation simulator with a real 2-D physics engine
+//! (rapier2d), anti-aliased rendering (tiny-skia), three tasks and scripted behaviour policies.
+//!
+//! An [`Env`] is deterministic per reset seed: the same seed and actions give the same frames,
+//! states and rewards, on any thread. Episodes run in parallel with [`rollout::run_episodes`].
+
+pub mod geometry;
+pub mod physics;
+pub mod policy;
+pub mod push;
+pub mod pusht;
+pub mod reach;
+pub mod render;
+pub mod rollout;
+
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use render::Canvas;
+
+/// The tasks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TaskKind {
+    /// Move the pusher onto a target (sanity task).
+    Reach,
+    /// Push a block onto a goal region (the default flywheel task).
+    Push,
+    /// PushT as in Diffusion Policy and LeRobot.
+    Pusht,
+}
+
+impl TaskKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskKind::Reach => "reach",
+            TaskKind::Push => "push",
+            TaskKind::Pusht => "pusht",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<TaskKind> {
+        [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht]
+            .into_iter()
+            .find(|t| t.name() == name)
+    }
+
+    fn build(self) -> Box<dyn Task> {
+        match self {
+            TaskKind::Reach => Box::new(reach::Reach::new()),
+            TaskKind::Push => Box::new(push::Push::new()),
+            TaskKind::Pusht => Box::new(pusht::PushT::new()),
+        }
+    }
+
+    /// The episode length used when a pipeline does not set one.
+    pub fn default_max_steps(self) -> u32 {
+        match self {
+            TaskKind::Reach | TaskKind::Push => 50,
+            TaskKind::Pusht => 300,
+        }
+    }
+}
+
+/// What a task must provide. Tasks own their physics and know how to draw themselves.
+pub trait Task: Send {
+    /// World units shown across the frame.
+    fn extent(&self) -> f32;
+    /// Control rate of one `apply`.
+    fn fps(&self) -> f32;
+    fn reset(&mut self, rng: &mut Pcg64);
+    /// Advances one control step under `action` (already clipped to the bounds).
+    fn apply(&mut self, action: &[f32]);
+    fn state(&self) -> Vec<f32>;
+    fn state_names(&self) -> Vec<&'static str>;
+    fn action_names(&self) -> Vec<&'static str>;
+    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>);
+    fn success(&self) -> bool;
+    /// Dense tasks (PushT) shape the reward; the others pay 1 on success.
+    fn reward(&self) -> f32 {
+        if self.success() { 1.0 } else { 0.0 }
+    }
+    fn draw(&self, canvas: &mut Canvas);
+    /// The scripted expert's action in the current state (it reads the privileged state).
+    fn expert(&self) -> Vec<f32>;
+}
+
+/// How to build an environment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EnvConfig {
+    pub task: TaskKind,
+    /// Frames are `image_size` x `image_size` RGB.
+    pub image_size: u32,
+    /// Episodes end after this many steps (or on success).
+    pub max_steps: u32,
+}
+
+/// What a policy sees.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// Packed RGB, row-major, `image_size * image_size * 3` bytes.
+    pub image: Vec<u8>,
+    pub state: Vec<f32>,
+}
+
+/// The result of one step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepOutcome {
+    pub observation: Observation,
+    pub reward: f32,
+    pub success: bool,
+    /// Success or the step limit.
+    pub done: bool,
+}
+
+/// Shapes of an environment's data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    pub task: TaskKind,
+    pub image_size: u32,
+    pub fps: f32,
+    pub max_steps: u32,
+    pub state_names: Vec<String>,
+    pub action_names: Vec<String>,
+    pub action_low: Vec<f32>,
+    pub action_high: Vec<f32>,
+}
+
+/// A task with a renderer and an episode clock.
+pub struct Env {
+    config: EnvConfig,
+    task: Box<dyn Task>,
+    canvas: Canvas,
+    steps: u32,
+    low: Vec<f32>,
+    high: Vec<f32>,
+}
+
+impl Env {
+    pub fn new(config: EnvConfig) -> Env {
+        let task = config.task.build();
+        let (low, high) = task.action_bounds();
+        Env {
+            canvas: Canvas::new(config.image_size, task.extent()),
+            config,
+            task,
+            steps: 0,
+            low,
+            high,
+        }
+    }
+
+    pub fn spec(&self) -> EnvSpec {
+        EnvSpec {
+            task: self.config.task,
+            image_size: self.config.image_size,
+            fps: self.task.fps(),
+            max_steps: self.config.max_steps,
+            state_names: self
+                .task
+                .state_names()
+                .into_iter()
+                .map(String::from)
+                .collect(),
+            action_names: self
+                .task
+                .action_names()
+                .into_iter()
+                .map(String::from)
+                .collect(),
+            action_low: self.low.clone(),
+            action_high: self.high.clone(),
+        }
+    }
+
+    /// Starts an episode; everything random about it comes from `seed`.
+    pub fn reset(&mut self, seed: u64) -> Observation {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        self.task.reset(&mut rng);
+        self.steps = 0;
+        self.observe()
+    }
+
+    pub fn step(&mut self, action: &[f32]) -> StepOutcome {
+        let clipped = self.clip(action);
+        self.task.apply(&clipped);
+        self.steps += 1;
+        let success = self.task.success();
+        StepOutcome {
+            observation: self.observe(),
+            reward: self.task.reward(),
+            success,
+            done: success || self.steps >= self.config.max_steps,
+        }
+    }
+
+    /// Clips an action into the task's bounds; NaN becomes the middle of the range.
+    pub fn clip(&self, action: &[f32]) -> Vec<f32> {
+        (0..self.low.len())
+            .map(|i| {
+                let a = action.get(i).copied().unwrap_or(f32::NAN);
+                if a.is_nan() {
+                    (self.low[i] + self.high[i]) / 2.0
+                } else {
+                    a.clamp(self.low[i], self.high[i])
+                }
+            })
+            .collect()
+    }
+
+    pub fn expert_action(&self) -> Vec<f32> {
+        self.task.expert()
+    }
+
+    pub fn success(&self) -> bool {
+        self.task.success()
+    }
+
+    fn observe(&mut self) -> Observation {
+        self.task.draw(&mut self.canvas);
+        let mut image = Vec::new();
+        self.canvas.write_rgb(&mut image);
+        Observation {
+            image,
+            state: self.task.state(),
+        }
+    }
+}
+
+/// Episode seeds of a split. Data collection and evaluation draw from different splits, so an
+/// evaluation never replays a training episode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Eval,
+}
+
+/// The seed of episode `index` of `split` under a pipeline `seed` (splitmix64 of the three).
+pub fn episode_seed(seed: u64, split: Split, index: u64) -> u64 {
+    let tag = match split {
+        Split::Train => 0x7472_6169_6e00_0000u64,
+        Split::Eval => 0x6576_616c_0000_0000u64,
+    };
+    let mut z = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(tag)
+        .wrapping_add(index.wrapping_mul(0xBF58_476D_1CE4_E5B9));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// 2-D helpers shared by the tasks and their experts.
+pub(crate) mod v2 {
+    pub fn sub(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
+        [a[0] - b[0], a[1] - b[1]]
+    }
+    pub fn add(a: [f32; 2], b: [f32; 2]) -> [f32; 2] {
+        [a[0] + b[0], a[1] + b[1]]
+    }
+    pub fn scale(a: [f32; 2], s: f32) -> [f32; 2] {
+        [a[0] * s, a[1] * s]
+    }
+    pub fn dot(a: [f32; 2], b: [f32; 2]) -> f32 {
+        a[0] * b[0] + a[1] * b[1]
+    }
+    pub fn cross(a: [f32; 2], b: [f32; 2]) -> f32 {
+        a[0] * b[1] - a[1] * b[0]
+    }
+    pub fn norm(a: [f32; 2]) -> f32 {
+        dot(a, a).sqrt()
+    }
+    pub fn unit(a: [f32; 2]) -> [f32; 2] {
+        let n = norm(a);
+        if n < 1e-9 {
+            [0.0, 0.0]
+        } else {
+            scale(a, 1.0 / n)
+        }
+    }
+    pub fn perp(a: [f32; 2]) -> [f32; 2] {
+        [-a[1], a[0]]
+    }
+    pub fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
+        norm(sub(a, b))
+    }
+    pub fn wrap_angle(a: f32) -> f32 {
+        let two_pi = std::f32::consts::TAU;
+        let w = (a + std::f32::consts::PI).rem_euclid(two_pi) - std::f32::consts::PI;
+        if w.is_finite() { w } else { 0.0 }
+    }
+}

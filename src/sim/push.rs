@@ -1,0 +1,185 @@
+//! `push`: push a square block onto a goal disc. The default flywheel task.
+//!
+//! World: the unit square with walls. The pusher is a kinematic disc driven by a velocity
+//! command in [-1, 1]^2 (0.06 units per 10 Hz step at full speed); the block is a dynamic
+//! square that moves only while pushed (velocities are zeroed each substep, the quasi-static
+//! table top that PushT's pymunk space models with damping 0). Success: block centre within
+//! 0.05 of the goal centre. Sparse reward: 1 on success.
+
+use rand::Rng;
+use rand_pcg::Pcg64;
+use rapier2d::prelude::*;
+
+use super::Task;
+use super::geometry;
+use super::physics::World;
+use super::reach::{FPS, SUBSTEPS, add_pusher, steer};
+use super::render::Canvas;
+use super::v2;
+
+const AGENT_RADIUS: f32 = 0.05;
+const BLOCK_HALF: f32 = 0.06;
+const GOAL_RADIUS: f32 = 0.08;
+const SUCCESS_DISTANCE: f32 = 0.05;
+const MAX_SPEED: f32 = super::reach::MAX_SPEED;
+
+pub struct Push {
+    world: World,
+    agent: RigidBodyHandle,
+    block: RigidBodyHandle,
+    goal: [f32; 2],
+}
+
+impl Push {
+    pub fn new() -> Push {
+        let mut world = World::new(1.0 / (FPS * SUBSTEPS as f32), 0.1);
+        world.add_walls(0.0, 1.0, 0.1);
+        let agent = add_pusher(&mut world, AGENT_RADIUS);
+        let block = world.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::new(0.3, 0.3))
+                .can_sleep(false),
+        );
+        world.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(BLOCK_HALF, BLOCK_HALF)
+                .density(10.0)
+                .friction(0.3),
+            block,
+            &mut world.bodies,
+        );
+        Push {
+            world,
+            agent,
+            block,
+            goal: [0.5, 0.5],
+        }
+    }
+
+    fn agent(&self) -> [f32; 2] {
+        self.world.pose(self.agent).0
+    }
+}
+
+impl Default for Push {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Task for Push {
+    fn extent(&self) -> f32 {
+        1.0
+    }
+    fn fps(&self) -> f32 {
+        FPS
+    }
+    fn reset(&mut self, rng: &mut Pcg64) {
+        let block = [rng.random_range(0.25..0.75), rng.random_range(0.25..0.75)];
+        let goal = loop {
+            let g = [rng.random_range(0.2..0.8), rng.random_range(0.2..0.8)];
+            if v2::dist(g, block) > 0.25 {
+                break g;
+            }
+        };
+        let agent = loop {
+            let a = [rng.random_range(0.1..0.9), rng.random_range(0.1..0.9)];
+            if v2::dist(a, block) > BLOCK_HALF * 1.5 + AGENT_RADIUS + 0.02 {
+                break a;
+            }
+        };
+        let angle = rng.random_range(-std::f32::consts::FRAC_PI_4..std::f32::consts::FRAC_PI_4);
+        self.world.set_pose(self.block, block, angle);
+        self.world.halt(self.block);
+        self.world.set_pose(self.agent, agent, 0.0);
+        self.world.set_velocity(self.agent, [0.0, 0.0]);
+        self.goal = goal;
+    }
+    fn apply(&mut self, action: &[f32]) {
+        self.world
+            .set_velocity(self.agent, [action[0] * MAX_SPEED, action[1] * MAX_SPEED]);
+        for _ in 0..SUBSTEPS {
+            self.world.halt(self.block);
+            self.world.step();
+        }
+        self.world.halt(self.block);
+    }
+    fn state(&self) -> Vec<f32> {
+        let a = self.agent();
+        let (b, angle) = self.world.pose(self.block);
+        vec![
+            a[0],
+            a[1],
+            b[0],
+            b[1],
+            v2::wrap_angle(angle),
+            self.goal[0],
+            self.goal[1],
+        ]
+    }
+    fn state_names(&self) -> Vec<&'static str> {
+        vec![
+            "agent_x",
+            "agent_y",
+            "block_x",
+            "block_y",
+            "block_angle",
+            "goal_x",
+            "goal_y",
+        ]
+    }
+    fn action_names(&self) -> Vec<&'static str> {
+        vec!["vx", "vy"]
+    }
+    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        (vec![-1.0, -1.0], vec![1.0, 1.0])
+    }
+    fn success(&self) -> bool {
+        v2::dist(self.world.pose(self.block).0, self.goal) < SUCCESS_DISTANCE
+    }
+    fn draw(&self, canvas: &mut Canvas) {
+        canvas.clear([235, 235, 228]);
+        canvas.circle(self.goal, GOAL_RADIUS, [110, 200, 110]);
+        let (b, angle) = self.world.pose(self.block);
+        let h = f64::from(BLOCK_HALF);
+        let corners = geometry::transform(
+            &[[-h, -h], [h, -h], [h, h], [-h, h]],
+            [f64::from(b[0]), f64::from(b[1])],
+            f64::from(angle),
+        );
+        let corners: Vec<[f32; 2]> = corners.iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
+        canvas.polygon(&corners, [200, 70, 60]);
+        canvas.circle(self.agent(), AGENT_RADIUS, [50, 90, 220]);
+    }
+    fn expert(&self) -> Vec<f32> {
+        let agent = self.agent();
+        let (block, _) = self.world.pose(self.block);
+        let to_goal = v2::sub(self.goal, block);
+        let u = v2::unit(to_goal);
+        // The pushing position: behind the block on the line through the goal.
+        let contact = BLOCK_HALF * 1.2 + AGENT_RADIUS;
+        let behind = v2::sub(block, v2::scale(u, contact));
+        let rel = v2::sub(agent, block);
+        let along = v2::dot(rel, u);
+        let lateral = v2::cross(u, rel);
+        let aligned = along < -contact * 0.8 && lateral.abs() < 0.025;
+        if aligned {
+            // Push towards the goal, steering back onto the line as the block turns and drifts.
+            let target = v2::add(behind, v2::scale(u, v2::norm(to_goal).min(0.06)));
+            return steer(agent, target);
+        }
+        // Go round the block to the pushing position: first sideways out of its way, then back
+        // along its side, then in behind it.
+        let clearance = BLOCK_HALF * 1.5 + AGENT_RADIUS + 0.02;
+        let side = if lateral >= 0.0 { 1.0 } else { -1.0 };
+        let sideways = v2::scale(v2::perp(u), side * clearance);
+        let waypoint = if along > -contact * 0.8 && lateral.abs() < clearance * 0.9 {
+            v2::add(v2::add(block, sideways), v2::scale(u, along))
+        } else if along > -contact * 0.8 {
+            v2::add(v2::add(block, sideways), v2::scale(u, -contact))
+        } else {
+            behind
+        };
+        let waypoint = [waypoint[0].clamp(0.06, 0.94), waypoint[1].clamp(0.06, 0.94)];
+        steer(agent, waypoint)
+    }
+}

@@ -1,0 +1,396 @@
+//! `pusht`: a re-implementation of PushT as used by Diffusion Policy and LeRobot (gym-pusht).
+//!
+//! Faithful to the pymunk original in: the 512 x 512 world with walls at 5 and 506; a circle
+//! agent of radius 15 driven by PD control (k_p 100, k_v 20) towards the commanded target
+//! point, 10 physics steps of 0.01 s per 10 Hz control step; the T block (bar 120 x 30, stem
+//! 30 x 90, mass 1, centre of gravity at the mean of the two rectangles' centroids, moment 3000
+//! as pymunk's code computes it); a fixed goal pose (256, 256, pi/4); quasi-static motion
+//! (pymunk damping 0); zero contact friction (the original sets `friction` on bodies, where
+//! pymunk ignores it); reward clip(coverage / 0.95, 0, 1) and success when coverage > 0.95,
+//! with coverage computed from exact polygon intersection; start state drawn as in gym-pusht
+//! (agent in [50, 450)^2, block in [100, 400)^2 on integers, angle ~ N(0,1) * 2pi - pi).
+//!
+//! Differs in: rapier2d instead of Chipmunk (contact resolution differs in detail, so
+//! trajectories are not bit-identical to pymunk's); our own random generator (seeds do not
+//! reproduce gym-pusht's start states); frames are rasterised directly at the observation size
+//! with anti-aliasing instead of drawn at 512 and resized with OpenCV; walls are boxes rather
+//! than 2-unit-radius segments.
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64;
+use rapier2d::prelude::*;
+
+use super::Task;
+use super::geometry::{self, Point};
+use super::physics::World;
+use super::render::Canvas;
+use super::v2;
+
+const AGENT_RADIUS: f32 = 15.0;
+const K_P: f32 = 100.0;
+const K_V: f32 = 20.0;
+const DT: f32 = 0.01;
+const SUBSTEPS: u32 = 10;
+const FPS: f32 = 10.0;
+pub const GOAL_POSE: [f64; 3] = [256.0, 256.0, std::f64::consts::FRAC_PI_4];
+pub const SUCCESS_COVERAGE: f64 = 0.95;
+/// Centre of gravity in the block's frame: mean of the bar (0, 15) and stem (0, 75) centroids.
+const COG: [f32; 2] = [0.0, 45.0];
+
+/// The T as two disjoint rectangles in the block's frame (bar, then stem).
+pub fn tee_parts() -> [Vec<Point>; 2] {
+    [
+        vec![[-60.0, 0.0], [60.0, 0.0], [60.0, 30.0], [-60.0, 30.0]],
+        vec![[-15.0, 30.0], [15.0, 30.0], [15.0, 120.0], [-15.0, 120.0]],
+    ]
+}
+
+/// Fraction of the goal T covered by a T at `pose` (x, y, angle of the block's frame).
+pub fn coverage(pose: [f64; 3]) -> f64 {
+    let place = |p: [f64; 3]| -> Vec<Vec<Point>> {
+        tee_parts()
+            .iter()
+            .map(|part| geometry::transform(part, [p[0], p[1]], p[2]))
+            .collect()
+    };
+    let goal = place(GOAL_POSE);
+    let goal_area: f64 = goal.iter().map(|g| geometry::area(g)).sum();
+    geometry::intersection_area(&place(pose), &goal) / goal_area
+}
+
+pub struct PushT {
+    world: World,
+    agent: RigidBodyHandle,
+    block: RigidBodyHandle,
+    /// The expert's current push, kept for a few steps so it does not dither between two.
+    plan: std::cell::RefCell<Option<Plan>>,
+}
+
+/// A chosen push: a point on the T's outline and its outward normal, in the block's frame.
+#[derive(Clone, Copy)]
+struct Plan {
+    point: [f32; 2],
+    normal: [f32; 2],
+    translating: bool,
+    pushing_steps: u32,
+    moving_steps: u32,
+}
+
+impl PushT {
+    pub fn new() -> PushT {
+        let mut world = World::new(DT, 30.0);
+        world.add_walls(5.0, 506.0, 20.0);
+        let agent = world.bodies.insert(
+            RigidBodyBuilder::kinematic_velocity_based()
+                .translation(Vector::new(256.0, 400.0))
+                .can_sleep(false),
+        );
+        world.colliders.insert_with_parent(
+            ColliderBuilder::ball(AGENT_RADIUS).friction(0.0),
+            agent,
+            &mut world.bodies,
+        );
+        let block = world.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(Vector::new(256.0, 300.0))
+                .can_sleep(false)
+                .additional_mass_properties(MassProperties::new(
+                    Vector::new(COG[0], COG[1]),
+                    1.0,
+                    3000.0,
+                )),
+        );
+        for part in tee_parts() {
+            let points: Vec<Vector> = part
+                .iter()
+                .map(|p| Vector::new(p[0] as f32, p[1] as f32))
+                .collect();
+            if let Some(collider) = ColliderBuilder::convex_polyline(points) {
+                world.colliders.insert_with_parent(
+                    collider.density(0.0).friction(0.0),
+                    block,
+                    &mut world.bodies,
+                );
+            }
+        }
+        PushT {
+            world,
+            agent,
+            block,
+            plan: std::cell::RefCell::new(None),
+        }
+    }
+
+    fn agent(&self) -> [f32; 2] {
+        self.world.pose(self.agent).0
+    }
+
+    fn block_pose(&self) -> [f64; 3] {
+        let (p, a) = self.world.pose(self.block);
+        [f64::from(p[0]), f64::from(p[1]), f64::from(a)]
+    }
+
+    pub fn coverage(&self) -> f64 {
+        coverage(self.block_pose())
+    }
+
+    /// Whether `point` (world) is within `margin` of the block.
+    fn near_block(&self, point: [f32; 2], margin: f32) -> bool {
+        let (p, a) = self.world.pose(self.block);
+        let rel = v2::sub(point, p);
+        let (s, c) = a.sin_cos();
+        let local = [c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]];
+        let inside = |x0: f32, x1: f32, y0: f32, y1: f32| {
+            local[0] > x0 - margin
+                && local[0] < x1 + margin
+                && local[1] > y0 - margin
+                && local[1] < y1 + margin
+        };
+        inside(-60.0, 60.0, 0.0, 30.0) || inside(-15.0, 15.0, 30.0, 120.0)
+    }
+}
+
+impl Default for PushT {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Task for PushT {
+    fn extent(&self) -> f32 {
+        512.0
+    }
+    fn fps(&self) -> f32 {
+        FPS
+    }
+    fn reset(&mut self, rng: &mut Pcg64) {
+        let agent = [
+            rng.random_range(50..450) as f32,
+            rng.random_range(50..450) as f32,
+        ];
+        let block = [
+            rng.random_range(100..400) as f32,
+            rng.random_range(100..400) as f32,
+        ];
+        let normal: f32 = StandardNormal.sample(rng);
+        let angle = normal * std::f32::consts::TAU - std::f32::consts::PI;
+        self.world.set_pose(self.agent, agent, 0.0);
+        self.world.set_velocity(self.agent, [0.0, 0.0]);
+        self.world.set_pose(self.block, block, angle);
+        self.world.halt(self.block);
+        self.plan.replace(None);
+        // As in the original, one physics step lets the placement take effect.
+        self.world.step();
+        self.world.halt(self.block);
+    }
+    fn apply(&mut self, action: &[f32]) {
+        let target = [action[0], action[1]];
+        for _ in 0..SUBSTEPS {
+            let pos = self.agent();
+            let vel = self.world.velocity(self.agent);
+            let acc = v2::add(v2::scale(v2::sub(target, pos), K_P), v2::scale(vel, -K_V));
+            self.world
+                .set_velocity(self.agent, v2::add(vel, v2::scale(acc, DT)));
+            self.world.halt(self.block);
+            self.world.step();
+        }
+        self.world.halt(self.block);
+    }
+    fn state(&self) -> Vec<f32> {
+        let a = self.agent();
+        let (b, angle) = self.world.pose(self.block);
+        vec![
+            a[0],
+            a[1],
+            b[0],
+            b[1],
+            angle.rem_euclid(std::f32::consts::TAU),
+        ]
+    }
+    fn state_names(&self) -> Vec<&'static str> {
+        vec!["agent_x", "agent_y", "block_x", "block_y", "block_angle"]
+    }
+    fn action_names(&self) -> Vec<&'static str> {
+        vec!["target_x", "target_y"]
+    }
+    fn action_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        (vec![0.0, 0.0], vec![512.0, 512.0])
+    }
+    fn success(&self) -> bool {
+        self.coverage() > SUCCESS_COVERAGE
+    }
+    fn reward(&self) -> f32 {
+        (self.coverage() / SUCCESS_COVERAGE).clamp(0.0, 1.0) as f32
+    }
+    fn draw(&self, canvas: &mut Canvas) {
+        canvas.clear([255, 255, 255]);
+        let to_f32 = |poly: Vec<Point>| -> Vec<[f32; 2]> {
+            poly.iter().map(|p| [p[0] as f32, p[1] as f32]).collect()
+        };
+        let goal = GOAL_POSE;
+        for part in tee_parts() {
+            canvas.polygon(
+                &to_f32(geometry::transform(&part, [goal[0], goal[1]], goal[2])),
+                [144, 238, 144],
+            );
+        }
+        let b = self.block_pose();
+        for part in tee_parts() {
+            canvas.polygon(
+                &to_f32(geometry::transform(&part, [b[0], b[1]], b[2])),
+                [119, 136, 153],
+            );
+        }
+        canvas.circle(self.agent(), AGENT_RADIUS, [65, 105, 225]);
+    }
+
+    /// A geometric pusher in two phases: translate the block until its centre of gravity is
+    /// near the goal's, then turn it. It picks the outline point whose inward push best serves
+    /// the phase, orbits the block to reach it, and pushes through it. PD control covers only
+    /// about a quarter of the way to a commanded point per step, so targets are set ahead.
+    fn expert(&self) -> Vec<f32> {
+        let agent = self.agent();
+        let b = self.block_pose();
+        let (pos, angle) = ([b[0] as f32, b[1] as f32], b[2] as f32);
+        let (s, c) = angle.sin_cos();
+        let to_world = |p: [f32; 2]| [c * p[0] - s * p[1] + pos[0], s * p[0] + c * p[1] + pos[1]];
+        let rotate = |v: [f32; 2]| [c * v[0] - s * v[1], s * v[0] + c * v[1]];
+        let cog = to_world(COG);
+        let (gs, gc) = (GOAL_POSE[2] as f32).sin_cos();
+        let goal_cog = [
+            gc * COG[0] - gs * COG[1] + GOAL_POSE[0] as f32,
+            gs * COG[0] + gc * COG[1] + GOAL_POSE[1] as f32,
+        ];
+        let err = v2::sub(goal_cog, cog);
+        let dir = v2::unit(err);
+        let turn = v2::wrap_angle(GOAL_POSE[2] as f32 - angle);
+        let translating = v2::norm(err) > 12.0;
+        // Outline edges of the T (local frame) with outward normals.
+        let edges: [([f32; 2], [f32; 2], [f32; 2]); 8] = [
+            ([-60.0, 0.0], [60.0, 0.0], [0.0, -1.0]),
+            ([60.0, 0.0], [60.0, 30.0], [1.0, 0.0]),
+            ([60.0, 30.0], [15.0, 30.0], [0.0, 1.0]),
+            ([15.0, 30.0], [15.0, 120.0], [1.0, 0.0]),
+            ([15.0, 120.0], [-15.0, 120.0], [0.0, 1.0]),
+            ([-15.0, 120.0], [-15.0, 30.0], [-1.0, 0.0]),
+            ([-15.0, 30.0], [-60.0, 30.0], [0.0, 1.0]),
+            ([-60.0, 30.0], [-60.0, 0.0], [-1.0, 0.0]),
+        ];
+        let mut plan = self.plan.borrow_mut();
+        let stale = plan.is_none_or(|p| {
+            p.translating != translating || p.pushing_steps >= 6 || p.moving_steps >= 30
+        });
+        if stale {
+            *plan = None;
+        }
+        let mut best: Option<(f32, [f32; 2], [f32; 2])> = None;
+        for (a, e, n) in edges {
+            if plan.is_some() {
+                break;
+            }
+            for k in 1..6 {
+                let t = k as f32 / 6.0;
+                let local = [a[0] + (e[0] - a[0]) * t, a[1] + (e[1] - a[1]) * t];
+                let q = to_world(local);
+                let normal = rotate(n);
+                let push = v2::scale(normal, -1.0);
+                let torque = v2::cross(v2::sub(q, cog), push) / 75.0;
+                let along = v2::dot(push, dir);
+                let score = if translating {
+                    along - 0.6 * torque.abs()
+                } else {
+                    torque * turn.signum() - 0.3 * along.abs()
+                } - 0.0005 * v2::dist(agent, q);
+                if best.is_none_or(|(s0, _, _)| score > s0) {
+                    best = Some((score, local, n));
+                }
+            }
+        }
+        if let Some((_, point, normal)) = best {
+            *plan = Some(Plan {
+                point,
+                normal,
+                translating,
+                pushing_steps: 0,
+                moving_steps: 0,
+            });
+        }
+        let Some(current) = plan.as_mut() else {
+            return vec![agent[0], agent[1]];
+        };
+        let (q, normal) = (to_world(current.point), rotate(current.normal));
+        let approach = v2::add(q, v2::scale(normal, AGENT_RADIUS + 6.0));
+        let depth = if translating {
+            (0.5 * v2::norm(err)).min(30.0)
+        } else {
+            10.0 + 25.0 * turn.abs().min(1.0)
+        };
+        let target = if v2::dist(agent, approach) < 14.0 {
+            current.pushing_steps += 1;
+            v2::sub(q, v2::scale(normal, depth))
+        } else {
+            current.moving_steps += 1;
+            let blocked = (1..=10).any(|k| {
+                let p = v2::add(agent, v2::scale(v2::sub(approach, agent), k as f32 / 10.0));
+                self.near_block(p, AGENT_RADIUS + 2.0)
+            });
+            if blocked {
+                // Orbit the centre of gravity towards the approach point.
+                let from = v2::sub(agent, cog);
+                let to = v2::sub(approach, cog);
+                let sign = if v2::cross(from, to) >= 0.0 {
+                    1.0
+                } else {
+                    -1.0
+                };
+                let step = 0.7 * sign;
+                let (ss, cs) = (step as f32).sin_cos();
+                let u = v2::unit(from);
+                let rotated = [cs * u[0] - ss * u[1], ss * u[0] + cs * u[1]];
+                v2::add(cog, v2::scale(rotated, 115.0))
+            } else {
+                // Overshoot so the PD-driven agent covers the distance in a few steps.
+                v2::add(agent, v2::scale(v2::sub(approach, agent), 1.8))
+            }
+        };
+        vec![target[0].clamp(0.0, 512.0), target[1].clamp(0.0, 512.0)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coverage_of_hand_computed_poses() {
+        // Exactly on the goal.
+        assert!((coverage(GOAL_POSE) - 1.0).abs() < 1e-9);
+        // Shifted by half the bar's width (60) along the goal's own x axis: the bar overlaps
+        // by 60 of 120 (1800 of 3600), the stem (30 wide, at |x| < 15) not at all.
+        let (s, c) = GOAL_POSE[2].sin_cos();
+        let shifted = [
+            GOAL_POSE[0] + 60.0 * c,
+            GOAL_POSE[1] + 60.0 * s,
+            GOAL_POSE[2],
+        ];
+        assert!((coverage(shifted) - 1800.0 / 6300.0).abs() < 1e-9);
+        // Shifted by half the stem's width (15): bar 105/120 of 3600, stem 15/30 of 2700.
+        let shifted = [
+            GOAL_POSE[0] + 15.0 * c,
+            GOAL_POSE[1] + 15.0 * s,
+            GOAL_POSE[2],
+        ];
+        assert!((coverage(shifted) - (3150.0 + 1350.0) / 6300.0).abs() < 1e-9);
+        // Far away: nothing.
+        assert_eq!(coverage([50.0, 50.0, 0.0]), 0.0);
+        // Turned by pi about the goal origin: the bars overlap only at y in [0,30] vs [-30,0].
+        assert!(
+            coverage([
+                GOAL_POSE[0],
+                GOAL_POSE[1],
+                GOAL_POSE[2] + std::f64::consts::PI
+            ]) < 1e-9
+        );
+    }
+}

@@ -1,0 +1,216 @@
+//! `collect`: runs behaviour policies in the ground-truth simulator and writes their episodes
+//! as a trajectory table (World4RL's recipe: expert, Gaussian-noisy expert and random
+//! episodes). With a `policy` input (a policy artifact), it also runs that policy, which is how
+//! the evaluate and fold stages gather rollouts of a refined policy.
+//!
+//! Inputs: `policy` (optional). Outputs: `data/` (`trajectories.parquet`), `preview/`
+//! (`episodes.rrd`, the first episodes in Rerun).
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::data::trajectory::{DatasetMeta, ImageEncoding, TrajectoryWriter};
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::sim::policy::{self, Policy, Scripted};
+use crate::sim::rollout::{EpisodeJob, run_episodes};
+use crate::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
+use crate::viz;
+
+pub const TRAJECTORIES: &str = "trajectories.parquet";
+
+/// A group of episodes of one scripted behaviour.
+#[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(tag = "policy", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Behaviour {
+    Expert {
+        episodes: u32,
+    },
+    /// Expert plus Gaussian noise of `std` x the half-range of each action dimension.
+    Noisy {
+        episodes: u32,
+        std: f32,
+    },
+    Random {
+        episodes: u32,
+    },
+}
+
+impl Behaviour {
+    fn split(&self) -> (Scripted, u32) {
+        match *self {
+            Behaviour::Expert { episodes } => (Scripted::Expert, episodes),
+            Behaviour::Noisy { episodes, std } => (Scripted::Noisy { std }, episodes),
+            Behaviour::Random { episodes } => (Scripted::Random, episodes),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CollectParams {
+    pub task: TaskKind,
+    /// Frame size in pixels (square).
+    #[serde(default = "default_image_size")]
+    pub image_size: u32,
+    /// Episode length limit (default: 50 for reach/push, 300 for pusht).
+    #[serde(default)]
+    pub max_steps: Option<u32>,
+    /// Scripted episodes, e.g. `[{policy: expert, episodes: 50}, {policy: noisy, std: 0.3,
+    /// episodes: 150}, {policy: random, episodes: 30}]`.
+    #[serde(default)]
+    pub behaviours: Vec<Behaviour>,
+    /// Episodes of the policy wired as input `policy`.
+    #[serde(default)]
+    pub policy_episodes: u32,
+    #[serde(default = "default_encoding")]
+    pub image_encoding: ImageEncoding,
+    /// Which seed split episodes come from: `train` for data, `eval` for evaluation.
+    #[serde(default = "default_split")]
+    pub split: Split,
+    /// Offset into the split's episode seeds (so two collections can use disjoint seeds).
+    #[serde(default)]
+    pub first_episode: u64,
+    /// How many episodes go into the Rerun preview.
+    #[serde(default = "default_preview")]
+    pub preview_episodes: usize,
+}
+
+fn default_image_size() -> u32 {
+    32
+}
+/// PNG: faster to write and read than raw frames here (see schemas/trajectory.md).
+fn default_encoding() -> ImageEncoding {
+    ImageEncoding::Png
+}
+fn default_split() -> Split {
+    Split::Train
+}
+fn default_preview() -> usize {
+    4
+}
+
+impl CollectParams {
+    pub fn env_config(&self) -> EnvConfig {
+        EnvConfig {
+            task: self.task,
+            image_size: self.image_size,
+            max_steps: self.max_steps.unwrap_or(self.task.default_max_steps()),
+        }
+    }
+}
+
+pub struct CollectStage;
+
+/// The dataset description of an environment.
+pub fn dataset_meta(config: EnvConfig, encoding: ImageEncoding) -> DatasetMeta {
+    let spec = Env::new(config).spec();
+    DatasetMeta {
+        version: 1,
+        image_height: config.image_size,
+        image_width: config.image_size,
+        image_encoding: encoding,
+        fps: spec.fps,
+        state_names: spec.state_names,
+        action_names: spec.action_names,
+        action_low: spec.action_low,
+        action_high: spec.action_high,
+        tasks: vec![config.task.name().to_owned()],
+    }
+}
+
+impl Stage for CollectStage {
+    type Params = CollectParams;
+    const KIND: &'static str = "collect";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str = "run behaviour policies in the simulator; write a trajectory table";
+
+    fn ports(&self, p: &CollectParams) -> Result<Ports, String> {
+        if ![32, 64, 96].contains(&p.image_size) && !(8..=256).contains(&p.image_size) {
+            return Err(format!("image_size {} is outside 8..=256", p.image_size));
+        }
+        let total: u64 = p
+            .behaviours
+            .iter()
+            .map(|b| u64::from(b.split().1))
+            .sum::<u64>()
+            + u64::from(p.policy_episodes);
+        if total == 0 {
+            return Err("no episodes: give `behaviours` or `policy_episodes`".into());
+        }
+        Ok(Ports {
+            inputs: if p.policy_episodes > 0 {
+                vec!["policy".into()]
+            } else {
+                vec![]
+            },
+            extra_inputs: false,
+            outputs: vec!["data".into(), "preview".into()],
+        })
+    }
+
+    fn run(&self, p: &CollectParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let config = p.env_config();
+        let mut policies: Vec<(Box<dyn Policy>, u32)> = p
+            .behaviours
+            .iter()
+            .map(|b| {
+                let (scripted, n) = b.split();
+                (Box::new(scripted) as Box<dyn Policy>, n)
+            })
+            .collect();
+        if p.policy_episodes > 0 {
+            let loaded = policy::load(ctx.input("policy")?)
+                .map_err(|e| StageError::Failed(e.to_string()))?;
+            policies.push((loaded, p.policy_episodes));
+        }
+        let mut jobs = Vec::new();
+        for (policy, n) in &policies {
+            for _ in 0..*n {
+                let i = jobs.len() as u64;
+                jobs.push(EpisodeJob {
+                    policy: policy.as_ref(),
+                    seed: episode_seed(ctx.seed(), p.split, p.first_episode + i),
+                    index: i as i64,
+                });
+            }
+        }
+        ctx.progress().set_total(jobs.len() as u64);
+        let progress = ctx.progress();
+        let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
+
+        let data_dir = ctx.output("data");
+        std::fs::create_dir_all(&data_dir)
+            .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
+        let meta = dataset_meta(config, p.image_encoding);
+        let fail = |e: crate::data::trajectory::DataError| StageError::Failed(e.to_string());
+        let mut writer =
+            TrajectoryWriter::create(&data_dir.join(TRAJECTORIES), meta.clone()).map_err(fail)?;
+        let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
+        for e in &episodes {
+            let entry = by_policy.entry(e.policy.clone()).or_default();
+            entry.0 += 1;
+            entry.1 += u32::from(e.success);
+        }
+        let preview: Vec<_> = episodes.iter().take(p.preview_episodes).cloned().collect();
+        for e in episodes {
+            writer.write(e).map_err(fail)?;
+        }
+        let rows = writer.finish().map_err(fail)?;
+        for (name, (n, ok)) in &by_policy {
+            ctx.log(format!("{name}: {ok}/{n} episodes succeeded"));
+        }
+        ctx.log(format!("{rows} rows written"));
+
+        let preview_dir = ctx.output("preview");
+        std::fs::create_dir_all(&preview_dir)
+            .map_err(|e| StageError::io(preview_dir.display().to_string(), e))?;
+        viz::save_episodes(
+            &preview_dir.join("episodes.rrd"),
+            ctx.stage(),
+            &meta,
+            &preview,
+        )
+        .map_err(|e| StageError::Failed(e.to_string()))?;
+        Ok(())
+    }
+}

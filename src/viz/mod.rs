@@ -1,0 +1,73 @@
+//! Rerun recordings (`.rrd`) of what the flywheel produces, saved into artifacts. The entity
+//! layout is stable (see ARCHITECTURE.md): per episode `episode/<index>/real/camera`,
+//! `.../action`, `.../reward`, `.../success`, on the `frame_index` timeline and a global `step`
+//! timeline.
+
+use std::path::Path;
+
+use crate::data::trajectory::{DatasetMeta, Episode};
+
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {message}", path.display())]
+pub struct VizError {
+    path: std::path::PathBuf,
+    message: String,
+}
+
+fn recording(path: &Path, name: &str) -> Result<rerun::RecordingStream, VizError> {
+    let err = |e: &dyn std::fmt::Display| VizError {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let rec = rerun::RecordingStreamBuilder::new("flywheel")
+        .recording_id(format!("flywheel-{name}"))
+        .save(path)
+        .map_err(|e| err(&e))?;
+    // Wall-clock time would make two identical runs give different recordings.
+    rec.set_log_time_enabled(false);
+    Ok(rec)
+}
+
+/// Logs episodes (camera frames, actions, rewards, success) and saves them to `path`.
+pub fn save_episodes(
+    path: &Path,
+    name: &str,
+    meta: &DatasetMeta,
+    episodes: &[Episode],
+) -> Result<(), VizError> {
+    let err = |e: &dyn std::fmt::Display| VizError {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let rec = recording(path, name)?;
+    let mut step = 0i64;
+    for e in episodes {
+        let base = format!("episode/{}", e.index);
+        for (i, f) in e.frames.iter().enumerate() {
+            rec.set_time_sequence("frame_index", i as i64);
+            rec.set_time_sequence("step", step);
+            step += 1;
+            let image =
+                rerun::Image::from_rgb24(f.image.clone(), [meta.image_width, meta.image_height]);
+            rec.log(format!("{base}/real/camera"), &image)
+                .map_err(|e| err(&e))?;
+            if !f.terminal {
+                let action: Vec<f64> = f.action.iter().map(|&a| f64::from(a)).collect();
+                rec.log(format!("{base}/action"), &rerun::Scalars::new(action))
+                    .map_err(|e| err(&e))?;
+            }
+            rec.log(
+                format!("{base}/reward"),
+                &rerun::Scalars::single(f64::from(f.reward)),
+            )
+            .map_err(|e| err(&e))?;
+            rec.log(
+                format!("{base}/success"),
+                &rerun::Scalars::single(if f.success { 1.0 } else { 0.0 }),
+            )
+            .map_err(|e| err(&e))?;
+        }
+    }
+    rec.flush_blocking().map_err(|e| err(&e))?;
+    Ok(())
+}

@@ -1,0 +1,159 @@
+//! The ground-truth simulator: determinism, expert quality, the trajectory table round trip and
+//! an independent reader (pyarrow).
+
+use flywheel::data::trajectory::{ImageEncoding, TrajectoryReader, TrajectoryWriter};
+use flywheel::sim::policy::Scripted;
+use flywheel::sim::rollout::{EpisodeJob, run_episode, run_episodes};
+use flywheel::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
+use flywheel::stages::collect::dataset_meta;
+
+fn config(task: TaskKind, size: u32) -> EnvConfig {
+    EnvConfig {
+        task,
+        image_size: size,
+        max_steps: task.default_max_steps(),
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_episode() {
+    for task in [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht] {
+        let cfg = EnvConfig {
+            max_steps: 40,
+            ..config(task, 32)
+        };
+        let policy = Scripted::Noisy { std: 0.3 };
+        let a = run_episode(cfg, &policy, 7, 0);
+        let b = run_episode(cfg, &policy, 7, 0);
+        assert_eq!(a, b, "{task:?}");
+        let c = run_episode(cfg, &policy, 8, 0);
+        assert_ne!(
+            a.frames[0].image, c.frames[0].image,
+            "{task:?}: seeds 7 and 8 start alike"
+        );
+    }
+}
+
+#[test]
+fn frames_have_the_configured_size_and_show_the_scene() {
+    for size in [32, 64, 96] {
+        let mut env = Env::new(config(TaskKind::Push, size));
+        let obs = env.reset(3);
+        assert_eq!(obs.image.len(), (size * size * 3) as usize);
+        // Background, goal, block and agent: several distinct colours, anti-aliased edges.
+        let mut colours: Vec<[u8; 3]> = obs.image.chunks(3).map(|p| [p[0], p[1], p[2]]).collect();
+        colours.sort();
+        colours.dedup();
+        assert!(colours.len() > 8, "{size}: only {} colours", colours.len());
+    }
+}
+
+fn success_rate(task: TaskKind, policy: &Scripted, episodes: u64) -> f64 {
+    let cfg = config(task, 32);
+    let jobs: Vec<EpisodeJob> = (0..episodes)
+        .map(|i| EpisodeJob {
+            policy,
+            seed: episode_seed(1, Split::Eval, i),
+            index: i as i64,
+        })
+        .collect();
+    let eps = run_episodes(cfg, &jobs, &|| {});
+    eps.iter().filter(|e| e.success).count() as f64 / episodes as f64
+}
+
+#[test]
+fn the_push_expert_succeeds_at_least_90_percent_and_random_rarely() {
+    let expert = success_rate(TaskKind::Push, &Scripted::Expert, 200);
+    assert!(expert >= 0.9, "push expert: {expert}");
+    let random = success_rate(TaskKind::Push, &Scripted::Random, 100);
+    assert!(random < 0.2, "push random: {random}");
+    let reach = success_rate(TaskKind::Reach, &Scripted::Expert, 100);
+    assert!(reach >= 0.99, "reach expert: {reach}");
+}
+
+#[test]
+fn a_trajectory_table_round_trips_in_both_image_encodings() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = EnvConfig {
+        max_steps: 30,
+        ..config(TaskKind::Push, 32)
+    };
+    let episodes: Vec<_> = (0..5)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.2 }, 100 + i, i as i64))
+        .collect();
+    for encoding in [ImageEncoding::Raw, ImageEncoding::Png] {
+        let path = dir.path().join(format!("{encoding:?}.parquet"));
+        let meta = dataset_meta(cfg, encoding);
+        let mut w = TrajectoryWriter::create(&path, meta.clone()).unwrap();
+        for e in &episodes {
+            w.write(e.clone()).unwrap();
+        }
+        let rows = w.finish().unwrap();
+        assert_eq!(
+            rows as usize,
+            episodes.iter().map(|e| e.frames.len()).sum::<usize>()
+        );
+        let (read_meta, read) = TrajectoryReader::read_all(&path).unwrap();
+        assert_eq!(read_meta, meta);
+        assert_eq!(read, episodes, "{encoding:?}");
+    }
+}
+
+#[test]
+fn a_bad_episode_is_refused_and_leaves_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = EnvConfig {
+        max_steps: 5,
+        ..config(TaskKind::Reach, 32)
+    };
+    let path = dir.path().join("t.parquet");
+    let mut w = TrajectoryWriter::create(&path, dataset_meta(cfg, ImageEncoding::Raw)).unwrap();
+    let mut e = run_episode(cfg, &Scripted::Expert, 1, 0);
+    e.frames[2].state.pop();
+    let err = w.write(e).unwrap_err().to_string();
+    assert!(
+        err.contains("episode 0 frame 2: state has 3 values, the dataset 4"),
+        "{err}"
+    );
+    drop(w);
+    assert!(!path.exists());
+    let err = TrajectoryReader::open(&dir.path().join("missing.parquet"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("missing.parquet"), "{err}");
+}
+
+#[test]
+fn pyarrow_reads_the_documented_columns() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = EnvConfig {
+        max_steps: 20,
+        ..config(TaskKind::Pusht, 96)
+    };
+    for encoding in [ImageEncoding::Raw, ImageEncoding::Png] {
+        let path = dir.path().join("t.parquet");
+        let mut w = TrajectoryWriter::create(&path, dataset_meta(cfg, encoding)).unwrap();
+        let mut rows = 0;
+        for i in 0..3 {
+            let e = run_episode(cfg, &Scripted::Random, i, i as i64);
+            rows += e.frames.len();
+            w.write(e).unwrap();
+        }
+        w.finish().unwrap();
+        let script = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/python/check_trajectory.py"
+        );
+        let out = std::process::Command::new("python3")
+            .args([script, path.to_str().unwrap(), &rows.to_string()])
+            .output()
+            .expect("python3 runs");
+        assert!(
+            out.status.success(),
+            "pyarrow check failed (is pyarrow installed? .ci/run installs it):\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
