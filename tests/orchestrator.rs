@@ -552,14 +552,32 @@ fn the_smoke_pipeline_runs() {
     assert!(out.contains("0 done"), "{out}");
     let status = p.ok(&["status", "--json", "--store", store.to_str().unwrap()]);
     let status: Value = serde_json::from_str(&status).unwrap();
-    let report = status["stages"].as_array().unwrap().iter().find(|s| s["name"] == "report").unwrap();
-    let summary = std::fs::read_to_string(Path::new(report["artifact"].as_str().unwrap()).join("summary")).unwrap();
+    let report = status["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "report")
+        .unwrap();
+    let summary =
+        std::fs::read_to_string(Path::new(report["artifact"].as_str().unwrap()).join("summary"))
+            .unwrap();
     // Round 2's fold carried round 1's notes forward: two lines of notes.
-    assert!(summary.contains("trajectories.parquet") && summary.trim_end().ends_with('2'), "{summary}");
-    let collect = status["stages"].as_array().unwrap().iter().find(|s| s["name"] == "collect").unwrap();
+    assert!(
+        summary.contains("trajectories.parquet") && summary.trim_end().ends_with('2'),
+        "{summary}"
+    );
+    let collect = status["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "collect")
+        .unwrap();
     let data = Path::new(collect["artifact"].as_str().unwrap()).join("data");
     let inspect = p.ok(&["inspect", data.to_str().unwrap()]);
-    assert!(inspect.contains("10 episodes") && inspect.contains("expert") && inspect.contains("random"), "{inspect}");
+    assert!(
+        inspect.contains("10 episodes") && inspect.contains("expert") && inspect.contains("random"),
+        "{inspect}"
+    );
 }
 
 #[test]
@@ -570,9 +588,13 @@ fn collecting_twice_gives_identical_data() {
             let p = Project::new();
             p.write("p.yaml", yaml);
             p.ok(&["run", "p.yaml", "--jobs", "1"]);
-            let manifest = std::fs::read_to_string(p.artifact_of("collect").join("manifest.json")).unwrap();
+            let manifest =
+                std::fs::read_to_string(p.artifact_of("collect").join("manifest.json")).unwrap();
             let manifest: Value = serde_json::from_str(&manifest).unwrap();
-            manifest["outputs"]["data"]["digest"].as_str().unwrap().to_owned()
+            manifest["outputs"]["data"]["digest"]
+                .as_str()
+                .unwrap()
+                .to_owned()
         })
         .collect();
     assert_eq!(digests[0], digests[1]);

@@ -17,7 +17,11 @@ fn rerun(args: &[&str], home: &std::path::Path) -> String {
         .env("XDG_DATA_HOME", home.join("data"))
         .output()
         .expect("the `rerun` CLI runs (pip install rerun-sdk==0.36.3; .ci/run installs it)");
-    assert!(out.status.success(), "rerun {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "rerun {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
@@ -29,16 +33,28 @@ fn episode_recordings_verify_and_hold_every_frame() {
         image_size: 32,
         max_steps: 30,
     };
-    let episodes: Vec<_> = (0..3).map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, i, i as i64)).collect();
+    let episodes: Vec<_> = (0..3)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, i, i as i64))
+        .collect();
     let path = dir.path().join("episodes.rrd");
-    flywheel::viz::save_episodes(&path, "test", &dataset_meta(cfg, ImageEncoding::Png), &episodes).unwrap();
+    flywheel::viz::save_episodes(
+        &path,
+        "test",
+        &dataset_meta(cfg, ImageEncoding::Png),
+        &episodes,
+    )
+    .unwrap();
     let _ = rerun(&["analytics", "disable"], dir.path());
     rerun(&["rrd", "verify", path.to_str().unwrap()], dir.path());
     let printed = rerun(&["rrd", "print", "-v", path.to_str().unwrap()], dir.path());
     // "Chunk(..) with N rows (..) - /episode/I/real/camera - data columns: [..]"
     let mut rows: BTreeMap<String, usize> = BTreeMap::new();
     for line in printed.lines().filter(|l| l.starts_with("Chunk(")) {
-        let n: Option<usize> = line.split(" with ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok());
+        let n: Option<usize> = line
+            .split(" with ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|n| n.parse().ok());
         let entity = line.split(" - ").nth(1).map(str::to_owned);
         if let (Some(n), Some(entity)) = (n, entity) {
             *rows.entry(entity).or_default() += n;
@@ -46,8 +62,20 @@ fn episode_recordings_verify_and_hold_every_frame() {
     }
     for e in &episodes {
         let frames = e.frames.len();
-        assert_eq!(rows.get(&format!("/episode/{}/real/camera", e.index)), Some(&frames), "{rows:?}");
-        assert_eq!(rows.get(&format!("/episode/{}/reward", e.index)), Some(&frames), "{rows:?}");
-        assert_eq!(rows.get(&format!("/episode/{}/action", e.index)), Some(&(frames - 1)), "{rows:?}");
+        assert_eq!(
+            rows.get(&format!("/episode/{}/real/camera", e.index)),
+            Some(&frames),
+            "{rows:?}"
+        );
+        assert_eq!(
+            rows.get(&format!("/episode/{}/reward", e.index)),
+            Some(&frames),
+            "{rows:?}"
+        );
+        assert_eq!(
+            rows.get(&format!("/episode/{}/action", e.index)),
+            Some(&(frames - 1)),
+            "{rows:?}"
+        );
     }
 }

@@ -146,6 +146,12 @@ fn parse_overrides(set: &[String]) -> Result<Vec<Override>> {
         .collect()
 }
 
+impl PipelineArgs {
+    fn load(&self, registry: &Registry) -> Result<(Pipeline, Store)> {
+        load(registry, &self.pipeline, &self.set, self.store.as_deref())
+    }
+}
+
 fn load(
     registry: &Registry,
     path: &Path,
@@ -170,12 +176,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             dry_run,
             quiet,
         } => {
-            let (pipeline, store) = load(
-                &registry,
-                &target.pipeline,
-                &target.set,
-                target.store.as_deref(),
-            )?;
+            let (pipeline, store) = target.load(&registry)?;
             let opts = RunOptions {
                 jobs,
                 force,
@@ -211,12 +212,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             })
         }
         Command::Plan { target, json } => {
-            let (pipeline, store) = load(
-                &registry,
-                &target.pipeline,
-                &target.set,
-                target.store.as_deref(),
-            )?;
+            let (pipeline, store) = target.load(&registry)?;
             print_plan(&pipeline, &store, &RunOptions::default(), json)?;
             Ok(ExitCode::SUCCESS)
         }

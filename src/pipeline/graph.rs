@@ -132,6 +132,12 @@ struct Template<'a> {
     prepared: Prepared,
 }
 
+impl Template<'_> {
+    fn has_output(&self, name: &str) -> bool {
+        self.prepared.ports.outputs.iter().any(|o| o == name)
+    }
+}
+
 fn merge_defaults(
     defaults: Option<&Located<Node>>,
     params: Option<&Located<Node>>,
@@ -286,13 +292,7 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                         format!("rounds.carry: no stage `{}`", reference.stage),
                     ));
                 };
-                if !templates[i]
-                    .prepared
-                    .ports
-                    .outputs
-                    .iter()
-                    .any(|o| o == reference.output)
-                {
+                if !templates[i].has_output(reference.output) {
                     return Err(err(
                         l.pos,
                         format!(
@@ -343,13 +343,7 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                     ),
                 ));
             };
-            if !templates[j]
-                .prepared
-                .ports
-                .outputs
-                .iter()
-                .any(|o| o == reference.output)
-            {
+            if !templates[j].has_output(reference.output) {
                 return Err(err(
                     source.pos,
                     format!(
