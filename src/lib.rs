@@ -7,6 +7,7 @@
 
 pub mod cli;
 pub mod data;
+pub mod model;
 pub mod pipeline;
 pub mod sim;
 pub mod stages;

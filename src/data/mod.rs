@@ -2,4 +2,5 @@
 //! (`inspect`). Readers and writers for other formats (LeRobot, MCAP) plug in here.
 
 pub mod inspect;
+pub mod scalars;
 pub mod trajectory;

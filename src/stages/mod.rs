@@ -6,6 +6,9 @@ pub mod command;
 pub mod concat;
 pub mod echo;
 pub mod steps;
+pub mod train_reward;
+pub mod train_world_model;
+pub mod world_model_eval;
 
 use crate::pipeline::Registry;
 
@@ -17,6 +20,9 @@ pub fn builtin() -> Registry {
         .register(command::CommandStage)
         .register(concat::ConcatStage)
         .register(echo::EchoStage)
-        .register(steps::StepsStage);
+        .register(steps::StepsStage)
+        .register(train_reward::TrainRewardStage)
+        .register(train_world_model::TrainWorldModelStage)
+        .register(world_model_eval::WorldModelEvalStage);
     registry
 }

@@ -71,3 +71,48 @@ pub fn save_episodes(
     rec.flush_blocking().map_err(|e| err(&e))?;
     Ok(())
 }
+
+/// A learning curve as scalars on the `iteration` timeline.
+pub fn save_curve(path: &Path, name: &str, entity: &str, values: &[f64]) -> Result<(), VizError> {
+    let err = |e: &dyn std::fmt::Display| VizError {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let rec = recording(path, name)?;
+    for (i, v) in values.iter().enumerate() {
+        rec.set_time_sequence("iteration", i as i64 + 1);
+        rec.log(entity, &rerun::Scalars::single(*v)).map_err(|e| err(&e))?;
+    }
+    rec.flush_blocking().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+/// One episode's real frames beside the world model's open-loop prediction of them.
+pub struct RolloutPair {
+    pub episode: i64,
+    /// Packed RGB u8 frames.
+    pub real: Vec<Vec<u8>>,
+    pub imagined: Vec<Vec<u8>>,
+}
+
+/// Imagined vs real frames on one `frame_index` timeline: `episode/<i>/real/camera` and
+/// `episode/<i>/imagined/camera`.
+pub fn save_rollouts(path: &Path, name: &str, size: u32, pairs: &[RolloutPair]) -> Result<(), VizError> {
+    let err = |e: &dyn std::fmt::Display| VizError {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let rec = recording(path, name)?;
+    for pair in pairs {
+        let base = format!("episode/{}", pair.episode);
+        for (which, frames) in [("real", &pair.real), ("imagined", &pair.imagined)] {
+            for (i, f) in frames.iter().enumerate() {
+                rec.set_time_sequence("frame_index", i as i64);
+                rec.log(format!("{base}/{which}/camera"), &rerun::Image::from_rgb24(f.clone(), [size, size]))
+                    .map_err(|e| err(&e))?;
+            }
+        }
+    }
+    rec.flush_blocking().map_err(|e| err(&e))?;
+    Ok(())
+}

@@ -1,0 +1,101 @@
+//! The default world model's cost on this machine: one training step (batch 16, 32x32) and
+//! imagined frames per second (batch 32, 3 Euler steps and 1 step), with the reference run of
+//! the identical network in PyTorch (`benches/torch_world_model.py`) side by side when
+//! `python3 -c "import torch"` works. `cargo bench --bench world_model`.
+
+use std::process::Command;
+use std::time::Instant;
+
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+
+use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
+use flywheel::model::edm::Sampler;
+use flywheel::model::unet::UNetConfig;
+use flywheel::model::world_model::{TrainSettings, Trainer, WorldModelSpec, windows};
+use flywheel::sim::policy::Scripted;
+use flywheel::sim::rollout::run_episode;
+use flywheel::sim::{EnvConfig, TaskKind};
+
+fn main() {
+    let size = 32;
+    let encoder = ActionEncoder::new(EncodingKind::TwoHot, 21, vec![-1.0, -1.0], vec![1.0, 1.0]);
+    let mut spec = WorldModelSpec {
+        image_size: size,
+        context_frames: 4,
+        reference_frame: true,
+        unet: UNetConfig {
+            channels: vec![32, 64],
+            blocks: 1,
+            cond_dim: 64,
+            in_channels: 0,
+            out_channels: 3,
+            cond_inputs: encoder.width(),
+        },
+        encoder,
+    };
+    spec.unet.in_channels = spec.in_channels();
+    let cfg = EnvConfig {
+        task: TaskKind::Push,
+        image_size: size as u32,
+        max_steps: 50,
+    };
+    let episodes: Vec<_> = (0..8).map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.3 }, i, i as i64)).collect();
+    let all = windows(&episodes);
+    let settings = TrainSettings {
+        steps: 0,
+        batch_size: 16,
+        lr: 3e-4,
+        context_noise: 0.1,
+    };
+    let device = Device::flex().autodiff();
+    let mut trainer = Trainer::new(&spec, &device, 1);
+    println!("world model: {} parameters, 32x32, context 4 + reference", trainer.model().num_params());
+    for _ in 0..3 {
+        trainer.step(&spec, &settings, &episodes, &all, &device);
+    }
+    let n = 10;
+    let start = Instant::now();
+    for _ in 0..n {
+        trainer.step(&spec, &settings, &episodes, &all, &device);
+    }
+    let train = start.elapsed().as_secs_f64() / n as f64;
+    println!("  burn flex   train step (batch 16)      {:>8.3} s", train);
+
+    let base = Device::flex();
+    let model = trainer.model().valid();
+    let b = 32;
+    let context = Tensor::<4>::zeros([b, spec.in_channels() - 3, size, size], &base);
+    let actions = Tensor::<2>::zeros([b, spec.encoder.width()], &base);
+    for steps in [3, 1] {
+        let sampler = Sampler { steps, ..Sampler::default() };
+        let mut rng = Pcg64::seed_from_u64(0);
+        let _ = model.predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng).into_data();
+        let start = Instant::now();
+        let reps = 3;
+        for _ in 0..reps {
+            let _ = model.predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng).into_data();
+        }
+        let per = start.elapsed().as_secs_f64() / reps as f64;
+        println!("  burn flex   imagined frames/s ({steps} step{}) {:>8.1}", if steps == 1 { " " } else { "s" }, b as f64 / per);
+    }
+
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_world_model.py");
+    match Command::new("python3").args([script]).env("OMP_WAIT_POLICY", "PASSIVE").output() {
+        Ok(out) if out.status.success() => {
+            let text = String::from_utf8_lossy(&out.stdout);
+            print!("{text}");
+            if let Some(torch) = text
+                .lines()
+                .find(|l| l.contains("train step"))
+                .and_then(|l| l.split_whitespace().rev().nth(1))
+                .and_then(|v| v.parse::<f64>().ok())
+            {
+                println!("  ratio burn / torch, train step: {:.2}x", train / torch);
+            }
+        }
+        Ok(out) => println!("  (PyTorch reference not run: {})", String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("")),
+        Err(e) => println!("  (PyTorch reference not run: {e})"),
+    }
+}

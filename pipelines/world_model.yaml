@@ -1,0 +1,51 @@
+# The learned simulator on the push task: World4RL's data recipe, the diffusion world model,
+# the reward model, and their fidelity on held-out episodes (fidelity.json, rollouts.rrd).
+# yaml-language-server: $schema=../schemas/pipeline.schema.json
+name: world-model-push
+seed: 1
+store: artifacts
+
+stages:
+  collect:
+    kind: collect
+    params:
+      task: push
+      image_size: 32
+      behaviours:
+        - {policy: expert, episodes: 50}
+        - {policy: noisy, std: 0.3, episodes: 150}
+        - {policy: random, episodes: 30}
+  heldout:
+    kind: collect
+    params:
+      task: push
+      image_size: 32
+      split: eval              # seeds no training episode uses
+      behaviours:
+        - {policy: expert, episodes: 8}
+        - {policy: noisy, std: 0.3, episodes: 16}
+        - {policy: random, episodes: 8}
+  world_model:
+    kind: train_world_model
+    inputs: {data: collect.data}
+    params:
+      steps: 1200
+      batch_size: 16
+      channels: [16, 32]
+      cond_dim: 32
+      context_frames: 4
+      reference_frame: true
+      context_noise: 0.1
+      action_encoding: two_hot
+      action_bins: 21
+  reward:
+    kind: train_reward
+    inputs: {data: collect.data, heldout: heldout.data}
+    params:
+      steps: 300
+  fidelity:
+    kind: world_model_eval
+    inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
+    params:
+      horizons: [1, 5, 10, 25, 50]
+      sampler_steps: 3

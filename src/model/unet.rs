@@ -1,0 +1,218 @@
+//! The denoising network: a 2-D U-Net with residual blocks, group norm, and noise-level and
+//! action conditioning injected by adaptive group norm (DIAMOND's design).
+
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::interpolate::{Interpolate2dConfig, InterpolateMode};
+use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::activation::silu;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+const NOISE_FEATURES: usize = 64;
+
+/// Shape of a U-Net.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UNetConfig {
+    /// Channels per resolution level (multiples of 8); each level after the first halves the
+    /// resolution.
+    pub channels: Vec<usize>,
+    /// Residual blocks per level.
+    pub blocks: usize,
+    /// Width of the conditioning vector.
+    pub cond_dim: usize,
+    pub in_channels: usize,
+    pub out_channels: usize,
+    /// Width of the extra conditioning input (the encoded action).
+    pub cond_inputs: usize,
+}
+
+impl UNetConfig {
+    pub fn validate(&self, image_size: usize) -> Result<(), String> {
+        if self.channels.is_empty() || self.channels.iter().any(|c| *c == 0 || c % 8 != 0) {
+            return Err(format!("channels {:?} must be non-empty multiples of 8", self.channels));
+        }
+        let factor = 1usize << (self.channels.len() - 1);
+        if image_size % factor != 0 {
+            return Err(format!(
+                "image size {image_size} is not divisible by {factor} ({} levels)",
+                self.channels.len()
+            ));
+        }
+        if self.blocks == 0 || self.cond_dim == 0 {
+            return Err("blocks and cond_dim must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+fn conv3(cin: usize, cout: usize, stride: usize, device: &Device) -> Conv2d {
+    Conv2dConfig::new([cin, cout], [3, 3])
+        .with_stride([stride, stride])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .init(device)
+}
+
+fn norm(channels: usize, device: &Device) -> GroupNorm {
+    GroupNormConfig::new(8.min(channels), channels).init(device)
+}
+
+#[derive(Module, Debug)]
+pub struct ResBlock {
+    norm1: GroupNorm,
+    conv1: Conv2d,
+    /// Scale and shift of the second norm, from the conditioning vector.
+    ada: Linear,
+    norm2: GroupNorm,
+    conv2: Conv2d,
+    skip: Option<Conv2d>,
+}
+
+impl ResBlock {
+    fn new(cin: usize, cout: usize, cond_dim: usize, device: &Device) -> ResBlock {
+        ResBlock {
+            norm1: norm(cin, device),
+            conv1: conv3(cin, cout, 1, device),
+            ada: LinearConfig::new(cond_dim, 2 * cout).init(device),
+            norm2: norm(cout, device),
+            conv2: conv3(cout, cout, 1, device),
+            skip: (cin != cout).then(|| Conv2dConfig::new([cin, cout], [1, 1]).init(device)),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>, cond: Tensor<2>) -> Tensor<4> {
+        let [b, _, _, _] = x.dims();
+        let h = self.conv1.forward(silu(self.norm1.forward(x.clone())));
+        let c = h.dims()[1];
+        let ada = self.ada.forward(cond).reshape([b, 2 * c, 1, 1]);
+        let scale = ada.clone().slice([0..b, 0..c, 0..1, 0..1]);
+        let shift = ada.slice([0..b, c..2 * c, 0..1, 0..1]);
+        let h = self.norm2.forward(h) * (scale + 1.0) + shift;
+        let h = self.conv2.forward(silu(h));
+        let s = match &self.skip {
+            Some(conv) => conv.forward(x),
+            None => x,
+        };
+        h + s
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Level {
+    blocks: Vec<ResBlock>,
+    /// Down: strided conv after the blocks. Up: conv after nearest upsampling, before them.
+    resample: Option<Conv2d>,
+}
+
+#[derive(Module, Debug)]
+pub struct UNet {
+    noise_in: Linear,
+    noise_out: Linear,
+    cond_in: Linear,
+    conv_in: Conv2d,
+    down: Vec<Level>,
+    mid: Vec<ResBlock>,
+    up: Vec<Level>,
+    norm_out: GroupNorm,
+    conv_out: Conv2d,
+}
+
+impl UNet {
+    pub fn new(config: &UNetConfig, device: &Device) -> UNet {
+        let ch = &config.channels;
+        let n = ch.len();
+        let cd = config.cond_dim;
+        let down = (0..n)
+            .map(|i| {
+                let cin = if i == 0 { ch[0] } else { ch[i - 1] };
+                Level {
+                    blocks: (0..config.blocks)
+                        .map(|k| ResBlock::new(if k == 0 { cin } else { ch[i] }, ch[i], cd, device))
+                        .collect(),
+                    resample: (i + 1 < n).then(|| conv3(ch[i], ch[i], 2, device)),
+                }
+            })
+            .collect();
+        let mid = vec![
+            ResBlock::new(ch[n - 1], ch[n - 1], cd, device),
+            ResBlock::new(ch[n - 1], ch[n - 1], cd, device),
+        ];
+        // Up levels in the order they run: deepest first.
+        let up = (0..n)
+            .rev()
+            .map(|i| {
+                let below = if i + 1 < n { ch[i + 1] } else { ch[n - 1] };
+                Level {
+                    resample: (i + 1 < n).then(|| conv3(below, below, 1, device)),
+                    blocks: (0..config.blocks)
+                        .map(|k| ResBlock::new(if k == 0 { below + ch[i] } else { ch[i] }, ch[i], cd, device))
+                        .collect(),
+                }
+            })
+            .collect();
+        UNet {
+            noise_in: LinearConfig::new(NOISE_FEATURES, cd).init(device),
+            noise_out: LinearConfig::new(cd, cd).init(device),
+            cond_in: LinearConfig::new(config.cond_inputs.max(1), cd).init(device),
+            conv_in: conv3(config.in_channels, ch[0], 1, device),
+            down,
+            mid,
+            up,
+            norm_out: norm(ch[0], device),
+            conv_out: conv3(ch[0], config.out_channels, 1, device),
+        }
+    }
+
+    /// Sinusoidal features of the noise level: [B] -> [B, 64].
+    fn noise_features(c_noise: Tensor<1>) -> Tensor<2> {
+        let device = c_noise.device();
+        let b = c_noise.dims()[0];
+        let half = NOISE_FEATURES / 2;
+        let freqs: Vec<f32> = (0..half)
+            .map(|k| (-(10000f32).ln() * k as f32 / half as f32).exp() * 1000.0)
+            .collect();
+        let freqs = Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).reshape([1, half]);
+        let arg = c_noise.reshape([b, 1]) * freqs;
+        Tensor::cat(vec![arg.clone().sin(), arg.cos()], 1)
+    }
+
+    /// x: [B, in_channels, H, W]; c_noise: [B]; cond: [B, cond_inputs].
+    pub fn forward(&self, x: Tensor<4>, c_noise: Tensor<1>, cond: Tensor<2>) -> Tensor<4> {
+        let noise = self
+            .noise_out
+            .forward(silu(self.noise_in.forward(Self::noise_features(c_noise))));
+        let cond = silu(noise + self.cond_in.forward(cond));
+        let mut h = self.conv_in.forward(x);
+        let mut skips = Vec::with_capacity(self.down.len());
+        for level in &self.down {
+            for block in &level.blocks {
+                h = block.forward(h, cond.clone());
+            }
+            skips.push(h.clone());
+            if let Some(conv) = &level.resample {
+                h = conv.forward(h);
+            }
+        }
+        for block in &self.mid {
+            h = block.forward(h, cond.clone());
+        }
+        for level in &self.up {
+            if let Some(conv) = &level.resample {
+                let [_, _, hh, ww] = h.dims();
+                let up = Interpolate2dConfig::new()
+                    .with_output_size(Some([hh * 2, ww * 2]))
+                    .with_mode(InterpolateMode::Nearest)
+                    .with_align_corners(false)
+                    .init();
+                h = conv.forward(up.forward(h));
+            }
+            let skip = skips.pop().expect("one skip per level");
+            h = Tensor::cat(vec![h, skip], 1);
+            for block in &level.blocks {
+                h = block.forward(h, cond.clone());
+            }
+        }
+        self.conv_out.forward(silu(self.norm_out.forward(h)))
+    }
+}

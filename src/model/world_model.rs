@@ -1,0 +1,211 @@
+//! The learned simulator: a conditional diffusion model of the next frame given the last
+//! `context_frames` frames (optionally with the episode's first frame as a fixed reference,
+//! WoVR's stabiliser) and the encoded action. Knows nothing about pipelines or YAML.
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use rand::Rng;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::action_encoding::ActionEncoder;
+use super::edm::{self, Sampler};
+use super::unet::{UNet, UNetConfig};
+use crate::data::trajectory::Episode;
+
+/// Everything needed to rebuild a trained world model (saved next to its weights).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WorldModelSpec {
+    pub image_size: usize,
+    pub context_frames: usize,
+    pub reference_frame: bool,
+    pub encoder: ActionEncoder,
+    pub unet: UNetConfig,
+}
+
+/// Training settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TrainSettings {
+    pub steps: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    /// Context frames get Gaussian noise with a standard deviation drawn from [0, this] (in the
+    /// [-1, 1] pixel scale) during training, so the model learns to correct its own errors.
+    pub context_noise: f32,
+}
+
+impl WorldModelSpec {
+    pub fn in_channels(&self) -> usize {
+        3 + 3 * self.context_frames + if self.reference_frame { 3 } else { 0 }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct WorldModel {
+    pub unet: UNet,
+}
+
+impl WorldModel {
+    pub fn new(spec: &WorldModelSpec, device: &Device) -> WorldModel {
+        WorldModel {
+            unet: UNet::new(&spec.unet, device),
+        }
+    }
+}
+
+/// u8 RGB (HWC) -> f32 CHW in [-1, 1], appended to `out`.
+pub fn push_frame(image: &[u8], size: usize, out: &mut Vec<f32>) {
+    let plane = size * size;
+    let start = out.len();
+    out.resize(start + 3 * plane, 0.0);
+    for (i, px) in image.chunks_exact(3).enumerate().take(plane) {
+        for c in 0..3 {
+            out[start + c * plane + i] = f32::from(px[c]) / 127.5 - 1.0;
+        }
+    }
+}
+
+/// f32 CHW in [-1, 1] -> packed RGB in [0, 1] (for metrics).
+pub fn chw_to_unit_rgb(chw: &[f32], size: usize) -> Vec<f32> {
+    let plane = size * size;
+    let mut out = vec![0.0; 3 * plane];
+    for i in 0..plane {
+        for c in 0..3 {
+            out[i * 3 + c] = ((chw[c * plane + i] + 1.0) / 2.0).clamp(0.0, 1.0);
+        }
+    }
+    out
+}
+
+/// A training example: frame `t + 1` of episode `episode` given frames up to `t`.
+#[derive(Clone, Copy, Debug)]
+pub struct Window {
+    pub episode: usize,
+    pub t: usize,
+}
+
+/// Every (episode, t) with a next frame.
+pub fn windows(episodes: &[Episode]) -> Vec<Window> {
+    episodes
+        .iter()
+        .enumerate()
+        .flat_map(|(e, ep)| (0..ep.frames.len().saturating_sub(1)).map(move |t| Window { episode: e, t }))
+        .collect()
+}
+
+/// The conditioning frames of window `t`: the last `context_frames` frames up to `t` (the first
+/// frame repeated before the start), then the reference frame if used.
+pub fn context_of(spec: &WorldModelSpec, episode: &Episode, t: usize, out: &mut Vec<f32>) {
+    for k in 0..spec.context_frames {
+        let idx = (t + k + 1).saturating_sub(spec.context_frames);
+        push_frame(&episode.frames[idx].image, spec.image_size, out);
+    }
+    if spec.reference_frame {
+        push_frame(&episode.frames[0].image, spec.image_size, out);
+    }
+}
+
+/// A batch as host vectors.
+pub struct Batch {
+    pub target: Vec<f32>,
+    pub context: Vec<f32>,
+    pub action: Vec<f32>,
+    pub size: usize,
+}
+
+pub fn batch(spec: &WorldModelSpec, episodes: &[Episode], picks: &[Window], context_noise: f32, rng: &mut Pcg64) -> Batch {
+    let mut b = Batch {
+        target: Vec::new(),
+        context: Vec::new(),
+        action: Vec::new(),
+        size: picks.len(),
+    };
+    for w in picks {
+        let ep = &episodes[w.episode];
+        push_frame(&ep.frames[w.t + 1].image, spec.image_size, &mut b.target);
+        let start = b.context.len();
+        context_of(spec, ep, w.t, &mut b.context);
+        if context_noise > 0.0 {
+            let level = rng.random_range(0.0..context_noise);
+            for v in &mut b.context[start..] {
+                *v += level * rng.sample::<f32, _>(rand_distr::StandardNormal);
+            }
+        }
+        spec.encoder.encode_into(&ep.frames[w.t].action, &mut b.action);
+    }
+    b
+}
+
+impl Batch {
+    pub fn tensors(&self, spec: &WorldModelSpec, device: &Device) -> (Tensor<4>, Tensor<4>, Tensor<2>) {
+        let s = spec.image_size;
+        let n = self.size;
+        let ctx_ch = spec.in_channels() - 3;
+        (
+            Tensor::from_data(TensorData::new(self.target.clone(), [n, 3, s, s]), device),
+            Tensor::from_data(TensorData::new(self.context.clone(), [n, ctx_ch, s, s]), device),
+            Tensor::from_data(TensorData::new(self.action.clone(), [n, spec.encoder.width()]), device),
+        )
+    }
+}
+
+/// The state of a training run that a checkpoint must keep.
+pub struct Trainer {
+    /// `None` only while the optimiser owns the model inside `step`.
+    model: Option<WorldModel>,
+    pub optim: burn::optim::ModuleOptimizer,
+    pub step: usize,
+    pub rng: Pcg64,
+}
+
+impl Trainer {
+    pub fn new(spec: &WorldModelSpec, device: &Device, seed: u64) -> Trainer {
+        device.seed(seed);
+        Trainer {
+            model: Some(WorldModel::new(spec, device)),
+            optim: AdamConfig::new().init(),
+            step: 0,
+            rng: Pcg64::seed_from_u64(seed),
+        }
+    }
+
+    /// One optimisation step on a random batch; returns the loss.
+    pub fn step(&mut self, spec: &WorldModelSpec, settings: &TrainSettings, episodes: &[Episode], all: &[Window], device: &Device) -> f32 {
+        let picks: Vec<Window> = (0..settings.batch_size)
+            .map(|_| all[self.rng.random_range(0..all.len())])
+            .collect();
+        let b = batch(spec, episodes, &picks, settings.context_noise, &mut self.rng);
+        let (target, context, action) = b.tensors(spec, device);
+        let model = self.model.take().expect("the model is back after every step");
+        let loss = edm::loss(&model.unet, target, context, action, &mut self.rng);
+        let value = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        self.model = Some(self.optim.step(settings.lr, model, grads));
+        self.step += 1;
+        value
+    }
+
+    pub fn model(&self) -> &WorldModel {
+        self.model.as_ref().expect("the model is back after every step")
+    }
+
+    pub fn into_model(self) -> WorldModel {
+        self.model.expect("the model is back after every step")
+    }
+
+    pub fn replace_model(&mut self, model: WorldModel) {
+        self.model = Some(model);
+    }
+}
+
+impl WorldModel {
+    /// Predicts the next frames of a batch of rollouts: `context` [B, ctx, H, W] in [-1, 1],
+    /// `actions` already encoded [B, width]. Returns [B, 3, H, W] clamped to [-1, 1].
+    pub fn predict(&self, spec: &WorldModelSpec, context: Tensor<4>, actions: Tensor<2>, sampler: &Sampler, rng: &mut Pcg64) -> Tensor<4> {
+        let b = context.dims()[0];
+        let s = spec.image_size;
+        sampler.sample(&self.unet, [b, 3, s, s], context, actions, rng).clamp(-1.0, 1.0)
+    }
+}

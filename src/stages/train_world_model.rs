@@ -1,0 +1,241 @@
+//! `train_world_model`: trains the diffusion world model on a trajectory table.
+//!
+//! Inputs: `data` (a dataset directory or trajectory file). Outputs: `model/`
+//! (`world_model.bpk` weights, `spec.json`), `curves/` (`loss.parquet`, `training.rrd`).
+//! Checkpoints every `checkpoint_every` steps (weights, optimiser, losses), so a killed run
+//! resumes mid-way; each step's batch comes from a generator seeded by (seed, step), so a
+//! resumed run continues exactly as an uninterrupted one would.
+
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::data::inspect::table_path;
+use crate::data::trajectory::TrajectoryReader;
+use crate::model::action_encoding::{ActionEncoder, EncodingKind};
+use crate::model::unet::UNetConfig;
+use crate::model::world_model::{TrainSettings, Trainer, WorldModel, WorldModelSpec, windows};
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+
+pub const WEIGHTS: &str = "world_model.bpk";
+pub const SPEC: &str = "spec.json";
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TrainWorldModelParams {
+    /// Past frames the model sees (DIAMOND and World4RL use 4).
+    #[serde(default = "four")]
+    pub context_frames: usize,
+    /// Keep the episode's first frame in the context (WoVR).
+    #[serde(default = "yes")]
+    pub reference_frame: bool,
+    /// Max std of the noise added to context frames in training (WoVR; 0 turns it off).
+    #[serde(default = "context_noise")]
+    pub context_noise: f32,
+    #[serde(default = "two_hot")]
+    pub action_encoding: EncodingKind,
+    #[serde(default = "bins")]
+    pub action_bins: usize,
+    #[serde(default = "channels")]
+    pub channels: Vec<usize>,
+    #[serde(default = "one")]
+    pub blocks: usize,
+    #[serde(default = "cond_dim")]
+    pub cond_dim: usize,
+    pub steps: usize,
+    #[serde(default = "batch")]
+    pub batch_size: usize,
+    #[serde(default = "lr")]
+    pub lr: f64,
+    #[serde(default = "checkpoint_every")]
+    pub checkpoint_every: usize,
+}
+
+fn four() -> usize {
+    4
+}
+fn yes() -> bool {
+    true
+}
+fn context_noise() -> f32 {
+    0.1
+}
+fn two_hot() -> EncodingKind {
+    EncodingKind::TwoHot
+}
+fn bins() -> usize {
+    21
+}
+fn channels() -> Vec<usize> {
+    vec![32, 64]
+}
+fn one() -> usize {
+    1
+}
+fn cond_dim() -> usize {
+    64
+}
+fn batch() -> usize {
+    16
+}
+fn lr() -> f64 {
+    3e-4
+}
+fn checkpoint_every() -> usize {
+    100
+}
+
+pub struct TrainWorldModelStage;
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Failed(e.to_string())
+}
+
+/// The seed of step `step`'s batch and noise.
+fn step_seed(seed: u64, step: usize) -> u64 {
+    crate::sim::episode_seed(seed, crate::sim::Split::Train, step as u64 ^ 0x574D_0000_0000)
+}
+
+#[derive(Serialize, Deserialize, Default)]
+struct Progress {
+    step: usize,
+    losses: Vec<f32>,
+}
+
+/// Loads a trained world model from its artifact directory.
+pub fn load(dir: &std::path::Path, device: &Device) -> Result<(WorldModelSpec, WorldModel), String> {
+    let spec_path = dir.join(SPEC);
+    let text = std::fs::read_to_string(&spec_path).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let spec: WorldModelSpec = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let model = WorldModel::new(&spec, device)
+        .try_load_file(dir.join(WEIGHTS))
+        .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
+    Ok((spec, model))
+}
+
+impl Stage for TrainWorldModelStage {
+    type Params = TrainWorldModelParams;
+    const KIND: &'static str = "train_world_model";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str = "train the EDM diffusion world model on trajectories";
+
+    fn ports(&self, p: &TrainWorldModelParams) -> Result<Ports, String> {
+        if p.context_frames == 0 || p.steps == 0 || p.batch_size == 0 {
+            return Err("context_frames, steps and batch_size must be at least 1".into());
+        }
+        Ok(Ports {
+            inputs: vec!["data".into()],
+            extra_inputs: false,
+            outputs: vec!["model".into(), "curves".into()],
+        })
+    }
+
+    fn run(&self, p: &TrainWorldModelParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        if meta.image_height != meta.image_width {
+            return Err(failed(format!("frames are {}x{}; the world model needs square frames", meta.image_width, meta.image_height)));
+        }
+        let encoder = ActionEncoder::fit(
+            p.action_encoding,
+            p.action_bins,
+            episodes.iter().flat_map(|e| e.transitions().map(|f| f.action.as_slice())),
+        )
+        .ok_or_else(|| failed("the dataset has no transitions"))?;
+        let image_size = meta.image_width as usize;
+        let mut spec = WorldModelSpec {
+            image_size,
+            context_frames: p.context_frames,
+            reference_frame: p.reference_frame,
+            unet: UNetConfig {
+                channels: p.channels.clone(),
+                blocks: p.blocks,
+                cond_dim: p.cond_dim,
+                in_channels: 0,
+                out_channels: 3,
+                cond_inputs: encoder.width(),
+            },
+            encoder,
+        };
+        spec.unet.in_channels = spec.in_channels();
+        spec.unet.validate(image_size).map_err(failed)?;
+        let settings = TrainSettings {
+            steps: p.steps,
+            batch_size: p.batch_size,
+            lr: p.lr,
+            context_noise: p.context_noise,
+        };
+        let all = windows(&episodes);
+        if all.is_empty() {
+            return Err(failed("the dataset has no frame pairs to learn from"));
+        }
+
+        let device = crate::model::default_device().autodiff();
+        let mut trainer = Trainer::new(&spec, &device, ctx.seed());
+        let ckpt = ctx.checkpoints().clone();
+        let mut progress = Progress::default();
+        if let (Some(state), Some(weights), Some(optim)) = (
+            ckpt.load("progress.json").map_err(failed)?,
+            ckpt.path("model.bpk"),
+            ckpt.path("optim.bpk"),
+        ) {
+            progress = serde_json::from_slice(&state).map_err(failed)?;
+            let model = WorldModel::new(&spec, &device).try_load_file(&weights).map_err(|e| failed(format!("{e:?}")))?;
+            trainer.replace_model(model);
+            trainer.optim = trainer.optim.clone().load(&optim).map_err(|e| failed(format!("{e:?}")))?;
+            trainer.step = progress.step;
+            ctx.log(format!("resuming from step {}", progress.step));
+        }
+        ctx.log(format!(
+            "{} episodes, {} frame pairs, {} parameters",
+            episodes.len(),
+            all.len(),
+            trainer.model().num_params()
+        ));
+        ctx.progress().set_total(p.steps as u64);
+        ctx.progress().set_position(trainer.step as u64);
+        while trainer.step < p.steps {
+            trainer.rng = Pcg64::seed_from_u64(step_seed(ctx.seed(), trainer.step));
+            let loss = trainer.step(&spec, &settings, &episodes, &all, &device);
+            if !loss.is_finite() {
+                return Err(failed(format!("the loss diverged at step {}", trainer.step)));
+            }
+            progress.losses.push(loss);
+            progress.step = trainer.step;
+            ctx.progress().inc(1);
+            if trainer.step % p.checkpoint_every == 0 && trainer.step < p.steps {
+                let save = |path: &std::path::Path| trainer.model().clone().save_file(path).map_err(|e| format!("{e:?}"));
+                ckpt.save_with("model.bpk", save).map_err(failed)?.map_err(failed)?;
+                let optim = &trainer.optim;
+                ckpt.save_with("optim.bpk", |path| optim.save(path).map_err(|e| format!("{e:?}")))
+                    .map_err(failed)?
+                    .map_err(failed)?;
+                ckpt.save("progress.json", &serde_json::to_vec(&progress).unwrap_or_default())
+                    .map_err(failed)?;
+            }
+            if trainer.step % 50 == 0 {
+                ctx.log(format!("step {} loss {loss:.4}", trainer.step));
+            }
+        }
+
+        let model_dir = ctx.output("model");
+        std::fs::create_dir_all(&model_dir).map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
+        trainer
+            .model()
+            .clone()
+            .save_file(model_dir.join(WEIGHTS))
+            .map_err(|e| failed(format!("{e:?}")))?;
+        let spec_json = serde_json::to_vec_pretty(&spec).map_err(failed)?;
+        std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
+
+        let curves = ctx.output("curves");
+        std::fs::create_dir_all(&curves).map_err(|e| StageError::io(curves.display().to_string(), e))?;
+        let steps: Vec<f64> = (1..=progress.losses.len()).map(|s| s as f64).collect();
+        let losses: Vec<f64> = progress.losses.iter().map(|&l| f64::from(l)).collect();
+        crate::data::scalars::write_columns(&curves.join("loss.parquet"), &[("step", steps), ("loss", losses.clone())])
+            .map_err(failed)?;
+        crate::viz::save_curve(&curves.join("training.rrd"), ctx.stage(), "world_model/loss", &losses).map_err(failed)?;
+        Ok(())
+    }
+}

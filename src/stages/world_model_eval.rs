@@ -1,0 +1,280 @@
+//! `world_model_eval`: how faithful the world model is. Open-loop rollouts on held-out real
+//! episodes, driven by their real actions, compared frame by frame with what really happened:
+//! MSE, PSNR and SSIM at each horizon, beside the copy-last-frame baseline; and whether the
+//! reward model judges imagined frames as it judges the real ones.
+//!
+//! Inputs: `world_model` (a `train_world_model` model), `reward` (a `train_reward` model),
+//! `heldout` (episodes neither model trained on). Outputs: `report/` (`fidelity.json`,
+//! `fidelity.parquet`, `rollouts.rrd` with imagined beside real frames).
+
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::data::inspect::table_path;
+use crate::data::trajectory::TrajectoryReader;
+use crate::model::edm::Sampler;
+use crate::model::metrics::{auc, mse, psnr, ssim};
+use crate::model::world_model::{chw_to_unit_rgb, push_frame};
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::viz::RolloutPair;
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct WorldModelEvalParams {
+    #[serde(default = "horizons")]
+    pub horizons: Vec<usize>,
+    /// Denoising steps per imagined frame.
+    #[serde(default = "three")]
+    pub sampler_steps: usize,
+    #[serde(default)]
+    pub heun: bool,
+    /// Held-out episodes to roll out (the first ones of `heldout`).
+    #[serde(default = "episodes")]
+    pub episodes: usize,
+    /// Episodes shown in the Rerun recording.
+    #[serde(default = "preview")]
+    pub preview_episodes: usize,
+}
+
+fn horizons() -> Vec<usize> {
+    vec![1, 5, 10, 25, 50]
+}
+fn three() -> usize {
+    3
+}
+fn episodes() -> usize {
+    32
+}
+fn preview() -> usize {
+    4
+}
+
+/// `fidelity.json`. Per-horizon lists align with `horizons`; a horizon no held-out episode
+/// reaches has `null` metrics and 0 episodes.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Fidelity {
+    pub horizons: Vec<usize>,
+    pub episodes: Vec<usize>,
+    pub mse: Vec<Option<f64>>,
+    pub psnr: Vec<Option<f64>>,
+    pub ssim: Vec<Option<f64>>,
+    pub psnr_copy_last: Vec<Option<f64>>,
+    pub ssim_copy_last: Vec<Option<f64>>,
+    /// ROC AUC of the reward model on the held-out real frames.
+    pub reward_auc: f64,
+    /// ROC AUC of the reward model on imagined frames, against the real frames' labels.
+    pub reward_auc_imagined: f64,
+    /// Fraction of imagined frames the reward model classifies (p > 0.5) as it does the real
+    /// frame at the same step.
+    pub reward_agreement: f64,
+    pub sampler_steps: usize,
+}
+
+pub struct WorldModelEvalStage;
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Failed(e.to_string())
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+fn unit_to_u8(rgb: &[f32]) -> Vec<u8> {
+    rgb.iter().map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8).collect()
+}
+
+impl Stage for WorldModelEvalStage {
+    type Params = WorldModelEvalParams;
+    const KIND: &'static str = "world_model_eval";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
+
+    fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {
+        if p.horizons.is_empty() || p.horizons.contains(&0) || p.sampler_steps == 0 || p.episodes == 0 {
+            return Err("horizons must be non-empty and positive; sampler_steps and episodes at least 1".into());
+        }
+        Ok(Ports {
+            inputs: vec!["world_model".into(), "reward".into(), "heldout".into()],
+            extra_inputs: false,
+            outputs: vec!["report".into()],
+        })
+    }
+
+    fn run(&self, p: &WorldModelEvalParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let device = crate::model::default_device();
+        let (spec, wm) = super::train_world_model::load(ctx.input("world_model")?, &device).map_err(failed)?;
+        let (rspec, reward) = super::train_reward::load(ctx.input("reward")?, &device).map_err(failed)?;
+        let (meta, mut episodes) = TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
+        if meta.image_width as usize != spec.image_size {
+            return Err(failed(format!(
+                "held-out frames are {} pixels, the world model's {}",
+                meta.image_width, spec.image_size
+            )));
+        }
+        episodes.truncate(p.episodes);
+        if episodes.is_empty() {
+            return Err(failed("no held-out episodes"));
+        }
+        let s = spec.image_size;
+        let plane = 3 * s * s;
+        let horizon = p.horizons.iter().copied().max().unwrap_or(1);
+        let b = episodes.len();
+        let sampler = Sampler {
+            steps: p.sampler_steps,
+            heun: p.heun,
+            ..Sampler::default()
+        };
+        let mut rng = Pcg64::seed_from_u64(ctx.seed());
+
+        // Context windows per episode, CHW frames in [-1, 1]; start from the real first frame.
+        let mut windows: Vec<Vec<Vec<f32>>> = episodes
+            .iter()
+            .map(|e| {
+                let mut first = Vec::with_capacity(plane);
+                push_frame(&e.frames[0].image, s, &mut first);
+                vec![first; spec.context_frames]
+            })
+            .collect();
+        let references: Vec<Vec<f32>> = windows.iter().map(|w| w[0].clone()).collect();
+        // imagined[e][k - 1] is the prediction of frame k.
+        let mut imagined: Vec<Vec<Vec<f32>>> = vec![Vec::new(); b];
+        ctx.progress().set_total(horizon as u64);
+        for k in 1..=horizon {
+            let mut context = Vec::with_capacity(b * spec.in_channels().saturating_sub(3) * s * s);
+            let mut actions = Vec::with_capacity(b * spec.encoder.width());
+            for (e, ep) in episodes.iter().enumerate() {
+                for f in &windows[e] {
+                    context.extend_from_slice(f);
+                }
+                if spec.reference_frame {
+                    context.extend_from_slice(&references[e]);
+                }
+                // Past an episode's end, keep it rolling with its last action (not scored).
+                let t = (k - 1).min(ep.frames.len().saturating_sub(2));
+                spec.encoder.encode_into(&ep.frames[t].action, &mut actions);
+            }
+            let ctx_ch = spec.in_channels() - 3;
+            let context = Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &device);
+            let actions = Tensor::<2>::from_data(TensorData::new(actions, [b, spec.encoder.width()]), &device);
+            let next = wm
+                .predict(&spec, context, actions, &sampler, &mut rng)
+                .into_data()
+                .try_to_vec::<f32>()
+                .map_err(|e| failed(format!("{e:?}")))?;
+            for e in 0..b {
+                let frame = next[e * plane..(e + 1) * plane].to_vec();
+                windows[e].remove(0);
+                windows[e].push(frame.clone());
+                imagined[e].push(frame);
+            }
+            ctx.progress().inc(1);
+        }
+
+        let unit_real = |e: usize, k: usize| -> Vec<f32> {
+            episodes[e].frames[k].image.iter().map(|&v| f32::from(v) / 255.0).collect()
+        };
+        let mut fid = Fidelity {
+            horizons: p.horizons.clone(),
+            episodes: Vec::new(),
+            mse: Vec::new(),
+            psnr: Vec::new(),
+            ssim: Vec::new(),
+            psnr_copy_last: Vec::new(),
+            ssim_copy_last: Vec::new(),
+            reward_auc: f64::NAN,
+            reward_auc_imagined: f64::NAN,
+            reward_agreement: f64::NAN,
+            sampler_steps: p.sampler_steps,
+        };
+        for &h in &p.horizons {
+            let (mut m, mut ps, mut ss, mut pc, mut sc) = (vec![], vec![], vec![], vec![], vec![]);
+            for e in 0..b {
+                if episodes[e].frames.len() <= h {
+                    continue;
+                }
+                let real = unit_real(e, h);
+                let pred = chw_to_unit_rgb(&imagined[e][h - 1], s);
+                let first = unit_real(e, 0);
+                m.push(mse(&pred, &real));
+                ps.push(psnr(&pred, &real).min(100.0));
+                ss.push(ssim(&pred, &real, s, s));
+                pc.push(psnr(&first, &real).min(100.0));
+                sc.push(ssim(&first, &real, s, s));
+            }
+            fid.episodes.push(m.len());
+            fid.mse.push(mean(&m));
+            fid.psnr.push(mean(&ps));
+            fid.ssim.push(mean(&ss));
+            fid.psnr_copy_last.push(mean(&pc));
+            fid.ssim_copy_last.push(mean(&sc));
+        }
+
+        // The reward model on real and on imagined frames of the scored steps.
+        let mut real_frames: Vec<&[u8]> = Vec::new();
+        let mut labels = Vec::new();
+        let mut imagined_u8: Vec<Vec<u8>> = Vec::new();
+        for (e, ep) in episodes.iter().enumerate() {
+            for k in 1..ep.frames.len().min(horizon + 1) {
+                real_frames.push(&ep.frames[k].image);
+                labels.push(ep.frames[k - 1].success);
+                imagined_u8.push(unit_to_u8(&chw_to_unit_rgb(&imagined[e][k - 1], s)));
+            }
+        }
+        let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
+        let p_real = super::train_reward::score(&reward, &rspec, &real_frames, &device);
+        let p_imagined = super::train_reward::score(&reward, &rspec, &imagined_refs, &device);
+        fid.reward_auc = auc(&p_real, &labels);
+        fid.reward_auc_imagined = auc(&p_imagined, &labels);
+        fid.reward_agreement = p_real
+            .iter()
+            .zip(&p_imagined)
+            .filter(|(a, b)| (**a > 0.5) == (**b > 0.5))
+            .count() as f64
+            / p_real.len().max(1) as f64;
+        for (i, &h) in fid.horizons.iter().enumerate() {
+            ctx.log(format!(
+                "h={h:>3}: psnr {:?} (copy-last {:?}), ssim {:?} (copy-last {:?}), {} episodes",
+                fid.psnr[i], fid.psnr_copy_last[i], fid.ssim[i], fid.ssim_copy_last[i], fid.episodes[i]
+            ));
+        }
+
+        let dir = ctx.output("report");
+        std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
+        let json = serde_json::to_vec_pretty(&fid).map_err(failed)?;
+        std::fs::write(dir.join("fidelity.json"), json).map_err(|e| StageError::io("fidelity.json", e))?;
+        let col = |v: &[Option<f64>]| v.iter().map(|x| x.unwrap_or(f64::NAN)).collect::<Vec<_>>();
+        crate::data::scalars::write_columns(
+            &dir.join("fidelity.parquet"),
+            &[
+                ("horizon", fid.horizons.iter().map(|&h| h as f64).collect()),
+                ("episodes", fid.episodes.iter().map(|&n| n as f64).collect()),
+                ("psnr", col(&fid.psnr)),
+                ("ssim", col(&fid.ssim)),
+                ("psnr_copy_last", col(&fid.psnr_copy_last)),
+                ("ssim_copy_last", col(&fid.ssim_copy_last)),
+            ],
+        )
+        .map_err(failed)?;
+        let pairs: Vec<RolloutPair> = episodes
+            .iter()
+            .enumerate()
+            .take(p.preview_episodes)
+            .map(|(e, ep)| {
+                let n = ep.frames.len().min(horizon + 1);
+                RolloutPair {
+                    episode: ep.index,
+                    real: ep.frames[..n].iter().map(|f| f.image.clone()).collect(),
+                    imagined: std::iter::once(ep.frames[0].image.clone())
+                        .chain(imagined[e][..n - 1].iter().map(|f| unit_to_u8(&chw_to_unit_rgb(f, s))))
+                        .collect(),
+                }
+            })
+            .collect();
+        crate::viz::save_rollouts(&dir.join("rollouts.rrd"), ctx.stage(), s as u32, &pairs).map_err(failed)?;
+        Ok(())
+    }
+}
