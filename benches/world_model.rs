@@ -41,7 +41,9 @@ fn main() {
         image_size: size as u32,
         max_steps: 50,
     };
-    let episodes: Vec<_> = (0..8).map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.3 }, i, i as i64)).collect();
+    let episodes: Vec<_> = (0..8)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.3 }, i, i as i64))
+        .collect();
     let all = windows(&episodes);
     let settings = TrainSettings {
         steps: 0,
@@ -51,7 +53,10 @@ fn main() {
     };
     let device = Device::flex().autodiff();
     let mut trainer = Trainer::new(&spec, &device, 1);
-    println!("world model: {} parameters, 32x32, context 4 + reference", trainer.model().num_params());
+    println!(
+        "world model: {} parameters, 32x32, context 4 + reference",
+        trainer.model().num_params()
+    );
     for _ in 0..3 {
         trainer.step(&spec, &settings, &episodes, &all, &device);
     }
@@ -69,20 +74,35 @@ fn main() {
     let context = Tensor::<4>::zeros([b, spec.in_channels() - 3, size, size], &base);
     let actions = Tensor::<2>::zeros([b, spec.encoder.width()], &base);
     for steps in [3, 1] {
-        let sampler = Sampler { steps, ..Sampler::default() };
+        let sampler = Sampler {
+            steps,
+            ..Sampler::default()
+        };
         let mut rng = Pcg64::seed_from_u64(0);
-        let _ = model.predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng).into_data();
+        let _ = model
+            .predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng)
+            .into_data();
         let start = Instant::now();
         let reps = 3;
         for _ in 0..reps {
-            let _ = model.predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng).into_data();
+            let _ = model
+                .predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng)
+                .into_data();
         }
         let per = start.elapsed().as_secs_f64() / reps as f64;
-        println!("  burn flex   imagined frames/s ({steps} step{}) {:>8.1}", if steps == 1 { " " } else { "s" }, b as f64 / per);
+        println!(
+            "  burn flex   imagined frames/s ({steps} step{}) {:>8.1}",
+            if steps == 1 { " " } else { "s" },
+            b as f64 / per
+        );
     }
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_world_model.py");
-    match Command::new("python3").args([script]).env("OMP_WAIT_POLICY", "PASSIVE").output() {
+    match Command::new("python3")
+        .args([script])
+        .env("OMP_WAIT_POLICY", "PASSIVE")
+        .output()
+    {
         Ok(out) if out.status.success() => {
             let text = String::from_utf8_lossy(&out.stdout);
             print!("{text}");
@@ -95,7 +115,13 @@ fn main() {
                 println!("  ratio burn / torch, train step: {:.2}x", train / torch);
             }
         }
-        Ok(out) => println!("  (PyTorch reference not run: {})", String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("")),
+        Ok(out) => println!(
+            "  (PyTorch reference not run: {})",
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        ),
         Err(e) => println!("  (PyTorch reference not run: {e})"),
     }
 }

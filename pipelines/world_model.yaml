@@ -42,7 +42,7 @@ stages:
     kind: train_reward
     inputs: {data: collect.data, heldout: heldout.data}
     params:
-      steps: 300
+      steps: 2000
   fidelity:
     kind: world_model_eval
     inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}

@@ -44,7 +44,13 @@ fn sampling_is_deterministic_for_a_seed() {
     let draw = |seed: u64| -> Vec<f32> {
         let mut rng = Pcg64::seed_from_u64(seed);
         model
-            .predict(&spec, context.clone(), actions.clone(), &Sampler::default(), &mut rng)
+            .predict(
+                &spec,
+                context.clone(),
+                actions.clone(),
+                &Sampler::default(),
+                &mut rng,
+            )
             .into_data()
             .try_to_vec::<f32>()
             .unwrap()
@@ -55,7 +61,10 @@ fn sampling_is_deterministic_for_a_seed() {
     assert!(a.iter().all(|v| v.is_finite() && (-1.0..=1.0).contains(v)));
     // One denoising step works too (fast imagination).
     let mut rng = Pcg64::seed_from_u64(5);
-    let one = Sampler { steps: 1, ..Sampler::default() };
+    let one = Sampler {
+        steps: 1,
+        ..Sampler::default()
+    };
     let out = model.predict(&spec, context, actions, &one, &mut rng);
     assert_eq!(out.dims(), [2, 3, 16, 16]);
 }
@@ -78,7 +87,10 @@ fn a_tiny_model_overfits_a_tiny_dataset() {
     };
     let all = windows(&episodes);
     let mut trainer = Trainer::new(&spec, &device, 9);
-    let first: f32 = (0..5).map(|_| trainer.step(&spec, &settings, &episodes, &all, &device)).sum::<f32>() / 5.0;
+    let first: f32 = (0..5)
+        .map(|_| trainer.step(&spec, &settings, &episodes, &all, &device))
+        .sum::<f32>()
+        / 5.0;
     let mut last = Vec::new();
     for _ in 0..250 {
         last.push(trainer.step(&spec, &settings, &episodes, &all, &device));
@@ -94,7 +106,9 @@ fn training_resumed_from_a_checkpoint_continues_exactly() {
         image_size: 16,
         max_steps: 8,
     };
-    let episodes: Vec<_> = (0..2).map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.3 }, i, i as i64)).collect();
+    let episodes: Vec<_> = (0..2)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.3 }, i, i as i64))
+        .collect();
     let spec = spec(16);
     let device = Device::flex().autodiff();
     let settings = TrainSettings {
@@ -118,14 +132,25 @@ fn training_resumed_from_a_checkpoint_continues_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let mut first = Trainer::new(&spec, &device, 4);
     let mut resumed_losses = run(&mut first, 3);
-    first.model().clone().save_file(dir.path().join("m.bpk")).unwrap();
+    first
+        .model()
+        .clone()
+        .save_file(dir.path().join("m.bpk"))
+        .unwrap();
     first.optim.save(dir.path().join("o.bpk")).unwrap();
     let mut second = Trainer::new(&spec, &device, 99);
-    second.replace_model(WorldModel::new(&spec, &device).try_load_file(dir.path().join("m.bpk")).unwrap());
+    second.replace_model(
+        WorldModel::new(&spec, &device)
+            .try_load_file(dir.path().join("m.bpk"))
+            .unwrap(),
+    );
     second.optim = second.optim.clone().load(dir.path().join("o.bpk")).unwrap();
     second.step = 3;
     resumed_losses.extend(run(&mut second, 3));
     for (a, b) in losses.iter().zip(&resumed_losses) {
-        assert!((a - b).abs() < 1e-5 * a.abs().max(1.0), "{losses:?} vs {resumed_losses:?}");
+        assert!(
+            (a - b).abs() < 1e-5 * a.abs().max(1.0),
+            "{losses:?} vs {resumed_losses:?}"
+        );
     }
 }

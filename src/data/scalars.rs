@@ -22,10 +22,11 @@ pub fn write_columns(path: &Path, columns: &[(&str, Vec<f64>)]) -> Result<(), Da
         .iter()
         .map(|(_, v)| Arc::new(Float64Array::from(v.clone())) as ArrayRef)
         .collect();
-    let batch = RecordBatch::try_new(Arc::clone(&schema), arrays).map_err(|source| DataError::Arrow {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let batch =
+        RecordBatch::try_new(Arc::clone(&schema), arrays).map_err(|source| DataError::Arrow {
+            path: path.to_path_buf(),
+            source,
+        })?;
     let file = File::create(path).map_err(|source| DataError::Io {
         path: path.to_path_buf(),
         source,

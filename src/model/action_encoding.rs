@@ -28,7 +28,11 @@ pub struct ActionEncoder {
 impl ActionEncoder {
     /// An encoder whose bounds are the per-dimension range of `actions` (widened when a
     /// dimension is constant, so the grid never collapses).
-    pub fn fit<'a>(kind: EncodingKind, bins: usize, actions: impl IntoIterator<Item = &'a [f32]>) -> Option<ActionEncoder> {
+    pub fn fit<'a>(
+        kind: EncodingKind,
+        bins: usize,
+        actions: impl IntoIterator<Item = &'a [f32]>,
+    ) -> Option<ActionEncoder> {
         let mut low: Vec<f32> = Vec::new();
         let mut high: Vec<f32> = Vec::new();
         for a in actions {
@@ -135,7 +139,8 @@ impl ActionEncoder {
                     part.iter().zip(&grid).map(|(w, g)| w * g).sum::<f32>() / total.max(1e-12)
                 }
                 EncodingKind::Linear => {
-                    self.low[d] + (code[d].clamp(-1.0, 1.0) + 1.0) / 2.0 * (self.high[d] - self.low[d])
+                    self.low[d]
+                        + (code[d].clamp(-1.0, 1.0) + 1.0) / 2.0 * (self.high[d] - self.low[d])
                 }
             })
             .collect()
@@ -153,11 +158,20 @@ mod tests {
     #[test]
     fn two_hot_round_trips_inside_the_bounds() {
         let e = encoder(EncodingKind::TwoHot);
-        for a in [[-1.0, 0.0], [1.0, 512.0], [0.0, 256.0], [0.337, 100.5], [-0.999, 511.0]] {
+        for a in [
+            [-1.0, 0.0],
+            [1.0, 512.0],
+            [0.0, 256.0],
+            [0.337, 100.5],
+            [-0.999, 511.0],
+        ] {
             let code = e.encode(&a);
             assert_eq!(code.len(), 42);
             let back = e.decode(&code);
-            assert!((back[0] - a[0]).abs() < 1e-5 && (back[1] - a[1]).abs() < 1e-3, "{a:?} -> {back:?}");
+            assert!(
+                (back[0] - a[0]).abs() < 1e-5 && (back[1] - a[1]).abs() < 1e-3,
+                "{a:?} -> {back:?}"
+            );
         }
     }
 
@@ -166,7 +180,11 @@ mod tests {
         let e = encoder(EncodingKind::TwoHot);
         // Grid step 0.1 on [-1, 1]: 0.33 lies between bins 13 (0.3) and 14 (0.4), 30% of the way.
         let code = e.encode(&[0.33, 0.0]);
-        assert!((code[13] - 0.7).abs() < 1e-5 && (code[14] - 0.3).abs() < 1e-5, "{:?}", &code[..21]);
+        assert!(
+            (code[13] - 0.7).abs() < 1e-5 && (code[14] - 0.3).abs() < 1e-5,
+            "{:?}",
+            &code[..21]
+        );
         assert!((code[..21].iter().sum::<f32>() - 1.0).abs() < 1e-6);
         assert_eq!(code[..21].iter().filter(|&&w| w > 0.0).count(), 2);
         // On a bin exactly: all weight there.
@@ -194,7 +212,8 @@ mod tests {
     #[test]
     fn bounds_are_fitted_from_data() {
         let data = [vec![0.5f32, 2.0], vec![-0.25, 2.0], vec![0.1, 2.0]];
-        let e = ActionEncoder::fit(EncodingKind::TwoHot, 21, data.iter().map(|a| a.as_slice())).unwrap();
+        let e = ActionEncoder::fit(EncodingKind::TwoHot, 21, data.iter().map(|a| a.as_slice()))
+            .unwrap();
         assert_eq!(e.low, vec![-0.25, 1.5]);
         assert_eq!(e.high, vec![0.5, 2.5]);
     }

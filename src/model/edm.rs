@@ -37,9 +37,11 @@ pub fn karras_sigmas(steps: usize, sigma_min: f32, sigma_max: f32, rho: f32) -> 
     let steps = steps.max(1);
     let (lo, hi) = (sigma_min.powf(1.0 / rho), sigma_max.powf(1.0 / rho));
     let mut sigmas: Vec<f32> = (0..steps)
-        .map(|i| {
-            let t = if steps == 1 { 0.0 } else { i as f32 / (steps - 1) as f32 };
-            (hi + t * (lo - hi)).powf(rho)
+        .map(|i| match i {
+            // The ends exactly, not through a lossy power round trip.
+            0 => sigma_max,
+            _ if i == steps - 1 => sigma_min,
+            _ => (hi + i as f32 / (steps - 1) as f32 * (lo - hi)).powf(rho),
         })
         .collect();
     sigmas.push(0.0);
@@ -47,7 +49,9 @@ pub fn karras_sigmas(steps: usize, sigma_min: f32, sigma_max: f32, rho: f32) -> 
 }
 
 pub fn normal(rng: &mut Pcg64, n: usize) -> Vec<f32> {
-    (0..n).map(|_| rng.sample::<f32, _>(StandardNormal)).collect()
+    (0..n)
+        .map(|_| rng.sample::<f32, _>(StandardNormal))
+        .collect()
 }
 
 /// Per-sample coefficient tensors of shape [B, 1, 1, 1].
@@ -69,34 +73,58 @@ impl Network for super::unet::UNet {
 
 /// D(x; sigma) = c_skip x + c_out F(c_in x, c_noise), with `context` frames concatenated to the
 /// network's input channels.
-pub fn denoise<N: Network>(net: &N, noisy: Tensor<4>, sigmas: &[f32], context: Tensor<4>, cond: Tensor<2>) -> Tensor<4> {
+pub fn denoise<N: Network>(
+    net: &N,
+    noisy: Tensor<4>,
+    sigmas: &[f32],
+    context: Tensor<4>,
+    cond: Tensor<2>,
+) -> Tensor<4> {
     let device = noisy.device();
     let p: Vec<Precond> = sigmas.iter().map(|&s| precond(s)).collect();
     let c_in = column(p.iter().map(|p| p.c_in).collect(), &device);
     let c_skip = column(p.iter().map(|p| p.c_skip).collect(), &device);
     let c_out = column(p.iter().map(|p| p.c_out).collect(), &device);
     let b = sigmas.len();
-    let c_noise = Tensor::<1>::from_data(TensorData::new(p.iter().map(|p| p.c_noise).collect(), [b]), &device);
+    let c_noise = Tensor::<1>::from_data(
+        TensorData::new(p.iter().map(|p| p.c_noise).collect(), [b]),
+        &device,
+    );
     let x_in = Tensor::cat(vec![noisy.clone() * c_in, context], 1);
     noisy * c_skip + net.raw(x_in, c_noise, cond) * c_out
 }
 
 /// The EDM training loss on clean `target` frames: MSE between F's output and the
 /// preconditioned target, at log-normal noise levels drawn from `rng`.
-pub fn loss<N: Network>(net: &N, target: Tensor<4>, context: Tensor<4>, cond: Tensor<2>, rng: &mut Pcg64) -> Tensor<1> {
+pub fn loss<N: Network>(
+    net: &N,
+    target: Tensor<4>,
+    context: Tensor<4>,
+    cond: Tensor<2>,
+    rng: &mut Pcg64,
+) -> Tensor<1> {
     let device = target.device();
     let dims = target.dims();
     let b = dims[0];
     let sigmas: Vec<f32> = (0..b)
-        .map(|_| (TRAIN_LOG_SIGMA_MEAN + TRAIN_LOG_SIGMA_STD * rng.sample::<f32, _>(StandardNormal)).exp())
+        .map(|_| {
+            (TRAIN_LOG_SIGMA_MEAN + TRAIN_LOG_SIGMA_STD * rng.sample::<f32, _>(StandardNormal))
+                .exp()
+        })
         .collect();
     let p: Vec<Precond> = sigmas.iter().map(|&s| precond(s)).collect();
-    let eps = Tensor::<4>::from_data(TensorData::new(normal(rng, dims.iter().product()), dims), &device);
+    let eps = Tensor::<4>::from_data(
+        TensorData::new(normal(rng, dims.iter().product()), dims),
+        &device,
+    );
     let noisy = target.clone() + eps * column(sigmas.clone(), &device);
     let c_in = column(p.iter().map(|p| p.c_in).collect(), &device);
     let c_skip = column(p.iter().map(|p| p.c_skip).collect(), &device);
     let c_out = column(p.iter().map(|p| p.c_out).collect(), &device);
-    let c_noise = Tensor::<1>::from_data(TensorData::new(p.iter().map(|p| p.c_noise).collect(), [b]), &device);
+    let c_noise = Tensor::<1>::from_data(
+        TensorData::new(p.iter().map(|p| p.c_noise).collect(), [b]),
+        &device,
+    );
     let goal = (target - noisy.clone() * c_skip) / c_out;
     let x_in = Tensor::cat(vec![noisy * c_in, context], 1);
     let out = net.raw(x_in, c_noise, cond);
@@ -129,19 +157,33 @@ impl Default for Sampler {
 impl Sampler {
     /// Draws next frames [B, 3, H, W] given context and conditioning, starting from noise drawn
     /// from `rng`.
-    pub fn sample<N: Network>(&self, net: &N, shape: [usize; 4], context: Tensor<4>, cond: Tensor<2>, rng: &mut Pcg64) -> Tensor<4> {
+    pub fn sample<N: Network>(
+        &self,
+        net: &N,
+        shape: [usize; 4],
+        context: Tensor<4>,
+        cond: Tensor<2>,
+        rng: &mut Pcg64,
+    ) -> Tensor<4> {
         let device = context.device();
         let b = shape[0];
         let sigmas = karras_sigmas(self.steps, self.sigma_min, self.sigma_max, self.rho);
         let n: usize = shape.iter().product();
-        let mut x = Tensor::<4>::from_data(TensorData::new(normal(rng, n), shape), &device) * sigmas[0];
+        let mut x =
+            Tensor::<4>::from_data(TensorData::new(normal(rng, n), shape), &device) * sigmas[0];
         for i in 0..sigmas.len() - 1 {
             let (s, s_next) = (sigmas[i], sigmas[i + 1]);
             let denoised = denoise(net, x.clone(), &vec![s; b], context.clone(), cond.clone());
             let d = (x.clone() - denoised) / s;
             let euler = x.clone() + d.clone() * (s_next - s);
             x = if self.heun && s_next > 0.0 {
-                let denoised2 = denoise(net, euler.clone(), &vec![s_next; b], context.clone(), cond.clone());
+                let denoised2 = denoise(
+                    net,
+                    euler.clone(),
+                    &vec![s_next; b],
+                    context.clone(),
+                    cond.clone(),
+                );
                 let d2 = (euler - denoised2) / s_next;
                 x + (d + d2) * (0.5 * (s_next - s))
             } else {

@@ -4,13 +4,21 @@
 
 pub fn mse(a: &[f32], b: &[f32]) -> f64 {
     let n = a.len().min(b.len()).max(1);
-    a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / n as f64
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| f64::from(x - y).powi(2))
+        .sum::<f64>()
+        / n as f64
 }
 
 /// PSNR in dB for a peak of 1; identical images give +infinity.
 pub fn psnr(a: &[f32], b: &[f32]) -> f64 {
     let m = mse(a, b);
-    if m == 0.0 { f64::INFINITY } else { 10.0 * (1.0 / m).log10() }
+    if m == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (1.0 / m).log10()
+    }
 }
 
 fn gaussian_window() -> [f64; 11] {
@@ -47,9 +55,14 @@ pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
     let w = gaussian_window();
     let mut total = 0.0;
     for ch in 0..3 {
-        let plane = |img: &[f32]| -> Vec<f64> { (0..width * height).map(|i| f64::from(img[i * 3 + ch])).collect() };
+        let plane = |img: &[f32]| -> Vec<f64> {
+            (0..width * height)
+                .map(|i| f64::from(img[i * 3 + ch]))
+                .collect()
+        };
         let (x, y) = (plane(a), plane(b));
-        let prod = |p: &[f64], q: &[f64]| -> Vec<f64> { p.iter().zip(q).map(|(u, v)| u * v).collect() };
+        let prod =
+            |p: &[f64], q: &[f64]| -> Vec<f64> { p.iter().zip(q).map(|(u, v)| u * v).collect() };
         let (mx, ow, oh) = filter(&x, width, height, &w);
         let (my, _, _) = filter(&y, width, height, &w);
         let (sxx, _, _) = filter(&prod(&x, &x), width, height, &w);
@@ -62,7 +75,8 @@ pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
             let vx = sxx[i] - ux * ux;
             let vy = syy[i] - uy * uy;
             let cxy = sxy[i] - ux * uy;
-            sum += ((2.0 * ux * uy + c1) * (2.0 * cxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2));
+            sum += ((2.0 * ux * uy + c1) * (2.0 * cxy + c2))
+                / ((ux * ux + uy * uy + c1) * (vx + vy + c2));
         }
         total += sum / n as f64;
     }
@@ -114,17 +128,30 @@ mod tests {
         let (a, b) = (constant(0.2, 16), constant(0.6, 16));
         let c1 = 0.01f64.powi(2);
         let expected = (2.0 * 0.2 * 0.6 + c1) / (0.04 + 0.36 + c1);
-        assert!((ssim(&a, &b, 16, 16) - expected).abs() < 1e-4, "{}", ssim(&a, &b, 16, 16));
-        let pattern: Vec<f32> = (0..16 * 16 * 3).map(|i| ((i * 7919) % 13) as f32 / 13.0).collect();
+        assert!(
+            (ssim(&a, &b, 16, 16) - expected).abs() < 1e-4,
+            "{}",
+            ssim(&a, &b, 16, 16)
+        );
+        let pattern: Vec<f32> = (0..16 * 16 * 3)
+            .map(|i| ((i * 7919) % 13) as f32 / 13.0)
+            .collect();
         assert!((ssim(&pattern, &pattern, 16, 16) - 1.0).abs() < 1e-9);
-        let noisy: Vec<f32> = pattern.iter().enumerate().map(|(i, v)| v + if i % 2 == 0 { 0.1 } else { -0.1 }).collect();
+        let noisy: Vec<f32> = pattern
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + if i % 2 == 0 { 0.1 } else { -0.1 })
+            .collect();
         let s = ssim(&pattern, &noisy, 16, 16);
         assert!(s < 0.99 && s > 0.0 && (s - ssim(&noisy, &pattern, 16, 16)).abs() < 1e-12);
     }
 
     #[test]
     fn auc_of_known_rankings() {
-        assert_eq!(auc(&[0.1, 0.4, 0.35, 0.8], &[false, false, true, true]), 0.75);
+        assert_eq!(
+            auc(&[0.1, 0.4, 0.35, 0.8], &[false, false, true, true]),
+            0.75
+        );
         assert_eq!(auc(&[0.1, 0.2, 0.3], &[false, true, true]), 1.0);
         assert_eq!(auc(&[0.5, 0.5], &[false, true]), 0.5);
     }

@@ -60,7 +60,10 @@ impl RewardModel {
 
     /// P(success) per frame.
     pub fn probability(&self, frames: Tensor<4>) -> Vec<f32> {
-        sigmoid(self.logits(frames)).into_data().try_to_vec::<f32>().unwrap_or_default()
+        sigmoid(self.logits(frames))
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default()
     }
 }
 
@@ -85,18 +88,30 @@ pub fn frames_tensor(frames: &[&[u8]], size: usize, device: &Device) -> Tensor<4
     Tensor::from_data(TensorData::new(data, [frames.len(), 3, size, size]), device)
 }
 
+/// How to train the reward model.
+#[derive(Clone, Copy, Debug)]
+pub struct RewardTraining {
+    pub steps: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub seed: u64,
+}
+
 /// Trains with class-balanced BCE: each batch draws positives and negatives equally, so the
 /// rare success frames are not drowned out. Calls `on_step(step, loss)`.
 pub fn train(
     spec: &RewardSpec,
     data: &[(&[u8], bool)],
-    steps: usize,
-    batch_size: usize,
-    lr: f64,
-    seed: u64,
+    how: RewardTraining,
     device: &Device,
     on_step: &mut dyn FnMut(usize, f32),
 ) -> Result<RewardModel, String> {
+    let RewardTraining {
+        steps,
+        batch_size,
+        lr,
+        seed,
+    } = how;
     let positives: Vec<&[u8]> = data.iter().filter(|d| d.1).map(|d| d.0).collect();
     let negatives: Vec<&[u8]> = data.iter().filter(|d| !d.1).map(|d| d.0).collect();
     if positives.is_empty() || negatives.is_empty() {
@@ -124,7 +139,8 @@ pub fn train(
         let y = Tensor::<1>::from_data(TensorData::new(labels, [2 * half]), device);
         let z = model.logits(x);
         // Numerically stable BCE with logits: max(z, 0) - z y + log(1 + exp(-|z|)).
-        let loss = (z.clone().clamp_min(0.0) - z.clone() * y + (z.abs().neg().exp() + 1.0).log()).mean();
+        let loss =
+            (z.clone().clamp_min(0.0) - z.clone() * y + (z.abs().neg().exp() + 1.0).log()).mean();
         on_step(step, loss.clone().into_scalar::<f32>());
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(lr, model, grads);

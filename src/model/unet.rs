@@ -31,10 +31,13 @@ pub struct UNetConfig {
 impl UNetConfig {
     pub fn validate(&self, image_size: usize) -> Result<(), String> {
         if self.channels.is_empty() || self.channels.iter().any(|c| *c == 0 || c % 8 != 0) {
-            return Err(format!("channels {:?} must be non-empty multiples of 8", self.channels));
+            return Err(format!(
+                "channels {:?} must be non-empty multiples of 8",
+                self.channels
+            ));
         }
         let factor = 1usize << (self.channels.len() - 1);
-        if image_size % factor != 0 {
+        if !image_size.is_multiple_of(factor) {
             return Err(format!(
                 "image size {image_size} is not divisible by {factor} ({} levels)",
                 self.channels.len()
@@ -146,7 +149,14 @@ impl UNet {
                 Level {
                     resample: (i + 1 < n).then(|| conv3(below, below, 1, device)),
                     blocks: (0..config.blocks)
-                        .map(|k| ResBlock::new(if k == 0 { below + ch[i] } else { ch[i] }, ch[i], cd, device))
+                        .map(|k| {
+                            ResBlock::new(
+                                if k == 0 { below + ch[i] } else { ch[i] },
+                                ch[i],
+                                cd,
+                                device,
+                            )
+                        })
                         .collect(),
                 }
             })
@@ -172,7 +182,8 @@ impl UNet {
         let freqs: Vec<f32> = (0..half)
             .map(|k| (-(10000f32).ln() * k as f32 / half as f32).exp() * 1000.0)
             .collect();
-        let freqs = Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).reshape([1, half]);
+        let freqs =
+            Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).reshape([1, half]);
         let arg = c_noise.reshape([b, 1]) * freqs;
         Tensor::cat(vec![arg.clone().sin(), arg.cos()], 1)
     }

@@ -91,7 +91,9 @@ pub fn windows(episodes: &[Episode]) -> Vec<Window> {
     episodes
         .iter()
         .enumerate()
-        .flat_map(|(e, ep)| (0..ep.frames.len().saturating_sub(1)).map(move |t| Window { episode: e, t }))
+        .flat_map(|(e, ep)| {
+            (0..ep.frames.len().saturating_sub(1)).map(move |t| Window { episode: e, t })
+        })
         .collect()
 }
 
@@ -115,7 +117,13 @@ pub struct Batch {
     pub size: usize,
 }
 
-pub fn batch(spec: &WorldModelSpec, episodes: &[Episode], picks: &[Window], context_noise: f32, rng: &mut Pcg64) -> Batch {
+pub fn batch(
+    spec: &WorldModelSpec,
+    episodes: &[Episode],
+    picks: &[Window],
+    context_noise: f32,
+    rng: &mut Pcg64,
+) -> Batch {
     let mut b = Batch {
         target: Vec::new(),
         context: Vec::new(),
@@ -133,20 +141,31 @@ pub fn batch(spec: &WorldModelSpec, episodes: &[Episode], picks: &[Window], cont
                 *v += level * rng.sample::<f32, _>(rand_distr::StandardNormal);
             }
         }
-        spec.encoder.encode_into(&ep.frames[w.t].action, &mut b.action);
+        spec.encoder
+            .encode_into(&ep.frames[w.t].action, &mut b.action);
     }
     b
 }
 
 impl Batch {
-    pub fn tensors(&self, spec: &WorldModelSpec, device: &Device) -> (Tensor<4>, Tensor<4>, Tensor<2>) {
+    pub fn tensors(
+        &self,
+        spec: &WorldModelSpec,
+        device: &Device,
+    ) -> (Tensor<4>, Tensor<4>, Tensor<2>) {
         let s = spec.image_size;
         let n = self.size;
         let ctx_ch = spec.in_channels() - 3;
         (
             Tensor::from_data(TensorData::new(self.target.clone(), [n, 3, s, s]), device),
-            Tensor::from_data(TensorData::new(self.context.clone(), [n, ctx_ch, s, s]), device),
-            Tensor::from_data(TensorData::new(self.action.clone(), [n, spec.encoder.width()]), device),
+            Tensor::from_data(
+                TensorData::new(self.context.clone(), [n, ctx_ch, s, s]),
+                device,
+            ),
+            Tensor::from_data(
+                TensorData::new(self.action.clone(), [n, spec.encoder.width()]),
+                device,
+            ),
         )
     }
 }
@@ -172,13 +191,29 @@ impl Trainer {
     }
 
     /// One optimisation step on a random batch; returns the loss.
-    pub fn step(&mut self, spec: &WorldModelSpec, settings: &TrainSettings, episodes: &[Episode], all: &[Window], device: &Device) -> f32 {
+    pub fn step(
+        &mut self,
+        spec: &WorldModelSpec,
+        settings: &TrainSettings,
+        episodes: &[Episode],
+        all: &[Window],
+        device: &Device,
+    ) -> f32 {
         let picks: Vec<Window> = (0..settings.batch_size)
             .map(|_| all[self.rng.random_range(0..all.len())])
             .collect();
-        let b = batch(spec, episodes, &picks, settings.context_noise, &mut self.rng);
+        let b = batch(
+            spec,
+            episodes,
+            &picks,
+            settings.context_noise,
+            &mut self.rng,
+        );
         let (target, context, action) = b.tensors(spec, device);
-        let model = self.model.take().expect("the model is back after every step");
+        let model = self
+            .model
+            .take()
+            .expect("the model is back after every step");
         let loss = edm::loss(&model.unet, target, context, action, &mut self.rng);
         let value = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -188,7 +223,9 @@ impl Trainer {
     }
 
     pub fn model(&self) -> &WorldModel {
-        self.model.as_ref().expect("the model is back after every step")
+        self.model
+            .as_ref()
+            .expect("the model is back after every step")
     }
 
     pub fn into_model(self) -> WorldModel {
@@ -203,9 +240,18 @@ impl Trainer {
 impl WorldModel {
     /// Predicts the next frames of a batch of rollouts: `context` [B, ctx, H, W] in [-1, 1],
     /// `actions` already encoded [B, width]. Returns [B, 3, H, W] clamped to [-1, 1].
-    pub fn predict(&self, spec: &WorldModelSpec, context: Tensor<4>, actions: Tensor<2>, sampler: &Sampler, rng: &mut Pcg64) -> Tensor<4> {
+    pub fn predict(
+        &self,
+        spec: &WorldModelSpec,
+        context: Tensor<4>,
+        actions: Tensor<2>,
+        sampler: &Sampler,
+        rng: &mut Pcg64,
+    ) -> Tensor<4> {
         let b = context.dims()[0];
         let s = spec.image_size;
-        sampler.sample(&self.unet, [b, 3, s, s], context, actions, rng).clamp(-1.0, 1.0)
+        sampler
+            .sample(&self.unet, [b, 3, s, s], context, actions, rng)
+            .clamp(-1.0, 1.0)
     }
 }

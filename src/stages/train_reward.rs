@@ -36,7 +36,7 @@ fn channels() -> usize {
     16
 }
 fn steps() -> usize {
-    300
+    2000
 }
 fn batch() -> usize {
     32
@@ -64,8 +64,10 @@ fn failed(e: impl std::fmt::Display) -> StageError {
 /// Loads a trained reward model from its artifact directory.
 pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, RewardModel), String> {
     let spec_path = dir.join(SPEC);
-    let text = std::fs::read_to_string(&spec_path).map_err(|e| format!("{}: {e}", spec_path.display()))?;
-    let spec: RewardSpec = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let text =
+        std::fs::read_to_string(&spec_path).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let spec: RewardSpec =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", spec_path.display()))?;
     let model = RewardModel::new(&spec, device)
         .try_load_file(dir.join(WEIGHTS))
         .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
@@ -73,7 +75,12 @@ pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, Rewar
 }
 
 /// P(success) for many frames, in batches.
-pub fn score(model: &RewardModel, spec: &RewardSpec, frames: &[&[u8]], device: &Device) -> Vec<f32> {
+pub fn score(
+    model: &RewardModel,
+    spec: &RewardSpec,
+    frames: &[&[u8]],
+    device: &Device,
+) -> Vec<f32> {
     frames
         .chunks(256)
         .flat_map(|chunk| model.probability(reward::frames_tensor(chunk, spec.image_size, device)))
@@ -98,8 +105,10 @@ impl Stage for TrainRewardStage {
     }
 
     fn run(&self, p: &TrainRewardParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
-        let (meta, train) = TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
-        let (_, heldout) = TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
+        let (meta, train) =
+            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        let (_, heldout) =
+            TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
         let spec = RewardSpec {
             image_size: meta.image_width as usize,
             channels: p.channels,
@@ -113,9 +122,19 @@ impl Stage for TrainRewardStage {
         ));
         ctx.progress().set_total(p.steps as u64);
         let progress = ctx.progress();
-        let model = reward::train(&spec, &data, p.steps, p.batch_size, p.lr, ctx.seed(), &device.clone().autodiff(), &mut |_, _| {
-            progress.inc(1)
-        })
+        let how = reward::RewardTraining {
+            steps: p.steps,
+            batch_size: p.batch_size,
+            lr: p.lr,
+            seed: ctx.seed(),
+        };
+        let model = reward::train(
+            &spec,
+            &data,
+            how,
+            &device.clone().autodiff(),
+            &mut |_, _| progress.inc(1),
+        )
         .map_err(failed)?;
         let model = model.valid();
 
@@ -124,10 +143,26 @@ impl Stage for TrainRewardStage {
         let labels: Vec<bool> = test.iter().map(|d| d.1).collect();
         let scores = score(&model, &spec, &frames, &device);
         let predicted: Vec<bool> = scores.iter().map(|&s| s > 0.5).collect();
-        let tp = predicted.iter().zip(&labels).filter(|(p, l)| **p && **l).count() as f64;
-        let fp = predicted.iter().zip(&labels).filter(|(p, l)| **p && !**l).count() as f64;
-        let fn_ = predicted.iter().zip(&labels).filter(|(p, l)| !**p && **l).count() as f64;
-        let correct = predicted.iter().zip(&labels).filter(|(p, l)| p == l).count() as f64;
+        let tp = predicted
+            .iter()
+            .zip(&labels)
+            .filter(|(p, l)| **p && **l)
+            .count() as f64;
+        let fp = predicted
+            .iter()
+            .zip(&labels)
+            .filter(|(p, l)| **p && !**l)
+            .count() as f64;
+        let fn_ = predicted
+            .iter()
+            .zip(&labels)
+            .filter(|(p, l)| !**p && **l)
+            .count() as f64;
+        let correct = predicted
+            .iter()
+            .zip(&labels)
+            .filter(|(p, l)| p == l)
+            .count() as f64;
         let metrics = RewardMetrics {
             heldout_frames: labels.len(),
             heldout_positives: labels.iter().filter(|l| **l).count(),
@@ -140,11 +175,19 @@ impl Stage for TrainRewardStage {
 
         let dir = ctx.output("model");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-        model.save_file(dir.join(WEIGHTS)).map_err(|e| failed(format!("{e:?}")))?;
-        std::fs::write(dir.join(SPEC), serde_json::to_vec_pretty(&spec).map_err(failed)?)
-            .map_err(|e| StageError::io(SPEC, e))?;
-        std::fs::write(dir.join(METRICS), serde_json::to_vec_pretty(&metrics).map_err(failed)?)
-            .map_err(|e| StageError::io(METRICS, e))?;
+        model
+            .save_file(dir.join(WEIGHTS))
+            .map_err(|e| failed(format!("{e:?}")))?;
+        std::fs::write(
+            dir.join(SPEC),
+            serde_json::to_vec_pretty(&spec).map_err(failed)?,
+        )
+        .map_err(|e| StageError::io(SPEC, e))?;
+        std::fs::write(
+            dir.join(METRICS),
+            serde_json::to_vec_pretty(&metrics).map_err(failed)?,
+        )
+        .map_err(|e| StageError::io(METRICS, e))?;
         Ok(())
     }
 }

@@ -95,7 +95,11 @@ fn failed(e: impl std::fmt::Display) -> StageError {
 
 /// The seed of step `step`'s batch and noise.
 fn step_seed(seed: u64, step: usize) -> u64 {
-    crate::sim::episode_seed(seed, crate::sim::Split::Train, step as u64 ^ 0x574D_0000_0000)
+    crate::sim::episode_seed(
+        seed,
+        crate::sim::Split::Train,
+        step as u64 ^ 0x574D_0000_0000,
+    )
 }
 
 #[derive(Serialize, Deserialize, Default)]
@@ -105,10 +109,15 @@ struct Progress {
 }
 
 /// Loads a trained world model from its artifact directory.
-pub fn load(dir: &std::path::Path, device: &Device) -> Result<(WorldModelSpec, WorldModel), String> {
+pub fn load(
+    dir: &std::path::Path,
+    device: &Device,
+) -> Result<(WorldModelSpec, WorldModel), String> {
     let spec_path = dir.join(SPEC);
-    let text = std::fs::read_to_string(&spec_path).map_err(|e| format!("{}: {e}", spec_path.display()))?;
-    let spec: WorldModelSpec = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let text =
+        std::fs::read_to_string(&spec_path).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let spec: WorldModelSpec =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", spec_path.display()))?;
     let model = WorldModel::new(&spec, device)
         .try_load_file(dir.join(WEIGHTS))
         .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
@@ -122,8 +131,10 @@ impl Stage for TrainWorldModelStage {
     const ABOUT: &'static str = "train the EDM diffusion world model on trajectories";
 
     fn ports(&self, p: &TrainWorldModelParams) -> Result<Ports, String> {
-        if p.context_frames == 0 || p.steps == 0 || p.batch_size == 0 {
-            return Err("context_frames, steps and batch_size must be at least 1".into());
+        if p.context_frames == 0 || p.steps == 0 || p.batch_size == 0 || p.checkpoint_every == 0 {
+            return Err(
+                "context_frames, steps, batch_size and checkpoint_every must be at least 1".into(),
+            );
         }
         Ok(Ports {
             inputs: vec!["data".into()],
@@ -133,14 +144,20 @@ impl Stage for TrainWorldModelStage {
     }
 
     fn run(&self, p: &TrainWorldModelParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
-        let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        let (meta, episodes) =
+            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
         if meta.image_height != meta.image_width {
-            return Err(failed(format!("frames are {}x{}; the world model needs square frames", meta.image_width, meta.image_height)));
+            return Err(failed(format!(
+                "frames are {}x{}; the world model needs square frames",
+                meta.image_width, meta.image_height
+            )));
         }
         let encoder = ActionEncoder::fit(
             p.action_encoding,
             p.action_bins,
-            episodes.iter().flat_map(|e| e.transitions().map(|f| f.action.as_slice())),
+            episodes
+                .iter()
+                .flat_map(|e| e.transitions().map(|f| f.action.as_slice())),
         )
         .ok_or_else(|| failed("the dataset has no transitions"))?;
         let image_size = meta.image_width as usize;
@@ -181,9 +198,15 @@ impl Stage for TrainWorldModelStage {
             ckpt.path("optim.bpk"),
         ) {
             progress = serde_json::from_slice(&state).map_err(failed)?;
-            let model = WorldModel::new(&spec, &device).try_load_file(&weights).map_err(|e| failed(format!("{e:?}")))?;
+            let model = WorldModel::new(&spec, &device)
+                .try_load_file(&weights)
+                .map_err(|e| failed(format!("{e:?}")))?;
             trainer.replace_model(model);
-            trainer.optim = trainer.optim.clone().load(&optim).map_err(|e| failed(format!("{e:?}")))?;
+            trainer.optim = trainer
+                .optim
+                .clone()
+                .load(&optim)
+                .map_err(|e| failed(format!("{e:?}")))?;
             trainer.step = progress.step;
             ctx.log(format!("resuming from step {}", progress.step));
         }
@@ -199,28 +222,45 @@ impl Stage for TrainWorldModelStage {
             trainer.rng = Pcg64::seed_from_u64(step_seed(ctx.seed(), trainer.step));
             let loss = trainer.step(&spec, &settings, &episodes, &all, &device);
             if !loss.is_finite() {
-                return Err(failed(format!("the loss diverged at step {}", trainer.step)));
+                return Err(failed(format!(
+                    "the loss diverged at step {}",
+                    trainer.step
+                )));
             }
             progress.losses.push(loss);
             progress.step = trainer.step;
             ctx.progress().inc(1);
-            if trainer.step % p.checkpoint_every == 0 && trainer.step < p.steps {
-                let save = |path: &std::path::Path| trainer.model().clone().save_file(path).map_err(|e| format!("{e:?}"));
-                ckpt.save_with("model.bpk", save).map_err(failed)?.map_err(failed)?;
-                let optim = &trainer.optim;
-                ckpt.save_with("optim.bpk", |path| optim.save(path).map_err(|e| format!("{e:?}")))
+            if trainer.step.is_multiple_of(p.checkpoint_every) && trainer.step < p.steps {
+                let save = |path: &std::path::Path| {
+                    trainer
+                        .model()
+                        .clone()
+                        .save_file(path)
+                        .map_err(|e| format!("{e:?}"))
+                };
+                ckpt.save_with("model.bpk", save)
                     .map_err(failed)?
                     .map_err(failed)?;
-                ckpt.save("progress.json", &serde_json::to_vec(&progress).unwrap_or_default())
-                    .map_err(failed)?;
+                let optim = &trainer.optim;
+                ckpt.save_with("optim.bpk", |path| {
+                    optim.save(path).map_err(|e| format!("{e:?}"))
+                })
+                .map_err(failed)?
+                .map_err(failed)?;
+                ckpt.save(
+                    "progress.json",
+                    &serde_json::to_vec(&progress).unwrap_or_default(),
+                )
+                .map_err(failed)?;
             }
-            if trainer.step % 50 == 0 {
+            if trainer.step.is_multiple_of(50) {
                 ctx.log(format!("step {} loss {loss:.4}", trainer.step));
             }
         }
 
         let model_dir = ctx.output("model");
-        std::fs::create_dir_all(&model_dir).map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
+        std::fs::create_dir_all(&model_dir)
+            .map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
         trainer
             .model()
             .clone()
@@ -230,12 +270,22 @@ impl Stage for TrainWorldModelStage {
         std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
 
         let curves = ctx.output("curves");
-        std::fs::create_dir_all(&curves).map_err(|e| StageError::io(curves.display().to_string(), e))?;
+        std::fs::create_dir_all(&curves)
+            .map_err(|e| StageError::io(curves.display().to_string(), e))?;
         let steps: Vec<f64> = (1..=progress.losses.len()).map(|s| s as f64).collect();
         let losses: Vec<f64> = progress.losses.iter().map(|&l| f64::from(l)).collect();
-        crate::data::scalars::write_columns(&curves.join("loss.parquet"), &[("step", steps), ("loss", losses.clone())])
-            .map_err(failed)?;
-        crate::viz::save_curve(&curves.join("training.rrd"), ctx.stage(), "world_model/loss", &losses).map_err(failed)?;
+        crate::data::scalars::write_columns(
+            &curves.join("loss.parquet"),
+            &[("step", steps), ("loss", losses.clone())],
+        )
+        .map_err(failed)?;
+        crate::viz::save_curve(
+            &curves.join("training.rrd"),
+            ctx.stage(),
+            "world_model/loss",
+            &losses,
+        )
+        .map_err(failed)?;
         Ok(())
     }
 }

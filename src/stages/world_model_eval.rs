@@ -84,7 +84,9 @@ fn mean(v: &[f64]) -> Option<f64> {
 }
 
 fn unit_to_u8(rgb: &[f32]) -> Vec<u8> {
-    rgb.iter().map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8).collect()
+    rgb.iter()
+        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+        .collect()
 }
 
 impl Stage for WorldModelEvalStage {
@@ -94,8 +96,15 @@ impl Stage for WorldModelEvalStage {
     const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
 
     fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {
-        if p.horizons.is_empty() || p.horizons.contains(&0) || p.sampler_steps == 0 || p.episodes == 0 {
-            return Err("horizons must be non-empty and positive; sampler_steps and episodes at least 1".into());
+        if p.horizons.is_empty()
+            || p.horizons.contains(&0)
+            || p.sampler_steps == 0
+            || p.episodes == 0
+        {
+            return Err(
+                "horizons must be non-empty and positive; sampler_steps and episodes at least 1"
+                    .into(),
+            );
         }
         Ok(Ports {
             inputs: vec!["world_model".into(), "reward".into(), "heldout".into()],
@@ -106,9 +115,12 @@ impl Stage for WorldModelEvalStage {
 
     fn run(&self, p: &WorldModelEvalParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let device = crate::model::default_device();
-        let (spec, wm) = super::train_world_model::load(ctx.input("world_model")?, &device).map_err(failed)?;
-        let (rspec, reward) = super::train_reward::load(ctx.input("reward")?, &device).map_err(failed)?;
-        let (meta, mut episodes) = TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
+        let (spec, wm) =
+            super::train_world_model::load(ctx.input("world_model")?, &device).map_err(failed)?;
+        let (rspec, reward) =
+            super::train_reward::load(ctx.input("reward")?, &device).map_err(failed)?;
+        let (meta, mut episodes) =
+            TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
         if meta.image_width as usize != spec.image_size {
             return Err(failed(format!(
                 "held-out frames are {} pixels, the world model's {}",
@@ -158,8 +170,12 @@ impl Stage for WorldModelEvalStage {
                 spec.encoder.encode_into(&ep.frames[t].action, &mut actions);
             }
             let ctx_ch = spec.in_channels() - 3;
-            let context = Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &device);
-            let actions = Tensor::<2>::from_data(TensorData::new(actions, [b, spec.encoder.width()]), &device);
+            let context =
+                Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &device);
+            let actions = Tensor::<2>::from_data(
+                TensorData::new(actions, [b, spec.encoder.width()]),
+                &device,
+            );
             let next = wm
                 .predict(&spec, context, actions, &sampler, &mut rng)
                 .into_data()
@@ -175,7 +191,11 @@ impl Stage for WorldModelEvalStage {
         }
 
         let unit_real = |e: usize, k: usize| -> Vec<f32> {
-            episodes[e].frames[k].image.iter().map(|&v| f32::from(v) / 255.0).collect()
+            episodes[e].frames[k]
+                .image
+                .iter()
+                .map(|&v| f32::from(v) / 255.0)
+                .collect()
         };
         let mut fid = Fidelity {
             horizons: p.horizons.clone(),
@@ -238,14 +258,19 @@ impl Stage for WorldModelEvalStage {
         for (i, &h) in fid.horizons.iter().enumerate() {
             ctx.log(format!(
                 "h={h:>3}: psnr {:?} (copy-last {:?}), ssim {:?} (copy-last {:?}), {} episodes",
-                fid.psnr[i], fid.psnr_copy_last[i], fid.ssim[i], fid.ssim_copy_last[i], fid.episodes[i]
+                fid.psnr[i],
+                fid.psnr_copy_last[i],
+                fid.ssim[i],
+                fid.ssim_copy_last[i],
+                fid.episodes[i]
             ));
         }
 
         let dir = ctx.output("report");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
         let json = serde_json::to_vec_pretty(&fid).map_err(failed)?;
-        std::fs::write(dir.join("fidelity.json"), json).map_err(|e| StageError::io("fidelity.json", e))?;
+        std::fs::write(dir.join("fidelity.json"), json)
+            .map_err(|e| StageError::io("fidelity.json", e))?;
         let col = |v: &[Option<f64>]| v.iter().map(|x| x.unwrap_or(f64::NAN)).collect::<Vec<_>>();
         crate::data::scalars::write_columns(
             &dir.join("fidelity.parquet"),
@@ -269,12 +294,17 @@ impl Stage for WorldModelEvalStage {
                     episode: ep.index,
                     real: ep.frames[..n].iter().map(|f| f.image.clone()).collect(),
                     imagined: std::iter::once(ep.frames[0].image.clone())
-                        .chain(imagined[e][..n - 1].iter().map(|f| unit_to_u8(&chw_to_unit_rgb(f, s))))
+                        .chain(
+                            imagined[e][..n - 1]
+                                .iter()
+                                .map(|f| unit_to_u8(&chw_to_unit_rgb(f, s))),
+                        )
                         .collect(),
                 }
             })
             .collect();
-        crate::viz::save_rollouts(&dir.join("rollouts.rrd"), ctx.stage(), s as u32, &pairs).map_err(failed)?;
+        crate::viz::save_rollouts(&dir.join("rollouts.rrd"), ctx.stage(), s as u32, &pairs)
+            .map_err(failed)?;
         Ok(())
     }
 }

@@ -81,7 +81,8 @@ pub fn save_curve(path: &Path, name: &str, entity: &str, values: &[f64]) -> Resu
     let rec = recording(path, name)?;
     for (i, v) in values.iter().enumerate() {
         rec.set_time_sequence("iteration", i as i64 + 1);
-        rec.log(entity, &rerun::Scalars::single(*v)).map_err(|e| err(&e))?;
+        rec.log(entity, &rerun::Scalars::single(*v))
+            .map_err(|e| err(&e))?;
     }
     rec.flush_blocking().map_err(|e| err(&e))?;
     Ok(())
@@ -97,7 +98,12 @@ pub struct RolloutPair {
 
 /// Imagined vs real frames on one `frame_index` timeline: `episode/<i>/real/camera` and
 /// `episode/<i>/imagined/camera`.
-pub fn save_rollouts(path: &Path, name: &str, size: u32, pairs: &[RolloutPair]) -> Result<(), VizError> {
+pub fn save_rollouts(
+    path: &Path,
+    name: &str,
+    size: u32,
+    pairs: &[RolloutPair],
+) -> Result<(), VizError> {
     let err = |e: &dyn std::fmt::Display| VizError {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -108,8 +114,11 @@ pub fn save_rollouts(path: &Path, name: &str, size: u32, pairs: &[RolloutPair]) 
         for (which, frames) in [("real", &pair.real), ("imagined", &pair.imagined)] {
             for (i, f) in frames.iter().enumerate() {
                 rec.set_time_sequence("frame_index", i as i64);
-                rec.log(format!("{base}/{which}/camera"), &rerun::Image::from_rgb24(f.clone(), [size, size]))
-                    .map_err(|e| err(&e))?;
+                rec.log(
+                    format!("{base}/{which}/camera"),
+                    &rerun::Image::from_rgb24(f.clone(), [size, size]),
+                )
+                .map_err(|e| err(&e))?;
             }
         }
     }
