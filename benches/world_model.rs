@@ -25,6 +25,7 @@ fn main() {
         image_size: size,
         context_frames: 4,
         reference_frame: true,
+        predict_residual: true,
         unet: UNetConfig {
             channels: vec![32, 64],
             blocks: 1,

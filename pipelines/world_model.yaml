@@ -29,7 +29,7 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
-      steps: 1200
+      steps: 2400
       batch_size: 16
       channels: [16, 32]
       cond_dim: 32
@@ -48,4 +48,4 @@ stages:
     inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
     params:
       horizons: [1, 5, 10, 25, 50]
-      sampler_steps: 3
+      sampler_steps: 1

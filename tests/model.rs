@@ -19,6 +19,7 @@ fn spec(size: usize) -> WorldModelSpec {
         image_size: size,
         context_frames: 2,
         reference_frame: true,
+        predict_residual: true,
         unet: UNetConfig {
             channels: vec![8, 16],
             blocks: 1,

@@ -101,6 +101,16 @@ enum Command {
         /// A trajectory Parquet file or a dataset directory (a `collect` stage's `data`).
         dataset: PathBuf,
     },
+    /// Open the Rerun recordings of a stage of the last run (or of every stage of a run).
+    View {
+        /// A stage name (`world_model`, `train@2`) or a run id.
+        target: String,
+        #[arg(long, value_name = "DIR", default_value = "artifacts")]
+        store: PathBuf,
+        /// Only print the recordings' paths.
+        #[arg(long)]
+        print: bool,
+    },
     /// List the stage kinds.
     Kinds,
     /// Print the JSON Schema of pipeline files (committed as schemas/pipeline.schema.json).
@@ -224,6 +234,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             dry_run,
         } => gc(&registry, pipelines, store, dry_run),
         Command::Inspect { dataset } => inspect(&dataset),
+        Command::View { target, store, print } => view(&target, &store, print),
         Command::Kinds => {
             for k in registry.kinds() {
                 println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
@@ -471,4 +482,58 @@ fn inspect(dataset: &Path) -> Result<ExitCode> {
     println!("action statistics (transitions only):");
     println!("{}", summary.actions);
     Ok(ExitCode::SUCCESS)
+}
+
+/// Every `.rrd` under `dir`, sorted.
+fn recordings_in(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let mut paths: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    paths.sort();
+    for path in paths {
+        if path.is_dir() {
+            recordings_in(&path, out);
+        } else if path.extension().is_some_and(|e| e == "rrd") {
+            out.push(path);
+        }
+    }
+}
+
+fn view(target: &str, store: &Path, print: bool) -> Result<ExitCode> {
+    let store = Store::open(store)?;
+    let run_dir = store.runs_dir().join(target);
+    let record = if run_dir.join("state.json").exists() {
+        serde_json::from_str::<crate::pipeline::RunRecord>(&std::fs::read_to_string(run_dir.join("state.json"))?)?
+    } else {
+        runner::last_run(&store).ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?
+    };
+    let is_run = record.run_id == target;
+    let mut files = Vec::new();
+    for s in &record.stages {
+        let template = s.name.split('@').next().unwrap_or(&s.name);
+        if (is_run || s.name == target || template == target)
+            && let Some(artifact) = &s.artifact
+        {
+            recordings_in(Path::new(artifact), &mut files);
+        }
+    }
+    if files.is_empty() {
+        return Err(Usage(format!("no Rerun recordings for `{target}` in run {}", record.run_id)).into());
+    }
+    let has_viewer = std::process::Command::new("rerun")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if print || !has_viewer {
+        for f in &files {
+            println!("{}", f.display());
+        }
+        if !has_viewer && !print {
+            eprintln!("the Rerun viewer is not installed: `pip install rerun-sdk==0.36.3`, then `rerun FILE.rrd`");
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let status = std::process::Command::new("rerun").args(&files).status()?;
+    Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -21,6 +21,10 @@ pub struct WorldModelSpec {
     pub image_size: usize,
     pub context_frames: usize,
     pub reference_frame: bool,
+    /// Diffuse the change from the last frame instead of the frame itself: the static
+    /// background then costs the model nothing, and copying the last frame is its zero.
+    #[serde(default)]
+    pub predict_residual: bool,
     pub encoder: ActionEncoder,
     pub unet: UNetConfig,
 }
@@ -132,7 +136,15 @@ pub fn batch(
     };
     for w in picks {
         let ep = &episodes[w.episode];
+        let start = b.target.len();
         push_frame(&ep.frames[w.t + 1].image, spec.image_size, &mut b.target);
+        if spec.predict_residual {
+            let mut current = Vec::with_capacity(b.target.len() - start);
+            push_frame(&ep.frames[w.t].image, spec.image_size, &mut current);
+            for (v, c) in b.target[start..].iter_mut().zip(current) {
+                *v -= c;
+            }
+        }
         let start = b.context.len();
         context_of(spec, ep, w.t, &mut b.context);
         if context_noise > 0.0 {
@@ -250,8 +262,14 @@ impl WorldModel {
     ) -> Tensor<4> {
         let b = context.dims()[0];
         let s = spec.image_size;
-        sampler
-            .sample(&self.unet, [b, 3, s, s], context, actions, rng)
-            .clamp(-1.0, 1.0)
+        let last = spec.predict_residual.then(|| {
+            let c = 3 * spec.context_frames;
+            context.clone().slice([0..b, c - 3..c, 0..s, 0..s])
+        });
+        let out = sampler.sample(&self.unet, [b, 3, s, s], context, actions, rng);
+        match last {
+            Some(last) => (out + last).clamp(-1.0, 1.0),
+            None => out.clamp(-1.0, 1.0),
+        }
     }
 }

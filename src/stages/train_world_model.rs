@@ -31,6 +31,9 @@ pub struct TrainWorldModelParams {
     /// Keep the episode's first frame in the context (WoVR).
     #[serde(default = "yes")]
     pub reference_frame: bool,
+    /// Predict the change from the last frame rather than the frame.
+    #[serde(default = "yes")]
+    pub predict_residual: bool,
     /// Max std of the noise added to context frames in training (WoVR; 0 turns it off).
     #[serde(default = "context_noise")]
     pub context_noise: f32,
@@ -165,6 +168,7 @@ impl Stage for TrainWorldModelStage {
             image_size,
             context_frames: p.context_frames,
             reference_frame: p.reference_frame,
+            predict_residual: p.predict_residual,
             unet: UNetConfig {
                 channels: p.channels.clone(),
                 blocks: p.blocks,
