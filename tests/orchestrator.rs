@@ -573,7 +573,13 @@ fn the_smoke_pipeline_runs() {
         .find(|s| s["name"] == "collect")
         .unwrap();
     let data = Path::new(collect["artifact"].as_str().unwrap()).join("data");
-    let view = p.ok(&["view", "fidelity", "--store", store.to_str().unwrap(), "--print"]);
+    let view = p.ok(&[
+        "view",
+        "fidelity",
+        "--store",
+        store.to_str().unwrap(),
+        "--print",
+    ]);
     assert!(view.trim_end().ends_with("report/rollouts.rrd"), "{view}");
     let inspect = p.ok(&["inspect", data.to_str().unwrap()]);
     assert!(

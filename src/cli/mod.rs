@@ -234,7 +234,11 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             dry_run,
         } => gc(&registry, pipelines, store, dry_run),
         Command::Inspect { dataset } => inspect(&dataset),
-        Command::View { target, store, print } => view(&target, &store, print),
+        Command::View {
+            target,
+            store,
+            print,
+        } => view(&target, &store, print),
         Command::Kinds => {
             for k in registry.kinds() {
                 println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
@@ -504,9 +508,12 @@ fn view(target: &str, store: &Path, print: bool) -> Result<ExitCode> {
     let store = Store::open(store)?;
     let run_dir = store.runs_dir().join(target);
     let record = if run_dir.join("state.json").exists() {
-        serde_json::from_str::<crate::pipeline::RunRecord>(&std::fs::read_to_string(run_dir.join("state.json"))?)?
+        serde_json::from_str::<crate::pipeline::RunRecord>(&std::fs::read_to_string(
+            run_dir.join("state.json"),
+        )?)?
     } else {
-        runner::last_run(&store).ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?
+        runner::last_run(&store)
+            .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?
     };
     let is_run = record.run_id == target;
     let mut files = Vec::new();
@@ -519,7 +526,11 @@ fn view(target: &str, store: &Path, print: bool) -> Result<ExitCode> {
         }
     }
     if files.is_empty() {
-        return Err(Usage(format!("no Rerun recordings for `{target}` in run {}", record.run_id)).into());
+        return Err(Usage(format!(
+            "no Rerun recordings for `{target}` in run {}",
+            record.run_id
+        ))
+        .into());
     }
     let has_viewer = std::process::Command::new("rerun")
         .arg("--version")
@@ -530,10 +541,16 @@ fn view(target: &str, store: &Path, print: bool) -> Result<ExitCode> {
             println!("{}", f.display());
         }
         if !has_viewer && !print {
-            eprintln!("the Rerun viewer is not installed: `pip install rerun-sdk==0.36.3`, then `rerun FILE.rrd`");
+            eprintln!(
+                "the Rerun viewer is not installed: `pip install rerun-sdk==0.36.3`, then `rerun FILE.rrd`"
+            );
         }
         return Ok(ExitCode::SUCCESS);
     }
     let status = std::process::Command::new("rerun").args(&files).status()?;
-    Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if status.success() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
