@@ -63,11 +63,7 @@ fn failed(e: impl std::fmt::Display) -> StageError {
 
 /// Loads a trained reward model from its artifact directory.
 pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, RewardModel), String> {
-    let spec_path = dir.join(SPEC);
-    let text =
-        std::fs::read_to_string(&spec_path).map_err(|e| format!("{}: {e}", spec_path.display()))?;
-    let spec: RewardSpec =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let spec: RewardSpec = super::read_json(&dir.join(SPEC))?;
     let model = RewardModel::new(&spec, device)
         .try_load_file(dir.join(WEIGHTS))
         .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;

@@ -116,11 +116,7 @@ pub fn load(
     dir: &std::path::Path,
     device: &Device,
 ) -> Result<(WorldModelSpec, WorldModel), String> {
-    let spec_path = dir.join(SPEC);
-    let text =
-        std::fs::read_to_string(&spec_path).map_err(|e| format!("{}: {e}", spec_path.display()))?;
-    let spec: WorldModelSpec =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", spec_path.display()))?;
+    let spec: WorldModelSpec = super::read_json(&dir.join(SPEC))?;
     let model = WorldModel::new(&spec, device)
         .try_load_file(dir.join(WEIGHTS))
         .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
