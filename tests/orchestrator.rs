@@ -589,6 +589,40 @@ fn the_smoke_pipeline_runs() {
 }
 
 #[test]
+fn the_smoke_pipeline_gives_the_same_models_twice() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let pipeline = root.join("pipelines/smoke.yaml");
+    let results: Vec<(String, String)> = (0..2)
+        .map(|_| {
+            let p = Project::new();
+            let store = p.path("store");
+            p.ok(&[
+                "run",
+                pipeline.to_str().unwrap(),
+                "--store",
+                store.to_str().unwrap(),
+                "--jobs",
+                "2",
+            ]);
+            let read = |stage: &str, file: &str| -> String {
+                let dir = std::fs::read_dir(store.join(stage))
+                    .unwrap()
+                    .filter_map(|e| e.ok())
+                    .find(|e| !e.file_name().to_string_lossy().starts_with('.'))
+                    .unwrap()
+                    .path();
+                std::fs::read_to_string(dir.join(file)).unwrap()
+            };
+            (
+                read("reward", "model/metrics.json"),
+                read("fidelity", "report/fidelity.json"),
+            )
+        })
+        .collect();
+    assert_eq!(results[0], results[1]);
+}
+
+#[test]
 fn collecting_twice_gives_identical_data() {
     let yaml = "name: c\nseed: 5\nstages:\n  collect:\n    kind: collect\n    params:\n      task: push\n      behaviours:\n        - {policy: noisy, std: 0.3, episodes: 6}\n        - {policy: random, episodes: 2}\n";
     let digests: Vec<String> = (0..2)

@@ -101,6 +101,7 @@ impl Stage for TrainRewardStage {
     }
 
     fn run(&self, p: &TrainRewardParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let _exclusive = crate::model::exclusive();
         let (meta, train) =
             TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
         let (_, heldout) =

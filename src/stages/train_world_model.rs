@@ -7,8 +7,6 @@
 //! resumed run continues exactly as an uninterrupted one would.
 
 use burn::prelude::*;
-use rand::SeedableRng;
-use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -96,15 +94,6 @@ fn failed(e: impl std::fmt::Display) -> StageError {
     StageError::Failed(e.to_string())
 }
 
-/// The seed of step `step`'s batch and noise.
-fn step_seed(seed: u64, step: usize) -> u64 {
-    crate::sim::episode_seed(
-        seed,
-        crate::sim::Split::Train,
-        step as u64 ^ 0x574D_0000_0000,
-    )
-}
-
 #[derive(Serialize, Deserialize, Default)]
 struct Progress {
     step: usize,
@@ -143,6 +132,7 @@ impl Stage for TrainWorldModelStage {
     }
 
     fn run(&self, p: &TrainWorldModelParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let _exclusive = crate::model::exclusive();
         let (meta, episodes) =
             TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
         if meta.image_height != meta.image_width {
@@ -219,7 +209,6 @@ impl Stage for TrainWorldModelStage {
         ctx.progress().set_total(p.steps as u64);
         ctx.progress().set_position(trainer.step as u64);
         while trainer.step < p.steps {
-            trainer.rng = Pcg64::seed_from_u64(step_seed(ctx.seed(), trainer.step));
             let loss = trainer.step(&spec, &settings, &episodes, &all, &device);
             if !loss.is_finite() {
                 return Err(failed(format!(

@@ -114,6 +114,7 @@ impl Stage for WorldModelEvalStage {
     }
 
     fn run(&self, p: &WorldModelEvalParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let _exclusive = crate::model::exclusive();
         let device = crate::model::default_device();
         let (spec, wm) =
             super::train_world_model::load(ctx.input("world_model")?, &device).map_err(failed)?;
