@@ -9,6 +9,7 @@ pub mod cli;
 pub mod data;
 pub mod model;
 pub mod pipeline;
+pub mod seed;
 pub mod sim;
 pub mod stages;
 pub mod store;

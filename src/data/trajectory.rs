@@ -275,10 +275,6 @@ impl TrajectoryWriter {
         })
     }
 
-    pub fn meta(&self) -> &DatasetMeta {
-        &self.meta
-    }
-
     pub fn write(&mut self, episode: Episode) -> Result<(), DataError> {
         self.validate(&episode)?;
         self.pending_rows += episode.frames.len();

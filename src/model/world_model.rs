@@ -188,7 +188,7 @@ pub struct Trainer {
     model: Option<WorldModel>,
     pub optim: burn::optim::ModuleOptimizer,
     pub step: usize,
-    pub rng: Pcg64,
+    seed: u64,
 }
 
 impl Trainer {
@@ -198,11 +198,13 @@ impl Trainer {
             model: Some(WorldModel::new(spec, device)),
             optim: AdamConfig::new().init(),
             step: 0,
-            rng: Pcg64::seed_from_u64(seed),
+            seed,
         }
     }
 
-    /// One optimisation step on a random batch; returns the loss.
+    /// One optimisation step on a random batch; returns the loss. The batch and the noise come
+    /// from a generator seeded by (seed, step), so a trainer restored at step k (weights, Adam
+    /// state, `step`) continues exactly as an uninterrupted one.
     pub fn step(
         &mut self,
         spec: &WorldModelSpec,
@@ -211,22 +213,21 @@ impl Trainer {
         all: &[Window],
         device: &Device,
     ) -> f32 {
+        let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
+            self.seed,
+            crate::seed::TRAIN,
+            self.step as u64 ^ 0x574D_0000_0000,
+        ));
         let picks: Vec<Window> = (0..settings.batch_size)
-            .map(|_| all[self.rng.random_range(0..all.len())])
+            .map(|_| all[rng.random_range(0..all.len())])
             .collect();
-        let b = batch(
-            spec,
-            episodes,
-            &picks,
-            settings.context_noise,
-            &mut self.rng,
-        );
+        let b = batch(spec, episodes, &picks, settings.context_noise, &mut rng);
         let (target, context, action) = b.tensors(spec, device);
         let model = self
             .model
             .take()
             .expect("the model is back after every step");
-        let loss = edm::loss(&model.unet, target, context, action, &mut self.rng);
+        let loss = edm::loss(&model.unet, target, context, action, &mut rng);
         let value = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         self.model = Some(self.optim.step(settings.lr, model, grads));
@@ -238,10 +239,6 @@ impl Trainer {
         self.model
             .as_ref()
             .expect("the model is back after every step")
-    }
-
-    pub fn into_model(self) -> WorldModel {
-        self.model.expect("the model is back after every step")
     }
 
     pub fn replace_model(&mut self, model: WorldModel) {

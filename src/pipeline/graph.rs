@@ -71,10 +71,6 @@ impl Pipeline {
         resolve(path, &spec, registry)
     }
 
-    pub fn index_of(&self, name: &str) -> Option<usize> {
-        self.nodes.iter().position(|n| n.name == name)
-    }
-
     /// Nodes matching a name given on the command line: an unrolled name (`train@2`) or a
     /// YAML name, which selects every round of it.
     pub fn select(&self, name: &str) -> Vec<usize> {

@@ -49,10 +49,6 @@ impl Reporter {
         }
     }
 
-    pub fn mode(&self) -> Mode {
-        self.mode
-    }
-
     /// A run event ("cached", "done", ...). Printed above the bars, or as a line.
     pub fn event(&self, message: &str) {
         match self.mode {
@@ -110,11 +106,6 @@ pub struct Progress {
 }
 
 impl Progress {
-    /// A handle that shows nothing, for running a stage outside a pipeline (tests, benches).
-    pub fn hidden() -> Progress {
-        Reporter::new(Mode::Quiet).stage("")
-    }
-
     pub fn set_total(&self, total: u64) {
         self.total.store(total, Ordering::Relaxed);
         if let Some(bar) = &self.bar {

@@ -41,12 +41,6 @@ impl TaskKind {
         }
     }
 
-    pub fn parse(name: &str) -> Option<TaskKind> {
-        [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht]
-            .into_iter()
-            .find(|t| t.name() == name)
-    }
-
     fn build(self) -> Box<dyn Task> {
         match self {
             TaskKind::Reach => Box::new(reach::Reach::new()),
@@ -81,6 +75,10 @@ pub trait Task: Send {
     /// Dense tasks (PushT) shape the reward; the others pay 1 on success.
     fn reward(&self) -> f32 {
         if self.success() { 1.0 } else { 0.0 }
+    }
+    /// Reward and success in one call, for tasks where both come from the same computation.
+    fn outcome(&self) -> (f32, bool) {
+        (self.reward(), self.success())
     }
     fn draw(&self, canvas: &mut Canvas);
     /// The scripted expert's action in the current state (it reads the privileged state).
@@ -187,10 +185,10 @@ impl Env {
         let clipped = self.clip(action);
         self.task.apply(&clipped);
         self.steps += 1;
-        let success = self.task.success();
+        let (reward, success) = self.task.outcome();
         StepOutcome {
             observation: self.observe(),
-            reward: self.task.reward(),
+            reward,
             success,
             done: success || self.steps >= self.config.max_steps,
         }
@@ -241,16 +239,10 @@ pub enum Split {
 /// The seed of episode `index` of `split` under a pipeline `seed` (splitmix64 of the three).
 pub fn episode_seed(seed: u64, split: Split, index: u64) -> u64 {
     let tag = match split {
-        Split::Train => 0x7472_6169_6e00_0000u64,
-        Split::Eval => 0x6576_616c_0000_0000u64,
+        Split::Train => crate::seed::TRAIN,
+        Split::Eval => crate::seed::EVAL,
     };
-    let mut z = seed
-        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(tag)
-        .wrapping_add(index.wrapping_mul(0xBF58_476D_1CE4_E5B9));
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    crate::seed::mix(seed, tag, index)
 }
 
 /// 2-D helpers shared by the tasks and their experts.

@@ -15,8 +15,8 @@ use super::Observation;
 
 /// What the simulator offers a policy besides the observation.
 pub struct ActContext<'a> {
-    /// The scripted expert's action here (only scripted policies use it).
-    pub expert: &'a [f32],
+    /// The scripted expert's action here, computed on demand (only scripted policies ask).
+    pub expert: &'a dyn Fn() -> Vec<f32>,
     pub low: &'a [f32],
     pub high: &'a [f32],
 }
@@ -50,12 +50,11 @@ impl Policy for Scripted {
 
     fn act(&self, _: &Observation, ctx: &ActContext<'_>, rng: &mut Pcg64) -> Vec<f32> {
         match self {
-            Scripted::Expert => ctx.expert.to_vec(),
-            Scripted::Noisy { std } => ctx
-                .expert
-                .iter()
+            Scripted::Expert => (ctx.expert)(),
+            Scripted::Noisy { std } => (ctx.expert)()
+                .into_iter()
                 .zip(ctx.low.iter().zip(ctx.high))
-                .map(|(&a, (&lo, &hi))| {
+                .map(|(a, (&lo, &hi))| {
                     let half = (hi - lo) / 2.0;
                     let noise = Normal::new(0.0, (std * half).max(0.0))
                         .map(|n| n.sample(rng))
@@ -111,11 +110,4 @@ pub fn load(path: &Path) -> Result<Box<dyn Policy>, PolicyError> {
         message: e.to_string(),
     })?;
     Ok(Box::new(scripted))
-}
-
-/// Writes a scripted policy as an artifact directory.
-pub fn save_scripted(dir: &Path, policy: &Scripted) -> std::io::Result<()> {
-    std::fs::create_dir_all(dir)?;
-    let json = serde_json::to_vec_pretty(policy).map_err(std::io::Error::other)?;
-    std::fs::write(dir.join(POLICY_FILE), json)
 }

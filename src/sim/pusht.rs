@@ -221,7 +221,15 @@ impl Task for PushT {
         self.coverage() > SUCCESS_COVERAGE
     }
     fn reward(&self) -> f32 {
-        (self.coverage() / SUCCESS_COVERAGE).clamp(0.0, 1.0) as f32
+        self.outcome().0
+    }
+    /// Both from one coverage computation (two polygon intersections).
+    fn outcome(&self) -> (f32, bool) {
+        let coverage = self.coverage();
+        (
+            (coverage / SUCCESS_COVERAGE).clamp(0.0, 1.0) as f32,
+            coverage > SUCCESS_COVERAGE,
+        )
     }
     fn draw(&self, canvas: &mut Canvas) {
         canvas.clear([255, 255, 255]);

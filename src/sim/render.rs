@@ -24,10 +24,6 @@ impl Canvas {
         }
     }
 
-    pub fn size(&self) -> u32 {
-        self.pixmap.width()
-    }
-
     pub fn clear(&mut self, colour: Rgb) {
         self.pixmap
             .fill(Color::from_rgba8(colour[0], colour[1], colour[2], 255));
@@ -40,9 +36,8 @@ impl Canvas {
         paint
     }
 
-    pub fn circle(&mut self, centre: [f32; 2], radius: f32, colour: Rgb) {
-        let s = self.scale;
-        if let Some(path) = PathBuilder::from_circle(centre[0] * s, centre[1] * s, radius * s) {
+    fn fill(&mut self, path: Option<tiny_skia::Path>, colour: Rgb) {
+        if let Some(path) = path {
             self.pixmap.fill_path(
                 &path,
                 &Self::paint(colour),
@@ -53,8 +48,16 @@ impl Canvas {
         }
     }
 
+    pub fn circle(&mut self, centre: [f32; 2], radius: f32, colour: Rgb) {
+        let s = self.scale;
+        let path = PathBuilder::from_circle(centre[0] * s, centre[1] * s, radius * s);
+        self.fill(path, colour);
+    }
+
     /// A filled polygon given by its corners in world coordinates.
     pub fn polygon(&mut self, corners: &[[f32; 2]], colour: Rgb) {
+        // Scaled here rather than by a path transform: the two rasterise a little differently,
+        // and datasets should not change with a refactor.
         let s = self.scale;
         let mut pb = PathBuilder::new();
         for (i, p) in corners.iter().enumerate() {
@@ -65,15 +68,7 @@ impl Canvas {
             }
         }
         pb.close();
-        if let Some(path) = pb.finish() {
-            self.pixmap.fill_path(
-                &path,
-                &Self::paint(colour),
-                FillRule::Winding,
-                Transform::identity(),
-                None,
-            );
-        }
+        self.fill(pb.finish(), colour);
     }
 
     /// Writes the frame as packed RGB (the pixmap is opaque, so premultiplication is a no-op).

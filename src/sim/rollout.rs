@@ -27,7 +27,7 @@ pub fn run_episode(config: EnvConfig, policy: &dyn Policy, seed: u64, index: i64
     let mut frames = Vec::with_capacity(config.max_steps as usize + 1);
     let mut success_seen = false;
     loop {
-        let expert = env.expert_action();
+        let expert = || env.expert_action();
         let ctx = ActContext {
             expert: &expert,
             low: &spec.action_low,

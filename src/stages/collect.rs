@@ -125,7 +125,7 @@ impl Stage for CollectStage {
     const ABOUT: &'static str = "run behaviour policies in the simulator; write a trajectory table";
 
     fn ports(&self, p: &CollectParams) -> Result<Ports, String> {
-        if ![32, 64, 96].contains(&p.image_size) && !(8..=256).contains(&p.image_size) {
+        if !(8..=256).contains(&p.image_size) {
             return Err(format!("image_size {} is outside 8..=256", p.image_size));
         }
         let total: u64 = p

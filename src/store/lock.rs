@@ -5,7 +5,7 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use super::StoreError;
 
@@ -22,7 +22,6 @@ pub enum LockEvent {
 #[derive(Debug)]
 pub struct ArtifactLock {
     file: File,
-    path: PathBuf,
 }
 
 fn holder_of(file: &mut File) -> String {
@@ -70,10 +69,7 @@ impl ArtifactLock {
             f.sync_data()
         };
         write(&mut file).map_err(|e| StoreError::io(path, e))?;
-        Ok(ArtifactLock {
-            file,
-            path: path.to_path_buf(),
-        })
+        Ok(ArtifactLock { file })
     }
 
     /// Whether nobody holds the lock at `path` right now.
@@ -84,10 +80,6 @@ impl ArtifactLock {
         let free = file.try_lock_shared().is_ok();
         let _ = file.unlock();
         free
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 }
 
