@@ -31,8 +31,13 @@ fn main() {
             let eps = run_episodes(cfg, &jobs, &|| {});
             let ok = eps.iter().filter(|e| e.success).count();
             let steps: usize = eps.iter().map(|e| e.frames.len() - 1).sum();
+            let best: f32 = eps
+                .iter()
+                .map(|e| e.frames.iter().map(|f| f.reward).fold(0.0, f32::max))
+                .sum::<f32>()
+                / episodes as f32;
             println!(
-                "{:<6} {:<18} {ok:>4}/{episodes} = {:>5.1}%  mean length {:.1}",
+                "{:<6} {:<18} {ok:>4}/{episodes} = {:>5.1}%  mean length {:.1}  best reward {best:.2}",
                 task.name(),
                 format!("{policy:?}"),
                 100.0 * ok as f64 / episodes as f64,
