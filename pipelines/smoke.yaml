@@ -1,16 +1,19 @@
-# A tiny end-to-end pipeline that runs in seconds and exercises the whole machinery: simulator
-# data, a tiny diffusion world model and reward model with their fidelity report, a
-# checkpointed stand-in for policy refinement, a user command, and two flywheel rounds whose
-# fold output feeds the next round. Sizes are far too small to learn anything useful.
+# A tiny end-to-end flywheel that runs in seconds and exercises every stage kind of the loop:
+# simulator data, a diffusion world model and reward model with their fidelity report,
+# behaviour cloning, PPO in imagination, fold-back of real rollouts with world-model
+# fine-tuning over two rounds, the equal-budget online baseline, evaluation, and a user
+# command. Sizes are far too small to learn anything useful; `pipelines/push.yaml` is the
+# real thing.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: smoke
 seed: 7
 store: artifacts
 
 defaults:
-  collect:
-    task: push
-    image_size: 16
+  collect: {task: push, image_size: 16}
+  fold: {task: push, image_size: 16, episodes: 2}
+  online_ppo: {task: push, image_size: 16, starts: 4}
+  evaluate: {task: push, image_size: 16, episodes: 8, imagined_episodes: 4}
 
 stages:
   collect:
@@ -39,29 +42,46 @@ stages:
     kind: world_model_eval
     inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
     params: {horizons: [1, 5], episodes: 4, sampler_steps: 1}
+  bc:
+    kind: pretrain_policy
+    inputs: {data: collect.data}
+    params: {steps: 10, batch_size: 8, channels: 4, hidden: 16}
   refine:
-    kind: steps            # stand-in for policy refinement in imagination
-    inputs: {model: world_model.model}
-    params: {steps: 20, sleep_ms: 2}
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {iterations: 2, starts: 4, horizon: 3, minibatch: 8, checkpoint_every: 1, keep_rollouts_every: 1}
   fold:
-    kind: command          # stand-in for fold: next round's data = this round's + notes
+    kind: fold
+    inputs: {data: collect.data, policy: refine.policy}
+  finetune:
+    kind: train_world_model
+    inputs: {data: fold.data, init: world_model.model}
+    params: {fine_tune: true, steps: 4, batch_size: 4}
+  online:
+    kind: online_ppo
+    inputs: {policy: bc.policy, budget: fold@2.data}
+    params: {max_steps: 10}
+  evaluate:
+    kind: evaluate
     inputs:
-      data: collect.data
-      policy: refine.out
-    params:
-      run: "mkdir -p {outputs.data} && cp -r {inputs.data}/. {outputs.data}/ && cat {inputs.policy} >> {outputs.data}/notes.txt"
-      outputs: [data]
+      bc: bc.policy
+      refined_1: refine@1.policy
+      refined_2: refine@2.policy
+      online_ppo: online.policy
+      world_model: world_model.model
+      reward: reward.model
+      starts: heldout.data
   report:
     kind: command
-    inputs:
-      final: fold.data
-      fidelity: fidelity.report
+    inputs: {summary: evaluate.summary, data: fold@2.data}
     params:
-      run: "ls {inputs.final} > {outputs.summary} && wc -l < {inputs.final}/notes.txt >> {outputs.summary}"
-      outputs: [summary]
+      run: "cat {inputs.summary}/summary.md > {outputs.report} && ls {inputs.data} >> {outputs.report}"
+      outputs: [report]
 
 rounds:
   count: 2
-  stages: [world_model, refine, fold]
+  stages: [refine, fold, finetune]
   carry:
+    bc.policy: refine.policy
     collect.data: fold.data
+    world_model.model: finetune.model

@@ -558,13 +558,47 @@ fn the_smoke_pipeline_runs() {
         .iter()
         .find(|s| s["name"] == "report")
         .unwrap();
-    let summary =
-        std::fs::read_to_string(Path::new(report["artifact"].as_str().unwrap()).join("summary"))
+    let report =
+        std::fs::read_to_string(Path::new(report["artifact"].as_str().unwrap()).join("report"))
             .unwrap();
-    // Round 2's fold carried round 1's notes forward: two lines of notes.
+    for policy in ["bc", "refined_1", "refined_2", "online_ppo"] {
+        assert!(report.contains(&format!("| {policy} |")), "{report}");
+    }
+    assert!(report.contains("trajectories.parquet"), "{report}");
+    let evaluate = status["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "evaluate")
+        .unwrap();
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            Path::new(evaluate["artifact"].as_str().unwrap()).join("summary/summary.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let refined = &summary["policies"]["refined_2"];
+    assert_eq!(refined["episodes"], 8);
+    assert!(refined["ci_low"].as_f64().unwrap() <= refined["success_rate"].as_f64().unwrap());
+    assert!(refined["imagined_success_rate"].is_f64(), "{refined}");
+    // Round 2's fold appended to round 1's: 10 collected + 2 + 2 episodes.
+    let fold = status["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "fold@2")
+        .unwrap();
+    let folded = p.ok(&[
+        "inspect",
+        Path::new(fold["artifact"].as_str().unwrap())
+            .join("data")
+            .to_str()
+            .unwrap(),
+    ]);
     assert!(
-        summary.contains("trajectories.parquet") && summary.trim_end().ends_with('2'),
-        "{summary}"
+        folded.contains("14 episodes") && folded.contains("refine@1"),
+        "{folded}"
     );
     let collect = status["stages"]
         .as_array()
@@ -592,7 +626,7 @@ fn the_smoke_pipeline_runs() {
 fn the_smoke_pipeline_gives_the_same_models_twice() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let pipeline = root.join("pipelines/smoke.yaml");
-    let results: Vec<(String, String)> = (0..2)
+    let results: Vec<(String, String, String)> = (0..2)
         .map(|_| {
             let p = Project::new();
             let store = p.path("store");
@@ -616,6 +650,7 @@ fn the_smoke_pipeline_gives_the_same_models_twice() {
             (
                 read("reward", "model/metrics.json"),
                 read("fidelity", "report/fidelity.json"),
+                read("evaluate", "summary/summary.json"),
             )
         })
         .collect();

@@ -41,7 +41,8 @@ fn episode_recordings_verify_and_hold_every_frame() {
         &path,
         "test",
         &dataset_meta(cfg, ImageEncoding::Png),
-        &episodes,
+        &[(String::new(), episodes.clone())],
+        flywheel::viz::Camera::Real,
     )
     .unwrap();
     let _ = rerun(&["analytics", "disable"], dir.path());

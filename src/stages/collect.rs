@@ -9,9 +9,9 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::data::trajectory::{DatasetMeta, ImageEncoding, TrajectoryWriter};
+use crate::data::trajectory::{DatasetMeta, Episode, ImageEncoding, TrajectoryWriter};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
-use crate::sim::policy::{self, Policy, Scripted};
+use crate::sim::policy::{Policy, Scripted};
 use crate::sim::rollout::{EpisodeJob, run_episodes};
 use crate::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
 use crate::viz;
@@ -62,6 +62,9 @@ pub struct CollectParams {
     /// Episodes of the policy wired as input `policy`.
     #[serde(default)]
     pub policy_episodes: u32,
+    /// Sample a learned `policy`'s actions instead of acting with its mean.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub explore: bool,
     #[serde(default = "default_encoding")]
     pub image_encoding: ImageEncoding,
     /// Which seed split episodes come from: `train` for data, `eval` for evaluation.
@@ -158,9 +161,13 @@ impl Stage for CollectStage {
                 (Box::new(scripted) as Box<dyn Policy>, n)
             })
             .collect();
+        // A learned policy computes with burn: hold the model lock like any model stage.
+        let _exclusive = (p.policy_episodes > 0
+            && crate::rl::policy::is_learned(ctx.input("policy")?))
+        .then(crate::model::exclusive);
         if p.policy_episodes > 0 {
-            let loaded = policy::load(ctx.input("policy")?)
-                .map_err(|e| StageError::Failed(e.to_string()))?;
+            let loaded = crate::rl::policy::load_any(ctx.input("policy")?, !p.explore)
+                .map_err(StageError::Failed)?;
             policies.push((loaded, p.policy_episodes));
         }
         let mut jobs = Vec::new();
@@ -177,40 +184,51 @@ impl Stage for CollectStage {
         ctx.progress().set_total(jobs.len() as u64);
         let progress = ctx.progress();
         let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
-
-        let data_dir = ctx.output("data");
-        std::fs::create_dir_all(&data_dir)
-            .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
         let meta = dataset_meta(config, p.image_encoding);
-        let fail = |e: crate::data::trajectory::DataError| StageError::Failed(e.to_string());
-        let mut writer =
-            TrajectoryWriter::create(&data_dir.join(TRAJECTORIES), meta.clone()).map_err(fail)?;
-        let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
-        for e in &episodes {
-            let entry = by_policy.entry(e.policy.clone()).or_default();
-            entry.0 += 1;
-            entry.1 += u32::from(e.success);
-        }
-        let preview: Vec<_> = episodes.iter().take(p.preview_episodes).cloned().collect();
-        for e in episodes {
-            writer.write(e).map_err(fail)?;
-        }
-        let rows = writer.finish().map_err(fail)?;
-        for (name, (n, ok)) in &by_policy {
-            ctx.log(format!("{name}: {ok}/{n} episodes succeeded"));
-        }
-        ctx.log(format!("{rows} rows written"));
-
-        let preview_dir = ctx.output("preview");
-        std::fs::create_dir_all(&preview_dir)
-            .map_err(|e| StageError::io(preview_dir.display().to_string(), e))?;
-        viz::save_episodes(
-            &preview_dir.join("episodes.rrd"),
-            ctx.stage(),
-            &meta,
-            &preview,
-        )
-        .map_err(|e| StageError::Failed(e.to_string()))?;
-        Ok(())
+        let preview = episodes.iter().take(p.preview_episodes).cloned().collect();
+        write_dataset(ctx, &meta, episodes, preview)
     }
+}
+
+/// Writes `data/trajectories.parquet` and `preview/episodes.rrd` (of `preview`), logging
+/// each behaviour's success.
+pub fn write_dataset(
+    ctx: &StageContext<'_>,
+    meta: &DatasetMeta,
+    episodes: Vec<Episode>,
+    preview: Vec<Episode>,
+) -> Result<(), StageError> {
+    let data_dir = ctx.output("data");
+    std::fs::create_dir_all(&data_dir)
+        .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
+    let fail = |e: crate::data::trajectory::DataError| StageError::Failed(e.to_string());
+    let mut writer =
+        TrajectoryWriter::create(&data_dir.join(TRAJECTORIES), meta.clone()).map_err(fail)?;
+    let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
+    for e in &episodes {
+        let entry = by_policy.entry(e.policy.clone()).or_default();
+        entry.0 += 1;
+        entry.1 += u32::from(e.success);
+    }
+    for e in episodes {
+        writer.write(e).map_err(fail)?;
+    }
+    let rows = writer.finish().map_err(fail)?;
+    for (name, (n, ok)) in &by_policy {
+        ctx.log(format!("{name}: {ok}/{n} episodes succeeded"));
+    }
+    ctx.log(format!("{rows} rows written"));
+
+    let preview_dir = ctx.output("preview");
+    std::fs::create_dir_all(&preview_dir)
+        .map_err(|e| StageError::io(preview_dir.display().to_string(), e))?;
+    viz::save_episodes(
+        &preview_dir.join("episodes.rrd"),
+        ctx.stage(),
+        meta,
+        &[(String::new(), preview)],
+        viz::Camera::Real,
+    )
+    .map_err(|e| StageError::Failed(e.to_string()))?;
+    Ok(())
 }

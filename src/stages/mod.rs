@@ -5,6 +5,11 @@ pub mod collect;
 pub mod command;
 pub mod concat;
 pub mod echo;
+pub mod evaluate;
+pub mod fold;
+pub mod online_ppo;
+pub mod pretrain_policy;
+pub mod refine;
 pub mod steps;
 pub mod train_reward;
 pub mod train_world_model;
@@ -20,6 +25,11 @@ pub fn builtin() -> Registry {
         .register(command::CommandStage)
         .register(concat::ConcatStage)
         .register(echo::EchoStage)
+        .register(evaluate::EvaluateStage)
+        .register(fold::FoldStage)
+        .register(online_ppo::OnlinePpoStage)
+        .register(pretrain_policy::PretrainPolicyStage)
+        .register(refine::RefineStage)
         .register(steps::StepsStage)
         .register(train_reward::TrainRewardStage)
         .register(train_world_model::TrainWorldModelStage)

@@ -52,6 +52,11 @@ pub struct TrainWorldModelParams {
     pub lr: f64,
     #[serde(default = "checkpoint_every")]
     pub checkpoint_every: usize,
+    /// Start from the world model wired as input `init` (its architecture and action encoding
+    /// win over the ones given here) and train `steps` more: WoVR's fine-tuning on the
+    /// refined policy's real rollouts.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub fine_tune: bool,
 }
 
 fn four() -> usize {
@@ -125,7 +130,11 @@ impl Stage for TrainWorldModelStage {
             );
         }
         Ok(Ports {
-            inputs: vec!["data".into()],
+            inputs: if p.fine_tune {
+                vec!["data".into(), "init".into()]
+            } else {
+                vec!["data".into()]
+            },
             extra_inputs: false,
             outputs: vec!["model".into(), "curves".into()],
         })
@@ -167,6 +176,20 @@ impl Stage for TrainWorldModelStage {
         };
         spec.unet.in_channels = spec.in_channels();
         spec.unet.validate(image_size).map_err(failed)?;
+        let device = crate::model::default_device().autodiff();
+        let init = if p.fine_tune {
+            let (init_spec, model) = load(ctx.input("init")?, &device).map_err(failed)?;
+            if init_spec.image_size != image_size {
+                return Err(failed(format!(
+                    "the init world model predicts {} px frames, the data has {image_size} px",
+                    init_spec.image_size
+                )));
+            }
+            spec = init_spec;
+            Some(model)
+        } else {
+            None
+        };
         let settings = TrainSettings {
             steps: p.steps,
             batch_size: p.batch_size,
@@ -178,8 +201,10 @@ impl Stage for TrainWorldModelStage {
             return Err(failed("the dataset has no frame pairs to learn from"));
         }
 
-        let device = crate::model::default_device().autodiff();
         let mut trainer = Trainer::new(&spec, &device, ctx.seed());
+        if let Some(model) = init {
+            trainer.replace_model(model);
+        }
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
         if let (Some(state), Some(weights), Some(optim)) = (

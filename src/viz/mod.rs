@@ -28,12 +28,33 @@ fn recording(path: &Path, name: &str) -> Result<rerun::RecordingStream, VizError
     Ok(rec)
 }
 
-/// Logs episodes (camera frames, actions, rewards, success) and saves them to `path`.
+/// Which camera entity episode frames are logged under.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Camera {
+    /// Frames of the ground-truth simulator or a recording.
+    Real,
+    /// Frames the world model imagined.
+    Imagined,
+}
+
+impl Camera {
+    fn entity(self) -> &'static str {
+        match self {
+            Camera::Real => "real/camera",
+            Camera::Imagined => "imagined/camera",
+        }
+    }
+}
+
+/// Logs groups of episodes (camera frames, actions, rewards, success) and saves them to
+/// `path`. Each group's episodes go under `<group>/episode/<index>/` (just `episode/<index>/`
+/// for an empty group name), so one recording can hold several policies or iterations.
 pub fn save_episodes(
     path: &Path,
     name: &str,
     meta: &DatasetMeta,
-    episodes: &[Episode],
+    groups: &[(String, Vec<Episode>)],
+    camera: Camera,
 ) -> Result<(), VizError> {
     let err = |e: &dyn std::fmt::Display| VizError {
         path: path.to_path_buf(),
@@ -41,31 +62,39 @@ pub fn save_episodes(
     };
     let rec = recording(path, name)?;
     let mut step = 0i64;
-    for e in episodes {
-        let base = format!("episode/{}", e.index);
-        for (i, f) in e.frames.iter().enumerate() {
-            rec.set_time_sequence("frame_index", i as i64);
-            rec.set_time_sequence("step", step);
-            step += 1;
-            let image =
-                rerun::Image::from_rgb24(f.image.clone(), [meta.image_width, meta.image_height]);
-            rec.log(format!("{base}/real/camera"), &image)
-                .map_err(|e| err(&e))?;
-            if !f.terminal {
-                let action: Vec<f64> = f.action.iter().map(|&a| f64::from(a)).collect();
-                rec.log(format!("{base}/action"), &rerun::Scalars::new(action))
+    for (group, episodes) in groups {
+        for e in episodes {
+            let base = if group.is_empty() {
+                format!("episode/{}", e.index)
+            } else {
+                format!("{group}/episode/{}", e.index)
+            };
+            for (i, f) in e.frames.iter().enumerate() {
+                rec.set_time_sequence("frame_index", i as i64);
+                rec.set_time_sequence("step", step);
+                step += 1;
+                let image = rerun::Image::from_rgb24(
+                    f.image.clone(),
+                    [meta.image_width, meta.image_height],
+                );
+                rec.log(format!("{base}/{}", camera.entity()), &image)
                     .map_err(|e| err(&e))?;
+                if !f.terminal {
+                    let action: Vec<f64> = f.action.iter().map(|&a| f64::from(a)).collect();
+                    rec.log(format!("{base}/action"), &rerun::Scalars::new(action))
+                        .map_err(|e| err(&e))?;
+                }
+                rec.log(
+                    format!("{base}/reward"),
+                    &rerun::Scalars::single(f64::from(f.reward)),
+                )
+                .map_err(|e| err(&e))?;
+                rec.log(
+                    format!("{base}/success"),
+                    &rerun::Scalars::single(if f.success { 1.0 } else { 0.0 }),
+                )
+                .map_err(|e| err(&e))?;
             }
-            rec.log(
-                format!("{base}/reward"),
-                &rerun::Scalars::single(f64::from(f.reward)),
-            )
-            .map_err(|e| err(&e))?;
-            rec.log(
-                format!("{base}/success"),
-                &rerun::Scalars::single(if f.success { 1.0 } else { 0.0 }),
-            )
-            .map_err(|e| err(&e))?;
         }
     }
     rec.flush_blocking().map_err(|e| err(&e))?;
@@ -74,15 +103,22 @@ pub fn save_episodes(
 
 /// A learning curve as scalars on the `iteration` timeline.
 pub fn save_curve(path: &Path, name: &str, entity: &str, values: &[f64]) -> Result<(), VizError> {
+    save_curves(path, name, &[(entity.to_owned(), values.to_vec())])
+}
+
+/// Several learning curves (entity, values per iteration) in one recording.
+pub fn save_curves(path: &Path, name: &str, series: &[(String, Vec<f64>)]) -> Result<(), VizError> {
     let err = |e: &dyn std::fmt::Display| VizError {
         path: path.to_path_buf(),
         message: e.to_string(),
     };
     let rec = recording(path, name)?;
-    for (i, v) in values.iter().enumerate() {
-        rec.set_time_sequence("iteration", i as i64 + 1);
-        rec.log(entity, &rerun::Scalars::single(*v))
-            .map_err(|e| err(&e))?;
+    for (entity, values) in series {
+        for (i, v) in values.iter().enumerate() {
+            rec.set_time_sequence("iteration", i as i64 + 1);
+            rec.log(entity.as_str(), &rerun::Scalars::single(*v))
+                .map_err(|e| err(&e))?;
+        }
     }
     rec.flush_blocking().map_err(|e| err(&e))?;
     Ok(())

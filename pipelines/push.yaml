@@ -1,0 +1,99 @@
+# The default flywheel on the built-in `push` task (32x32 pixels): World4RL's recipe with
+# WoVR's stabilisers, two rounds.
+#
+#   collect (expert / noisy / random)  ->  world model, reward model, fidelity report
+#   a few expert demos                 ->  BC policy
+#   round k: PPO in imagination -> fold 50 real episodes of the refined policy into the data
+#            -> fine-tune the world model on them (used by round k + 1)
+#   baseline: online PPO in the simulator with as many real episodes as the flywheel used
+#   evaluate: every policy on 200 held-out seeds, with success in imagination beside it
+#
+# Run from the repository root: `cargo run --release -- run pipelines/push.yaml`.
+# yaml-language-server: $schema=../schemas/pipeline.schema.json
+name: push
+seed: 1
+store: artifacts
+
+defaults:
+  collect: {task: push, image_size: 32}
+  fold: {task: push, image_size: 32, episodes: 50}
+  online_ppo: {task: push, image_size: 32}
+  evaluate: {task: push, image_size: 32, episodes: 200}
+
+stages:
+  collect:
+    kind: collect
+    params:
+      behaviours:
+        - {policy: expert, episodes: 50}
+        - {policy: noisy, std: 0.3, episodes: 150}
+        - {policy: random, episodes: 30}
+  heldout:
+    kind: collect
+    params:
+      split: eval              # seeds no training episode uses
+      behaviours:
+        - {policy: expert, episodes: 8}
+        - {policy: noisy, std: 0.3, episodes: 16}
+        - {policy: random, episodes: 8}
+  world_model:
+    kind: train_world_model
+    inputs: {data: collect.data}
+    params:
+      steps: 2400
+      batch_size: 16
+      channels: [16, 32]
+      cond_dim: 32
+      context_frames: 4
+  reward:
+    kind: train_reward
+    inputs: {data: collect.data, heldout: heldout.data}
+    params: {steps: 2000}
+  fidelity:
+    kind: world_model_eval
+    inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
+    params: {horizons: [1, 5, 10, 25, 50], sampler_steps: 1}
+  bc:
+    kind: pretrain_policy
+    inputs: {data: collect.data}
+    params:
+      episodes: 10             # scarce demonstrations: the regime RL in imagination is for
+      steps: 1000
+  refine:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params:
+      algorithm: ppo
+      iterations: 30
+      starts: 32
+      horizon: 15
+      sampler_steps: 1
+  fold:
+    kind: fold
+    inputs: {data: collect.data, policy: refine.policy}
+  finetune:
+    kind: train_world_model
+    inputs: {data: fold.data, init: world_model.model}
+    params: {fine_tune: true, steps: 300, batch_size: 16}
+  online:
+    kind: online_ppo
+    inputs: {policy: bc.policy, budget: fold@2.data}
+  evaluate:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      refined_round_1: refine@1.policy
+      refined_round_2: refine@2.policy
+      online_ppo: online.policy
+      expert: file:pipelines/policies/expert.json
+      world_model: world_model.model
+      reward: reward.model
+      starts: heldout.data
+
+rounds:
+  count: 2
+  stages: [refine, fold, finetune]
+  carry:
+    bc.policy: refine.policy
+    collect.data: fold.data
+    world_model.model: finetune.model

@@ -1,0 +1,163 @@
+//! The environment interface the RL algorithms see, and rollout collection over it. The same
+//! trait sits in front of the frozen world model (imagination), the ground-truth simulator
+//! (online baseline) and toy tasks (tests), so PPO and GRPO cannot tell them apart.
+
+use rand_pcg::Pcg64;
+
+use super::policy::{GaussianPolicy, PolicySpec, sample};
+use burn::prelude::Device;
+
+/// A batch of episodes stepped in lockstep. Observations are flattened `[C, H, W]` planes.
+pub trait VecEnv {
+    fn obs_shape(&self) -> [usize; 3];
+    fn action_dim(&self) -> usize;
+    /// Starts `starts` episodes, each from a fresh start state repeated `group` times (GRPO's
+    /// groups; 1 for PPO), so `starts * group` environments. Returns their observations.
+    fn reset(&mut self, starts: usize, group: usize, rng: &mut Pcg64) -> Vec<f32>;
+    /// Applies one action per environment. Environments that are already done ignore theirs.
+    fn step(&mut self, actions: &[f32], rng: &mut Pcg64) -> Step;
+}
+
+/// What one lockstep step returned.
+pub struct Step {
+    pub obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    /// The episode ended at this step (success or failure).
+    pub done: Vec<bool>,
+    pub success: Vec<bool>,
+}
+
+/// A batch of rollouts, time-major: index `t * n + i` is step `t` of environment `i`.
+pub struct Rollout {
+    pub n: usize,
+    pub horizon: usize,
+    pub obs_len: usize,
+    pub action_dim: usize,
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub log_probs: Vec<f32>,
+    pub values: Vec<f32>,
+    pub rewards: Vec<f32>,
+    /// Whether environment `i` was still running when step `t` was taken.
+    pub alive: Vec<bool>,
+    pub done: Vec<bool>,
+    /// V(s_H) for environments still running at the horizon (bootstrapping truncation).
+    pub last_values: Vec<f32>,
+    /// Whether each environment succeeded at some step.
+    pub success: Vec<bool>,
+    /// Undiscounted return of each environment.
+    pub returns: Vec<f32>,
+    /// Steps each environment ran.
+    pub lengths: Vec<usize>,
+}
+
+impl Rollout {
+    pub fn success_rate(&self) -> f64 {
+        self.success.iter().filter(|s| **s).count() as f64 / self.n.max(1) as f64
+    }
+
+    pub fn mean_return(&self) -> f64 {
+        self.returns.iter().map(|&r| f64::from(r)).sum::<f64>() / self.n.max(1) as f64
+    }
+
+    pub fn mean_length(&self) -> f64 {
+        self.lengths.iter().sum::<usize>() as f64 / self.n.max(1) as f64
+    }
+
+    /// Steps actually taken (the samples a policy update learns from).
+    pub fn samples(&self) -> usize {
+        self.alive.iter().filter(|a| **a).count()
+    }
+}
+
+/// How many rollouts of what length: `starts` start states, `group` rollouts from each.
+#[derive(Clone, Copy, Debug)]
+pub struct RolloutShape {
+    pub starts: usize,
+    pub group: usize,
+    pub horizon: usize,
+}
+
+/// Runs the policy (sampling its Gaussian) for up to `horizon` steps from a fresh reset.
+/// `on_step` is called after every lockstep step (for progress).
+pub fn collect(
+    env: &mut dyn VecEnv,
+    policy: &GaussianPolicy,
+    spec: &PolicySpec,
+    shape: RolloutShape,
+    rng: &mut Pcg64,
+    device: &Device,
+    on_step: &mut dyn FnMut(),
+) -> Rollout {
+    let RolloutShape {
+        starts,
+        group,
+        horizon,
+    } = shape;
+    let mut obs = env.reset(starts, group, rng);
+    let obs_len = spec.obs_len();
+    let a = spec.action_dim();
+    let n = obs.len() / obs_len;
+    let mut r = Rollout {
+        n,
+        horizon,
+        obs_len,
+        action_dim: a,
+        obs: Vec::with_capacity(horizon * n * obs_len),
+        actions: Vec::with_capacity(horizon * n * a),
+        log_probs: Vec::with_capacity(horizon * n),
+        values: Vec::with_capacity(horizon * n),
+        rewards: Vec::with_capacity(horizon * n),
+        alive: Vec::with_capacity(horizon * n),
+        done: Vec::with_capacity(horizon * n),
+        last_values: vec![0.0; n],
+        success: vec![false; n],
+        returns: vec![0.0; n],
+        lengths: vec![0; n],
+    };
+    let mut running = vec![true; n];
+    for _ in 0..horizon {
+        if !running.iter().any(|x| *x) {
+            // Pad so every step has n entries; nothing is alive.
+            r.obs.extend(std::iter::repeat_n(0.0, n * obs_len));
+            r.actions.extend(std::iter::repeat_n(0.0, n * a));
+            r.log_probs.extend(std::iter::repeat_n(0.0, n));
+            r.values.extend(std::iter::repeat_n(0.0, n));
+            r.rewards.extend(std::iter::repeat_n(0.0, n));
+            r.alive.extend(std::iter::repeat_n(false, n));
+            r.done.extend(std::iter::repeat_n(true, n));
+            continue;
+        }
+        let out = policy.act_batch(spec, &obs, device);
+        let (actions, log_probs) = sample(&out, rng);
+        let step = env.step(&actions, rng);
+        r.obs.extend_from_slice(&obs);
+        r.actions.extend_from_slice(&actions);
+        r.log_probs.extend_from_slice(&log_probs);
+        r.values.extend_from_slice(&out.value);
+        for (i, run) in running.iter_mut().enumerate() {
+            let alive = *run;
+            r.alive.push(alive);
+            let reward = if alive { step.reward[i] } else { 0.0 };
+            r.rewards.push(reward);
+            r.done.push(!alive || step.done[i]);
+            if alive {
+                r.returns[i] += reward;
+                r.lengths[i] += 1;
+                r.success[i] |= step.success[i];
+                *run = !step.done[i];
+            }
+        }
+        obs = step.obs;
+        on_step();
+    }
+    if running.iter().any(|x| *x) {
+        r.last_values = policy.act_batch(spec, &obs, device).value;
+        for (v, run) in r.last_values.iter_mut().zip(&running) {
+            if !run {
+                *v = 0.0;
+            }
+        }
+    }
+    r
+}

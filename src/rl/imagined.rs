@@ -1,0 +1,279 @@
+//! Imagination: a batch of episodes played inside the frozen world model and scored by the
+//! frozen reward model. Start states are real context windows from recorded episodes (WoVR's
+//! keyframe-initialised rollouts: starting mid-episode means errors compound over fewer
+//! imagined steps). Policy actions go through the world model's own action encoding; no
+//! gradient ever flows through either model (they run on the non-autodiff device).
+
+use burn::prelude::*;
+use rand::Rng;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+use super::env::{Step, VecEnv};
+use crate::data::trajectory::{Episode, Frame};
+use crate::model::edm::Sampler;
+use crate::model::reward::RewardModel;
+use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_unit_rgb, push_frame};
+
+/// How imagined frames become rewards.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardMode {
+    /// 1 on the step the classifier first says "success" (p > threshold), which ends the
+    /// episode; a trajectory's return is then "success anywhere in it".
+    Success,
+    /// The classifier's probability at every step (dense), ending on success as above.
+    Probability,
+}
+
+/// A real context window to start imagining from.
+#[derive(Clone)]
+pub struct Start {
+    /// `context_frames` CHW frames in [-1, 1], oldest first.
+    pub context: Vec<Vec<f32>>,
+    pub reference: Vec<f32>,
+    /// Where it came from, for the record: the real episode's task and seed, and the step.
+    pub task: String,
+    pub seed: u64,
+    pub t: usize,
+}
+
+/// Start windows from real episodes: every step before the episode first succeeds when
+/// `keyframes` (KIR), else only first frames.
+pub fn starts(spec: &WorldModelSpec, episodes: &[Episode], keyframes: bool) -> Vec<Start> {
+    let s = spec.image_size;
+    let frame = |e: &Episode, t: usize| {
+        let mut v = Vec::with_capacity(3 * s * s);
+        push_frame(&e.frames[t].image, s, &mut v);
+        v
+    };
+    let mut out = Vec::new();
+    for e in episodes {
+        let solved_at = e
+            .frames
+            .iter()
+            .position(|f| f.success)
+            .unwrap_or(e.frames.len().saturating_sub(1));
+        let last = if keyframes { solved_at } else { 0 };
+        for t in 0..=last.min(e.frames.len().saturating_sub(1)) {
+            let context = (0..spec.context_frames)
+                .map(|k| frame(e, (t + k + 1).saturating_sub(spec.context_frames)))
+                .collect();
+            out.push(Start {
+                context,
+                reference: frame(e, 0),
+                task: e.task.clone(),
+                seed: e.seed,
+                t,
+            });
+        }
+    }
+    out
+}
+
+/// The frozen models and how to use them.
+pub struct Models<'a> {
+    pub world_model: &'a WorldModel,
+    pub spec: &'a WorldModelSpec,
+    pub reward: &'a RewardModel,
+    pub sampler: Sampler,
+    pub reward_mode: RewardMode,
+    pub threshold: f32,
+    /// Actions are clipped into these bounds before encoding (the robot's limits).
+    pub action_low: Vec<f32>,
+    pub action_high: Vec<f32>,
+}
+
+struct Slot {
+    window: Vec<Vec<f32>>,
+    reference: Vec<f32>,
+    done: bool,
+    start: usize,
+    /// Imagined frames (packed RGB u8), actions and rewards, for the record.
+    frames: Vec<Vec<u8>>,
+    actions: Vec<Vec<f32>>,
+    rewards: Vec<f32>,
+    success: Vec<bool>,
+}
+
+pub struct ImaginedEnv<'a> {
+    models: Models<'a>,
+    starts: Vec<Start>,
+    slots: Vec<Slot>,
+    device: Device,
+}
+
+impl<'a> ImaginedEnv<'a> {
+    pub fn new(models: Models<'a>, starts: Vec<Start>, device: Device) -> Result<Self, String> {
+        if starts.is_empty() {
+            return Err("no start states to imagine from".into());
+        }
+        Ok(ImaginedEnv {
+            models,
+            starts,
+            slots: Vec::new(),
+            device,
+        })
+    }
+
+    fn latest(&self) -> Vec<f32> {
+        self.slots
+            .iter()
+            .flat_map(|s| s.window.last().cloned().unwrap_or_default())
+            .collect()
+    }
+
+    /// The current batch as trajectory episodes (imagined frames; rewards are the reward
+    /// model's; state is NaN), named `policy` in the table; task and seed are those of the real episode the
+    /// rollout started from.
+    pub fn episodes(&self, policy: &str, first_index: i64, state_dims: usize) -> Vec<Episode> {
+        let s = self.models.spec.image_size;
+        let a = self.models.action_low.len();
+        self.slots
+            .iter()
+            .enumerate()
+            .map(|(i, slot)| {
+                let mut frames = Vec::with_capacity(slot.frames.len());
+                for (t, image) in slot.frames.iter().enumerate() {
+                    let terminal = t == slot.actions.len();
+                    frames.push(Frame {
+                        image: image.clone(),
+                        // A world model imagines pixels, not the simulator's state.
+                        state: vec![f32::NAN; state_dims],
+                        action: slot.actions.get(t).cloned().unwrap_or(vec![0.0; a]),
+                        reward: slot.rewards.get(t).copied().unwrap_or(0.0),
+                        done: terminal || t + 1 == slot.actions.len(),
+                        success: slot.success.get(t).copied().unwrap_or(false),
+                        terminal,
+                    });
+                }
+                let start = &self.starts[slot.start];
+                Episode {
+                    index: first_index + i as i64,
+                    task: start.task.clone(),
+                    policy: policy.to_owned(),
+                    seed: start.seed,
+                    fps: 0.0,
+                    success: slot.success.iter().any(|s| *s),
+                    frames,
+                }
+            })
+            .inspect(|e| debug_assert!(e.frames.iter().all(|f| f.image.len() == 3 * s * s)))
+            .collect()
+    }
+}
+
+fn to_u8(chw: &[f32], size: usize) -> Vec<u8> {
+    chw_to_unit_rgb(chw, size)
+        .iter()
+        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+        .collect()
+}
+
+impl VecEnv for ImaginedEnv<'_> {
+    fn obs_shape(&self) -> [usize; 3] {
+        let s = self.models.spec.image_size;
+        [3, s, s]
+    }
+
+    fn action_dim(&self) -> usize {
+        self.models.action_low.len()
+    }
+
+    fn reset(&mut self, starts: usize, group: usize, rng: &mut Pcg64) -> Vec<f32> {
+        let s = self.models.spec.image_size;
+        self.slots.clear();
+        for _ in 0..starts {
+            let pick = rng.random_range(0..self.starts.len());
+            let start = &self.starts[pick];
+            for _ in 0..group.max(1) {
+                let last = start.context.last().cloned().unwrap_or_default();
+                self.slots.push(Slot {
+                    window: start.context.clone(),
+                    reference: start.reference.clone(),
+                    done: false,
+                    start: pick,
+                    frames: vec![to_u8(&last, s)],
+                    actions: Vec::new(),
+                    rewards: Vec::new(),
+                    success: Vec::new(),
+                });
+            }
+        }
+        self.latest()
+    }
+
+    fn step(&mut self, actions: &[f32], rng: &mut Pcg64) -> Step {
+        let m = &self.models;
+        let spec = m.spec;
+        let s = spec.image_size;
+        let a = m.action_low.len();
+        let n = self.slots.len();
+        let alive: Vec<usize> = (0..n).filter(|&i| !self.slots[i].done).collect();
+        let mut reward = vec![0.0; n];
+        let mut success = vec![false; n];
+        if !alive.is_empty() {
+            let b = alive.len();
+            let ctx_ch = spec.in_channels() - 3;
+            let mut context = Vec::with_capacity(b * ctx_ch * s * s);
+            let mut encoded = Vec::with_capacity(b * spec.encoder.width());
+            let mut clipped = Vec::with_capacity(b);
+            for &i in &alive {
+                for f in &self.slots[i].window {
+                    context.extend_from_slice(f);
+                }
+                if spec.reference_frame {
+                    context.extend_from_slice(&self.slots[i].reference);
+                }
+                let action: Vec<f32> = (0..a)
+                    .map(|d| {
+                        let x = actions.get(i * a + d).copied().unwrap_or(0.0);
+                        if x.is_nan() {
+                            (m.action_low[d] + m.action_high[d]) / 2.0
+                        } else {
+                            x.clamp(m.action_low[d], m.action_high[d])
+                        }
+                    })
+                    .collect();
+                spec.encoder.encode_into(&action, &mut encoded);
+                clipped.push(action);
+            }
+            let context =
+                Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &self.device);
+            let encoded = Tensor::<2>::from_data(
+                TensorData::new(encoded, [b, spec.encoder.width()]),
+                &self.device,
+            );
+            let next = m
+                .world_model
+                .predict(spec, context, encoded, &m.sampler, rng);
+            let p = m.reward.probability(next.clone());
+            let next = next.into_data().try_to_vec::<f32>().unwrap_or_default();
+            let plane = 3 * s * s;
+            for (j, &i) in alive.iter().enumerate() {
+                let frame = next[j * plane..(j + 1) * plane].to_vec();
+                let prob = p.get(j).copied().unwrap_or(0.0);
+                let solved = prob > m.threshold;
+                reward[i] = match m.reward_mode {
+                    RewardMode::Success => f32::from(u8::from(solved)),
+                    RewardMode::Probability => prob,
+                };
+                success[i] = solved;
+                let slot = &mut self.slots[i];
+                slot.frames.push(to_u8(&frame, s));
+                slot.actions.push(clipped[j].clone());
+                slot.rewards.push(reward[i]);
+                slot.success.push(solved);
+                slot.window.remove(0);
+                slot.window.push(frame);
+                slot.done = solved;
+            }
+        }
+        Step {
+            obs: self.latest(),
+            reward,
+            done: self.slots.iter().map(|s| s.done).collect(),
+            success,
+        }
+    }
+}

@@ -1,0 +1,100 @@
+//! Reinforcement learning of the policy: the Gaussian policy network, the environment trait
+//! the algorithms see, PPO and GRPO, and the environments behind the trait (the frozen world
+//! model for imagination, the ground-truth simulator for the online baseline, a toy task for
+//! tests). Nothing here knows about pipelines or YAML.
+
+pub mod env;
+pub mod grpo;
+pub mod imagined;
+pub mod policy;
+pub mod ppo;
+pub mod sim_env;
+pub mod stats;
+pub mod toy;
+
+use burn::prelude::*;
+use rand_pcg::Pcg64;
+
+use env::{Rollout, VecEnv};
+use ppo::{Learner, Samples, UpdateSettings, UpdateStats};
+
+/// Which policy-gradient algorithm turns rollouts into an update.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Algorithm {
+    Ppo {
+        gamma: f32,
+        lambda: f32,
+    },
+    /// `group` rollouts per start state.
+    Grpo {
+        group: usize,
+    },
+}
+
+/// One iteration: collect, compute advantages, update.
+#[derive(Clone, Debug)]
+pub struct IterationSettings {
+    pub algorithm: Algorithm,
+    /// Start states per iteration (GRPO runs `group` rollouts from each).
+    pub starts: usize,
+    pub horizon: usize,
+    pub update: UpdateSettings,
+}
+
+/// What one iteration measured (before its update).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct IterationReport {
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    pub samples: usize,
+    pub update: UpdateStats,
+}
+
+/// Runs one iteration. `base` runs the rollouts without gradients; `autodiff` trains.
+pub fn iterate(
+    learner: &mut Learner,
+    env: &mut dyn VecEnv,
+    settings: &IterationSettings,
+    rng: &mut Pcg64,
+    base: &Device,
+    autodiff: &Device,
+    on_step: &mut dyn FnMut(),
+) -> (Rollout, IterationReport) {
+    let group = match settings.algorithm {
+        Algorithm::Ppo { .. } => 1,
+        Algorithm::Grpo { group } => group,
+    };
+    let acting = learner.model().clone().valid();
+    let rollout = env::collect(
+        env,
+        &acting,
+        &learner.spec,
+        env::RolloutShape {
+            starts: settings.starts,
+            group,
+            horizon: settings.horizon,
+        },
+        rng,
+        base,
+        on_step,
+    );
+    let (advantages, returns) = match settings.algorithm {
+        Algorithm::Ppo { gamma, lambda } => ppo::gae(&rollout, gamma, lambda),
+        Algorithm::Grpo { group } => {
+            let adv = grpo::advantages(&rollout, group);
+            let ret = vec![0.0; adv.len()];
+            (adv, ret)
+        }
+    };
+    let samples = Samples::from_rollout(&rollout, &advantages, &returns);
+    let update = learner.update(&samples, &settings.update, rng, autodiff);
+    let report = IterationReport {
+        success_rate: rollout.success_rate(),
+        mean_return: rollout.mean_return(),
+        mean_length: rollout.mean_length(),
+        samples: samples.len(),
+        update,
+    };
+    (rollout, report)
+}

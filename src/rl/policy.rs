@@ -1,0 +1,348 @@
+//! The learned policy: a Gaussian over actions whose mean comes from a small CNN over the
+//! latest frame (World4RL's stage-1 policy), with a learned state-independent log-std and a
+//! value head sharing the encoder. Observations are planes `[C, H, W]` in [-1, 1]; a vector
+//! observation is `C x 1 x 1`, and then the encoder has no convolutions.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use burn::module::Param;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::activation::{silu, tanh};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+
+use crate::model::edm::normal;
+use crate::model::world_model::push_frame;
+use crate::sim::Observation;
+use crate::sim::policy::{ActContext, Policy, Scripted};
+
+/// Everything needed to rebuild a policy network (saved next to its weights).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicySpec {
+    /// `[channels, height, width]` of an observation.
+    pub obs_shape: [usize; 3],
+    /// Width of the first convolution (doubled once); 0 for vector observations.
+    pub channels: usize,
+    pub hidden: usize,
+    pub action_low: Vec<f32>,
+    pub action_high: Vec<f32>,
+    pub init_log_std: f32,
+}
+
+impl PolicySpec {
+    pub fn action_dim(&self) -> usize {
+        self.action_low.len()
+    }
+
+    pub fn obs_len(&self) -> usize {
+        self.obs_shape.iter().product()
+    }
+
+    /// Strided convolutions halve the frame down to 4x4 (positions matter to a pusher, so the
+    /// features are flattened, not pooled).
+    fn conv_widths(&self) -> Vec<usize> {
+        if self.channels == 0 {
+            return Vec::new();
+        }
+        let mut widths = vec![self.obs_shape[0]];
+        let mut size = self.obs_shape[1];
+        while size > 4 && size.is_multiple_of(2) {
+            let w = if widths.len() == 1 {
+                self.channels
+            } else {
+                2 * self.channels
+            };
+            widths.push(w);
+            size /= 2;
+        }
+        widths
+    }
+
+    fn feature_len(&self) -> usize {
+        let widths = self.conv_widths();
+        let halvings = widths.len().saturating_sub(1);
+        let c = *widths.last().unwrap_or(&self.obs_shape[0]);
+        c * (self.obs_shape[1] >> halvings) * (self.obs_shape[2] >> halvings)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct GaussianPolicy {
+    convs: Vec<Conv2d>,
+    trunk: Linear,
+    trunk2: Linear,
+    mean: Linear,
+    value: Linear,
+    log_std: Param<Tensor<1>>,
+}
+
+/// What the network says about a batch of observations.
+pub struct PolicyOutput {
+    /// [B, A], inside the action bounds.
+    pub mean: Tensor<2>,
+    /// [A], clamped to [-5, 1].
+    pub log_std: Tensor<1>,
+    /// [B].
+    pub value: Tensor<1>,
+}
+
+pub const LOG_STD_RANGE: (f32, f32) = (-5.0, 1.0);
+
+impl GaussianPolicy {
+    pub fn new(spec: &PolicySpec, device: &Device) -> GaussianPolicy {
+        let widths = spec.conv_widths();
+        let convs = widths
+            .windows(2)
+            .map(|w| {
+                Conv2dConfig::new([w[0], w[1]], [3, 3])
+                    .with_stride([2, 2])
+                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                    .init(device)
+            })
+            .collect();
+        let a = spec.action_dim();
+        GaussianPolicy {
+            convs,
+            trunk: LinearConfig::new(spec.feature_len(), spec.hidden).init(device),
+            trunk2: LinearConfig::new(spec.hidden, spec.hidden).init(device),
+            mean: LinearConfig::new(spec.hidden, a).init(device),
+            value: LinearConfig::new(spec.hidden, 1).init(device),
+            log_std: Param::from_tensor(Tensor::full([a], spec.init_log_std, device)),
+        }
+    }
+
+    /// `obs` [B, C, H, W]. The mean is squashed by tanh into the action bounds, so the policy
+    /// never asks for what the robot cannot do.
+    pub fn forward(&self, spec: &PolicySpec, obs: Tensor<4>) -> PolicyOutput {
+        let device = obs.device();
+        let b = obs.dims()[0];
+        let mut h = obs;
+        for conv in &self.convs {
+            h = silu(conv.forward(h));
+        }
+        let flat = h.reshape([b as i32, -1]);
+        let z = silu(self.trunk2.forward(silu(self.trunk.forward(flat))));
+        let a = spec.action_dim();
+        let low = Tensor::<1>::from_data(TensorData::new(spec.action_low.clone(), [a]), &device);
+        let high = Tensor::<1>::from_data(TensorData::new(spec.action_high.clone(), [a]), &device);
+        let mid = ((low.clone() + high.clone()) / 2.0).reshape([1, a]);
+        let half = ((high - low) / 2.0).reshape([1, a]);
+        let mean = mid + half * tanh(self.mean.forward(z.clone()));
+        let value = self.value.forward(z).reshape([b]);
+        PolicyOutput {
+            mean,
+            log_std: self.log_std.val().clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1),
+            value,
+        }
+    }
+
+    /// Means, log-stds and values of a batch as host vectors (no gradient).
+    pub fn act_batch(&self, spec: &PolicySpec, obs: &[f32], device: &Device) -> HostOutput {
+        let b = obs.len() / spec.obs_len();
+        let [c, hh, ww] = spec.obs_shape;
+        let x = Tensor::<4>::from_data(TensorData::new(obs.to_vec(), [b, c, hh, ww]), device);
+        let out = self.forward(spec, x);
+        let host = |t: TensorData| t.try_to_vec::<f32>().unwrap_or_default();
+        HostOutput {
+            mean: host(out.mean.into_data()),
+            log_std: host(out.log_std.into_data()),
+            value: host(out.value.into_data()),
+        }
+    }
+}
+
+/// [`PolicyOutput`] copied to the host: `mean` is [B * A].
+pub struct HostOutput {
+    pub mean: Vec<f32>,
+    pub log_std: Vec<f32>,
+    pub value: Vec<f32>,
+}
+
+const LN_2PI: f32 = 1.837_877_1;
+
+/// Log-density of `action` under a diagonal Gaussian.
+pub fn log_prob(action: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
+    action
+        .iter()
+        .zip(mean)
+        .zip(log_std)
+        .map(|((a, m), s)| {
+            let z = (a - m) / s.exp();
+            -0.5 * z * z - s - 0.5 * LN_2PI
+        })
+        .sum()
+}
+
+/// Samples a = mean + std * noise for a batch; returns actions and their log-densities.
+pub fn sample(out: &HostOutput, rng: &mut Pcg64) -> (Vec<f32>, Vec<f32>) {
+    let a = out.log_std.len();
+    let noise = normal(rng, out.mean.len());
+    let actions: Vec<f32> = out
+        .mean
+        .iter()
+        .zip(&noise)
+        .enumerate()
+        .map(|(i, (m, n))| m + out.log_std[i % a].exp() * n)
+        .collect();
+    let logp = actions
+        .chunks(a)
+        .zip(out.mean.chunks(a))
+        .map(|(act, m)| log_prob(act, m, &out.log_std))
+        .collect();
+    (actions, logp)
+}
+
+pub const POLICY_TYPE: &str = "gaussian";
+pub const WEIGHTS: &str = "policy.bpk";
+
+/// `policy.json` of a learned policy.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyFile {
+    /// Always [`POLICY_TYPE`]; scripted policies use their own types.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Recorded in trajectory tables as the behaviour policy.
+    pub name: String,
+    pub spec: PolicySpec,
+}
+
+/// Writes a policy artifact: `policy.json` and the weights.
+pub fn save(
+    dir: &Path,
+    name: &str,
+    spec: &PolicySpec,
+    model: &GaussianPolicy,
+) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    model
+        .clone()
+        .save_file(dir.join(WEIGHTS))
+        .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
+    let file = PolicyFile {
+        kind: POLICY_TYPE.into(),
+        name: name.into(),
+        spec: spec.clone(),
+    };
+    let json = serde_json::to_vec_pretty(&file).map_err(|e| e.to_string())?;
+    let path = dir.join(crate::sim::policy::POLICY_FILE);
+    std::fs::write(&path, json).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Loads a learned policy artifact.
+pub fn load(dir: &Path, device: &Device) -> Result<(PolicyFile, GaussianPolicy), String> {
+    let path = dir.join(crate::sim::policy::POLICY_FILE);
+    let file: PolicyFile = crate::stages::read_json(&path)?;
+    if file.kind != POLICY_TYPE {
+        return Err(format!(
+            "{}: type `{}` is not a learned policy",
+            path.display(),
+            file.kind
+        ));
+    }
+    let model = GaussianPolicy::new(&file.spec, device)
+        .try_load_file(dir.join(WEIGHTS))
+        .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
+    Ok((file, model))
+}
+
+/// A learned policy acting in the ground-truth simulator, one observation at a time. The
+/// network sits behind a mutex because episodes run on rayon threads; each call is a batch of
+/// one, so results do not depend on which thread asks first.
+pub struct NeuralPolicy {
+    name: String,
+    spec: PolicySpec,
+    model: Mutex<GaussianPolicy>,
+    device: Device,
+    /// Act with the mean (evaluation) instead of sampling (exploration, data collection).
+    deterministic: bool,
+}
+
+impl NeuralPolicy {
+    pub fn new(
+        file: PolicyFile,
+        model: GaussianPolicy,
+        device: Device,
+        deterministic: bool,
+    ) -> Self {
+        NeuralPolicy {
+            name: file.name,
+            spec: file.spec,
+            model: Mutex::new(model),
+            device,
+            deterministic,
+        }
+    }
+}
+
+impl Policy for NeuralPolicy {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn act(&self, obs: &Observation, _: &ActContext<'_>, rng: &mut Pcg64) -> Vec<f32> {
+        let mut x = Vec::with_capacity(self.spec.obs_len());
+        push_frame(&obs.image, self.spec.obs_shape[1], &mut x);
+        let out = {
+            let model = self
+                .model
+                .lock()
+                .unwrap_or_else(|poisoned| poisoned.into_inner());
+            model.act_batch(&self.spec, &x, &self.device)
+        };
+        if self.deterministic {
+            out.mean
+        } else {
+            sample(&out, rng).0
+        }
+    }
+}
+
+/// Loads any policy artifact: a learned one (`"type": "gaussian"`) or a scripted one. The
+/// simulator knows only the scripted kinds; this is where learned ones join them.
+pub fn load_any(path: &Path, deterministic: bool) -> Result<Box<dyn Policy>, String> {
+    let (dir, file) = policy_paths(path);
+    let value: serde_json::Value = crate::stages::read_json(&file)?;
+    if value.get("type").and_then(|t| t.as_str()) == Some(POLICY_TYPE) {
+        let device = crate::model::default_device();
+        let (file, model) = load(&dir, &device)?;
+        Ok(Box::new(NeuralPolicy::new(
+            file,
+            model,
+            device,
+            deterministic,
+        )))
+    } else {
+        let scripted: Scripted = serde_json::from_value(value)
+            .map_err(|e| format!("{}: not a policy description: {e}", file.display()))?;
+        Ok(Box::new(scripted))
+    }
+}
+
+/// Whether a policy artifact is a learned one (its runs need the model lock).
+pub fn is_learned(path: &Path) -> bool {
+    crate::stages::read_json::<serde_json::Value>(&policy_paths(path).1)
+        .ok()
+        .and_then(|v| {
+            v.get("type")
+                .and_then(|t| t.as_str())
+                .map(|t| t == POLICY_TYPE)
+        })
+        .unwrap_or(false)
+}
+
+/// (artifact directory, description file) of a policy given as either.
+fn policy_paths(path: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    if path.is_dir() {
+        (
+            path.to_path_buf(),
+            path.join(crate::sim::policy::POLICY_FILE),
+        )
+    } else {
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        (dir, path.to_path_buf())
+    }
+}

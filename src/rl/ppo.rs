@@ -1,0 +1,232 @@
+//! PPO (World4RL's refinement): generalised advantage estimation and the clipped surrogate
+//! objective with a value loss and an entropy bonus, over minibatch epochs. The clipped update
+//! is shared with GRPO, which only computes its advantages differently.
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rand::seq::SliceRandom;
+use rand_pcg::Pcg64;
+
+use super::env::Rollout;
+use super::policy::{GaussianPolicy, PolicySpec};
+
+const LN_2PI: f32 = 1.837_877_1;
+
+/// Advantages and value targets per step (time-major like the rollout; 0 where not alive).
+pub fn gae(r: &Rollout, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
+    let n = r.n;
+    let mut adv = vec![0.0; r.horizon * n];
+    let mut ret = vec![0.0; r.horizon * n];
+    for i in 0..n {
+        let mut next_adv = 0.0;
+        for t in (0..r.horizon).rev() {
+            let idx = t * n + i;
+            if !r.alive[idx] {
+                continue;
+            }
+            let next_value = if r.done[idx] {
+                0.0
+            } else if t + 1 < r.horizon {
+                r.values[(t + 1) * n + i]
+            } else {
+                r.last_values[i]
+            };
+            let carry = if r.done[idx] { 0.0 } else { next_adv };
+            let delta = r.rewards[idx] + gamma * next_value - r.values[idx];
+            adv[idx] = delta + gamma * lambda * carry;
+            ret[idx] = adv[idx] + r.values[idx];
+            next_adv = adv[idx];
+        }
+    }
+    (adv, ret)
+}
+
+/// The steps an update learns from.
+pub struct Samples {
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub log_probs: Vec<f32>,
+    pub advantages: Vec<f32>,
+    pub returns: Vec<f32>,
+}
+
+impl Samples {
+    /// The alive steps of a rollout with per-step advantages and value targets.
+    pub fn from_rollout(r: &Rollout, advantages: &[f32], returns: &[f32]) -> Samples {
+        let mut s = Samples {
+            obs: Vec::new(),
+            actions: Vec::new(),
+            log_probs: Vec::new(),
+            advantages: Vec::new(),
+            returns: Vec::new(),
+        };
+        for idx in 0..r.alive.len() {
+            if !r.alive[idx] {
+                continue;
+            }
+            s.obs
+                .extend_from_slice(&r.obs[idx * r.obs_len..(idx + 1) * r.obs_len]);
+            s.actions
+                .extend_from_slice(&r.actions[idx * r.action_dim..(idx + 1) * r.action_dim]);
+            s.log_probs.push(r.log_probs[idx]);
+            s.advantages.push(advantages[idx]);
+            s.returns.push(returns[idx]);
+        }
+        s
+    }
+
+    pub fn len(&self) -> usize {
+        self.log_probs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.log_probs.is_empty()
+    }
+}
+
+/// How one policy update runs.
+#[derive(Clone, Debug)]
+pub struct UpdateSettings {
+    pub lr: f64,
+    pub epochs: usize,
+    pub minibatch: usize,
+    /// Ratio clip below and above 1 (PPO: 0.2 / 0.2; GRPO: 0.2 / 0.28).
+    pub clip_low: f32,
+    pub clip_high: f32,
+    /// 0 leaves the value head untouched (GRPO has no critic).
+    pub value_coef: f32,
+    pub entropy_coef: f32,
+    /// Normalise advantages over the batch.
+    pub normalize: bool,
+}
+
+/// What an update did, averaged over its minibatches.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct UpdateStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    /// Fraction of samples whose ratio was clipped.
+    pub clip_fraction: f64,
+}
+
+/// A policy being optimised: the network on an autodiff device and its Adam state.
+pub struct Learner {
+    /// `None` only while the optimiser owns the model inside `update`.
+    model: Option<GaussianPolicy>,
+    pub optim: ModuleOptimizer,
+    pub spec: PolicySpec,
+}
+
+impl Learner {
+    pub fn new(spec: PolicySpec, model: GaussianPolicy) -> Learner {
+        Learner {
+            model: Some(model),
+            optim: AdamConfig::new()
+                .with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(1.0)))
+                .init(),
+            spec,
+        }
+    }
+
+    pub fn model(&self) -> &GaussianPolicy {
+        self.model
+            .as_ref()
+            .expect("the model is back after every update")
+    }
+
+    pub fn replace_model(&mut self, model: GaussianPolicy) {
+        self.model = Some(model);
+    }
+
+    /// Clipped-surrogate epochs over `samples`. `device` is the autodiff device.
+    pub fn update(
+        &mut self,
+        samples: &Samples,
+        settings: &UpdateSettings,
+        rng: &mut Pcg64,
+        device: &Device,
+    ) -> UpdateStats {
+        let n = samples.len();
+        let mut stats = UpdateStats::default();
+        if n == 0 {
+            return stats;
+        }
+        let mut advantages = samples.advantages.clone();
+        if settings.normalize && n > 1 {
+            let mean = advantages.iter().sum::<f32>() / n as f32;
+            let var = advantages.iter().map(|a| (a - mean).powi(2)).sum::<f32>() / n as f32;
+            let std = var.sqrt() + 1e-8;
+            for a in &mut advantages {
+                *a = (*a - mean) / std;
+            }
+        }
+        let [c, h, w] = self.spec.obs_shape;
+        let obs_len = self.spec.obs_len();
+        let ad = self.spec.action_dim();
+        let mut batches = 0usize;
+        let mut order: Vec<usize> = (0..n).collect();
+        for _ in 0..settings.epochs {
+            order.shuffle(rng);
+            for chunk in order.chunks(settings.minibatch.max(1)) {
+                let m = chunk.len();
+                let mut obs = Vec::with_capacity(m * obs_len);
+                let mut act = Vec::with_capacity(m * ad);
+                let (mut old, mut adv, mut ret) = (vec![], vec![], vec![]);
+                for &k in chunk {
+                    obs.extend_from_slice(&samples.obs[k * obs_len..(k + 1) * obs_len]);
+                    act.extend_from_slice(&samples.actions[k * ad..(k + 1) * ad]);
+                    old.push(samples.log_probs[k]);
+                    adv.push(advantages[k]);
+                    ret.push(samples.returns[k]);
+                }
+                let obs = Tensor::<4>::from_data(TensorData::new(obs, [m, c, h, w]), device);
+                let act = Tensor::<2>::from_data(TensorData::new(act, [m, ad]), device);
+                let old = Tensor::<1>::from_data(TensorData::new(old, [m]), device);
+                let adv = Tensor::<1>::from_data(TensorData::new(adv, [m]), device);
+                let ret = Tensor::<1>::from_data(TensorData::new(ret, [m]), device);
+
+                let model = self
+                    .model
+                    .take()
+                    .expect("the model is back after every update");
+                let out = model.forward(&self.spec, obs);
+                let log_std = out.log_std.clone().reshape([1, ad]);
+                let z = (act - out.mean) / log_std.clone().exp();
+                let log_prob = (z.powi_scalar(2) * -0.5 - log_std - 0.5 * LN_2PI)
+                    .sum_dim(1)
+                    .reshape([m]);
+                let ratio = (log_prob - old).exp();
+                let clipped = ratio
+                    .clone()
+                    .clamp(1.0 - settings.clip_low, 1.0 + settings.clip_high);
+                let surrogate = (ratio.clone() * adv.clone()).min_pair(clipped * adv);
+                let policy_loss = -surrogate.mean();
+                let value_loss = (out.value - ret).powi_scalar(2).mean();
+                let entropy = (out.log_std + 0.5 * (1.0 + LN_2PI)).sum();
+                let loss = policy_loss.clone() + value_loss.clone() * settings.value_coef
+                    - entropy.clone() * settings.entropy_coef;
+
+                let ratios = ratio.into_data().try_to_vec::<f32>().unwrap_or_default();
+                stats.clip_fraction += ratios
+                    .iter()
+                    .filter(|r| **r < 1.0 - settings.clip_low || **r > 1.0 + settings.clip_high)
+                    .count() as f64
+                    / m as f64;
+                stats.policy_loss += f64::from(policy_loss.into_scalar::<f32>());
+                stats.value_loss += f64::from(value_loss.into_scalar::<f32>());
+                stats.entropy += f64::from(entropy.into_scalar::<f32>());
+                batches += 1;
+
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                self.model = Some(self.optim.step(settings.lr, model, grads));
+            }
+        }
+        let b = batches.max(1) as f64;
+        stats.policy_loss /= b;
+        stats.value_loss /= b;
+        stats.entropy /= b;
+        stats.clip_fraction /= b;
+        stats
+    }
+}

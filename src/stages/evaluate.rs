@@ -1,0 +1,355 @@
+//! `evaluate`: runs policies in the ground-truth simulator on held-out seeds (the evaluation
+//! split, never a training seed; every policy sees the same episodes) and compares them:
+//! success rate with its Wilson 95% interval, mean return, mean length. With the frozen world
+//! model and reward model wired in, it also plays each learned policy in imagination from the
+//! same episodes' first frames, so the report shows how much the world model flatters it.
+//!
+//! Inputs: any number of policy artifacts, named as they should appear in the report; the
+//! names `world_model`, `reward` and `starts` are reserved for the optional imagination check
+//! (all three or none; `starts` is a trajectory table whose first frames start imagined
+//! episodes). Outputs: `summary/` (`summary.json`, `summary.parquet`, `summary.md`,
+//! `episodes.rrd` with a few episodes of each policy).
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
+use arrow::datatypes::{DataType, Field, Schema};
+use parquet::arrow::ArrowWriter;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::data::inspect::table_path;
+use crate::data::trajectory::{Episode, TrajectoryReader};
+use crate::model::edm::Sampler;
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::rl::env::VecEnv;
+use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts};
+use crate::rl::policy;
+use crate::rl::stats::{Z95, wilson};
+use crate::sim::rollout::{EpisodeJob, run_episodes};
+use crate::sim::{EnvConfig, Split, TaskKind, episode_seed};
+
+const RESERVED: [&str; 3] = ["world_model", "reward", "starts"];
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluateParams {
+    pub task: TaskKind,
+    #[serde(default = "image_size")]
+    pub image_size: u32,
+    #[serde(default)]
+    pub max_steps: Option<u32>,
+    /// Ground-truth episodes per policy.
+    #[serde(default = "episodes")]
+    pub episodes: u32,
+    /// Offset into the evaluation split's seeds.
+    #[serde(default)]
+    pub first_episode: u64,
+    /// Imagined episodes per learned policy (when the world model is wired).
+    #[serde(default = "imagined")]
+    pub imagined_episodes: usize,
+    #[serde(default = "one")]
+    pub sampler_steps: usize,
+    #[serde(default = "threshold")]
+    pub threshold: f32,
+    /// Ground-truth episodes per policy kept in the Rerun recording.
+    #[serde(default = "preview")]
+    pub preview_episodes: usize,
+}
+
+fn image_size() -> u32 {
+    32
+}
+fn episodes() -> u32 {
+    200
+}
+fn imagined() -> usize {
+    64
+}
+fn one() -> usize {
+    1
+}
+fn threshold() -> f32 {
+    0.5
+}
+fn preview() -> usize {
+    2
+}
+
+/// One policy's line of `summary.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PolicySummary {
+    pub success_rate: f64,
+    pub ci_low: f64,
+    pub ci_high: f64,
+    pub episodes: usize,
+    pub successes: usize,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    /// Success in imagination from the same kind of start; null for scripted policies or
+    /// without a world model.
+    pub imagined_success_rate: Option<f64>,
+    /// The behaviour name the policy artifact carries.
+    pub policy: String,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Summary {
+    pub task: String,
+    pub seed_split: String,
+    pub policies: BTreeMap<String, PolicySummary>,
+}
+
+pub struct EvaluateStage;
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Failed(e.to_string())
+}
+
+impl Stage for EvaluateStage {
+    type Params = EvaluateParams;
+    const KIND: &'static str = "evaluate";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "success rates (Wilson 95%) of policies on held-out simulator seeds";
+
+    fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
+        if p.episodes == 0 || p.sampler_steps == 0 {
+            return Err("episodes and sampler_steps must be at least 1".into());
+        }
+        Ok(Ports {
+            inputs: vec![],
+            extra_inputs: true,
+            outputs: vec!["summary".into()],
+        })
+    }
+
+    fn run(&self, p: &EvaluateParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let _exclusive = crate::model::exclusive();
+        let names: Vec<String> = ctx
+            .inputs()
+            .keys()
+            .filter(|k| !RESERVED.contains(&k.as_str()))
+            .cloned()
+            .collect();
+        if names.is_empty() {
+            return Err(failed(
+                "no policies to evaluate: wire at least one policy input",
+            ));
+        }
+        let wired: Vec<&str> = RESERVED
+            .iter()
+            .copied()
+            .filter(|r| ctx.inputs().contains_key(*r))
+            .collect();
+        if !wired.is_empty() && wired.len() != RESERVED.len() {
+            return Err(failed(format!(
+                "the imagination check needs all of {RESERVED:?}; only {wired:?} are wired"
+            )));
+        }
+        let config = EnvConfig {
+            task: p.task,
+            image_size: p.image_size,
+            max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
+        };
+        let meta =
+            super::collect::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
+        let mut summary = Summary {
+            task: p.task.name().into(),
+            seed_split: "eval".into(),
+            policies: BTreeMap::new(),
+        };
+        let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
+        ctx.progress()
+            .set_total(u64::from(p.episodes) * names.len() as u64);
+        for name in &names {
+            let path = ctx.input(name)?.to_path_buf();
+            let loaded = policy::load_any(&path, true).map_err(failed)?;
+            let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes)
+                .map(|i| EpisodeJob {
+                    policy: loaded.as_ref(),
+                    seed: episode_seed(ctx.seed(), Split::Eval, p.first_episode + u64::from(i)),
+                    index: i64::from(i),
+                })
+                .collect();
+            let progress = ctx.progress();
+            let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
+            let n = episodes.len();
+            let successes = episodes.iter().filter(|e| e.success).count();
+            let (ci_low, ci_high) = wilson(successes, n, Z95);
+            let mean_return = episodes
+                .iter()
+                .map(|e| e.transitions().map(|f| f64::from(f.reward)).sum::<f64>())
+                .sum::<f64>()
+                / n.max(1) as f64;
+            let mean_length = episodes
+                .iter()
+                .map(|e| e.transitions().count() as f64)
+                .sum::<f64>()
+                / n.max(1) as f64;
+            let imagined_success_rate = if wired.is_empty() || !policy::is_learned(&path) {
+                None
+            } else {
+                Some(imagined_success(ctx, p, &path, config)?)
+            };
+            let line = PolicySummary {
+                success_rate: successes as f64 / n.max(1) as f64,
+                ci_low,
+                ci_high,
+                episodes: n,
+                successes,
+                mean_return,
+                mean_length,
+                imagined_success_rate,
+                policy: loaded.name(),
+            };
+            ctx.log(format!("{name}: {line:?}"));
+            summary.policies.insert(name.clone(), line);
+            preview.push((
+                format!("policy/{name}"),
+                episodes.into_iter().take(p.preview_episodes).collect(),
+            ));
+        }
+
+        let dir = ctx.output("summary");
+        std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
+        std::fs::write(
+            dir.join("summary.json"),
+            serde_json::to_vec_pretty(&summary).map_err(failed)?,
+        )
+        .map_err(|e| StageError::io("summary.json", e))?;
+        write_parquet(&dir.join("summary.parquet"), &summary).map_err(failed)?;
+        std::fs::write(dir.join("summary.md"), markdown(&summary))
+            .map_err(|e| StageError::io("summary.md", e))?;
+        crate::viz::save_episodes(
+            &dir.join("episodes.rrd"),
+            ctx.stage(),
+            &meta,
+            &preview,
+            crate::viz::Camera::Real,
+        )
+        .map_err(failed)?;
+        Ok(())
+    }
+}
+
+/// Success of a learned policy (acting with its mean) in imagination, from the first frames
+/// of the `starts` table's episodes.
+fn imagined_success(
+    ctx: &StageContext<'_>,
+    p: &EvaluateParams,
+    policy_path: &std::path::Path,
+    config: EnvConfig,
+) -> Result<f64, StageError> {
+    let base = crate::model::default_device();
+    let (wm_spec, world_model) =
+        super::train_world_model::load(ctx.input("world_model")?, &base).map_err(failed)?;
+    let (_, reward) = super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
+    let (file, model) = policy::load(policy_path, &base).map_err(failed)?;
+    let (meta, episodes) =
+        TrajectoryReader::read_all(&table_path(ctx.input("starts")?)).map_err(failed)?;
+    let models = Models {
+        world_model: &world_model,
+        spec: &wm_spec,
+        reward: &reward,
+        sampler: Sampler {
+            steps: p.sampler_steps,
+            ..Sampler::default()
+        },
+        reward_mode: RewardMode::Success,
+        threshold: p.threshold,
+        action_low: meta.action_low.clone(),
+        action_high: meta.action_high.clone(),
+    };
+    let mut env = ImaginedEnv::new(models, starts(&wm_spec, &episodes, false), base.clone())
+        .map_err(failed)?;
+    let mut rng = Pcg64::seed_from_u64(crate::seed::mix(ctx.seed(), crate::seed::EVAL, 0x494D));
+    let mut obs = env.reset(p.imagined_episodes, 1, &mut rng);
+    let mut solved = vec![false; p.imagined_episodes];
+    for _ in 0..config.max_steps {
+        let out = model.act_batch(&file.spec, &obs, &base);
+        let step = env.step(&out.mean, &mut rng);
+        for (s, hit) in solved.iter_mut().zip(&step.success) {
+            *s |= *hit;
+        }
+        if step.done.iter().all(|d| *d) {
+            break;
+        }
+        obs = step.obs;
+    }
+    Ok(solved.iter().filter(|s| **s).count() as f64 / solved.len().max(1) as f64)
+}
+
+fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String> {
+    let lines: Vec<(&String, &PolicySummary)> = summary.policies.iter().collect();
+    let f64s = |f: &dyn Fn(&PolicySummary) -> f64| -> ArrayRef {
+        Arc::new(Float64Array::from(
+            lines.iter().map(|(_, s)| f(s)).collect::<Vec<_>>(),
+        ))
+    };
+    let imagined: ArrayRef = Arc::new(Float64Array::from(
+        lines
+            .iter()
+            .map(|(_, s)| s.imagined_success_rate)
+            .collect::<Vec<_>>(),
+    ));
+    let schema = Arc::new(Schema::new(vec![
+        Field::new("policy", DataType::Utf8, false),
+        Field::new("episodes", DataType::UInt64, false),
+        Field::new("success_rate", DataType::Float64, false),
+        Field::new("ci_low", DataType::Float64, false),
+        Field::new("ci_high", DataType::Float64, false),
+        Field::new("mean_return", DataType::Float64, false),
+        Field::new("mean_length", DataType::Float64, false),
+        Field::new("imagined_success_rate", DataType::Float64, true),
+    ]));
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from(
+            lines.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            lines
+                .iter()
+                .map(|(_, s)| s.episodes as u64)
+                .collect::<Vec<_>>(),
+        )),
+        f64s(&|s| s.success_rate),
+        f64s(&|s| s.ci_low),
+        f64s(&|s| s.ci_high),
+        f64s(&|s| s.mean_return),
+        f64s(&|s| s.mean_length),
+        imagined,
+    ];
+    let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| e.to_string())?;
+    let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(|e| e.to_string())?;
+    writer.write(&batch).map_err(|e| e.to_string())?;
+    writer.close().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// The summary as a Markdown table, for people who are not at a viewer.
+pub fn markdown(summary: &Summary) -> String {
+    let mut out = format!(
+        "# Evaluation on `{}` (held-out seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | mean return | mean length | success in imagination |\n|---|---|---|---|---|---|---|\n",
+        summary.task
+    );
+    for (name, s) in &summary.policies {
+        let imagined = s
+            .imagined_success_rate
+            .map_or("-".to_owned(), |r| format!("{:.1}%", 100.0 * r));
+        out.push_str(&format!(
+            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {:.2} | {:.1} | {imagined} |\n",
+            100.0 * s.success_rate,
+            100.0 * s.ci_low,
+            100.0 * s.ci_high,
+            s.episodes,
+            s.mean_return,
+            s.mean_length,
+        ));
+    }
+    out
+}

@@ -1,0 +1,200 @@
+//! `online_ppo`: the equal-budget baseline (WoVR's protocol). PPO from the same starting
+//! policy, but in the ground-truth simulator, allowed exactly as many real episodes as the
+//! flywheel consumed: the episode count of the `budget` dataset (wire the last fold's data),
+//! or `episodes` when given.
+//!
+//! Inputs: `policy` (the starting policy), `budget` (a trajectory table; unless `episodes` is
+//! set). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`).
+
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::refine::{CurveRow, write_curve};
+use crate::data::inspect::table_path;
+use crate::data::trajectory::TrajectoryReader;
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::rl::policy;
+use crate::rl::ppo::{Learner, UpdateSettings};
+use crate::rl::sim_env::SimVecEnv;
+use crate::rl::{Algorithm, IterationSettings, iterate};
+use crate::sim::{EnvConfig, TaskKind};
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct OnlinePpoParams {
+    pub task: TaskKind,
+    #[serde(default = "image_size")]
+    pub image_size: u32,
+    #[serde(default)]
+    pub max_steps: Option<u32>,
+    /// Real episodes allowed; unset: the episode count of input `budget`.
+    #[serde(default)]
+    pub episodes: Option<u64>,
+    /// Episodes per PPO iteration.
+    #[serde(default = "starts")]
+    pub starts: usize,
+    #[serde(default = "gamma")]
+    pub gamma: f32,
+    #[serde(default = "lambda")]
+    pub lambda: f32,
+    #[serde(default = "lr")]
+    pub lr: f64,
+    #[serde(default = "epochs")]
+    pub epochs: usize,
+    #[serde(default = "minibatch")]
+    pub minibatch: usize,
+    #[serde(default = "clip")]
+    pub clip: f32,
+    #[serde(default = "value_coef")]
+    pub value_coef: f32,
+    #[serde(default)]
+    pub entropy_coef: f32,
+    /// Training-split seeds start here (past the data's and fold's).
+    #[serde(default = "seed_offset")]
+    pub seed_offset: u64,
+}
+
+fn image_size() -> u32 {
+    32
+}
+fn starts() -> usize {
+    16
+}
+fn gamma() -> f32 {
+    0.97
+}
+fn lambda() -> f32 {
+    0.95
+}
+fn lr() -> f64 {
+    3e-4
+}
+fn epochs() -> usize {
+    4
+}
+fn minibatch() -> usize {
+    128
+}
+fn clip() -> f32 {
+    0.2
+}
+fn value_coef() -> f32 {
+    0.5
+}
+fn seed_offset() -> u64 {
+    2_000_000
+}
+
+pub struct OnlinePpoStage;
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Failed(e.to_string())
+}
+
+impl Stage for OnlinePpoStage {
+    type Params = OnlinePpoParams;
+    const KIND: &'static str = "online_ppo";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
+
+    fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
+        if p.starts == 0 || p.epochs == 0 || p.minibatch == 0 || p.episodes == Some(0) {
+            return Err("starts, epochs, minibatch and episodes must be at least 1".into());
+        }
+        Ok(Ports {
+            inputs: if p.episodes.is_some() {
+                vec!["policy".into()]
+            } else {
+                vec!["policy".into(), "budget".into()]
+            },
+            extra_inputs: false,
+            outputs: vec!["policy".into(), "curves".into()],
+        })
+    }
+
+    fn run(&self, p: &OnlinePpoParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let _exclusive = crate::model::exclusive();
+        let budget = match p.episodes {
+            Some(n) => n,
+            None => {
+                let path = table_path(ctx.input("budget")?);
+                TrajectoryReader::read_all(&path).map_err(failed)?.1.len() as u64
+            }
+        };
+        let config = EnvConfig {
+            task: p.task,
+            image_size: p.image_size,
+            max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
+        };
+        let base = crate::model::default_device();
+        let autodiff = base.clone().autodiff();
+        let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
+        let mut learner = Learner::new(file.spec.clone(), model);
+        let mut env = SimVecEnv::new(config, ctx.seed(), p.seed_offset);
+        let mut curve = Vec::new();
+        ctx.log(format!("budget: {budget} real episodes"));
+        ctx.progress().set_total(budget);
+        while env.episodes() < budget {
+            let starts = (p.starts as u64).min(budget - env.episodes()) as usize;
+            let settings = IterationSettings {
+                algorithm: Algorithm::Ppo {
+                    gamma: p.gamma,
+                    lambda: p.lambda,
+                },
+                starts,
+                horizon: config.max_steps as usize,
+                update: UpdateSettings {
+                    lr: p.lr,
+                    epochs: p.epochs,
+                    minibatch: p.minibatch,
+                    clip_low: p.clip,
+                    clip_high: p.clip,
+                    value_coef: p.value_coef,
+                    entropy_coef: p.entropy_coef,
+                    normalize: true,
+                },
+            };
+            let it = curve.len();
+            let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
+                ctx.seed(),
+                crate::seed::TRAIN,
+                it as u64 ^ 0x4F50_0000_0000,
+            ));
+            let (_, report) = iterate(
+                &mut learner,
+                &mut env,
+                &settings,
+                &mut rng,
+                &base,
+                &autodiff,
+                &mut || {},
+            );
+            let row = CurveRow {
+                iteration: it + 1,
+                success_rate: report.success_rate,
+                mean_return: report.mean_return,
+                mean_length: report.mean_length,
+                samples: report.samples,
+                policy_loss: report.update.policy_loss,
+                value_loss: report.update.value_loss,
+                entropy: report.update.entropy,
+                clip_fraction: report.update.clip_fraction,
+            };
+            ctx.log(format!("{row:?}"));
+            curve.push(row);
+            ctx.progress().set_position(env.episodes());
+        }
+        policy::save(
+            &ctx.output("policy"),
+            ctx.stage(),
+            &file.spec,
+            &learner.model().clone().valid(),
+        )
+        .map_err(failed)?;
+        write_curve(&ctx.output("curves"), ctx.stage(), &curve)
+    }
+}

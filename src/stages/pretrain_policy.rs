@@ -1,0 +1,260 @@
+//! `pretrain_policy`: behaviour cloning of the Gaussian policy on demonstrations (World4RL's
+//! stage 1). The mean regresses onto the demonstrated actions (MSE); the log-std stays at
+//! `init_log_std`, the exploration RL starts from; the value head regresses onto the
+//! discounted success return of each step (gamma^(steps to success), 0 on failed episodes), so
+//! PPO starts with a critic that already knows what success looks like.
+//!
+//! Inputs: `data` (a trajectory table). Outputs: `policy/` (`policy.json`, `policy.bpk`),
+//! `curves/` (`bc.parquet`, `training.rrd`).
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use rand::Rng;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::data::inspect::table_path;
+use crate::data::trajectory::{Episode, TrajectoryReader};
+use crate::model::world_model::push_frame;
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PretrainPolicyParams {
+    /// Behaviour policies (the table's `policy` column) whose episodes are demonstrations.
+    #[serde(default = "expert")]
+    pub demonstrations: Vec<String>,
+    /// Use only the first this many demonstration episodes (a scarce-demo regime); all if
+    /// unset.
+    #[serde(default)]
+    pub episodes: Option<usize>,
+    /// Width of the first convolution.
+    #[serde(default = "channels")]
+    pub channels: usize,
+    #[serde(default = "hidden")]
+    pub hidden: usize,
+    #[serde(default = "steps")]
+    pub steps: usize,
+    #[serde(default = "batch")]
+    pub batch_size: usize,
+    #[serde(default = "lr")]
+    pub lr: f64,
+    /// The policy's log standard deviation after cloning (its exploration noise in RL).
+    #[serde(default = "init_log_std")]
+    pub init_log_std: f32,
+    /// Discount of the value head's targets.
+    #[serde(default = "gamma")]
+    pub gamma: f32,
+}
+
+fn expert() -> Vec<String> {
+    vec!["expert".into()]
+}
+fn channels() -> usize {
+    16
+}
+fn hidden() -> usize {
+    128
+}
+fn steps() -> usize {
+    1000
+}
+fn batch() -> usize {
+    64
+}
+fn lr() -> f64 {
+    1e-3
+}
+fn init_log_std() -> f32 {
+    -1.0
+}
+fn gamma() -> f32 {
+    0.97
+}
+
+pub struct PretrainPolicyStage;
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Failed(e.to_string())
+}
+
+/// Discounted success return of every transition: gamma^(k - t) where k is the first
+/// transition that succeeds; 0 before a failure.
+pub fn value_targets(episode: &Episode, gamma: f32) -> Vec<f32> {
+    let n = episode.transitions().count();
+    let solved = episode.frames[..n].iter().position(|f| f.success);
+    (0..n)
+        .map(|t| match solved {
+            Some(k) if t <= k => gamma.powi((k - t) as i32),
+            _ => 0.0,
+        })
+        .collect()
+}
+
+impl Stage for PretrainPolicyStage {
+    type Params = PretrainPolicyParams;
+    const KIND: &'static str = "pretrain_policy";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str = "behaviour-clone the Gaussian policy (and its value head)";
+
+    fn ports(&self, p: &PretrainPolicyParams) -> Result<Ports, String> {
+        if p.steps == 0 || p.batch_size == 0 || p.hidden == 0 || p.demonstrations.is_empty() {
+            return Err(
+                "steps, batch_size and hidden must be at least 1; name at least one demonstration policy"
+                    .into(),
+            );
+        }
+        Ok(Ports {
+            inputs: vec!["data".into()],
+            extra_inputs: false,
+            outputs: vec!["policy".into(), "curves".into()],
+        })
+    }
+
+    fn run(&self, p: &PretrainPolicyParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let _exclusive = crate::model::exclusive();
+        let (meta, episodes) =
+            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        let mut demos: Vec<&Episode> = episodes
+            .iter()
+            .filter(|e| p.demonstrations.contains(&e.policy))
+            .collect();
+        if let Some(n) = p.episodes {
+            demos.truncate(n);
+        }
+        if demos.is_empty() {
+            let found: std::collections::BTreeSet<&str> =
+                episodes.iter().map(|e| e.policy.as_str()).collect();
+            return Err(failed(format!(
+                "no episodes of {:?} in the data (it has {found:?})",
+                p.demonstrations
+            )));
+        }
+        if meta.image_height != meta.image_width {
+            return Err(failed("the policy needs square frames"));
+        }
+        let s = meta.image_width as usize;
+        let spec = PolicySpec {
+            obs_shape: [3, meta.image_height as usize, s],
+            channels: p.channels,
+            hidden: p.hidden,
+            action_low: meta.action_low.clone(),
+            action_high: meta.action_high.clone(),
+            init_log_std: p.init_log_std,
+        };
+        // (episode, t, value target) of every demonstrated transition.
+        let mut samples: Vec<(usize, usize, f32)> = Vec::new();
+        for (e, ep) in demos.iter().enumerate() {
+            for (t, v) in value_targets(ep, p.gamma).into_iter().enumerate() {
+                samples.push((e, t, v));
+            }
+        }
+        ctx.log(format!(
+            "cloning {} transitions of {} demonstration episodes ({} succeeded)",
+            samples.len(),
+            demos.len(),
+            demos.iter().filter(|e| e.success).count()
+        ));
+
+        let device = crate::model::default_device().autodiff();
+        device.seed(ctx.seed());
+        let mut rng = Pcg64::seed_from_u64(ctx.seed());
+        let mut model = GaussianPolicy::new(&spec, &device);
+        let mut optim = AdamConfig::new().init();
+        let a = spec.action_dim();
+        let mut losses = Vec::with_capacity(p.steps);
+        ctx.progress().set_total(p.steps as u64);
+        for step in 0..p.steps {
+            let (mut obs, mut act, mut val) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..p.batch_size {
+                let (e, t, v) = samples[rng.random_range(0..samples.len())];
+                let frame = &demos[e].frames[t];
+                push_frame(&frame.image, s, &mut obs);
+                act.extend_from_slice(&frame.action);
+                val.push(v);
+            }
+            let b = p.batch_size;
+            let obs = Tensor::<4>::from_data(TensorData::new(obs, [b, 3, s, s]), &device);
+            let act = Tensor::<2>::from_data(TensorData::new(act, [b, a]), &device);
+            let val = Tensor::<1>::from_data(TensorData::new(val, [b]), &device);
+            let out = model.forward(&spec, obs);
+            let loss =
+                (out.mean - act).powi_scalar(2).mean() + (out.value - val).powi_scalar(2).mean();
+            let value = loss.clone().into_scalar::<f32>();
+            if !value.is_finite() {
+                return Err(failed(format!("the loss diverged at step {step}")));
+            }
+            losses.push(f64::from(value));
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(p.lr, model, grads);
+            ctx.progress().inc(1);
+            if (step + 1) % 100 == 0 {
+                ctx.log(format!("step {} loss {value:.5}", step + 1));
+            }
+        }
+
+        policy::save(&ctx.output("policy"), "bc", &spec, &model.valid()).map_err(failed)?;
+        let curves = ctx.output("curves");
+        std::fs::create_dir_all(&curves)
+            .map_err(|e| StageError::io(curves.display().to_string(), e))?;
+        let steps: Vec<f64> = (1..=losses.len()).map(|s| s as f64).collect();
+        crate::data::scalars::write_columns(
+            &curves.join("bc.parquet"),
+            &[("step", steps), ("loss", losses.clone())],
+        )
+        .map_err(failed)?;
+        crate::viz::save_curve(
+            &curves.join("training.rrd"),
+            ctx.stage(),
+            "bc/loss",
+            &losses,
+        )
+        .map_err(failed)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::trajectory::Frame;
+
+    fn episode(successes: &[bool]) -> Episode {
+        let mut frames: Vec<Frame> = successes
+            .iter()
+            .map(|&success| Frame {
+                image: vec![],
+                state: vec![],
+                action: vec![0.0],
+                reward: 0.0,
+                done: false,
+                success,
+                terminal: false,
+            })
+            .collect();
+        frames.push(Frame {
+            terminal: true,
+            ..frames[0].clone()
+        });
+        Episode {
+            index: 0,
+            task: "t".into(),
+            policy: "expert".into(),
+            seed: 0,
+            fps: 10.0,
+            success: successes.iter().any(|s| *s),
+            frames,
+        }
+    }
+
+    #[test]
+    fn value_targets_discount_to_the_first_success() {
+        let v = value_targets(&episode(&[false, false, true]), 0.5);
+        assert_eq!(v, vec![0.25, 0.5, 1.0]);
+        let v = value_targets(&episode(&[false, false]), 0.5);
+        assert_eq!(v, vec![0.0, 0.0]);
+    }
+}

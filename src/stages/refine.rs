@@ -1,0 +1,453 @@
+//! `refine`: improves a policy in imagination (World4RL's stage 2, World-Gymnast's GRPO). The
+//! world model and reward model are frozen; episodes start from real context windows of `data`
+//! (keyframe-initialised, WoVR) and run `horizon` imagined steps; PPO or GRPO turns them into
+//! updates. Every iteration's batch comes from a generator seeded by (seed, iteration), and the
+//! policy, optimiser and curves are checkpointed, so a killed run resumes exactly.
+//!
+//! Inputs: `policy` (a `pretrain_policy` or earlier `refine` policy), `world_model`, `reward`,
+//! `data` (start states). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`),
+//! `rollouts/` (`iteration_NNNN.parquet` imagined trajectory tables of the kept iterations and
+//! `rollouts.rrd` with a few of each).
+
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::data::inspect::table_path;
+use crate::data::trajectory::{DatasetMeta, Episode, TrajectoryReader, TrajectoryWriter};
+use crate::model::edm::Sampler;
+use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts};
+use crate::rl::policy::{self, GaussianPolicy};
+use crate::rl::ppo::{Learner, UpdateSettings};
+use crate::rl::{Algorithm, IterationSettings, iterate};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum AlgorithmName {
+    Ppo,
+    Grpo,
+}
+
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RefineParams {
+    #[serde(default = "ppo")]
+    pub algorithm: AlgorithmName,
+    #[serde(default = "iterations")]
+    pub iterations: usize,
+    /// Start states per iteration; GRPO runs `group` rollouts from each.
+    #[serde(default = "starts_default")]
+    pub starts: usize,
+    #[serde(default = "group")]
+    pub group: usize,
+    /// Imagined steps per rollout.
+    #[serde(default = "horizon")]
+    pub horizon: usize,
+    #[serde(default = "gamma")]
+    pub gamma: f32,
+    #[serde(default = "lambda")]
+    pub lambda: f32,
+    #[serde(default = "lr")]
+    pub lr: f64,
+    #[serde(default = "epochs")]
+    pub epochs: usize,
+    #[serde(default = "minibatch")]
+    pub minibatch: usize,
+    #[serde(default = "clip")]
+    pub clip_low: f32,
+    /// Upper ratio clip; unset: 0.2 for PPO, 0.28 for GRPO (World-Gymnast's asymmetric clip).
+    #[serde(default)]
+    pub clip_high: Option<f32>,
+    #[serde(default = "value_coef")]
+    pub value_coef: f32,
+    #[serde(default)]
+    pub entropy_coef: f32,
+    /// Denoising steps per imagined frame.
+    #[serde(default = "one")]
+    pub sampler_steps: usize,
+    #[serde(default = "reward_mode")]
+    pub reward: RewardMode,
+    /// Reward-model probability above which an imagined frame counts as success.
+    #[serde(default = "threshold")]
+    pub threshold: f32,
+    /// Start from any step before a recorded episode succeeds (KIR), not only first frames.
+    #[serde(default = "yes")]
+    pub keyframes: bool,
+    #[serde(default = "checkpoint_every")]
+    pub checkpoint_every: usize,
+    /// Keep the imagined rollouts of every this many iterations (and of the last).
+    #[serde(default = "keep_every")]
+    pub keep_rollouts_every: usize,
+    /// Rollouts per kept iteration shown in Rerun.
+    #[serde(default = "preview")]
+    pub preview_rollouts: usize,
+}
+
+fn ppo() -> AlgorithmName {
+    AlgorithmName::Ppo
+}
+fn iterations() -> usize {
+    30
+}
+fn starts_default() -> usize {
+    32
+}
+fn group() -> usize {
+    8
+}
+fn horizon() -> usize {
+    20
+}
+fn gamma() -> f32 {
+    0.97
+}
+fn lambda() -> f32 {
+    0.95
+}
+fn lr() -> f64 {
+    3e-4
+}
+fn epochs() -> usize {
+    4
+}
+fn minibatch() -> usize {
+    128
+}
+fn clip() -> f32 {
+    0.2
+}
+fn value_coef() -> f32 {
+    0.5
+}
+fn one() -> usize {
+    1
+}
+fn reward_mode() -> RewardMode {
+    RewardMode::Success
+}
+fn threshold() -> f32 {
+    0.5
+}
+fn yes() -> bool {
+    true
+}
+fn checkpoint_every() -> usize {
+    5
+}
+fn keep_every() -> usize {
+    10
+}
+fn preview() -> usize {
+    4
+}
+
+impl RefineParams {
+    pub fn settings(&self) -> IterationSettings {
+        let (algorithm, clip_high, value_coef) = match self.algorithm {
+            AlgorithmName::Ppo => (
+                Algorithm::Ppo {
+                    gamma: self.gamma,
+                    lambda: self.lambda,
+                },
+                self.clip_high.unwrap_or(0.2),
+                self.value_coef,
+            ),
+            AlgorithmName::Grpo => (
+                Algorithm::Grpo { group: self.group },
+                self.clip_high.unwrap_or(0.28),
+                0.0,
+            ),
+        };
+        IterationSettings {
+            algorithm,
+            starts: self.starts,
+            horizon: self.horizon,
+            update: UpdateSettings {
+                lr: self.lr,
+                epochs: self.epochs,
+                minibatch: self.minibatch,
+                clip_low: self.clip_low,
+                clip_high,
+                value_coef,
+                entropy_coef: self.entropy_coef,
+                // GRPO's advantages are already normalised within each group.
+                normalize: self.algorithm == AlgorithmName::Ppo,
+            },
+        }
+    }
+}
+
+/// One row of the learning curve.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CurveRow {
+    pub iteration: usize,
+    /// Of the iteration's rollouts: imagined ones for `refine`, real ones for `online_ppo`.
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+    pub samples: usize,
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub clip_fraction: f64,
+}
+
+#[derive(Default, Serialize, Deserialize)]
+struct Progress {
+    iteration: usize,
+    curve: Vec<CurveRow>,
+}
+
+pub struct RefineStage;
+
+fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Failed(e.to_string())
+}
+
+/// Writes episodes as a trajectory table.
+pub fn write_table(
+    path: &std::path::Path,
+    meta: &DatasetMeta,
+    episodes: Vec<Episode>,
+) -> Result<(), String> {
+    let mut writer = TrajectoryWriter::create(path, meta.clone()).map_err(|e| e.to_string())?;
+    for e in episodes {
+        writer.write(e).map_err(|e| e.to_string())?;
+    }
+    writer.finish().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// The learning curve as Parquet columns and Rerun scalars.
+pub fn write_curve(
+    dir: &std::path::Path,
+    stage: &str,
+    curve: &[CurveRow],
+) -> Result<(), StageError> {
+    std::fs::create_dir_all(dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
+    let col = |f: &dyn Fn(&CurveRow) -> f64| curve.iter().map(f).collect::<Vec<f64>>();
+    let columns = [
+        ("iteration", col(&|r| r.iteration as f64)),
+        ("success_rate", col(&|r| r.success_rate)),
+        ("mean_return", col(&|r| r.mean_return)),
+        ("mean_length", col(&|r| r.mean_length)),
+        ("samples", col(&|r| r.samples as f64)),
+        ("policy_loss", col(&|r| r.policy_loss)),
+        ("value_loss", col(&|r| r.value_loss)),
+        ("entropy", col(&|r| r.entropy)),
+        ("clip_fraction", col(&|r| r.clip_fraction)),
+    ];
+    crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns).map_err(failed)?;
+    let series: Vec<(String, Vec<f64>)> = columns[1..]
+        .iter()
+        .map(|(name, values)| (format!("rl/{name}"), values.clone()))
+        .collect();
+    crate::viz::save_curves(&dir.join("learning.rrd"), stage, &series).map_err(failed)
+}
+
+impl Stage for RefineStage {
+    type Params = RefineParams;
+    const KIND: &'static str = "refine";
+    const VERSION: u32 = 1;
+    const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
+
+    fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
+        if p.iterations == 0
+            || p.starts == 0
+            || p.horizon == 0
+            || p.epochs == 0
+            || p.minibatch == 0
+            || p.sampler_steps == 0
+            || p.checkpoint_every == 0
+            || p.keep_rollouts_every == 0
+        {
+            return Err("iterations, starts, horizon, epochs, minibatch, sampler_steps, checkpoint_every and keep_rollouts_every must be at least 1".into());
+        }
+        if p.algorithm == AlgorithmName::Grpo && p.group < 2 {
+            return Err("GRPO needs a group of at least 2 rollouts per start".into());
+        }
+        Ok(Ports {
+            inputs: vec![
+                "policy".into(),
+                "world_model".into(),
+                "reward".into(),
+                "data".into(),
+            ],
+            extra_inputs: false,
+            outputs: vec!["policy".into(), "curves".into(), "rollouts".into()],
+        })
+    }
+
+    fn run(&self, p: &RefineParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
+        let _exclusive = crate::model::exclusive();
+        let base = crate::model::default_device();
+        let autodiff = base.clone().autodiff();
+        let (wm_spec, world_model) =
+            super::train_world_model::load(ctx.input("world_model")?, &base).map_err(failed)?;
+        let (reward_spec, reward) =
+            super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
+        let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
+        let (meta, episodes) =
+            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        let size = wm_spec.image_size;
+        if reward_spec.image_size != size
+            || file.spec.obs_shape != [3, size, size]
+            || meta.image_width as usize != size
+        {
+            return Err(failed(format!(
+                "image sizes differ: world model {size}, reward model {}, policy {:?}, data {}",
+                reward_spec.image_size, file.spec.obs_shape, meta.image_width
+            )));
+        }
+        let starts = starts(&wm_spec, &episodes, p.keyframes);
+        let models = Models {
+            world_model: &world_model,
+            spec: &wm_spec,
+            reward: &reward,
+            sampler: Sampler {
+                steps: p.sampler_steps,
+                ..Sampler::default()
+            },
+            reward_mode: p.reward,
+            threshold: p.threshold,
+            action_low: meta.action_low.clone(),
+            action_high: meta.action_high.clone(),
+        };
+        let mut env = ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?;
+        let settings = p.settings();
+        let mut learner = Learner::new(file.spec.clone(), model);
+        let ckpt = ctx.checkpoints().clone();
+        let mut progress = Progress::default();
+        if let (Some(state), Some(weights), Some(optim)) = (
+            ckpt.load("progress.json").map_err(failed)?,
+            ckpt.path("policy.bpk"),
+            ckpt.path("optim.bpk"),
+        ) {
+            progress = serde_json::from_slice(&state).map_err(failed)?;
+            let model = GaussianPolicy::new(&file.spec, &autodiff)
+                .try_load_file(&weights)
+                .map_err(|e| failed(format!("{e:?}")))?;
+            learner.replace_model(model);
+            learner.optim = learner
+                .optim
+                .clone()
+                .load(&optim)
+                .map_err(|e| failed(format!("{e:?}")))?;
+            ctx.log(format!("resuming from iteration {}", progress.iteration));
+        }
+        let table_meta = meta.clone();
+
+        let steps_per_iteration = p.horizon as u64;
+        ctx.progress()
+            .set_total(p.iterations as u64 * steps_per_iteration);
+        ctx.progress()
+            .set_position(progress.iteration as u64 * steps_per_iteration);
+        while progress.iteration < p.iterations {
+            let it = progress.iteration;
+            let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
+                ctx.seed(),
+                crate::seed::TRAIN,
+                it as u64 ^ 0x5245_0000_0000,
+            ));
+            let progress_bar = ctx.progress();
+            let (_, report) = iterate(
+                &mut learner,
+                &mut env,
+                &settings,
+                &mut rng,
+                &base,
+                &autodiff,
+                &mut || progress_bar.inc(1),
+            );
+            let row = CurveRow {
+                iteration: it + 1,
+                success_rate: report.success_rate,
+                mean_return: report.mean_return,
+                mean_length: report.mean_length,
+                samples: report.samples,
+                policy_loss: report.update.policy_loss,
+                value_loss: report.update.value_loss,
+                entropy: report.update.entropy,
+                clip_fraction: report.update.clip_fraction,
+            };
+            ctx.log(format!("{row:?}"));
+            if !row.policy_loss.is_finite() {
+                return Err(failed(format!(
+                    "the policy loss diverged at iteration {}",
+                    it + 1
+                )));
+            }
+            progress.curve.push(row);
+            progress.iteration += 1;
+            ctx.progress()
+                .set_position(progress.iteration as u64 * steps_per_iteration);
+            let done = progress.iteration;
+            if done % p.keep_rollouts_every == 0 || done == p.iterations {
+                let name = format!("iteration_{done:04}");
+                let rollouts = env.episodes(&name, 0, table_meta.state_names.len());
+                ckpt.save_with(&format!("{name}.parquet"), |path| {
+                    write_table(path, &table_meta, rollouts)
+                })
+                .map_err(failed)?
+                .map_err(failed)?;
+            }
+            if done % p.checkpoint_every == 0 && done < p.iterations {
+                let model = learner.model().clone();
+                ckpt.save_with("policy.bpk", |path| {
+                    model.save_file(path).map_err(|e| format!("{e:?}"))
+                })
+                .map_err(failed)?
+                .map_err(failed)?;
+                let optim = &learner.optim;
+                ckpt.save_with("optim.bpk", |path| {
+                    optim.save(path).map_err(|e| format!("{e:?}"))
+                })
+                .map_err(failed)?
+                .map_err(failed)?;
+                ckpt.save(
+                    "progress.json",
+                    &serde_json::to_vec(&progress).map_err(failed)?,
+                )
+                .map_err(failed)?;
+            }
+        }
+
+        policy::save(
+            &ctx.output("policy"),
+            ctx.stage(),
+            &file.spec,
+            &learner.model().clone().valid(),
+        )
+        .map_err(failed)?;
+        write_curve(&ctx.output("curves"), ctx.stage(), &progress.curve)?;
+
+        let rollouts = ctx.output("rollouts");
+        std::fs::create_dir_all(&rollouts)
+            .map_err(|e| StageError::io(rollouts.display().to_string(), e))?;
+        let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
+        for done in 1..=p.iterations {
+            let name = format!("iteration_{done:04}");
+            let Some(path) = ckpt.path(&format!("{name}.parquet")) else {
+                continue;
+            };
+            let target = rollouts.join(format!("{name}.parquet"));
+            std::fs::copy(&path, &target)
+                .map_err(|e| StageError::io(target.display().to_string(), e))?;
+            let (_, mut kept) = TrajectoryReader::read_all(&target).map_err(failed)?;
+            kept.truncate(p.preview_rollouts);
+            preview.push((format!("iteration/{done}"), kept));
+        }
+        crate::viz::save_episodes(
+            &rollouts.join("rollouts.rrd"),
+            ctx.stage(),
+            &table_meta,
+            &preview,
+            crate::viz::Camera::Imagined,
+        )
+        .map_err(failed)?;
+        Ok(())
+    }
+}
