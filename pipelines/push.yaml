@@ -2,7 +2,7 @@
 # WoVR's stabilisers, two rounds.
 #
 #   collect (expert / noisy / random)  ->  world model, reward model, fidelity report
-#   a few expert demos                 ->  BC policy
+#   expert + noisy-expert episodes     ->  BC policy
 #   round k: PPO in imagination -> fold 50 real episodes of the refined policy into the data
 #            -> fine-tune the world model on them (used by round k + 1)
 #   baseline: online PPO in the simulator with as many real episodes as the flywheel used
@@ -57,16 +57,18 @@ stages:
     kind: pretrain_policy
     inputs: {data: collect.data}
     params:
-      episodes: 10             # scarce demonstrations: the regime RL in imagination is for
-      steps: 1000
+      # Expert and noisy-expert episodes: 52% real success. The 50 expert episodes alone
+      # clone to 6%, 10 of them to 0% (100 held-out episodes each).
+      demonstrations: [expert, noisy_expert_0.3]
+      steps: 2000
   refine:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params:
       algorithm: ppo
       iterations: 30
-      starts: 32
-      horizon: 15
+      starts: 64
+      horizon: 10
       sampler_steps: 1
   fold:
     kind: fold
@@ -89,6 +91,8 @@ stages:
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data
+    params:
+      planning: {policy: refined_round_2, candidates: 8, futures: 1, horizon: 4, episodes: 20}
 
 rounds:
   count: 2

@@ -71,6 +71,8 @@ stages:
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data
+    params:
+      planning: {policy: refined_2, candidates: 2, futures: 1, horizon: 2, episodes: 2}
   report:
     kind: command
     inputs: {summary: evaluate.summary, data: fold@2.data}

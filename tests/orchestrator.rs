@@ -561,7 +561,7 @@ fn the_smoke_pipeline_runs() {
     let report =
         std::fs::read_to_string(Path::new(report["artifact"].as_str().unwrap()).join("report"))
             .unwrap();
-    for policy in ["bc", "refined_1", "refined_2", "online_ppo"] {
+    for policy in ["bc", "refined_1", "refined_2", "online_ppo", "planner(refined_2)"] {
         assert!(report.contains(&format!("| {policy} |")), "{report}");
     }
     assert!(report.contains("trajectories.parquet"), "{report}");

@@ -11,7 +11,7 @@ use super::trajectory::{TrajectoryReader, col};
 /// The parquet file of a dataset given as a file or a dataset directory.
 pub fn table_path(path: &Path) -> std::path::PathBuf {
     if path.is_dir() {
-        path.join(crate::stages::collect::TRAJECTORIES)
+        path.join(super::trajectory::TRAJECTORIES)
     } else {
         path.to_path_buf()
     }

@@ -58,6 +58,9 @@ pub enum ImageEncoding {
     Png,
 }
 
+/// The table's file name inside a dataset directory.
+pub const TRAJECTORIES: &str = "trajectories.parquet";
+
 /// What a dataset holds; stored as JSON in the schema metadata under [`META_KEY`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DatasetMeta {

@@ -6,6 +6,7 @@
 pub mod env;
 pub mod grpo;
 pub mod imagined;
+pub mod planner;
 pub mod policy;
 pub mod ppo;
 pub mod sim_env;

@@ -235,7 +235,7 @@ pub fn save(
 /// Loads a learned policy artifact.
 pub fn load(dir: &Path, device: &Device) -> Result<(PolicyFile, GaussianPolicy), String> {
     let path = dir.join(crate::sim::policy::POLICY_FILE);
-    let file: PolicyFile = crate::stages::read_json(&path)?;
+    let file: PolicyFile = crate::data::read_json(&path)?;
     if file.kind != POLICY_TYPE {
         return Err(format!(
             "{}: type `{}` is not a learned policy",
@@ -305,7 +305,7 @@ impl Policy for NeuralPolicy {
 /// simulator knows only the scripted kinds; this is where learned ones join them.
 pub fn load_any(path: &Path, deterministic: bool) -> Result<Box<dyn Policy>, String> {
     let (dir, file) = policy_paths(path);
-    let value: serde_json::Value = crate::stages::read_json(&file)?;
+    let value: serde_json::Value = crate::data::read_json(&file)?;
     if value.get("type").and_then(|t| t.as_str()) == Some(POLICY_TYPE) {
         let device = crate::model::default_device();
         let (file, model) = load(&dir, &device)?;
@@ -324,7 +324,7 @@ pub fn load_any(path: &Path, deterministic: bool) -> Result<Box<dyn Policy>, Str
 
 /// Whether a policy artifact is a learned one (its runs need the model lock).
 pub fn is_learned(path: &Path) -> bool {
-    crate::stages::read_json::<serde_json::Value>(&policy_paths(path).1)
+    crate::data::read_json::<serde_json::Value>(&policy_paths(path).1)
         .ok()
         .and_then(|v| {
             v.get("type")

@@ -16,8 +16,6 @@ use crate::sim::rollout::{EpisodeJob, run_episodes};
 use crate::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
 use crate::viz;
 
-pub const TRAJECTORIES: &str = "trajectories.parquet";
-
 /// A group of episodes of one scripted behaviour.
 #[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(tag = "policy", rename_all = "lowercase", deny_unknown_fields)]
@@ -203,7 +201,7 @@ pub fn write_dataset(
         .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
     let fail = |e: crate::data::trajectory::DataError| StageError::Failed(e.to_string());
     let mut writer =
-        TrajectoryWriter::create(&data_dir.join(TRAJECTORIES), meta.clone()).map_err(fail)?;
+        TrajectoryWriter::create(&data_dir.join(crate::data::trajectory::TRAJECTORIES), meta.clone()).map_err(fail)?;
     let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
     for e in &episodes {
         let entry = by_policy.entry(e.policy.clone()).or_default();

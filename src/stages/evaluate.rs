@@ -27,6 +27,7 @@ use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
 use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts};
+use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
 use crate::rl::stats::{Z95, wilson};
 use crate::sim::rollout::{EpisodeJob, run_episodes};
@@ -58,6 +59,45 @@ pub struct EvaluateParams {
     /// Ground-truth episodes per policy kept in the Rerun recording.
     #[serde(default = "preview")]
     pub preview_episodes: usize,
+    /// Also evaluate imaginative planning (MPC in the world model) around one of the learned
+    /// policies; needs the world model inputs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub planning: Option<PlanningParams>,
+}
+
+/// IMPLEMENT-style planning at evaluation time (see `rl::planner`).
+#[derive(Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PlanningParams {
+    /// The input name of the learned policy that proposes actions.
+    pub policy: String,
+    #[serde(default = "candidates")]
+    pub candidates: usize,
+    #[serde(default = "futures")]
+    pub futures: usize,
+    #[serde(default = "plan_horizon")]
+    pub horizon: usize,
+    #[serde(default = "plan_noise")]
+    pub noise: f32,
+    /// Ground-truth episodes (planning is costly; the first ones of the same held-out seeds).
+    #[serde(default = "plan_episodes")]
+    pub episodes: u32,
+}
+
+fn candidates() -> usize {
+    8
+}
+fn futures() -> usize {
+    2
+}
+fn plan_horizon() -> usize {
+    5
+}
+fn plan_noise() -> f32 {
+    0.3
+}
+fn plan_episodes() -> u32 {
+    50
 }
 
 fn image_size() -> u32 {
@@ -103,6 +143,10 @@ pub struct Summary {
     pub policies: BTreeMap<String, PolicySummary>,
 }
 
+/// Wall-clock cost per real step of each policy (`compute.json`; kept out of `summary.json`
+/// so that the summary is identical from run to run).
+pub type Compute = BTreeMap<String, f64>;
+
 pub struct EvaluateStage;
 
 fn failed(e: impl std::fmt::Display) -> StageError {
@@ -119,6 +163,11 @@ impl Stage for EvaluateStage {
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
         if p.episodes == 0 || p.sampler_steps == 0 {
             return Err("episodes and sampler_steps must be at least 1".into());
+        }
+        if let Some(plan) = &p.planning
+            && (plan.candidates == 0 || plan.futures == 0 || plan.horizon == 0 || plan.episodes == 0)
+        {
+            return Err("planning: candidates, futures, horizon and episodes must be at least 1".into());
         }
         Ok(Ports {
             inputs: vec![],
@@ -163,8 +212,10 @@ impl Stage for EvaluateStage {
             policies: BTreeMap::new(),
         };
         let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
+        let mut compute = Compute::new();
+        let planned = p.planning.as_ref().map_or(0, |plan| plan.episodes.min(p.episodes));
         ctx.progress()
-            .set_total(u64::from(p.episodes) * names.len() as u64);
+            .set_total(u64::from(p.episodes) * names.len() as u64 + u64::from(planned));
         for name in &names {
             let path = ctx.input(name)?.to_path_buf();
             let loaded = policy::load_any(&path, true).map_err(failed)?;
@@ -176,36 +227,31 @@ impl Stage for EvaluateStage {
                 })
                 .collect();
             let progress = ctx.progress();
+            let started = std::time::Instant::now();
             let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
-            let n = episodes.len();
-            let successes = episodes.iter().filter(|e| e.success).count();
-            let (ci_low, ci_high) = wilson(successes, n, Z95);
-            let mean_return = episodes
-                .iter()
-                .map(|e| e.transitions().map(|f| f64::from(f.reward)).sum::<f64>())
-                .sum::<f64>()
-                / n.max(1) as f64;
-            let mean_length = episodes
-                .iter()
-                .map(|e| e.transitions().count() as f64)
-                .sum::<f64>()
-                / n.max(1) as f64;
+            record_cost(&mut compute, name, started, &episodes);
             let imagined_success_rate = if wired.is_empty() || !policy::is_learned(&path) {
                 None
             } else {
                 Some(imagined_success(ctx, p, &path, config)?)
             };
-            let line = PolicySummary {
-                success_rate: successes as f64 / n.max(1) as f64,
-                ci_low,
-                ci_high,
-                episodes: n,
-                successes,
-                mean_return,
-                mean_length,
-                imagined_success_rate,
-                policy: loaded.name(),
-            };
+            let line = summarize(&episodes, imagined_success_rate, loaded.name());
+            ctx.log(format!("{name}: {line:?}"));
+            summary.policies.insert(name.clone(), line);
+            preview.push((
+                format!("policy/{name}"),
+                episodes.into_iter().take(p.preview_episodes).collect(),
+            ));
+        }
+        if let Some(plan) = &p.planning {
+            if wired.is_empty() {
+                return Err(failed("planning needs the world_model, reward and starts inputs"));
+            }
+            let name = format!("planner({})", plan.policy);
+            let started = std::time::Instant::now();
+            let episodes = run_planner(ctx, p, plan, config, &name)?;
+            record_cost(&mut compute, &name, started, &episodes);
+            let line = summarize(&episodes, None, name.clone());
             ctx.log(format!("{name}: {line:?}"));
             summary.policies.insert(name.clone(), line);
             preview.push((
@@ -222,7 +268,12 @@ impl Stage for EvaluateStage {
         )
         .map_err(|e| StageError::io("summary.json", e))?;
         write_parquet(&dir.join("summary.parquet"), &summary).map_err(failed)?;
-        std::fs::write(dir.join("summary.md"), markdown(&summary))
+        std::fs::write(
+            dir.join("compute.json"),
+            serde_json::to_vec_pretty(&compute).map_err(failed)?,
+        )
+        .map_err(|e| StageError::io("compute.json", e))?;
+        std::fs::write(dir.join("summary.md"), markdown(&summary, &compute))
             .map_err(|e| StageError::io("summary.md", e))?;
         crate::viz::save_episodes(
             &dir.join("episodes.rrd"),
@@ -234,6 +285,82 @@ impl Stage for EvaluateStage {
         .map_err(failed)?;
         Ok(())
     }
+}
+
+fn summarize(episodes: &[Episode], imagined: Option<f64>, policy: String) -> PolicySummary {
+    let n = episodes.len();
+    let successes = episodes.iter().filter(|e| e.success).count();
+    let (ci_low, ci_high) = wilson(successes, n, Z95);
+    let per = |f: &dyn Fn(&Episode) -> f64| episodes.iter().map(f).sum::<f64>() / n.max(1) as f64;
+    PolicySummary {
+        success_rate: successes as f64 / n.max(1) as f64,
+        ci_low,
+        ci_high,
+        episodes: n,
+        successes,
+        mean_return: per(&|e| e.transitions().map(|f| f64::from(f.reward)).sum()),
+        mean_length: per(&|e| e.transitions().count() as f64),
+        imagined_success_rate: imagined,
+        policy,
+    }
+}
+
+fn record_cost(compute: &mut Compute, name: &str, started: std::time::Instant, episodes: &[Episode]) {
+    let steps: usize = episodes.iter().map(|e| e.transitions().count()).sum();
+    compute.insert(name.to_owned(), started.elapsed().as_secs_f64() / steps.max(1) as f64);
+}
+
+/// Ground-truth episodes driven by the planner around `plan.policy`, on the first held-out
+/// seeds.
+fn run_planner(
+    ctx: &StageContext<'_>,
+    p: &EvaluateParams,
+    plan: &PlanningParams,
+    config: EnvConfig,
+    name: &str,
+) -> Result<Vec<Episode>, StageError> {
+    let base = crate::model::default_device();
+    let (wm_spec, world_model) =
+        super::train_world_model::load(ctx.input("world_model")?, &base).map_err(failed)?;
+    let (_, reward) = super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
+    let (file, model) = policy::load(ctx.input(&plan.policy)?, &base).map_err(|e| {
+        failed(format!("planning.policy `{}` must be a learned policy: {e}", plan.policy))
+    })?;
+    let meta = super::collect::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
+    let models = Models {
+        world_model: &world_model,
+        spec: &wm_spec,
+        reward: &reward,
+        sampler: Sampler {
+            steps: p.sampler_steps,
+            ..Sampler::default()
+        },
+        reward_mode: RewardMode::Probability,
+        threshold: p.threshold,
+        action_low: meta.action_low.clone(),
+        action_high: meta.action_high.clone(),
+    };
+    let planner = Planner {
+        models: &models,
+        policy: &model,
+        spec: &file.spec,
+        settings: PlannerSettings {
+            candidates: plan.candidates,
+            futures: plan.futures,
+            horizon: plan.horizon,
+            noise: plan.noise,
+        },
+        device: base.clone(),
+    };
+    let n = plan.episodes.min(p.episodes);
+    Ok((0..n)
+        .map(|i| {
+            let seed = episode_seed(ctx.seed(), Split::Eval, p.first_episode + u64::from(i));
+            let episode = planner.run_episode(config, seed, i64::from(i), name);
+            ctx.progress().inc(1);
+            episode
+        })
+        .collect())
 }
 
 /// Success of a learned policy (acting with its mean) in imagination, from the first frames
@@ -332,9 +459,9 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
 }
 
 /// The summary as a Markdown table, for people who are not at a viewer.
-pub fn markdown(summary: &Summary) -> String {
+pub fn markdown(summary: &Summary, compute: &Compute) -> String {
     let mut out = format!(
-        "# Evaluation on `{}` (held-out seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | mean return | mean length | success in imagination |\n|---|---|---|---|---|---|---|\n",
+        "# Evaluation on `{}` (held-out seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | mean return | mean length | success in imagination | ms per step |\n|---|---|---|---|---|---|---|---|\n",
         summary.task
     );
     for (name, s) in &summary.policies {
@@ -342,13 +469,14 @@ pub fn markdown(summary: &Summary) -> String {
             .imagined_success_rate
             .map_or("-".to_owned(), |r| format!("{:.1}%", 100.0 * r));
         out.push_str(&format!(
-            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {:.2} | {:.1} | {imagined} |\n",
+            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {:.2} | {:.1} | {imagined} | {:.2} |\n",
             100.0 * s.success_rate,
             100.0 * s.ci_low,
             100.0 * s.ci_high,
             s.episodes,
             s.mean_return,
             s.mean_length,
+            1000.0 * compute.get(name).copied().unwrap_or(f64::NAN),
         ));
     }
     out

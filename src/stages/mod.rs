@@ -36,11 +36,3 @@ pub fn builtin() -> Registry {
         .register(world_model_eval::WorldModelEvalStage);
     registry
 }
-
-/// Reads a JSON file a stage wrote (a model's `spec.json`), naming the file in the error.
-pub(crate) fn read_json<T: serde::de::DeserializeOwned>(
-    path: &std::path::Path,
-) -> Result<T, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
-}

@@ -63,7 +63,7 @@ fn failed(e: impl std::fmt::Display) -> StageError {
 
 /// Loads a trained reward model from its artifact directory.
 pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, RewardModel), String> {
-    let spec: RewardSpec = super::read_json(&dir.join(SPEC))?;
+    let spec: RewardSpec = crate::data::read_json(&dir.join(SPEC))?;
     let model = RewardModel::new(&spec, device)
         .try_load_file(dir.join(WEIGHTS))
         .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;

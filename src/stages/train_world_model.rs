@@ -110,7 +110,7 @@ pub fn load(
     dir: &std::path::Path,
     device: &Device,
 ) -> Result<(WorldModelSpec, WorldModel), String> {
-    let spec: WorldModelSpec = super::read_json(&dir.join(SPEC))?;
+    let spec: WorldModelSpec = crate::data::read_json(&dir.join(SPEC))?;
     let model = WorldModel::new(&spec, device)
         .try_load_file(dir.join(WEIGHTS))
         .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
