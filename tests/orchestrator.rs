@@ -34,6 +34,15 @@ impl Project {
         cmd
     }
 
+    /// Starts the binary in the background with its output discarded.
+    fn spawn_quiet(&self, args: &[&str]) -> std::process::Child {
+        self.cmd(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    }
+
     fn run(&self, args: &[&str]) -> Output {
         self.cmd(args).output().expect("flywheel runs")
     }
@@ -300,32 +309,35 @@ fn steps_pipeline(p: &Project) {
     );
 }
 
-#[test]
-fn a_stage_killed_mid_run_leaves_no_artifact_and_resumes_from_its_checkpoint() {
-    let p = Project::new();
-    steps_pipeline(&p);
-    let mut child = p
-        .cmd(&["run", "p.yaml"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    // Wait for a checkpoint, then SIGKILL mid-stage.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let ckpt = loop {
-        let found = std::fs::read_dir(p.path("artifacts/train"))
+/// Polls until stage `stage` has written checkpoint file `file`; returns its path.
+fn wait_for_checkpoint(p: &Project, stage: &str, file: &str) -> PathBuf {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let found = std::fs::read_dir(p.path(&format!("artifacts/{stage}")))
             .ok()
             .and_then(|d| {
                 d.filter_map(|e| e.ok())
                     .find(|e| e.file_name().to_string_lossy().starts_with(".ckpt-"))
             })
-            .map(|e| e.path().join("state.json"));
+            .map(|e| e.path().join(file));
         if let Some(path) = found.filter(|p| p.exists()) {
-            break path;
+            return path;
         }
-        assert!(Instant::now() < deadline, "no checkpoint appeared");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+        assert!(
+            Instant::now() < deadline,
+            "no checkpoint of `{stage}` appeared"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn a_stage_killed_mid_run_leaves_no_artifact_and_resumes_from_its_checkpoint() {
+    let p = Project::new();
+    steps_pipeline(&p);
+    let mut child = p.spawn_quiet(&["run", "p.yaml"]);
+    // Wait for a checkpoint, then SIGKILL mid-stage.
+    let ckpt = wait_for_checkpoint(&p, "train", "state.json");
     std::thread::sleep(Duration::from_millis(150));
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
@@ -561,7 +573,13 @@ fn the_smoke_pipeline_runs() {
     let report =
         std::fs::read_to_string(Path::new(report["artifact"].as_str().unwrap()).join("report"))
             .unwrap();
-    for policy in ["bc", "refined_1", "refined_2", "online_ppo", "planner(refined_2)"] {
+    for policy in [
+        "bc",
+        "refined_1",
+        "refined_2",
+        "online_ppo",
+        "planner(refined_2)",
+    ] {
         assert!(report.contains(&format!("| {policy} |")), "{report}");
     }
     assert!(report.contains("trajectories.parquet"), "{report}");
@@ -675,4 +693,40 @@ fn collecting_twice_gives_identical_data() {
         })
         .collect();
     assert_eq!(digests[0], digests[1]);
+}
+
+const REFINE: &str = "name: r\nseed: 3\ndefaults:\n  collect: {task: push, image_size: 16}\nstages:\n  collect:\n    kind: collect\n    params:\n      behaviours:\n        - {policy: expert, episodes: 3}\n        - {policy: random, episodes: 2}\n  world_model:\n    kind: train_world_model\n    inputs: {data: collect.data}\n    params: {steps: 4, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2}\n  reward:\n    kind: train_reward\n    inputs: {data: collect.data, heldout: collect.data}\n    params: {steps: 4, channels: 8, batch_size: 8}\n  bc:\n    kind: pretrain_policy\n    inputs: {data: collect.data}\n    params: {steps: 5, batch_size: 8, channels: 4, hidden: 16}\n  refine:\n    kind: refine\n    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}\n    params: {iterations: 80, starts: 4, horizon: 3, minibatch: 8, checkpoint_every: 2, keep_rollouts_every: 20}\n";
+
+#[test]
+fn a_killed_refinement_resumes_exactly() {
+    let p = Project::new();
+    p.write("p.yaml", REFINE);
+    let mut child = p.spawn_quiet(&["run", "p.yaml"]);
+    wait_for_checkpoint(&p, "refine", "progress.json");
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert_ne!(
+        p.state_of("refine"),
+        "done",
+        "killed too late to test resuming"
+    );
+
+    p.ok(&["run", "p.yaml"]);
+    let status: Value = serde_json::from_str(&p.ok(&["status", "--json"])).unwrap();
+    let refine = status["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "refine")
+        .unwrap();
+    let log = std::fs::read_to_string(p.path(refine["log"].as_str().unwrap())).unwrap();
+    assert!(log.contains("resuming from iteration"), "log: {log}");
+    let curve = |q: &Project| {
+        std::fs::read(q.artifact_of("refine").join("curves/learning.parquet")).unwrap()
+    };
+
+    let q = Project::new();
+    q.write("p.yaml", REFINE);
+    q.ok(&["run", "p.yaml"]);
+    assert_eq!(curve(&p), curve(&q), "the resumed learning curve differs");
 }

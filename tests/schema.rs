@@ -21,18 +21,20 @@ fn the_committed_schema_is_in_sync_with_the_spec_types() {
 }
 
 #[test]
-fn every_shipped_pipeline_loads() {
+fn every_shipped_pipeline_and_example_loads() {
     let registry = flywheel::stages::builtin();
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut count = 0;
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.extension().is_some_and(|e| e == "yaml") {
-            if let Err(e) = flywheel::pipeline::Pipeline::load(&path, &[], &registry) {
-                panic!("{e}");
+    for dir in ["pipelines", "examples"] {
+        for entry in std::fs::read_dir(root.join(dir)).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "yaml") {
+                if let Err(e) = flywheel::pipeline::Pipeline::load(&path, &[], &registry) {
+                    panic!("{e}");
+                }
+                count += 1;
             }
-            count += 1;
         }
     }
-    assert!(count >= 1);
+    assert!(count >= 4, "{count} pipelines");
 }

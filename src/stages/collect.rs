@@ -200,8 +200,11 @@ pub fn write_dataset(
     std::fs::create_dir_all(&data_dir)
         .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
     let fail = |e: crate::data::trajectory::DataError| StageError::Failed(e.to_string());
-    let mut writer =
-        TrajectoryWriter::create(&data_dir.join(crate::data::trajectory::TRAJECTORIES), meta.clone()).map_err(fail)?;
+    let mut writer = TrajectoryWriter::create(
+        &data_dir.join(crate::data::trajectory::TRAJECTORIES),
+        meta.clone(),
+    )
+    .map_err(fail)?;
     let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
     for e in &episodes {
         let entry = by_policy.entry(e.policy.clone()).or_default();

@@ -165,9 +165,14 @@ impl Stage for EvaluateStage {
             return Err("episodes and sampler_steps must be at least 1".into());
         }
         if let Some(plan) = &p.planning
-            && (plan.candidates == 0 || plan.futures == 0 || plan.horizon == 0 || plan.episodes == 0)
+            && (plan.candidates == 0
+                || plan.futures == 0
+                || plan.horizon == 0
+                || plan.episodes == 0)
         {
-            return Err("planning: candidates, futures, horizon and episodes must be at least 1".into());
+            return Err(
+                "planning: candidates, futures, horizon and episodes must be at least 1".into(),
+            );
         }
         Ok(Ports {
             inputs: vec![],
@@ -213,7 +218,10 @@ impl Stage for EvaluateStage {
         };
         let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
         let mut compute = Compute::new();
-        let planned = p.planning.as_ref().map_or(0, |plan| plan.episodes.min(p.episodes));
+        let planned = p
+            .planning
+            .as_ref()
+            .map_or(0, |plan| plan.episodes.min(p.episodes));
         ctx.progress()
             .set_total(u64::from(p.episodes) * names.len() as u64 + u64::from(planned));
         for name in &names {
@@ -245,7 +253,9 @@ impl Stage for EvaluateStage {
         }
         if let Some(plan) = &p.planning {
             if wired.is_empty() {
-                return Err(failed("planning needs the world_model, reward and starts inputs"));
+                return Err(failed(
+                    "planning needs the world_model, reward and starts inputs",
+                ));
             }
             let name = format!("planner({})", plan.policy);
             let started = std::time::Instant::now();
@@ -305,9 +315,17 @@ fn summarize(episodes: &[Episode], imagined: Option<f64>, policy: String) -> Pol
     }
 }
 
-fn record_cost(compute: &mut Compute, name: &str, started: std::time::Instant, episodes: &[Episode]) {
+fn record_cost(
+    compute: &mut Compute,
+    name: &str,
+    started: std::time::Instant,
+    episodes: &[Episode],
+) {
     let steps: usize = episodes.iter().map(|e| e.transitions().count()).sum();
-    compute.insert(name.to_owned(), started.elapsed().as_secs_f64() / steps.max(1) as f64);
+    compute.insert(
+        name.to_owned(),
+        started.elapsed().as_secs_f64() / steps.max(1) as f64,
+    );
 }
 
 /// Ground-truth episodes driven by the planner around `plan.policy`, on the first held-out
@@ -324,7 +342,10 @@ fn run_planner(
         super::train_world_model::load(ctx.input("world_model")?, &base).map_err(failed)?;
     let (_, reward) = super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
     let (file, model) = policy::load(ctx.input(&plan.policy)?, &base).map_err(|e| {
-        failed(format!("planning.policy `{}` must be a learned policy: {e}", plan.policy))
+        failed(format!(
+            "planning.policy `{}` must be a learned policy: {e}",
+            plan.policy
+        ))
     })?;
     let meta = super::collect::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
     let models = Models {
