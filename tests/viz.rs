@@ -37,17 +37,60 @@ fn episode_recordings_verify_and_hold_every_frame() {
         .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, i, i as i64))
         .collect();
     let path = dir.path().join("episodes.rrd");
+    // Two groups in one recording: ungrouped episodes and one under a policy prefix.
     flywheel::viz::save_episodes(
         &path,
         "test",
         &dataset_meta(cfg, ImageEncoding::Png),
-        &[(String::new(), episodes.clone())],
+        &[
+            (String::new(), episodes[..2].to_vec()),
+            ("policy/bc".to_owned(), episodes[2..].to_vec()),
+        ],
         flywheel::viz::Camera::Real,
     )
     .unwrap();
+    let imagined = dir.path().join("imagined.rrd");
+    flywheel::viz::save_episodes(
+        &imagined,
+        "test",
+        &dataset_meta(cfg, ImageEncoding::Png),
+        &[("iteration/1".to_owned(), episodes[..1].to_vec())],
+        flywheel::viz::Camera::Imagined,
+    )
+    .unwrap();
     let _ = rerun(&["analytics", "disable"], dir.path());
-    rerun(&["rrd", "verify", path.to_str().unwrap()], dir.path());
-    let printed = rerun(&["rrd", "print", "-v", path.to_str().unwrap()], dir.path());
+    let rows = rows_per_entity(&path, dir.path());
+    let imagined_rows = rows_per_entity(&imagined, dir.path());
+    assert_eq!(
+        imagined_rows.get("/iteration/1/episode/0/imagined/camera"),
+        Some(&episodes[0].frames.len()),
+        "{imagined_rows:?}"
+    );
+    for e in &episodes {
+        let frames = e.frames.len();
+        let base = if e.index < 2 { "" } else { "/policy/bc" };
+        assert_eq!(
+            rows.get(&format!("{base}/episode/{}/real/camera", e.index)),
+            Some(&frames),
+            "{rows:?}"
+        );
+        assert_eq!(
+            rows.get(&format!("{base}/episode/{}/reward", e.index)),
+            Some(&frames),
+            "{rows:?}"
+        );
+        assert_eq!(
+            rows.get(&format!("{base}/episode/{}/action", e.index)),
+            Some(&(frames - 1)),
+            "{rows:?}"
+        );
+    }
+}
+
+/// Verifies a recording and counts the rows logged per entity path.
+fn rows_per_entity(path: &std::path::Path, home: &std::path::Path) -> BTreeMap<String, usize> {
+    rerun(&["rrd", "verify", path.to_str().unwrap()], home);
+    let printed = rerun(&["rrd", "print", "-v", path.to_str().unwrap()], home);
     // "Chunk(..) with N rows (..) - /episode/I/real/camera - data columns: [..]"
     let mut rows: BTreeMap<String, usize> = BTreeMap::new();
     for line in printed.lines().filter(|l| l.starts_with("Chunk(")) {
@@ -61,22 +104,5 @@ fn episode_recordings_verify_and_hold_every_frame() {
             *rows.entry(entity).or_default() += n;
         }
     }
-    for e in &episodes {
-        let frames = e.frames.len();
-        assert_eq!(
-            rows.get(&format!("/episode/{}/real/camera", e.index)),
-            Some(&frames),
-            "{rows:?}"
-        );
-        assert_eq!(
-            rows.get(&format!("/episode/{}/reward", e.index)),
-            Some(&frames),
-            "{rows:?}"
-        );
-        assert_eq!(
-            rows.get(&format!("/episode/{}/action", e.index)),
-            Some(&(frames - 1)),
-            "{rows:?}"
-        );
-    }
+    rows
 }
