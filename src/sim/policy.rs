@@ -1,9 +1,7 @@
 //! Behaviour policies of the ground-truth simulator: the scripted expert, a Gaussian-noisy
 //! expert and uniform random (World4RL's data recipe), behind the [`Policy`] trait that learned
 //! policies implement too. A policy artifact is a directory with a `policy.json`; scripted
-//! policies are fully described by it.
-
-use std::path::Path;
+//! policies are fully described by it (`rl::policy::load_any` loads scripted and learned ones).
 
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
@@ -79,35 +77,3 @@ impl Policy for Scripted {
 }
 
 pub const POLICY_FILE: &str = "policy.json";
-
-#[derive(Debug, thiserror::Error)]
-pub enum PolicyError {
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: std::path::PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{}: not a policy description: {message}", path.display())]
-    Invalid {
-        path: std::path::PathBuf,
-        message: String,
-    },
-}
-
-/// Loads a policy artifact (a directory with `policy.json`, or the file itself).
-pub fn load(path: &Path) -> Result<Box<dyn Policy>, PolicyError> {
-    let file = if path.is_dir() {
-        path.join(POLICY_FILE)
-    } else {
-        path.to_path_buf()
-    };
-    let text = std::fs::read_to_string(&file).map_err(|source| PolicyError::Io {
-        path: file.clone(),
-        source,
-    })?;
-    let scripted: Scripted = serde_json::from_str(&text).map_err(|e| PolicyError::Invalid {
-        path: file.clone(),
-        message: e.to_string(),
-    })?;
-    Ok(Box::new(scripted))
-}
