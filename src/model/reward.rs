@@ -21,6 +21,20 @@ pub struct RewardSpec {
     pub channels: usize,
 }
 
+/// 3x3 convolutions of stride 2 between consecutive `widths`, each halving the frame: the
+/// encoder of the reward model and of the policy.
+pub fn strided_convs(widths: &[usize], device: &Device) -> Vec<Conv2d> {
+    widths
+        .windows(2)
+        .map(|w| {
+            Conv2dConfig::new([w[0], w[1]], [3, 3])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device)
+        })
+        .collect()
+}
+
 #[derive(Module, Debug)]
 pub struct RewardModel {
     convs: Vec<Conv2d>,
@@ -31,15 +45,7 @@ impl RewardModel {
     pub fn new(spec: &RewardSpec, device: &Device) -> RewardModel {
         let c = spec.channels;
         let widths = [3, c, 2 * c, 2 * c, 2 * c];
-        let convs = widths
-            .windows(2)
-            .map(|w| {
-                Conv2dConfig::new([w[0], w[1]], [3, 3])
-                    .with_stride([2, 2])
-                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-                    .init(device)
-            })
-            .collect();
+        let convs = strided_convs(&widths, device);
         RewardModel {
             convs,
             head: LinearConfig::new(2 * c, 1).init(device),

@@ -11,10 +11,11 @@ use rand_pcg::Pcg64;
 use super::env::VecEnv;
 use super::imagined::{ImaginedEnv, Models, Start};
 use super::policy::{GaussianPolicy, PolicySpec};
-use crate::data::trajectory::{Episode, Frame};
+use crate::data::trajectory::Episode;
 use crate::model::edm::normal;
 use crate::model::world_model::push_frame;
-use crate::sim::{Env, EnvConfig};
+use crate::sim::EnvConfig;
+use crate::sim::rollout::run_episode_with;
 
 /// How hard the planner searches.
 #[derive(Clone, Copy, Debug)]
@@ -103,59 +104,28 @@ impl Planner<'_> {
         first.get(best).cloned().unwrap_or_else(|| vec![0.0; a])
     }
 
-    /// One ground-truth episode driven by the planner, recorded like any other.
+    /// One ground-truth episode driven by the planner, recorded like any other. The planner
+    /// keeps the real context window itself (a stateless `Policy` cannot).
     pub fn run_episode(&self, config: EnvConfig, seed: u64, index: i64, name: &str) -> Episode {
-        let mut env = Env::new(config);
-        let spec = env.spec();
         let s = self.models.spec.image_size;
-        let mut rng = Pcg64::seed_from_u64(seed ^ 0x504C_414E_0000_0001);
-        let mut obs = env.reset(seed);
         let frame = |image: &[u8]| {
             let mut v = Vec::with_capacity(3 * s * s);
             push_frame(image, s, &mut v);
             v
         };
-        let reference = frame(&obs.image);
-        let mut window = vec![reference.clone(); self.models.spec.context_frames];
-        let mut frames = Vec::new();
-        let mut success_seen = false;
-        loop {
-            let action = env.clip(&self.plan(&window, &reference, &mut rng));
-            let out = env.step(&action);
-            success_seen |= out.success;
-            frames.push(Frame {
-                image: obs.image,
-                state: obs.state,
-                action,
-                reward: out.reward,
-                done: out.done,
-                success: out.success,
-                terminal: false,
-            });
-            obs = out.observation;
-            window.remove(0);
-            window.push(frame(&obs.image));
-            if out.done {
-                break;
+        let mut rng = Pcg64::seed_from_u64(seed ^ 0x504C_414E_0000_0001);
+        let mut window: Vec<Vec<f32>> = Vec::new();
+        let mut reference = Vec::new();
+        run_episode_with(config, seed, index, name, &mut |_, _, obs, _| {
+            let latest = frame(&obs.image);
+            if window.is_empty() {
+                reference = latest.clone();
+                window = vec![latest; self.models.spec.context_frames];
+            } else {
+                window.remove(0);
+                window.push(latest);
             }
-        }
-        frames.push(Frame {
-            image: obs.image,
-            state: obs.state,
-            action: vec![0.0; spec.action_names.len()],
-            reward: 0.0,
-            done: true,
-            success: env.success(),
-            terminal: true,
-        });
-        Episode {
-            index,
-            task: config.task.name().to_owned(),
-            policy: name.to_owned(),
-            seed,
-            fps: spec.fps,
-            success: success_seen,
-            frames,
-        }
+            self.plan(&window, &reference, &mut rng)
+        })
     }
 }

@@ -7,8 +7,8 @@ use std::path::Path;
 use std::sync::Mutex;
 
 use burn::module::Param;
-use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::nn::conv::Conv2d;
+use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{silu, tanh};
 use rand_pcg::Pcg64;
@@ -94,15 +94,7 @@ pub const LOG_STD_RANGE: (f32, f32) = (-5.0, 1.0);
 impl GaussianPolicy {
     pub fn new(spec: &PolicySpec, device: &Device) -> GaussianPolicy {
         let widths = spec.conv_widths();
-        let convs = widths
-            .windows(2)
-            .map(|w| {
-                Conv2dConfig::new([w[0], w[1]], [3, 3])
-                    .with_stride([2, 2])
-                    .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-                    .init(device)
-            })
-            .collect();
+        let convs = crate::model::reward::strided_convs(&widths, device);
         let a = spec.action_dim();
         GaussianPolicy {
             convs,

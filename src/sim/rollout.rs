@@ -7,7 +7,7 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 
 use super::policy::{ActContext, Policy};
-use super::{Env, EnvConfig};
+use super::{Env, EnvConfig, EnvSpec, Observation};
 use crate::data::trajectory::{Episode, Frame};
 
 /// One episode to run.
@@ -20,6 +20,33 @@ pub struct EpisodeJob<'a> {
 /// Runs one episode to success or the step limit. The table gets one row per observation: the
 /// transitions, then a terminal row holding the last observation (see `schemas/trajectory.md`).
 pub fn run_episode(config: EnvConfig, policy: &dyn Policy, seed: u64, index: i64) -> Episode {
+    run_episode_with(
+        config,
+        seed,
+        index,
+        &policy.name(),
+        &mut |env, spec, obs, rng| {
+            let expert = || env.expert_action();
+            let ctx = ActContext {
+                expert: &expert,
+                low: &spec.action_low,
+                high: &spec.action_high,
+            };
+            policy.act(obs, &ctx, rng)
+        },
+    )
+}
+
+/// [`run_episode`] for deciders that are not a stateless [`Policy`] (a planner keeping its own
+/// frame history): `act` sees the environment, its spec, the observation and the episode's
+/// generator.
+pub fn run_episode_with(
+    config: EnvConfig,
+    seed: u64,
+    index: i64,
+    name: &str,
+    act: &mut dyn FnMut(&Env, &EnvSpec, &Observation, &mut Pcg64) -> Vec<f32>,
+) -> Episode {
     let mut env = Env::new(config);
     let spec = env.spec();
     let mut rng = Pcg64::seed_from_u64(seed ^ 0xD1CE_5EED_0000_0001);
@@ -27,13 +54,7 @@ pub fn run_episode(config: EnvConfig, policy: &dyn Policy, seed: u64, index: i64
     let mut frames = Vec::with_capacity(config.max_steps as usize + 1);
     let mut success_seen = false;
     loop {
-        let expert = || env.expert_action();
-        let ctx = ActContext {
-            expert: &expert,
-            low: &spec.action_low,
-            high: &spec.action_high,
-        };
-        let action = env.clip(&policy.act(&obs, &ctx, &mut rng));
+        let action = env.clip(&act(&env, &spec, &obs, &mut rng));
         let out = env.step(&action);
         success_seen |= out.success;
         frames.push(Frame {
@@ -62,7 +83,7 @@ pub fn run_episode(config: EnvConfig, policy: &dyn Policy, seed: u64, index: i64
     Episode {
         index,
         task: config.task.name().to_owned(),
-        policy: policy.name(),
+        policy: name.to_owned(),
         seed,
         fps: spec.fps,
         success: success_seen,

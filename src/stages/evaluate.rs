@@ -211,6 +211,11 @@ impl Stage for EvaluateStage {
         };
         let meta =
             super::collect::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
+        let frozen = if wired.is_empty() {
+            None
+        } else {
+            Some(Frozen::load(ctx, &crate::model::default_device())?)
+        };
         let mut summary = Summary {
             task: p.task.name().into(),
             seed_split: "eval".into(),
@@ -238,10 +243,11 @@ impl Stage for EvaluateStage {
             let started = std::time::Instant::now();
             let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
             record_cost(&mut compute, name, started, &episodes);
-            let imagined_success_rate = if wired.is_empty() || !policy::is_learned(&path) {
-                None
-            } else {
-                Some(imagined_success(ctx, p, &path, config)?)
+            let imagined_success_rate = match &frozen {
+                Some(frozen) if policy::is_learned(&path) => {
+                    Some(imagined_success(ctx, p, frozen, &path, config)?)
+                }
+                _ => None,
             };
             let line = summarize(&episodes, imagined_success_rate, loaded.name());
             ctx.log(format!("{name}: {line:?}"));
@@ -252,14 +258,14 @@ impl Stage for EvaluateStage {
             ));
         }
         if let Some(plan) = &p.planning {
-            if wired.is_empty() {
+            let Some(frozen) = &frozen else {
                 return Err(failed(
                     "planning needs the world_model, reward and starts inputs",
                 ));
-            }
+            };
             let name = format!("planner({})", plan.policy);
             let started = std::time::Instant::now();
-            let episodes = run_planner(ctx, p, plan, config, &name)?;
+            let episodes = run_planner(ctx, p, frozen, plan, config, &name)?;
             record_cost(&mut compute, &name, started, &episodes);
             let line = summarize(&episodes, None, name.clone());
             ctx.log(format!("{name}: {line:?}"));
@@ -294,6 +300,51 @@ impl Stage for EvaluateStage {
         )
         .map_err(failed)?;
         Ok(())
+    }
+}
+
+/// The frozen models of the imagination check and the planner, loaded once per stage run.
+struct Frozen {
+    wm_spec: crate::model::world_model::WorldModelSpec,
+    world_model: crate::model::world_model::WorldModel,
+    reward: crate::model::reward::RewardModel,
+    /// Held-out first frames to start imagined episodes from.
+    starts: Vec<crate::rl::imagined::Start>,
+    action_low: Vec<f32>,
+    action_high: Vec<f32>,
+}
+
+impl Frozen {
+    fn load(ctx: &StageContext<'_>, base: &burn::prelude::Device) -> Result<Frozen, StageError> {
+        let (wm_spec, world_model) =
+            super::train_world_model::load(ctx.input("world_model")?, base).map_err(failed)?;
+        let (_, reward) = super::train_reward::load(ctx.input("reward")?, base).map_err(failed)?;
+        let (meta, episodes) =
+            TrajectoryReader::read_all(&table_path(ctx.input("starts")?)).map_err(failed)?;
+        Ok(Frozen {
+            starts: starts(&wm_spec, &episodes, false),
+            wm_spec,
+            world_model,
+            reward,
+            action_low: meta.action_low,
+            action_high: meta.action_high,
+        })
+    }
+
+    fn models(&self, p: &EvaluateParams, reward_mode: RewardMode) -> Models<'_> {
+        Models {
+            world_model: &self.world_model,
+            spec: &self.wm_spec,
+            reward: &self.reward,
+            sampler: Sampler {
+                steps: p.sampler_steps,
+                ..Sampler::default()
+            },
+            reward_mode,
+            threshold: p.threshold,
+            action_low: self.action_low.clone(),
+            action_high: self.action_high.clone(),
+        }
     }
 }
 
@@ -333,34 +384,19 @@ fn record_cost(
 fn run_planner(
     ctx: &StageContext<'_>,
     p: &EvaluateParams,
+    frozen: &Frozen,
     plan: &PlanningParams,
     config: EnvConfig,
     name: &str,
 ) -> Result<Vec<Episode>, StageError> {
     let base = crate::model::default_device();
-    let (wm_spec, world_model) =
-        super::train_world_model::load(ctx.input("world_model")?, &base).map_err(failed)?;
-    let (_, reward) = super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
     let (file, model) = policy::load(ctx.input(&plan.policy)?, &base).map_err(|e| {
         failed(format!(
             "planning.policy `{}` must be a learned policy: {e}",
             plan.policy
         ))
     })?;
-    let meta = super::collect::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
-    let models = Models {
-        world_model: &world_model,
-        spec: &wm_spec,
-        reward: &reward,
-        sampler: Sampler {
-            steps: p.sampler_steps,
-            ..Sampler::default()
-        },
-        reward_mode: RewardMode::Probability,
-        threshold: p.threshold,
-        action_low: meta.action_low.clone(),
-        action_high: meta.action_high.clone(),
-    };
+    let models = frozen.models(p, RewardMode::Probability);
     let planner = Planner {
         models: &models,
         policy: &model,
@@ -389,31 +425,18 @@ fn run_planner(
 fn imagined_success(
     ctx: &StageContext<'_>,
     p: &EvaluateParams,
+    frozen: &Frozen,
     policy_path: &std::path::Path,
     config: EnvConfig,
 ) -> Result<f64, StageError> {
     let base = crate::model::default_device();
-    let (wm_spec, world_model) =
-        super::train_world_model::load(ctx.input("world_model")?, &base).map_err(failed)?;
-    let (_, reward) = super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
     let (file, model) = policy::load(policy_path, &base).map_err(failed)?;
-    let (meta, episodes) =
-        TrajectoryReader::read_all(&table_path(ctx.input("starts")?)).map_err(failed)?;
-    let models = Models {
-        world_model: &world_model,
-        spec: &wm_spec,
-        reward: &reward,
-        sampler: Sampler {
-            steps: p.sampler_steps,
-            ..Sampler::default()
-        },
-        reward_mode: RewardMode::Success,
-        threshold: p.threshold,
-        action_low: meta.action_low.clone(),
-        action_high: meta.action_high.clone(),
-    };
-    let mut env = ImaginedEnv::new(models, starts(&wm_spec, &episodes, false), base.clone())
-        .map_err(failed)?;
+    let mut env = ImaginedEnv::new(
+        frozen.models(p, RewardMode::Success),
+        frozen.starts.clone(),
+        base.clone(),
+    )
+    .map_err(failed)?;
     let mut rng = Pcg64::seed_from_u64(crate::seed::mix(ctx.seed(), crate::seed::EVAL, 0x494D));
     let mut obs = env.reset(p.imagined_episodes, 1, &mut rng);
     let mut solved = vec![false; p.imagined_episodes];

@@ -13,8 +13,6 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::refine::{CurveRow, write_curve};
-use crate::data::inspect::table_path;
-use crate::data::trajectory::TrajectoryReader;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::policy;
 use crate::rl::ppo::{Learner, UpdateSettings};
@@ -121,8 +119,12 @@ impl Stage for OnlinePpoStage {
         let budget = match p.episodes {
             Some(n) => n,
             None => {
-                let path = table_path(ctx.input("budget")?);
-                TrajectoryReader::read_all(&path).map_err(failed)?.1.len() as u64
+                // Counted from the index columns only; the frames are never decoded.
+                u64::from(
+                    crate::data::inspect::summarize(ctx.input("budget")?)
+                        .map_err(failed)?
+                        .episodes,
+                )
             }
         };
         let config = EnvConfig {
