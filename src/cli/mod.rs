@@ -8,6 +8,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, anyhow};
 use clap::{Args, Parser, Subcommand};
 
+mod data;
+
 use crate::pipeline::cache::short;
 use crate::pipeline::progress::Mode;
 use crate::pipeline::runner::{self, RunError, StageState};
@@ -100,6 +102,40 @@ enum Command {
     Inspect {
         /// A trajectory Parquet file or a dataset directory (a `collect` stage's `data`).
         dataset: PathBuf,
+    },
+    /// Read recorded trajectories (LeRobot, MCAP, our Parquet) into one trajectory table.
+    Ingest {
+        #[arg(long, value_enum)]
+        format: data::InFormat,
+        /// How fields map (repeatable): e.g. `image=observation.images.top` (lerobot),
+        /// `action_topic=/cmd_vel`, `rate=10`, `episodes.gap=1.0` (mcap). VALUE is JSON or a string.
+        #[arg(long = "map", value_name = "KEY=VALUE")]
+        map: Vec<String>,
+        /// Resize frames to HxW (or N for NxN).
+        #[arg(long, value_name = "HxW")]
+        image_size: Option<String>,
+        /// The `policy` column of the episodes (default: the format's name).
+        #[arg(long)]
+        policy: Option<String>,
+        /// Dataset directories or files; several are merged.
+        #[arg(required = true)]
+        sources: Vec<PathBuf>,
+        /// The trajectory table to write.
+        #[arg(long, value_name = "FILE.parquet")]
+        out: PathBuf,
+    },
+    /// Write a trajectory table (a file or dataset directory) as LeRobot v3.0 or MCAP.
+    Export {
+        /// A trajectory Parquet file or a dataset directory (e.g. a stage's `data`).
+        artifact: PathBuf,
+        #[arg(long, value_enum)]
+        format: data::OutFormat,
+        /// MCAP: PNG `foxglove.CompressedImage` frames instead of `RawImage`.
+        #[arg(long)]
+        compressed: bool,
+        /// The LeRobot directory or MCAP file to create.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Open the Rerun recordings of a stage of the last run (or of every stage of a run).
     View {
@@ -234,6 +270,20 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             dry_run,
         } => gc(&registry, pipelines, store, dry_run),
         Command::Inspect { dataset } => inspect(&dataset),
+        Command::Ingest {
+            format,
+            map,
+            image_size,
+            policy,
+            sources,
+            out,
+        } => data::ingest(format, &map, image_size.as_deref(), policy, &sources, &out),
+        Command::Export {
+            artifact,
+            format,
+            compressed,
+            out,
+        } => data::export(&artifact, format, compressed, &out),
         Command::View {
             target,
             store,

@@ -1,9 +1,15 @@
 //! Trajectory data: the canonical table (`trajectory`), and the polars queries over it
-//! (`inspect`). Readers and writers for other formats (LeRobot, MCAP) plug in here.
+//! (`inspect`); foreign formats in (`ingest`: `lerobot`, `mcap`, with `frames` and `video`
+//! decoding their images) and out (`lerobot::write`, `mcap::write`).
 
+pub mod frames;
+pub mod ingest;
 pub mod inspect;
+pub mod lerobot;
+pub mod mcap;
 pub mod scalars;
 pub mod trajectory;
+pub mod video;
 
 /// Reads a JSON side file of an artifact (a model's `spec.json`, a `policy.json`), naming the
 /// file in the error.

@@ -380,8 +380,10 @@ impl TrajectoryWriter {
                 seed.push(e.seed);
             }
         }
+        // With the length given, zero-width lists (a dataset without state) work too.
+        let rows = terminal.len();
         let fixed = |item: DataType, n: usize, values: ArrayRef| -> Result<ArrayRef, DataError> {
-            FixedSizeListArray::try_new(list_field(item), n as i32, values, None)
+            FixedSizeListArray::try_new_with_length(list_field(item), n as i32, values, None, rows)
                 .map(|a| Arc::new(a) as ArrayRef)
                 .map_err(|source| DataError::Arrow {
                     path: self.path.clone(),

@@ -7,6 +7,7 @@ pub mod concat;
 pub mod echo;
 pub mod evaluate;
 pub mod fold;
+pub mod ingest;
 pub mod online_ppo;
 pub mod pretrain_policy;
 pub mod refine;
@@ -27,6 +28,7 @@ pub fn builtin() -> Registry {
         .register(echo::EchoStage)
         .register(evaluate::EvaluateStage)
         .register(fold::FoldStage)
+        .register(ingest::IngestStage)
         .register(online_ppo::OnlinePpoStage)
         .register(pretrain_policy::PretrainPolicyStage)
         .register(refine::RefineStage)

@@ -1,0 +1,158 @@
+//! `flywheel ingest` and `flywheel export`: the data readers and writers without a pipeline.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::ValueEnum;
+
+use super::Usage;
+use crate::data::ingest::{self, Dataset, Options, Source};
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum InFormat {
+    Lerobot,
+    Mcap,
+    Parquet,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum OutFormat {
+    /// A LeRobot v3.0 dataset directory (images as PNG in Parquet).
+    Lerobot,
+    /// One MCAP file: Foxglove images, JSON actions, rewards and episode markers.
+    Mcap,
+}
+
+/// A reading recipe from `--map KEY=VALUE` pairs: VALUE is JSON when it parses as JSON (`10`,
+/// `true`, `[32, 32]`, `{"gap": 1.0}`), else a string; `a.b=v` nests.
+pub fn source_from_map(format: InFormat, pairs: &[String]) -> Result<Source, Usage> {
+    let mut object = serde_json::Map::new();
+    let name = match format {
+        InFormat::Lerobot => "lerobot",
+        InFormat::Mcap => "mcap",
+        InFormat::Parquet => "parquet",
+    };
+    object.insert("format".into(), name.into());
+    for pair in pairs {
+        let (key, value) = pair
+            .split_once('=')
+            .ok_or_else(|| Usage(format!("--map {pair}: expected KEY=VALUE")))?;
+        let value = serde_json::from_str(value).unwrap_or_else(|_| value.into());
+        let mut parts = key.split('.').peekable();
+        let mut slot = &mut object;
+        while let Some(part) = parts.next() {
+            if parts.peek().is_none() {
+                slot.insert(part.to_owned(), value);
+                break;
+            }
+            let entry = slot
+                .entry(part.to_owned())
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            slot = entry
+                .as_object_mut()
+                .ok_or_else(|| Usage(format!("--map {pair}: `{part}` is not an object")))?;
+        }
+    }
+    serde_path_to_error::deserialize(serde_json::Value::Object(object)).map_err(|e| {
+        let at = e.path().to_string();
+        let at = if at == "." {
+            String::new()
+        } else {
+            format!(" `{at}`")
+        };
+        Usage(format!("--map{at}: {}", e.inner()))
+    })
+}
+
+fn parse_size(text: &str) -> Result<[u32; 2], Usage> {
+    let parsed = match text.split_once('x') {
+        Some((h, w)) => h.parse().ok().zip(w.parse().ok()).map(|(h, w)| [h, w]),
+        None => text.parse().ok().map(|s| [s, s]),
+    };
+    parsed.ok_or_else(|| Usage(format!("--image-size {text}: expected HxW or N")))
+}
+
+pub fn ingest(
+    format: InFormat,
+    map: &[String],
+    image_size: Option<&str>,
+    policy: Option<String>,
+    sources: &[PathBuf],
+    out: &Path,
+) -> Result<ExitCode> {
+    let source = source_from_map(format, map)?;
+    let options = Options {
+        image_size: image_size.map(parse_size).transpose()?,
+        policy,
+    };
+    let started = std::time::Instant::now();
+    let mut parts = Vec::new();
+    for path in sources {
+        let dataset = ingest::read(&source, path, &options).map_err(|e| Usage(e.to_string()))?;
+        parts.push((path.display().to_string(), dataset));
+    }
+    let merged = ingest::merge(parts).map_err(Usage)?;
+    let (episodes, frames) = counts(&merged);
+    let (h, w) = (merged.meta.image_height, merged.meta.image_width);
+    let rows = ingest::save(merged, out).map_err(|e| Usage(e.to_string()))?;
+    println!(
+        "{}: {episodes} episodes, {frames} frames ({rows} rows, {h}x{w}) in {:.2} s",
+        out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn counts(dataset: &Dataset) -> (usize, usize) {
+    let frames = dataset.episodes.iter().map(|e| e.frames.len()).sum();
+    (dataset.episodes.len(), frames)
+}
+
+pub fn export(
+    artifact: &Path,
+    format: OutFormat,
+    compressed: bool,
+    out: &Path,
+) -> Result<ExitCode> {
+    let dataset = ingest::load(artifact).map_err(|e| Usage(e.to_string()))?;
+    let (episodes, frames) = counts(&dataset);
+    match format {
+        OutFormat::Lerobot => crate::data::lerobot::write(&dataset, out),
+        OutFormat::Mcap => {
+            let images = if compressed {
+                crate::data::mcap::ImageChannel::Compressed
+            } else {
+                crate::data::mcap::ImageChannel::Raw
+            };
+            crate::data::mcap::write(&dataset, out, images)
+        }
+    }
+    .map_err(|e| Usage(e.to_string()))?;
+    println!("{}: {episodes} episodes, {frames} frames", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn map_pairs_build_a_source() {
+        let pairs = [
+            "action_topic=/cmd_vel".to_owned(),
+            "rate=10".into(),
+            "episodes.gap=0.5".into(),
+        ];
+        let Source::Mcap(m) = source_from_map(InFormat::Mcap, &pairs).unwrap() else {
+            panic!("not mcap")
+        };
+        assert_eq!(m.action_topic, "/cmd_vel");
+        assert_eq!(m.rate, Some(10.0));
+        assert_eq!(m.episodes, crate::data::mcap::Boundaries::Gap(0.5));
+        let err = source_from_map(InFormat::Lerobot, &["imag=x".into()]).unwrap_err();
+        assert!(err.0.contains("imag"), "{}", err.0);
+        assert_eq!(parse_size("32x48").unwrap(), [32, 48]);
+        assert!(parse_size("big").is_err());
+    }
+}

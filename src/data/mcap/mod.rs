@@ -1,0 +1,809 @@
+//! MCAP robot logs, read (ROS 2 bags with CDR messages, Foxglove recordings) and written
+//! (Foxglove image channels plus JSON action, reward and episode channels).
+//!
+//! Reading aligns an image stream and an action stream (and optionally a state stream) to a
+//! fixed rate: each tick takes the nearest message, or the last one at or before it
+//! (`hold`). Times are MCAP log times. Episodes are one per file, split at gaps in the image
+//! stream, or started by each message on a marker topic.
+
+pub mod foxglove;
+pub mod ros2;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use super::frames::{self, Rgb};
+use super::ingest::{Dataset, Options, Step, common_size, episode_from_steps, ingested_meta};
+use super::trajectory::DataError;
+
+/// Which channels become our columns, and how they are aligned.
+#[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Mapping {
+    /// The camera topic (default: the file's only image topic).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_topic: Option<String>,
+    /// The action topic: `sensor_msgs/msg/JointState`, `geometry_msgs/msg/Twist` or
+    /// `TwistStamped`, `std_msgs/msg/Float32MultiArray` or `Float64MultiArray`, or a JSON
+    /// channel with an `action` array (what `flywheel export --format mcap` writes).
+    pub action_topic: String,
+    /// A state topic, of the same kinds as the action topic.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_topic: Option<String>,
+    /// Which JointState field is the action / state vector.
+    #[serde(default, skip_serializing_if = "JointField::is_position")]
+    pub joint_field: JointField,
+    /// Rate of the aligned steps in Hz (default: the image topic's mean rate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate: Option<f32>,
+    #[serde(default, skip_serializing_if = "Align::is_nearest")]
+    pub align: Align,
+    #[serde(default, skip_serializing_if = "Boundaries::is_file")]
+    pub episodes: Boundaries,
+    /// The task name (default: the file's stem).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<String>,
+    /// A JSON topic with `reward` and `success` per step (what `flywheel export --format
+    /// mcap` writes as `/reward`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward_topic: Option<String>,
+    /// Every episode ends in success (demonstrations: a reward model needs success frames).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub success_at_end: bool,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JointField {
+    #[default]
+    Position,
+    Velocity,
+    Effort,
+}
+
+impl JointField {
+    fn is_position(&self) -> bool {
+        *self == JointField::Position
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Align {
+    /// The message nearest in time to each tick.
+    #[default]
+    Nearest,
+    /// The last message at or before each tick (a command holds until the next).
+    Hold,
+}
+
+impl Align {
+    fn is_nearest(&self) -> bool {
+        *self == Align::Nearest
+    }
+}
+
+/// Where episodes start and end.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "lowercase", deny_unknown_fields)]
+pub enum Boundaries {
+    /// The whole file is one episode.
+    #[default]
+    File,
+    /// A new episode starts after a gap of more than this many seconds between frames.
+    Gap(f64),
+    /// Each message on this topic starts a new episode.
+    Topic(String),
+}
+
+impl Boundaries {
+    fn is_file(&self) -> bool {
+        *self == Boundaries::File
+    }
+}
+
+/// A channel's topic and schema, and a message's time and bytes.
+struct Channel {
+    topic: String,
+    schema: String,
+    encoding: String,
+}
+
+struct Message {
+    time: u64,
+    channel: u16,
+    data: Vec<u8>,
+}
+
+fn invalid(path: &Path, message: impl Into<String>) -> DataError {
+    DataError::Invalid {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+const IMAGE_SCHEMAS: [&str; 4] = [
+    "sensor_msgs/msg/Image",
+    "sensor_msgs/msg/CompressedImage",
+    "foxglove.RawImage",
+    "foxglove.CompressedImage",
+];
+
+/// Every message of the topics we want, in log-time order, and every channel.
+fn read_messages(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<(BTreeMap<u16, Channel>, Vec<Message>), DataError> {
+    let stream = ::mcap::MessageStream::new(bytes)
+        .map_err(|e| invalid(path, format!("not a readable MCAP file: {e}")))?;
+    let mut channels = BTreeMap::new();
+    let mut messages = Vec::new();
+    for (n, message) in stream.enumerate() {
+        let message = message.map_err(|e| {
+            invalid(
+                path,
+                format!("corrupt or truncated after {n} messages: {e}"),
+            )
+        })?;
+        let channel = &message.channel;
+        channels.entry(channel.id).or_insert_with(|| Channel {
+            topic: channel.topic.clone(),
+            schema: channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
+            encoding: channel.message_encoding.clone(),
+        });
+        messages.push(Message {
+            time: message.log_time,
+            channel: channel.id,
+            data: message.data.into_owned(),
+        });
+    }
+    messages.sort_by_key(|m| m.time);
+    Ok((channels, messages))
+}
+
+/// A decoded vector message: its values and, when the message names them, the names.
+fn decode_vector(
+    channel: &Channel,
+    data: &[u8],
+    field: JointField,
+) -> Result<(Vec<f32>, Option<Vec<String>>), String> {
+    let narrow = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    match (channel.schema.as_str(), channel.encoding.as_str()) {
+        ("sensor_msgs/msg/JointState", "cdr") => {
+            let m: ros2::JointState = ros2::decode(data)?;
+            let values = match field {
+                JointField::Position => m.position,
+                JointField::Velocity => m.velocity,
+                JointField::Effort => m.effort,
+            };
+            let names = (m.name.len() == values.len()).then_some(m.name);
+            Ok((narrow(&values), names))
+        }
+        ("geometry_msgs/msg/Twist" | "geometry_msgs/msg/TwistStamped", "cdr") => {
+            let t = if channel.schema.ends_with("Stamped") {
+                ros2::decode::<ros2::TwistStamped>(data)?.twist
+            } else {
+                ros2::decode::<ros2::Twist>(data)?
+            };
+            let names = [
+                "linear.x",
+                "linear.y",
+                "linear.z",
+                "angular.x",
+                "angular.y",
+                "angular.z",
+            ];
+            Ok((
+                narrow(&[
+                    t.linear.x,
+                    t.linear.y,
+                    t.linear.z,
+                    t.angular.x,
+                    t.angular.y,
+                    t.angular.z,
+                ]),
+                Some(names.map(str::to_owned).to_vec()),
+            ))
+        }
+        ("std_msgs/msg/Float32MultiArray", "cdr") => {
+            Ok((ros2::decode::<ros2::MultiArray<f32>>(data)?.data, None))
+        }
+        ("std_msgs/msg/Float64MultiArray", "cdr") => Ok((
+            narrow(&ros2::decode::<ros2::MultiArray<f64>>(data)?.data),
+            None,
+        )),
+        (_, "json") => {
+            let value: serde_json::Value =
+                serde_json::from_slice(data).map_err(|e| format!("JSON: {e}"))?;
+            let values = ["action", "state", "data"]
+                .iter()
+                .find_map(|key| value[key].as_array())
+                .ok_or("JSON message has no `action`, `state` or `data` array")?;
+            let values = values
+                .iter()
+                .map(|v| {
+                    v.as_f64()
+                        .map(|x| x as f32)
+                        .ok_or("a non-number in the array")
+                })
+                .collect::<Result<Vec<f32>, _>>()?;
+            let names = value["names"].as_array().map(|names| {
+                names
+                    .iter()
+                    .map(|n| n.as_str().unwrap_or_default().to_owned())
+                    .collect()
+            });
+            Ok((values, names))
+        }
+        (schema, encoding) => Err(format!(
+            "schema `{schema}` ({encoding}) is not a supported vector message (JointState, Twist, \
+             TwistStamped, Float32MultiArray, Float64MultiArray in CDR, or JSON with `action`)"
+        )),
+    }
+}
+
+fn decode_image(channel: &Channel, data: &[u8]) -> Result<Rgb, String> {
+    match (channel.schema.as_str(), channel.encoding.as_str()) {
+        ("sensor_msgs/msg/Image", "cdr") => {
+            let m: ros2::Image = ros2::decode(data)?;
+            frames::from_raw(&m.encoding, m.width, m.height, m.step, m.data)
+        }
+        ("sensor_msgs/msg/CompressedImage", "cdr") => {
+            frames::decode(ros2::decode::<ros2::CompressedImage>(data)?.data)
+        }
+        (schema @ ("foxglove.RawImage" | "foxglove.CompressedImage"), encoding) => {
+            match foxglove::decode(schema, encoding, data)? {
+                foxglove::Decoded::Raw(m) => {
+                    frames::from_raw(&m.encoding, m.width, m.height, m.step, &m.data)
+                }
+                foxglove::Decoded::Compressed(m) => frames::decode(&m.data),
+            }
+        }
+        (schema, encoding) => Err(format!(
+            "schema `{schema}` ({encoding}) is not a supported image message ({})",
+            IMAGE_SCHEMAS.join(", ")
+        )),
+    }
+}
+
+/// One topic's messages decoded, in time order, with the names of a vector's values.
+struct Stream<T> {
+    times: Vec<u64>,
+    values: Vec<T>,
+    names: Vec<String>,
+}
+
+impl<T> Stream<T> {
+    /// The value for tick `t` (the first one for ticks before it, which segments exclude).
+    fn at(&self, t: u64, align: Align) -> &T {
+        &self.values[pick(&self.times, t, align).unwrap_or(0)]
+    }
+}
+
+/// The index of the message for tick `t` in `times` (sorted), or None before the first.
+fn pick(times: &[u64], t: u64, align: Align) -> Option<usize> {
+    let after = times.partition_point(|&x| x <= t);
+    match align {
+        Align::Hold => after.checked_sub(1),
+        Align::Nearest => {
+            let before = after.checked_sub(1);
+            match (before, times.get(after)) {
+                (Some(b), Some(&next)) if next - t < t - times[b] => Some(after),
+                (Some(b), _) => Some(b),
+                (None, Some(_)) => Some(after),
+                (None, None) => None,
+            }
+        }
+    }
+}
+
+/// Reads an MCAP file into episodes.
+pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
+    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let (channels, messages) = read_messages(path, &bytes)?;
+    let topics: Vec<&str> = {
+        let mut t: Vec<&str> = channels.values().map(|c| c.topic.as_str()).collect();
+        t.dedup();
+        t
+    };
+    let find = |topic: &str| -> Result<Vec<u16>, DataError> {
+        let ids: Vec<u16> = channels
+            .iter()
+            .filter(|(_, c)| c.topic == topic)
+            .map(|(id, _)| *id)
+            .collect();
+        if ids.is_empty() {
+            return Err(invalid(
+                path,
+                format!("topic `{topic}` is not in the file (it has {topics:?})"),
+            ));
+        }
+        Ok(ids)
+    };
+    let image_topic = match &mapping.image_topic {
+        Some(topic) => topic.clone(),
+        None => {
+            let mut images: Vec<&str> = channels
+                .values()
+                .filter(|c| IMAGE_SCHEMAS.contains(&c.schema.as_str()))
+                .map(|c| c.topic.as_str())
+                .collect();
+            images.dedup();
+            match images.as_slice() {
+                [one] => (*one).to_owned(),
+                [] => {
+                    return Err(invalid(
+                        path,
+                        format!("no image topic (topics: {topics:?})"),
+                    ));
+                }
+                many => {
+                    return Err(invalid(
+                        path,
+                        format!("several image topics {many:?}: choose one with `image_topic`"),
+                    ));
+                }
+            }
+        }
+    };
+    let image_ids = find(&image_topic)?;
+    let action_ids = find(&mapping.action_topic)?;
+    let state_ids = mapping.state_topic.as_deref().map(find).transpose()?;
+    let rewards: Option<Stream<(f32, bool)>> = match &mapping.reward_topic {
+        Some(topic) => {
+            let ids = find(topic)?;
+            let mut times = Vec::new();
+            let mut values = Vec::new();
+            for (k, m) in messages
+                .iter()
+                .filter(|m| ids.contains(&m.channel))
+                .enumerate()
+            {
+                let v: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| {
+                    invalid(path, format!("topic `{topic}` message {k}: not JSON: {e}"))
+                })?;
+                times.push(m.time);
+                values.push((
+                    v["reward"].as_f64().unwrap_or(0.0) as f32,
+                    v["success"].as_bool().unwrap_or(false),
+                ));
+            }
+            Some(Stream {
+                times,
+                values,
+                names: vec![],
+            })
+        }
+        None => None,
+    };
+    let marker_ids = match &mapping.episodes {
+        Boundaries::Topic(topic) => Some(find(topic)?),
+        _ => None,
+    };
+    let on = |ids: &[u16]| -> Vec<&Message> {
+        messages
+            .iter()
+            .filter(|m| ids.contains(&m.channel))
+            .collect()
+    };
+    let images = on(&image_ids);
+    if images.len() < 2 {
+        return Err(invalid(
+            path,
+            format!(
+                "topic `{image_topic}` has {} messages; at least 2 are needed",
+                images.len()
+            ),
+        ));
+    }
+
+    // Decode the vector streams up front (they are small), checking their lengths.
+    let vectors = |ids: &[u16], topic: &str| -> Result<Stream<Vec<f32>>, DataError> {
+        let mut times = Vec::new();
+        let mut values: Vec<Vec<f32>> = Vec::new();
+        let mut names = None;
+        for (k, m) in on(ids).into_iter().enumerate() {
+            let (v, n) = decode_vector(&channels[&m.channel], &m.data, mapping.joint_field)
+                .map_err(|e| invalid(path, format!("topic `{topic}` message {k}: {e}")))?;
+            if let Some(first) = values.first()
+                && first.len() != v.len()
+            {
+                return Err(invalid(
+                    path,
+                    format!(
+                        "topic `{topic}` message {k}: {} values, message 0 had {}",
+                        v.len(),
+                        first.len()
+                    ),
+                ));
+            }
+            names = names.or(n);
+            times.push(m.time);
+            values.push(v);
+        }
+        if values.is_empty() {
+            return Err(invalid(path, format!("topic `{topic}` has no messages")));
+        }
+        let dims = values[0].len();
+        let names = names.unwrap_or_else(|| {
+            let stem = topic.trim_start_matches('/').replace('/', ".");
+            (0..dims).map(|i| format!("{stem}_{i}")).collect()
+        });
+        Ok(Stream {
+            times,
+            values,
+            names,
+        })
+    };
+    let actions = vectors(&action_ids, &mapping.action_topic)?;
+    let state = match (&state_ids, &mapping.state_topic) {
+        (Some(ids), Some(topic)) => Some(vectors(ids, topic)?),
+        _ => None,
+    };
+
+    // Episode segments, as ranges of log time.
+    let image_times: Vec<u64> = images.iter().map(|m| m.time).collect();
+    let mut starts = vec![image_times[0]];
+    match &mapping.episodes {
+        Boundaries::File => {}
+        Boundaries::Gap(seconds) => {
+            let gap = (seconds * 1e9) as u64;
+            starts.extend(
+                image_times
+                    .windows(2)
+                    .filter(|w| w[1] - w[0] > gap)
+                    .map(|w| w[1]),
+            );
+        }
+        Boundaries::Topic(_) => {
+            let markers = on(marker_ids.as_deref().unwrap_or_default());
+            starts = markers.iter().map(|m| m.time).collect();
+            if starts.is_empty() {
+                return Err(invalid(path, "the episode topic has no messages"));
+            }
+        }
+    }
+    let rate = match mapping.rate {
+        Some(r) if r > 0.0 && r.is_finite() => f64::from(r),
+        Some(r) => return Err(invalid(path, format!("rate {r} is not a positive number"))),
+        // The median frame interval: gaps between episodes do not slow it down.
+        None => {
+            let mut intervals: Vec<u64> = image_times.windows(2).map(|w| w[1] - w[0]).collect();
+            intervals.sort_unstable();
+            1e9 / (intervals[intervals.len() / 2].max(1) as f64)
+        }
+    };
+    let period = (1e9 / rate) as u64;
+
+    let task = mapping.task.clone().unwrap_or_else(|| {
+        path.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "mcap".into())
+    });
+    let policy = options.policy_or("mcap");
+    let mut episodes = Vec::new();
+    let mut sizes = Vec::new();
+    for (k, &start) in starts.iter().enumerate() {
+        let end = starts.get(k + 1).copied().unwrap_or(u64::MAX);
+        // Ticks run where every stream has begun (and, for `hold`, has a message to hold).
+        let in_segment = |times: &[u64]| -> Option<(u64, u64)> {
+            let inside: Vec<u64> = times
+                .iter()
+                .copied()
+                .filter(|&t| t >= start && t < end)
+                .collect();
+            Some((*inside.first()?, *inside.last()?))
+        };
+        let mut ranges = vec![in_segment(&image_times), in_segment(&actions.times)];
+        if let Some(state) = &state {
+            ranges.push(in_segment(&state.times));
+        }
+        let Some(ranges) = ranges.into_iter().collect::<Option<Vec<_>>>() else {
+            continue;
+        };
+        let t0 = ranges.iter().map(|r| r.0).max().unwrap_or(start);
+        let t1 = ranges.iter().map(|r| r.1).min().unwrap_or(start);
+        if t1 <= t0 {
+            continue;
+        }
+        let ticks: Vec<u64> = (0..)
+            .map(|i| t0 + i * period)
+            .take_while(|&t| t <= t1)
+            .collect();
+        if ticks.len() < 2 {
+            continue;
+        }
+        let frames: Vec<Rgb> = ticks
+            .par_iter()
+            .map(|&t| {
+                let i = pick(&image_times, t, mapping.align).unwrap_or(0);
+                let m = images[i];
+                decode_image(&channels[&m.channel], &m.data)
+                    .map(|rgb| rgb.fit(options.image_size))
+                    .map_err(|e| invalid(path, format!("topic `{image_topic}` message {i}: {e}")))
+            })
+            .collect::<Result<_, _>>()?;
+        sizes.push(common_size(&frames).map_err(|e| invalid(path, format!("episode {k}: {e}")))?);
+        let last_tick = ticks.len() - 1;
+        let steps = ticks
+            .iter()
+            .zip(frames)
+            .enumerate()
+            .map(|(i, (&t, image))| {
+                let action = actions.at(t, mapping.align).clone();
+                let state = state
+                    .as_ref()
+                    .map(|s| s.at(t, mapping.align).clone())
+                    .unwrap_or_default();
+                let at_end = mapping.success_at_end && i == last_tick;
+                let (reward, success) = match &rewards {
+                    Some(stream) => *stream.at(t, mapping.align),
+                    None => (f32::from(u8::from(at_end)), at_end),
+                };
+                Step {
+                    image,
+                    state,
+                    action,
+                    reward,
+                    success: success || at_end,
+                }
+            })
+            .collect();
+        episodes.push(episode_from_steps(
+            episodes.len() as i64,
+            &task,
+            &policy,
+            rate as f32,
+            steps,
+        ));
+    }
+    let Some(&size) = sizes.first() else {
+        return Err(invalid(
+            path,
+            format!(
+                "no episode with at least 2 steps where `{image_topic}` and `{}` overlap",
+                mapping.action_topic
+            ),
+        ));
+    };
+    if let Some(other) = sizes.iter().find(|s| **s != size) {
+        return Err(invalid(
+            path,
+            format!(
+                "frames are {}x{} and {}x{} in different episodes: set `image_size`",
+                size[0], size[1], other[0], other[1]
+            ),
+        ));
+    }
+    let state_names = state.map(|s| s.names).unwrap_or_default();
+    let meta = ingested_meta(&episodes, size, rate as f32, state_names, actions.names);
+    Ok(Dataset { meta, episodes })
+}
+
+/// How exported frames are stored.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageChannel {
+    /// `foxglove.RawImage`, rgb8.
+    #[default]
+    Raw,
+    /// `foxglove.CompressedImage`, PNG.
+    Compressed,
+}
+
+/// Channels of an export.
+pub const CAMERA_TOPIC: &str = "/camera";
+pub const ACTION_TOPIC: &str = "/action";
+pub const REWARD_TOPIC: &str = "/reward";
+pub const STATE_TOPIC: &str = "/state";
+pub const EPISODE_TOPIC: &str = "/episode";
+
+/// Writes trajectories as MCAP: `/camera` (Foxglove image, protobuf), `/action` (JSON
+/// `action` + `names`), `/state` (JSON `state` + `names`, when the data has state), `/reward` (JSON `reward`, `success`, `done`) and `/episode` (JSON,
+/// one message at each episode's start), on one timeline with a second between episodes, so
+/// `ingest` with `episodes: {topic: /episode}` reads it back. Written to `<out>.partial`,
+/// then renamed.
+pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), DataError> {
+    let partial = out.with_extension("mcap.partial");
+    let fail = |e: ::mcap::McapError| invalid(out, format!("MCAP: {e}"));
+    let file = std::fs::File::create(&partial).map_err(|source| DataError::Io {
+        path: partial.clone(),
+        source,
+    })?;
+    let mut writer = ::mcap::WriteOptions::new()
+        .profile("")
+        .library("flywheel")
+        .create(std::io::BufWriter::new(file))
+        .map_err(fail)?;
+    let compressed = images == ImageChannel::Compressed;
+    let image_schema = if compressed {
+        "foxglove.CompressedImage"
+    } else {
+        "foxglove.RawImage"
+    };
+    let camera_schema = writer
+        .add_schema(image_schema, "protobuf", &foxglove::schema(compressed))
+        .map_err(fail)?;
+    let no_metadata = BTreeMap::new();
+    let camera = writer
+        .add_channel(camera_schema, CAMERA_TOPIC, "protobuf", &no_metadata)
+        .map_err(fail)?;
+    let json_channel =
+        |writer: &mut ::mcap::Writer<_>, name: &str, topic: &str, schema: serde_json::Value| {
+            let id = writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?;
+            writer.add_channel(id, topic, "json", &no_metadata)
+        };
+    let number = json!({"type": "number"});
+    let integer = json!({"type": "integer"});
+    let action = json_channel(
+        &mut writer,
+        "flywheel.Action",
+        ACTION_TOPIC,
+        json!({"type": "object", "properties": {
+            "episode": integer, "step": integer,
+            "action": {"type": "array", "items": number},
+            "names": {"type": "array", "items": {"type": "string"}}}}),
+    )
+    .map_err(fail)?;
+    let reward = json_channel(
+        &mut writer,
+        "flywheel.Reward",
+        REWARD_TOPIC,
+        json!({"type": "object", "properties": {
+            "episode": integer, "step": integer, "reward": number,
+            "success": {"type": "boolean"}, "done": {"type": "boolean"}}}),
+    )
+    .map_err(fail)?;
+    let meta = &dataset.meta;
+    let state_channel = if meta.state_names.is_empty() {
+        None
+    } else {
+        Some(
+            json_channel(
+                &mut writer,
+                "flywheel.State",
+                STATE_TOPIC,
+                json!({"type": "object", "properties": {
+                    "episode": integer, "step": integer,
+                    "state": {"type": "array", "items": number},
+                    "names": {"type": "array", "items": {"type": "string"}}}}),
+            )
+            .map_err(fail)?,
+        )
+    };
+    let episode_channel = json_channel(
+        &mut writer,
+        "flywheel.Episode",
+        EPISODE_TOPIC,
+        json!({"type": "object", "properties": {
+            "episode": integer, "task": {"type": "string"}, "policy": {"type": "string"},
+            "success": {"type": "boolean"}, "steps": integer}}),
+    )
+    .map_err(fail)?;
+
+    let (width, height) = (meta.image_width, meta.image_height);
+    let period = (1e9 / f64::from(meta.fps.max(1e-3))) as u64;
+    let mut time = 0u64;
+    let mut sequence = 0u32;
+    for episode in &dataset.episodes {
+        let encoded: Vec<Vec<u8>> = episode
+            .frames
+            .par_iter()
+            .map(|f| {
+                if compressed {
+                    super::trajectory::encode_png(&f.image, width, height)
+                } else {
+                    Ok(f.image.clone())
+                }
+            })
+            .collect::<Result<_, _>>()
+            .map_err(|e| invalid(out, format!("cannot encode a frame: {e}")))?;
+        let mut put = |writer: &mut ::mcap::Writer<_>, channel_id: u16, time: u64, data: &[u8]| {
+            sequence += 1;
+            writer.write_to_known_channel(
+                &::mcap::records::MessageHeader {
+                    channel_id,
+                    sequence,
+                    log_time: time,
+                    publish_time: time,
+                },
+                data,
+            )
+        };
+        let header = json!({
+            "episode": episode.index, "task": episode.task, "policy": episode.policy,
+            "success": episode.success, "steps": episode.transitions().count()});
+        put(
+            &mut writer,
+            episode_channel,
+            time,
+            header.to_string().as_bytes(),
+        )
+        .map_err(fail)?;
+        for (step, (frame, data)) in episode.frames.iter().zip(encoded).enumerate() {
+            let t = time + step as u64 * period;
+            let stamp = Some(foxglove::Timestamp::from_nanos(t));
+            let image = if compressed {
+                prost::Message::encode_to_vec(&foxglove::CompressedImage {
+                    timestamp: stamp,
+                    frame_id: "camera".into(),
+                    data,
+                    format: "png".into(),
+                })
+            } else {
+                prost::Message::encode_to_vec(&foxglove::RawImage {
+                    timestamp: stamp,
+                    frame_id: "camera".into(),
+                    width,
+                    height,
+                    encoding: "rgb8".into(),
+                    step: width * 3,
+                    data,
+                })
+            };
+            put(&mut writer, camera, t, &image).map_err(fail)?;
+            let a = json!({"episode": episode.index, "step": step, "action": frame.action, "names": meta.action_names});
+            put(&mut writer, action, t, a.to_string().as_bytes()).map_err(fail)?;
+            if let Some(channel) = state_channel {
+                let body = json!({"episode": episode.index, "step": step, "state": frame.state, "names": meta.state_names});
+                put(&mut writer, channel, t, body.to_string().as_bytes()).map_err(fail)?;
+            }
+            let r = json!({"episode": episode.index, "step": step, "reward": frame.reward,
+                "success": frame.success, "done": frame.done});
+            put(&mut writer, reward, t, r.to_string().as_bytes()).map_err(fail)?;
+        }
+        time += episode.frames.len() as u64 * period + 1_000_000_000;
+    }
+    writer.finish().map_err(fail)?;
+    drop(writer);
+    std::fs::rename(&partial, out).map_err(|source| DataError::Io {
+        path: out.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads what [`write`] wrote: the mapping for an exported file (`with_state` when it has a
+/// `/state` channel).
+pub fn export_mapping(with_state: bool) -> Mapping {
+    Mapping {
+        image_topic: Some(CAMERA_TOPIC.into()),
+        action_topic: ACTION_TOPIC.into(),
+        state_topic: with_state.then(|| STATE_TOPIC.into()),
+        joint_field: JointField::Position,
+        rate: None,
+        align: Align::Nearest,
+        episodes: Boundaries::Topic(EPISODE_TOPIC.into()),
+        task: None,
+        reward_topic: Some(REWARD_TOPIC.into()),
+        success_at_end: false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pick_nearest_and_hold() {
+        let times = [10, 20, 30];
+        assert_eq!(pick(&times, 5, Align::Hold), None);
+        assert_eq!(pick(&times, 5, Align::Nearest), Some(0));
+        assert_eq!(pick(&times, 24, Align::Nearest), Some(1));
+        assert_eq!(pick(&times, 26, Align::Nearest), Some(2));
+        assert_eq!(pick(&times, 29, Align::Hold), Some(1));
+        assert_eq!(pick(&times, 30, Align::Hold), Some(2));
+        assert_eq!(pick(&times, 99, Align::Nearest), Some(2));
+    }
+}

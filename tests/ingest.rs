@@ -1,0 +1,527 @@
+//! Real data in and out, checked against independent implementations: ROS 2 bags written by
+//! `mcap-ros2-support`, LeRobot datasets written by pyarrow as the format documents, and our
+//! exports read back by Python's `mcap` (+ `mcap-protobuf-support`) and pyarrow. The Python
+//! packages come from tests/python/requirements.txt (installed by .ci/run).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use flywheel::data::trajectory::{Episode, TrajectoryReader};
+
+fn python(script: &str, args: &[&str]) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/python")
+        .join(script);
+    let out = Command::new("python3")
+        .arg(&script)
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "{} {args:?} failed (pip install -r tests/python/requirements.txt):\n{}{}",
+        script.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn flywheel(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_flywheel"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("flywheel runs")
+}
+
+fn ok(dir: &Path, args: &[&str]) {
+    let out = flywheel(dir, args);
+    assert!(
+        out.status.success(),
+        "flywheel {args:?} failed:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Fails with exit code 2, an error containing every `needle`, and no `out` written.
+fn fails(dir: &Path, args: &[&str], needles: &[&str], out: &Path) {
+    let result = flywheel(dir, args);
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(2), "flywheel {args:?}: {stderr}");
+    for needle in needles {
+        assert!(stderr.contains(needle), "`{needle}` not in: {stderr}");
+    }
+    assert!(!out.exists(), "{} was written", out.display());
+}
+
+fn read(path: &Path) -> (flywheel::data::trajectory::DatasetMeta, Vec<Episode>) {
+    TrajectoryReader::read_all(path).expect("a trajectory table")
+}
+
+/// Frames of the fixtures encode their position: red = 10 x frame, green = 100 + episode.
+fn red_green(episode: &Episode, frame: usize) -> (u8, u8) {
+    let image = &episode.frames[frame].image;
+    (image[0], image[1])
+}
+
+struct Temp(tempfile::TempDir);
+
+impl Temp {
+    fn new() -> Temp {
+        Temp(tempfile::tempdir().expect("temp dir"))
+    }
+    fn path(&self, rel: &str) -> PathBuf {
+        self.0.path().join(rel)
+    }
+    fn dir(&self) -> &Path {
+        self.0.path()
+    }
+}
+
+#[test]
+fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
+    let t = Temp::new();
+    for kind in ["raw", "compressed"] {
+        let bag = t.path(&format!("{kind}.mcap"));
+        python("make_ros2_bag.py", &[bag.to_str().unwrap(), kind]);
+        let out = t.path(&format!("{kind}.parquet"));
+        ok(
+            t.dir(),
+            &[
+                "ingest",
+                "--format",
+                "mcap",
+                "--map",
+                "action_topic=/joint_states",
+                "--map",
+                "state_topic=/cmd_vel",
+                "--map",
+                "episodes.gap=1.0",
+                "--map",
+                "align=hold",
+                bag.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        let (meta, episodes) = read(&out);
+        assert_eq!((meta.image_height, meta.image_width), (12, 16));
+        assert_eq!(meta.fps, 10.0, "the image topic's rate");
+        assert_eq!(meta.action_names, vec!["j0", "j1"]);
+        assert_eq!(meta.state_names.len(), 6, "Twist: linear and angular xyz");
+        assert_eq!(episodes.len(), 2, "the 3 s gap splits the bag");
+        for (e, episode) in episodes.iter().enumerate() {
+            assert_eq!(episode.frames.len(), 20);
+            assert!(episode.frames[19].terminal);
+            let start = 5.0 * e as f32;
+            for k in [0, 7, 18] {
+                assert_eq!(
+                    red_green(episode, k),
+                    (10 * k as u8, 100 + e as u8),
+                    "{kind} {e} {k}"
+                );
+                // /joint_states runs at 50 Hz with position [t, -t]: held to the 10 Hz ticks.
+                let action = &episode.frames[k].action;
+                let time = start + k as f32 / 10.0;
+                assert!((action[0] - time).abs() < 1e-4, "{action:?} at {time}");
+                assert!((action[1] + time).abs() < 1e-4);
+                assert!((episode.frames[k].state[0] - k as f32 / 10.0).abs() < 1e-4);
+            }
+        }
+    }
+    // Nearest alignment at a lower rate picks every other frame.
+    let out = t.path("5hz.parquet");
+    let bag = t.path("raw.mcap");
+    ok(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "mcap",
+            "--map",
+            "action_topic=/cmd_vel",
+            "--map",
+            "rate=5",
+            "--map",
+            "episodes.gap=1.0",
+            "--image-size",
+            "8x8",
+            bag.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let (meta, episodes) = read(&out);
+    assert_eq!((meta.image_height, meta.image_width, meta.fps), (8, 8, 5.0));
+    assert_eq!(episodes[0].frames.len(), 10);
+    assert_eq!(red_green(&episodes[0], 3).0, 60);
+}
+
+#[test]
+fn lerobot_v2_1_and_v3_0_datasets_are_read() {
+    let t = Temp::new();
+    for version in ["v2.1", "v3.0"] {
+        let dir = t.path(version);
+        python("make_lerobot.py", &[dir.to_str().unwrap(), version]);
+        let out = t.path(&format!("{version}.parquet"));
+        ok(
+            t.dir(),
+            &[
+                "ingest",
+                "--format",
+                "lerobot",
+                dir.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        let (meta, episodes) = read(&out);
+        assert_eq!(meta.fps, 10.0);
+        assert_eq!(
+            meta.action_names,
+            vec!["m0", "m1"],
+            "names from {{\"motors\": [...]}}"
+        );
+        assert_eq!(meta.state_names, vec!["episode", "frame"]);
+        assert_eq!(meta.tasks, vec!["push the block", "reach the goal"]);
+        let lengths: Vec<usize> = episodes.iter().map(|e| e.frames.len()).collect();
+        assert_eq!(lengths, vec![5, 6, 7], "{version}");
+        let success: Vec<bool> = episodes.iter().map(|e| e.success).collect();
+        assert_eq!(success, vec![true, false, true]);
+        for (e, episode) in episodes.iter().enumerate() {
+            assert_eq!(episode.task, meta.tasks[e % 2]);
+            let last = episode.frames.len() - 1;
+            for k in 0..=last {
+                assert_eq!(red_green(episode, k), (10 * k as u8, 100 + e as u8));
+                assert_eq!(episode.frames[k].state, vec![e as f32, k as f32]);
+            }
+            assert_eq!(episode.frames[2].action, vec![0.2, -0.2]);
+            assert!(episode.frames[last].terminal && episode.frames[last].action == vec![0.0, 0.0]);
+            // The last transition leads to the success frame.
+            assert_eq!(episode.frames[last - 1].success, e != 1);
+        }
+    }
+}
+
+#[test]
+fn exports_open_in_independent_readers_and_read_back_unchanged() {
+    let t = Temp::new();
+    let dir = t.path("lerobot");
+    python("make_lerobot.py", &[dir.to_str().unwrap(), "v3.0"]);
+    let table = t.path("data.parquet");
+    ok(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "lerobot",
+            dir.to_str().unwrap(),
+            "--out",
+            table.to_str().unwrap(),
+        ],
+    );
+    let (_, original) = read(&table);
+
+    // MCAP, raw and PNG frames: python's mcap reader (CRCs checked) and protobuf decoder.
+    for (name, extra, images) in [
+        ("raw.mcap", None, "raw"),
+        ("png.mcap", Some("--compressed"), "compressed"),
+    ] {
+        let out = t.path(name);
+        let mut args = vec![
+            "export",
+            table.to_str().unwrap(),
+            "--format",
+            "mcap",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        ok(t.dir(), &args);
+        python(
+            "check_exports.py",
+            &["mcap", out.to_str().unwrap(), "3", "18", "12", "16", images],
+        );
+        let back = t.path(&format!("{name}.parquet"));
+        ok(
+            t.dir(),
+            &[
+                "ingest",
+                "--format",
+                "mcap",
+                "--map",
+                "image_topic=/camera",
+                "--map",
+                "action_topic=/action",
+                "--map",
+                "state_topic=/state",
+                "--map",
+                "reward_topic=/reward",
+                "--map",
+                "episodes.topic=/episode",
+                out.to_str().unwrap(),
+                "--out",
+                back.to_str().unwrap(),
+            ],
+        );
+        let (_, episodes) = read(&back);
+        assert_eq!(episodes.len(), original.len());
+        for (a, b) in original.iter().zip(&episodes) {
+            assert_eq!(
+                a.frames, b.frames,
+                "{name}: frames, actions, state, rewards, flags"
+            );
+        }
+    }
+
+    // LeRobot v3.0: pyarrow reads the columns and metadata; our reader gets the same episodes.
+    let out = t.path("export");
+    ok(
+        t.dir(),
+        &[
+            "export",
+            table.to_str().unwrap(),
+            "--format",
+            "lerobot",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    python(
+        "check_exports.py",
+        &["lerobot", out.to_str().unwrap(), "3", "18", "12", "16"],
+    );
+    let back = t.path("export.parquet");
+    ok(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "lerobot",
+            out.to_str().unwrap(),
+            "--out",
+            back.to_str().unwrap(),
+        ],
+    );
+    let (_, episodes) = read(&back);
+    assert_eq!(episodes, original);
+    // An existing export is never overwritten.
+    fails(
+        t.dir(),
+        &[
+            "export",
+            table.to_str().unwrap(),
+            "--format",
+            "lerobot",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["already exists"],
+        &t.path("never"),
+    );
+}
+
+#[test]
+fn bad_inputs_fail_clearly_and_write_nothing() {
+    let t = Temp::new();
+    let bag = t.path("bag.mcap");
+    python("make_ros2_bag.py", &[bag.to_str().unwrap(), "raw"]);
+    let out = t.path("out.parquet");
+    let o = out.to_str().unwrap();
+    let b = bag.to_str().unwrap();
+
+    fails(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "mcap",
+            "--map",
+            "action_topic=/nope",
+            b,
+            "--out",
+            o,
+        ],
+        &["bag.mcap", "`/nope` is not in the file", "/joint_states"],
+        &out,
+    );
+    fails(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "mcap",
+            "--map",
+            "action_topic=/camera/image",
+            b,
+            "--out",
+            o,
+        ],
+        &[
+            "topic `/camera/image` message 0",
+            "not a supported vector message",
+        ],
+        &out,
+    );
+    fails(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "mcap",
+            "--map",
+            "action_topc=/joint_states",
+            b,
+            "--out",
+            o,
+        ],
+        &["unknown field `action_topc`"],
+        &out,
+    );
+
+    let bytes = std::fs::read(&bag).unwrap();
+    let cut = t.path("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    fails(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "mcap",
+            "--map",
+            "action_topic=/joint_states",
+            cut.to_str().unwrap(),
+            "--out",
+            o,
+        ],
+        &["cut.mcap", "truncated"],
+        &out,
+    );
+    let mut flipped = bytes.clone();
+    let middle = flipped.len() / 2;
+    flipped[middle..middle + 64].fill(0xAB);
+    let bad = t.path("corrupt.mcap");
+    std::fs::write(&bad, &flipped).unwrap();
+    fails(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "mcap",
+            "--map",
+            "action_topic=/joint_states",
+            bad.to_str().unwrap(),
+            "--out",
+            o,
+        ],
+        &["corrupt.mcap"],
+        &out,
+    );
+
+    let dir = t.path("lerobot");
+    python("make_lerobot.py", &[dir.to_str().unwrap(), "v2.1"]);
+    let d = dir.to_str().unwrap();
+    let episodes = dir.join("meta/episodes.jsonl");
+    let text = std::fs::read_to_string(&episodes).unwrap();
+    std::fs::write(&episodes, text.replace("\"length\": 6", "\"length\": 9")).unwrap();
+    fails(
+        t.dir(),
+        &["ingest", "--format", "lerobot", d, "--out", o],
+        &["episode 1", "length 9", "6 rows"],
+        &out,
+    );
+    std::fs::write(&episodes, text).unwrap();
+    fails(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "lerobot",
+            "--map",
+            "action=observation.effort",
+            d,
+            "--out",
+            o,
+        ],
+        &[
+            "info.json",
+            "feature `observation.effort` is not in `features`",
+        ],
+        &out,
+    );
+    let info = dir.join("meta/info.json");
+    let original = std::fs::read_to_string(&info).unwrap();
+    std::fs::write(&info, original.replace("v2.1", "v9.9")).unwrap();
+    fails(
+        t.dir(),
+        &["ingest", "--format", "lerobot", d, "--out", o],
+        &["codebase_version `v9.9`"],
+        &out,
+    );
+    std::fs::write(&info, original.replace("\"image\"", "\"video\"")).unwrap();
+    let no_video = flywheel(t.dir(), &["ingest", "--format", "lerobot", d, "--out", o]);
+    let stderr = String::from_utf8_lossy(&no_video.stderr);
+    assert_eq!(no_video.status.code(), Some(2));
+    assert!(
+        stderr.contains("episode_000000.mp4") || stderr.contains("ffmpeg"),
+        "{stderr}"
+    );
+    std::fs::write(&info, original).unwrap();
+    let data = dir.join("data/chunk-000/episode_000001.parquet");
+    let data_bytes = std::fs::read(&data).unwrap();
+    std::fs::write(&data, &data_bytes[..data_bytes.len() / 2]).unwrap();
+    fails(
+        t.dir(),
+        &["ingest", "--format", "lerobot", d, "--out", o],
+        &["episode_000001.parquet"],
+        &out,
+    );
+}
+
+#[test]
+fn an_ingest_stage_merges_sources_and_feeds_a_world_model() {
+    let t = Temp::new();
+    python(
+        "make_ros2_bag.py",
+        &[t.path("bag.mcap").to_str().unwrap(), "compressed"],
+    );
+    python(
+        "make_lerobot.py",
+        &[t.path("demos").to_str().unwrap(), "v3.0"],
+    );
+    let pipeline = t.path("real.yaml");
+    std::fs::write(
+        &pipeline,
+        "name: real\nstore: artifacts\nstages:\n  ingest:\n    kind: ingest\n    inputs: {bag: file:bag.mcap, demos: file:demos}\n    params:\n      image_size: [16, 16]\n      sources:\n        bag: {format: mcap, action_topic: /joint_states, episodes: {gap: 1.0}, success_at_end: true}\n        demos: {format: lerobot, state: \"\"}\n  world_model:\n    kind: train_world_model\n    inputs: {data: ingest.data}\n    params: {steps: 4, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2, checkpoint_every: 2}\n",
+    )
+    .unwrap();
+    ok(t.dir(), &["run", "real.yaml", "-q"]);
+    let status = flywheel(t.dir(), &["status", "--json"]);
+    let status: serde_json::Value = serde_json::from_slice(&status.stdout).expect("status JSON");
+    let stages = status["stages"].as_array().expect("stages");
+    let ingest = stages
+        .iter()
+        .find(|s| s["name"] == "ingest")
+        .expect("ingest stage");
+    let data = t
+        .dir()
+        .join(ingest["artifact"].as_str().unwrap())
+        .join("data/trajectories.parquet");
+    let (meta, episodes) = read(&data);
+    assert_eq!(episodes.len(), 5, "2 bag episodes + 3 LeRobot episodes");
+    assert_eq!((meta.image_height, meta.image_width), (16, 16));
+    let policies: Vec<&str> = episodes.iter().map(|e| e.policy.as_str()).collect();
+    assert_eq!(
+        policies,
+        vec!["mcap", "mcap", "lerobot", "lerobot", "lerobot"]
+    );
+    assert!(episodes[0].success, "success_at_end");
+    assert!(stages.iter().any(|s| s["name"] == "world_model"));
+    // Cached: a second plan recomputes nothing.
+    let plan = flywheel(t.dir(), &["plan", "real.yaml", "--json"]);
+    let plan: serde_json::Value = serde_json::from_slice(&plan.stdout).expect("plan JSON");
+    for entry in plan.as_array().expect("entries") {
+        assert_eq!(entry["state"], "cached", "{entry}");
+    }
+}

@@ -1,0 +1,70 @@
+"""Reads flywheel's exports with independent readers and checks them.
+Usage: check_exports.py mcap FILE EPISODES FRAMES H W raw|compressed
+       check_exports.py lerobot DIR EPISODES FRAMES H W"""
+import io
+import json
+import sys
+
+kind, path = sys.argv[1], sys.argv[2]
+episodes, frames, h, w = (int(x) for x in sys.argv[3:7])
+
+if kind == "mcap":
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    images = sys.argv[7]
+    counts = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        for schema, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        f.seek(0)
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages(topics=["/camera"]):
+            if images == "raw":
+                assert schema.name == "foxglove.RawImage", schema.name
+                assert (decoded.width, decoded.height, decoded.encoding) == (w, h, "rgb8")
+                assert len(decoded.data) == w * h * 3
+            else:
+                from PIL import Image
+                assert schema.name == "foxglove.CompressedImage", schema.name
+                assert decoded.format == "png"
+                assert Image.open(io.BytesIO(decoded.data)).size == (w, h)
+            assert decoded.timestamp.ToNanoseconds() == message.log_time
+        f.seek(0)
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(topics=["/action"]):
+            assert channel.message_encoding == "json"
+            body = json.loads(message.data)
+            assert len(body["action"]) == len(body["names"])
+    assert counts["/camera"] == frames, counts
+    assert counts["/action"] == frames and counts["/reward"] == frames, counts
+    assert counts["/episode"] == episodes, counts
+else:
+    import pyarrow.parquet as pq
+    from PIL import Image
+
+    info = json.load(open(f"{path}/meta/info.json"))
+    assert info["codebase_version"] == "v3.0"
+    assert info["total_episodes"] == episodes and info["total_frames"] == frames, info
+    assert info["features"]["observation.image"] == {
+        "dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channels"]}
+    data = pq.read_table(f"{path}/data/chunk-000/file-000.parquet")
+    for name in info["features"]:
+        assert name in data.column_names, (name, data.column_names)
+    assert data.num_rows == frames
+    assert data.column("index").to_pylist() == list(range(frames))
+    image = data.column("observation.image")[0].as_py()
+    assert Image.open(io.BytesIO(image["bytes"])).size == (w, h)
+    assert len(data.column("action")[0].as_py()) == info["features"]["action"]["shape"][0]
+    eps = pq.read_table(f"{path}/meta/episodes/chunk-000/file-000.parquet")
+    assert eps.num_rows == episodes and sum(eps.column("length").to_pylist()) == frames
+    ends = eps.column("dataset_to_index").to_pylist()
+    assert ends[-1] == frames
+    tasks = pq.read_table(f"{path}/meta/tasks.parquet")
+    assert tasks.column_names == ["task_index", "task"]
+    stats = json.load(open(f"{path}/meta/stats.json"))
+    assert len(stats["action"]["mean"]) == info["features"]["action"]["shape"][0]
+print("ok")

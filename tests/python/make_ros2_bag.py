@@ -1,0 +1,69 @@
+"""Writes a ROS 2 bag (MCAP, ros2msg schemas, CDR) with the independent `mcap-ros2-support`
+writer, for the ingest tests. Usage: make_ros2_bag.py OUT.mcap raw|compressed
+
+Two episodes of 2 s each, 3 s apart: a camera at 10 Hz (12x16; frame k has red = 10 k, green
+= 100 + episode, blue 200) and /joint_states at 50 Hz with position = [t, -t] (t in seconds
+since the bag started) and names j0, j1. Also /cmd_vel (Twist) at 10 Hz."""
+import io
+import sys
+
+from mcap_ros2.writer import Writer
+from PIL import Image
+
+SEP = "=" * 80
+TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec"
+HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id"
+IMAGE = (
+    "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n"
+    f"uint8 is_bigendian\nuint32 step\nuint8[] data\n{SEP}\n{HEADER}\n{SEP}\n{TIME}"
+)
+COMPRESSED = f"std_msgs/Header header\nstring format\nuint8[] data\n{SEP}\n{HEADER}\n{SEP}\n{TIME}"
+JOINTS = (
+    "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n"
+    f"float64[] effort\n{SEP}\n{HEADER}\n{SEP}\n{TIME}"
+)
+TWIST = (
+    f"Vector3 linear\nVector3 angular\n{SEP}\nMSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z"
+)
+H, W = 12, 16
+
+out, kind = sys.argv[1], sys.argv[2]
+
+
+def header(ns):
+    return {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "camera"}
+
+
+with open(out, "wb") as f:
+    writer = Writer(output=f)
+    if kind == "raw":
+        image_schema = writer.register_msgdef("sensor_msgs/msg/Image", IMAGE)
+    else:
+        image_schema = writer.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED)
+    joints = writer.register_msgdef("sensor_msgs/msg/JointState", JOINTS)
+    twist = writer.register_msgdef("geometry_msgs/msg/Twist", TWIST)
+    for episode, start in enumerate([0, 5 * 10**9]):
+        for k in range(20):
+            ns = start + k * 100_000_000
+            pixel = bytes([10 * k, 100 + episode, 200])
+            raw = pixel * (H * W)
+            if kind == "raw":
+                msg = {"header": header(ns), "height": H, "width": W, "encoding": "rgb8",
+                       "is_bigendian": 0, "step": W * 3, "data": raw}
+            else:
+                buf = io.BytesIO()
+                Image.frombytes("RGB", (W, H), raw).save(buf, format="PNG")
+                msg = {"header": header(ns), "format": "png", "data": buf.getvalue()}
+            writer.write_message("/camera/image", image_schema, msg, log_time=ns, publish_time=ns)
+            writer.write_message("/cmd_vel", twist,
+                                 {"linear": {"x": k / 10, "y": 0.0, "z": 0.0},
+                                  "angular": {"x": 0.0, "y": 0.0, "z": -k / 10}},
+                                 log_time=ns, publish_time=ns)
+        for k in range(100):
+            ns = start + k * 20_000_000
+            t = ns / 1e9
+            writer.write_message("/joint_states", joints,
+                                 {"header": header(ns), "name": ["j0", "j1"], "position": [t, -t],
+                                  "velocity": [1.0, -1.0], "effort": []},
+                                 log_time=ns, publish_time=ns)
+    writer.finish()
