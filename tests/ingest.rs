@@ -159,6 +159,45 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
 }
 
 #[test]
+fn foxglove_recordings_in_protobuf_and_json_are_read() {
+    let t = Temp::new();
+    for kind in ["protobuf", "json"] {
+        let file = t.path(&format!("{kind}.mcap"));
+        python("make_foxglove.py", &[file.to_str().unwrap(), kind]);
+        let out = t.path(&format!("{kind}.parquet"));
+        ok(
+            t.dir(),
+            &[
+                "ingest",
+                "--format",
+                "mcap",
+                "--map",
+                "action_topic=/command",
+                file.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        let (meta, episodes) = read(&out);
+        assert_eq!(
+            (meta.image_height, meta.image_width, meta.fps),
+            (12, 16, 10.0)
+        );
+        assert_eq!(episodes.len(), 1);
+        assert_eq!(episodes[0].frames.len(), 15);
+        for k in [0, 9, 14] {
+            // JSON frames are bgr8: the reader turns them into RGB.
+            assert_eq!(
+                red_green(&episodes[0], k),
+                (10 * k as u8, 100),
+                "{kind} {k}"
+            );
+        }
+        assert!((episodes[0].frames[9].action[0] - 0.9).abs() < 1e-6);
+    }
+}
+
+#[test]
 fn lerobot_v2_1_and_v3_0_datasets_are_read() {
     let t = Temp::new();
     for version in ["v2.1", "v3.0"] {
@@ -202,6 +241,91 @@ fn lerobot_v2_1_and_v3_0_datasets_are_read() {
             assert_eq!(episode.frames[last - 1].success, e != 1);
         }
     }
+}
+
+/// imageio-ffmpeg's static ffmpeg (a PyPI wheel), so the test needs no system ffmpeg.
+fn pip_ffmpeg() -> String {
+    let out = Command::new("python3")
+        .args([
+            "-c",
+            "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
+        ])
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "pip install -r tests/python/requirements.txt"
+    );
+    String::from_utf8_lossy(&out.stdout).trim().to_owned()
+}
+
+#[test]
+fn lerobot_video_features_decode_through_ffmpeg() {
+    let t = Temp::new();
+    let ffmpeg = pip_ffmpeg();
+    for version in ["v2.1", "v3.0"] {
+        let dir = t.path(version);
+        python(
+            "make_lerobot.py",
+            &[dir.to_str().unwrap(), version, "video"],
+        );
+        let out = t.path(&format!("{version}.parquet"));
+        let result = Command::new(env!("CARGO_BIN_EXE_flywheel"))
+            .args([
+                "ingest",
+                "--format",
+                "lerobot",
+                dir.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ])
+            .env("FLYWHEEL_FFMPEG", &ffmpeg)
+            .output()
+            .expect("flywheel runs");
+        assert!(
+            result.status.success(),
+            "{}",
+            String::from_utf8_lossy(&result.stderr)
+        );
+        let (_, episodes) = read(&out);
+        let lengths: Vec<usize> = episodes.iter().map(|e| e.frames.len()).collect();
+        assert_eq!(lengths, vec![5, 6, 7], "{version}");
+        for (e, episode) in episodes.iter().enumerate() {
+            for k in 0..episode.frames.len() {
+                // H.264 (lossless, but through YUV) leaves a level or two of colour error; the
+                // frames are 10 levels apart, so each is the right one.
+                let (red, green) = red_green(episode, k);
+                assert!(
+                    red.abs_diff(10 * k as u8) <= 3,
+                    "{version} episode {e} frame {k}: {red}"
+                );
+                assert!(green.abs_diff(100 + e as u8) <= 3);
+            }
+        }
+    }
+    // Without ffmpeg, the error says what to install.
+    let dir = t.path("v2.1");
+    let out = t.path("none.parquet");
+    let result = Command::new(env!("CARGO_BIN_EXE_flywheel"))
+        .args([
+            "ingest",
+            "--format",
+            "lerobot",
+            dir.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env("PATH", "/nonexistent")
+        .env_remove("FLYWHEEL_FFMPEG")
+        .output()
+        .expect("flywheel runs");
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert_eq!(result.status.code(), Some(2));
+    assert!(
+        stderr.contains("video feature") && stderr.contains("ffmpeg"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
 }
 
 #[test]
@@ -458,14 +582,6 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         &["ingest", "--format", "lerobot", d, "--out", o],
         &["codebase_version `v9.9`"],
         &out,
-    );
-    std::fs::write(&info, original.replace("\"image\"", "\"video\"")).unwrap();
-    let no_video = flywheel(t.dir(), &["ingest", "--format", "lerobot", d, "--out", o]);
-    let stderr = String::from_utf8_lossy(&no_video.stderr);
-    assert_eq!(no_video.status.code(), Some(2));
-    assert!(
-        stderr.contains("episode_000000.mp4") || stderr.contains("ffmpeg"),
-        "{stderr}"
     );
     std::fs::write(&info, original).unwrap();
     let data = dir.join("data/chunk-000/episode_000001.parquet");

@@ -1,13 +1,15 @@
 """Writes a LeRobot-layout dataset with pyarrow, exactly as the format documents it, for the
-ingest tests. Usage: make_lerobot.py OUT_DIR v2.1|v3.0
+ingest tests. Usage: make_lerobot.py OUT_DIR v2.1|v3.0 [video]
 
 Three episodes of 5, 6 and 7 frames at 10 fps, 12x16 PNG frames in HF image structs
 {bytes, path} (frame k of episode e: red 10 k, green 100 + e, blue 200), observation.state
 [e, k], action [k / 10, -k / 10], next.success on the last frame of episodes 0 and 2, two
-tasks."""
+tasks. With `video`, the frames are mp4 files (H.264, encoded by imageio-ffmpeg's ffmpeg)
+instead: one per episode (v2.1) or one for all episodes with per-episode time ranges (v3.0)."""
 import io
 import json
 import os
+import subprocess
 import sys
 
 import pyarrow as pa
@@ -15,6 +17,7 @@ import pyarrow.parquet as pq
 from PIL import Image
 
 out, version = sys.argv[1], sys.argv[2]
+video = len(sys.argv) > 3 and sys.argv[3] == "video"
 H, W = 12, 16
 LENGTHS = [5, 6, 7]
 TASKS = ["push the block", "reach the goal"]
@@ -68,9 +71,29 @@ for e in range(len(LENGTHS)):
     tables.append(episode_table(e, first))
     first += LENGTHS[e]
 
+
+def encode_mp4(path, episodes):
+    """Frames of `episodes`, back to back, as one H.264 file (lossless, a keyframe every 2)."""
+    import imageio_ffmpeg
+
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    raw = b"".join(bytes([10 * k, 100 + e, 200]) * (H * W) for e in episodes for k in range(LENGTHS[e]))
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-y", "-f", "rawvideo",
+                    "-pix_fmt", "rgb24", "-s", f"{W}x{H}", "-r", "10", "-i", "-", "-c:v", "libx264",
+                    "-qp", "0", "-g", "2", "-pix_fmt", "yuv444p", path], input=raw, check=True)
+
+
+if video:
+    features["observation.image"]["dtype"] = "video"
+    tables = [t.drop_columns(["observation.image"]) for t in tables]
+
 if version == "v2.1":
     info["data_path"] = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
     info["video_path"] = None
+    if video:
+        info["video_path"] = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
+        for e in range(len(LENGTHS)):
+            encode_mp4(f"{out}/videos/chunk-000/observation.image/episode_{e:06d}.mp4", [e])
     os.makedirs(f"{out}/data/chunk-000", exist_ok=True)
     for e, table in enumerate(tables):
         pq.write_table(table, f"{out}/data/chunk-000/episode_{e:06d}.parquet")
@@ -87,6 +110,17 @@ else:
     os.makedirs(f"{out}/meta/episodes/chunk-000", exist_ok=True)
     pq.write_table(pa.concat_tables(tables), f"{out}/data/chunk-000/file-000.parquet")
     starts = [sum(LENGTHS[:e]) for e in range(len(LENGTHS))]
+    columns = {}
+    if video:
+        info["video_path"] = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+        encode_mp4(f"{out}/videos/observation.image/chunk-000/file-000.mp4", range(len(LENGTHS)))
+        key = "videos/observation.image"
+        columns = {
+            f"{key}/chunk_index": pa.array([0] * len(LENGTHS), type=pa.int64()),
+            f"{key}/file_index": pa.array([0] * len(LENGTHS), type=pa.int64()),
+            f"{key}/from_timestamp": pa.array([s / 10 for s in starts], type=pa.float64()),
+            f"{key}/to_timestamp": pa.array([(s + n) / 10 for s, n in zip(starts, LENGTHS)], type=pa.float64()),
+        }
     pq.write_table(pa.table({
         "episode_index": pa.array(range(len(LENGTHS)), type=pa.int64()),
         "tasks": pa.array([[TASKS[e % 2]] for e in range(len(LENGTHS))]),
@@ -95,6 +129,7 @@ else:
         "data/file_index": pa.array([0] * len(LENGTHS), type=pa.int64()),
         "dataset_from_index": pa.array(starts, type=pa.int64()),
         "dataset_to_index": pa.array([s + n for s, n in zip(starts, LENGTHS)], type=pa.int64()),
+        **columns,
     }), f"{out}/meta/episodes/chunk-000/file-000.parquet")
     # LeRobot writes tasks with pandas: the task strings are the index column.
     pq.write_table(pa.table({
