@@ -174,13 +174,26 @@ pub fn main() -> ExitCode {
     match dispatch(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", chain(&e));
             let usage = e.downcast_ref::<SpecError>().is_some()
                 || e.downcast_ref::<Usage>().is_some()
                 || matches!(e.downcast_ref::<RunError>(), Some(RunError::Usage(_)));
             ExitCode::from(if usage { 2 } else { 1 })
         }
     }
+}
+
+/// The error and its causes, each cause once: our errors already print their source in
+/// their own message, so a cause already said is not repeated.
+fn chain(error: &anyhow::Error) -> String {
+    let mut text = error.to_string();
+    for cause in error.chain().skip(1) {
+        let said = cause.to_string();
+        if !text.contains(&said) {
+            text = format!("{text}: {said}");
+        }
+    }
+    text
 }
 
 fn parse_overrides(set: &[String]) -> Result<Vec<Override>> {

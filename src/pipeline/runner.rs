@@ -254,6 +254,7 @@ pub fn plan(
     store: &Store,
     opts: &RunOptions,
 ) -> Result<Vec<PlanEntry>, RunError> {
+    check_files(pipeline)?;
     let modes = modes(pipeline, opts)?;
     let mut finished: Vec<Option<Finished>> = vec![None; pipeline.nodes.len()];
     let mut entries: Vec<PlanEntry> = Vec::new();
