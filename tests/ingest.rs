@@ -130,6 +130,30 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
             }
         }
     }
+    // A Float32MultiArray action topic.
+    let out = t.path("multi.parquet");
+    let bag = t.path("raw.mcap");
+    ok(
+        t.dir(),
+        &[
+            "ingest",
+            "--format",
+            "mcap",
+            "--map",
+            "action_topic=/gripper",
+            "--map",
+            "episodes.gap=1.0",
+            bag.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let (meta, episodes) = read(&out);
+    assert_eq!(
+        meta.action_names,
+        vec!["gripper_0", "gripper_1", "gripper_2"]
+    );
+    assert_eq!(episodes[1].frames[4].action, vec![4.0, 8.0, 0.5]);
     // Nearest alignment at a lower rate picks every other frame.
     let out = t.path("5hz.parquet");
     let bag = t.path("raw.mcap");
@@ -523,7 +547,8 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         &out,
     );
     let mut flipped = bytes.clone();
-    let middle = flipped.len() / 2;
+    // Inside the (zstd) chunk of messages: the decompression or the chunk CRC fails.
+    let middle = flipped.len() * 3 / 10;
     flipped[middle..middle + 64].fill(0xAB);
     let bad = t.path("corrupt.mcap");
     std::fs::write(&bad, &flipped).unwrap();

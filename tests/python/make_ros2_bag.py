@@ -3,7 +3,8 @@ writer, for the ingest tests. Usage: make_ros2_bag.py OUT.mcap raw|compressed
 
 Two episodes of 2 s each, 3 s apart: a camera at 10 Hz (12x16; frame k has red = 10 k, green
 = 100 + episode, blue 200) and /joint_states at 50 Hz with position = [t, -t] (t in seconds
-since the bag started) and names j0, j1. Also /cmd_vel (Twist) at 10 Hz."""
+since the bag started) and names j0, j1. Also /cmd_vel (Twist) and /gripper
+(Float32MultiArray, data [k, 2 k, 0.5]) at 10 Hz."""
 import io
 import sys
 
@@ -25,6 +26,11 @@ JOINTS = (
 TWIST = (
     f"Vector3 linear\nVector3 angular\n{SEP}\nMSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z"
 )
+MULTI = (
+    f"MultiArrayLayout layout\nfloat32[] data\n{SEP}\nMSG: std_msgs/MultiArrayLayout\n"
+    f"MultiArrayDimension[] dim\nuint32 data_offset\n{SEP}\nMSG: std_msgs/MultiArrayDimension\n"
+    "string label\nuint32 size\nuint32 stride"
+)
 H, W = 12, 16
 
 out, kind = sys.argv[1], sys.argv[2]
@@ -42,6 +48,7 @@ with open(out, "wb") as f:
         image_schema = writer.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED)
     joints = writer.register_msgdef("sensor_msgs/msg/JointState", JOINTS)
     twist = writer.register_msgdef("geometry_msgs/msg/Twist", TWIST)
+    multi = writer.register_msgdef("std_msgs/msg/Float32MultiArray", MULTI)
     for episode, start in enumerate([0, 5 * 10**9]):
         for k in range(20):
             ns = start + k * 100_000_000
@@ -58,6 +65,10 @@ with open(out, "wb") as f:
             writer.write_message("/cmd_vel", twist,
                                  {"linear": {"x": k / 10, "y": 0.0, "z": 0.0},
                                   "angular": {"x": 0.0, "y": 0.0, "z": -k / 10}},
+                                 log_time=ns, publish_time=ns)
+            writer.write_message("/gripper", multi,
+                                 {"layout": {"dim": [{"label": "g", "size": 3, "stride": 3}], "data_offset": 0},
+                                  "data": [float(k), 2.0 * k, 0.5]},
                                  log_time=ns, publish_time=ns)
         for k in range(100):
             ns = start + k * 20_000_000
