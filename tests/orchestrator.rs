@@ -600,6 +600,34 @@ fn the_smoke_pipeline_runs() {
     assert_eq!(refined["episodes"], 8);
     assert!(refined["ci_low"].as_f64().unwrap() <= refined["success_rate"].as_f64().unwrap());
     assert!(refined["imagined_success_rate"].is_f64(), "{refined}");
+    // The imagined rollouts of each kept iteration, also as MCAP, read back to the same frames.
+    let refine = status["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "refine@1")
+        .unwrap();
+    let rollouts = Path::new(refine["artifact"].as_str().unwrap()).join("rollouts");
+    let table = flywheel::data::ingest::load(&rollouts.join("iteration_0002.parquet")).unwrap();
+    let source = flywheel::data::ingest::Source::Mcap(flywheel::data::mcap::export_mapping(true));
+    let from_mcap = flywheel::data::ingest::read(
+        &source,
+        &rollouts.join("iteration_0002.mcap"),
+        &Default::default(),
+    )
+    .unwrap();
+    assert_eq!(from_mcap.episodes.len(), table.episodes.len());
+    for (a, b) in table.episodes.iter().zip(&from_mcap.episodes) {
+        let images = |e: &flywheel::data::trajectory::Episode| {
+            e.frames.iter().map(|f| f.image.clone()).collect::<Vec<_>>()
+        };
+        assert_eq!(images(a), images(b));
+        assert_eq!(a.frames[0].action, b.frames[0].action);
+        assert!(
+            b.frames[0].state.iter().all(|s| s.is_nan()),
+            "imagined: no state"
+        );
+    }
     // Round 2's fold appended to round 1's: 10 collected + 2 + 2 episodes.
     let fold = status["stages"]
         .as_array()

@@ -6,8 +6,8 @@
 //!
 //! Inputs: `policy` (a `pretrain_policy` or earlier `refine` policy), `world_model`, `reward`,
 //! `data` (start states). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`),
-//! `rollouts/` (`iteration_NNNN.parquet` imagined trajectory tables of the kept iterations and
-//! `rollouts.rrd` with a few of each).
+//! `rollouts/` (`iteration_NNNN.parquet` imagined trajectory tables of the kept iterations, the
+//! same as `iteration_NNNN.mcap` for Foxglove, and `rollouts.rrd` with a few of each).
 
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -15,8 +15,10 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::data::ingest::{self, Dataset};
 use crate::data::inspect::table_path;
-use crate::data::trajectory::{DatasetMeta, Episode, TrajectoryReader, TrajectoryWriter};
+use crate::data::mcap;
+use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts};
@@ -207,20 +209,6 @@ fn failed(e: impl std::fmt::Display) -> StageError {
     StageError::Failed(e.to_string())
 }
 
-/// Writes episodes as a trajectory table.
-pub fn write_table(
-    path: &std::path::Path,
-    meta: &DatasetMeta,
-    episodes: Vec<Episode>,
-) -> Result<(), String> {
-    let mut writer = TrajectoryWriter::create(path, meta.clone()).map_err(|e| e.to_string())?;
-    for e in episodes {
-        writer.write(e).map_err(|e| e.to_string())?;
-    }
-    writer.finish().map_err(|e| e.to_string())?;
-    Ok(())
-}
-
 /// The learning curve as Parquet columns and Rerun scalars.
 pub fn write_curve(
     dir: &std::path::Path,
@@ -251,7 +239,7 @@ pub fn write_curve(
 impl Stage for RefineStage {
     type Params = RefineParams;
     const KIND: &'static str = "refine";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
@@ -388,8 +376,12 @@ impl Stage for RefineStage {
             if done % p.keep_rollouts_every == 0 || done == p.iterations {
                 let name = format!("iteration_{done:04}");
                 let rollouts = env.episodes(&name, 0, table_meta.state_names.len());
+                let table = Dataset {
+                    meta: table_meta.clone(),
+                    episodes: rollouts,
+                };
                 ckpt.save_with(&format!("{name}.parquet"), |path| {
-                    write_table(path, &table_meta, rollouts)
+                    ingest::save(table, path).map(drop)
                 })
                 .map_err(failed)?
                 .map_err(failed)?;
@@ -436,7 +428,15 @@ impl Stage for RefineStage {
             let target = rollouts.join(format!("{name}.parquet"));
             std::fs::copy(&path, &target)
                 .map_err(|e| StageError::io(target.display().to_string(), e))?;
-            let (_, mut kept) = TrajectoryReader::read_all(&target).map_err(failed)?;
+            let kept = ingest::load(&target).map_err(failed)?;
+            // The same rollouts for Foxglove and the `mcap` tools.
+            mcap::write(
+                &kept,
+                &rollouts.join(format!("{name}.mcap")),
+                mcap::ImageChannel::Raw,
+            )
+            .map_err(failed)?;
+            let mut kept = kept.episodes;
             kept.truncate(p.preview_rollouts);
             preview.push((format!("iteration/{done}"), kept));
         }

@@ -230,10 +230,13 @@ fn decode_vector(
                 .ok_or("JSON message has no `action`, `state` or `data` array")?;
             let values = values
                 .iter()
-                .map(|v| {
-                    v.as_f64()
+                // JSON has no NaN: writers (ours among them) put null for it.
+                .map(|v| match v {
+                    serde_json::Value::Null => Ok(f32::NAN),
+                    v => v
+                        .as_f64()
                         .map(|x| x as f32)
-                        .ok_or("a non-number in the array")
+                        .ok_or("a non-number in the array"),
                 })
                 .collect::<Result<Vec<f32>, _>>()?;
             let names = value["names"].as_array().map(|names| {
