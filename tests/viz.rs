@@ -106,3 +106,93 @@ fn rows_per_entity(path: &std::path::Path, home: &std::path::Path) -> BTreeMap<S
     }
     rows
 }
+
+/// A small pipeline whose stages all write recordings: data, a world model and its report.
+const PIPELINE: &str = "name: live\nseed: 2\nstages:\n  collect:\n    kind: collect\n    params: {task: push, image_size: 16, behaviours: [{policy: expert, episodes: 3}, {policy: random, episodes: 1}]}\n  world_model:\n    kind: train_world_model\n    inputs: {data: collect.data}\n    params: {steps: 4, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2}\n  reward:\n    kind: train_reward\n    inputs: {data: collect.data, heldout: collect.data}\n    params: {steps: 4, channels: 8, batch_size: 8}\n  fidelity:\n    kind: world_model_eval\n    inputs: {world_model: world_model.model, reward: reward.model, heldout: collect.data}\n    params: {horizons: [1, 5], episodes: 2, sampler_steps: 1}\n";
+
+fn flywheel(dir: &std::path::Path, args: &[&str]) -> std::process::Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_flywheel"))
+        .args(args)
+        .current_dir(dir)
+        .env("XDG_CONFIG_HOME", dir.join("config"))
+        .env("XDG_DATA_HOME", dir.join("data"))
+        .output()
+        .expect("flywheel runs");
+    assert!(
+        out.status.success(),
+        "flywheel {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+#[test]
+fn a_run_streams_its_recordings_live_to_a_viewer() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("live.yaml"), PIPELINE).unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let received = dir.path().join("received.rrd");
+    // A headless gRPC server standing in for the viewer, saving what reaches it.
+    let mut server = Command::new("rerun")
+        .args(["--serve-grpc", "--port", &port.to_string(), "--save"])
+        .arg(&received)
+        .env("XDG_CONFIG_HOME", dir.path().join("config"))
+        .env("XDG_DATA_HOME", dir.path().join("data"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("the `rerun` CLI runs");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the server never listened"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    flywheel(dir.path(), &["run", "live.yaml", "-q", "--connect", &url]);
+    // SIGINT lets the server finish its file.
+    unsafe { libc::kill(server.id() as i32, libc::SIGINT) };
+    server.wait().unwrap();
+    let printed = rerun(&["rrd", "print", received.to_str().unwrap()], dir.path());
+    for stage in ["collect", "world_model", "fidelity"] {
+        let id = format!("\"flywheel-{stage}\"");
+        assert!(printed.contains(&id), "{id} never arrived:\n{printed}");
+    }
+}
+
+#[test]
+fn a_headless_viewer_screenshots_imagined_beside_real_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("live.yaml"), PIPELINE).unwrap();
+    flywheel(dir.path(), &["run", "live.yaml", "-q"]);
+    let png = dir.path().join("fidelity.png");
+    flywheel(
+        dir.path(),
+        &[
+            "view",
+            "fidelity",
+            "--screenshot",
+            png.to_str().unwrap(),
+            "--window-size",
+            "640x360",
+        ],
+    );
+    let shot = image::open(&png).expect("a PNG").into_rgb8();
+    assert!(
+        shot.width() >= 640 && shot.height() >= 360,
+        "{}x{}",
+        shot.width(),
+        shot.height()
+    );
+    // A rendered viewer, not a blank frame: many distinct colours.
+    let mut colours: Vec<[u8; 3]> = shot.pixels().map(|p| p.0).collect();
+    colours.sort_unstable();
+    colours.dedup();
+    assert!(colours.len() > 100, "{} colours", colours.len());
+}

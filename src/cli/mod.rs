@@ -64,6 +64,10 @@ enum Command {
         /// Print errors and warnings only.
         #[arg(long, short)]
         quiet: bool,
+        /// Also stream the recordings stages write to a running Rerun viewer, live.
+        #[arg(long, value_name = "ADDR", num_args = 0..=1,
+              default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+        connect: Option<String>,
     },
     /// Show which stages are cached, stale (and why) or new.
     Plan {
@@ -146,6 +150,13 @@ enum Command {
         /// Only print the recordings' paths.
         #[arg(long)]
         print: bool,
+        /// Render the recordings in a headless viewer and save a screenshot (needs the
+        /// `rerun` CLI and a Vulkan driver; Mesa's software one works).
+        #[arg(long, value_name = "FILE.png", conflicts_with = "print")]
+        screenshot: Option<PathBuf>,
+        /// The screenshot's size in logical points.
+        #[arg(long, value_name = "WxH", default_value = "1280x720")]
+        window_size: String,
     },
     /// List the stage kinds.
     Kinds,
@@ -234,8 +245,12 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             force,
             dry_run,
             quiet,
+            connect,
         } => {
             let (pipeline, store) = target.load(&registry)?;
+            if let Some(url) = &connect {
+                crate::viz::connect(url).map_err(|e| Usage(format!("--connect {e}")))?;
+            }
             let opts = RunOptions {
                 jobs,
                 force,
@@ -301,7 +316,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             target,
             store,
             print,
-        } => view(&target, &store, print),
+            screenshot,
+            window_size,
+        } => view(&target, &store, print, screenshot.as_deref(), &window_size),
         Command::Kinds => {
             for k in registry.kinds() {
                 println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
@@ -567,7 +584,13 @@ fn recordings_in(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-fn view(target: &str, store: &Path, print: bool) -> Result<ExitCode> {
+fn view(
+    target: &str,
+    store: &Path,
+    print: bool,
+    screenshot: Option<&Path>,
+    window_size: &str,
+) -> Result<ExitCode> {
     let store = Store::open(store)?;
     let run_dir = store.runs_dir().join(target);
     let record = if run_dir.join("state.json").exists() {
@@ -608,6 +631,37 @@ fn view(target: &str, store: &Path, print: bool) -> Result<ExitCode> {
                 "the Rerun viewer is not installed: `pip install rerun-sdk==0.36.3`, then `rerun FILE.rrd`"
             );
         }
+        return Ok(ExitCode::SUCCESS);
+    }
+    if let Some(png) = screenshot {
+        // Headless: an offscreen viewer on any Vulkan adapter (llvmpipe without a GPU), on a
+        // free port so it never meets another viewer.
+        let out = std::process::Command::new("rerun")
+            .args([
+                "--headless",
+                "--renderer",
+                "vulkan",
+                "--port",
+                "auto",
+                "--window-size",
+            ])
+            .arg(window_size)
+            .arg("--screenshot-to")
+            .arg(png)
+            .args(&files)
+            .output()?;
+        if !out.status.success() || !png.exists() {
+            return Err(anyhow!(
+                "the headless viewer could not take the screenshot ({}): {}",
+                out.status,
+                String::from_utf8_lossy(&out.stderr)
+                    .lines()
+                    .filter(|l| l.contains("panicked") || l.contains("rror"))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ));
+        }
+        println!("{}", png.display());
         return Ok(ExitCode::SUCCESS);
     }
     let status = std::process::Command::new("rerun").args(&files).status()?;

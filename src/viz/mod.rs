@@ -14,15 +14,39 @@ pub struct VizError {
     message: String,
 }
 
+/// Where recordings also stream, live, when `flywheel run --connect` set it.
+static LIVE: std::sync::OnceLock<rerun::external::re_uri::ProxyUri> = std::sync::OnceLock::new();
+
+/// Streams every recording made from now on to a running viewer too, at `url`
+/// (`rerun+http://HOST:PORT/proxy`, what `rerun` prints when it starts), besides saving it.
+pub fn connect(url: &str) -> Result<(), String> {
+    use rerun::external::re_uri::RedapUri;
+    match url.parse::<RedapUri>() {
+        Ok(RedapUri::Proxy(uri)) => LIVE
+            .set(uri)
+            .map_err(|_| "already streaming to a viewer".to_owned()),
+        Ok(_) => Err(format!(
+            "{url} is not a viewer's proxy address (rerun+http://HOST:PORT/proxy)"
+        )),
+        Err(e) => Err(format!("{url}: {e}")),
+    }
+}
+
 fn recording(path: &Path, name: &str) -> Result<rerun::RecordingStream, VizError> {
     let err = |e: &dyn std::fmt::Display| VizError {
         path: path.to_path_buf(),
         message: e.to_string(),
     };
-    let rec = rerun::RecordingStreamBuilder::new("flywheel")
-        .recording_id(format!("flywheel-{name}"))
-        .save(path)
-        .map_err(|e| err(&e))?;
+    let builder =
+        rerun::RecordingStreamBuilder::new("flywheel").recording_id(format!("flywheel-{name}"));
+    let rec = match LIVE.get() {
+        None => builder.save(path),
+        Some(uri) => {
+            let file = rerun::sink::FileSink::new(path).map_err(|e| err(&e))?;
+            builder.set_sinks((file, rerun::sink::GrpcSink::new(uri.clone())))
+        }
+    }
+    .map_err(|e| err(&e))?;
     // Wall-clock time would make two identical runs give different recordings.
     rec.set_log_time_enabled(false);
     Ok(rec)
