@@ -158,6 +158,17 @@ enum Command {
         #[arg(long, value_name = "WxH", default_value = "1280x720")]
         window_size: String,
     },
+    /// Write a Markdown report with PNG charts of a run (default: the last one): success with
+    /// intervals, learning curves, losses, world-model fidelity.
+    Report {
+        /// A run id (default: the last run).
+        run: Option<String>,
+        #[arg(long, value_name = "DIR", default_value = "artifacts")]
+        store: PathBuf,
+        /// Where to write it (default: the run's record directory, `runs/<id>/report/`).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
     /// List the stage kinds.
     Kinds,
     /// Print the JSON Schema of pipeline files (committed as schemas/pipeline.schema.json).
@@ -319,6 +330,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             screenshot,
             window_size,
         } => view(&target, &store, print, screenshot.as_deref(), &window_size),
+        Command::Report { run, store, out } => report(run.as_deref(), &store, out),
         Command::Kinds => {
             for k in registry.kinds() {
                 println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
@@ -568,6 +580,44 @@ fn inspect(dataset: &Path) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The run named `target` when it is a run id, else the last run.
+fn run_record(store: &Store, target: Option<&str>) -> Result<crate::pipeline::RunRecord> {
+    if let Some(target) = target {
+        let state = store.runs_dir().join(target).join("state.json");
+        if state.exists() {
+            return Ok(serde_json::from_str(&std::fs::read_to_string(state)?)?);
+        }
+    }
+    Ok(runner::last_run(store)
+        .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?)
+}
+
+fn report(run: Option<&str>, store: &Path, out: Option<PathBuf>) -> Result<ExitCode> {
+    let store = Store::open(store)?;
+    let record = run_record(&store, run)?;
+    if let Some(run) = run
+        && record.run_id != run
+    {
+        return Err(Usage(format!("no run `{run}` in {}", store.root().display())).into());
+    }
+    let stages: Vec<crate::viz::report::StageArtifact> = record
+        .stages
+        .iter()
+        .filter_map(|s| {
+            Some(crate::viz::report::StageArtifact {
+                name: s.name.clone(),
+                kind: s.kind.clone(),
+                dir: PathBuf::from(s.artifact.as_ref()?),
+            })
+        })
+        .collect();
+    let out = out.unwrap_or_else(|| store.runs_dir().join(&record.run_id).join("report"));
+    let title = format!("{} (run {})", record.name, record.run_id);
+    let path = crate::viz::report::write_report(&title, &stages, &out)?;
+    println!("{}", path.display());
+    Ok(ExitCode::SUCCESS)
+}
+
 /// Every `.rrd` under `dir`, sorted.
 fn recordings_in(dir: &Path, out: &mut Vec<PathBuf>) {
     let Ok(entries) = std::fs::read_dir(dir) else {
@@ -592,15 +642,7 @@ fn view(
     window_size: &str,
 ) -> Result<ExitCode> {
     let store = Store::open(store)?;
-    let run_dir = store.runs_dir().join(target);
-    let record = if run_dir.join("state.json").exists() {
-        serde_json::from_str::<crate::pipeline::RunRecord>(&std::fs::read_to_string(
-            run_dir.join("state.json"),
-        )?)?
-    } else {
-        runner::last_run(&store)
-            .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?
-    };
+    let record = run_record(&store, Some(target))?;
     let is_run = record.run_id == target;
     let mut files = Vec::new();
     for s in &record.stages {

@@ -40,3 +40,44 @@ pub fn write_columns(path: &Path, columns: &[(&str, Vec<f64>)]) -> Result<(), Da
     writer.close().map_err(parquet_err)?;
     Ok(())
 }
+
+/// Reads every numeric column of a small table (as [`write_columns`] writes) as f64.
+pub fn read_columns(path: &Path) -> Result<Vec<(String, Vec<f64>)>, DataError> {
+    let file = File::open(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let parquet_err = |source| DataError::Parquet {
+        path: path.to_path_buf(),
+        source,
+    };
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(parquet_err)?
+        .build()
+        .map_err(parquet_err)?;
+    let mut columns: Vec<(String, Vec<f64>)> = Vec::new();
+    for batch in reader {
+        let batch = batch.map_err(|source| DataError::Arrow {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        for (i, field) in batch.schema().fields().iter().enumerate() {
+            let Ok(values) = arrow::compute::cast(batch.column(i), &DataType::Float64) else {
+                continue;
+            };
+            let values = values
+                .as_any()
+                .downcast_ref::<Float64Array>()
+                .expect("cast to Float64");
+            let target = match columns.iter_mut().find(|(n, _)| n == field.name()) {
+                Some((_, v)) => v,
+                None => {
+                    columns.push((field.name().clone(), Vec::new()));
+                    &mut columns.last_mut().expect("just pushed").1
+                }
+            };
+            target.extend(values.iter().map(|v| v.unwrap_or(f64::NAN)));
+        }
+    }
+    Ok(columns)
+}

@@ -3,6 +3,8 @@
 //! `.../action`, `.../reward`, `.../success`, on the `frame_index` timeline and a global `step`
 //! timeline.
 
+pub mod report;
+
 use std::path::Path;
 
 use crate::data::trajectory::{DatasetMeta, Episode};

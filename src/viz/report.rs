@@ -1,0 +1,373 @@
+//! `flywheel report`: a Markdown page with PNG charts of a run, for people who are not at a
+//! viewer. It reads artifacts (never writes them): evaluation summaries as success bars with
+//! their Wilson intervals, learning curves, training losses and world-model fidelity.
+//! Charts are drawn with plotters into an RGB buffer with a bundled DejaVu Sans subset
+//! (`assets/`), so no system font is needed.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+use serde_json::Value;
+
+use super::VizError;
+use crate::data::scalars::read_columns;
+
+/// A stage of the run: its name, kind and artifact directory.
+pub struct StageArtifact {
+    pub name: String,
+    pub kind: String,
+    pub dir: PathBuf,
+}
+
+const WIDTH: u32 = 900;
+const HEIGHT: u32 = 420;
+const FONT: &str = "sans-serif";
+static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans-subset.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The bundled font is known good; a failure would only lose the labels.
+        let _ = plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES);
+    });
+}
+
+fn fail(path: &Path, e: impl std::fmt::Display) -> VizError {
+    VizError {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+/// The chart's pixels, drawn by `draw`, saved as PNG at `path`.
+fn chart(
+    path: &Path,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String>,
+) -> Result<(), VizError> {
+    register_font();
+    let mut pixels = vec![0u8; (WIDTH * HEIGHT * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (WIDTH, HEIGHT)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| fail(path, e))?;
+        draw(&root).map_err(|e| fail(path, e))?;
+        root.present().map_err(|e| fail(path, e))?;
+    }
+    let png =
+        crate::data::trajectory::encode_png(&pixels, WIDTH, HEIGHT).map_err(|e| fail(path, e))?;
+    std::fs::write(path, png).map_err(|e| fail(path, e))
+}
+
+fn series_colour(i: usize) -> RGBColor {
+    const COLOURS: [RGBColor; 6] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+    ];
+    COLOURS[i % COLOURS.len()]
+}
+
+/// Named (x, y) series on one chart.
+type Series = Vec<(String, Vec<(f64, f64)>)>;
+
+fn line_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &Series,
+) -> Result<(), VizError> {
+    let points = || {
+        series
+            .iter()
+            .flat_map(|(_, p)| p.iter())
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+    };
+    let (x0, x1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (x, _)| {
+        (a.min(*x), b.max(*x))
+    });
+    let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (_, y)| {
+        (a.min(*y), b.max(*y))
+    });
+    if !x0.is_finite() {
+        return Err(fail(path, "nothing to plot"));
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-3);
+    chart(path, |root| {
+        let e = |e: &dyn std::fmt::Display| e.to_string();
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1.max(x0 + 1.0), (y0 - pad)..(y1 + pad))
+            .map_err(|x| e(&x))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(|x| e(&x))?;
+        for (i, (name, points)) in series.iter().enumerate() {
+            let colour = series_colour(i);
+            chart
+                .draw_series(LineSeries::new(
+                    points.iter().copied(),
+                    colour.stroke_width(2),
+                ))
+                .map_err(|x| e(&x))?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .label_font((FONT, 13))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|x| e(&x))
+    })
+}
+
+/// One bar per policy with its 95% interval as a whisker.
+struct Bar {
+    label: String,
+    value: f64,
+    low: f64,
+    high: f64,
+}
+
+fn bar_chart(path: &Path, title: &str, bars: &[Bar]) -> Result<(), VizError> {
+    let n = bars.len() as f64;
+    chart(path, |root| {
+        let e = |e: &dyn std::fmt::Display| e.to_string();
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5..(n - 0.5), 0.0..1.0)
+            .map_err(|x| e(&x))?;
+        let labels: Vec<String> = bars.iter().map(|b| b.label.clone()).collect();
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(bars.len())
+            .x_label_formatter(&|x| {
+                let i = x.round();
+                if (x - i).abs() < 1e-6 && i >= 0.0 {
+                    labels.get(i as usize).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc("success rate (95% Wilson interval)")
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(|x| e(&x))?;
+        for (i, bar) in bars.iter().enumerate() {
+            let x = i as f64;
+            let colour = series_colour(i);
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.35, 0.0), (x + 0.35, bar.value)],
+                    colour.mix(0.8).filled(),
+                )))
+                .map_err(|x| e(&x))?;
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(x, bar.low), (x, bar.high)],
+                    BLACK.stroke_width(2),
+                )))
+                .map_err(|x| e(&x))?;
+            chart
+                .draw_series([bar.low, bar.high].map(|y| {
+                    PathElement::new(vec![(x - 0.08, y), (x + 0.08, y)], BLACK.stroke_width(2))
+                }))
+                .map_err(|x| e(&x))?;
+        }
+        Ok(())
+    })
+}
+
+fn read_json(path: &Path) -> Option<Value> {
+    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+}
+
+/// A curve `(x, y)` from a small Parquet table's columns.
+fn curve(path: &Path, x: &str, y: &str) -> Option<Vec<(f64, f64)>> {
+    let columns = read_columns(path).ok()?;
+    let column = |name: &str| columns.iter().find(|(n, _)| n == name).map(|(_, v)| v);
+    Some(
+        column(x)?
+            .iter()
+            .copied()
+            .zip(column(y)?.iter().copied())
+            .collect(),
+    )
+}
+
+/// Writes `out/report.md` and its charts; returns the report's path.
+pub fn write_report(
+    title: &str,
+    stages: &[StageArtifact],
+    out: &Path,
+) -> Result<PathBuf, VizError> {
+    std::fs::create_dir_all(out).map_err(|e| fail(out, e))?;
+    let mut md = format!("# {title}\n\n");
+    let of_kind = |kinds: &[&str]| -> Vec<&StageArtifact> {
+        stages
+            .iter()
+            .filter(|s| kinds.contains(&s.kind.as_str()))
+            .collect()
+    };
+
+    for stage in of_kind(&["evaluate"]) {
+        let summary_dir = stage.dir.join("summary");
+        let Some(summary) = read_json(&summary_dir.join("summary.json")) else {
+            continue;
+        };
+        let mut bars = Vec::new();
+        if let Some(policies) = summary["policies"].as_object() {
+            for (name, p) in policies {
+                let get = |k: &str| p[k].as_f64().unwrap_or(f64::NAN);
+                bars.push(Bar {
+                    label: name.clone(),
+                    value: get("success_rate"),
+                    low: get("ci_low"),
+                    high: get("ci_high"),
+                });
+            }
+        }
+        let file = format!("{}_success.png", stage.name);
+        let episodes = summary["policies"]
+            .as_object()
+            .and_then(|p| p.values().next())
+            .and_then(|p| p["episodes"].as_u64())
+            .unwrap_or(0);
+        bar_chart(
+            &out.join(&file),
+            &format!(
+                "{}: ground-truth success ({episodes} held-out episodes)",
+                stage.name
+            ),
+            &bars,
+        )?;
+        let _ = write!(
+            md,
+            "## {}: evaluation\n\n![success]({file})\n\n",
+            stage.name
+        );
+        if let Ok(table) = std::fs::read_to_string(summary_dir.join("summary.md")) {
+            md.push_str(&table);
+            md.push('\n');
+        }
+    }
+
+    let curves = |kinds: &[&str], file: &str, column: &str| -> Series {
+        of_kind(kinds)
+            .into_iter()
+            .filter_map(|s| {
+                Some((
+                    s.name.clone(),
+                    curve(&s.dir.join("curves").join(file), "iteration", column)?,
+                ))
+            })
+            .collect()
+    };
+    let imagined = curves(&["refine"], "learning.parquet", "success_rate");
+    let real = curves(&["online_ppo"], "learning.parquet", "success_rate");
+    for (series, file, what) in [
+        (
+            imagined,
+            "refine_success.png",
+            "refinement: success of the iteration's rollouts in imagination",
+        ),
+        (
+            real,
+            "online_success.png",
+            "online PPO: success of the iteration's real rollouts",
+        ),
+    ] {
+        if series.is_empty() {
+            continue;
+        }
+        line_chart(&out.join(file), what, "iteration", "success rate", &series)?;
+        let _ = write!(md, "## {}\n\n![{file}]({file})\n\n", upper_first(what));
+    }
+
+    let losses: Series = of_kind(&["train_world_model", "pretrain_policy"])
+        .into_iter()
+        .filter_map(|s| {
+            let file = if s.kind == "pretrain_policy" {
+                "bc.parquet"
+            } else {
+                "loss.parquet"
+            };
+            Some((
+                s.name.clone(),
+                curve(&s.dir.join("curves").join(file), "step", "loss")?,
+            ))
+        })
+        .collect();
+    if !losses.is_empty() {
+        line_chart(
+            &out.join("training_loss.png"),
+            "training losses",
+            "step",
+            "loss",
+            &losses,
+        )?;
+        md.push_str("## Training losses\n\n![training losses](training_loss.png)\n\n");
+    }
+
+    for stage in of_kind(&["world_model_eval"]) {
+        let Some(f) = read_json(&stage.dir.join("report/fidelity.json")) else {
+            continue;
+        };
+        let numbers = |k: &str| -> Vec<f64> {
+            f[k].as_array()
+                .map(|a| a.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect())
+                .unwrap_or_default()
+        };
+        let horizons = numbers("horizons");
+        let pair = |k: &str| horizons.iter().copied().zip(numbers(k)).collect::<Vec<_>>();
+        let series = vec![
+            ("world model".to_owned(), pair("psnr")),
+            ("copy last frame".to_owned(), pair("psnr_copy_last")),
+        ];
+        let file = format!("{}_psnr.png", stage.name);
+        line_chart(
+            &out.join(&file),
+            &format!("{}: open-loop PSNR on held-out episodes", stage.name),
+            "horizon (steps)",
+            "PSNR (dB)",
+            &series,
+        )?;
+        let _ = write!(
+            md,
+            "## {}: world-model fidelity\n\n![psnr]({file})\n\n",
+            stage.name
+        );
+        if let Some(auc) = f["reward_auc"].as_f64() {
+            let _ = writeln!(md, "Reward model AUC on held-out frames: {auc:.3}.\n");
+        }
+    }
+    let path = out.join("report.md");
+    std::fs::write(&path, md).map_err(|e| fail(&path, e))?;
+    Ok(path)
+}
+
+fn upper_first(text: &str) -> String {
+    let mut chars = text.chars();
+    chars
+        .next()
+        .map(|c| c.to_uppercase().collect::<String>() + chars.as_str())
+        .unwrap_or_default()
+}
