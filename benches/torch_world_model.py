@@ -1,6 +1,7 @@
 """PyTorch reference for `cargo bench --bench world_model`: the identical U-Net (channels
 [32, 64], 1 block per level, AdaGN conditioning, cond 64, 18 input channels, 42-wide two-hot
-action) with the same EDM loss, timed the same way on 2 threads. Exits 1 without torch."""
+action) with the same EDM loss, timed the same way on 2 threads. Usage: torch_world_model.py
+[silu|hard_swish] (the U-Net's nonlinearity, as in burn). Exits 1 without torch."""
 import math
 import sys
 import time
@@ -17,6 +18,7 @@ torch.set_num_threads(2)
 torch.manual_seed(0)
 SIZE, CH, COND, IN_CH, ACT = 32, [32, 64], 64, 18, 42
 SIGMA_DATA = 0.5
+ACTIVATION = {"silu": F.silu, "hard_swish": F.hardswish}[sys.argv[1] if len(sys.argv) > 1 else "silu"]
 
 
 def conv3(cin, cout, stride=1):
@@ -32,9 +34,9 @@ class ResBlock(nn.Module):
         self.skip = nn.Conv2d(cin, cout, 1) if cin != cout else None
 
     def forward(self, x, cond):
-        h = self.conv1(F.silu(self.norm1(x)))
+        h = self.conv1(ACTIVATION(self.norm1(x)))
         scale, shift = self.ada(cond)[:, :, None, None].chunk(2, dim=1)
-        h = self.conv2(F.silu(self.norm2(h) * (scale + 1) + shift))
+        h = self.conv2(ACTIVATION(self.norm2(h) * (scale + 1) + shift))
         return h + (self.skip(x) if self.skip is not None else x)
 
 
@@ -63,8 +65,8 @@ class UNet(nn.Module):
 
     def forward(self, x, c_noise, act):
         arg = c_noise[:, None] * self.freqs[None]
-        noise = self.noise_out(F.silu(self.noise_in(torch.cat([arg.sin(), arg.cos()], 1))))
-        cond = F.silu(noise + self.cond_in(act))
+        noise = self.noise_out(ACTIVATION(self.noise_in(torch.cat([arg.sin(), arg.cos()], 1))))
+        cond = ACTIVATION(noise + self.cond_in(act))
         h = self.conv_in(x)
         skips = []
         for block, rs in zip(self.down, self.down_rs):
@@ -77,7 +79,7 @@ class UNet(nn.Module):
             if i > 0:
                 h = rs(F.interpolate(h, scale_factor=2.0, mode="nearest"))
             h = block(torch.cat([h, skips.pop()], 1), cond)
-        return self.conv_out(F.silu(self.norm_out(h)))
+        return self.conv_out(ACTIVATION(self.norm_out(h)))
 
 
 def precond(sigma):

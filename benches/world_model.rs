@@ -1,7 +1,8 @@
 //! The default world model's cost on this machine: one training step (batch 16, 32x32) and
 //! imagined frames per second (batch 32, 3 Euler steps and 1 step), with the reference run of
 //! the identical network in PyTorch (`benches/torch_world_model.py`) side by side when
-//! `python3 -c "import torch"` works. `cargo bench --bench world_model`.
+//! `python3 -c "import torch"` works; once with DIAMOND's SiLU and once with hard-swish.
+//! `cargo bench --bench world_model`.
 
 use std::process::Command;
 use std::time::Instant;
@@ -12,13 +13,23 @@ use rand_pcg::Pcg64;
 
 use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
 use flywheel::model::edm::Sampler;
-use flywheel::model::unet::UNetConfig;
+use flywheel::model::unet::{Activation, UNetConfig};
 use flywheel::model::world_model::{TrainSettings, Trainer, WorldModelSpec, windows};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
 
 fn main() {
+    for activation in [Activation::Silu, Activation::HardSwish] {
+        bench(activation);
+    }
+}
+
+fn bench(activation: Activation) {
+    let name = match activation {
+        Activation::Silu => "silu",
+        Activation::HardSwish => "hard_swish",
+    };
     let size = 32;
     let encoder = ActionEncoder::new(EncodingKind::TwoHot, 21, vec![-1.0, -1.0], vec![1.0, 1.0]);
     let mut spec = WorldModelSpec {
@@ -33,6 +44,7 @@ fn main() {
             in_channels: 0,
             out_channels: 3,
             cond_inputs: encoder.width(),
+            activation,
         },
         encoder,
     };
@@ -55,7 +67,7 @@ fn main() {
     let device = Device::flex().autodiff();
     let mut trainer = Trainer::new(&spec, &device, 1);
     println!(
-        "world model: {} parameters, 32x32, context 4 + reference",
+        "world model ({name}): {} parameters, 32x32, context 4 + reference",
         trainer.model().num_params()
     );
     for _ in 0..3 {
@@ -100,7 +112,7 @@ fn main() {
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_world_model.py");
     match Command::new("python3")
-        .args([script])
+        .args([script, name])
         .env("OMP_WAIT_POLICY", "PASSIVE")
         .output()
     {

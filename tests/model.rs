@@ -27,6 +27,7 @@ fn spec(size: usize) -> WorldModelSpec {
             in_channels: 0,
             out_channels: 3,
             cond_inputs: encoder.width(),
+            activation: Default::default(),
         },
         encoder,
     };

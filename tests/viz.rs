@@ -205,17 +205,27 @@ fn a_report_charts_the_run_in_markdown_and_png() {
     let out = dir.path().join("report");
     flywheel(dir.path(), &["report", "--out", out.to_str().unwrap()]);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.contains("## Training losses") && md.contains("world-model fidelity"), "{md}");
+    assert!(
+        md.contains("## Training losses") && md.contains("world-model fidelity"),
+        "{md}"
+    );
     let images: Vec<&str> = md
         .lines()
         .filter_map(|l| l.strip_prefix("![")?.split_once("](")?.1.strip_suffix(')'))
         .collect();
-    assert_eq!(images, vec!["training_loss.png", "fidelity_psnr.png"], "{md}");
+    assert_eq!(
+        images,
+        vec!["training_loss.png", "fidelity_psnr.png"],
+        "{md}"
+    );
     for image in images {
         let chart = image::open(out.join(image)).expect("a PNG").into_rgb8();
         assert_eq!((chart.width(), chart.height()), (900, 420));
         // Axes, labels and lines, not a blank canvas.
-        let dark = chart.pixels().filter(|p| p.0.iter().all(|&c| c < 100)).count();
+        let dark = chart
+            .pixels()
+            .filter(|p| p.0.iter().all(|&c| c < 100))
+            .count();
         assert!(dark > 500, "{image}: {dark} dark pixels");
     }
 }

@@ -5,7 +5,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::interpolate::{Interpolate2dConfig, InterpolateMode};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::silu;
+use burn::tensor::activation::{hard_swish, silu};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -26,6 +26,34 @@ pub struct UNetConfig {
     pub out_channels: usize,
     /// Width of the extra conditioning input (the encoded action).
     pub cond_inputs: usize,
+    /// The nonlinearity (DIAMOND's SiLU by default).
+    #[serde(default, skip_serializing_if = "Activation::is_silu")]
+    pub activation: Activation,
+}
+
+/// The U-Net's nonlinearity. SiLU is the published choice; hard-swish (x * relu6(x + 3) / 6,
+/// MobileNetV3's piecewise-linear SiLU) needs no exponential, which on burn's CPU backend is a
+/// scalar libm call per element and was a third of a training step (`cargo bench --bench
+/// world_model` reports both).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    #[default]
+    Silu,
+    HardSwish,
+}
+
+impl Activation {
+    pub fn is_silu(&self) -> bool {
+        *self == Activation::Silu
+    }
+
+    pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
+        match self {
+            Activation::Silu => silu(x),
+            Activation::HardSwish => hard_swish(x),
+        }
+    }
 }
 
 impl UNetConfig {
@@ -70,11 +98,15 @@ pub struct ResBlock {
     norm2: GroupNorm,
     conv2: Conv2d,
     skip: Option<Conv2d>,
+    #[module(skip)]
+    activation: Activation,
 }
 
 impl ResBlock {
-    fn new(cin: usize, cout: usize, cond_dim: usize, device: &Device) -> ResBlock {
+    fn new(cin: usize, cout: usize, config: &UNetConfig, device: &Device) -> ResBlock {
+        let cond_dim = config.cond_dim;
         ResBlock {
+            activation: config.activation,
             norm1: norm(cin, device),
             conv1: conv3(cin, cout, 1, device),
             ada: LinearConfig::new(cond_dim, 2 * cout).init(device),
@@ -86,13 +118,14 @@ impl ResBlock {
 
     fn forward(&self, x: Tensor<4>, cond: Tensor<2>) -> Tensor<4> {
         let [b, _, _, _] = x.dims();
-        let h = self.conv1.forward(silu(self.norm1.forward(x.clone())));
+        let act = self.activation;
+        let h = self.conv1.forward(act.apply(self.norm1.forward(x.clone())));
         let c = h.dims()[1];
         let ada = self.ada.forward(cond).reshape([b, 2 * c, 1, 1]);
         let scale = ada.clone().slice([0..b, 0..c, 0..1, 0..1]);
         let shift = ada.slice([0..b, c..2 * c, 0..1, 0..1]);
         let h = self.norm2.forward(h) * (scale + 1.0) + shift;
-        let h = self.conv2.forward(silu(h));
+        let h = self.conv2.forward(act.apply(h));
         let s = match &self.skip {
             Some(conv) => conv.forward(x),
             None => x,
@@ -119,27 +152,30 @@ pub struct UNet {
     up: Vec<Level>,
     norm_out: GroupNorm,
     conv_out: Conv2d,
+    #[module(skip)]
+    activation: Activation,
 }
 
 impl UNet {
     pub fn new(config: &UNetConfig, device: &Device) -> UNet {
         let ch = &config.channels;
         let n = ch.len();
-        let cd = config.cond_dim;
         let down = (0..n)
             .map(|i| {
                 let cin = if i == 0 { ch[0] } else { ch[i - 1] };
                 Level {
                     blocks: (0..config.blocks)
-                        .map(|k| ResBlock::new(if k == 0 { cin } else { ch[i] }, ch[i], cd, device))
+                        .map(|k| {
+                            ResBlock::new(if k == 0 { cin } else { ch[i] }, ch[i], config, device)
+                        })
                         .collect(),
                     resample: (i + 1 < n).then(|| conv3(ch[i], ch[i], 2, device)),
                 }
             })
             .collect();
         let mid = vec![
-            ResBlock::new(ch[n - 1], ch[n - 1], cd, device),
-            ResBlock::new(ch[n - 1], ch[n - 1], cd, device),
+            ResBlock::new(ch[n - 1], ch[n - 1], config, device),
+            ResBlock::new(ch[n - 1], ch[n - 1], config, device),
         ];
         // Up levels in the order they run: deepest first.
         let up = (0..n)
@@ -153,7 +189,7 @@ impl UNet {
                             ResBlock::new(
                                 if k == 0 { below + ch[i] } else { ch[i] },
                                 ch[i],
-                                cd,
+                                config,
                                 device,
                             )
                         })
@@ -162,15 +198,16 @@ impl UNet {
             })
             .collect();
         UNet {
-            noise_in: LinearConfig::new(NOISE_FEATURES, cd).init(device),
-            noise_out: LinearConfig::new(cd, cd).init(device),
-            cond_in: LinearConfig::new(config.cond_inputs.max(1), cd).init(device),
+            noise_in: LinearConfig::new(NOISE_FEATURES, config.cond_dim).init(device),
+            noise_out: LinearConfig::new(config.cond_dim, config.cond_dim).init(device),
+            cond_in: LinearConfig::new(config.cond_inputs.max(1), config.cond_dim).init(device),
             conv_in: conv3(config.in_channels, ch[0], 1, device),
             down,
             mid,
             up,
             norm_out: norm(ch[0], device),
             conv_out: conv3(ch[0], config.out_channels, 1, device),
+            activation: config.activation,
         }
     }
 
@@ -190,10 +227,11 @@ impl UNet {
 
     /// x: [B, in_channels, H, W]; c_noise: [B]; cond: [B, cond_inputs].
     pub fn forward(&self, x: Tensor<4>, c_noise: Tensor<1>, cond: Tensor<2>) -> Tensor<4> {
+        let act = self.activation;
         let noise = self
             .noise_out
-            .forward(silu(self.noise_in.forward(Self::noise_features(c_noise))));
-        let cond = silu(noise + self.cond_in.forward(cond));
+            .forward(act.apply(self.noise_in.forward(Self::noise_features(c_noise))));
+        let cond = act.apply(noise + self.cond_in.forward(cond));
         let mut h = self.conv_in.forward(x);
         let mut skips = Vec::with_capacity(self.down.len());
         for level in &self.down {
@@ -224,6 +262,6 @@ impl UNet {
                 h = block.forward(h, cond.clone());
             }
         }
-        self.conv_out.forward(silu(self.norm_out.forward(h)))
+        self.conv_out.forward(act.apply(self.norm_out.forward(h)))
     }
 }

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
 use crate::model::action_encoding::{ActionEncoder, EncodingKind};
-use crate::model::unet::UNetConfig;
+use crate::model::unet::{Activation, UNetConfig};
 use crate::model::world_model::{TrainSettings, Trainer, WorldModel, WorldModelSpec, windows};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 
@@ -45,6 +45,10 @@ pub struct TrainWorldModelParams {
     pub blocks: usize,
     #[serde(default = "cond_dim")]
     pub cond_dim: usize,
+    /// The U-Net's nonlinearity: `silu` (DIAMOND's) or `hard_swish` (no exponential: a faster
+    /// training step on CPU, see `cargo bench --bench world_model`).
+    #[serde(default, skip_serializing_if = "Activation::is_silu")]
+    pub activation: Activation,
     pub steps: usize,
     #[serde(default = "batch")]
     pub batch_size: usize,
@@ -171,6 +175,7 @@ impl Stage for TrainWorldModelStage {
                 in_channels: 0,
                 out_channels: 3,
                 cond_inputs: encoder.width(),
+                activation: p.activation,
             },
             encoder,
         };
