@@ -26,7 +26,18 @@ fn python(script: &str, args: &[&str]) {
     );
 }
 
-fn flywheel(dir: &Path, args: &[&str]) -> Output {
+/// The arguments of `flywheel ingest --format FORMAT [--map M]... [EXTRA]... SOURCE --out OUT`.
+fn ingest(format: &str, maps: &[&str], extra: &[&str], source: &str, out: &str) -> Vec<String> {
+    let mut args = vec!["ingest".to_owned(), "--format".into(), format.into()];
+    for map in maps {
+        args.extend(["--map".to_owned(), (*map).to_owned()]);
+    }
+    args.extend(extra.iter().map(|e| (*e).to_owned()));
+    args.extend([source.to_owned(), "--out".into(), out.to_owned()]);
+    args
+}
+
+fn flywheel<S: AsRef<std::ffi::OsStr>>(dir: &Path, args: &[S]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_flywheel"))
         .args(args)
         .current_dir(dir)
@@ -34,7 +45,7 @@ fn flywheel(dir: &Path, args: &[&str]) -> Output {
         .expect("flywheel runs")
 }
 
-fn ok(dir: &Path, args: &[&str]) {
+fn ok<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(dir: &Path, args: &[S]) {
     let out = flywheel(dir, args);
     assert!(
         out.status.success(),
@@ -45,7 +56,12 @@ fn ok(dir: &Path, args: &[&str]) {
 }
 
 /// Fails with exit code 2, an error containing every `needle`, and no `out` written.
-fn fails(dir: &Path, args: &[&str], needles: &[&str], out: &Path) {
+fn fails<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(
+    dir: &Path,
+    args: &[S],
+    needles: &[&str],
+    out: &Path,
+) {
     let result = flywheel(dir, args);
     let stderr = String::from_utf8_lossy(&result.stderr);
     assert_eq!(result.status.code(), Some(2), "flywheel {args:?}: {stderr}");
@@ -88,22 +104,18 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
         let out = t.path(&format!("{kind}.parquet"));
         ok(
             t.dir(),
-            &[
-                "ingest",
-                "--format",
+            &ingest(
                 "mcap",
-                "--map",
-                "action_topic=/joint_states",
-                "--map",
-                "state_topic=/cmd_vel",
-                "--map",
-                "episodes.gap=1.0",
-                "--map",
-                "align=hold",
+                &[
+                    "action_topic=/joint_states",
+                    "state_topic=/cmd_vel",
+                    "episodes.gap=1.0",
+                    "align=hold",
+                ],
+                &[],
                 bag.to_str().unwrap(),
-                "--out",
                 out.to_str().unwrap(),
-            ],
+            ),
         );
         let (meta, episodes) = read(&out);
         assert_eq!((meta.image_height, meta.image_width), (12, 16));
@@ -135,18 +147,13 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
     let bag = t.path("raw.mcap");
     ok(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
+        &ingest(
             "mcap",
-            "--map",
-            "action_topic=/gripper",
-            "--map",
-            "episodes.gap=1.0",
+            &["action_topic=/gripper", "episodes.gap=1.0"],
+            &[],
             bag.to_str().unwrap(),
-            "--out",
             out.to_str().unwrap(),
-        ],
+        ),
     );
     let (meta, episodes) = read(&out);
     assert_eq!(
@@ -159,22 +166,13 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
     let bag = t.path("raw.mcap");
     ok(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
+        &ingest(
             "mcap",
-            "--map",
-            "action_topic=/cmd_vel",
-            "--map",
-            "rate=5",
-            "--map",
-            "episodes.gap=1.0",
-            "--image-size",
-            "8x8",
+            &["action_topic=/cmd_vel", "rate=5", "episodes.gap=1.0"],
+            &["--image-size", "8x8"],
             bag.to_str().unwrap(),
-            "--out",
             out.to_str().unwrap(),
-        ],
+        ),
     );
     let (meta, episodes) = read(&out);
     assert_eq!((meta.image_height, meta.image_width, meta.fps), (8, 8, 5.0));
@@ -191,16 +189,13 @@ fn foxglove_recordings_in_protobuf_and_json_are_read() {
         let out = t.path(&format!("{kind}.parquet"));
         ok(
             t.dir(),
-            &[
-                "ingest",
-                "--format",
+            &ingest(
                 "mcap",
-                "--map",
-                "action_topic=/command",
+                &["action_topic=/command"],
+                &[],
                 file.to_str().unwrap(),
-                "--out",
                 out.to_str().unwrap(),
-            ],
+            ),
         );
         let (meta, episodes) = read(&out);
         assert_eq!(
@@ -230,14 +225,13 @@ fn lerobot_v2_1_and_v3_0_datasets_are_read() {
         let out = t.path(&format!("{version}.parquet"));
         ok(
             t.dir(),
-            &[
-                "ingest",
-                "--format",
+            &ingest(
                 "lerobot",
+                &[],
+                &[],
                 dir.to_str().unwrap(),
-                "--out",
                 out.to_str().unwrap(),
-            ],
+            ),
         );
         let (meta, episodes) = read(&out);
         assert_eq!(meta.fps, 10.0);
@@ -295,14 +289,13 @@ fn lerobot_video_features_decode_through_ffmpeg() {
         );
         let out = t.path(&format!("{version}.parquet"));
         let result = Command::new(env!("CARGO_BIN_EXE_flywheel"))
-            .args([
-                "ingest",
-                "--format",
+            .args(ingest(
                 "lerobot",
+                &[],
+                &[],
                 dir.to_str().unwrap(),
-                "--out",
                 out.to_str().unwrap(),
-            ])
+            ))
             .env("FLYWHEEL_FFMPEG", &ffmpeg)
             .output()
             .expect("flywheel runs");
@@ -331,14 +324,13 @@ fn lerobot_video_features_decode_through_ffmpeg() {
     let dir = t.path("v2.1");
     let out = t.path("none.parquet");
     let result = Command::new(env!("CARGO_BIN_EXE_flywheel"))
-        .args([
-            "ingest",
-            "--format",
+        .args(ingest(
             "lerobot",
+            &[],
+            &[],
             dir.to_str().unwrap(),
-            "--out",
             out.to_str().unwrap(),
-        ])
+        ))
         .env("PATH", "/nonexistent")
         .env_remove("FLYWHEEL_FFMPEG")
         .output()
@@ -360,14 +352,13 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
     let table = t.path("data.parquet");
     ok(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
+        &ingest(
             "lerobot",
+            &[],
+            &[],
             dir.to_str().unwrap(),
-            "--out",
             table.to_str().unwrap(),
-        ],
+        ),
     );
     let (_, original) = read(&table);
 
@@ -394,24 +385,19 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
         let back = t.path(&format!("{name}.parquet"));
         ok(
             t.dir(),
-            &[
-                "ingest",
-                "--format",
+            &ingest(
                 "mcap",
-                "--map",
-                "image_topic=/camera",
-                "--map",
-                "action_topic=/action",
-                "--map",
-                "state_topic=/state",
-                "--map",
-                "reward_topic=/reward",
-                "--map",
-                "episodes.topic=/episode",
+                &[
+                    "image_topic=/camera",
+                    "action_topic=/action",
+                    "state_topic=/state",
+                    "reward_topic=/reward",
+                    "episodes.topic=/episode",
+                ],
+                &[],
                 out.to_str().unwrap(),
-                "--out",
                 back.to_str().unwrap(),
-            ],
+            ),
         );
         let (_, episodes) = read(&back);
         assert_eq!(episodes.len(), original.len());
@@ -443,14 +429,13 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
     let back = t.path("export.parquet");
     ok(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
+        &ingest(
             "lerobot",
+            &[],
+            &[],
             out.to_str().unwrap(),
-            "--out",
             back.to_str().unwrap(),
-        ],
+        ),
     );
     let (_, episodes) = read(&back);
     assert_eq!(episodes, original);
@@ -481,31 +466,13 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
 
     fails(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
-            "mcap",
-            "--map",
-            "action_topic=/nope",
-            b,
-            "--out",
-            o,
-        ],
+        &ingest("mcap", &["action_topic=/nope"], &[], b, o),
         &["bag.mcap", "`/nope` is not in the file", "/joint_states"],
         &out,
     );
     fails(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
-            "mcap",
-            "--map",
-            "action_topic=/camera/image",
-            b,
-            "--out",
-            o,
-        ],
+        &ingest("mcap", &["action_topic=/camera/image"], &[], b, o),
         &[
             "topic `/camera/image` message 0",
             "not a supported vector message",
@@ -514,16 +481,7 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
     );
     fails(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
-            "mcap",
-            "--map",
-            "action_topc=/joint_states",
-            b,
-            "--out",
-            o,
-        ],
+        &ingest("mcap", &["action_topc=/joint_states"], &[], b, o),
         &["unknown field `action_topc`"],
         &out,
     );
@@ -533,16 +491,13 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
     fails(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
+        &ingest(
             "mcap",
-            "--map",
-            "action_topic=/joint_states",
+            &["action_topic=/joint_states"],
+            &[],
             cut.to_str().unwrap(),
-            "--out",
             o,
-        ],
+        ),
         &["cut.mcap", "truncated"],
         &out,
     );
@@ -554,16 +509,13 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
     std::fs::write(&bad, &flipped).unwrap();
     fails(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
+        &ingest(
             "mcap",
-            "--map",
-            "action_topic=/joint_states",
+            &["action_topic=/joint_states"],
+            &[],
             bad.to_str().unwrap(),
-            "--out",
             o,
-        ],
+        ),
         &["corrupt.mcap"],
         &out,
     );
@@ -576,23 +528,14 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
     std::fs::write(&episodes, text.replace("\"length\": 6", "\"length\": 9")).unwrap();
     fails(
         t.dir(),
-        &["ingest", "--format", "lerobot", d, "--out", o],
+        &ingest("lerobot", &[], &[], d, o),
         &["episode 1", "length 9", "6 rows"],
         &out,
     );
     std::fs::write(&episodes, text).unwrap();
     fails(
         t.dir(),
-        &[
-            "ingest",
-            "--format",
-            "lerobot",
-            "--map",
-            "action=observation.effort",
-            d,
-            "--out",
-            o,
-        ],
+        &ingest("lerobot", &["action=observation.effort"], &[], d, o),
         &[
             "info.json",
             "feature `observation.effort` is not in `features`",
@@ -604,7 +547,7 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
     std::fs::write(&info, original.replace("v2.1", "v9.9")).unwrap();
     fails(
         t.dir(),
-        &["ingest", "--format", "lerobot", d, "--out", o],
+        &ingest("lerobot", &[], &[], d, o),
         &["codebase_version `v9.9`"],
         &out,
     );
@@ -614,7 +557,7 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
     std::fs::write(&data, &data_bytes[..data_bytes.len() / 2]).unwrap();
     fails(
         t.dir(),
-        &["ingest", "--format", "lerobot", d, "--out", o],
+        &ingest("lerobot", &[], &[], d, o),
         &["episode_000001.parquet"],
         &out,
     );

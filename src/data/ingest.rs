@@ -60,6 +60,15 @@ impl Options {
 
 /// Reads one source.
 pub fn read(source: &Source, path: &Path, options: &Options) -> Result<Dataset, DataError> {
+    if options
+        .image_size
+        .is_some_and(|[h, w]| h == 0 || w == 0 || h.max(w) > 4096)
+    {
+        return Err(DataError::Invalid {
+            path: path.to_path_buf(),
+            message: format!("image_size {:?} is outside 1..=4096", options.image_size),
+        });
+    }
     match source {
         Source::Lerobot(mapping) => lerobot::read(path, mapping, options),
         Source::Mcap(mapping) => mcap::read(path, mapping, options),

@@ -60,20 +60,6 @@ fn invalid(path: &Path, message: impl Into<String>) -> DataError {
     }
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
-    move |source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-fn parquet_err(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> DataError + '_ {
-    move |source| DataError::Parquet {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
 /// `meta/info.json`, the parts we use.
 struct Info {
     version: String,
@@ -91,7 +77,7 @@ fn read_info(root: &Path) -> Result<Info, DataError> {
             "not a LeRobot dataset: meta/info.json is missing",
         ));
     }
-    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let text = std::fs::read_to_string(&path).map_err(DataError::io(&path))?;
     let info: Value = serde_json::from_str(&text)
         .map_err(|e| invalid(&path, format!("line {}: {e}", e.line())))?;
     let version = info["codebase_version"]
@@ -209,7 +195,7 @@ fn read_tasks(root: &Path, info: &Info) -> Result<BTreeMap<i64, String>, DataErr
 }
 
 fn jsonl(path: &Path) -> Result<Vec<(usize, Value)>, DataError> {
-    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    let text = std::fs::read_to_string(path).map_err(DataError::io(path))?;
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
@@ -297,8 +283,8 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
         if !d.is_dir() {
             continue;
         }
-        for entry in std::fs::read_dir(&d).map_err(io(&d))? {
-            let path = entry.map_err(io(&d))?.path();
+        for entry in std::fs::read_dir(&d).map_err(DataError::io(&d))? {
+            let path = entry.map_err(DataError::io(&d))?.path();
             if path.is_dir() {
                 stack.push(path);
             } else if path.extension().is_some_and(|e| e == "parquet") {
@@ -311,19 +297,12 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
 }
 
 fn read_batches(path: &Path) -> Result<Vec<RecordBatch>, DataError> {
-    let file = File::open(path).map_err(io(path))?;
+    let file = File::open(path).map_err(DataError::io(path))?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file)
-        .map_err(parquet_err(path))?
+        .map_err(DataError::parquet(path))?
         .build()
-        .map_err(parquet_err(path))?;
-    reader
-        .map(|b| {
-            b.map_err(|source| DataError::Arrow {
-                path: path.to_path_buf(),
-                source,
-            })
-        })
-        .collect()
+        .map_err(DataError::parquet(path))?;
+    reader.map(|b| b.map_err(DataError::arrow(path))).collect()
 }
 
 fn column<'a>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a ArrayRef, DataError> {
@@ -712,10 +691,10 @@ pub fn write(dataset: &Dataset, out: &Path) -> Result<(), DataError> {
     }
     let partial = out.with_extension("partial");
     if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(io(&partial))?;
+        std::fs::remove_dir_all(&partial).map_err(DataError::io(&partial))?;
     }
     write_into(dataset, &partial)?;
-    std::fs::rename(&partial, out).map_err(io(out))
+    std::fs::rename(&partial, out).map_err(DataError::io(out))
 }
 
 fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
@@ -724,7 +703,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
     let data_dir = dir.join("data/chunk-000");
     let episodes_dir = dir.join("meta/episodes/chunk-000");
     for d in [&data_dir, &episodes_dir] {
-        std::fs::create_dir_all(d).map_err(io(d))?;
+        std::fs::create_dir_all(d).map_err(DataError::io(d))?;
     }
     let task_index = |task: &str| meta.tasks.iter().position(|t| t == task).unwrap_or(0) as i64;
 
@@ -755,10 +734,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         ],
         None,
     )
-    .map_err(|source| DataError::Arrow {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    .map_err(DataError::arrow(dir))?;
     let fixed = |values: Vec<f32>, len: usize| -> Result<ArrayRef, DataError> {
         FixedSizeListArray::try_new_with_length(
             Arc::new(Field::new_list_field(DataType::Float32, true)),
@@ -768,10 +744,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
             rows.len(),
         )
         .map(|a| Arc::new(a) as ArrayRef)
-        .map_err(|source| DataError::Arrow {
-            path: dir.to_path_buf(),
-            source,
-        })
+        .map_err(DataError::arrow(dir))
     };
     let mut columns: Vec<(&str, ArrayRef)> = vec![("observation.image", Arc::new(image))];
     let (s, a) = (meta.state_names.len(), meta.action_names.len());
@@ -972,7 +945,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
     for (name, value) in [("info.json", info), ("stats.json", Value::Object(stats))] {
         let path = dir.join("meta").join(name);
         let text = serde_json::to_string_pretty(&value).expect("JSON values serialise");
-        std::fs::write(&path, text).map_err(io(&path))?;
+        std::fs::write(&path, text).map_err(DataError::io(&path))?;
     }
     Ok(())
 }
@@ -984,14 +957,10 @@ fn write_table(path: &Path, columns: Vec<(&str, ArrayRef)>) -> Result<(), DataEr
         .collect();
     let schema = Arc::new(Schema::new(fields));
     let arrays = columns.into_iter().map(|(_, a)| a).collect();
-    let arrow_err = |source| DataError::Arrow {
-        path: path.to_path_buf(),
-        source,
-    };
-    let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(arrow_err)?;
-    let file = File::create(path).map_err(io(path))?;
-    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(parquet_err(path))?;
-    writer.write(&batch).map_err(parquet_err(path))?;
-    writer.close().map_err(parquet_err(path))?;
+    let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(DataError::arrow(path))?;
+    let file = File::create(path).map_err(DataError::io(path))?;
+    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(DataError::parquet(path))?;
+    writer.write(&batch).map_err(DataError::parquet(path))?;
+    writer.close().map_err(DataError::parquet(path))?;
     Ok(())
 }

@@ -23,44 +23,24 @@ pub fn write_columns(path: &Path, columns: &[(&str, Vec<f64>)]) -> Result<(), Da
         .map(|(_, v)| Arc::new(Float64Array::from(v.clone())) as ArrayRef)
         .collect();
     let batch =
-        RecordBatch::try_new(Arc::clone(&schema), arrays).map_err(|source| DataError::Arrow {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    let file = File::create(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let parquet_err = |source| DataError::Parquet {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(parquet_err)?;
-    writer.write(&batch).map_err(parquet_err)?;
-    writer.close().map_err(parquet_err)?;
+        RecordBatch::try_new(Arc::clone(&schema), arrays).map_err(DataError::arrow(path))?;
+    let file = File::create(path).map_err(DataError::io(path))?;
+    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(DataError::parquet(path))?;
+    writer.write(&batch).map_err(DataError::parquet(path))?;
+    writer.close().map_err(DataError::parquet(path))?;
     Ok(())
 }
 
 /// Reads every numeric column of a small table (as [`write_columns`] writes) as f64.
 pub fn read_columns(path: &Path) -> Result<Vec<(String, Vec<f64>)>, DataError> {
-    let file = File::open(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let parquet_err = |source| DataError::Parquet {
-        path: path.to_path_buf(),
-        source,
-    };
+    let file = File::open(path).map_err(DataError::io(path))?;
     let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-        .map_err(parquet_err)?
+        .map_err(DataError::parquet(path))?
         .build()
-        .map_err(parquet_err)?;
+        .map_err(DataError::parquet(path))?;
     let mut columns: Vec<(String, Vec<f64>)> = Vec::new();
     for batch in reader {
-        let batch = batch.map_err(|source| DataError::Arrow {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let batch = batch.map_err(DataError::arrow(path))?;
         for (i, field) in batch.schema().fields().iter().enumerate() {
             let Ok(values) = arrow::compute::cast(batch.column(i), &DataType::Float64) else {
                 continue;

@@ -142,6 +142,32 @@ pub enum DataError {
     Invalid { path: PathBuf, message: String },
 }
 
+impl DataError {
+    /// For `map_err`: an I/O error at `path`.
+    pub fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
+        move |source| DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
+    /// For `map_err`: a Parquet error in `path`.
+    pub fn parquet(path: &Path) -> impl FnOnce(parquet::errors::ParquetError) -> DataError + '_ {
+        move |source| DataError::Parquet {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
+    /// For `map_err`: an Arrow error in `path`.
+    pub fn arrow(path: &Path) -> impl FnOnce(arrow::error::ArrowError) -> DataError + '_ {
+        move |source| DataError::Arrow {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}
+
 fn invalid(path: &Path, message: impl Into<String>) -> DataError {
     DataError::Invalid {
         path: path.to_path_buf(),

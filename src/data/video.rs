@@ -41,6 +41,9 @@ pub fn decode_frames(
         return Err(invalid("video file is missing".into()));
     }
     let [height, width] = size;
+    if height == 0 || width == 0 {
+        return Err(invalid(format!("frame size {height}x{width} is empty")));
+    }
     let output = Command::new(&ffmpeg)
         .args([
             "-v",

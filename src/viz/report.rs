@@ -70,6 +70,20 @@ fn series_colour(i: usize) -> RGBColor {
     COLOURS[i % COLOURS.len()]
 }
 
+/// Every chart's frame: title, margins, room for the axis labels.
+fn framed<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    title: &str,
+) -> ChartBuilder<'a, 'b, BitMapBackend<'b>> {
+    let mut builder = ChartBuilder::on(root);
+    builder
+        .caption(title, (FONT, 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60);
+    builder
+}
+
 /// Named (x, y) series on one chart.
 type Series = Vec<(String, Vec<(f64, f64)>)>;
 
@@ -98,11 +112,7 @@ fn line_chart(
     let pad = ((y1 - y0) * 0.05).max(1e-3);
     chart(path, |root| {
         let e = |e: &dyn std::fmt::Display| e.to_string();
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, (FONT, 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
+        let mut chart = framed(root, title)
             .build_cartesian_2d(x0..x1.max(x0 + 1.0), (y0 - pad)..(y1 + pad))
             .map_err(|x| e(&x))?;
         chart
@@ -147,11 +157,7 @@ fn bar_chart(path: &Path, title: &str, bars: &[Bar]) -> Result<(), VizError> {
     let n = bars.len() as f64;
     chart(path, |root| {
         let e = |e: &dyn std::fmt::Display| e.to_string();
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, (FONT, 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
+        let mut chart = framed(root, title)
             .build_cartesian_2d(-0.5..(n - 0.5), 0.0..1.0)
             .map_err(|x| e(&x))?;
         let labels: Vec<String> = bars.iter().map(|b| b.label.clone()).collect();

@@ -311,10 +311,7 @@ fn pick(times: &[u64], t: u64, align: Align) -> Option<usize> {
 
 /// Reads an MCAP file into episodes.
 pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = std::fs::read(path).map_err(DataError::io(path))?;
     let (channels, messages) = read_messages(path, &bytes)?;
     let topics: Vec<&str> = {
         let mut t: Vec<&str> = channels.values().map(|c| c.topic.as_str()).collect();
@@ -621,10 +618,7 @@ pub const EPISODE_TOPIC: &str = "/episode";
 pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), DataError> {
     let partial = out.with_extension("mcap.partial");
     let fail = |e: ::mcap::McapError| invalid(out, format!("MCAP: {e}"));
-    let file = std::fs::File::create(&partial).map_err(|source| DataError::Io {
-        path: partial.clone(),
-        source,
-    })?;
+    let file = std::fs::File::create(&partial).map_err(DataError::io(&partial))?;
     let mut writer = ::mcap::WriteOptions::new()
         .profile("")
         .library("flywheel")
@@ -650,14 +644,18 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
         };
     let number = json!({"type": "number"});
     let integer = json!({"type": "integer"});
+    // `action` or `state` per step, with the names of its values.
+    let vector_schema = |key: &str| {
+        json!({"type": "object", "properties": {
+            "episode": integer, "step": integer,
+            key: {"type": "array", "items": number},
+            "names": {"type": "array", "items": {"type": "string"}}}})
+    };
     let action = json_channel(
         &mut writer,
         "flywheel.Action",
         ACTION_TOPIC,
-        json!({"type": "object", "properties": {
-            "episode": integer, "step": integer,
-            "action": {"type": "array", "items": number},
-            "names": {"type": "array", "items": {"type": "string"}}}}),
+        vector_schema("action"),
     )
     .map_err(fail)?;
     let reward = json_channel(
@@ -678,10 +676,7 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
                 &mut writer,
                 "flywheel.State",
                 STATE_TOPIC,
-                json!({"type": "object", "properties": {
-                    "episode": integer, "step": integer,
-                    "state": {"type": "array", "items": number},
-                    "names": {"type": "array", "items": {"type": "string"}}}}),
+                vector_schema("state"),
             )
             .map_err(fail)?,
         )
@@ -771,10 +766,7 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
     }
     writer.finish().map_err(fail)?;
     drop(writer);
-    std::fs::rename(&partial, out).map_err(|source| DataError::Io {
-        path: out.to_path_buf(),
-        source,
-    })
+    std::fs::rename(&partial, out).map_err(DataError::io(out))
 }
 
 /// Reads what [`write`] wrote: the mapping for an exported file (`with_state` when it has a
