@@ -730,7 +730,7 @@ fn a_killed_refinement_resumes_exactly() {
     let p = Project::new();
     p.write("p.yaml", REFINE);
     let mut child = p.spawn_quiet(&["run", "p.yaml"]);
-    wait_for_checkpoint(&p, "refine", "progress.json");
+    wait_for_checkpoint(&p, "refine", "state.json");
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert_ne!(

@@ -309,20 +309,16 @@ impl Stage for RefineStage {
         let mut learner = Learner::new(file.spec.clone(), model);
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
-        if let (Some(state), Some(weights), Some(optim)) = (
-            ckpt.load("progress.json").map_err(failed)?,
-            ckpt.path("policy.bpk"),
-            ckpt.path("optim.bpk"),
-        ) {
-            progress = serde_json::from_slice(&state).map_err(failed)?;
+        if let Some(state) = ckpt.load_state().map_err(failed)? {
+            progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
             let model = GaussianPolicy::new(&file.spec, &autodiff)
-                .try_load_file(&weights)
+                .try_load_file(state.file("policy.bpk").map_err(failed)?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             learner.replace_model(model);
             learner.optim = learner
                 .optim
                 .clone()
-                .load(&optim)
+                .load(state.file("optim.bpk").map_err(failed)?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             ctx.log(format!("resuming from iteration {}", progress.iteration));
         }
@@ -388,20 +384,22 @@ impl Stage for RefineStage {
             }
             if done % p.checkpoint_every == 0 && done < p.iterations {
                 let model = learner.model().clone();
-                ckpt.save_with("policy.bpk", |path| {
-                    model.save_file(path).map_err(|e| format!("{e:?}"))
-                })
-                .map_err(failed)?
-                .map_err(failed)?;
                 let optim = &learner.optim;
-                ckpt.save_with("optim.bpk", |path| {
-                    optim.save(path).map_err(|e| format!("{e:?}"))
-                })
-                .map_err(failed)?
-                .map_err(failed)?;
-                ckpt.save(
-                    "progress.json",
-                    &serde_json::to_vec(&progress).map_err(failed)?,
+                ckpt.save_state(
+                    done as u64,
+                    &serde_json::to_value(&progress).map_err(failed)?,
+                    vec![
+                        (
+                            "policy.bpk",
+                            Box::new(move |path| {
+                                model.save_file(path).map_err(|e| format!("{e:?}"))
+                            }),
+                        ),
+                        (
+                            "optim.bpk",
+                            Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
+                        ),
+                    ],
                 )
                 .map_err(failed)?;
             }

@@ -212,20 +212,16 @@ impl Stage for TrainWorldModelStage {
         }
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
-        if let (Some(state), Some(weights), Some(optim)) = (
-            ckpt.load("progress.json").map_err(failed)?,
-            ckpt.path("model.bpk"),
-            ckpt.path("optim.bpk"),
-        ) {
-            progress = serde_json::from_slice(&state).map_err(failed)?;
+        if let Some(state) = ckpt.load_state().map_err(failed)? {
+            progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
             let model = WorldModel::new(&spec, &device)
-                .try_load_file(&weights)
+                .try_load_file(state.file("model.bpk").map_err(failed)?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             trainer.replace_model(model);
             trainer.optim = trainer
                 .optim
                 .clone()
-                .load(&optim)
+                .load(state.file("optim.bpk").map_err(failed)?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             trainer.step = progress.step;
             ctx.log(format!("resuming from step {}", progress.step));
@@ -250,25 +246,23 @@ impl Stage for TrainWorldModelStage {
             progress.step = trainer.step;
             ctx.progress().inc(1);
             if trainer.step.is_multiple_of(p.checkpoint_every) && trainer.step < p.steps {
-                let save = |path: &std::path::Path| {
-                    trainer
-                        .model()
-                        .clone()
-                        .save_file(path)
-                        .map_err(|e| format!("{e:?}"))
-                };
-                ckpt.save_with("model.bpk", save)
-                    .map_err(failed)?
-                    .map_err(failed)?;
+                let model = trainer.model().clone();
                 let optim = &trainer.optim;
-                ckpt.save_with("optim.bpk", |path| {
-                    optim.save(path).map_err(|e| format!("{e:?}"))
-                })
-                .map_err(failed)?
-                .map_err(failed)?;
-                ckpt.save(
-                    "progress.json",
-                    &serde_json::to_vec(&progress).unwrap_or_default(),
+                ckpt.save_state(
+                    trainer.step as u64,
+                    &serde_json::to_value(&progress).map_err(failed)?,
+                    vec![
+                        (
+                            "model.bpk",
+                            Box::new(move |path| {
+                                model.save_file(path).map_err(|e| format!("{e:?}"))
+                            }),
+                        ),
+                        (
+                            "optim.bpk",
+                            Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
+                        ),
+                    ],
                 )
                 .map_err(failed)?;
             }

@@ -6,6 +6,28 @@ use std::path::{Path, PathBuf};
 
 use super::{StoreError, write_atomic};
 
+/// Writes one file of a training state at the path it is given.
+pub type StateWriter<'a> = Box<dyn FnOnce(&Path) -> Result<(), String> + 'a>;
+
+const STATE: &str = "state.json";
+
+/// A whole training state: its progress record and its files by name.
+#[derive(Clone, Debug)]
+pub struct SavedState {
+    pub progress: serde_json::Value,
+    pub files: std::collections::BTreeMap<String, PathBuf>,
+}
+
+impl SavedState {
+    /// The path of file `name` of this state.
+    pub fn file(&self, name: &str) -> Result<&Path, String> {
+        self.files
+            .get(name)
+            .map(PathBuf::as_path)
+            .ok_or_else(|| format!("the saved training state has no `{name}`"))
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Checkpoints {
     dir: PathBuf,
@@ -44,6 +66,74 @@ impl Checkpoints {
         Ok(Ok(()))
     }
 
+    /// Saves one consistent training state: every file is written under a name tagged with
+    /// `tag` (`model.bpk` -> `model.800.bpk`), then `state.json` (the `progress` record and
+    /// those names) replaces the previous one atomically, and only then are the previous
+    /// state's files removed. Saving file by file under fixed names would let a kill between
+    /// two of them pair new weights with old progress; here a kill at any point leaves one
+    /// whole state, the new or the old.
+    pub fn save_state(
+        &self,
+        tag: u64,
+        progress: &serde_json::Value,
+        files: Vec<(&str, StateWriter<'_>)>,
+    ) -> Result<(), String> {
+        let previous = self.load_state().map_err(|e| e.to_string())?;
+        let mut names = serde_json::Map::new();
+        for (name, write) in files {
+            let tagged = match name.rsplit_once('.') {
+                Some((stem, ext)) => format!("{stem}.{tag}.{ext}"),
+                None => format!("{name}.{tag}"),
+            };
+            self.save_with(&tagged, write)
+                .map_err(|e| e.to_string())??;
+            names.insert(name.to_owned(), tagged.into());
+        }
+        let state = serde_json::json!({"tag": tag, "progress": progress, "files": names});
+        self.save(STATE, state.to_string().as_bytes())
+            .map_err(|e| e.to_string())?;
+        if let Some(previous) = previous {
+            for old in previous.files.values() {
+                if !names
+                    .values()
+                    .any(|n| n.as_str() == old.file_name().and_then(|f| f.to_str()))
+                {
+                    let _ = fs::remove_file(old);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The last state [`Checkpoints::save_state`] saved, if any.
+    pub fn load_state(&self) -> Result<Option<SavedState>, StoreError> {
+        let Some(bytes) = self.load(STATE)? else {
+            return Ok(None);
+        };
+        let path = self.dir.join(STATE);
+        let invalid = |message: &str| StoreError::Invalid {
+            path: path.clone(),
+            message: message.to_owned(),
+        };
+        let state: serde_json::Value =
+            serde_json::from_slice(&bytes).map_err(|e| invalid(&e.to_string()))?;
+        let files = state["files"]
+            .as_object()
+            .ok_or_else(|| invalid("no `files`"))?
+            .iter()
+            .map(|(name, file)| {
+                let file = file
+                    .as_str()
+                    .ok_or_else(|| invalid("a file name is not a string"))?;
+                Ok((name.clone(), self.dir.join(file)))
+            })
+            .collect::<Result<_, StoreError>>()?;
+        Ok(Some(SavedState {
+            progress: state["progress"].clone(),
+            files,
+        }))
+    }
+
     /// The last saved checkpoint `name`, if any.
     pub fn load(&self, name: &str) -> Result<Option<Vec<u8>>, StoreError> {
         let path = self.dir.join(name);
@@ -62,5 +152,60 @@ impl Checkpoints {
 
     pub(crate) fn clear(&self) {
         let _ = fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn writer(text: &'static str) -> StateWriter<'static> {
+        Box::new(move |path: &Path| fs::write(path, text).map_err(|e| e.to_string()))
+    }
+
+    #[test]
+    fn a_state_is_saved_whole_and_replaces_the_previous_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let ckpt = Checkpoints::new(dir.path().join("ckpt"));
+        assert!(ckpt.load_state().unwrap().is_none());
+        ckpt.save_state(
+            1,
+            &serde_json::json!({"step": 1}),
+            vec![("model.bpk", writer("m1")), ("optim.bpk", writer("o1"))],
+        )
+        .unwrap();
+        // A failing writer leaves the previous state in force.
+        let failing: StateWriter<'static> = Box::new(|_: &Path| Err("disk full".to_owned()));
+        let err = ckpt
+            .save_state(
+                2,
+                &serde_json::json!({"step": 2}),
+                vec![("model.bpk", writer("m2")), ("optim.bpk", failing)],
+            )
+            .unwrap_err();
+        assert!(err.contains("disk full"));
+        let state = ckpt.load_state().unwrap().unwrap();
+        assert_eq!(state.progress["step"], 1);
+        assert_eq!(
+            fs::read_to_string(state.file("model.bpk").unwrap()).unwrap(),
+            "m1"
+        );
+        ckpt.save_state(
+            3,
+            &serde_json::json!({"step": 3}),
+            vec![("model.bpk", writer("m3")), ("optim.bpk", writer("o3"))],
+        )
+        .unwrap();
+        let state = ckpt.load_state().unwrap().unwrap();
+        assert_eq!(state.progress["step"], 3);
+        assert_eq!(
+            fs::read_to_string(state.file("optim.bpk").unwrap()).unwrap(),
+            "o3"
+        );
+        assert!(
+            !dir.path().join("ckpt/model.1.bpk").exists(),
+            "the old state's files are gone"
+        );
+        assert!(state.file("progress.json").is_err());
     }
 }
