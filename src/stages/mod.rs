@@ -9,6 +9,7 @@ pub mod evaluate;
 pub mod fold;
 pub mod ingest;
 pub mod online_ppo;
+mod ppo_defaults;
 pub mod pretrain_policy;
 pub mod refine;
 pub mod steps;

@@ -34,19 +34,19 @@ pub struct OnlinePpoParams {
     /// Episodes per PPO iteration.
     #[serde(default = "starts")]
     pub starts: usize,
-    #[serde(default = "gamma")]
+    #[serde(default = "super::ppo_defaults::gamma")]
     pub gamma: f32,
-    #[serde(default = "lambda")]
+    #[serde(default = "super::ppo_defaults::lambda")]
     pub lambda: f32,
-    #[serde(default = "lr")]
+    #[serde(default = "super::ppo_defaults::lr")]
     pub lr: f64,
-    #[serde(default = "epochs")]
+    #[serde(default = "super::ppo_defaults::epochs")]
     pub epochs: usize,
-    #[serde(default = "minibatch")]
+    #[serde(default = "super::ppo_defaults::minibatch")]
     pub minibatch: usize,
-    #[serde(default = "clip")]
+    #[serde(default = "super::ppo_defaults::clip")]
     pub clip: f32,
-    #[serde(default = "value_coef")]
+    #[serde(default = "super::ppo_defaults::value_coef")]
     pub value_coef: f32,
     #[serde(default)]
     pub entropy_coef: f32,
@@ -60,27 +60,6 @@ fn image_size() -> u32 {
 }
 fn starts() -> usize {
     16
-}
-fn gamma() -> f32 {
-    0.97
-}
-fn lambda() -> f32 {
-    0.95
-}
-fn lr() -> f64 {
-    3e-4
-}
-fn epochs() -> usize {
-    4
-}
-fn minibatch() -> usize {
-    128
-}
-fn clip() -> f32 {
-    0.2
-}
-fn value_coef() -> f32 {
-    0.5
 }
 fn seed_offset() -> u64 {
     2_000_000

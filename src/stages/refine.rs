@@ -48,22 +48,22 @@ pub struct RefineParams {
     /// Imagined steps per rollout.
     #[serde(default = "horizon")]
     pub horizon: usize,
-    #[serde(default = "gamma")]
+    #[serde(default = "super::ppo_defaults::gamma")]
     pub gamma: f32,
-    #[serde(default = "lambda")]
+    #[serde(default = "super::ppo_defaults::lambda")]
     pub lambda: f32,
-    #[serde(default = "lr")]
+    #[serde(default = "super::ppo_defaults::lr")]
     pub lr: f64,
-    #[serde(default = "epochs")]
+    #[serde(default = "super::ppo_defaults::epochs")]
     pub epochs: usize,
-    #[serde(default = "minibatch")]
+    #[serde(default = "super::ppo_defaults::minibatch")]
     pub minibatch: usize,
-    #[serde(default = "clip")]
+    #[serde(default = "super::ppo_defaults::clip")]
     pub clip_low: f32,
     /// Upper ratio clip; unset: 0.2 for PPO, 0.28 for GRPO (World-Gymnast's asymmetric clip).
     #[serde(default)]
     pub clip_high: Option<f32>,
-    #[serde(default = "value_coef")]
+    #[serde(default = "super::ppo_defaults::value_coef")]
     pub value_coef: f32,
     #[serde(default)]
     pub entropy_coef: f32,
@@ -102,27 +102,6 @@ fn group() -> usize {
 }
 fn horizon() -> usize {
     20
-}
-fn gamma() -> f32 {
-    0.97
-}
-fn lambda() -> f32 {
-    0.95
-}
-fn lr() -> f64 {
-    3e-4
-}
-fn epochs() -> usize {
-    4
-}
-fn minibatch() -> usize {
-    128
-}
-fn clip() -> f32 {
-    0.2
-}
-fn value_coef() -> f32 {
-    0.5
 }
 fn one() -> usize {
     1
