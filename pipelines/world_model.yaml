@@ -35,7 +35,7 @@ stages:
       cond_dim: 32
       context_frames: 4
       reference_frame: true
-      context_noise: 0.1
+      context_noise: 0.6
       action_encoding: two_hot
       action_bins: 21
   reward:

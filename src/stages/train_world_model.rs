@@ -69,8 +69,10 @@ fn four() -> usize {
 fn yes() -> bool {
     true
 }
+/// Measured on `pipelines/world_model.yaml` (README): 0.6 beat 0.1 and 0.3 on PSNR up to 10
+/// steps ahead and on the reward model's AUC on imagined frames.
 fn context_noise() -> f32 {
-    0.1
+    0.6
 }
 fn two_hot() -> EncodingKind {
     EncodingKind::TwoHot
