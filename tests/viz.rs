@@ -167,6 +167,31 @@ fn a_run_streams_its_recordings_live_to_a_viewer() {
 }
 
 #[test]
+fn connecting_to_no_viewer_is_refused_before_anything_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("live.yaml"), PIPELINE).unwrap();
+    // A port nothing listens on: bound, then released.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let out = Command::new(env!("CARGO_BIN_EXE_flywheel"))
+        .args(["run", "live.yaml", "-q", "--connect", &url])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("no Rerun viewer is listening"), "{stderr}");
+    assert!(
+        !dir.path().join("artifacts/collect").exists(),
+        "nothing ran"
+    );
+}
+
+#[test]
 fn a_headless_viewer_screenshots_imagined_beside_real_frames() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("live.yaml"), PIPELINE).unwrap();

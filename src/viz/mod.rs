@@ -24,9 +24,11 @@ static LIVE: std::sync::OnceLock<rerun::external::re_uri::ProxyUri> = std::sync:
 pub fn connect(url: &str) -> Result<(), String> {
     use rerun::external::re_uri::RedapUri;
     match url.parse::<RedapUri>() {
-        Ok(RedapUri::Proxy(uri)) => LIVE
-            .set(uri)
-            .map_err(|_| "already streaming to a viewer".to_owned()),
+        Ok(RedapUri::Proxy(uri)) => {
+            listening(url)?;
+            LIVE.set(uri)
+                .map_err(|_| "already streaming to a viewer".to_owned())
+        }
         Ok(_) => Err(format!(
             "{url} is not a viewer's proxy address (rerun+http://HOST:PORT/proxy)"
         )),
@@ -34,24 +36,106 @@ pub fn connect(url: &str) -> Result<(), String> {
     }
 }
 
-fn recording(path: &Path, name: &str) -> Result<rerun::RecordingStream, VizError> {
+/// Whether something listens at the URL's host and port: without a viewer, a run would
+/// otherwise wait out a connection timeout in every stage.
+fn listening(url: &str) -> Result<(), String> {
+    use std::net::ToSocketAddrs;
+    let authority = url
+        .split_once("://")
+        .map_or(url, |(_, rest)| rest)
+        .split('/')
+        .next()
+        .unwrap_or_default();
+    let addresses: Vec<_> = authority
+        .to_socket_addrs()
+        .map_err(|e| format!("{url}: {e}"))?
+        .collect();
+    let timeout = std::time::Duration::from_secs(2);
+    if addresses
+        .iter()
+        .any(|a| std::net::TcpStream::connect_timeout(a, timeout).is_ok())
+    {
+        Ok(())
+    } else {
+        Err(format!(
+            "{url}: no Rerun viewer is listening there; start one with `rerun` (it listens on \
+             9876) or run without --connect"
+        ))
+    }
+}
+
+/// A recording saved to a file and, with `connect`, mirrored to a live viewer. The file is
+/// the artifact, so its errors fail the stage; the live copy is a convenience, so a viewer
+/// that went away costs a warning, not the run.
+struct Recording {
+    file: rerun::RecordingStream,
+    live: Option<rerun::RecordingStream>,
+    path: std::path::PathBuf,
+}
+
+impl Recording {
+    fn err(&self, e: &dyn std::fmt::Display) -> VizError {
+        VizError {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
+    }
+
+    fn log<AS: ?Sized + rerun::AsComponents>(
+        &self,
+        entity: impl Into<rerun::EntityPath>,
+        value: &AS,
+    ) -> Result<(), VizError> {
+        let entity = entity.into();
+        if let Some(live) = &self.live {
+            let _ = live.log(entity.clone(), value);
+        }
+        self.file.log(entity, value).map_err(|e| self.err(&e))
+    }
+
+    fn set_time_sequence(&self, timeline: &'static str, sequence: i64) {
+        if let Some(live) = &self.live {
+            live.set_time_sequence(timeline, sequence);
+        }
+        self.file.set_time_sequence(timeline, sequence);
+    }
+
+    fn finish(self) -> Result<(), VizError> {
+        if let Some(live) = &self.live
+            && let Err(e) = live.flush_blocking()
+        {
+            eprintln!("warning: live viewer: {e} (the recording is still saved)");
+        }
+        self.file.flush_blocking().map_err(|e| self.err(&e))
+    }
+}
+
+fn recording(path: &Path, name: &str) -> Result<Recording, VizError> {
     let err = |e: &dyn std::fmt::Display| VizError {
         path: path.to_path_buf(),
         message: e.to_string(),
     };
     let builder =
-        rerun::RecordingStreamBuilder::new("flywheel").recording_id(format!("flywheel-{name}"));
-    let rec = match LIVE.get() {
-        None => builder.save(path),
-        Some(uri) => {
-            let file = rerun::sink::FileSink::new(path).map_err(|e| err(&e))?;
-            builder.set_sinks((file, rerun::sink::GrpcSink::new(uri.clone())))
-        }
-    }
-    .map_err(|e| err(&e))?;
+        || rerun::RecordingStreamBuilder::new("flywheel").recording_id(format!("flywheel-{name}"));
+    let file = builder().save(path).map_err(|e| err(&e))?;
+    let live = match LIVE.get() {
+        Some(uri) => Some(
+            builder()
+                .set_sinks((rerun::sink::GrpcSink::new(uri.clone()),))
+                .map_err(|e| err(&e))?,
+        ),
+        None => None,
+    };
     // Wall-clock time would make two identical runs give different recordings.
-    rec.set_log_time_enabled(false);
-    Ok(rec)
+    file.set_log_time_enabled(false);
+    if let Some(live) = &live {
+        live.set_log_time_enabled(false);
+    }
+    Ok(Recording {
+        file,
+        live,
+        path: path.to_path_buf(),
+    })
 }
 
 /// Which camera entity episode frames are logged under.
@@ -82,10 +166,6 @@ pub fn save_episodes(
     groups: &[(String, Vec<Episode>)],
     camera: Camera,
 ) -> Result<(), VizError> {
-    let err = |e: &dyn std::fmt::Display| VizError {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
     let rec = recording(path, name)?;
     let mut step = 0i64;
     for (group, episodes) in groups {
@@ -103,28 +183,23 @@ pub fn save_episodes(
                     f.image.clone(),
                     [meta.image_width, meta.image_height],
                 );
-                rec.log(format!("{base}/{}", camera.entity()), &image)
-                    .map_err(|e| err(&e))?;
+                rec.log(format!("{base}/{}", camera.entity()), &image)?;
                 if !f.terminal {
                     let action: Vec<f64> = f.action.iter().map(|&a| f64::from(a)).collect();
-                    rec.log(format!("{base}/action"), &rerun::Scalars::new(action))
-                        .map_err(|e| err(&e))?;
+                    rec.log(format!("{base}/action"), &rerun::Scalars::new(action))?;
                 }
                 rec.log(
                     format!("{base}/reward"),
                     &rerun::Scalars::single(f64::from(f.reward)),
-                )
-                .map_err(|e| err(&e))?;
+                )?;
                 rec.log(
                     format!("{base}/success"),
                     &rerun::Scalars::single(if f.success { 1.0 } else { 0.0 }),
-                )
-                .map_err(|e| err(&e))?;
+                )?;
             }
         }
     }
-    rec.flush_blocking().map_err(|e| err(&e))?;
-    Ok(())
+    rec.finish()
 }
 
 /// A learning curve as scalars on the `iteration` timeline.
@@ -134,20 +209,14 @@ pub fn save_curve(path: &Path, name: &str, entity: &str, values: &[f64]) -> Resu
 
 /// Several learning curves (entity, values per iteration) in one recording.
 pub fn save_curves(path: &Path, name: &str, series: &[(String, Vec<f64>)]) -> Result<(), VizError> {
-    let err = |e: &dyn std::fmt::Display| VizError {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
     let rec = recording(path, name)?;
     for (entity, values) in series {
         for (i, v) in values.iter().enumerate() {
             rec.set_time_sequence("iteration", i as i64 + 1);
-            rec.log(entity.as_str(), &rerun::Scalars::single(*v))
-                .map_err(|e| err(&e))?;
+            rec.log(entity.as_str(), &rerun::Scalars::single(*v))?;
         }
     }
-    rec.flush_blocking().map_err(|e| err(&e))?;
-    Ok(())
+    rec.finish()
 }
 
 /// One episode's real frames beside the world model's open-loop prediction of them.
@@ -166,10 +235,6 @@ pub fn save_rollouts(
     size: u32,
     pairs: &[RolloutPair],
 ) -> Result<(), VizError> {
-    let err = |e: &dyn std::fmt::Display| VizError {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
     let rec = recording(path, name)?;
     for pair in pairs {
         let base = format!("episode/{}", pair.episode);
@@ -179,11 +244,9 @@ pub fn save_rollouts(
                 rec.log(
                     format!("{base}/{which}/camera"),
                     &rerun::Image::from_rgb24(f.clone(), [size, size]),
-                )
-                .map_err(|e| err(&e))?;
+                )?;
             }
         }
     }
-    rec.flush_blocking().map_err(|e| err(&e))?;
-    Ok(())
+    rec.finish()
 }
