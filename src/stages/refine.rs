@@ -166,13 +166,20 @@ impl RefineParams {
 pub struct CurveRow {
     pub iteration: usize,
     /// Of the iteration's rollouts: imagined ones for `refine`, real ones for `online_ppo`.
+    #[serde(with = "crate::store::exact::f64")]
     pub success_rate: f64,
+    #[serde(with = "crate::store::exact::f64")]
     pub mean_return: f64,
+    #[serde(with = "crate::store::exact::f64")]
     pub mean_length: f64,
     pub samples: usize,
+    #[serde(with = "crate::store::exact::f64")]
     pub policy_loss: f64,
+    #[serde(with = "crate::store::exact::f64")]
     pub value_loss: f64,
+    #[serde(with = "crate::store::exact::f64")]
     pub entropy: f64,
+    #[serde(with = "crate::store::exact::f64")]
     pub clip_fraction: f64,
 }
 

@@ -108,6 +108,7 @@ fn failed(e: impl std::fmt::Display) -> StageError {
 #[derive(Serialize, Deserialize, Default)]
 struct Progress {
     step: usize,
+    #[serde(with = "crate::store::exact::f32s")]
     losses: Vec<f32>,
 }
 

@@ -6,6 +6,45 @@ use std::path::{Path, PathBuf};
 
 use super::{StoreError, write_atomic};
 
+/// Floats in a checkpoint's progress record, stored as their bit patterns: serde_json's
+/// default float parsing is not exact, and a resumed run must continue bit for bit.
+pub mod exact {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// `#[serde(with = "exact::f32s")]` on a `Vec<f32>`.
+    pub mod f32s {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(values: &[f32], s: S) -> Result<S::Ok, S::Error> {
+            values
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<u32>>()
+                .serialize(s)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+            Ok(Vec::<u32>::deserialize(d)?
+                .into_iter()
+                .map(f32::from_bits)
+                .collect())
+        }
+    }
+
+    /// `#[serde(with = "exact::f64")]` on an `f64`.
+    pub mod f64 {
+        use super::*;
+
+        pub fn serialize<S: Serializer>(value: &f64, s: S) -> Result<S::Ok, S::Error> {
+            value.to_bits().serialize(s)
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+            Ok(f64::from_bits(u64::deserialize(d)?))
+        }
+    }
+}
+
 /// Writes one file of a training state at the path it is given.
 pub type StateWriter<'a> = Box<dyn FnOnce(&Path) -> Result<(), String> + 'a>;
 
