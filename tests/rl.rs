@@ -31,6 +31,9 @@ fn greedy_success(learner: &Learner, device: &Device, rng: &mut Pcg64) -> f64 {
 }
 
 fn train(algorithm: Algorithm, starts: usize, iterations: usize) -> (f64, f64, f64) {
+    // burn's device generator is process-wide: the two tests, run in parallel, would otherwise
+    // interleave their draws and initialise differently from run to run.
+    let _exclusive = flywheel::model::exclusive();
     let base = flywheel::model::default_device();
     let autodiff = base.clone().autodiff();
     autodiff.seed(3);

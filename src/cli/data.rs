@@ -152,6 +152,9 @@ mod tests {
         assert_eq!(m.episodes, crate::data::mcap::Boundaries::Gap(0.5));
         let err = source_from_map(InFormat::Lerobot, &["imag=x".into()]).unwrap_err();
         assert!(err.0.contains("imag"), "{}", err.0);
+        assert!(source_from_map(InFormat::Parquet, &[]).is_ok());
+        let err = source_from_map(InFormat::Parquet, &["foo=1".into()]).unwrap_err();
+        assert!(err.0.contains("foo"), "{}", err.0);
         assert_eq!(parse_size("32x48").unwrap(), [32, 48]);
         assert!(parse_size("big").is_err());
     }

@@ -26,15 +26,20 @@ pub enum Source {
     /// An MCAP file: a ROS 2 bag or a Foxglove recording.
     Mcap(mcap::Mapping),
     /// Our own trajectory table (a file, or a dataset directory holding one).
-    Parquet,
+    Parquet(ParquetSource),
 }
+
+/// Our own table needs no mapping; the empty struct makes a stray key an error, not a no-op.
+#[derive(Clone, Debug, Default, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ParquetSource {}
 
 impl Source {
     pub fn format(&self) -> &'static str {
         match self {
             Source::Lerobot(_) => "lerobot",
             Source::Mcap(_) => "mcap",
-            Source::Parquet => "parquet",
+            Source::Parquet(_) => "parquet",
         }
     }
 }
@@ -72,7 +77,7 @@ pub fn read(source: &Source, path: &Path, options: &Options) -> Result<Dataset, 
     match source {
         Source::Lerobot(mapping) => lerobot::read(path, mapping, options),
         Source::Mcap(mapping) => mcap::read(path, mapping, options),
-        Source::Parquet => {
+        Source::Parquet(_) => {
             let mut dataset = load(path)?;
             if let Some(size) = options.image_size {
                 dataset = resized(dataset, size);
