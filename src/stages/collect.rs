@@ -199,12 +199,11 @@ pub fn write_dataset(
     let data_dir = ctx.output("data");
     std::fs::create_dir_all(&data_dir)
         .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
-    let fail = |e: crate::data::trajectory::DataError| StageError::Failed(e.to_string());
     let mut writer = TrajectoryWriter::create(
         &data_dir.join(crate::data::trajectory::TRAJECTORIES),
         meta.clone(),
     )
-    .map_err(fail)?;
+    .map_err(super::failed)?;
     let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
     for e in &episodes {
         let entry = by_policy.entry(e.policy.clone()).or_default();
@@ -212,9 +211,9 @@ pub fn write_dataset(
         entry.1 += u32::from(e.success);
     }
     for e in episodes {
-        writer.write(e).map_err(fail)?;
+        writer.write(e).map_err(super::failed)?;
     }
-    let rows = writer.finish().map_err(fail)?;
+    let rows = writer.finish().map_err(super::failed)?;
     for (name, (n, ok)) in &by_policy {
         ctx.log(format!("{name}: {ok}/{n} episodes succeeded"));
     }
@@ -230,6 +229,6 @@ pub fn write_dataset(
         &[(String::new(), preview)],
         viz::Camera::Real,
     )
-    .map_err(|e| StageError::Failed(e.to_string()))?;
+    .map_err(super::failed)?;
     Ok(())
 }

@@ -147,7 +147,7 @@ impl Stage for CommandStage {
         let checkpoint = ctx
             .checkpoints()
             .dir()
-            .map_err(|e| StageError::Failed(e.to_string()))?
+            .map_err(super::failed)?
             .to_path_buf();
         let mut line = String::new();
         for piece in pieces(&p.run) {

@@ -21,6 +21,7 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::failed;
 use crate::data::inspect::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
@@ -148,10 +149,6 @@ pub struct Summary {
 pub type Compute = BTreeMap<String, f64>;
 
 pub struct EvaluateStage;
-
-fn failed(e: impl std::fmt::Display) -> StageError {
-    StageError::Failed(e.to_string())
-}
 
 impl Stage for EvaluateStage {
     type Params = EvaluateParams;

@@ -11,6 +11,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::failed;
 use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
@@ -50,10 +51,6 @@ fn preview() -> usize {
 }
 
 pub struct FoldStage;
-
-fn failed(e: impl std::fmt::Display) -> StageError {
-    StageError::Failed(e.to_string())
-}
 
 impl Stage for FoldStage {
     type Params = FoldParams;

@@ -17,7 +17,13 @@ pub mod train_reward;
 pub mod train_world_model;
 pub mod world_model_eval;
 
-use crate::pipeline::Registry;
+use crate::pipeline::{Registry, StageError};
+
+/// A stage failure carrying any error's message (what every kind reports for errors of its
+/// own libraries).
+pub(crate) fn failed(e: impl std::fmt::Display) -> StageError {
+    StageError::Failed(e.to_string())
+}
 
 /// Every built-in kind.
 pub fn builtin() -> Registry {

@@ -12,6 +12,7 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::failed;
 use super::refine::{CurveRow, write_curve};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::policy;
@@ -66,10 +67,6 @@ fn seed_offset() -> u64 {
 }
 
 pub struct OnlinePpoStage;
-
-fn failed(e: impl std::fmt::Display) -> StageError {
-    StageError::Failed(e.to_string())
-}
 
 impl Stage for OnlinePpoStage {
     type Params = OnlinePpoParams;
@@ -154,17 +151,7 @@ impl Stage for OnlinePpoStage {
                 &autodiff,
                 &mut || {},
             );
-            let row = CurveRow {
-                iteration: it + 1,
-                success_rate: report.success_rate,
-                mean_return: report.mean_return,
-                mean_length: report.mean_length,
-                samples: report.samples,
-                policy_loss: report.update.policy_loss,
-                value_loss: report.update.value_loss,
-                entropy: report.update.entropy,
-                clip_fraction: report.update.clip_fraction,
-            };
+            let row = CurveRow::from_report(it + 1, &report);
             ctx.log(format!("{row:?}"));
             curve.push(row);
             ctx.progress().set_position(env.episodes());

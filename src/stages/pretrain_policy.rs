@@ -15,6 +15,7 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::failed;
 use crate::data::inspect::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::world_model::push_frame;
@@ -76,10 +77,6 @@ fn gamma() -> f32 {
 }
 
 pub struct PretrainPolicyStage;
-
-fn failed(e: impl std::fmt::Display) -> StageError {
-    StageError::Failed(e.to_string())
-}
 
 /// Discounted success return of every transition: gamma^(k - t) where k is the first
 /// transition that succeeds; 0 before a failure.

@@ -15,6 +15,7 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::failed;
 use crate::data::ingest::{self, Dataset};
 use crate::data::inspect::table_path;
 use crate::data::mcap;
@@ -191,10 +192,6 @@ struct Progress {
 
 pub struct RefineStage;
 
-fn failed(e: impl std::fmt::Display) -> StageError {
-    StageError::Failed(e.to_string())
-}
-
 /// The learning curve as Parquet columns and Rerun scalars.
 pub fn write_curve(
     dir: &std::path::Path,
@@ -220,6 +217,23 @@ pub fn write_curve(
         .map(|(name, values)| (format!("rl/{name}"), values.clone()))
         .collect();
     crate::viz::save_curves(&dir.join("learning.rrd"), stage, &series).map_err(failed)
+}
+
+impl CurveRow {
+    /// Iteration `iteration`'s row (1-based) from its report.
+    pub fn from_report(iteration: usize, report: &crate::rl::IterationReport) -> CurveRow {
+        CurveRow {
+            iteration,
+            success_rate: report.success_rate,
+            mean_return: report.mean_return,
+            mean_length: report.mean_length,
+            samples: report.samples,
+            policy_loss: report.update.policy_loss,
+            value_loss: report.update.value_loss,
+            entropy: report.update.entropy,
+            clip_fraction: report.update.clip_fraction,
+        }
+    }
 }
 
 impl Stage for RefineStage {
@@ -332,17 +346,7 @@ impl Stage for RefineStage {
                 &autodiff,
                 &mut || progress_bar.inc(1),
             );
-            let row = CurveRow {
-                iteration: it + 1,
-                success_rate: report.success_rate,
-                mean_return: report.mean_return,
-                mean_length: report.mean_length,
-                samples: report.samples,
-                policy_loss: report.update.policy_loss,
-                value_loss: report.update.value_loss,
-                entropy: report.update.entropy,
-                clip_fraction: report.update.clip_fraction,
-            };
+            let row = CurveRow::from_report(it + 1, &report);
             ctx.log(format!("{row:?}"));
             if !row.policy_loss.is_finite() {
                 return Err(failed(format!(

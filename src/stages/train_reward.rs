@@ -9,6 +9,7 @@ use burn::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::failed;
 use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
 use crate::model::metrics::auc;
@@ -56,10 +57,6 @@ pub struct RewardMetrics {
 }
 
 pub struct TrainRewardStage;
-
-fn failed(e: impl std::fmt::Display) -> StageError {
-    StageError::Failed(e.to_string())
-}
 
 /// Loads a trained reward model from its artifact directory.
 pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, RewardModel), String> {

@@ -10,6 +10,7 @@ use burn::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::failed;
 use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
 use crate::model::action_encoding::{ActionEncoder, EncodingKind};
@@ -100,10 +101,6 @@ fn checkpoint_every() -> usize {
 }
 
 pub struct TrainWorldModelStage;
-
-fn failed(e: impl std::fmt::Display) -> StageError {
-    StageError::Failed(e.to_string())
-}
 
 #[derive(Serialize, Deserialize, Default)]
 struct Progress {
