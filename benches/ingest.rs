@@ -104,15 +104,17 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     let bag_path = dir.path().join("bench.mcap");
     write_bag(&bag_path);
-    let mapping = bag::Mapping {
-        action_topic: "/joint_states".into(),
-        ..bag::export_mapping(false)
-    };
     let bag_source = Source::Mcap(bag::Mapping {
         image_topic: Some("/camera/image".into()),
+        action_topic: "/joint_states".into(),
+        state_topic: None,
+        joint_field: bag::JointField::Position,
+        rate: None,
+        align: bag::Align::Nearest,
         episodes: bag::Boundaries::File,
+        task: None,
         reward_topic: None,
-        ..mapping
+        success_at_end: false,
     });
     let options = Options::default();
     println!(

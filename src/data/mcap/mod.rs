@@ -134,10 +134,12 @@ const IMAGE_SCHEMAS: [&str; 4] = [
     "foxglove.CompressedImage",
 ];
 
-/// Every message of the topics we want, in log-time order, and every channel.
+/// Every channel, and the messages of the channels `wanted` keeps (copied out of the file's
+/// buffer), in log-time order. Other topics (lidar, logs) are read past, not kept.
 fn read_messages(
     path: &Path,
     bytes: &[u8],
+    wanted: impl Fn(&Channel) -> bool,
 ) -> Result<(BTreeMap<u16, Channel>, Vec<Message>), DataError> {
     let stream = ::mcap::MessageStream::new(bytes)
         .map_err(|e| invalid(path, format!("not a readable MCAP file: {e}")))?;
@@ -151,7 +153,7 @@ fn read_messages(
             )
         })?;
         let channel = &message.channel;
-        channels.entry(channel.id).or_insert_with(|| Channel {
+        let known = channels.entry(channel.id).or_insert_with(|| Channel {
             topic: channel.topic.clone(),
             schema: channel
                 .schema
@@ -160,6 +162,9 @@ fn read_messages(
                 .unwrap_or_default(),
             encoding: channel.message_encoding.clone(),
         });
+        if !wanted(known) {
+            continue;
+        }
         messages.push(Message {
             time: message.log_time,
             channel: channel.id,
@@ -312,7 +317,24 @@ fn pick(times: &[u64], t: u64, align: Align) -> Option<usize> {
 /// Reads an MCAP file into episodes.
 pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
     let bytes = std::fs::read(path).map_err(DataError::io(path))?;
-    let (channels, messages) = read_messages(path, &bytes)?;
+    let named: Vec<&str> = [
+        mapping.image_topic.as_deref(),
+        Some(mapping.action_topic.as_str()),
+        mapping.state_topic.as_deref(),
+        mapping.reward_topic.as_deref(),
+        match &mapping.episodes {
+            Boundaries::Topic(topic) => Some(topic.as_str()),
+            _ => None,
+        },
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    // Without an image topic named, any image channel may turn out to be the camera.
+    let (channels, messages) = read_messages(path, &bytes, |c| {
+        named.contains(&c.topic.as_str())
+            || (mapping.image_topic.is_none() && IMAGE_SCHEMAS.contains(&c.schema.as_str()))
+    })?;
     let topics: Vec<&str> = {
         let mut t: Vec<&str> = channels.values().map(|c| c.topic.as_str()).collect();
         t.dedup();
@@ -498,13 +520,13 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     for (k, &start) in starts.iter().enumerate() {
         let end = starts.get(k + 1).copied().unwrap_or(u64::MAX);
         // Ticks run where every stream has begun (and, for `hold`, has a message to hold).
+        // The first and last time of a (sorted) stream inside [start, end).
         let in_segment = |times: &[u64]| -> Option<(u64, u64)> {
-            let inside: Vec<u64> = times
-                .iter()
-                .copied()
-                .filter(|&t| t >= start && t < end)
-                .collect();
-            Some((*inside.first()?, *inside.last()?))
+            let (from, to) = (
+                times.partition_point(|&t| t < start),
+                times.partition_point(|&t| t < end),
+            );
+            (from < to).then(|| (times[from], times[to - 1]))
         };
         let mut ranges = vec![in_segment(&image_times), in_segment(&actions.times)];
         if let Some(state) = &state {
