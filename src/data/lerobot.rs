@@ -13,7 +13,6 @@
 //! PNG/JPEG bytes; video features are decoded with ffmpeg.
 
 use std::collections::BTreeMap;
-use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -21,9 +20,7 @@ use arrow::array::{
     Array, ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Int64Array,
     ListArray, RecordBatch, StringArray, StructArray,
 };
-use arrow::datatypes::{DataType, Field, Schema};
-use parquet::arrow::ArrowWriter;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use arrow::datatypes::{DataType, Field};
 use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -31,6 +28,7 @@ use serde_json::{Value, json};
 
 use super::frames::{self, Rgb};
 use super::ingest::{Dataset, Options, Step, common_size, episode_from_steps, ingested_meta};
+use super::scalars::{read_batches, write_table};
 use super::trajectory::{DataError, Episode};
 use super::video;
 
@@ -294,15 +292,6 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
     }
     files.sort();
     Ok(files)
-}
-
-fn read_batches(path: &Path) -> Result<Vec<RecordBatch>, DataError> {
-    let file = File::open(path).map_err(DataError::io(path))?;
-    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
-        .map_err(DataError::parquet(path))?
-        .build()
-        .map_err(DataError::parquet(path))?;
-    reader.map(|b| b.map_err(DataError::arrow(path))).collect()
 }
 
 fn column<'a>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a ArrayRef, DataError> {
@@ -807,7 +796,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
             )),
         ),
     ]);
-    write_table(&data_dir.join("file-000.parquet"), columns)?;
+    write_table(&data_dir.join("file-000.parquet"), columns, true)?;
 
     // Episodes and tasks.
     let mut from = 0i64;
@@ -852,6 +841,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
             ("meta/episodes/chunk_index", zeros()),
             ("meta/episodes/file_index", zeros()),
         ],
+        true,
     )?;
     write_table(
         &dir.join("meta/tasks.parquet"),
@@ -862,6 +852,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
             ),
             ("task", Arc::new(StringArray::from(meta.tasks.clone()))),
         ],
+        true,
     )?;
 
     // info.json and stats.json.
@@ -947,20 +938,5 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         let text = serde_json::to_string_pretty(&value).expect("JSON values serialise");
         std::fs::write(&path, text).map_err(DataError::io(&path))?;
     }
-    Ok(())
-}
-
-fn write_table(path: &Path, columns: Vec<(&str, ArrayRef)>) -> Result<(), DataError> {
-    let fields: Vec<Field> = columns
-        .iter()
-        .map(|(name, array)| Field::new(*name, array.data_type().clone(), true))
-        .collect();
-    let schema = Arc::new(Schema::new(fields));
-    let arrays = columns.into_iter().map(|(_, a)| a).collect();
-    let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(DataError::arrow(path))?;
-    let file = File::create(path).map_err(DataError::io(path))?;
-    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(DataError::parquet(path))?;
-    writer.write(&batch).map_err(DataError::parquet(path))?;
-    writer.close().map_err(DataError::parquet(path))?;
     Ok(())
 }

@@ -1,4 +1,5 @@
-//! Small tables of named float columns (learning curves, metrics per horizon) as Parquet.
+//! Small tables of named float columns (learning curves, metrics per horizon) as Parquet, and
+//! the one-batch Parquet reading and writing other small tables (LeRobot metadata) share.
 
 use std::fs::File;
 use std::path::Path;
@@ -12,18 +13,26 @@ use super::trajectory::DataError;
 
 /// Writes `columns` (name, values; all the same length) to `path`.
 pub fn write_columns(path: &Path, columns: &[(&str, Vec<f64>)]) -> Result<(), DataError> {
-    let schema = Arc::new(Schema::new(
-        columns
-            .iter()
-            .map(|(name, _)| Field::new(*name, DataType::Float64, false))
-            .collect::<Vec<_>>(),
-    ));
-    let arrays: Vec<ArrayRef> = columns
+    let arrays = columns
         .iter()
-        .map(|(_, v)| Arc::new(Float64Array::from(v.clone())) as ArrayRef)
+        .map(|(name, v)| (*name, Arc::new(Float64Array::from(v.clone())) as ArrayRef))
         .collect();
-    let batch =
-        RecordBatch::try_new(Arc::clone(&schema), arrays).map_err(DataError::arrow(path))?;
+    write_table(path, arrays, false)
+}
+
+/// Writes one record batch of named columns (all the same length) as a Parquet file.
+pub(crate) fn write_table(
+    path: &Path,
+    columns: Vec<(&str, ArrayRef)>,
+    nullable: bool,
+) -> Result<(), DataError> {
+    let fields: Vec<Field> = columns
+        .iter()
+        .map(|(name, array)| Field::new(*name, array.data_type().clone(), nullable))
+        .collect();
+    let schema = Arc::new(Schema::new(fields));
+    let arrays = columns.into_iter().map(|(_, a)| a).collect();
+    let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(DataError::arrow(path))?;
     let file = File::create(path).map_err(DataError::io(path))?;
     let mut writer = ArrowWriter::try_new(file, schema, None).map_err(DataError::parquet(path))?;
     writer.write(&batch).map_err(DataError::parquet(path))?;
@@ -31,16 +40,20 @@ pub fn write_columns(path: &Path, columns: &[(&str, Vec<f64>)]) -> Result<(), Da
     Ok(())
 }
 
-/// Reads every numeric column of a small table (as [`write_columns`] writes) as f64.
-pub fn read_columns(path: &Path) -> Result<Vec<(String, Vec<f64>)>, DataError> {
+/// Every record batch of a Parquet file.
+pub(crate) fn read_batches(path: &Path) -> Result<Vec<RecordBatch>, DataError> {
     let file = File::open(path).map_err(DataError::io(path))?;
     let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(DataError::parquet(path))?
         .build()
         .map_err(DataError::parquet(path))?;
+    reader.map(|b| b.map_err(DataError::arrow(path))).collect()
+}
+
+/// Reads every numeric column of a small table (as [`write_columns`] writes) as f64.
+pub fn read_columns(path: &Path) -> Result<Vec<(String, Vec<f64>)>, DataError> {
     let mut columns: Vec<(String, Vec<f64>)> = Vec::new();
-    for batch in reader {
-        let batch = batch.map_err(DataError::arrow(path))?;
+    for batch in read_batches(path)? {
         for (i, field) in batch.schema().fields().iter().enumerate() {
             let Ok(values) = arrow::compute::cast(batch.column(i), &DataType::Float64) else {
                 continue;
