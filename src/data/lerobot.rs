@@ -240,6 +240,10 @@ fn read_episode_meta(
         }
     } else {
         let dir = root.join("meta/episodes");
+        let template = info
+            .video_path
+            .as_deref()
+            .unwrap_or("videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4");
         for path in parquet_files(&dir)? {
             for batch in read_batches(&path)? {
                 let index = int_column(&batch, "episode_index", &path)?;
@@ -256,10 +260,6 @@ fn read_episode_meta(
                     let entry = episodes.entry(i).or_default();
                     entry.length = Some(n);
                     if let (Some((chunks, files, from)), Some(key)) = (&clips, video_key) {
-                        let template = info.video_path.clone().unwrap_or_else(|| {
-                            "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-                                .into()
-                        });
                         let file = template
                             .replace("{video_key}", key)
                             .replace("{chunk_index:03d}", &format!("{:03}", chunks[row]))
