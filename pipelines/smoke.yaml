@@ -36,8 +36,8 @@ stages:
     params: {steps: 8, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2, checkpoint_every: 4}
   reward:
     kind: train_reward
-    inputs: {data: collect.data, heldout: heldout.data}
-    params: {steps: 8, channels: 8, batch_size: 8}
+    inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
+    params: {steps: 8, channels: 8, batch_size: 8, imagined: {horizon: 3, every: 4, sampler_steps: 1}}
   fidelity:
     kind: world_model_eval
     inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}

@@ -596,6 +596,30 @@ fn the_smoke_pipeline_runs() {
         .unwrap(),
     )
     .unwrap();
+    // The reward model also learnt from, and was judged on, the world model's imagination.
+    let artifact = |name: &str| -> std::path::PathBuf {
+        let stage = status["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap();
+        Path::new(stage["artifact"].as_str().unwrap()).to_path_buf()
+    };
+    let metrics: Value = serde_json::from_str(
+        &std::fs::read_to_string(artifact("reward").join("model/metrics.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        metrics["imagined"]["training_frames"].as_u64().unwrap() > 0
+            && metrics["imagined"]["heldout_frames"].as_u64().unwrap() > 0,
+        "{metrics}"
+    );
+    let fidelity: Value = serde_json::from_str(
+        &std::fs::read_to_string(artifact("fidelity").join("report/fidelity.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(fidelity["keyframe_horizon"], 10, "{fidelity}");
     let refined = &summary["policies"]["refined_2"];
     assert_eq!(refined["episodes"], 8);
     assert!(refined["ci_low"].as_f64().unwrap() <= refined["success_rate"].as_f64().unwrap());

@@ -83,6 +83,14 @@ pub fn chw_to_unit_rgb(chw: &[f32], size: usize) -> Vec<f32> {
     out
 }
 
+/// f32 CHW in [-1, 1] -> packed RGB u8, the trajectory table's pixel format.
+pub fn chw_to_rgb8(chw: &[f32], size: usize) -> Vec<u8> {
+    chw_to_unit_rgb(chw, size)
+        .iter()
+        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+        .collect()
+}
+
 /// A training example: frame `t + 1` of episode `episode` given frames up to `t`.
 #[derive(Clone, Copy, Debug)]
 pub struct Window {
@@ -268,5 +276,129 @@ impl WorldModel {
             Some(last) => (out + last).clamp(-1.0, 1.0),
             None => out.clamp(-1.0, 1.0),
         }
+    }
+}
+
+impl WorldModel {
+    /// Open-loop imagination with the recorded actions: from the real context window of each
+    /// start, `horizon` predicted frames (CHW in [-1, 1]), each fed back as context for the next.
+    /// `result[i][k - 1]` predicts frame `t + k` of start `i`. Past an episode's end the last
+    /// action is repeated, so a batch rolls in lockstep; those frames have no real counterpart
+    /// and callers skip them. Starts run `batch` at a time (one batch draws the same noise as
+    /// a single call would); `on_step` is told after every imagined step of a batch.
+    #[allow(clippy::too_many_arguments)]
+    pub fn open_loop(
+        &self,
+        spec: &WorldModelSpec,
+        episodes: &[Episode],
+        starts: &[Window],
+        horizon: usize,
+        sampler: &Sampler,
+        batch: usize,
+        rng: &mut Pcg64,
+        on_step: &mut dyn FnMut(),
+    ) -> Result<Vec<Vec<Vec<f32>>>, String> {
+        let s = spec.image_size;
+        let plane = 3 * s * s;
+        let device = crate::model::default_device();
+        let mut out = Vec::with_capacity(starts.len());
+        for chunk in starts.chunks(batch.max(1)) {
+            let b = chunk.len();
+            let mut windows: Vec<Vec<Vec<f32>>> = Vec::with_capacity(b);
+            let mut references: Vec<Vec<f32>> = Vec::with_capacity(b);
+            for w in chunk {
+                let mut ctx = Vec::with_capacity(spec.in_channels() * s * s);
+                context_of(spec, &episodes[w.episode], w.t, &mut ctx);
+                let frames: Vec<Vec<f32>> = ctx.chunks(plane).map(<[f32]>::to_vec).collect();
+                windows.push(frames[..spec.context_frames].to_vec());
+                references.push(frames.get(spec.context_frames).cloned().unwrap_or_default());
+            }
+            let mut imagined: Vec<Vec<Vec<f32>>> = vec![Vec::with_capacity(horizon); b];
+            let ctx_ch = spec.in_channels() - 3;
+            for k in 1..=horizon {
+                let mut context = Vec::with_capacity(b * ctx_ch * s * s);
+                let mut actions = Vec::with_capacity(b * spec.encoder.width());
+                for (i, w) in chunk.iter().enumerate() {
+                    for f in &windows[i] {
+                        context.extend_from_slice(f);
+                    }
+                    if spec.reference_frame {
+                        context.extend_from_slice(&references[i]);
+                    }
+                    let ep = &episodes[w.episode];
+                    let t = (w.t + k - 1).min(ep.frames.len().saturating_sub(2));
+                    spec.encoder.encode_into(&ep.frames[t].action, &mut actions);
+                }
+                let context =
+                    Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &device);
+                let actions = Tensor::<2>::from_data(
+                    TensorData::new(actions, [b, spec.encoder.width()]),
+                    &device,
+                );
+                let next = self
+                    .predict(spec, context, actions, sampler, rng)
+                    .into_data()
+                    .try_into_vec::<f32>()
+                    .map_err(|e| format!("imagined frames: {e:?}"))?;
+                for i in 0..b {
+                    let frame = next[i * plane..(i + 1) * plane].to_vec();
+                    windows[i].remove(0);
+                    windows[i].push(frame.clone());
+                    imagined[i].push(frame);
+                }
+                on_step();
+            }
+            out.extend(imagined);
+        }
+        Ok(out)
+    }
+
+    /// Open-loop frames of `episodes` for judging a reward model on imagination: a rollout of
+    /// `horizon` steps with the recorded actions from the real context at every `every`-th
+    /// step (refine's keyframe starts), each imagined frame as RGB u8 with the real label of
+    /// the frame it imagines (frame j shows success when step j - 1 succeeded, as in
+    /// [`crate::model::reward::labelled_frames`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn labelled_imagination(
+        &self,
+        spec: &WorldModelSpec,
+        episodes: &[Episode],
+        horizon: usize,
+        every: usize,
+        sampler: &Sampler,
+        seed: u64,
+    ) -> Result<Vec<(Vec<u8>, bool)>, String> {
+        let starts: Vec<Window> = episodes
+            .iter()
+            .enumerate()
+            .flat_map(|(episode, e)| {
+                (0..e.frames.len().saturating_sub(1))
+                    .step_by(every.max(1))
+                    .map(move |t| Window { episode, t })
+            })
+            .collect();
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let rollouts = self.open_loop(
+            spec,
+            episodes,
+            &starts,
+            horizon,
+            sampler,
+            64,
+            &mut rng,
+            &mut || {},
+        )?;
+        let mut out = Vec::new();
+        for (w, frames) in starts.iter().zip(rollouts) {
+            let e = &episodes[w.episode];
+            for (k, frame) in frames.iter().enumerate() {
+                let j = w.t + k + 1;
+                if j >= e.frames.len() {
+                    break;
+                }
+                out.push((chw_to_rgb8(frame, spec.image_size), e.frames[j - 1].success));
+            }
+        }
+        Ok(out)
     }
 }

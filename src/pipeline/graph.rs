@@ -228,7 +228,7 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
         }
         if !ports.extra_inputs {
             for (input, _) in stage.inputs.iter() {
-                if !ports.inputs.contains(&input.value) {
+                if !ports.inputs.contains(&input.value) && !ports.optional.contains(&input.value) {
                     return Err(err(
                         input.pos,
                         format!(
@@ -236,7 +236,13 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                             name.value,
                             stage.kind.value,
                             input.value,
-                            ports.inputs.join(", ")
+                            ports
+                                .inputs
+                                .iter()
+                                .chain(&ports.optional)
+                                .cloned()
+                                .collect::<Vec<_>>()
+                                .join(", ")
                         ),
                     ));
                 }

@@ -23,7 +23,10 @@ use crate::store::Checkpoints;
 pub struct Ports {
     /// Input names that must be wired.
     pub inputs: Vec<String>,
-    /// Whether inputs beyond `inputs` are accepted (e.g. "compare any number of policies").
+    /// Input names that may be wired (a stage that can use more than it needs).
+    pub optional: Vec<String>,
+    /// Whether inputs beyond `inputs` and `optional` are accepted (e.g. "compare any number of
+    /// policies").
     pub extra_inputs: bool,
     /// Output names; each becomes a file or directory in the artifact.
     pub outputs: Vec<String>,
@@ -197,6 +200,11 @@ impl StageContext<'_> {
             .get(name)
             .map(PathBuf::as_path)
             .ok_or_else(|| StageError::Failed(format!("input `{name}` is not wired")))
+    }
+
+    /// An optional input's path, if the pipeline wired it.
+    pub fn optional_input(&self, name: &str) -> Option<&Path> {
+        self.inputs.get(name).map(PathBuf::as_path)
     }
 
     pub fn inputs(&self) -> &BTreeMap<String, PathBuf> {

@@ -13,7 +13,7 @@ use super::env::{Step, VecEnv};
 use crate::data::trajectory::{Episode, Frame};
 use crate::model::edm::Sampler;
 use crate::model::reward::RewardModel;
-use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_unit_rgb, push_frame};
+use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_rgb8, push_frame};
 
 /// How imagined frames become rewards.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -163,13 +163,6 @@ impl<'a> ImaginedEnv<'a> {
     }
 }
 
-fn to_u8(chw: &[f32], size: usize) -> Vec<u8> {
-    chw_to_unit_rgb(chw, size)
-        .iter()
-        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
-        .collect()
-}
-
 impl VecEnv for ImaginedEnv<'_> {
     fn obs_shape(&self) -> [usize; 3] {
         let s = self.models.spec.image_size;
@@ -193,7 +186,7 @@ impl VecEnv for ImaginedEnv<'_> {
                     reference: start.reference.clone(),
                     done: false,
                     start: pick,
-                    frames: vec![to_u8(&last, s)],
+                    frames: vec![chw_to_rgb8(&last, s)],
                     actions: Vec::new(),
                     rewards: Vec::new(),
                     success: Vec::new(),
@@ -260,7 +253,7 @@ impl VecEnv for ImaginedEnv<'_> {
                 };
                 success[i] = solved;
                 let slot = &mut self.slots[i];
-                slot.frames.push(to_u8(&frame, s));
+                slot.frames.push(chw_to_rgb8(&frame, s));
                 slot.actions.push(clipped[j].clone());
                 slot.rewards.push(reward[i]);
                 slot.success.push(solved);

@@ -144,6 +144,7 @@ impl Stage for CollectStage {
             } else {
                 vec![]
             },
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["data".into(), "preview".into()],
         })

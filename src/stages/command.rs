@@ -138,6 +138,7 @@ impl Stage for CommandStage {
         }
         Ok(Ports {
             inputs,
+            optional: vec![],
             extra_inputs: true,
             outputs: p.outputs.clone(),
         })

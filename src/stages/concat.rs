@@ -29,6 +29,7 @@ impl Stage for ConcatStage {
     fn ports(&self, _: &ConcatParams) -> Result<Ports, String> {
         Ok(Ports {
             inputs: vec![],
+            optional: vec![],
             extra_inputs: true,
             outputs: vec!["out".into()],
         })

@@ -31,6 +31,7 @@ impl Stage for EchoStage {
     fn ports(&self, _: &EchoParams) -> Result<Ports, String> {
         Ok(Ports {
             inputs: vec![],
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["out".into()],
         })

@@ -173,6 +173,7 @@ impl Stage for EvaluateStage {
         }
         Ok(Ports {
             inputs: vec![],
+            optional: vec![],
             extra_inputs: true,
             outputs: vec!["summary".into()],
         })

@@ -64,6 +64,7 @@ impl Stage for FoldStage {
         }
         Ok(Ports {
             inputs: vec!["data".into(), "policy".into()],
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["data".into(), "preview".into()],
         })

@@ -56,6 +56,7 @@ impl Stage for IngestStage {
         }
         Ok(Ports {
             inputs: p.sources.keys().cloned().collect(),
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["data".into(), "preview".into()],
         })

@@ -106,6 +106,7 @@ impl Stage for PretrainPolicyStage {
         }
         Ok(Ports {
             inputs: vec!["data".into()],
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["policy".into(), "curves".into()],
         })

@@ -40,6 +40,7 @@ impl Stage for StepsStage {
     fn ports(&self, _: &StepsParams) -> Result<Ports, String> {
         Ok(Ports {
             inputs: vec![],
+            optional: vec![],
             extra_inputs: true,
             outputs: vec!["out".into()],
         })

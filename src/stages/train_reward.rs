@@ -2,8 +2,17 @@
 //! class-balanced BCE on the success labels of `data` and reported on the held-out episodes of
 //! `heldout`: accuracy, precision, recall (at p = 0.5) and ROC AUC.
 //!
-//! Inputs: `data`, `heldout` (dataset directories or files). Outputs: `model/` (`reward.bpk`,
-//! `spec.json`, `metrics.json`).
+//! With a `world_model`, it also learns from that model's open-loop imagination of the same
+//! episodes (their recorded actions, from a real context every `imagined.every` steps), each
+//! imagined frame labelled with the real outcome of the step it imagines. A classifier trained
+//! on real frames alone says "success" whenever a blurred, drifted imagined frame resembles one
+//! (on push its AUC on imagined frames was 0.65 against 0.999 on real ones), and RL in
+//! imagination then optimises those errors; trained on both it estimates P(real success |
+//! imagined frame), which is what a reward in imagination should be.
+//!
+//! Inputs: `data`, `heldout` (dataset directories or files), optional `world_model`. Outputs:
+//! `model/` (`reward.bpk`, `spec.json`, `metrics.json`; with a world model the metrics also
+//! cover held-out imagined frames).
 
 use burn::prelude::*;
 use schemars::JsonSchema;
@@ -11,7 +20,8 @@ use serde::{Deserialize, Serialize};
 
 use super::failed;
 use crate::data::inspect::table_path;
-use crate::data::trajectory::TrajectoryReader;
+use crate::data::trajectory::{Episode, TrajectoryReader};
+use crate::model::edm::Sampler;
 use crate::model::metrics::auc;
 use crate::model::reward::{self, RewardModel, RewardSpec};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
@@ -31,6 +41,36 @@ pub struct TrainRewardParams {
     pub batch_size: usize,
     #[serde(default = "lr")]
     pub lr: f64,
+    /// How imagined frames are made when a `world_model` is wired.
+    #[serde(default, skip_serializing_if = "ImaginedFrames::is_default")]
+    pub imagined: ImaginedFrames,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ImaginedFrames {
+    /// Imagined steps per open-loop rollout (refine's horizon is the natural choice).
+    pub horizon: usize,
+    /// A rollout starts from the real context at every this many steps of an episode.
+    pub every: usize,
+    /// Denoising steps per imagined frame (refine's `sampler_steps`).
+    pub sampler_steps: usize,
+}
+
+impl Default for ImaginedFrames {
+    fn default() -> Self {
+        ImaginedFrames {
+            horizon: 10,
+            every: 5,
+            sampler_steps: 1,
+        }
+    }
+}
+
+impl ImaginedFrames {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 fn channels() -> usize {
@@ -48,6 +88,20 @@ fn lr() -> f64 {
 
 #[derive(Debug, Serialize, Deserialize)]
 pub struct RewardMetrics {
+    pub heldout_frames: usize,
+    pub heldout_positives: usize,
+    pub accuracy: f64,
+    pub precision: f64,
+    pub recall: f64,
+    pub auc: f64,
+    /// The same on held-out imagined frames, when trained with a world model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imagined: Option<ImaginedMetrics>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+pub struct ImaginedMetrics {
+    pub training_frames: usize,
     pub heldout_frames: usize,
     pub heldout_positives: usize,
     pub accuracy: f64,
@@ -90,8 +144,13 @@ impl Stage for TrainRewardStage {
         if p.channels == 0 || p.steps == 0 || p.batch_size < 2 {
             return Err("channels and steps must be at least 1, batch_size at least 2".into());
         }
+        let i = &p.imagined;
+        if i.horizon == 0 || i.every == 0 || i.sampler_steps == 0 {
+            return Err("imagined: horizon, every and sampler_steps must be at least 1".into());
+        }
         Ok(Ports {
             inputs: vec!["data".into(), "heldout".into()],
+            optional: vec!["world_model".into()],
             extra_inputs: false,
             outputs: vec!["model".into()],
         })
@@ -108,10 +167,50 @@ impl Stage for TrainRewardStage {
             channels: p.channels,
         };
         let device = crate::model::default_device();
-        let data = reward::labelled_frames(&train);
+        let world_model = match ctx.optional_input("world_model") {
+            Some(dir) => Some(super::train_world_model::load(dir, &device).map_err(failed)?),
+            None => None,
+        };
+        let imagine =
+            |episodes: &[Episode], seed: u64| -> Result<Vec<(Vec<u8>, bool)>, StageError> {
+                match &world_model {
+                    Some((wm_spec, wm)) => {
+                        if wm_spec.image_size != spec.image_size {
+                            return Err(failed(format!(
+                                "the world model imagines {} pixel frames, the data has {}",
+                                wm_spec.image_size, spec.image_size
+                            )));
+                        }
+                        wm.labelled_imagination(
+                            wm_spec,
+                            episodes,
+                            p.imagined.horizon,
+                            p.imagined.every,
+                            &Sampler {
+                                steps: p.imagined.sampler_steps,
+                                ..Sampler::default()
+                            },
+                            seed,
+                        )
+                        .map_err(failed)
+                    }
+                    None => Ok(Vec::new()),
+                }
+            };
+        if world_model.is_some() {
+            ctx.log(format!(
+                "imagining open-loop rollouts of {} steps from every {}th step of each episode",
+                p.imagined.horizon, p.imagined.every
+            ));
+        }
+        let imagined_train = imagine(&train, ctx.seed())?;
+        let mut data = reward::labelled_frames(&train);
+        let real_frames = data.len();
+        data.extend(imagined_train.iter().map(|(f, l)| (f.as_slice(), *l)));
         ctx.log(format!(
-            "{} training frames, {} of them successes",
+            "{} training frames ({real_frames} real, {} imagined), {} of them successes",
             data.len(),
+            imagined_train.len(),
             data.iter().filter(|d| d.1).count()
         ));
         ctx.progress().set_total(p.steps as u64);
@@ -132,38 +231,36 @@ impl Stage for TrainRewardStage {
         .map_err(failed)?;
         let model = model.valid();
 
-        let test = reward::labelled_frames(&heldout);
-        let frames: Vec<&[u8]> = test.iter().map(|d| d.0).collect();
-        let labels: Vec<bool> = test.iter().map(|d| d.1).collect();
-        let scores = score(&model, &spec, &frames, &device);
-        let predicted: Vec<bool> = scores.iter().map(|&s| s > 0.5).collect();
-        let tp = predicted
-            .iter()
-            .zip(&labels)
-            .filter(|(p, l)| **p && **l)
-            .count() as f64;
-        let fp = predicted
-            .iter()
-            .zip(&labels)
-            .filter(|(p, l)| **p && !**l)
-            .count() as f64;
-        let fn_ = predicted
-            .iter()
-            .zip(&labels)
-            .filter(|(p, l)| !**p && **l)
-            .count() as f64;
-        let correct = predicted
-            .iter()
-            .zip(&labels)
-            .filter(|(p, l)| p == l)
-            .count() as f64;
+        let classify = |test: &[(&[u8], bool)]| -> Classification {
+            let frames: Vec<&[u8]> = test.iter().map(|d| d.0).collect();
+            let labels: Vec<bool> = test.iter().map(|d| d.1).collect();
+            Classification::of(&score(&model, &spec, &frames, &device), &labels)
+        };
+        let real = classify(&reward::labelled_frames(&heldout));
+        let imagined = if world_model.is_some() {
+            let test = imagine(&heldout, ctx.seed().wrapping_add(1))?;
+            let test: Vec<(&[u8], bool)> = test.iter().map(|(f, l)| (f.as_slice(), *l)).collect();
+            let c = classify(&test);
+            Some(ImaginedMetrics {
+                training_frames: imagined_train.len(),
+                heldout_frames: c.frames,
+                heldout_positives: c.positives,
+                accuracy: c.accuracy,
+                precision: c.precision,
+                recall: c.recall,
+                auc: c.auc,
+            })
+        } else {
+            None
+        };
         let metrics = RewardMetrics {
-            heldout_frames: labels.len(),
-            heldout_positives: labels.iter().filter(|l| **l).count(),
-            accuracy: correct / labels.len().max(1) as f64,
-            precision: tp / (tp + fp).max(1.0),
-            recall: tp / (tp + fn_).max(1.0),
-            auc: auc(&scores, &labels),
+            heldout_frames: real.frames,
+            heldout_positives: real.positives,
+            accuracy: real.accuracy,
+            precision: real.precision,
+            recall: real.recall,
+            auc: real.auc,
+            imagined,
         };
         ctx.log(format!("held-out: {metrics:?}"));
 
@@ -183,5 +280,39 @@ impl Stage for TrainRewardStage {
         )
         .map_err(|e| StageError::io(METRICS, e))?;
         Ok(())
+    }
+}
+
+/// Accuracy, precision and recall at p = 0.5, and ROC AUC.
+struct Classification {
+    frames: usize,
+    positives: usize,
+    accuracy: f64,
+    precision: f64,
+    recall: f64,
+    auc: f64,
+}
+
+impl Classification {
+    fn of(scores: &[f32], labels: &[bool]) -> Classification {
+        let count = |f: &dyn Fn(bool, bool) -> bool| {
+            scores
+                .iter()
+                .zip(labels)
+                .filter(|(s, l)| f(**s > 0.5, **l))
+                .count() as f64
+        };
+        let tp = count(&|p, l| p && l);
+        let fp = count(&|p, l| p && !l);
+        let fn_ = count(&|p, l| !p && l);
+        let correct = count(&|p, l| p == l);
+        Classification {
+            frames: labels.len(),
+            positives: labels.iter().filter(|l| **l).count(),
+            accuracy: correct / labels.len().max(1) as f64,
+            precision: tp / (tp + fp).max(1.0),
+            recall: tp / (tp + fn_).max(1.0),
+            auc: auc(scores, labels),
+        }
     }
 }

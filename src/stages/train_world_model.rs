@@ -139,6 +139,7 @@ impl Stage for TrainWorldModelStage {
             } else {
                 vec!["data".into()]
             },
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["model".into(), "curves".into()],
         })

@@ -7,7 +7,6 @@
 //! `heldout` (episodes neither model trained on). Outputs: `report/` (`fidelity.json`,
 //! `fidelity.parquet`, `rollouts.rrd` with imagined beside real frames).
 
-use burn::prelude::*;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use schemars::JsonSchema;
@@ -18,7 +17,7 @@ use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
 use crate::model::edm::Sampler;
 use crate::model::metrics::{auc, mse, psnr, ssim};
-use crate::model::world_model::{chw_to_unit_rgb, push_frame};
+use crate::model::world_model::{Window, chw_to_rgb8, chw_to_unit_rgb};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::viz::RolloutPair;
 
@@ -38,6 +37,19 @@ pub struct WorldModelEvalParams {
     /// Episodes shown in the Rerun recording.
     #[serde(default = "preview")]
     pub preview_episodes: usize,
+    /// The reward model is also judged the way `refine` uses it: on open-loop rollouts of
+    /// this many steps from a real context at every `keyframe_every`-th step.
+    #[serde(default = "ten")]
+    pub keyframe_horizon: usize,
+    #[serde(default = "five")]
+    pub keyframe_every: usize,
+}
+
+fn ten() -> usize {
+    10
+}
+fn five() -> usize {
+    5
 }
 
 fn horizons() -> Vec<usize> {
@@ -71,6 +83,10 @@ pub struct Fidelity {
     /// Fraction of imagined frames the reward model classifies (p > 0.5) as it does the real
     /// frame at the same step.
     pub reward_agreement: f64,
+    /// ROC AUC of the reward model on imagined frames of keyframe-started rollouts of
+    /// `keyframe_horizon` steps (what `refine` rewards), against the real labels.
+    pub reward_auc_keyframes: f64,
+    pub keyframe_horizon: usize,
     pub sampler_steps: usize,
 }
 
@@ -80,16 +96,10 @@ fn mean(v: &[f64]) -> Option<f64> {
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
-fn unit_to_u8(rgb: &[f32]) -> Vec<u8> {
-    rgb.iter()
-        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
-        .collect()
-}
-
 impl Stage for WorldModelEvalStage {
     type Params = WorldModelEvalParams;
     const KIND: &'static str = "world_model_eval";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
 
     fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {
@@ -97,14 +107,17 @@ impl Stage for WorldModelEvalStage {
             || p.horizons.contains(&0)
             || p.sampler_steps == 0
             || p.episodes == 0
+            || p.keyframe_horizon == 0
+            || p.keyframe_every == 0
         {
             return Err(
-                "horizons must be non-empty and positive; sampler_steps and episodes at least 1"
+                "horizons must be non-empty and positive; sampler_steps, episodes, keyframe_horizon and keyframe_every at least 1"
                     .into(),
             );
         }
         Ok(Ports {
             inputs: vec!["world_model".into(), "reward".into(), "heldout".into()],
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["report".into()],
         })
@@ -130,7 +143,6 @@ impl Stage for WorldModelEvalStage {
             return Err(failed("no held-out episodes"));
         }
         let s = spec.image_size;
-        let plane = 3 * s * s;
         let horizon = p.horizons.iter().copied().max().unwrap_or(1);
         let b = episodes.len();
         let sampler = Sampler {
@@ -140,53 +152,22 @@ impl Stage for WorldModelEvalStage {
         };
         let mut rng = Pcg64::seed_from_u64(ctx.seed());
 
-        // Context windows per episode, CHW frames in [-1, 1]; start from the real first frame.
-        let mut windows: Vec<Vec<Vec<f32>>> = episodes
-            .iter()
-            .map(|e| {
-                let mut first = Vec::with_capacity(plane);
-                push_frame(&e.frames[0].image, s, &mut first);
-                vec![first; spec.context_frames]
-            })
-            .collect();
-        let references: Vec<Vec<f32>> = windows.iter().map(|w| w[0].clone()).collect();
-        // imagined[e][k - 1] is the prediction of frame k.
-        let mut imagined: Vec<Vec<Vec<f32>>> = vec![Vec::new(); b];
+        // imagined[e][k - 1] is the prediction of frame k, from the real first frame.
+        let firsts: Vec<Window> = (0..b).map(|episode| Window { episode, t: 0 }).collect();
         ctx.progress().set_total(horizon as u64);
-        for k in 1..=horizon {
-            let mut context = Vec::with_capacity(b * spec.in_channels().saturating_sub(3) * s * s);
-            let mut actions = Vec::with_capacity(b * spec.encoder.width());
-            for (e, ep) in episodes.iter().enumerate() {
-                for f in &windows[e] {
-                    context.extend_from_slice(f);
-                }
-                if spec.reference_frame {
-                    context.extend_from_slice(&references[e]);
-                }
-                // Past an episode's end, keep it rolling with its last action (not scored).
-                let t = (k - 1).min(ep.frames.len().saturating_sub(2));
-                spec.encoder.encode_into(&ep.frames[t].action, &mut actions);
-            }
-            let ctx_ch = spec.in_channels() - 3;
-            let context =
-                Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &device);
-            let actions = Tensor::<2>::from_data(
-                TensorData::new(actions, [b, spec.encoder.width()]),
-                &device,
-            );
-            let next = wm
-                .predict(&spec, context, actions, &sampler, &mut rng)
-                .into_data()
-                .try_to_vec::<f32>()
-                .map_err(|e| failed(format!("{e:?}")))?;
-            for e in 0..b {
-                let frame = next[e * plane..(e + 1) * plane].to_vec();
-                windows[e].remove(0);
-                windows[e].push(frame.clone());
-                imagined[e].push(frame);
-            }
-            ctx.progress().inc(1);
-        }
+        let progress = ctx.progress();
+        let imagined = wm
+            .open_loop(
+                &spec,
+                &episodes,
+                &firsts,
+                horizon,
+                &sampler,
+                b,
+                &mut rng,
+                &mut || progress.inc(1),
+            )
+            .map_err(failed)?;
 
         let unit_real = |e: usize, k: usize| -> Vec<f32> {
             episodes[e].frames[k]
@@ -206,6 +187,8 @@ impl Stage for WorldModelEvalStage {
             reward_auc: f64::NAN,
             reward_auc_imagined: f64::NAN,
             reward_agreement: f64::NAN,
+            reward_auc_keyframes: f64::NAN,
+            keyframe_horizon: p.keyframe_horizon,
             sampler_steps: p.sampler_steps,
         };
         for &h in &p.horizons {
@@ -239,7 +222,7 @@ impl Stage for WorldModelEvalStage {
             for k in 1..ep.frames.len().min(horizon + 1) {
                 real_frames.push(&ep.frames[k].image);
                 labels.push(ep.frames[k - 1].success);
-                imagined_u8.push(unit_to_u8(&chw_to_unit_rgb(&imagined[e][k - 1], s)));
+                imagined_u8.push(chw_to_rgb8(&imagined[e][k - 1], s));
             }
         }
         let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
@@ -247,6 +230,22 @@ impl Stage for WorldModelEvalStage {
         let p_imagined = super::train_reward::score(&reward, &rspec, &imagined_refs, &device);
         fid.reward_auc = auc(&p_real, &labels);
         fid.reward_auc_imagined = auc(&p_imagined, &labels);
+        let keyframed = wm
+            .labelled_imagination(
+                &spec,
+                &episodes,
+                p.keyframe_horizon,
+                p.keyframe_every,
+                &sampler,
+                ctx.seed().wrapping_add(1),
+            )
+            .map_err(failed)?;
+        let keyframe_frames: Vec<&[u8]> = keyframed.iter().map(|(f, _)| f.as_slice()).collect();
+        let keyframe_labels: Vec<bool> = keyframed.iter().map(|(_, l)| *l).collect();
+        fid.reward_auc_keyframes = auc(
+            &super::train_reward::score(&reward, &rspec, &keyframe_frames, &device),
+            &keyframe_labels,
+        );
         fid.reward_agreement = p_real
             .iter()
             .zip(&p_imagined)
@@ -263,6 +262,10 @@ impl Stage for WorldModelEvalStage {
                 fid.episodes[i]
             ));
         }
+        ctx.log(format!(
+            "reward AUC: real {:.3}, imagined from first frames {:.3}, imagined {}-step keyframe rollouts {:.3}",
+            fid.reward_auc, fid.reward_auc_imagined, fid.keyframe_horizon, fid.reward_auc_keyframes
+        ));
 
         let dir = ctx.output("report");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
@@ -292,11 +295,7 @@ impl Stage for WorldModelEvalStage {
                     episode: ep.index,
                     real: ep.frames[..n].iter().map(|f| f.image.clone()).collect(),
                     imagined: std::iter::once(ep.frames[0].image.clone())
-                        .chain(
-                            imagined[e][..n - 1]
-                                .iter()
-                                .map(|f| unit_to_u8(&chw_to_unit_rgb(f, s))),
-                        )
+                        .chain(imagined[e][..n - 1].iter().map(|f| chw_to_rgb8(f, s)))
                         .collect(),
                 }
             })
