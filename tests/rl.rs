@@ -1,6 +1,7 @@
 //! PPO and GRPO behind the same `VecEnv` trait the world model sits behind, on a 1-D toy task
 //! (reach |x| < 0.1 from |x| in [0.3, 1) in at most 12 steps of 0.25 * action; reward 1 on
-//! success). Both must take the policy to a mean return (= success rate) of at least 0.9.
+//! success). Both must take the policy to a mean return (= success rate) of at least 0.9, and
+//! the KL penalty must keep PPO near its starting policy.
 
 use burn::prelude::*;
 use flywheel::rl::env::VecEnv;
@@ -12,6 +13,10 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
 const HORIZON: usize = 12;
+const PPO: Algorithm = Algorithm::Ppo {
+    gamma: 0.95,
+    lambda: 0.95,
+};
 
 /// Success of the policy's mean action over 256 fresh starts.
 fn greedy_success(learner: &Learner, device: &Device, rng: &mut Pcg64) -> f64 {
@@ -30,7 +35,15 @@ fn greedy_success(learner: &Learner, device: &Device, rng: &mut Pcg64) -> f64 {
     solved.iter().filter(|s| **s).count() as f64 / 256.0
 }
 
-fn train(algorithm: Algorithm, starts: usize, iterations: usize) -> (f64, f64, f64) {
+struct Trained {
+    before: f64,
+    after: f64,
+    last_return: f64,
+    /// KL(policy || starting policy) of the last update.
+    kl: f64,
+}
+
+fn train(algorithm: Algorithm, starts: usize, iterations: usize, kl_coef: f32) -> Trained {
     // burn's device generator is process-wide: the two tests, run in parallel, would otherwise
     // interleave their draws and initialise differently from run to run.
     let _exclusive = flywheel::model::exclusive();
@@ -45,7 +58,8 @@ fn train(algorithm: Algorithm, starts: usize, iterations: usize) -> (f64, f64, f
         action_high: vec![1.0],
         init_log_std: -0.5,
     };
-    let mut learner = Learner::new(spec.clone(), GaussianPolicy::new(&spec, &autodiff));
+    let mut learner =
+        Learner::new(spec.clone(), GaussianPolicy::new(&spec, &autodiff)).anchored(&base);
     let grpo = matches!(algorithm, Algorithm::Grpo { .. });
     let settings = IterationSettings {
         algorithm,
@@ -59,6 +73,7 @@ fn train(algorithm: Algorithm, starts: usize, iterations: usize) -> (f64, f64, f
             clip_high: if grpo { 0.28 } else { 0.2 },
             value_coef: if grpo { 0.0 } else { 0.5 },
             entropy_coef: 0.0,
+            kl_coef,
             normalize: !grpo,
         },
     };
@@ -66,6 +81,7 @@ fn train(algorithm: Algorithm, starts: usize, iterations: usize) -> (f64, f64, f
     let before = greedy_success(&learner, &base, &mut rng);
     let mut env = ToyEnv::default();
     let mut last_return = 0.0;
+    let mut kl = 0.0;
     for _ in 0..iterations {
         let (_, report) = iterate(
             &mut learner,
@@ -78,31 +94,52 @@ fn train(algorithm: Algorithm, starts: usize, iterations: usize) -> (f64, f64, f
         );
         assert!(report.update.policy_loss.is_finite());
         last_return = report.mean_return;
+        kl = report.update.kl;
     }
-    (
+    Trained {
         before,
-        greedy_success(&learner, &base, &mut rng),
+        after: greedy_success(&learner, &base, &mut rng),
         last_return,
-    )
+        kl,
+    }
 }
 
 #[test]
 fn ppo_solves_the_toy_task() {
-    let (before, after, sampled) = train(
-        Algorithm::Ppo {
-            gamma: 0.95,
-            lambda: 0.95,
-        },
-        64,
-        40,
-    );
+    let Trained {
+        before,
+        after,
+        last_return: sampled,
+        ..
+    } = train(PPO, 64, 40, 0.0);
     eprintln!("PPO: greedy success {before:.3} -> {after:.3}; last sampled return {sampled:.3}");
     assert!(after >= 0.9, "PPO reached only {after}");
 }
 
 #[test]
 fn grpo_solves_the_toy_task() {
-    let (before, after, sampled) = train(Algorithm::Grpo { group: 8 }, 8, 40);
+    let Trained {
+        before,
+        after,
+        last_return: sampled,
+        ..
+    } = train(Algorithm::Grpo { group: 8 }, 8, 40, 0.0);
     eprintln!("GRPO: greedy success {before:.3} -> {after:.3}; last sampled return {sampled:.3}");
     assert!(after >= 0.9, "GRPO reached only {after}");
+}
+
+#[test]
+fn the_kl_penalty_holds_the_policy_near_where_it_started() {
+    let free = train(PPO, 64, 10, 0.0);
+    let held = train(PPO, 64, 10, 20.0);
+    eprintln!(
+        "KL to the start after 10 iterations: free {:.4}, held {:.4}",
+        free.kl, held.kl
+    );
+    assert!(
+        free.kl > 0.0 && held.kl < free.kl / 4.0,
+        "free {}, held {}",
+        free.kl,
+        held.kl
+    );
 }

@@ -98,6 +98,11 @@ pub struct UpdateSettings {
     pub entropy_coef: f32,
     /// Normalise advantages over the batch.
     pub normalize: bool,
+    /// Weight of KL(policy || anchor) in the loss, where the learner has an anchor: a penalty
+    /// for leaving the policy the refinement started from. In imagination that policy's
+    /// actions are where the world model was trained and is right; far from them it is wrong
+    /// and the policy learns its errors (World4RL's stated limit).
+    pub kl_coef: f32,
 }
 
 /// What an update did, averaged over its minibatches.
@@ -108,6 +113,8 @@ pub struct UpdateStats {
     pub entropy: f64,
     /// Fraction of samples whose ratio was clipped.
     pub clip_fraction: f64,
+    /// Mean KL(policy || anchor) per sample, 0 without an anchor.
+    pub kl: f64,
 }
 
 /// A policy being optimised: the network on an autodiff device and its Adam state.
@@ -116,6 +123,8 @@ pub struct Learner {
     model: Option<GaussianPolicy>,
     pub optim: ModuleOptimizer,
     pub spec: PolicySpec,
+    /// A frozen copy of the starting policy on the plain (non-autodiff) device, for `kl_coef`.
+    anchor: Option<(GaussianPolicy, Device)>,
 }
 
 impl Learner {
@@ -126,7 +135,17 @@ impl Learner {
                 .with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(1.0)))
                 .init(),
             spec,
+            anchor: None,
         }
+    }
+
+    /// Keeps a frozen copy of the current policy, run on `base` (the plain device under the
+    /// autodiff one), to measure and penalise the distance from. A copy on the plain device
+    /// shares nothing with the trained parameters (a `no_grad` clone of a freshly initialised
+    /// module turned off its original's gradients too).
+    pub fn anchored(mut self, base: &Device) -> Learner {
+        self.anchor = Some((self.model().clone().valid(), base.clone()));
+        self
     }
 
     pub fn model(&self) -> &GaussianPolicy {
@@ -180,6 +199,10 @@ impl Learner {
                     adv.push(advantages[k]);
                     ret.push(samples.returns[k]);
                 }
+                let fixed = self
+                    .anchor
+                    .as_ref()
+                    .map(|(anchor, base)| anchor.act_batch(&self.spec, &obs, base));
                 let obs = Tensor::<4>::from_data(TensorData::new(obs, [m, c, h, w]), device);
                 let act = Tensor::<2>::from_data(TensorData::new(act, [m, ad]), device);
                 let old = Tensor::<1>::from_data(TensorData::new(old, [m]), device);
@@ -192,8 +215,8 @@ impl Learner {
                     .expect("the model is back after every update");
                 let out = model.forward(&self.spec, obs);
                 let log_std = out.log_std.clone().reshape([1, ad]);
-                let z = (act - out.mean) / log_std.clone().exp();
-                let log_prob = (z.powi_scalar(2) * -0.5 - log_std - 0.5 * LN_2PI)
+                let z = (act - out.mean.clone()) / log_std.clone().exp();
+                let log_prob = (z.powi_scalar(2) * -0.5 - log_std.clone() - 0.5 * LN_2PI)
                     .sum_dim(1)
                     .reshape([m]);
                 let ratio = (log_prob - old).exp();
@@ -203,9 +226,26 @@ impl Learner {
                 let surrogate = (ratio.clone() * adv.clone()).min_pair(clipped * adv);
                 let policy_loss = -surrogate.mean();
                 let value_loss = (out.value - ret).powi_scalar(2).mean();
+                let kl = fixed.map(|fixed| {
+                    let mean = TensorData::new(fixed.mean, [m, ad]);
+                    let log_std = TensorData::new(fixed.log_std, [1, ad]);
+                    gaussian_kl(
+                        out.mean.clone(),
+                        out.log_std.clone().reshape([1, ad]),
+                        Tensor::<2>::from_data(mean, device),
+                        Tensor::<2>::from_data(log_std, device),
+                    )
+                    .mean()
+                });
                 let entropy = (out.log_std + 0.5 * (1.0 + LN_2PI)).sum();
-                let loss = policy_loss.clone() + value_loss.clone() * settings.value_coef
+                let mut loss = policy_loss.clone() + value_loss.clone() * settings.value_coef
                     - entropy.clone() * settings.entropy_coef;
+                if let Some(kl) = &kl {
+                    stats.kl += f64::from(kl.clone().into_scalar::<f32>());
+                    if settings.kl_coef > 0.0 {
+                        loss = loss + kl.clone() * settings.kl_coef;
+                    }
+                }
 
                 let ratios = ratio.into_data().try_to_vec::<f32>().unwrap_or_default();
                 stats.clip_fraction += ratios
@@ -227,6 +267,58 @@ impl Learner {
         stats.value_loss /= b;
         stats.entropy /= b;
         stats.clip_fraction /= b;
+        stats.kl /= b;
         stats
+    }
+}
+
+/// KL(p || q) of diagonal Gaussians per row: `mean` [B, A], `log_std` [1, A] (broadcast).
+fn gaussian_kl(
+    p_mean: Tensor<2>,
+    p_log_std: Tensor<2>,
+    q_mean: Tensor<2>,
+    q_log_std: Tensor<2>,
+) -> Tensor<1> {
+    let b = p_mean.dims()[0];
+    let p_var = (p_log_std.clone() * 2.0).exp();
+    let q_var = (q_log_std.clone() * 2.0).exp();
+    let terms =
+        (q_log_std - p_log_std) + ((p_mean - q_mean).powi_scalar(2) + p_var) / (q_var * 2.0) - 0.5;
+    terms.sum_dim(1).reshape([b])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kl(p: ([f32; 2], [f32; 2]), q: ([f32; 2], [f32; 2])) -> f32 {
+        let device = crate::model::default_device();
+        let t = |v: [f32; 2]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [1, 2]), &device);
+        gaussian_kl(t(p.0), t(p.1), t(q.0), t(q.1)).into_scalar::<f32>()
+    }
+
+    #[test]
+    fn gaussian_kl_matches_the_closed_form() {
+        // Identical distributions are 0 apart.
+        assert!(kl(([0.3, -0.2], [-1.0, 0.5]), ([0.3, -0.2], [-1.0, 0.5])).abs() < 1e-6);
+        // Per dimension: ln(sq/sp) + (sp^2 + (mp - mq)^2) / (2 sq^2) - 1/2.
+        let (mp, lp, mq, lq) = (
+            [0.5f32, -1.0],
+            [-1.0f32, 0.0],
+            [0.0f32, 0.0],
+            [0.0f32, -0.5],
+        );
+        let expected: f32 = (0..2)
+            .map(|d| {
+                let (sp, sq) = (lp[d].exp(), lq[d].exp());
+                (sq / sp).ln() + (sp * sp + (mp[d] - mq[d]).powi(2)) / (2.0 * sq * sq) - 0.5
+            })
+            .sum();
+        assert!((kl((mp, lp), (mq, lq)) - expected).abs() < 1e-5);
+        // Not symmetric: a narrow policy inside a wide anchor is closer than the reverse.
+        assert!(
+            kl(([0.0; 2], [-1.0; 2]), ([0.0; 2], [0.0; 2]))
+                < kl(([0.0; 2], [0.0; 2]), ([0.0; 2], [-1.0; 2]))
+        );
     }
 }

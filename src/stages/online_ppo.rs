@@ -51,6 +51,9 @@ pub struct OnlinePpoParams {
     pub value_coef: f32,
     #[serde(default)]
     pub entropy_coef: f32,
+    /// Weight of the KL penalty to the starting policy (as `refine`'s).
+    #[serde(default = "super::ppo_defaults::kl_coef")]
+    pub kl_coef: f32,
     /// Training-split seeds start here (past the data's and fold's).
     #[serde(default = "seed_offset")]
     pub seed_offset: u64,
@@ -71,7 +74,7 @@ pub struct OnlinePpoStage;
 impl Stage for OnlinePpoStage {
     type Params = OnlinePpoParams;
     const KIND: &'static str = "online_ppo";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str =
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 
@@ -85,6 +88,7 @@ impl Stage for OnlinePpoStage {
             } else {
                 vec!["policy".into(), "budget".into()]
             },
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["policy".into(), "curves".into()],
         })
@@ -111,7 +115,7 @@ impl Stage for OnlinePpoStage {
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
-        let mut learner = Learner::new(file.spec.clone(), model);
+        let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let mut env = SimVecEnv::new(config, ctx.seed(), p.seed_offset);
         let mut curve = Vec::new();
         ctx.log(format!("budget: {budget} real episodes"));
@@ -134,6 +138,7 @@ impl Stage for OnlinePpoStage {
                     value_coef: p.value_coef,
                     entropy_coef: p.entropy_coef,
                     normalize: true,
+                    kl_coef: p.kl_coef,
                 },
             };
             let it = curve.len();

@@ -23,3 +23,6 @@ pub fn clip() -> f32 {
 pub fn value_coef() -> f32 {
     0.5
 }
+pub fn kl_coef() -> f32 {
+    0.0
+}

@@ -68,6 +68,10 @@ pub struct RefineParams {
     pub value_coef: f32,
     #[serde(default)]
     pub entropy_coef: f32,
+    /// Weight of KL(policy || starting policy) in the loss: keeps the refined policy's actions
+    /// where the world model was trained.
+    #[serde(default = "super::ppo_defaults::kl_coef")]
+    pub kl_coef: f32,
     /// Denoising steps per imagined frame.
     #[serde(default = "one")]
     pub sampler_steps: usize,
@@ -157,6 +161,7 @@ impl RefineParams {
                 entropy_coef: self.entropy_coef,
                 // GRPO's advantages are already normalised within each group.
                 normalize: self.algorithm == AlgorithmName::Ppo,
+                kl_coef: self.kl_coef,
             },
         }
     }
@@ -182,6 +187,9 @@ pub struct CurveRow {
     pub entropy: f64,
     #[serde(with = "crate::store::exact::f64")]
     pub clip_fraction: f64,
+    /// Mean KL(policy || starting policy) over the update.
+    #[serde(default, with = "crate::store::exact::f64")]
+    pub kl: f64,
 }
 
 #[derive(Default, Serialize, Deserialize)]
@@ -210,6 +218,7 @@ pub fn write_curve(
         ("value_loss", col(&|r| r.value_loss)),
         ("entropy", col(&|r| r.entropy)),
         ("clip_fraction", col(&|r| r.clip_fraction)),
+        ("kl", col(&|r| r.kl)),
     ];
     crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns).map_err(failed)?;
     let series: Vec<(String, Vec<f64>)> = columns[1..]
@@ -232,6 +241,7 @@ impl CurveRow {
             value_loss: report.update.value_loss,
             entropy: report.update.entropy,
             clip_fraction: report.update.clip_fraction,
+            kl: report.update.kl,
         }
     }
 }
@@ -239,7 +249,7 @@ impl CurveRow {
 impl Stage for RefineStage {
     type Params = RefineParams;
     const KIND: &'static str = "refine";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
@@ -264,6 +274,7 @@ impl Stage for RefineStage {
                 "reward".into(),
                 "data".into(),
             ],
+            optional: vec![],
             extra_inputs: false,
             outputs: vec!["policy".into(), "curves".into(), "rollouts".into()],
         })
@@ -306,7 +317,7 @@ impl Stage for RefineStage {
         };
         let mut env = ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?;
         let settings = p.settings();
-        let mut learner = Learner::new(file.spec.clone(), model);
+        let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
         if let Some(state) = ckpt.load_state().map_err(failed)? {
