@@ -186,6 +186,14 @@ struct Usage(String);
 
 /// Runs the CLI and turns the outcome into an exit code.
 pub fn main() -> ExitCode {
+    // `flywheel plan | head` should stop quietly when the reader goes away, as Unix tools do,
+    // not panic in `println!` on a broken pipe: restore SIGPIPE's default action, which Rust
+    // sets to ignore.
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any thread exists; SIG_DFL is a valid handler.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
