@@ -40,7 +40,8 @@ stages:
       action_bins: 21
   reward:
     kind: train_reward
-    inputs: {data: collect.data, heldout: heldout.data}
+    # Real frames and the world model's imagination of them, labelled with the real outcome.
+    inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
     params:
       steps: 2000
   fidelity:

@@ -23,6 +23,9 @@ pub fn clip() -> f32 {
 pub fn value_coef() -> f32 {
     0.5
 }
+/// Measured on push (200 held-out episodes, PPO 30 x 64 starts in imagination): without the
+/// penalty refinement took BC from 54.5% to 21.5% while its KL to BC grew to 0.2; at 1.0 it
+/// stayed within 0.02 of BC and kept 47-51%.
 pub fn kl_coef() -> f32 {
-    0.0
+    1.0
 }

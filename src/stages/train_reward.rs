@@ -6,9 +6,9 @@
 //! episodes (their recorded actions, from a real context every `imagined.every` steps), each
 //! imagined frame labelled with the real outcome of the step it imagines. A classifier trained
 //! on real frames alone says "success" whenever a blurred, drifted imagined frame resembles one
-//! (on push its AUC on imagined frames was 0.65 against 0.999 on real ones), and RL in
-//! imagination then optimises those errors; trained on both it estimates P(real success |
-//! imagined frame), which is what a reward in imagination should be.
+//! (on push its ROC AUC on 10-step imagined rollouts was 0.75, against 0.999 on real frames),
+//! and RL in imagination then optimises those errors; trained on both it estimates P(real
+//! success | imagined frame), which is what a reward in imagination should be (AUC 0.94).
 //!
 //! Inputs: `data`, `heldout` (dataset directories or files), optional `world_model`. Outputs:
 //! `model/` (`reward.bpk`, `spec.json`, `metrics.json`; with a world model the metrics also
