@@ -358,7 +358,6 @@ impl WorldModel {
     /// step (refine's keyframe starts), each imagined frame as RGB u8 with the real label of
     /// the frame it imagines (frame j shows success when step j - 1 succeeded, as in
     /// [`crate::model::reward::labelled_frames`]).
-    #[allow(clippy::too_many_arguments)]
     pub fn labelled_imagination(
         &self,
         spec: &WorldModelSpec,

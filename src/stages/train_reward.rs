@@ -86,15 +86,12 @@ fn lr() -> f64 {
     1e-3
 }
 
+/// `metrics.json`: the classifier on the held-out real frames and, when trained with a world
+/// model, on held-out imagined frames.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct RewardMetrics {
-    pub heldout_frames: usize,
-    pub heldout_positives: usize,
-    pub accuracy: f64,
-    pub precision: f64,
-    pub recall: f64,
-    pub auc: f64,
-    /// The same on held-out imagined frames, when trained with a world model.
+    #[serde(flatten)]
+    pub real: Classification,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imagined: Option<ImaginedMetrics>,
 }
@@ -102,6 +99,13 @@ pub struct RewardMetrics {
 #[derive(Debug, Serialize, Deserialize)]
 pub struct ImaginedMetrics {
     pub training_frames: usize,
+    #[serde(flatten)]
+    pub heldout: Classification,
+}
+
+/// Accuracy, precision and recall at p = 0.5, and ROC AUC, on held-out frames.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Classification {
     pub heldout_frames: usize,
     pub heldout_positives: usize,
     pub accuracy: f64,
@@ -240,28 +244,14 @@ impl Stage for TrainRewardStage {
         let imagined = if world_model.is_some() {
             let test = imagine(&heldout, ctx.seed().wrapping_add(1))?;
             let test: Vec<(&[u8], bool)> = test.iter().map(|(f, l)| (f.as_slice(), *l)).collect();
-            let c = classify(&test);
             Some(ImaginedMetrics {
                 training_frames: imagined_train.len(),
-                heldout_frames: c.frames,
-                heldout_positives: c.positives,
-                accuracy: c.accuracy,
-                precision: c.precision,
-                recall: c.recall,
-                auc: c.auc,
+                heldout: classify(&test),
             })
         } else {
             None
         };
-        let metrics = RewardMetrics {
-            heldout_frames: real.frames,
-            heldout_positives: real.positives,
-            accuracy: real.accuracy,
-            precision: real.precision,
-            recall: real.recall,
-            auc: real.auc,
-            imagined,
-        };
+        let metrics = RewardMetrics { real, imagined };
         ctx.log(format!("held-out: {metrics:?}"));
 
         let dir = ctx.output("model");
@@ -283,16 +273,6 @@ impl Stage for TrainRewardStage {
     }
 }
 
-/// Accuracy, precision and recall at p = 0.5, and ROC AUC.
-struct Classification {
-    frames: usize,
-    positives: usize,
-    accuracy: f64,
-    precision: f64,
-    recall: f64,
-    auc: f64,
-}
-
 impl Classification {
     fn of(scores: &[f32], labels: &[bool]) -> Classification {
         let count = |f: &dyn Fn(bool, bool) -> bool| {
@@ -307,8 +287,8 @@ impl Classification {
         let fn_ = count(&|p, l| !p && l);
         let correct = count(&|p, l| p == l);
         Classification {
-            frames: labels.len(),
-            positives: labels.iter().filter(|l| **l).count(),
+            heldout_frames: labels.len(),
+            heldout_positives: labels.iter().filter(|l| **l).count(),
             accuracy: correct / labels.len().max(1) as f64,
             precision: tp / (tp + fp).max(1.0),
             recall: tp / (tp + fn_).max(1.0),
