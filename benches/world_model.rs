@@ -44,6 +44,7 @@ fn bench(activation: Activation) {
             in_channels: 0,
             out_channels: 3,
             cond_inputs: encoder.width(),
+            cond_planes: false,
             activation,
         },
         encoder,

@@ -1,5 +1,5 @@
-//! The world model and reward model on tiny data: sampling is deterministic per seed, a tiny
-//! model overfits a tiny dataset, the reward model separates success frames.
+//! The world model on tiny data: sampling is deterministic per seed, a tiny model overfits a
+//! tiny dataset, training resumes exactly, and the model learns what actions do.
 
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -27,6 +27,7 @@ fn spec(size: usize) -> WorldModelSpec {
             in_channels: 0,
             out_channels: 3,
             cond_inputs: encoder.width(),
+            cond_planes: false,
             activation: Default::default(),
         },
         encoder,
@@ -152,4 +153,82 @@ fn training_resumed_from_a_checkpoint_continues_exactly() {
             "{losses:?} vs {resumed_losses:?}"
         );
     }
+}
+
+/// One-step predictions of `episodes`' windows with their own actions and with the reverse
+/// ones, each as MSE to the real next frame (in [-1, 1] units).
+fn own_and_reversed_action_error(
+    model: &WorldModel,
+    spec: &WorldModelSpec,
+    episodes: &[flywheel::data::trajectory::Episode],
+) -> (f32, f32) {
+    use flywheel::model::world_model::batch;
+    let device = Device::flex();
+    let picks = windows(episodes);
+    let mut rng = Pcg64::seed_from_u64(0);
+    let own = batch(spec, episodes, &picks, 0.0, &mut rng);
+    let mut reversed_episodes = episodes.to_vec();
+    for ep in &mut reversed_episodes {
+        for f in &mut ep.frames {
+            f.action.iter_mut().for_each(|a| *a = -*a);
+        }
+    }
+    let reversed = batch(spec, &reversed_episodes, &picks, 0.0, &mut rng);
+    let error = |b: &flywheel::model::world_model::Batch| -> f32 {
+        let (target, context, actions) = b.tensors(spec, &device);
+        let mut rng = Pcg64::seed_from_u64(1);
+        let s = spec.image_size;
+        let n = b.size;
+        let last = context.clone().slice([
+            0..n,
+            3 * spec.context_frames - 3..3 * spec.context_frames,
+            0..s,
+            0..s,
+        ]);
+        let next = model.predict(spec, context, actions, &Sampler::default(), &mut rng);
+        // The batch's target is the change from the last frame (predict_residual).
+        (next - last - target).powi_scalar(2).mean().into_scalar()
+    };
+    (error(&own), error(&reversed))
+}
+
+/// The world model must learn what actions do: on the reach task with random actions (the
+/// pusher alone, moved by the action), its one-step prediction with the recorded action must be
+/// far closer to what happened than with the reverse action. A model that ignores actions
+/// scores the same for both (and teaches a policy nothing). Measured here: 0.0013 vs 0.0107
+/// with action planes; without them (adaptive group norm only) 0.0058 vs 0.0065, hardly better
+/// than predicting no change (0.0061).
+#[test]
+fn the_world_model_learns_what_actions_do() {
+    const SIZE: usize = 32;
+    const STEPS: usize = 800;
+    let cfg = EnvConfig {
+        task: TaskKind::Reach,
+        image_size: SIZE as u32,
+        max_steps: 12,
+    };
+    let episodes: Vec<_> = (0..24)
+        .map(|i| run_episode(cfg, &Scripted::Random, 100 + i, i as i64))
+        .collect();
+    let heldout: Vec<_> = (0..6)
+        .map(|i| run_episode(cfg, &Scripted::Random, 900 + i, i as i64))
+        .collect();
+    let mut spec = spec(SIZE);
+    spec.unet.cond_planes = true;
+    let device = Device::flex().autodiff();
+    let settings = TrainSettings {
+        steps: 0,
+        batch_size: 16,
+        lr: 2e-3,
+        context_noise: 0.0,
+    };
+    let all = windows(&episodes);
+    let mut trainer = Trainer::new(&spec, &device, 3);
+    for _ in 0..STEPS {
+        trainer.step(&spec, &settings, &episodes, &all, &device);
+    }
+    let model = trainer.model().valid();
+    let (own, reversed) = own_and_reversed_action_error(&model, &spec, &heldout);
+    eprintln!("one-step MSE: own actions {own}, reversed actions {reversed}");
+    assert!(own < 0.5 * reversed, "own {own} vs reversed {reversed}");
 }

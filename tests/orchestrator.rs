@@ -620,6 +620,15 @@ fn the_smoke_pipeline_runs() {
     )
     .unwrap();
     assert_eq!(fidelity["keyframe_horizon"], 10, "{fidelity}");
+    let horizons = fidelity["horizons"].as_array().unwrap().len();
+    assert_eq!(
+        fidelity["psnr_other_actions"].as_array().map(Vec::len),
+        Some(horizons),
+        "{fidelity}"
+    );
+    // The contact sheet: a PNG of real, imagined and other-actions rows.
+    let sheet = std::fs::read(artifact("fidelity").join("report/rollouts.png")).unwrap();
+    assert_eq!(&sheet[1..4], b"PNG");
     let refined = &summary["policies"]["refined_2"];
     assert_eq!(refined["episodes"], 8);
     assert!(refined["ci_low"].as_f64().unwrap() <= refined["success_rate"].as_f64().unwrap());

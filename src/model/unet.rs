@@ -26,6 +26,10 @@ pub struct UNetConfig {
     pub out_channels: usize,
     /// Width of the extra conditioning input (the encoded action).
     pub cond_inputs: usize,
+    /// Also tile the conditioning input over the image as extra input channels, so the first
+    /// convolution sees the action beside every pixel (besides adaptive group norm).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub cond_planes: bool,
     /// The nonlinearity (DIAMOND's SiLU by default).
     #[serde(default, skip_serializing_if = "Activation::is_silu")]
     pub activation: Activation,
@@ -154,6 +158,8 @@ pub struct UNet {
     conv_out: Conv2d,
     #[module(skip)]
     activation: Activation,
+    #[module(skip)]
+    cond_planes: bool,
 }
 
 impl UNet {
@@ -201,7 +207,18 @@ impl UNet {
             noise_in: LinearConfig::new(NOISE_FEATURES, config.cond_dim).init(device),
             noise_out: LinearConfig::new(config.cond_dim, config.cond_dim).init(device),
             cond_in: LinearConfig::new(config.cond_inputs.max(1), config.cond_dim).init(device),
-            conv_in: conv3(config.in_channels, ch[0], 1, device),
+            conv_in: conv3(
+                config.in_channels
+                    + if config.cond_planes {
+                        config.cond_inputs
+                    } else {
+                        0
+                    },
+                ch[0],
+                1,
+                device,
+            ),
+            cond_planes: config.cond_planes,
             down,
             mid,
             up,
@@ -231,6 +248,14 @@ impl UNet {
         let noise = self
             .noise_out
             .forward(act.apply(self.noise_in.forward(Self::noise_features(c_noise))));
+        let x = if self.cond_planes {
+            let [b, _, hh, ww] = x.dims();
+            let k = cond.dims()[1];
+            let planes = cond.clone().reshape([b, k, 1, 1]).expand([b, k, hh, ww]);
+            Tensor::cat(vec![x, planes], 1)
+        } else {
+            x
+        };
         let cond = act.apply(noise + self.cond_in.forward(cond));
         let mut h = self.conv_in.forward(x);
         let mut skips = Vec::with_capacity(self.down.len());

@@ -40,6 +40,12 @@ pub struct TrainWorldModelParams {
     pub action_encoding: EncodingKind,
     #[serde(default = "bins")]
     pub action_bins: usize,
+    /// Also feed the encoded action to the U-Net's first convolution as constant image planes,
+    /// besides adaptive group norm. With adaptive group norm alone, 2,400 steps on the push task
+    /// hardly used the action (the pusher was imagined as a ring of every way it might move);
+    /// with the planes a tiny model learns it in 800 steps (`tests/model.rs`, README).
+    #[serde(default = "yes")]
+    pub action_planes: bool,
     #[serde(default = "channels")]
     pub channels: Vec<usize>,
     #[serde(default = "one")]
@@ -176,6 +182,7 @@ impl Stage for TrainWorldModelStage {
                 in_channels: 0,
                 out_channels: 3,
                 cond_inputs: encoder.width(),
+                cond_planes: p.action_planes,
                 activation: p.activation,
             },
             encoder,

@@ -1,11 +1,14 @@
 //! `world_model_eval`: how faithful the world model is. Open-loop rollouts on held-out real
 //! episodes, driven by their real actions, compared frame by frame with what really happened:
 //! MSE, PSNR and SSIM at each horizon, beside the copy-last-frame baseline; and whether the
-//! reward model judges imagined frames as it judges the real ones.
+//! reward model judges imagined frames as it judges the real ones. The same rollouts driven by
+//! another episode's actions show whether the model listens to actions at all: a model that
+//! ignores them (and so cannot teach a policy anything) scores the same either way.
 //!
 //! Inputs: `world_model` (a `train_world_model` model), `reward` (a `train_reward` model),
 //! `heldout` (episodes neither model trained on). Outputs: `report/` (`fidelity.json`,
-//! `fidelity.parquet`, `rollouts.rrd` with imagined beside real frames).
+//! `fidelity.parquet`, `rollouts.rrd` with imagined beside real frames, `rollouts.png`: the
+//! same as a contact sheet, with the other-actions rollout as a third row).
 
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -76,6 +79,9 @@ pub struct Fidelity {
     pub ssim: Vec<Option<f64>>,
     pub psnr_copy_last: Vec<Option<f64>>,
     pub ssim_copy_last: Vec<Option<f64>>,
+    /// PSNR of the rollouts from the same first frames driven by the next episode's actions
+    /// instead of their own. `psnr` above this is what the actions are worth to the model.
+    pub psnr_other_actions: Vec<Option<f64>>,
     /// ROC AUC of the reward model on the held-out real frames.
     pub reward_auc: f64,
     /// ROC AUC of the reward model on imagined frames, against the real frames' labels.
@@ -92,6 +98,9 @@ pub struct Fidelity {
 
 pub struct WorldModelEvalStage;
 
+/// Frames per row of `rollouts.png`.
+const SHEET_FRAMES: usize = 16;
+
 fn mean(v: &[f64]) -> Option<f64> {
     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
@@ -99,7 +108,7 @@ fn mean(v: &[f64]) -> Option<f64> {
 impl Stage for WorldModelEvalStage {
     type Params = WorldModelEvalParams;
     const KIND: &'static str = "world_model_eval";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
 
     fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {
@@ -168,6 +177,32 @@ impl Stage for WorldModelEvalStage {
                 &mut || progress.inc(1),
             )
             .map_err(failed)?;
+        // The counterfactual: the same first frames and noise, the next episode's actions.
+        let other_actions: Vec<_> = (0..b)
+            .map(|e| {
+                let mut ep = episodes[e].clone();
+                let donor = &episodes[(e + 1) % b].frames;
+                for (t, frame) in ep.frames.iter_mut().enumerate() {
+                    frame
+                        .action
+                        .clone_from(&donor[t.min(donor.len() - 1)].action);
+                }
+                ep
+            })
+            .collect();
+        let mut rng_other = Pcg64::seed_from_u64(ctx.seed());
+        let imagined_other = wm
+            .open_loop(
+                &spec,
+                &other_actions,
+                &firsts,
+                horizon,
+                &sampler,
+                b,
+                &mut rng_other,
+                &mut || {},
+            )
+            .map_err(failed)?;
 
         let unit_real = |e: usize, k: usize| -> Vec<f32> {
             episodes[e].frames[k]
@@ -184,6 +219,7 @@ impl Stage for WorldModelEvalStage {
             ssim: Vec::new(),
             psnr_copy_last: Vec::new(),
             ssim_copy_last: Vec::new(),
+            psnr_other_actions: Vec::new(),
             reward_auc: f64::NAN,
             reward_auc_imagined: f64::NAN,
             reward_agreement: f64::NAN,
@@ -192,7 +228,8 @@ impl Stage for WorldModelEvalStage {
             sampler_steps: p.sampler_steps,
         };
         for &h in &p.horizons {
-            let (mut m, mut ps, mut ss, mut pc, mut sc) = (vec![], vec![], vec![], vec![], vec![]);
+            let (mut m, mut ps, mut ss, mut pc, mut sc, mut po) =
+                (vec![], vec![], vec![], vec![], vec![], vec![]);
             for e in 0..b {
                 if episodes[e].frames.len() <= h {
                     continue;
@@ -205,6 +242,8 @@ impl Stage for WorldModelEvalStage {
                 ss.push(ssim(&pred, &real, s, s));
                 pc.push(psnr(&first, &real).min(100.0));
                 sc.push(ssim(&first, &real, s, s));
+                let other = chw_to_unit_rgb(&imagined_other[e][h - 1], s);
+                po.push(psnr(&other, &real).min(100.0));
             }
             fid.episodes.push(m.len());
             fid.mse.push(mean(&m));
@@ -212,6 +251,7 @@ impl Stage for WorldModelEvalStage {
             fid.ssim.push(mean(&ss));
             fid.psnr_copy_last.push(mean(&pc));
             fid.ssim_copy_last.push(mean(&sc));
+            fid.psnr_other_actions.push(mean(&po));
         }
 
         // The reward model on real and on imagined frames of the scored steps.
@@ -254,9 +294,10 @@ impl Stage for WorldModelEvalStage {
             / p_real.len().max(1) as f64;
         for (i, &h) in fid.horizons.iter().enumerate() {
             ctx.log(format!(
-                "h={h:>3}: psnr {:?} (copy-last {:?}), ssim {:?} (copy-last {:?}), {} episodes",
+                "h={h:>3}: psnr {:?} (copy-last {:?}, other actions {:?}), ssim {:?} (copy-last {:?}), {} episodes",
                 fid.psnr[i],
                 fid.psnr_copy_last[i],
+                fid.psnr_other_actions[i],
                 fid.ssim[i],
                 fid.ssim_copy_last[i],
                 fid.episodes[i]
@@ -281,6 +322,7 @@ impl Stage for WorldModelEvalStage {
                 ("psnr", col(&fid.psnr)),
                 ("ssim", col(&fid.ssim)),
                 ("psnr_copy_last", col(&fid.psnr_copy_last)),
+                ("psnr_other_actions", col(&fid.psnr_other_actions)),
                 ("ssim_copy_last", col(&fid.ssim_copy_last)),
             ],
         )
@@ -301,6 +343,19 @@ impl Stage for WorldModelEvalStage {
             })
             .collect();
         crate::viz::save_rollouts(&dir.join("rollouts.rrd"), ctx.stage(), s as u32, &pairs)
+            .map_err(failed)?;
+        let sheet_rows: Vec<Vec<Vec<u8>>> = pairs
+            .iter()
+            .enumerate()
+            .flat_map(|(e, pair)| {
+                let other = std::iter::once(episodes[e].frames[0].image.clone())
+                    .chain(imagined_other[e].iter().map(|f| chw_to_rgb8(f, s)))
+                    .take(pair.real.len())
+                    .collect();
+                [pair.real.clone(), pair.imagined.clone(), other]
+            })
+            .collect();
+        crate::viz::save_contact_sheet(&dir.join("rollouts.png"), s, &sheet_rows, SHEET_FRAMES)
             .map_err(failed)?;
         Ok(())
     }

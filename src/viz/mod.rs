@@ -250,3 +250,70 @@ pub fn save_rollouts(
     }
     rec.finish()
 }
+
+/// Rows of square RGB frames as one PNG, each frame scaled up 4x with a 2-pixel gutter, at
+/// most `frames_per_row` frames per row: a look at rollouts without a viewer.
+pub fn save_contact_sheet(
+    path: &Path,
+    size: usize,
+    rows: &[Vec<Vec<u8>>],
+    frames_per_row: usize,
+) -> Result<(), VizError> {
+    const SCALE: usize = 4;
+    const GUTTER: usize = 2;
+    let cell = size * SCALE + GUTTER;
+    let columns = rows
+        .iter()
+        .map(|r| r.len().min(frames_per_row))
+        .max()
+        .unwrap_or(0);
+    let (width, height) = (columns * cell + GUTTER, rows.len() * cell + GUTTER);
+    let mut sheet = vec![255u8; width * height * 3];
+    for (r, row) in rows.iter().enumerate() {
+        for (c, frame) in row.iter().take(frames_per_row).enumerate() {
+            for y in 0..size * SCALE {
+                for x in 0..size * SCALE {
+                    let src = ((y / SCALE) * size + x / SCALE) * 3;
+                    let dst = ((r * cell + GUTTER + y) * width + c * cell + GUTTER + x) * 3;
+                    if let Some(px) = frame.get(src..src + 3) {
+                        sheet[dst..dst + 3].copy_from_slice(px);
+                    }
+                }
+            }
+        }
+    }
+    let error = |message: String| VizError {
+        path: path.to_owned(),
+        message,
+    };
+    let png =
+        crate::data::trajectory::encode_png(&sheet, width as u32, height as u32).map_err(error)?;
+    std::fs::write(path, png).map_err(|e| error(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_contact_sheet_lays_frames_out_in_rows_scaled_up() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sheet.png");
+        let red = [200u8, 0, 0].repeat(4);
+        let blue = [0u8, 0, 200].repeat(4);
+        // Two rows of 2x2 frames; the second row is cut at two frames.
+        let rows = vec![vec![red.clone()], vec![blue.clone(), red.clone(), blue]];
+        save_contact_sheet(&path, 2, &rows, 2).unwrap();
+        let (rgb, width, height) =
+            crate::data::trajectory::decode_png(&std::fs::read(&path).unwrap()).unwrap();
+        // Cells of 2 * 4 pixels plus a 2-pixel gutter, two columns and two rows.
+        assert_eq!((width, height), (22, 22));
+        let pixel = |x: usize, y: usize| &rgb[(y * 22 + x) * 3..(y * 22 + x) * 3 + 3];
+        assert_eq!(pixel(0, 0), [255, 255, 255], "gutter");
+        assert_eq!(pixel(2, 2), [200, 0, 0]);
+        assert_eq!(pixel(9, 9), [200, 0, 0], "scaled 4x");
+        assert_eq!(pixel(12, 2), [255, 255, 255], "the first row has one frame");
+        assert_eq!(pixel(2, 12), [0, 0, 200]);
+        assert_eq!(pixel(12, 12), [200, 0, 0]);
+    }
+}

@@ -344,10 +344,16 @@ pub fn write_report(
         };
         let horizons = numbers("horizons");
         let pair = |k: &str| horizons.iter().copied().zip(numbers(k)).collect::<Vec<_>>();
-        let series = vec![
+        let mut series = vec![
             ("world model".to_owned(), pair("psnr")),
             ("copy last frame".to_owned(), pair("psnr_copy_last")),
         ];
+        if f.get("psnr_other_actions").is_some() {
+            series.push((
+                "world model, another episode's actions".to_owned(),
+                pair("psnr_other_actions"),
+            ));
+        }
         let file = format!("{}_psnr.png", stage.name);
         line_chart(
             &out.join(&file),
