@@ -1,10 +1,13 @@
-# What keeps refinement in imagination from wrecking the BC policy: round 1 of
-# pipelines/push.yaml (PPO, 30 iterations x 64 keyframe starts, horizon 10), with and without
-# the KL penalty to BC, with a reward model trained on real frames only or also on the world
-# model's imagination, and the equal-budget online PPO beside it. Every policy is evaluated on
-# the same 200 held-out seeds. Run from the repository root:
+# What refinement does to the BC policy of pipelines/push.yaml (round 1): PPO in imagination
+# (30 iterations x 64 keyframe starts, horizon 10 unless stated) at several KL weights, with
+# bigger batches, a dense reward and GRPO; and PPO in the ground-truth simulator with 1,600
+# real episodes at several learning rates and batch sizes, to tell the learner's limits from
+# the world model's. Every policy is evaluated on the same 200 held-out seeds. Run from the
+# repository root:
 #   cargo run --release -- run examples/refine_ablation.yaml
-# (about 25 minutes with pipelines/push.yaml's world model, reward model and BC cached).
+# (about 30 minutes with pipelines/push.yaml's world model, reward model and BC cached).
+# The figures are in the README. The previous version of this file (git show
+# c282b29:examples/refine_ablation.yaml) measured the world model before its action planes.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: refine-ablation
 seed: 1
@@ -44,18 +47,6 @@ stages:
     kind: train_reward
     inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
     params: {steps: 2000}
-  reward_real_only:
-    kind: train_reward
-    inputs: {data: collect.data, heldout: heldout.data}
-    params: {steps: 2000}
-  fidelity:
-    kind: world_model_eval
-    inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
-    params: {horizons: [1, 5, 10, 25, 50], sampler_steps: 1}
-  fidelity_real_only:
-    kind: world_model_eval
-    inputs: {world_model: world_model.model, reward: reward_real_only.model, heldout: heldout.data}
-    params: {horizons: [1, 5, 10, 25, 50], sampler_steps: 1}
   bc:
     kind: pretrain_policy
     inputs: {data: collect.data}
@@ -64,65 +55,75 @@ stages:
       # clone to 6%, 10 of them to 0% (100 held-out episodes each).
       demonstrations: [expert, noisy_expert_0.3]
       steps: 2000
-  refine_real_only_free:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_real_only.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.0}
-  refine_real_only_free_lr3e5:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_real_only.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.0, lr: 3.0e-5}
-  refine_real_only_kl03:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_real_only.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
-  refine_real_only_kl1:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_real_only.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0}
-  refine_free:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.0}
-  refine_kl03_t09:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3, threshold: 0.9}
-  refine_kl1_t09:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0, threshold: 0.9}
   refine_kl1:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0}
-  grpo_real_only_free:
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0, lr: 3.0e-4}
+  refine_kl03:
     kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_real_only.model, data: collect.data}
-    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.0}
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3, lr: 3.0e-4}
+  refine_kl01:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.1, lr: 3.0e-4}
+  refine_kl03_s256:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 10, starts: 256, horizon: 10, sampler_steps: 1, kl_coef: 0.3, lr: 3.0e-4}
+  refine_kl03_prob:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3, reward: probability, lr: 3.0e-4}
+  grpo_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.3, lr: 3.0e-4}
+  refine_b256_lr1e4_kl0:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 15, starts: 256, horizon: 10, sampler_steps: 1, lr: 1.0e-4, kl_coef: 0.0}
+  refine_b256_lr1e4_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 15, starts: 256, horizon: 10, sampler_steps: 1, lr: 1.0e-4, kl_coef: 0.3}
   online_free:
     kind: online_ppo
     inputs: {policy: bc.policy}
-    params: {episodes: 100, kl_coef: 0.0}
-  online_free_lr3e5:
+    params: {episodes: 1600, kl_coef: 0.0, lr: 3.0e-4, starts: 16}
+  on_lr3e5_b64:
     kind: online_ppo
     inputs: {policy: bc.policy}
-    params: {episodes: 100, kl_coef: 0.0, lr: 3.0e-5}
+    params: {episodes: 1600, kl_coef: 0.0, lr: 3.0e-5, starts: 64}
+  on_lr1e4_b64:
+    kind: online_ppo
+    inputs: {policy: bc.policy}
+    params: {episodes: 1600, kl_coef: 0.0, lr: 1.0e-4, starts: 64}
+  on_lr3e5_b16:
+    kind: online_ppo
+    inputs: {policy: bc.policy}
+    params: {episodes: 1600, kl_coef: 0.0, lr: 3.0e-5, starts: 16}
+  on_lr1e5_b64:
+    kind: online_ppo
+    inputs: {policy: bc.policy}
+    params: {episodes: 1600, kl_coef: 0.0, lr: 1.0e-5, starts: 64}
   evaluate:
     kind: evaluate
     inputs:
       bc: bc.policy
-      refine_real_only_free: refine_real_only_free.policy
-      refine_real_only_free_lr3e5: refine_real_only_free_lr3e5.policy
-      refine_real_only_kl03: refine_real_only_kl03.policy
-      refine_real_only_kl1: refine_real_only_kl1.policy
-      refine_free: refine_free.policy
-      refine_kl03_t09: refine_kl03_t09.policy
-      refine_kl1_t09: refine_kl1_t09.policy
       refine_kl1: refine_kl1.policy
-      grpo_real_only_free: grpo_real_only_free.policy
+      refine_kl03: refine_kl03.policy
+      refine_kl01: refine_kl01.policy
+      refine_kl03_s256: refine_kl03_s256.policy
+      refine_kl03_prob: refine_kl03_prob.policy
+      grpo_kl03: grpo_kl03.policy
+      refine_b256_lr1e4_kl0: refine_b256_lr1e4_kl0.policy
+      refine_b256_lr1e4_kl03: refine_b256_lr1e4_kl03.policy
       online_free: online_free.policy
-      online_free_lr3e5: online_free_lr3e5.policy
+      on_lr3e5_b64: on_lr3e5_b64.policy
+      on_lr1e4_b64: on_lr1e4_b64.policy
+      on_lr3e5_b16: on_lr3e5_b16.policy
+      on_lr1e5_b64: on_lr1e5_b64.policy
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data

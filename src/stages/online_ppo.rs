@@ -62,8 +62,9 @@ pub struct OnlinePpoParams {
 fn image_size() -> u32 {
     32
 }
+/// Small batches made the update too noisy to improve BC at all (see `ppo_defaults::lr`).
 fn starts() -> usize {
-    16
+    64
 }
 fn seed_offset() -> u64 {
     2_000_000

@@ -8,8 +8,11 @@ pub fn gamma() -> f32 {
 pub fn lambda() -> f32 {
     0.95
 }
+/// Measured with online PPO from push's BC policy (54.5%), 1,600 real episodes, no KL
+/// (`examples/refine_ablation.yaml`): 3e-4 with 16 episodes per iteration fell to 36.0%;
+/// 1e-4 with 64 per iteration rose to 68.0%.
 pub fn lr() -> f64 {
-    3e-4
+    1e-4
 }
 pub fn epochs() -> usize {
     4
@@ -23,9 +26,9 @@ pub fn clip() -> f32 {
 pub fn value_coef() -> f32 {
     0.5
 }
-/// Measured on push (200 held-out episodes, PPO 30 x 64 starts in imagination): without the
-/// penalty refinement took BC from 54.5% to 21.5% while its KL to BC grew to 0.2; at 1.0 it
-/// stayed within 0.02 of BC and kept 47-51%.
+/// Measured on push (200 held-out episodes, PPO 30 x 64 starts in imagination, lr 3e-4): with
+/// the world model as committed, KL 0.1 took BC from 54.5% to 27.0%, 0.3 and 1.0 kept 45.5%
+/// (`examples/refine_ablation.yaml`); the policy otherwise learns the world model's errors.
 pub fn kl_coef() -> f32 {
     1.0
 }
