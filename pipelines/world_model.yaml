@@ -38,6 +38,7 @@ stages:
       context_noise: 0.6
       action_encoding: two_hot
       action_bins: 21
+      action_planes: true      # without them the model ignores the action (README)
   reward:
     kind: train_reward
     # Real frames and the world model's imagination of them, labelled with the real outcome.

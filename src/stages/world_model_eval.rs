@@ -80,7 +80,8 @@ pub struct Fidelity {
     pub psnr_copy_last: Vec<Option<f64>>,
     pub ssim_copy_last: Vec<Option<f64>>,
     /// PSNR of the rollouts from the same first frames driven by the next episode's actions
-    /// instead of their own. `psnr` above this is what the actions are worth to the model.
+    /// instead of their own (with a single held-out episode, its own). `psnr` above this is
+    /// what the actions are worth to the model.
     pub psnr_other_actions: Vec<Option<f64>>,
     /// ROC AUC of the reward model on the held-out real frames.
     pub reward_auc: f64,
