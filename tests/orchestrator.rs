@@ -564,15 +564,16 @@ fn the_smoke_pipeline_runs() {
     assert!(out.contains("0 done"), "{out}");
     let status = p.ok(&["status", "--json", "--store", store.to_str().unwrap()]);
     let status: Value = serde_json::from_str(&status).unwrap();
-    let report = status["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["name"] == "report")
-        .unwrap();
-    let report =
-        std::fs::read_to_string(Path::new(report["artifact"].as_str().unwrap()).join("report"))
+    let artifact = |name: &str| -> std::path::PathBuf {
+        let stage = status["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
             .unwrap();
+        Path::new(stage["artifact"].as_str().unwrap()).to_path_buf()
+    };
+    let report = std::fs::read_to_string(artifact("report").join("report")).unwrap();
     for policy in [
         "bc",
         "refined_1",
@@ -583,29 +584,11 @@ fn the_smoke_pipeline_runs() {
         assert!(report.contains(&format!("| {policy} |")), "{report}");
     }
     assert!(report.contains("trajectories.parquet"), "{report}");
-    let evaluate = status["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["name"] == "evaluate")
-        .unwrap();
     let summary: Value = serde_json::from_str(
-        &std::fs::read_to_string(
-            Path::new(evaluate["artifact"].as_str().unwrap()).join("summary/summary.json"),
-        )
-        .unwrap(),
+        &std::fs::read_to_string(artifact("evaluate").join("summary/summary.json")).unwrap(),
     )
     .unwrap();
     // The reward model also learnt from, and was judged on, the world model's imagination.
-    let artifact = |name: &str| -> std::path::PathBuf {
-        let stage = status["stages"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|s| s["name"] == name)
-            .unwrap();
-        Path::new(stage["artifact"].as_str().unwrap()).to_path_buf()
-    };
     let metrics: Value = serde_json::from_str(
         &std::fs::read_to_string(artifact("reward").join("model/metrics.json")).unwrap(),
     )
@@ -634,13 +617,7 @@ fn the_smoke_pipeline_runs() {
     assert!(refined["ci_low"].as_f64().unwrap() <= refined["success_rate"].as_f64().unwrap());
     assert!(refined["imagined_success_rate"].is_f64(), "{refined}");
     // The imagined rollouts of each kept iteration, also as MCAP, read back to the same frames.
-    let refine = status["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["name"] == "refine@1")
-        .unwrap();
-    let rollouts = Path::new(refine["artifact"].as_str().unwrap()).join("rollouts");
+    let rollouts = artifact("refine@1").join("rollouts");
     let table = flywheel::data::ingest::load(&rollouts.join("iteration_0002.parquet")).unwrap();
     let source = flywheel::data::ingest::Source::Mcap(flywheel::data::mcap::export_mapping(true));
     let from_mcap = flywheel::data::ingest::read(
@@ -662,30 +639,12 @@ fn the_smoke_pipeline_runs() {
         );
     }
     // Round 2's fold appended to round 1's: 10 collected + 2 + 2 episodes.
-    let fold = status["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["name"] == "fold@2")
-        .unwrap();
-    let folded = p.ok(&[
-        "inspect",
-        Path::new(fold["artifact"].as_str().unwrap())
-            .join("data")
-            .to_str()
-            .unwrap(),
-    ]);
+    let folded = p.ok(&["inspect", artifact("fold@2").join("data").to_str().unwrap()]);
     assert!(
         folded.contains("14 episodes") && folded.contains("refine@1"),
         "{folded}"
     );
-    let collect = status["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["name"] == "collect")
-        .unwrap();
-    let data = Path::new(collect["artifact"].as_str().unwrap()).join("data");
+    let data = artifact("collect").join("data");
     let view = p.ok(&[
         "view",
         "fidelity",

@@ -203,21 +203,16 @@ impl UNet {
                 }
             })
             .collect();
+        let planes = if config.cond_planes {
+            config.cond_inputs
+        } else {
+            0
+        };
         UNet {
             noise_in: LinearConfig::new(NOISE_FEATURES, config.cond_dim).init(device),
             noise_out: LinearConfig::new(config.cond_dim, config.cond_dim).init(device),
             cond_in: LinearConfig::new(config.cond_inputs.max(1), config.cond_dim).init(device),
-            conv_in: conv3(
-                config.in_channels
-                    + if config.cond_planes {
-                        config.cond_inputs
-                    } else {
-                        0
-                    },
-                ch[0],
-                1,
-                device,
-            ),
+            conv_in: conv3(config.in_channels + planes, ch[0], 1, device),
             cond_planes: config.cond_planes,
             down,
             mid,

@@ -160,16 +160,16 @@ impl Stage for WorldModelEvalStage {
             heun: p.heun,
             ..Sampler::default()
         };
-        let mut rng = Pcg64::seed_from_u64(ctx.seed());
-
-        // imagined[e][k - 1] is the prediction of frame k, from the real first frame.
+        // imagined[e][k - 1] is the prediction of frame k, from the real first frame; every
+        // rollout set draws the same noise, so only the actions differ between them.
         let firsts: Vec<Window> = (0..b).map(|episode| Window { episode, t: 0 }).collect();
-        ctx.progress().set_total(horizon as u64);
+        ctx.progress().set_total(2 * horizon as u64);
         let progress = ctx.progress();
-        let imagined = wm
-            .open_loop(
+        let imagine = |driven_by: &[crate::data::trajectory::Episode]| {
+            let mut rng = Pcg64::seed_from_u64(ctx.seed());
+            wm.open_loop(
                 &spec,
-                &episodes,
+                driven_by,
                 &firsts,
                 horizon,
                 &sampler,
@@ -177,8 +177,10 @@ impl Stage for WorldModelEvalStage {
                 &mut rng,
                 &mut || progress.inc(1),
             )
-            .map_err(failed)?;
-        // The counterfactual: the same first frames and noise, the next episode's actions.
+            .map_err(failed)
+        };
+        let imagined = imagine(&episodes)?;
+        // The counterfactual: the same first frames, the next episode's actions.
         let other_actions: Vec<_> = (0..b)
             .map(|e| {
                 let mut ep = episodes[e].clone();
@@ -191,19 +193,7 @@ impl Stage for WorldModelEvalStage {
                 ep
             })
             .collect();
-        let mut rng_other = Pcg64::seed_from_u64(ctx.seed());
-        let imagined_other = wm
-            .open_loop(
-                &spec,
-                &other_actions,
-                &firsts,
-                horizon,
-                &sampler,
-                b,
-                &mut rng_other,
-                &mut || {},
-            )
-            .map_err(failed)?;
+        let imagined_other = imagine(&other_actions)?;
 
         let unit_real = |e: usize, k: usize| -> Vec<f32> {
             episodes[e].frames[k]
