@@ -94,12 +94,12 @@ fn diff_values(path: &str, old: &Value, new: &Value, out: &mut Vec<String>) {
                 }
             }
         }
-        _ if old != new => out.push(format!(
-            "{path}: {} -> {}",
-            canonical_json(old),
-            canonical_json(new)
-        )),
-        _ => {}
+        _ => {
+            let (before, after) = (canonical_json(old), canonical_json(new));
+            if before != after {
+                out.push(format!("{path}: {before} -> {after}"));
+            }
+        }
     }
 }
 
@@ -125,6 +125,12 @@ pub fn canonical_json(value: &Value) -> String {
             let body: Vec<String> = items.iter().map(canonical_json).collect();
             format!("[{}]", body.join(","))
         }
+        Value::Number(n) if n.is_f64() => match n.as_f64() {
+            // Parameters are mostly f32: one widened to f64 prints as 0.9700000286102295 or
+            // ...296 depending on how it got there, so floats are hashed at f32 precision.
+            Some(x) => format!("{:?}", x as f32),
+            None => n.to_string(),
+        },
         other => other.to_string(),
     }
 }
@@ -151,6 +157,20 @@ mod tests {
             canonical_json(&json!({"b": 1, "a": [{"d": 1, "c": 2}]})),
             r#"{"a":[{"c":2,"d":1}],"b":1}"#
         );
+    }
+
+    #[test]
+    fn floats_hash_at_f32_precision() {
+        let widened = canonical_json(&json!({"gamma": 0.97f32 as f64, "lr": 1e-4}));
+        assert_eq!(widened, r#"{"gamma":0.97,"lr":0.0001}"#);
+        assert_eq!(canonical_json(&json!(0.9700000286102296)), "0.97");
+        assert_eq!(canonical_json(&json!(3)), "3");
+        assert_ne!(canonical_json(&json!(0.97)), canonical_json(&json!(0.971)));
+        let (mut a, mut b) = (parts(), parts());
+        a.params = json!({"gamma": 0.9700000286102296});
+        b.params = json!({"gamma": 0.9700000286102295});
+        assert_eq!(a.fingerprint(), b.fingerprint());
+        assert!(a.diff(&b).is_empty());
     }
 
     #[test]

@@ -210,10 +210,7 @@ pub fn save(
     model: &GaussianPolicy,
 ) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    model
-        .clone()
-        .save_file(dir.join(WEIGHTS))
-        .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
+    crate::model::save_weights(model.clone(), &dir.join(WEIGHTS))?;
     let file = PolicyFile {
         kind: POLICY_TYPE.into(),
         name: name.into(),

@@ -256,9 +256,7 @@ impl Stage for TrainRewardStage {
 
         let dir = ctx.output("model");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-        model
-            .save_file(dir.join(WEIGHTS))
-            .map_err(|e| failed(format!("{e:?}")))?;
+        crate::model::save_weights(model, &dir.join(WEIGHTS)).map_err(failed)?;
         std::fs::write(
             dir.join(SPEC),
             serde_json::to_vec_pretty(&spec).map_err(failed)?,

@@ -282,11 +282,8 @@ impl Stage for TrainWorldModelStage {
         let model_dir = ctx.output("model");
         std::fs::create_dir_all(&model_dir)
             .map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
-        trainer
-            .model()
-            .clone()
-            .save_file(model_dir.join(WEIGHTS))
-            .map_err(|e| failed(format!("{e:?}")))?;
+        crate::model::save_weights(trainer.model().clone(), &model_dir.join(WEIGHTS))
+            .map_err(failed)?;
         let spec_json = serde_json::to_vec_pretty(&spec).map_err(failed)?;
         std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
 
