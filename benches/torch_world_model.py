@@ -1,7 +1,9 @@
-"""PyTorch reference for `cargo bench --bench world_model`: the identical U-Net (channels
-[32, 64], 1 block per level, AdaGN conditioning, cond 64, 18 input channels, 42-wide two-hot
-action) with the same EDM loss, timed the same way on 2 threads. Usage: torch_world_model.py
-[silu|hard_swish] (the U-Net's nonlinearity, as in burn). Exits 1 without torch."""
+"""PyTorch reference for `cargo bench --bench world_model`: the identical U-Net (1 block per
+level, AdaGN conditioning, 18 input channels, 42-wide two-hot action, optionally tiled as extra
+input planes) with the same EDM loss, timed the same way on 2 threads.
+Usage: torch_world_model.py ACTIVATION CHANNELS COND PLANES, e.g. `silu 16,32 32 1`
+(the U-Net's nonlinearity, channels per level, conditioning width, action planes 0/1, as in
+burn). Exits 1 without torch."""
 import math
 import sys
 import time
@@ -16,9 +18,11 @@ except ImportError:
 
 torch.set_num_threads(2)
 torch.manual_seed(0)
-SIZE, CH, COND, IN_CH, ACT = 32, [32, 64], 64, 18, 42
+NAME, CHANNELS, COND, PLANES = (sys.argv[1:] + ["silu", "16,32", "32", "1"][len(sys.argv) - 1:])[:4]
+SIZE, CH, COND, IN_CH, ACT = 32, [int(c) for c in CHANNELS.split(",")], int(COND), 18, 42
+PLANES = PLANES == "1"
 SIGMA_DATA = 0.5
-ACTIVATION = {"silu": F.silu, "hard_swish": F.hardswish}[sys.argv[1] if len(sys.argv) > 1 else "silu"]
+ACTIVATION = {"silu": F.silu, "hard_swish": F.hardswish}[NAME]
 
 
 def conv3(cin, cout, stride=1):
@@ -46,7 +50,7 @@ class UNet(nn.Module):
         n = len(CH)
         self.noise_in, self.noise_out = nn.Linear(64, COND), nn.Linear(COND, COND)
         self.cond_in = nn.Linear(ACT, COND)
-        self.conv_in = conv3(IN_CH, CH[0])
+        self.conv_in = conv3(IN_CH + (ACT if PLANES else 0), CH[0])
         self.down = nn.ModuleList()
         self.down_rs = nn.ModuleList()
         for i in range(n):
@@ -67,6 +71,8 @@ class UNet(nn.Module):
         arg = c_noise[:, None] * self.freqs[None]
         noise = self.noise_out(ACTIVATION(self.noise_in(torch.cat([arg.sin(), arg.cos()], 1))))
         cond = ACTIVATION(noise + self.cond_in(act))
+        if PLANES:
+            x = torch.cat([x, act[:, :, None, None].expand(-1, -1, x.shape[2], x.shape[3])], 1)
         h = self.conv_in(x)
         skips = []
         for block, rs in zip(self.down, self.down_rs):

@@ -1,8 +1,8 @@
-//! The default world model's cost on this machine: one training step (batch 16, 32x32) and
-//! imagined frames per second (batch 32, 3 Euler steps and 1 step), with the reference run of
-//! the identical network in PyTorch (`benches/torch_world_model.py`) side by side when
-//! `python3 -c "import torch"` works; once with DIAMOND's SiLU and once with hard-swish.
-//! `cargo bench --bench world_model`.
+//! The default flywheel's world model (`pipelines/push.yaml`: channels [16, 32], cond 32,
+//! action planes) on this machine: one training step (batch 16, 32x32) and imagined frames per
+//! second (batch 32, 3 Euler steps and 1 step), with the reference run of the identical network
+//! in PyTorch (`benches/torch_world_model.py`) side by side when `python3 -c "import torch"`
+//! works; once with DIAMOND's SiLU and once with hard-swish. `cargo bench --bench world_model`.
 
 use std::process::Command;
 use std::time::Instant;
@@ -18,6 +18,9 @@ use flywheel::model::world_model::{TrainSettings, Trainer, WorldModelSpec, windo
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
+
+const CHANNELS: [usize; 2] = [16, 32];
+const COND: usize = 32;
 
 fn main() {
     for activation in [Activation::Silu, Activation::HardSwish] {
@@ -38,13 +41,13 @@ fn bench(activation: Activation) {
         reference_frame: true,
         predict_residual: true,
         unet: UNetConfig {
-            channels: vec![32, 64],
+            channels: CHANNELS.to_vec(),
             blocks: 1,
-            cond_dim: 64,
+            cond_dim: COND,
             in_channels: 0,
             out_channels: 3,
             cond_inputs: encoder.width(),
-            cond_planes: false,
+            cond_planes: true,
             activation,
         },
         encoder,
@@ -64,23 +67,36 @@ fn bench(activation: Activation) {
         batch_size: 16,
         lr: 3e-4,
         context_noise: 0.1,
+        micro_batches: 1,
     };
     let device = Device::flex().autodiff();
     let mut trainer = Trainer::new(&spec, &device, 1);
     println!(
-        "world model ({name}): {} parameters, 32x32, context 4 + reference",
+        "world model ({name}): {} parameters, 32x32, context 4 + reference, action planes",
         trainer.model().num_params()
     );
     for _ in 0..3 {
         trainer.step(&spec, &settings, &episodes, &all, &device);
     }
-    let n = 10;
-    let start = Instant::now();
-    for _ in 0..n {
-        trainer.step(&spec, &settings, &episodes, &all, &device);
+    // One pass vs the batch split over two threads, alternated (best of three rounds of ten
+    // steps each) so that load on the machine hits both alike.
+    let halves = TrainSettings {
+        micro_batches: 2,
+        ..settings.clone()
+    };
+    let (mut train, mut split) = (f64::MAX, f64::MAX);
+    for _ in 0..3 {
+        for (settings, best) in [(&settings, &mut train), (&halves, &mut split)] {
+            let n = 10;
+            let start = Instant::now();
+            for _ in 0..n {
+                trainer.step(&spec, settings, &episodes, &all, &device);
+            }
+            *best = best.min(start.elapsed().as_secs_f64() / n as f64);
+        }
     }
-    let train = start.elapsed().as_secs_f64() / n as f64;
     println!("  burn flex   train step (batch 16)      {:>8.3} s", train);
+    println!("  burn flex   train step (2 x 8 threads) {:>8.3} s", split);
 
     let base = Device::flex();
     let model = trainer.model().valid();
@@ -113,7 +129,13 @@ fn bench(activation: Activation) {
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_world_model.py");
     match Command::new("python3")
-        .args([script, name])
+        .args([
+            script,
+            name,
+            &format!("{},{}", CHANNELS[0], CHANNELS[1]),
+            &COND.to_string(),
+            "1",
+        ])
         .env("OMP_WAIT_POLICY", "PASSIVE")
         .output()
     {
@@ -126,7 +148,11 @@ fn bench(activation: Activation) {
                 .and_then(|l| l.split_whitespace().rev().nth(1))
                 .and_then(|v| v.parse::<f64>().ok())
             {
-                println!("  ratio burn / torch, train step: {:.2}x", train / torch);
+                println!(
+                    "  ratio burn / torch, train step: {:.2}x (split over 2 threads: {:.2}x)",
+                    train / torch,
+                    split / torch
+                );
             }
         }
         Ok(out) => println!(

@@ -87,6 +87,7 @@ fn a_tiny_model_overfits_a_tiny_dataset() {
         batch_size: 8,
         lr: 2e-3,
         context_noise: 0.0,
+        micro_batches: 1,
     };
     let all = windows(&episodes);
     let mut trainer = Trainer::new(&spec, &device, 9);
@@ -119,6 +120,7 @@ fn training_resumed_from_a_checkpoint_continues_exactly() {
         batch_size: 4,
         lr: 1e-3,
         context_noise: 0.1,
+        micro_batches: 1,
     };
     let all = windows(&episodes);
     let run = |trainer: &mut Trainer, steps: usize| -> Vec<f32> {
@@ -221,6 +223,7 @@ fn the_world_model_learns_what_actions_do() {
         batch_size: 16,
         lr: 2e-3,
         context_noise: 0.0,
+        micro_batches: 1,
     };
     let all = windows(&episodes);
     let mut trainer = Trainer::new(&spec, &device, 3);
@@ -231,4 +234,82 @@ fn the_world_model_learns_what_actions_do() {
     let (own, reversed) = own_and_reversed_action_error(&model, &spec, &heldout);
     eprintln!("one-step MSE: own actions {own}, reversed actions {reversed}");
     assert!(own < 0.5 * reversed, "own {own} vs reversed {reversed}");
+}
+
+/// Compares the gradients two passes left for every float parameter of a module.
+struct SameGradients<'a> {
+    a: &'a burn::optim::GradientsParams,
+    b: &'a burn::optim::GradientsParams,
+    compared: usize,
+    worst: f32,
+}
+
+impl burn::module::ModuleVisitor for SameGradients<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        let (Some(a), Some(b)) = (self.a.get::<D>(param.id), self.b.get::<D>(param.id)) else {
+            panic!("a parameter has no gradient");
+        };
+        // Relative to the largest gradient of the parameter, with a floor for those a group
+        // norm makes exactly zero (a bias before it), whose rounding noise is all there is.
+        let scale = a.clone().abs().max().into_scalar::<f32>() + 1e-5;
+        let diff = (a - b).abs().max().into_scalar::<f32>() / scale;
+        self.worst = self.worst.max(diff);
+        self.compared += 1;
+    }
+}
+
+#[test]
+fn a_batch_split_over_threads_has_the_gradients_of_one_pass() {
+    use flywheel::model::edm::TrainingNoise;
+    use flywheel::model::world_model::gradients;
+    let mut spec = spec(16);
+    spec.unet.cond_planes = true;
+    let device = Device::flex().autodiff();
+    device.seed(3);
+    let model = WorldModel::new(&spec, &device);
+    let mut rng = Pcg64::seed_from_u64(9);
+    let mut tensor = |dims: [usize; 4]| {
+        let values = flywheel::model::edm::normal(&mut rng, dims.iter().product());
+        Tensor::<4>::from_data(TensorData::new(values, dims), &device)
+    };
+    let target = tensor([6, 3, 16, 16]);
+    let context = tensor([6, spec.in_channels() - 3, 16, 16]);
+    let action = Tensor::<2>::from_data(
+        TensorData::new(
+            vec![0.1f32; 6 * spec.encoder.width()],
+            [6, spec.encoder.width()],
+        ),
+        &device,
+    );
+    let noise = TrainingNoise::draw(&mut Pcg64::seed_from_u64(4), target.dims());
+    let run = |parts| {
+        gradients(
+            &model,
+            parts,
+            [target.clone(), context.clone()],
+            action.clone(),
+            &noise,
+        )
+    };
+    let (one_loss, one) = run(1);
+    for parts in [2, 3] {
+        let (loss, split) = run(parts);
+        assert!(
+            (loss - one_loss).abs() < 1e-5 * one_loss,
+            "{loss} vs {one_loss}"
+        );
+        let mut check = SameGradients {
+            a: &one,
+            b: &split,
+            compared: 0,
+            worst: 0.0,
+        };
+        model.visit(&mut check);
+        assert!(check.compared > 10);
+        assert!(
+            check.worst < 1e-3,
+            "{parts} parts: relative gradient error {}",
+            check.worst
+        );
+    }
 }

@@ -94,30 +94,54 @@ pub fn denoise<N: Network>(
     noisy * c_skip + net.raw(x_in, c_noise, cond) * c_out
 }
 
+/// The noise of one training batch: a log-normal level per example and a standard normal
+/// draw per pixel. Drawn apart from the loss so that a batch split into parts (computed on
+/// parallel threads) trains on exactly the noise the whole batch would.
+pub struct TrainingNoise {
+    pub sigmas: Vec<f32>,
+    pub eps: Vec<f32>,
+}
+
+impl TrainingNoise {
+    pub fn draw(rng: &mut Pcg64, dims: [usize; 4]) -> TrainingNoise {
+        let sigmas = (0..dims[0])
+            .map(|_| {
+                (TRAIN_LOG_SIGMA_MEAN + TRAIN_LOG_SIGMA_STD * rng.sample::<f32, _>(StandardNormal))
+                    .exp()
+            })
+            .collect();
+        TrainingNoise {
+            sigmas,
+            eps: normal(rng, dims.iter().product()),
+        }
+    }
+
+    /// Examples `lo..hi`.
+    pub fn slice(&self, lo: usize, hi: usize) -> TrainingNoise {
+        let per = self.eps.len() / self.sigmas.len().max(1);
+        TrainingNoise {
+            sigmas: self.sigmas[lo..hi].to_vec(),
+            eps: self.eps[lo * per..hi * per].to_vec(),
+        }
+    }
+}
+
 /// The EDM training loss on clean `target` frames: MSE between F's output and the
-/// preconditioned target, at log-normal noise levels drawn from `rng`.
+/// preconditioned target, at the given noise.
 pub fn loss<N: Network>(
     net: &N,
     target: Tensor<4>,
     context: Tensor<4>,
     cond: Tensor<2>,
-    rng: &mut Pcg64,
+    noise: TrainingNoise,
 ) -> Tensor<1> {
     let device = target.device();
     let dims = target.dims();
     let b = dims[0];
-    let sigmas: Vec<f32> = (0..b)
-        .map(|_| {
-            (TRAIN_LOG_SIGMA_MEAN + TRAIN_LOG_SIGMA_STD * rng.sample::<f32, _>(StandardNormal))
-                .exp()
-        })
-        .collect();
+    let TrainingNoise { sigmas, eps } = noise;
     let p: Vec<Precond> = sigmas.iter().map(|&s| precond(s)).collect();
-    let eps = Tensor::<4>::from_data(
-        TensorData::new(normal(rng, dims.iter().product()), dims),
-        &device,
-    );
-    let noisy = target.clone() + eps * column(sigmas.clone(), &device);
+    let eps = Tensor::<4>::from_data(TensorData::new(eps, dims), &device);
+    let noisy = target.clone() + eps * column(sigmas, &device);
     let c_in = column(p.iter().map(|p| p.c_in).collect(), &device);
     let c_skip = column(p.iter().map(|p| p.c_skip).collect(), &device);
     let c_out = column(p.iter().map(|p| p.c_out).collect(), &device);
@@ -156,8 +180,10 @@ impl Default for Sampler {
 
 impl Sampler {
     /// Draws next frames [B, 3, H, W] given context and conditioning, starting from noise drawn
-    /// from `rng`.
-    pub fn sample<N: Network>(
+    /// from `rng`. Batches of at least `2 * MIN_PART` run as two halves on two threads (burn's
+    /// CPU kernels keep about one core busy on a network this small); every frame's noise is
+    /// drawn before the split, so the result depends on the batch alone.
+    pub fn sample<N: Network + Sync>(
         &self,
         net: &N,
         shape: [usize; 4],
@@ -165,12 +191,43 @@ impl Sampler {
         cond: Tensor<2>,
         rng: &mut Pcg64,
     ) -> Tensor<4> {
+        const MIN_PART: usize = 4;
         let device = context.device();
         let b = shape[0];
         let sigmas = karras_sigmas(self.steps, self.sigma_min, self.sigma_max, self.rho);
         let n: usize = shape.iter().product();
-        let mut x =
-            Tensor::<4>::from_data(TensorData::new(normal(rng, n), shape), &device) * sigmas[0];
+        let x = Tensor::<4>::from_data(TensorData::new(normal(rng, n), shape), &device) * sigmas[0];
+        if b < 2 * MIN_PART {
+            return self.denoise_from(net, x, &sigmas, context, cond);
+        }
+        let half = b / 2;
+        let part = |lo: usize, len: usize| {
+            self.denoise_from(
+                net,
+                x.clone().narrow(0, lo, len),
+                &sigmas,
+                context.clone().narrow(0, lo, len),
+                cond.clone().narrow(0, lo, len),
+            )
+        };
+        let (first, second) = std::thread::scope(|scope| {
+            let second = scope.spawn(|| part(half, b - half));
+            let first = part(0, half);
+            (first, second.join().expect("a sampling thread panicked"))
+        });
+        Tensor::cat(vec![first, second], 0)
+    }
+
+    /// The sampler's steps from `x` at noise level `sigmas[0]` down the schedule.
+    fn denoise_from<N: Network>(
+        &self,
+        net: &N,
+        mut x: Tensor<4>,
+        sigmas: &[f32],
+        context: Tensor<4>,
+        cond: Tensor<2>,
+    ) -> Tensor<4> {
+        let b = x.dims()[0];
         for i in 0..sigmas.len() - 1 {
             let (s, s_next) = (sigmas[i], sigmas[i + 1]);
             let denoised = denoise(net, x.clone(), &vec![s; b], context.clone(), cond.clone());

@@ -11,7 +11,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::action_encoding::ActionEncoder;
-use super::edm::{self, Sampler};
+use super::edm::{self, Sampler, TrainingNoise};
 use super::unet::{UNet, UNetConfig};
 use crate::data::trajectory::Episode;
 
@@ -38,6 +38,10 @@ pub struct TrainSettings {
     /// Context frames get Gaussian noise with a standard deviation drawn from [0, this] (in the
     /// [-1, 1] pixel scale) during training, so the model learns to correct its own errors.
     pub context_noise: f32,
+    /// The batch is split into this many equal parts whose gradients are computed on parallel
+    /// threads and summed: burn's CPU kernels keep only about one core busy on a model this
+    /// small. Part of the recipe (it decides the noise each part draws), not of the machine.
+    pub micro_batches: usize,
 }
 
 impl WorldModelSpec {
@@ -235,9 +239,9 @@ impl Trainer {
             .model
             .take()
             .expect("the model is back after every step");
-        let loss = edm::loss(&model.unet, target, context, action, &mut rng);
-        let value = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let noise = TrainingNoise::draw(&mut rng, target.dims());
+        let parts = settings.micro_batches.clamp(1, settings.batch_size);
+        let (value, grads) = gradients(&model, parts, [target, context], action, &noise);
         self.model = Some(self.optim.step(settings.lr, model, grads));
         self.step += 1;
         value
@@ -252,6 +256,56 @@ impl Trainer {
     pub fn replace_model(&mut self, model: WorldModel) {
         self.model = Some(model);
     }
+}
+
+/// The mean loss over a batch and its gradients, the batch split into `parts` slices along
+/// its first axis whose gradients are computed on parallel threads and summed (each slice's
+/// loss weighted by its share): the same gradients as one pass, up to float rounding.
+pub fn gradients(
+    model: &WorldModel,
+    parts: usize,
+    [target, context]: [Tensor<4>; 2],
+    action: Tensor<2>,
+    noise: &TrainingNoise,
+) -> (f32, GradientsParams) {
+    let n = target.dims()[0];
+    let device = target.device();
+    let part = |k: usize| {
+        let (lo, hi) = (k * n / parts, (k + 1) * n / parts);
+        // Its own leaves, so its own autodiff graph (same parameter ids, so the gradients add
+        // up): parts sharing the model's leaves share one graph, and deadlocked on its lock.
+        let replica = model.clone().fork(&device);
+        let loss = edm::loss(
+            &replica.unet,
+            target.clone().narrow(0, lo, hi - lo),
+            context.clone().narrow(0, lo, hi - lo),
+            action.clone().narrow(0, lo, hi - lo),
+            noise.slice(lo, hi),
+        ) * ((hi - lo) as f32 / n as f32);
+        let value = loss.clone().into_scalar::<f32>();
+        (
+            value,
+            GradientsParams::from_grads(loss.backward(), &replica),
+        )
+    };
+    if parts <= 1 {
+        return part(0);
+    }
+    // Plain threads, not rayon tasks, so that a part never waits inside another's.
+    let results: Vec<(f32, GradientsParams)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..parts).map(|k| scope.spawn(move || part(k))).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a gradient thread panicked"))
+            .collect()
+    });
+    let mut total = 0.0;
+    let mut sum = burn::optim::GradientsAccumulator::new();
+    for (value, grads) in results {
+        total += value;
+        sum.accumulate(model, grads);
+    }
+    (total, sum.grads())
 }
 
 impl WorldModel {

@@ -61,6 +61,11 @@ pub struct TrainWorldModelParams {
     pub batch_size: usize,
     #[serde(default = "lr")]
     pub lr: f64,
+    /// Split each batch into this many parts trained on parallel threads (their gradients
+    /// summed); 1 on a GPU. It changes the noise each example draws, so it is part of the
+    /// fingerprint rather than a machine setting.
+    #[serde(default = "two")]
+    pub micro_batches: usize,
     #[serde(default = "checkpoint_every")]
     pub checkpoint_every: usize,
     /// Start from the world model wired as input `init` (its architecture and action encoding
@@ -89,6 +94,9 @@ fn bins() -> usize {
 }
 fn channels() -> Vec<usize> {
     vec![32, 64]
+}
+fn two() -> usize {
+    2
 }
 fn one() -> usize {
     1
@@ -208,6 +216,7 @@ impl Stage for TrainWorldModelStage {
             batch_size: p.batch_size,
             lr: p.lr,
             context_noise: p.context_noise,
+            micro_batches: p.micro_batches,
         };
         let all = windows(&episodes);
         if all.is_empty() {
