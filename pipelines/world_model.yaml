@@ -29,7 +29,7 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
-      steps: 2400
+      steps: 3600
       batch_size: 16
       channels: [16, 32]
       cond_dim: 32

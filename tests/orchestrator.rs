@@ -664,7 +664,7 @@ fn the_smoke_pipeline_runs() {
 fn the_smoke_pipeline_gives_the_same_models_twice() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let pipeline = root.join("pipelines/smoke.yaml");
-    let results: Vec<(String, String, String)> = (0..2)
+    let results: Vec<(String, String, String, Vec<String>)> = (0..2)
         .map(|_| {
             let p = Project::new();
             let store = p.path("store");
@@ -685,14 +685,47 @@ fn the_smoke_pipeline_gives_the_same_models_twice() {
                     .path();
                 std::fs::read_to_string(dir.join(file)).unwrap()
             };
+            // Every artifact's fingerprint: a stage's includes the content digests of its
+            // inputs, so equal names mean every weights file upstream was byte-identical.
+            // Except `report`'s: it reads evaluate's summary, which holds the wall-clock cost
+            // per step of each policy (and Rerun recordings, whose chunk ids are time-based).
+            let mut artifacts: Vec<String> = walk_artifacts(&store)
+                .into_iter()
+                .filter(|a| !a.starts_with("report/"))
+                .collect();
+            artifacts.sort();
             (
                 read("reward", "model/metrics.json"),
                 read("fidelity", "report/fidelity.json"),
                 read("evaluate", "summary/summary.json"),
+                artifacts,
             )
         })
         .collect();
+    assert!(results[0].3.len() > 10, "{:?}", results[0].3);
     assert_eq!(results[0], results[1]);
+}
+
+/// `stage/fingerprint` of every artifact in a store.
+fn walk_artifacts(store: &Path) -> Vec<String> {
+    let names = |dir: &Path| -> Vec<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().is_dir())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.starts_with('.'))
+            .collect()
+    };
+    names(store)
+        .into_iter()
+        .filter(|stage| stage != "runs")
+        .flat_map(|stage| {
+            names(&store.join(&stage))
+                .into_iter()
+                .map(move |fingerprint| format!("{stage}/{fingerprint}"))
+        })
+        .collect()
 }
 
 #[test]
