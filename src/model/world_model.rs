@@ -40,7 +40,8 @@ pub struct TrainSettings {
     pub context_noise: f32,
     /// The batch is split into this many equal parts whose gradients are computed on parallel
     /// threads and summed: burn's CPU kernels keep only about one core busy on a model this
-    /// small. Part of the recipe (it decides the noise each part draws), not of the machine.
+    /// small. The noise is drawn before the split, so only the gradients' rounding changes;
+    /// over thousands of steps that still changes the weights, so it is not a machine setting.
     pub micro_batches: usize,
 }
 

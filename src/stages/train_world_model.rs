@@ -62,8 +62,9 @@ pub struct TrainWorldModelParams {
     #[serde(default = "lr")]
     pub lr: f64,
     /// Split each batch into this many parts trained on parallel threads (their gradients
-    /// summed); 1 on a GPU. It changes the noise each example draws, so it is part of the
-    /// fingerprint rather than a machine setting.
+    /// summed; 1.5x faster on two cores); 1 on a GPU. The same gradients up to rounding, but
+    /// rounding over thousands of steps changes the weights, so it is a param, not a machine
+    /// setting.
     #[serde(default = "two")]
     pub micro_batches: usize,
     #[serde(default = "checkpoint_every")]
