@@ -18,7 +18,9 @@ except ImportError:
 
 torch.set_num_threads(2)
 torch.manual_seed(0)
-NAME, CHANNELS, COND, PLANES = (sys.argv[1:] + ["silu", "16,32", "32", "1"][len(sys.argv) - 1:])[:4]
+ARGS = sys.argv[1:5]
+ARGS += ["silu", "16,32", "32", "1"][len(ARGS):]  # defaults for the arguments not given
+NAME, CHANNELS, COND, PLANES = ARGS
 SIZE, CH, COND, IN_CH, ACT = 32, [int(c) for c in CHANNELS.split(",")], int(COND), 18, 42
 PLANES = PLANES == "1"
 SIGMA_DATA = 0.5
