@@ -11,6 +11,7 @@ use burn::prelude::*;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
+use flywheel::model::LrSchedule;
 use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
 use flywheel::model::edm::Sampler;
 use flywheel::model::unet::{Activation, UNetConfig};
@@ -66,8 +67,10 @@ fn bench(activation: Activation) {
         steps: 0,
         batch_size: 16,
         lr: 3e-4,
+        lr_schedule: LrSchedule::Constant,
         context_noise: 0.1,
         micro_batches: 1,
+        ema_decay: 0.0,
     };
     let device = Device::flex().autodiff();
     let mut trainer = Trainer::new(&spec, &device, 1);
@@ -82,6 +85,7 @@ fn bench(activation: Activation) {
     // steps each) so that load on the machine hits both alike.
     let halves = TrainSettings {
         micro_batches: 2,
+        ema_decay: 0.0,
         ..settings.clone()
     };
     let (mut train, mut split) = (f64::MAX, f64::MAX);

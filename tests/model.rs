@@ -5,6 +5,7 @@ use burn::prelude::*;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
+use flywheel::model::LrSchedule;
 use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
 use flywheel::model::edm::Sampler;
 use flywheel::model::unet::UNetConfig;
@@ -86,8 +87,10 @@ fn a_tiny_model_overfits_a_tiny_dataset() {
         steps: 0,
         batch_size: 8,
         lr: 2e-3,
+        lr_schedule: LrSchedule::Constant,
         context_noise: 0.0,
         micro_batches: 1,
+        ema_decay: 0.0,
     };
     let all = windows(&episodes);
     let mut trainer = Trainer::new(&spec, &device, 9);
@@ -119,8 +122,10 @@ fn training_resumed_from_a_checkpoint_continues_exactly() {
         steps: 0,
         batch_size: 4,
         lr: 1e-3,
+        lr_schedule: LrSchedule::Constant,
         context_noise: 0.1,
         micro_batches: 1,
+        ema_decay: 0.0,
     };
     let all = windows(&episodes);
     let run = |trainer: &mut Trainer, steps: usize| -> Vec<f32> {
@@ -222,8 +227,10 @@ fn the_world_model_learns_what_actions_do() {
         steps: 0,
         batch_size: 16,
         lr: 2e-3,
+        lr_schedule: LrSchedule::Constant,
         context_noise: 0.0,
         micro_batches: 1,
+        ema_decay: 0.0,
     };
     let all = windows(&episodes);
     let mut trainer = Trainer::new(&spec, &device, 3);

@@ -750,36 +750,66 @@ fn collecting_twice_gives_identical_data() {
 
 const REFINE: &str = "name: r\nseed: 3\ndefaults:\n  collect: {task: push, image_size: 16}\nstages:\n  collect:\n    kind: collect\n    params:\n      behaviours:\n        - {policy: expert, episodes: 3}\n        - {policy: random, episodes: 2}\n  world_model:\n    kind: train_world_model\n    inputs: {data: collect.data}\n    params: {steps: 4, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2}\n  reward:\n    kind: train_reward\n    inputs: {data: collect.data, heldout: collect.data}\n    params: {steps: 4, channels: 8, batch_size: 8}\n  bc:\n    kind: pretrain_policy\n    inputs: {data: collect.data}\n    params: {steps: 5, batch_size: 8, channels: 4, hidden: 16}\n  refine:\n    kind: refine\n    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}\n    params: {iterations: 80, starts: 4, horizon: 3, minibatch: 8, checkpoint_every: 2, keep_rollouts_every: 20}\n";
 
-#[test]
-fn a_killed_refinement_resumes_exactly() {
+/// Runs `yaml` in a new project, SIGKILLs it once `stage` has written a checkpoint, runs it
+/// again to the end, and returns the project and the resumed run's log of `stage`.
+fn killed_and_resumed(yaml: &str, stage: &str) -> (Project, String) {
     let p = Project::new();
-    p.write("p.yaml", REFINE);
+    p.write("p.yaml", yaml);
     let mut child = p.spawn_quiet(&["run", "p.yaml"]);
-    wait_for_checkpoint(&p, "refine", "state.json");
+    wait_for_checkpoint(&p, stage, "state.json");
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert_ne!(
-        p.state_of("refine"),
+        p.state_of(stage),
         "done",
         "killed too late to test resuming"
     );
 
     p.ok(&["run", "p.yaml"]);
     let status: Value = serde_json::from_str(&p.ok(&["status", "--json"])).unwrap();
-    let refine = status["stages"]
+    let entry = status["stages"]
         .as_array()
         .unwrap()
         .iter()
-        .find(|s| s["name"] == "refine")
+        .find(|s| s["name"] == stage)
         .unwrap();
-    let log = std::fs::read_to_string(p.path(refine["log"].as_str().unwrap())).unwrap();
+    let log = std::fs::read_to_string(p.path(entry["log"].as_str().unwrap())).unwrap();
+    (p, log)
+}
+
+/// The same pipeline run once without interruption.
+fn uninterrupted(yaml: &str) -> Project {
+    let q = Project::new();
+    q.write("p.yaml", yaml);
+    q.ok(&["run", "p.yaml"]);
+    q
+}
+
+#[test]
+fn a_killed_refinement_resumes_exactly() {
+    let (p, log) = killed_and_resumed(REFINE, "refine");
     assert!(log.contains("resuming from iteration"), "log: {log}");
     let curve = |q: &Project| {
         std::fs::read(q.artifact_of("refine").join("curves/learning.parquet")).unwrap()
     };
+    assert_eq!(
+        curve(&p),
+        curve(&uninterrupted(REFINE)),
+        "the resumed learning curve differs"
+    );
+}
 
-    let q = Project::new();
-    q.write("p.yaml", REFINE);
-    q.ok(&["run", "p.yaml"]);
-    assert_eq!(curve(&p), curve(&q), "the resumed learning curve differs");
+const WORLD_MODEL: &str = "name: w\nseed: 3\nstages:\n  collect:\n    kind: collect\n    params:\n      task: push\n      image_size: 16\n      behaviours:\n        - {policy: noisy, std: 0.3, episodes: 3}\n  world_model:\n    kind: train_world_model\n    inputs: {data: collect.data}\n    params: {steps: 60, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2, checkpoint_every: 2, lr_schedule: cosine, ema_decay: 0.9}\n";
+
+#[test]
+fn a_killed_world_model_training_resumes_exactly_with_its_weight_average() {
+    let (p, log) = killed_and_resumed(WORLD_MODEL, "world_model");
+    assert!(log.contains("resuming from step"), "log: {log}");
+    let weights = |q: &Project| {
+        std::fs::read(q.artifact_of("world_model").join("model/world_model.bpk")).unwrap()
+    };
+    assert!(
+        weights(&p) == weights(&uninterrupted(WORLD_MODEL)),
+        "the resumed training saved other weights"
+    );
 }

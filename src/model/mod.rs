@@ -80,6 +80,113 @@ impl burn::module::ModuleMapper for SequentialIds {
     }
 }
 
+/// How the learning rate moves over a fixed number of steps.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// The same rate at every step.
+    #[default]
+    Constant,
+    /// Half a cosine from the rate down to zero at the last step: a run of a fixed length
+    /// ends annealed instead of at its noisiest iterate.
+    Cosine,
+}
+
+impl LrSchedule {
+    pub fn is_constant(&self) -> bool {
+        *self == LrSchedule::Constant
+    }
+
+    /// The rate for step `step` (0-based) of `steps`.
+    pub fn at(self, lr: f64, step: usize, steps: usize) -> f64 {
+        match self {
+            LrSchedule::Constant => lr,
+            LrSchedule::Cosine => {
+                let progress = step.min(steps) as f64 / steps.max(1) as f64;
+                lr * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
+            }
+        }
+    }
+}
+
+/// An exponential moving average of a module's float parameters, kept on the plain
+/// (non-autodiff) device. EDM samples its diffusion models from such an average: a run at a
+/// constant rate otherwise ends at whichever noisy iterate its last step left.
+pub struct WeightAverage<M> {
+    pub average: M,
+    decay: f32,
+}
+
+impl<M: burn::module::Module> WeightAverage<M> {
+    /// `start` is the first average (already on the plain device); `decay` in [0, 1).
+    pub fn new(start: M, decay: f32) -> WeightAverage<M> {
+        WeightAverage {
+            average: start,
+            decay,
+        }
+    }
+
+    /// Folds in `current` (the plain-device copy of the trained module) after `step` updates.
+    /// The decay ramps up as (1 + step) / (10 + step) so that the first, far-off iterates do
+    /// not linger in the average.
+    pub fn update(&mut self, current: &M, step: usize) {
+        let decay = self.decay.min((1.0 + step as f32) / (10.0 + step as f32));
+        let mut collect = FlatParams(Vec::new());
+        current.visit(&mut collect);
+        let mut blend = Blend {
+            current: collect.0.into_iter(),
+            decay,
+        };
+        self.average = self.average.clone().map(&mut blend);
+        assert!(
+            blend.current.next().is_none(),
+            "the average and the module have the same parameters"
+        );
+    }
+}
+
+struct FlatParams(Vec<burn::Tensor<1>>);
+
+impl burn::module::ModuleVisitor for FlatParams {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::Tensor<D>>) {
+        let value = param.val();
+        let n = value.shape().num_elements();
+        self.0.push(value.reshape([n]));
+    }
+}
+
+struct Blend {
+    current: std::vec::IntoIter<burn::Tensor<1>>,
+    decay: f32,
+}
+
+impl burn::module::ModuleMapper for Blend {
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<burn::Tensor<D>>,
+    ) -> burn::module::Param<burn::Tensor<D>> {
+        let current = self
+            .current
+            .next()
+            .expect("the average and the module have the same parameters");
+        let decay = self.decay;
+        param.map(|average| {
+            let shape = average.shape();
+            average * decay + current.reshape(shape) * (1.0 - decay)
+        })
+    }
+}
+
 /// Saves final weights so that the file depends on the weights alone (not on the process that
 /// made them): parameter ids are renumbered first. Resumable checkpoints keep burn's ids, which
 /// their optimiser state is keyed by.
@@ -99,7 +206,35 @@ mod tests {
     use crate::model::unet::{UNet, UNetConfig};
 
     #[test]
+    fn cosine_schedule_starts_at_the_rate_and_ends_at_zero() {
+        assert_eq!(LrSchedule::Cosine.at(1e-3, 0, 100), 1e-3);
+        assert!((LrSchedule::Cosine.at(1e-3, 50, 100) - 5e-4).abs() < 1e-12);
+        assert!(LrSchedule::Cosine.at(1e-3, 99, 100) < 1e-6);
+        assert_eq!(LrSchedule::Constant.at(1e-3, 99, 100), 1e-3);
+    }
+
+    #[test]
+    fn the_weight_average_moves_by_one_minus_its_decay() {
+        let _exclusive = exclusive();
+        let device = default_device();
+        let linear = || burn::nn::LinearConfig::new(3, 2).init(&device);
+        let (start, later) = (linear(), linear());
+        let blend = |decay: f32| start.weight.val() * decay + later.weight.val() * (1.0 - decay);
+        let gap = |a: burn::Tensor<2>, b: burn::Tensor<2>| (a - b).abs().max().into_scalar::<f32>();
+        let mut average = WeightAverage::new(start.clone(), 0.9);
+        average.update(&later, 1_000_000);
+        assert!(gap(average.average.weight.val(), blend(0.9)) < 1e-6);
+        // The first update's decay is ramped down to 1 / 10.
+        let mut ramped = WeightAverage::new(start.clone(), 0.9);
+        ramped.update(&later, 0);
+        assert!(gap(ramped.average.weight.val(), blend(0.1)) < 1e-6);
+        assert!(gap(ramped.average.weight.val(), blend(0.9)) > 1e-3);
+    }
+
+    #[test]
     fn equal_weights_save_to_equal_bytes() {
+        // The device's generator is shared: no other test may draw from it in between.
+        let _exclusive = exclusive();
         let dir = tempfile::tempdir().unwrap();
         let device = default_device();
         let config = UNetConfig {

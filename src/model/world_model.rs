@@ -35,6 +35,7 @@ pub struct TrainSettings {
     pub steps: usize,
     pub batch_size: usize,
     pub lr: f64,
+    pub lr_schedule: super::LrSchedule,
     /// Context frames get Gaussian noise with a standard deviation drawn from [0, this] (in the
     /// [-1, 1] pixel scale) during training, so the model learns to correct its own errors.
     pub context_noise: f32,
@@ -43,6 +44,9 @@ pub struct TrainSettings {
     /// small. The noise is drawn before the split, so only the gradients' rounding changes;
     /// over thousands of steps that still changes the weights, so it is not a machine setting.
     pub micro_batches: usize,
+    /// Decay of the exponential moving average of the weights that is saved in place of the
+    /// last iterate; 0 keeps the last iterate.
+    pub ema_decay: f32,
 }
 
 impl WorldModelSpec {
@@ -202,6 +206,8 @@ pub struct Trainer {
     pub optim: burn::optim::ModuleOptimizer,
     pub step: usize,
     seed: u64,
+    /// The moving average of the weights (plain device), when `ema_decay` > 0.
+    pub average: Option<super::WeightAverage<WorldModel>>,
 }
 
 impl Trainer {
@@ -212,6 +218,7 @@ impl Trainer {
             optim: AdamConfig::new().init(),
             step: 0,
             seed,
+            average: None,
         }
     }
 
@@ -243,7 +250,18 @@ impl Trainer {
         let noise = TrainingNoise::draw(&mut rng, target.dims());
         let parts = settings.micro_batches.clamp(1, settings.batch_size);
         let (value, grads) = gradients(&model, parts, [target, context], action, &noise);
-        self.model = Some(self.optim.step(settings.lr, model, grads));
+        let lr = settings
+            .lr_schedule
+            .at(settings.lr, self.step, settings.steps);
+        let model = self.optim.step(lr, model, grads);
+        if settings.ema_decay > 0.0 {
+            let current = model.clone().valid();
+            match &mut self.average {
+                Some(average) => average.update(&current, self.step),
+                None => self.average = Some(super::WeightAverage::new(current, settings.ema_decay)),
+            }
+        }
+        self.model = Some(model);
         self.step += 1;
         value
     }
@@ -252,6 +270,15 @@ impl Trainer {
         self.model
             .as_ref()
             .expect("the model is back after every step")
+    }
+
+    /// The weights to keep: the moving average when there is one, else the last iterate (on
+    /// the plain device either way).
+    pub fn final_model(&self) -> WorldModel {
+        match &self.average {
+            Some(average) => average.average.clone(),
+            None => self.model().clone().valid(),
+        }
     }
 
     pub fn replace_model(&mut self, model: WorldModel) {

@@ -16,10 +16,14 @@ use crate::data::trajectory::TrajectoryReader;
 use crate::model::action_encoding::{ActionEncoder, EncodingKind};
 use crate::model::unet::{Activation, UNetConfig};
 use crate::model::world_model::{TrainSettings, Trainer, WorldModel, WorldModelSpec, windows};
+use crate::model::{LrSchedule, WeightAverage};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::store::StateWriter;
 
 pub const WEIGHTS: &str = "world_model.bpk";
 pub const SPEC: &str = "spec.json";
+/// The checkpoint's copy of the weight average.
+const EMA: &str = "ema.bpk";
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -59,14 +63,25 @@ pub struct TrainWorldModelParams {
     pub steps: usize,
     #[serde(default = "batch")]
     pub batch_size: usize,
+    /// Adam's learning rate. On the push task's small model, 2e-3 with `ema_decay: 0.995`
+    /// trained in 1,200 steps a better model than this default did in 3,600 (README).
     #[serde(default = "lr")]
     pub lr: f64,
+    /// `cosine` anneals the rate to zero over `steps` (a fine-tuning's steps count from its own
+    /// start).
+    #[serde(default, skip_serializing_if = "LrSchedule::is_constant")]
+    pub lr_schedule: LrSchedule,
     /// Split each batch into this many parts trained on parallel threads (their gradients
     /// summed; 1.5x faster on two cores); 1 on a GPU. The same gradients up to rounding, but
     /// rounding over thousands of steps changes the weights, so it is a param, not a machine
     /// setting.
     #[serde(default = "two")]
     pub micro_batches: usize,
+    /// Save an exponential moving average of the weights with this decay instead of the last
+    /// iterate (0: the last iterate): the average of the last ~1 / (1 - decay) iterates is a
+    /// calmer model than any one of them, and allows a higher `lr`.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub ema_decay: f32,
     #[serde(default = "checkpoint_every")]
     pub checkpoint_every: usize,
     /// Start from the world model wired as input `init` (its architecture and action encoding
@@ -76,6 +91,9 @@ pub struct TrainWorldModelParams {
     pub fine_tune: bool,
 }
 
+fn is_zero(value: &f32) -> bool {
+    *value == 0.0
+}
 fn four() -> usize {
     4
 }
@@ -148,6 +166,9 @@ impl Stage for TrainWorldModelStage {
                 "context_frames, steps, batch_size and checkpoint_every must be at least 1".into(),
             );
         }
+        if !(0.0..1.0).contains(&p.ema_decay) {
+            return Err(format!("ema_decay must be in [0, 1), not {}", p.ema_decay));
+        }
         Ok(Ports {
             inputs: if p.fine_tune {
                 vec!["data".into(), "init".into()]
@@ -216,8 +237,10 @@ impl Stage for TrainWorldModelStage {
             steps: p.steps,
             batch_size: p.batch_size,
             lr: p.lr,
+            lr_schedule: p.lr_schedule,
             context_noise: p.context_noise,
             micro_batches: p.micro_batches,
+            ema_decay: p.ema_decay,
         };
         let all = windows(&episodes);
         if all.is_empty() {
@@ -241,6 +264,12 @@ impl Stage for TrainWorldModelStage {
                 .clone()
                 .load(state.file("optim.bpk").map_err(failed)?)
                 .map_err(|e| failed(format!("{e:?}")))?;
+            if p.ema_decay > 0.0 {
+                let average = WorldModel::new(&spec, &crate::model::default_device())
+                    .try_load_file(state.file(EMA).map_err(failed)?)
+                    .map_err(|e| failed(format!("{e:?}")))?;
+                trainer.average = Some(WeightAverage::new(average, p.ema_decay));
+            }
             trainer.step = progress.step;
             ctx.log(format!("resuming from step {}", progress.step));
         }
@@ -266,21 +295,27 @@ impl Stage for TrainWorldModelStage {
             if trainer.step.is_multiple_of(p.checkpoint_every) && trainer.step < p.steps {
                 let model = trainer.model().clone();
                 let optim = &trainer.optim;
+                let average = trainer.average.as_ref().map(|a| a.average.clone());
+                let mut files: Vec<(&str, StateWriter<'_>)> = vec![
+                    (
+                        "model.bpk",
+                        Box::new(move |path| model.save_file(path).map_err(|e| format!("{e:?}"))),
+                    ),
+                    (
+                        "optim.bpk",
+                        Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
+                    ),
+                ];
+                if let Some(average) = average {
+                    files.push((
+                        EMA,
+                        Box::new(move |path| average.save_file(path).map_err(|e| format!("{e:?}"))),
+                    ));
+                }
                 ckpt.save_state(
                     trainer.step as u64,
                     &serde_json::to_value(&progress).map_err(failed)?,
-                    vec![
-                        (
-                            "model.bpk",
-                            Box::new(move |path| {
-                                model.save_file(path).map_err(|e| format!("{e:?}"))
-                            }),
-                        ),
-                        (
-                            "optim.bpk",
-                            Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
-                        ),
-                    ],
+                    files,
                 )
                 .map_err(failed)?;
             }
@@ -292,7 +327,7 @@ impl Stage for TrainWorldModelStage {
         let model_dir = ctx.output("model");
         std::fs::create_dir_all(&model_dir)
             .map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
-        crate::model::save_weights(trainer.model().clone(), &model_dir.join(WEIGHTS))
+        crate::model::save_weights(trainer.final_model(), &model_dir.join(WEIGHTS))
             .map_err(failed)?;
         let spec_json = serde_json::to_vec_pretty(&spec).map_err(failed)?;
         std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
