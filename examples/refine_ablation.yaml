@@ -1,13 +1,11 @@
-# What refinement does to the BC policy of pipelines/push.yaml (round 1): PPO in imagination
-# (30 iterations x 64 keyframe starts, horizon 10 unless stated) at several KL weights, with
-# bigger batches, a dense reward and GRPO; and PPO in the ground-truth simulator with 1,600
-# real episodes at several learning rates and batch sizes, to tell the learner's limits from
-# the world model's. Every policy is evaluated on the same 200 held-out seeds. Run from the
-# repository root:
+# What refinement in imagination does to the BC policy of pipelines/push.yaml (round 1) with
+# its world model (2,400 steps at lr 2e-3, weight average 0.995): PPO at smaller KL weights
+# than push.yaml's 1.0, a longer horizon, four times the imagined samples, and GRPO. Collect, world model,
+# reward model and BC are push.yaml's stages, so a store that ran push.yaml has them cached.
+# Every policy is evaluated on the same 200 held-out seeds. Run from the repository root:
 #   cargo run --release -- run examples/refine_ablation.yaml
-# (about 30 minutes with pipelines/push.yaml's world model, reward model and BC cached).
-# The figures are in the README. The previous version of this file (git show
-# c282b29:examples/refine_ablation.yaml) measured the world model before its action planes.
+# The figures are in the README. Earlier versions (git show 8768adf:examples/refine_ablation.yaml
+# and c282b29 before it) measured earlier world models, and online PPO in the simulator.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: refine-ablation
 seed: 1
@@ -15,7 +13,6 @@ store: artifacts
 
 defaults:
   collect: {task: push, image_size: 32}
-  online_ppo: {task: push, image_size: 32}
   evaluate: {task: push, image_size: 32, episodes: 200}
 
 stages:
@@ -40,6 +37,10 @@ stages:
     params:
       steps: 2400
       batch_size: 16
+      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # without one trained 3,600 steps, at every horizon.
+      lr: 2.0e-3
+      ema_decay: 0.995
       channels: [16, 32]
       cond_dim: 32
       context_frames: 4
@@ -55,75 +56,35 @@ stages:
       # clone to 6%, 10 of them to 0% (100 held-out episodes each).
       demonstrations: [expert, noisy_expert_0.3]
       steps: 2000
-  refine_kl1:
+  ppo_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0, lr: 3.0e-4}
-  refine_kl03:
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
+  ppo_kl01:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3, lr: 3.0e-4}
-  refine_kl01:
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.1}
+  ppo_kl03_h20:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.1, lr: 3.0e-4}
-  refine_kl03_s256:
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 20, sampler_steps: 1, kl_coef: 0.3}
+  ppo_kl03_s256:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 10, starts: 256, horizon: 10, sampler_steps: 1, kl_coef: 0.3, lr: 3.0e-4}
-  refine_kl03_prob:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3, reward: probability, lr: 3.0e-4}
+    params: {algorithm: ppo, iterations: 30, starts: 256, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
   grpo_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.3, lr: 3.0e-4}
-  refine_b256_lr1e4_kl0:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 15, starts: 256, horizon: 10, sampler_steps: 1, lr: 1.0e-4, kl_coef: 0.0}
-  refine_b256_lr1e4_kl03:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 15, starts: 256, horizon: 10, sampler_steps: 1, lr: 1.0e-4, kl_coef: 0.3}
-  online_free:
-    kind: online_ppo
-    inputs: {policy: bc.policy}
-    params: {episodes: 1600, kl_coef: 0.0, lr: 3.0e-4, starts: 16}
-  on_lr3e5_b64:
-    kind: online_ppo
-    inputs: {policy: bc.policy}
-    params: {episodes: 1600, kl_coef: 0.0, lr: 3.0e-5, starts: 64}
-  on_lr1e4_b64:
-    kind: online_ppo
-    inputs: {policy: bc.policy}
-    params: {episodes: 1600, kl_coef: 0.0, lr: 1.0e-4, starts: 64}
-  on_lr3e5_b16:
-    kind: online_ppo
-    inputs: {policy: bc.policy}
-    params: {episodes: 1600, kl_coef: 0.0, lr: 3.0e-5, starts: 16}
-  on_lr1e5_b64:
-    kind: online_ppo
-    inputs: {policy: bc.policy}
-    params: {episodes: 1600, kl_coef: 0.0, lr: 1.0e-5, starts: 64}
+    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
   evaluate:
     kind: evaluate
     inputs:
       bc: bc.policy
-      refine_kl1: refine_kl1.policy
-      refine_kl03: refine_kl03.policy
-      refine_kl01: refine_kl01.policy
-      refine_kl03_s256: refine_kl03_s256.policy
-      refine_kl03_prob: refine_kl03_prob.policy
+      ppo_kl03: ppo_kl03.policy
+      ppo_kl01: ppo_kl01.policy
+      ppo_kl03_h20: ppo_kl03_h20.policy
+      ppo_kl03_s256: ppo_kl03_s256.policy
       grpo_kl03: grpo_kl03.policy
-      refine_b256_lr1e4_kl0: refine_b256_lr1e4_kl0.policy
-      refine_b256_lr1e4_kl03: refine_b256_lr1e4_kl03.policy
-      online_free: online_free.policy
-      on_lr3e5_b64: on_lr3e5_b64.policy
-      on_lr1e4_b64: on_lr1e4_b64.policy
-      on_lr3e5_b16: on_lr3e5_b16.policy
-      on_lr1e5_b64: on_lr1e5_b64.policy
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data

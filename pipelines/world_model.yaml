@@ -29,8 +29,12 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
-      steps: 3600
+      steps: 2400
       batch_size: 16
+      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # without one trained 3,600 steps, at every horizon.
+      lr: 2.0e-3
+      ema_decay: 0.995
       channels: [16, 32]
       cond_dim: 32
       context_frames: 4
