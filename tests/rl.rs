@@ -41,9 +41,21 @@ struct Trained {
     last_return: f64,
     /// KL(policy || starting policy) of the last update.
     kl: f64,
+    value_losses: Vec<f64>,
+    log_std: Vec<f32>,
 }
 
 fn train(algorithm: Algorithm, starts: usize, iterations: usize, kl_coef: f32) -> Trained {
+    train_with(algorithm, starts, iterations, kl_coef, true)
+}
+
+fn train_with(
+    algorithm: Algorithm,
+    starts: usize,
+    iterations: usize,
+    kl_coef: f32,
+    train_policy: bool,
+) -> Trained {
     // burn's device generator is process-wide: the two tests, run in parallel, would otherwise
     // interleave their draws and initialise differently from run to run.
     let _exclusive = flywheel::model::exclusive();
@@ -75,6 +87,7 @@ fn train(algorithm: Algorithm, starts: usize, iterations: usize, kl_coef: f32) -
             entropy_coef: 0.0,
             kl_coef,
             normalize: !grpo,
+            train_policy,
         },
     };
     let mut rng = Pcg64::seed_from_u64(11);
@@ -82,6 +95,7 @@ fn train(algorithm: Algorithm, starts: usize, iterations: usize, kl_coef: f32) -
     let mut env = ToyEnv::default();
     let mut last_return = 0.0;
     let mut kl = 0.0;
+    let mut value_losses = vec![];
     for _ in 0..iterations {
         let (_, report) = iterate(
             &mut learner,
@@ -95,12 +109,20 @@ fn train(algorithm: Algorithm, starts: usize, iterations: usize, kl_coef: f32) -
         assert!(report.update.policy_loss.is_finite());
         last_return = report.mean_return;
         kl = report.update.kl;
+        value_losses.push(report.update.value_loss);
     }
     Trained {
         before,
         after: greedy_success(&learner, &base, &mut rng),
         last_return,
         kl,
+        value_losses,
+        log_std: learner
+            .model()
+            .clone()
+            .valid()
+            .act_batch(&learner.spec, &[0.5], &base)
+            .log_std,
     }
 }
 
@@ -142,4 +164,15 @@ fn the_kl_penalty_holds_the_policy_near_where_it_started() {
         free.kl,
         held.kl
     );
+}
+
+#[test]
+fn a_critic_warmup_fits_the_value_head_and_leaves_the_exploration_alone() {
+    let warmup = train_with(PPO, 64, 10, 0.0, false);
+    let start = train(PPO, 64, 0, 0.0);
+    let (first, last) = (warmup.value_losses[0], warmup.value_losses[9]);
+    eprintln!("critic-only updates: value loss {first:.4} -> {last:.4}");
+    assert!(last < 0.75 * first, "value loss {first} -> {last}");
+    // Only the surrogate and the entropy bonus move the log-std, and both are left out.
+    assert_eq!(warmup.log_std, start.log_std);
 }

@@ -103,6 +103,10 @@ pub struct UpdateSettings {
     /// actions are where the world model was trained and is right; far from them it is wrong
     /// and the policy learns its errors (World4RL's stated limit).
     pub kl_coef: f32,
+    /// False: the update fits the value head only (and keeps the KL term); the surrogate and
+    /// the entropy bonus are left out. A critic fitted elsewhere (BC's, on real episodes) can
+    /// first learn the returns of the rollouts it will judge.
+    pub train_policy: bool,
 }
 
 /// What an update did, averaged over its minibatches.
@@ -238,8 +242,10 @@ impl Learner {
                     .mean()
                 });
                 let entropy = (out.log_std + 0.5 * (1.0 + LN_2PI)).sum();
-                let mut loss = policy_loss.clone() + value_loss.clone() * settings.value_coef
-                    - entropy.clone() * settings.entropy_coef;
+                let mut loss = value_loss.clone() * settings.value_coef;
+                if settings.train_policy {
+                    loss = loss + policy_loss.clone() - entropy.clone() * settings.entropy_coef;
+                }
                 if let Some(kl) = &kl {
                     stats.kl += f64::from(kl.clone().into_scalar::<f32>());
                     if settings.kl_coef > 0.0 {

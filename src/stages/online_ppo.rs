@@ -140,6 +140,7 @@ impl Stage for OnlinePpoStage {
                     entropy_coef: p.entropy_coef,
                     normalize: true,
                     kl_coef: p.kl_coef,
+                    train_policy: true,
                 },
             };
             let it = curve.len();

@@ -72,6 +72,11 @@ pub struct RefineParams {
     /// where the world model was trained.
     #[serde(default = "super::ppo_defaults::kl_coef")]
     pub kl_coef: f32,
+    /// The first this many iterations (PPO only) fit the value head to imagined returns and
+    /// leave the policy's surrogate out: BC's value head was fitted to real episodes, and it
+    /// bootstraps every rollout still running at the horizon.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub critic_warmup: usize,
     /// Denoising steps per imagined frame.
     #[serde(default = "one")]
     pub sampler_steps: usize,
@@ -93,6 +98,9 @@ pub struct RefineParams {
     pub preview_rollouts: usize,
 }
 
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
 fn ppo() -> AlgorithmName {
     AlgorithmName::Ppo
 }
@@ -162,6 +170,7 @@ impl RefineParams {
                 // GRPO's advantages are already normalised within each group.
                 normalize: self.algorithm == AlgorithmName::Ppo,
                 kl_coef: self.kl_coef,
+                train_policy: true,
             },
         }
     }
@@ -348,6 +357,8 @@ impl Stage for RefineStage {
                 it as u64 ^ 0x5245_0000_0000,
             ));
             let progress_bar = ctx.progress();
+            let mut settings = settings.clone();
+            settings.update.train_policy = it >= p.critic_warmup;
             let (_, report) = iterate(
                 &mut learner,
                 &mut env,
