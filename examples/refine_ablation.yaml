@@ -1,8 +1,10 @@
 # What refinement in imagination does to the BC policy of pipelines/push.yaml (round 1) with
 # its world model (2,400 steps at lr 2e-3, weight average 0.995): PPO at smaller KL weights
-# than push.yaml's 1.0, a longer horizon, four times the imagined samples, and GRPO. Collect, world model,
-# reward model and BC are push.yaml's stages, so a store that ran push.yaml has them cached.
-# Every policy is evaluated on the same 200 held-out seeds. Run from the repository root:
+# than push.yaml's 1.0, a longer horizon, four times the imagined samples, GRPO with and
+# without the KL term, and PPO after 10 iterations that fit only the critic. Collect, world
+# model, reward model and BC are push.yaml's stages, so a store that ran push.yaml has them
+# cached. Every policy is evaluated on the same 200 held-out seeds. Run from the repository
+# root:
 #   cargo run --release -- run examples/refine_ablation.yaml
 # The figures are in the README. Earlier versions (git show 8768adf:examples/refine_ablation.yaml
 # and c282b29 before it) measured earlier world models, and online PPO in the simulator.
@@ -76,6 +78,18 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
+  grpo_kl0:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.0}
+  ppo_kl1_warmup:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 40, critic_warmup: 10, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0}
+  ppo_kl03_warmup:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 40, critic_warmup: 10, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
   evaluate:
     kind: evaluate
     inputs:
@@ -85,6 +99,9 @@ stages:
       ppo_kl03_h20: ppo_kl03_h20.policy
       ppo_kl03_s256: ppo_kl03_s256.policy
       grpo_kl03: grpo_kl03.policy
+      grpo_kl0: grpo_kl0.policy
+      ppo_kl1_warmup: ppo_kl1_warmup.policy
+      ppo_kl03_warmup: ppo_kl03_warmup.policy
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data
