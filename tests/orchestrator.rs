@@ -247,6 +247,11 @@ fn spec_errors_name_file_line_column_and_exit_2() {
             "type.yaml:7:15: stage `a` (kind `echo`): bad params at `repeat`: invalid type: string \"lots\", expected u64",
         ),
         (
+            "ema.yaml",
+            "name: x\nstages:\n  d:\n    kind: collect\n    params: {task: push, behaviours: [{policy: random, episodes: 1}]}\n  w:\n    kind: train_world_model\n    inputs: {data: d.data}\n    params: {steps: 2, ema_decay: 1.0}\n",
+            "ema.yaml:9:13: stage `w` (kind `train_world_model`): bad params: ema_decay must be in [0, 1), not 1",
+        ),
+        (
             "kind.yaml",
             "name: x\nstages:\n  a:\n    kind: eccho\n",
             "kind.yaml:4:11: stage `a`: unknown kind `eccho`",

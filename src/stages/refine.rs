@@ -74,7 +74,8 @@ pub struct RefineParams {
     pub kl_coef: f32,
     /// The first this many iterations (PPO only) fit the value head to imagined returns and
     /// leave the policy's surrogate out: BC's value head was fitted to real episodes, and it
-    /// bootstraps every rollout still running at the horizon.
+    /// bootstraps every rollout still running at the horizon. On push it changed nothing
+    /// (its imagined value loss was already small; README ablation).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub critic_warmup: usize,
     /// Denoising steps per imagined frame.
@@ -275,6 +276,15 @@ impl Stage for RefineStage {
         }
         if p.algorithm == AlgorithmName::Grpo && p.group < 2 {
             return Err("GRPO needs a group of at least 2 rollouts per start".into());
+        }
+        if p.critic_warmup > 0 && p.algorithm == AlgorithmName::Grpo {
+            return Err("critic_warmup fits PPO's critic; GRPO has none".into());
+        }
+        if p.critic_warmup >= p.iterations && p.critic_warmup > 0 {
+            return Err(format!(
+                "critic_warmup ({}) leaves none of the {} iterations to train the policy",
+                p.critic_warmup, p.iterations
+            ));
         }
         Ok(Ports {
             inputs: vec![
