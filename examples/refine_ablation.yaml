@@ -1,10 +1,10 @@
 # What refinement in imagination does to the BC policy of pipelines/push.yaml (round 1) with
 # its world model (2,400 steps at lr 2e-3, weight average 0.995): PPO at smaller KL weights
 # than push.yaml's 1.0, a longer horizon, four times the imagined samples, GRPO with and
-# without the KL term, and PPO after 10 iterations that fit only the critic. Collect, world
-# model, reward model and BC are push.yaml's stages, so a store that ran push.yaml has them
-# cached. Every policy is evaluated on the same 200 held-out seeds. Run from the repository
-# root:
+# without the KL term, PPO after 10 iterations that fit only the critic, and PPO rewarded by
+# the reward model's probability at every step. Collect, world model, reward model and BC are
+# push.yaml's stages, so a store that ran push.yaml has them cached. Every policy is
+# evaluated on the same 200 held-out seeds. Run from the repository root:
 #   cargo run --release -- run examples/refine_ablation.yaml
 # The figures are in the README. Earlier versions (git show 8768adf:examples/refine_ablation.yaml
 # and c282b29 before it) measured earlier world models, and online PPO in the simulator.
@@ -90,6 +90,10 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params: {algorithm: ppo, iterations: 40, critic_warmup: 10, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
+  ppo_kl1_prob:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0, reward: probability}
   evaluate:
     kind: evaluate
     inputs:
@@ -102,6 +106,7 @@ stages:
       grpo_kl0: grpo_kl0.policy
       ppo_kl1_warmup: ppo_kl1_warmup.policy
       ppo_kl03_warmup: ppo_kl03_warmup.policy
+      ppo_kl1_prob: ppo_kl1_prob.policy
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data
