@@ -103,10 +103,6 @@ pub enum LrSchedule {
 }
 
 impl LrSchedule {
-    pub fn is_constant(&self) -> bool {
-        *self == LrSchedule::Constant
-    }
-
     /// The rate for step `step` (0-based) of `steps`.
     pub fn at(self, lr: f64, step: usize, steps: usize) -> f64 {
         match self {

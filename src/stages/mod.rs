@@ -21,6 +21,12 @@ use crate::pipeline::{Registry, StageError};
 
 /// A stage failure carrying any error's message (what every kind reports for errors of its
 /// own libraries).
+/// `skip_serializing_if` for a param added later with its default: leaving it out of the
+/// serialized params keeps every fingerprint made before it existed.
+pub(crate) fn is_default<T: Default + PartialEq>(value: &T) -> bool {
+    *value == T::default()
+}
+
 pub(crate) fn failed(e: impl std::fmt::Display) -> StageError {
     StageError::Failed(e.to_string())
 }

@@ -76,7 +76,7 @@ pub struct RefineParams {
     /// leave the policy's surrogate out: BC's value head was fitted to real episodes, and it
     /// bootstraps every rollout still running at the horizon. On push it changed nothing
     /// (its imagined value loss was already small; README ablation).
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "super::is_default")]
     pub critic_warmup: usize,
     /// Denoising steps per imagined frame.
     #[serde(default = "one")]
@@ -99,9 +99,6 @@ pub struct RefineParams {
     pub preview_rollouts: usize,
 }
 
-fn is_zero(n: &usize) -> bool {
-    *n == 0
-}
 fn ppo() -> AlgorithmName {
     AlgorithmName::Ppo
 }

@@ -69,7 +69,7 @@ pub struct TrainWorldModelParams {
     pub lr: f64,
     /// `cosine` anneals the rate to zero over `steps` (a fine-tuning's steps count from its own
     /// start).
-    #[serde(default, skip_serializing_if = "LrSchedule::is_constant")]
+    #[serde(default, skip_serializing_if = "super::is_default")]
     pub lr_schedule: LrSchedule,
     /// Split each batch into this many parts trained on parallel threads (their gradients
     /// summed; 1.5x faster on two cores); 1 on a GPU. The same gradients up to rounding, but
@@ -80,7 +80,7 @@ pub struct TrainWorldModelParams {
     /// Save an exponential moving average of the weights with this decay instead of the last
     /// iterate (0: the last iterate): the average of the last ~1 / (1 - decay) iterates is a
     /// calmer model than any one of them, and allows a higher `lr`.
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "super::is_default")]
     pub ema_decay: f32,
     #[serde(default = "checkpoint_every")]
     pub checkpoint_every: usize,
@@ -91,9 +91,6 @@ pub struct TrainWorldModelParams {
     pub fine_tune: bool,
 }
 
-fn is_zero(value: &f32) -> bool {
-    *value == 0.0
-}
 fn four() -> usize {
     4
 }
