@@ -4,12 +4,18 @@
 //! the KL penalty must keep PPO near its starting policy.
 
 use burn::prelude::*;
+use flywheel::model::world_model::push_frame;
 use flywheel::rl::env::VecEnv;
+use flywheel::rl::imagined::start_points;
 use flywheel::rl::policy::{GaussianPolicy, PolicySpec};
 use flywheel::rl::ppo::{Learner, UpdateSettings};
+use flywheel::rl::sim_env::SimVecEnv;
 use flywheel::rl::toy::ToyEnv;
 use flywheel::rl::{Algorithm, IterationSettings, iterate};
-use rand::SeedableRng;
+use flywheel::sim::policy::Scripted;
+use flywheel::sim::rollout::run_episode;
+use flywheel::sim::{EnvConfig, TaskKind};
+use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
 const HORIZON: usize = 12;
@@ -175,4 +181,77 @@ fn a_critic_warmup_fits_the_value_head_and_leaves_the_exploration_alone() {
     assert!(last < 0.75 * first, "value loss {first} -> {last}");
     // Only the surrogate and the entropy bonus move the log-std, and both are left out.
     assert_eq!(warmup.log_std, start.log_std);
+}
+
+fn noisy_push_episodes(n: u64) -> Vec<flywheel::data::trajectory::Episode> {
+    let cfg = EnvConfig {
+        task: TaskKind::Push,
+        image_size: 16,
+        max_steps: 12,
+    };
+    (0..n)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.3 }, 40 + i, i as i64))
+        .collect()
+}
+
+#[test]
+fn the_simulator_replays_recorded_episodes_to_the_starts_imagination_draws() {
+    let episodes = noisy_push_episodes(3);
+    let mut env = SimVecEnv::replaying(16, &episodes, true).unwrap();
+    let obs = env.reset(6, 1, &mut Pcg64::seed_from_u64(7));
+    // The draws imagination makes from the same generator over the same start list.
+    let points = start_points(&episodes, true);
+    let mut rng = Pcg64::seed_from_u64(7);
+    let drawn: Vec<(usize, usize)> = (0..6)
+        .map(|_| points[rng.random_range(0..points.len())])
+        .collect();
+    let mut expected = Vec::new();
+    for &(e, t) in &drawn {
+        push_frame(&episodes[e].frames[t].image, 16, &mut expected);
+    }
+    assert_eq!(obs, expected, "starts {drawn:?}");
+    // Stepping with the recorded actions follows the recorded episodes.
+    let actions: Vec<f32> = drawn
+        .iter()
+        .flat_map(|&(e, t)| episodes[e].frames[t].action.clone())
+        .collect();
+    let step = env.step(&actions, &mut rng);
+    let plane = 3 * 16 * 16;
+    let mut compared = 0;
+    for (i, &(e, t)) in drawn.iter().enumerate() {
+        // A start on an unsolved episode's last row has no recorded next frame.
+        if let Some(frame) = episodes[e].frames.get(t + 1) {
+            let mut next = Vec::new();
+            push_frame(&frame.image, 16, &mut next);
+            assert_eq!(step.obs[i * plane..(i + 1) * plane], next[..], "start {i}");
+            compared += 1;
+        }
+    }
+    assert!(compared >= 4, "only {compared} starts had a next frame");
+    let kept = env.recorded("replayed", 0);
+    assert_eq!(kept.len(), 6);
+    assert_eq!(kept[0].seed, episodes[drawn[0].0].seed);
+    assert_eq!(
+        kept[0].frames[0].state,
+        episodes[drawn[0].0].frames[drawn[0].1].state
+    );
+}
+
+#[test]
+fn replaying_refuses_an_episode_its_actions_do_not_reproduce() {
+    let mut episodes = noisy_push_episodes(2);
+    // A recording that does not match the simulator (another renderer, a lossy codec).
+    episodes[1].frames[3].image[0] ^= 0xFF;
+    let Err(message) = SimVecEnv::replaying(16, &episodes, true) else {
+        panic!("a tampered episode replayed");
+    };
+    assert!(
+        message.contains("episode 1") && message.contains("frame 3"),
+        "{message}"
+    );
+    episodes[0].task = "cartpole".into();
+    let Err(message) = SimVecEnv::replaying(16, &episodes, true) else {
+        panic!("an unknown task replayed");
+    };
+    assert!(message.contains("cartpole"), "{message}");
 }

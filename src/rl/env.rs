@@ -5,6 +5,7 @@
 use rand_pcg::Pcg64;
 
 use super::policy::{GaussianPolicy, PolicySpec, sample};
+use crate::data::trajectory::{Episode, Frame};
 use burn::prelude::Device;
 
 /// A batch of episodes stepped in lockstep. Observations are flattened `[C, H, W]` planes.
@@ -160,4 +161,77 @@ pub fn collect(
         }
     }
     r
+}
+
+/// What one environment of a batch did since its reset, kept so a stage can write the
+/// rollouts out as trajectory episodes.
+#[derive(Clone, Debug, Default)]
+pub struct Recording {
+    /// Observations (packed RGB), the start's included: one more than `actions`.
+    pub frames: Vec<Vec<u8>>,
+    /// The simulator's state beside each frame; empty where there is none (imagination).
+    pub states: Vec<Vec<f32>>,
+    pub actions: Vec<Vec<f32>>,
+    pub rewards: Vec<f32>,
+    pub success: Vec<bool>,
+}
+
+impl Recording {
+    pub fn starting_at(frame: Vec<u8>, state: Option<Vec<f32>>) -> Recording {
+        Recording {
+            frames: vec![frame],
+            states: state.into_iter().collect(),
+            ..Recording::default()
+        }
+    }
+
+    pub fn push(&mut self, action: Vec<f32>, reward: f32, success: bool, frame: Vec<u8>) {
+        self.actions.push(action);
+        self.rewards.push(reward);
+        self.success.push(success);
+        self.frames.push(frame);
+    }
+
+    /// The rollout as an episode table's rows: transitions, then a terminal row. Frames
+    /// without a recorded state get NaN in each of `dims.0` state columns; `dims.1` is the
+    /// action width (of the terminal row).
+    pub fn to_episode(
+        &self,
+        index: i64,
+        source: (&str, u64),
+        policy: &str,
+        (state_dims, a): (usize, usize),
+    ) -> Episode {
+        let (task, seed) = source;
+        let frames = self
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(t, image)| {
+                let terminal = t == self.actions.len();
+                Frame {
+                    image: image.clone(),
+                    state: self
+                        .states
+                        .get(t)
+                        .cloned()
+                        .unwrap_or_else(|| vec![f32::NAN; state_dims]),
+                    action: self.actions.get(t).cloned().unwrap_or(vec![0.0; a]),
+                    reward: self.rewards.get(t).copied().unwrap_or(0.0),
+                    done: terminal || t + 1 == self.actions.len(),
+                    success: self.success.get(t).copied().unwrap_or(false),
+                    terminal,
+                }
+            })
+            .collect();
+        Episode {
+            index,
+            task: task.to_owned(),
+            policy: policy.to_owned(),
+            seed,
+            fps: 0.0,
+            success: self.success.iter().any(|s| *s),
+            frames,
+        }
+    }
 }

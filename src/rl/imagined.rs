@@ -9,8 +9,8 @@ use rand::Rng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
-use super::env::{Step, VecEnv};
-use crate::data::trajectory::{Episode, Frame};
+use super::env::{Recording, Step, VecEnv};
+use crate::data::trajectory::Episode;
 use crate::model::edm::Sampler;
 use crate::model::reward::RewardModel;
 use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_rgb8, push_frame};
@@ -38,8 +38,24 @@ pub struct Start {
     pub t: usize,
 }
 
-/// Start windows from real episodes: every step before the episode first succeeds when
-/// `keyframes` (KIR), else only first frames.
+/// The (episode, step) pairs imagination may start from: every step before the episode first
+/// succeeds when `keyframes` (KIR), else only first frames. The simulator replaying the same
+/// starts ([`super::sim_env::SimVecEnv::replaying`]) enumerates them in the same order.
+pub fn start_points(episodes: &[Episode], keyframes: bool) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    for (i, e) in episodes.iter().enumerate() {
+        let solved_at = e
+            .frames
+            .iter()
+            .position(|f| f.success)
+            .unwrap_or(e.frames.len().saturating_sub(1));
+        let last = if keyframes { solved_at } else { 0 };
+        out.extend((0..=last.min(e.frames.len().saturating_sub(1))).map(|t| (i, t)));
+    }
+    out
+}
+
+/// Start windows at [`start_points`].
 pub fn starts(spec: &WorldModelSpec, episodes: &[Episode], keyframes: bool) -> Vec<Start> {
     let s = spec.image_size;
     let frame = |e: &Episode, t: usize| {
@@ -47,28 +63,21 @@ pub fn starts(spec: &WorldModelSpec, episodes: &[Episode], keyframes: bool) -> V
         push_frame(&e.frames[t].image, s, &mut v);
         v
     };
-    let mut out = Vec::new();
-    for e in episodes {
-        let solved_at = e
-            .frames
-            .iter()
-            .position(|f| f.success)
-            .unwrap_or(e.frames.len().saturating_sub(1));
-        let last = if keyframes { solved_at } else { 0 };
-        for t in 0..=last.min(e.frames.len().saturating_sub(1)) {
-            let context = (0..spec.context_frames)
-                .map(|k| frame(e, (t + k + 1).saturating_sub(spec.context_frames)))
-                .collect();
-            out.push(Start {
-                context,
+    start_points(episodes, keyframes)
+        .into_iter()
+        .map(|(i, t)| {
+            let e = &episodes[i];
+            Start {
+                context: (0..spec.context_frames)
+                    .map(|k| frame(e, (t + k + 1).saturating_sub(spec.context_frames)))
+                    .collect(),
                 reference: frame(e, 0),
                 task: e.task.clone(),
                 seed: e.seed,
                 t,
-            });
-        }
-    }
-    out
+            }
+        })
+        .collect()
 }
 
 /// The frozen models and how to use them.
@@ -90,10 +99,7 @@ struct Slot {
     done: bool,
     start: usize,
     /// Imagined frames (packed RGB u8), actions and rewards, for the record.
-    frames: Vec<Vec<u8>>,
-    actions: Vec<Vec<f32>>,
-    rewards: Vec<f32>,
-    success: Vec<bool>,
+    record: Recording,
 }
 
 pub struct ImaginedEnv<'a> {
@@ -127,38 +133,19 @@ impl<'a> ImaginedEnv<'a> {
     /// model's; state is NaN), named `policy` in the table; task and seed are those of the real episode the
     /// rollout started from.
     pub fn episodes(&self, policy: &str, first_index: i64, state_dims: usize) -> Vec<Episode> {
-        let s = self.models.spec.image_size;
         let a = self.models.action_low.len();
         self.slots
             .iter()
             .enumerate()
             .map(|(i, slot)| {
-                let mut frames = Vec::with_capacity(slot.frames.len());
-                for (t, image) in slot.frames.iter().enumerate() {
-                    let terminal = t == slot.actions.len();
-                    frames.push(Frame {
-                        image: image.clone(),
-                        // A world model imagines pixels, not the simulator's state.
-                        state: vec![f32::NAN; state_dims],
-                        action: slot.actions.get(t).cloned().unwrap_or(vec![0.0; a]),
-                        reward: slot.rewards.get(t).copied().unwrap_or(0.0),
-                        done: terminal || t + 1 == slot.actions.len(),
-                        success: slot.success.get(t).copied().unwrap_or(false),
-                        terminal,
-                    });
-                }
                 let start = &self.starts[slot.start];
-                Episode {
-                    index: first_index + i as i64,
-                    task: start.task.clone(),
-                    policy: policy.to_owned(),
-                    seed: start.seed,
-                    fps: 0.0,
-                    success: slot.success.iter().any(|s| *s),
-                    frames,
-                }
+                slot.record.to_episode(
+                    first_index + i as i64,
+                    (&start.task, start.seed),
+                    policy,
+                    (state_dims, a),
+                )
             })
-            .inspect(|e| debug_assert!(e.frames.iter().all(|f| f.image.len() == 3 * s * s)))
             .collect()
     }
 }
@@ -186,10 +173,7 @@ impl VecEnv for ImaginedEnv<'_> {
                     reference: start.reference.clone(),
                     done: false,
                     start: pick,
-                    frames: vec![chw_to_rgb8(&last, s)],
-                    actions: Vec::new(),
-                    rewards: Vec::new(),
-                    success: Vec::new(),
+                    record: Recording::starting_at(chw_to_rgb8(&last, s), None),
                 });
             }
         }
@@ -253,10 +237,12 @@ impl VecEnv for ImaginedEnv<'_> {
                 };
                 success[i] = solved;
                 let slot = &mut self.slots[i];
-                slot.frames.push(chw_to_rgb8(&frame, s));
-                slot.actions.push(clipped[j].clone());
-                slot.rewards.push(reward[i]);
-                slot.success.push(solved);
+                slot.record.push(
+                    clipped[j].clone(),
+                    reward[i],
+                    solved,
+                    chw_to_rgb8(&frame, s),
+                );
                 slot.window.remove(0);
                 slot.window.push(frame);
                 slot.done = solved;

@@ -1,40 +1,149 @@
-//! The ground-truth simulator behind [`VecEnv`], for the online-RL baseline: every reset
-//! starts real episodes on fresh training-split seeds and counts them, so a baseline can be
-//! held to the flywheel's budget of real trajectories. Reward is 1 on the step that succeeds,
-//! as the reward classifier gives in imagination.
+//! The ground-truth simulator behind [`VecEnv`], started one of two ways:
+//!
+//! - fresh episodes on training-split seeds, counted, so the online-RL baseline can be held to
+//!   the flywheel's budget of real trajectories;
+//! - recorded episodes replayed to the same keyframes imagination starts from, so `refine`
+//!   can run its exact protocol with perfect dynamics and reward: the ceiling a better world
+//!   model could reach, and a fast place to tune the protocol.
+//!
+//! Reward is 1 on the step that succeeds, as the reward classifier gives in imagination.
 
+use rand::Rng;
 use rand_pcg::Pcg64;
 
-use super::env::{Step, VecEnv};
+use super::env::{Recording, Step, VecEnv};
+use super::imagined::start_points;
+use crate::data::trajectory::Episode;
 use crate::model::world_model::push_frame;
-use crate::sim::{Env, EnvConfig, Split, episode_seed};
+use crate::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
+
+/// A recorded episode to replay: its task, seed and actions.
+struct Recorded {
+    task: TaskKind,
+    seed: u64,
+    actions: Vec<Vec<f32>>,
+}
+
+enum Source {
+    Fresh {
+        seed: u64,
+        first_episode: u64,
+    },
+    Replayed {
+        episodes: Vec<Recorded>,
+        /// (episode, step) pairs, as [`start_points`] lists them.
+        points: Vec<(usize, usize)>,
+    },
+}
 
 pub struct SimVecEnv {
     config: EnvConfig,
-    seed: u64,
-    first_episode: u64,
+    source: Source,
     started: u64,
     envs: Vec<Env>,
     done: Vec<bool>,
+    /// Each environment's task and seed, and what it did.
+    records: Vec<(TaskKind, u64, Recording)>,
 }
 
 impl SimVecEnv {
     /// Episodes use training-split seeds from `first_episode` on (pick it past the seeds the
     /// data was collected with).
     pub fn new(config: EnvConfig, seed: u64, first_episode: u64) -> SimVecEnv {
+        SimVecEnv::with_source(
+            config,
+            Source::Fresh {
+                seed,
+                first_episode,
+            },
+        )
+    }
+
+    /// Starts at [`start_points`] of `episodes`, reached by replaying each one's recorded
+    /// actions from its seed. Every episode is replayed once here and must reproduce its
+    /// recorded frames byte for byte: data from another simulator (a LeRobot import, an older
+    /// version of a task) cannot stand in for its own ground truth. Episodes run until
+    /// success; the caller's horizon ends them, as in imagination.
+    pub fn replaying(
+        image_size: u32,
+        episodes: &[Episode],
+        keyframes: bool,
+    ) -> Result<SimVecEnv, String> {
+        let mut recorded = Vec::with_capacity(episodes.len());
+        for e in episodes {
+            let task: TaskKind = serde_json::from_value(serde_json::Value::String(e.task.clone()))
+                .map_err(|_| {
+                    format!(
+                        "episode {}: task {:?} is not a built-in simulator task",
+                        e.index, e.task
+                    )
+                })?;
+            let actions: Vec<Vec<f32>> = e.transitions().map(|f| f.action.clone()).collect();
+            let mut env = Env::new(replay_config(task, image_size));
+            let mut image = env.reset(e.seed).image;
+            for (t, frame) in e.frames.iter().enumerate() {
+                if frame.image != image {
+                    return Err(format!(
+                        "episode {} (seed {}): replaying its actions does not reproduce frame {t}",
+                        e.index, e.seed
+                    ));
+                }
+                match actions.get(t) {
+                    Some(a) => image = env.step(a).observation.image,
+                    None => break,
+                }
+            }
+            recorded.push(Recorded {
+                task,
+                seed: e.seed,
+                actions,
+            });
+        }
+        let points = start_points(episodes, keyframes);
+        if points.is_empty() {
+            return Err("no start states to replay".into());
+        }
+        let task = recorded.first().map_or(TaskKind::Push, |r| r.task);
+        Ok(SimVecEnv::with_source(
+            replay_config(task, image_size),
+            Source::Replayed {
+                episodes: recorded,
+                points,
+            },
+        ))
+    }
+
+    fn with_source(config: EnvConfig, source: Source) -> SimVecEnv {
         SimVecEnv {
             config,
-            seed,
-            first_episode,
+            source,
             started: 0,
             envs: Vec::new(),
             done: Vec::new(),
+            records: Vec::new(),
         }
     }
 
     /// Real episodes started so far.
     pub fn episodes(&self) -> u64 {
         self.started
+    }
+
+    /// The current batch as trajectory episodes named `policy`, with the simulator's state;
+    /// task and seed are those of the episode each one started from.
+    pub fn recorded(&self, policy: &str, first_index: i64) -> Vec<Episode> {
+        let Some(env) = self.envs.first() else {
+            return Vec::new();
+        };
+        let spec = env.spec();
+        let dims = (spec.state_names.len(), spec.action_names.len());
+        self.records
+            .iter()
+            .enumerate()
+            .map(|(i, (task, seed, record))| {
+                record.to_episode(first_index + i as i64, (task.name(), *seed), policy, dims)
+            })
+            .collect()
     }
 
     fn observe(&self, images: &[Vec<u8>]) -> Vec<f32> {
@@ -44,6 +153,14 @@ impl SimVecEnv {
             push_frame(image, s, &mut out);
         }
         out
+    }
+}
+
+fn replay_config(task: TaskKind, image_size: u32) -> EnvConfig {
+    EnvConfig {
+        task,
+        image_size,
+        max_steps: u32::MAX,
     }
 }
 
@@ -57,17 +174,44 @@ impl VecEnv for SimVecEnv {
         Env::new(self.config).spec().action_low.len()
     }
 
-    fn reset(&mut self, starts: usize, group: usize, _: &mut Pcg64) -> Vec<f32> {
+    fn reset(&mut self, starts: usize, group: usize, rng: &mut Pcg64) -> Vec<f32> {
+        let group = group.max(1);
         let mut images = Vec::new();
         self.envs.clear();
+        self.records.clear();
         for _ in 0..starts {
-            let seed = episode_seed(self.seed, Split::Train, self.first_episode + self.started);
-            for _ in 0..group.max(1) {
-                let mut env = Env::new(self.config);
-                images.push(env.reset(seed).image);
+            // Fresh: a new seed per start. Replayed: the same draw imagination makes.
+            let (config, seed, prefix) = match &self.source {
+                Source::Fresh {
+                    seed,
+                    first_episode,
+                } => (
+                    self.config,
+                    episode_seed(*seed, Split::Train, first_episode + self.started),
+                    &[][..],
+                ),
+                Source::Replayed { episodes, points } => {
+                    let (e, t) = points[rng.random_range(0..points.len())];
+                    let r = &episodes[e];
+                    (
+                        replay_config(r.task, self.config.image_size),
+                        r.seed,
+                        &r.actions[..t.min(r.actions.len())],
+                    )
+                }
+            };
+            for _ in 0..group {
+                let mut env = Env::new(config);
+                let mut obs = env.reset(seed);
+                for a in prefix {
+                    obs = env.step(a).observation;
+                }
+                let record = Recording::starting_at(obs.image.clone(), Some(obs.state));
+                self.records.push((config.task, seed, record));
+                images.push(obs.image);
                 self.envs.push(env);
             }
-            self.started += group.max(1) as u64;
+            self.started += group as u64;
         }
         self.done = vec![false; self.envs.len()];
         self.observe(&images)
@@ -85,10 +229,19 @@ impl VecEnv for SimVecEnv {
                 images.push(vec![0; 3 * s * s]);
                 continue;
             }
-            let out = env.step(&actions[i * a..(i + 1) * a]);
+            let action = env.clip(&actions[i * a..(i + 1) * a]);
+            let out = env.step(&action);
             reward[i] = if out.success { 1.0 } else { 0.0 };
             success[i] = out.success;
             self.done[i] = out.done;
+            let record = &mut self.records[i].2;
+            record.push(
+                action,
+                reward[i],
+                out.success,
+                out.observation.image.clone(),
+            );
+            record.states.push(out.observation.state);
             images.push(out.observation.image);
         }
         Step {

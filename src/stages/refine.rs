@@ -22,9 +22,11 @@ use crate::data::mcap;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::rl::env::VecEnv;
 use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts};
 use crate::rl::policy::{self, GaussianPolicy};
 use crate::rl::ppo::{Learner, UpdateSettings};
+use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
@@ -34,11 +36,28 @@ pub enum AlgorithmName {
     Grpo,
 }
 
+/// What the rollouts run in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Dynamics {
+    /// The frozen world model, scored by the frozen reward model: the method.
+    #[default]
+    WorldModel,
+    /// The ground-truth simulator, replaying `data`'s episodes to the same starts, scored by
+    /// true success: an oracle for ablations (what a perfect world model and reward model
+    /// would give the same protocol). It spends simulator episodes, which a robot does not
+    /// have, and needs data the built-in simulator recorded.
+    Simulator,
+}
+
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RefineParams {
     #[serde(default = "ppo")]
     pub algorithm: AlgorithmName,
+    /// `simulator` makes `world_model` and `reward` optional and unused.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub dynamics: Dynamics,
     #[serde(default = "iterations")]
     pub iterations: usize,
     /// Start states per iteration; GRPO runs `group` rollouts from each.
@@ -207,6 +226,28 @@ struct Progress {
 
 pub struct RefineStage;
 
+/// Where the rollouts run, with what each keeps for the record.
+enum Rollouts<'a> {
+    Imagined(ImaginedEnv<'a>),
+    Simulated(SimVecEnv),
+}
+
+impl Rollouts<'_> {
+    fn as_vec_env(&mut self) -> &mut dyn VecEnv {
+        match self {
+            Rollouts::Imagined(env) => env,
+            Rollouts::Simulated(env) => env,
+        }
+    }
+
+    fn episodes(&self, name: &str, state_dims: usize) -> Vec<Episode> {
+        match self {
+            Rollouts::Imagined(env) => env.episodes(name, 0, state_dims),
+            Rollouts::Simulated(env) => env.recorded(name, 0),
+        }
+    }
+}
+
 /// The learning curve as Parquet columns and Rerun scalars.
 pub fn write_curve(
     dir: &std::path::Path,
@@ -283,14 +324,15 @@ impl Stage for RefineStage {
                 p.critic_warmup, p.iterations
             ));
         }
+        let models: Vec<String> = vec!["world_model".into(), "reward".into()];
+        let (mut inputs, optional) = match p.dynamics {
+            Dynamics::WorldModel => (models, vec![]),
+            Dynamics::Simulator => (vec![], models),
+        };
+        inputs.extend(["policy".into(), "data".into()]);
         Ok(Ports {
-            inputs: vec![
-                "policy".into(),
-                "world_model".into(),
-                "reward".into(),
-                "data".into(),
-            ],
-            optional: vec![],
+            inputs,
+            optional,
             extra_inputs: false,
             outputs: vec!["policy".into(), "curves".into(), "rollouts".into()],
         })
@@ -300,38 +342,59 @@ impl Stage for RefineStage {
         let _exclusive = crate::model::exclusive();
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
-        let (wm_spec, world_model) =
-            super::train_world_model::load(ctx.input("world_model")?, &base).map_err(failed)?;
-        let (reward_spec, reward) =
-            super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
         let (meta, episodes) =
             TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
-        let size = wm_spec.image_size;
-        if reward_spec.image_size != size
-            || file.spec.obs_shape != [3, size, size]
-            || meta.image_width as usize != size
-        {
+        let size = meta.image_width as usize;
+        if file.spec.obs_shape != [3, size, size] {
             return Err(failed(format!(
-                "image sizes differ: world model {size}, reward model {}, policy {:?}, data {}",
-                reward_spec.image_size, file.spec.obs_shape, meta.image_width
+                "image sizes differ: policy {:?}, data {size}",
+                file.spec.obs_shape
             )));
         }
-        let starts = starts(&wm_spec, &episodes, p.keyframes);
-        let models = Models {
-            world_model: &world_model,
-            spec: &wm_spec,
-            reward: &reward,
-            sampler: Sampler {
-                steps: p.sampler_steps,
-                ..Sampler::default()
-            },
-            reward_mode: p.reward,
-            threshold: p.threshold,
-            action_low: meta.action_low.clone(),
-            action_high: meta.action_high.clone(),
+        let frozen = match p.dynamics {
+            Dynamics::WorldModel => {
+                let (wm_spec, world_model) =
+                    super::train_world_model::load(ctx.input("world_model")?, &base)
+                        .map_err(failed)?;
+                let (reward_spec, reward) =
+                    super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
+                if wm_spec.image_size != size || reward_spec.image_size != size {
+                    return Err(failed(format!(
+                        "image sizes differ: world model {}, reward model {}, data {size}",
+                        wm_spec.image_size, reward_spec.image_size
+                    )));
+                }
+                Some((wm_spec, world_model, reward))
+            }
+            Dynamics::Simulator => None,
         };
-        let mut env = ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?;
+        let mut env = match &frozen {
+            Some((spec, world_model, reward)) => {
+                let models = Models {
+                    world_model,
+                    spec,
+                    reward,
+                    sampler: Sampler {
+                        steps: p.sampler_steps,
+                        ..Sampler::default()
+                    },
+                    reward_mode: p.reward,
+                    threshold: p.threshold,
+                    action_low: meta.action_low.clone(),
+                    action_high: meta.action_high.clone(),
+                };
+                let starts = starts(spec, &episodes, p.keyframes);
+                Rollouts::Imagined(ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?)
+            }
+            None => {
+                let data = table_path(ctx.input("data")?);
+                Rollouts::Simulated(
+                    SimVecEnv::replaying(meta.image_width, &episodes, p.keyframes)
+                        .map_err(|e| failed(format!("{}: {e}", data.display())))?,
+                )
+            }
+        };
         let settings = p.settings();
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let ckpt = ctx.checkpoints().clone();
@@ -368,7 +431,7 @@ impl Stage for RefineStage {
             settings.update.train_policy = it >= p.critic_warmup;
             let (_, report) = iterate(
                 &mut learner,
-                &mut env,
+                env.as_vec_env(),
                 &settings,
                 &mut rng,
                 &base,
@@ -390,7 +453,7 @@ impl Stage for RefineStage {
             let done = progress.iteration;
             if done % p.keep_rollouts_every == 0 || done == p.iterations {
                 let name = format!("iteration_{done:04}");
-                let rollouts = env.episodes(&name, 0, table_meta.state_names.len());
+                let rollouts = env.episodes(&name, table_meta.state_names.len());
                 let table = Dataset {
                     meta: table_meta.clone(),
                     episodes: rollouts,

@@ -1,0 +1,69 @@
+# Refinement with perfect dynamics and reward: `refine` with `dynamics: simulator` replays the
+# recorded episodes of `collect` to the same keyframes imagination starts from and runs the
+# same protocol (PPO or GRPO, horizon, starts, KL to BC) in the ground-truth simulator, scored
+# by true success. It separates the two ways refinement in imagination can fail: if the
+# protocol cannot lift BC even here, no world model will; if it can, the gap to imagination is
+# the world model's and the reward model's. collect, heldout and bc are push.yaml's stages
+# (cached in a store that ran it); no world model is needed. Every policy is evaluated on the
+# same 200 held-out seeds. Run from the repository root:
+#   cargo run --release -- run examples/oracle_refine.yaml
+# The figures are in the README.
+# yaml-language-server: $schema=../schemas/pipeline.schema.json
+name: oracle-refine
+seed: 1
+store: artifacts
+
+defaults:
+  collect: {task: push, image_size: 32}
+  evaluate: {task: push, image_size: 32, episodes: 200}
+  refine: {dynamics: simulator, iterations: 30, starts: 64, horizon: 10}
+
+stages:
+  collect:
+    kind: collect
+    params:
+      behaviours:
+        - {policy: expert, episodes: 50}
+        - {policy: noisy, std: 0.3, episodes: 150}
+        - {policy: random, episodes: 30}
+  bc:
+    kind: pretrain_policy
+    inputs: {data: collect.data}
+    params:
+      demonstrations: [expert, noisy_expert_0.3]
+      steps: 2000
+  # push.yaml's refine protocol, in the simulator.
+  ppo_kl1:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 1.0}
+  ppo_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.3}
+  ppo_kl0:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.0}
+  ppo_kl03_h20:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.3, horizon: 20}
+  grpo_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {algorithm: grpo, starts: 16, kl_coef: 0.3}
+  grpo_kl0:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {algorithm: grpo, starts: 16, kl_coef: 0.0}
+  evaluate:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      ppo_kl1: ppo_kl1.policy
+      ppo_kl03: ppo_kl03.policy
+      ppo_kl0: ppo_kl0.policy
+      ppo_kl03_h20: ppo_kl03_h20.policy
+      grpo_kl03: grpo_kl03.policy
+      grpo_kl0: grpo_kl0.policy
