@@ -49,6 +49,7 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
     params: {kl_coef: 0.3, horizon: 20}
+  # GRPO (16 starts x 8 rollouts).
   grpo_kl03:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
@@ -57,6 +58,58 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
     params: {algorithm: grpo, starts: 16, kl_coef: 0.0}
+  # Longer rollouts from the same keyframes.
+  ppo_kl0_h20:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.0, horizon: 20}
+  ppo_kl0_h30:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.0, horizon: 30}
+  ppo_kl03_h30:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.3, horizon: 30}
+  # Whole episodes from first frames: online PPO on the data's seeds.
+  ppo_kl0_first_h50:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.0, horizon: 50, keyframes: false}
+  ppo_kl0_h50:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.0, horizon: 50}
+  # Real episodes of BC itself (sampling its actions), for starts on the states it visits.
+  bc_rollouts:
+    kind: fold
+    inputs: {data: collect.data, policy: bc.policy}
+    params: {task: push, image_size: 32, episodes: 64}
+  ppo_kl03_bcstarts:
+    kind: refine
+    inputs: {policy: bc.policy, data: bc_rollouts.data}
+    params: {kl_coef: 0.3, start_policies: [bc]}
+  ppo_kl0_bcstarts:
+    kind: refine
+    inputs: {policy: bc.policy, data: bc_rollouts.data}
+    params: {kl_coef: 0.0, start_policies: [bc]}
+  ppo_kl1_bcstarts:
+    kind: refine
+    inputs: {policy: bc.policy, data: bc_rollouts.data}
+    params: {kl_coef: 1.0, start_policies: [bc]}
+  ppo_kl03_bcstarts_h20:
+    kind: refine
+    inputs: {policy: bc.policy, data: bc_rollouts.data}
+    params: {kl_coef: 0.3, horizon: 20, start_policies: [bc]}
+  # The same, after critic-only iterations (the critic bootstraps every rollout at its horizon).
+  ppo_kl03_bcstarts_warm10:
+    kind: refine
+    inputs: {policy: bc.policy, data: bc_rollouts.data}
+    params: {kl_coef: 0.3, start_policies: [bc], iterations: 40, critic_warmup: 10}
+  ppo_kl03_bcstarts_warm30:
+    kind: refine
+    inputs: {policy: bc.policy, data: bc_rollouts.data}
+    params: {kl_coef: 0.3, start_policies: [bc], iterations: 60, critic_warmup: 30}
   evaluate:
     kind: evaluate
     inputs:
@@ -67,3 +120,14 @@ stages:
       ppo_kl03_h20: ppo_kl03_h20.policy
       grpo_kl03: grpo_kl03.policy
       grpo_kl0: grpo_kl0.policy
+      ppo_kl0_h20: ppo_kl0_h20.policy
+      ppo_kl0_h30: ppo_kl0_h30.policy
+      ppo_kl03_h30: ppo_kl03_h30.policy
+      ppo_kl0_first_h50: ppo_kl0_first_h50.policy
+      ppo_kl0_h50: ppo_kl0_h50.policy
+      ppo_kl03_bcstarts: ppo_kl03_bcstarts.policy
+      ppo_kl0_bcstarts: ppo_kl0_bcstarts.policy
+      ppo_kl1_bcstarts: ppo_kl1_bcstarts.policy
+      ppo_kl03_bcstarts_h20: ppo_kl03_bcstarts_h20.policy
+      ppo_kl03_bcstarts_warm10: ppo_kl03_bcstarts_warm10.policy
+      ppo_kl03_bcstarts_warm30: ppo_kl03_bcstarts_warm30.policy

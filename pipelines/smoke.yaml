@@ -50,6 +50,12 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params: {iterations: 2, starts: 4, horizon: 3, minibatch: 8, checkpoint_every: 1, keep_rollouts_every: 1}
+  # The same protocol in the ground-truth simulator, replaying collect's expert episodes to
+  # their keyframes (an oracle).
+  oracle:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, start_policies: [expert], iterations: 2, starts: 4, horizon: 3, minibatch: 8, keep_rollouts_every: 1}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}
@@ -68,6 +74,7 @@ stages:
       refined_1: refine@1.policy
       refined_2: refine@2.policy
       online_ppo: online.policy
+      oracle: oracle.policy
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data

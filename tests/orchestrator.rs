@@ -584,6 +584,7 @@ fn the_smoke_pipeline_runs() {
         "refined_1",
         "refined_2",
         "online_ppo",
+        "oracle",
         "planner(refined_2)",
     ] {
         assert!(report.contains(&format!("| {policy} |")), "{report}");
@@ -641,6 +642,30 @@ fn the_smoke_pipeline_runs() {
         assert!(
             b.frames[0].state.iter().all(|s| s.is_nan()),
             "imagined: no state"
+        );
+    }
+    // The oracle's rollouts are real: simulator states, started from collected expert episodes.
+    let collected = flywheel::data::ingest::load(&flywheel::data::inspect::table_path(
+        &artifact("collect").join("data"),
+    ))
+    .unwrap();
+    let oracle =
+        flywheel::data::ingest::load(&artifact("oracle").join("rollouts/iteration_0002.parquet"))
+            .unwrap();
+    assert_eq!(oracle.episodes.len(), 4);
+    for e in &oracle.episodes {
+        assert!(
+            collected
+                .episodes
+                .iter()
+                .any(|c| c.seed == e.seed && c.policy == "expert"),
+            "seed {}",
+            e.seed
+        );
+        assert!(
+            e.frames
+                .iter()
+                .all(|f| f.state.iter().all(|s| s.is_finite()))
         );
     }
     // Round 2's fold appended to round 1's: 10 collected + 2 + 2 episodes.

@@ -108,6 +108,11 @@ pub struct RefineParams {
     /// Start from any step before a recorded episode succeeds (KIR), not only first frames.
     #[serde(default = "yes")]
     pub keyframes: bool,
+    /// Start only from `data`'s episodes of these behaviours (its `policy` column, e.g. a
+    /// `fold` of the policy being refined, named after that stage); empty: every episode.
+    /// WoVR's keyframes come from the base policy's own rollouts: the states it will visit.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub start_policies: Vec<String>,
     #[serde(default = "checkpoint_every")]
     pub checkpoint_every: usize,
     /// Keep the imagined rollouts of every this many iterations (and of the last).
@@ -343,8 +348,25 @@ impl Stage for RefineStage {
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
-        let (meta, episodes) =
-            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        let data = table_path(ctx.input("data")?);
+        let (meta, mut episodes) = TrajectoryReader::read_all(&data).map_err(failed)?;
+        if !p.start_policies.is_empty() {
+            let mut found: Vec<&str> = episodes.iter().map(|e| e.policy.as_str()).collect();
+            found.sort_unstable();
+            found.dedup();
+            let missing: Vec<&String> = p
+                .start_policies
+                .iter()
+                .filter(|name| !found.contains(&name.as_str()))
+                .collect();
+            if !missing.is_empty() {
+                return Err(failed(format!(
+                    "{}: start_policies {missing:?} have no episodes (it holds {found:?})",
+                    data.display()
+                )));
+            }
+            episodes.retain(|e| p.start_policies.contains(&e.policy));
+        }
         let size = meta.image_width as usize;
         if file.spec.obs_shape != [3, size, size] {
             return Err(failed(format!(
@@ -387,13 +409,10 @@ impl Stage for RefineStage {
                 let starts = starts(spec, &episodes, p.keyframes);
                 Rollouts::Imagined(ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?)
             }
-            None => {
-                let data = table_path(ctx.input("data")?);
-                Rollouts::Simulated(
-                    SimVecEnv::replaying(meta.image_width, &episodes, p.keyframes)
-                        .map_err(|e| failed(format!("{}: {e}", data.display())))?,
-                )
-            }
+            None => Rollouts::Simulated(
+                SimVecEnv::replaying(meta.image_width, &episodes, p.keyframes)
+                    .map_err(|e| failed(format!("{}: {e}", data.display())))?,
+            ),
         };
         let settings = p.settings();
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
