@@ -76,6 +76,10 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
     params: {kl_coef: 0.0, horizon: 50, keyframes: false}
+  ppo_kl0_first_h50_it60:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.0, horizon: 50, keyframes: false, iterations: 60}
   ppo_kl0_h50:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
@@ -124,6 +128,7 @@ stages:
       ppo_kl0_h30: ppo_kl0_h30.policy
       ppo_kl03_h30: ppo_kl03_h30.policy
       ppo_kl0_first_h50: ppo_kl0_first_h50.policy
+      ppo_kl0_first_h50_it60: ppo_kl0_first_h50_it60.policy
       ppo_kl0_h50: ppo_kl0_h50.policy
       ppo_kl03_bcstarts: ppo_kl03_bcstarts.policy
       ppo_kl0_bcstarts: ppo_kl0_bcstarts.policy
