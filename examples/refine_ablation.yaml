@@ -2,10 +2,10 @@
 # its world model (2,400 steps at lr 2e-3, weight average 0.995): PPO at smaller KL weights
 # than push.yaml's 1.0, a longer horizon, four times the imagined samples, GRPO with and
 # without the KL term, PPO after 10 iterations that fit only the critic, PPO rewarded by the
-# reward model's probability at every step, and PPO over whole 50-step episodes from first
-# frames. Collect, world model, reward model and BC are push.yaml's stages, so a store that
-# ran push.yaml has them cached. Every policy is
-# evaluated on the same 200 held-out seeds. Run from the repository root:
+# reward model's probability at every step, and PPO over whole 50-step episodes or their
+# first 25 steps from first frames. Collect, world model, reward model and BC are push.yaml's
+# stages, so a store that ran push.yaml has them cached. Every policy is evaluated on the
+# same 200 held-out seeds. Run from the repository root:
 #   cargo run --release -- run examples/refine_ablation.yaml
 # The figures are in the README. Earlier versions (git show 8768adf:examples/refine_ablation.yaml
 # and c282b29 before it) measured earlier world models, and online PPO in the simulator.
@@ -105,6 +105,14 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 50, keyframes: false, sampler_steps: 1, kl_coef: 0.3}
+  ppo_first_h25_kl0:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 25, keyframes: false, sampler_steps: 1, kl_coef: 0.0}
+  ppo_first_h25_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 25, keyframes: false, sampler_steps: 1, kl_coef: 0.3}
   evaluate:
     kind: evaluate
     inputs:
@@ -120,6 +128,8 @@ stages:
       ppo_kl1_prob: ppo_kl1_prob.policy
       ppo_first_h50_kl0: ppo_first_h50_kl0.policy
       ppo_first_h50_kl03: ppo_first_h50_kl03.policy
+      ppo_first_h25_kl0: ppo_first_h25_kl0.policy
+      ppo_first_h25_kl03: ppo_first_h25_kl03.policy
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data
