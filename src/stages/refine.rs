@@ -4,8 +4,11 @@
 //! updates. Every iteration's batch comes from a generator seeded by (seed, iteration), and the
 //! policy, optimiser and curves are checkpointed, so a killed run resumes exactly.
 //!
-//! Inputs: `policy` (a `pretrain_policy` or earlier `refine` policy), `world_model`, `reward`,
-//! `data` (start states). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`),
+//! With `dynamics: simulator` the same protocol runs in the ground-truth simulator instead
+//! (an oracle for ablations: what perfect dynamics and reward would give it).
+//!
+//! Inputs: `policy` (a `pretrain_policy` or earlier `refine` policy), `world_model`, `reward`
+//! (optional with the simulator), `data` (start states). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`),
 //! `rollouts/` (`iteration_NNNN.parquet` imagined trajectory tables of the kept iterations, the
 //! same as `iteration_NNNN.mcap` for Foxglove, and `rollouts.rrd` with a few of each).
 
