@@ -80,6 +80,10 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
     params: {kl_coef: 0.0, horizon: 50, keyframes: false, iterations: 60}
+  ppo_kl0_first_h50_it120:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {kl_coef: 0.0, horizon: 50, keyframes: false, iterations: 120}
   # First frames, but only the first 25 steps (the horizon up to which the world model beats
   # copy-last), bootstrapped on the critic after that.
   ppo_kl0_first_h25:
@@ -139,6 +143,7 @@ stages:
       ppo_kl03_h30: ppo_kl03_h30.policy
       ppo_kl0_first_h50: ppo_kl0_first_h50.policy
       ppo_kl0_first_h50_it60: ppo_kl0_first_h50_it60.policy
+      ppo_kl0_first_h50_it120: ppo_kl0_first_h50_it120.policy
       ppo_kl0_first_h25: ppo_kl0_first_h25.policy
       ppo_kl03_first_h25: ppo_kl03_first_h25.policy
       ppo_kl0_h50: ppo_kl0_h50.policy
