@@ -8,9 +8,10 @@
 //! (an oracle for ablations: what perfect dynamics and reward would give it).
 //!
 //! Inputs: `policy` (a `pretrain_policy` or earlier `refine` policy), `world_model`, `reward`
-//! (optional with the simulator), `data` (start states). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`),
-//! `rollouts/` (`iteration_NNNN.parquet` imagined trajectory tables of the kept iterations, the
-//! same as `iteration_NNNN.mcap` for Foxglove, and `rollouts.rrd` with a few of each).
+//! (optional with the simulator), `data` (start states). Outputs: `policy/`, `curves/`
+//! (`learning.parquet`, `learning.rrd`), `rollouts/` (`iteration_NNNN.parquet` trajectory
+//! tables of the kept iterations' rollouts, the same as `iteration_NNNN.mcap` for Foxglove,
+//! and `rollouts.rrd` with a few of each).
 
 use burn::prelude::*;
 use rand::SeedableRng;
