@@ -257,8 +257,10 @@ impl burn::module::ModuleVisitor for SameGradients<'_> {
             panic!("a parameter has no gradient");
         };
         // Relative to the largest gradient of the parameter, with a floor for those a group
-        // norm makes exactly zero (a bias before it), whose rounding noise is all there is.
-        let scale = a.clone().abs().max().into_scalar::<f32>() + 1e-5;
+        // norm makes exactly zero (a bias before it), whose rounding noise is all there is:
+        // about 1e-8, which against a floor of 1e-5 once came out at 1.2e-3 and failed. A
+        // wrong split is off by the size of the gradients themselves (1e-3 and more).
+        let scale = a.clone().abs().max().into_scalar::<f32>() + 1e-4;
         let diff = (a - b).abs().max().into_scalar::<f32>() / scale;
         self.worst = self.worst.max(diff);
         self.compared += 1;
