@@ -119,11 +119,15 @@ def train_step():
 
 for _ in range(3):
     train_step()
+# Best of three rounds of ten steps, as the burn side is timed.
 n = 10
-t = time.perf_counter()
-for _ in range(n):
-    train_step()
-print(f"  torch {torch.__version__:<5} train step (batch 16)      {(time.perf_counter() - t) / n:>8.3f} s")
+best = float("inf")
+for _ in range(3):
+    t = time.perf_counter()
+    for _ in range(n):
+        train_step()
+    best = min(best, (time.perf_counter() - t) / n)
+print(f"  torch {torch.__version__.split('+')[0]:<7} train step (batch 16)      {best:>8.3f} s")
 
 Bi = 32
 ctx = torch.zeros(Bi, IN_CH - 3, SIZE, SIZE)
@@ -147,4 +151,4 @@ with torch.no_grad():
         t = time.perf_counter()
         for _ in range(3):
             sample()
-        print(f"  torch       imagined frames/s ({steps} step{'s' if steps > 1 else ' '}) {Bi / ((time.perf_counter() - t) / 3):>8.1f}")
+        print(f"  torch         imagined frames/s ({steps} step{'s' if steps > 1 else ' '}) {Bi / ((time.perf_counter() - t) / 3):>8.1f}")

@@ -72,7 +72,7 @@ fn bench(activation: Activation) {
         micro_batches: 1,
         ema_decay: 0.0,
     };
-    let device = Device::flex().autodiff();
+    let device = flywheel::model::default_device().autodiff();
     let mut trainer = Trainer::new(&spec, &device, 1);
     println!(
         "world model ({name}): {} parameters, 32x32, context 4 + reference, action planes",
@@ -99,10 +99,17 @@ fn bench(activation: Activation) {
             *best = best.min(start.elapsed().as_secs_f64() / n as f64);
         }
     }
-    println!("  burn flex   train step (batch 16)      {:>8.3} s", train);
-    println!("  burn flex   train step (2 x 8 threads) {:>8.3} s", split);
+    let backend = flywheel::build::BACKEND;
+    println!(
+        "  burn {backend:<8} train step (batch 16)      {:>8.3} s",
+        train
+    );
+    println!(
+        "  burn {backend:<8} train step (2 x 8 threads) {:>8.3} s",
+        split
+    );
 
-    let base = Device::flex();
+    let base = flywheel::model::default_device();
     let model = trainer.model().valid();
     let b = 32;
     let context = Tensor::<4>::zeros([b, spec.in_channels() - 3, size, size], &base);
@@ -125,7 +132,7 @@ fn bench(activation: Activation) {
         }
         let per = start.elapsed().as_secs_f64() / reps as f64;
         println!(
-            "  burn flex   imagined frames/s ({steps} step{}) {:>8.1}",
+            "  burn {backend:<8} imagined frames/s ({steps} step{}) {:>8.1}",
             if steps == 1 { " " } else { "s" },
             b as f64 / per
         );

@@ -4,8 +4,9 @@
 //! cache, runner), [`store`] the content-addressed artifact store, [`data`] the trajectory
 //! table, [`sim`] the ground-truth simulator, [`model`] the world and reward models, [`rl`] the
 //! policy with PPO and GRPO, [`viz`] Rerun recordings, [`stages`] the stage
-//! kinds, and [`cli`] the `flywheel` command.
+//! kinds, [`cli`] the `flywheel` command, and [`build`] the compute backend it was built with.
 
+pub mod build;
 pub mod cli;
 pub mod data;
 pub mod model;

@@ -25,8 +25,7 @@ pub fn exclusive() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-/// The device models run on: burn's `flex` CPU backend, or a GPU backend when built with the
-/// `cuda` or `wgpu` feature.
+/// The device models run on: [`crate::build::BACKEND`]'s.
 pub fn default_device() -> Device {
     #[cfg(feature = "cuda")]
     {
@@ -35,6 +34,13 @@ pub fn default_device() -> Device {
     #[cfg(all(feature = "wgpu", not(feature = "cuda")))]
     {
         return Device::wgpu(burn::tensor::DeviceKind::DefaultDevice);
+    }
+    // burn 0.22 marks its LibTorch backend deprecated in favour of CubeCL's `cpu`, whose build
+    // downloads LLVM (not possible here); it is still the fastest CPU backend burn has (README).
+    #[cfg(all(feature = "tch", not(any(feature = "cuda", feature = "wgpu"))))]
+    #[allow(deprecated)]
+    {
+        return Device::libtorch();
     }
     #[allow(unreachable_code)]
     Device::flex()

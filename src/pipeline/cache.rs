@@ -20,6 +20,21 @@ pub struct FingerprintParts {
     pub inputs: BTreeMap<String, String>,
     pub seed: u64,
     pub flywheel_version: String,
+    /// [`crate::build::BACKEND`]; left out for the default backend, so a default build's
+    /// fingerprints are the ones stores made before backends were told apart.
+    #[serde(
+        default = "default_backend",
+        skip_serializing_if = "is_default_backend"
+    )]
+    pub backend: String,
+}
+
+fn default_backend() -> String {
+    crate::build::DEFAULT_BACKEND.to_owned()
+}
+
+fn is_default_backend(backend: &str) -> bool {
+    backend == crate::build::DEFAULT_BACKEND
 }
 
 impl FingerprintParts {
@@ -67,6 +82,9 @@ impl FingerprintParts {
                 "flywheel version: {} -> {}",
                 old.flywheel_version, self.flywheel_version
             ));
+        }
+        if self.backend != old.backend {
+            changes.push(format!("backend: {} -> {}", old.backend, self.backend));
         }
         changes
     }
@@ -148,6 +166,7 @@ mod tests {
             inputs: BTreeMap::from([("x".to_string(), "abc".to_string())]),
             seed: 7,
             flywheel_version: "0.1.0".into(),
+            backend: "flex".into(),
         }
     }
 
@@ -178,13 +197,14 @@ mod tests {
         let base = parts();
         let fp = base.fingerprint();
         assert_eq!(fp, parts().fingerprint());
-        let mut variants = vec![parts(); 6];
+        let mut variants = vec![parts(); 7];
         variants[0].kind = "concat".into();
         variants[1].kind_version = 2;
         variants[2].params = json!({"text": "ho", "n": {"a": 1, "b": 2}});
         variants[3].inputs.insert("x".into(), "abd".into());
         variants[4].seed = 8;
         variants[5].flywheel_version = "0.2.0".into();
+        variants[6].backend = "cuda".into();
         for v in &variants {
             assert_ne!(v.fingerprint(), fp);
             assert_eq!(v.diff(&base).len(), 1, "{:?}", v.diff(&base));
@@ -193,5 +213,19 @@ mod tests {
             variants[2].diff(&base),
             vec![r#"params.text: "hi" -> "ho""#.to_string()]
         );
+    }
+
+    #[test]
+    fn the_default_backend_keeps_the_fingerprints_made_before_backends_were_told_apart() {
+        let value = serde_json::to_value(parts()).unwrap();
+        assert!(value.get("backend").is_none(), "{value}");
+        // The parts as they were serialized before the field existed.
+        let before: FingerprintParts = serde_json::from_value(json!({
+            "kind": "echo", "kind_version": 1, "params": {"text": "hi", "n": {"a": 1, "b": 2}},
+            "inputs": {"x": "abc"}, "seed": 7, "flywheel_version": "0.1.0"
+        }))
+        .unwrap();
+        assert_eq!(before, parts());
+        assert_eq!(before.fingerprint(), parts().fingerprint());
     }
 }

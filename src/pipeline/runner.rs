@@ -201,6 +201,7 @@ fn parts_of(
         inputs: digests,
         seed: node.seed,
         flywheel_version: FLYWHEEL_VERSION.to_owned(),
+        backend: crate::build::BACKEND.to_owned(),
     };
     Ok(ResolvedInputs {
         parts,
@@ -536,10 +537,11 @@ pub fn run(
         .map(|r| r.run_id.clone())
         .unwrap_or_default();
     reporter.event(&format!(
-        "run {run_id}: pipeline `{}`, {} stages, store {}",
+        "run {run_id}: pipeline `{}`, {} stages, store {}, backend {}",
         pipeline.name,
         pipeline.nodes.len(),
-        store.root().display()
+        store.root().display(),
+        crate::build::BACKEND
     ));
 
     let n = pipeline.nodes.len();

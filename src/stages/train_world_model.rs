@@ -72,10 +72,11 @@ pub struct TrainWorldModelParams {
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub lr_schedule: LrSchedule,
     /// Split each batch into this many parts trained on parallel threads (their gradients
-    /// summed; 1.5x faster on two cores); 1 on a GPU. The same gradients up to rounding, but
+    /// summed; 1.5x faster on two cores with `flex`); by default 1 on any other backend. The same gradients up to rounding, but
     /// rounding over thousands of steps changes the weights, so it is a param, not a machine
     /// setting.
-    #[serde(default = "two")]
+    #[serde(default = "micro_batches")]
+    #[schemars(default = "flex_micro_batches")]
     pub micro_batches: usize,
     /// Save an exponential moving average of the weights with this decay instead of the last
     /// iterate (0: the last iterate): the average of the last ~1 / (1 - decay) iterates is a
@@ -111,7 +112,18 @@ fn bins() -> usize {
 fn channels() -> Vec<usize> {
     vec![32, 64]
 }
-fn two() -> usize {
+/// 2 on burn's `flex` backend, whose kernels keep only one of two cores busy; 1 on any other,
+/// whose kernels use every core themselves (on LibTorch a split step took 0.115 s against
+/// 0.086 s in one pass, `cargo bench --bench world_model`).
+fn micro_batches() -> usize {
+    if crate::build::BACKEND == crate::build::DEFAULT_BACKEND {
+        flex_micro_batches()
+    } else {
+        1
+    }
+}
+/// The schema states the default build's value whatever the build that writes it.
+fn flex_micro_batches() -> usize {
     2
 }
 fn one() -> usize {
