@@ -72,9 +72,9 @@ pub struct TrainWorldModelParams {
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub lr_schedule: LrSchedule,
     /// Split each batch into this many parts trained on parallel threads (their gradients
-    /// summed; 1.5x faster on two cores with `flex`); by default 1 on any other backend. The same gradients up to rounding, but
-    /// rounding over thousands of steps changes the weights, so it is a param, not a machine
-    /// setting.
+    /// summed; 1.5x faster on two cores with `flex`); by default 1 on any other backend. The
+    /// same gradients up to rounding, but rounding over thousands of steps changes the
+    /// weights, so it is a param, not a machine setting.
     #[serde(default = "micro_batches")]
     #[schemars(default = "flex_micro_batches")]
     pub micro_batches: usize,
