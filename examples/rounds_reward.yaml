@@ -79,6 +79,7 @@ stages:
   finetune:
     kind: train_world_model
     inputs: {data: fold.data, init: world_model.model}
+    # push.yaml's fine-tuning before it took the weight average (as measured here).
     params: {fine_tune: true, steps: 300, batch_size: 16}
   reward_round:
     kind: train_reward

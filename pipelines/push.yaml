@@ -83,7 +83,9 @@ stages:
   finetune:
     kind: train_world_model
     inputs: {data: fold.data, init: world_model.model}
-    params: {fine_tune: true, steps: 300, batch_size: 16}
+    # With the weight average the fine-tuned model is better than the one it started from at
+    # every horizon; without it 1.4-2.3 dB worse from h = 5 on (examples/finetune_ablation.yaml).
+    params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
   online:
     kind: online_ppo
     inputs: {policy: bc.policy, budget: fold@2.data}
