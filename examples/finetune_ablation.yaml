@@ -11,8 +11,6 @@ store: artifacts
 defaults:
   collect: {task: push, image_size: 32}
   fold: {task: push, image_size: 32, episodes: 50}
-  online_ppo: {task: push, image_size: 32}
-  evaluate: {task: push, image_size: 32, episodes: 200}
 
 stages:
   collect:
