@@ -622,6 +622,8 @@ fn the_smoke_pipeline_runs() {
     assert_eq!(refined["episodes"], 8);
     assert!(refined["ci_low"].as_f64().unwrap() <= refined["success_rate"].as_f64().unwrap());
     assert!(refined["imagined_success_rate"].is_f64(), "{refined}");
+    // Push frames are read for success from their pixels too (16 px here).
+    assert!(refined["imagined_depicted_rate"].is_f64(), "{refined}");
     // The imagined rollouts of each kept iteration, also as MCAP, read back to the same frames.
     let rollouts = artifact("refine@1").join("rollouts");
     let table = flywheel::data::ingest::load(&rollouts.join("iteration_0002.parquet")).unwrap();

@@ -71,6 +71,52 @@ fn the_push_expert_succeeds_at_least_90_percent_and_random_rarely() {
     assert!(reach >= 0.99, "reach expert: {reach}");
 }
 
+/// The pixel reading of push success (what `evaluate` applies to imagined frames) against the
+/// simulator's own success on real frames: the block's centre is found to about a pixel, so
+/// only frames within a pixel of the 0.05 boundary may disagree.
+#[test]
+fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
+    let cfg = config(TaskKind::Push, 32);
+    let noisy = Scripted::Noisy { std: 0.3 };
+    let jobs: Vec<EpisodeJob> = (0..60)
+        .map(|i| EpisodeJob {
+            policy: if i % 2 == 0 {
+                &Scripted::Expert
+            } else {
+                &noisy
+            },
+            seed: episode_seed(1, Split::Eval, i),
+            index: i as i64,
+        })
+        .collect();
+    let (mut frames, mut agree, mut solved, mut solved_seen) = (0, 0, 0, 0);
+    for e in run_episodes(cfg, &jobs, &|| {}) {
+        let first = &e.frames[0].image;
+        // Frame t + 1 is what transition t's `success` judged.
+        for pair in e.frames.windows(2) {
+            let seen = TaskKind::Push.depicted_success(first, &pair[1].image, 32);
+            let seen =
+                seen.unwrap_or_else(|| panic!("episode {}: block or goal not found", e.index));
+            frames += 1;
+            agree += usize::from(seen == pair[0].success);
+            solved += usize::from(pair[0].success);
+            solved_seen += usize::from(pair[0].success && seen);
+        }
+    }
+    assert!(solved >= 50, "{solved} solved frames");
+    assert!(
+        agree as f64 >= 0.99 * frames as f64,
+        "{agree} of {frames} frames agree"
+    );
+    assert!(
+        solved_seen as f64 >= 0.9 * solved as f64,
+        "{solved_seen} of {solved} solved frames seen"
+    );
+    let blank = vec![235u8; 32 * 32 * 3];
+    assert_eq!(TaskKind::Push.depicted_success(&blank, &blank, 32), None);
+    assert_eq!(TaskKind::Reach.depicted_success(&blank, &blank, 32), None);
+}
+
 #[test]
 fn a_trajectory_table_round_trips_in_both_image_encodings() {
     let dir = tempfile::tempdir().unwrap();

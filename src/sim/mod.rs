@@ -49,6 +49,16 @@ impl TaskKind {
         }
     }
 
+    /// Whether `frame` shows the task solved, read from the pixels alone (see
+    /// [`push::depicted_success`]; `first` is the episode's first frame); `None` for tasks
+    /// without such a reading, or when the frame does not show the objects.
+    pub fn depicted_success(self, first: &[u8], frame: &[u8], size: usize) -> Option<bool> {
+        match self {
+            TaskKind::Push => push::depicted_success(first, frame, size),
+            TaskKind::Reach | TaskKind::Pusht => None,
+        }
+    }
+
     /// The episode length used when a pipeline does not set one.
     pub fn default_max_steps(self) -> u32 {
         match self {

@@ -22,6 +22,8 @@ const BLOCK_HALF: f32 = 0.06;
 const GOAL_RADIUS: f32 = 0.08;
 const SUCCESS_DISTANCE: f32 = 0.05;
 const MAX_SPEED: f32 = super::reach::MAX_SPEED;
+const GOAL_COLOUR: [u8; 3] = [110, 200, 110];
+const BLOCK_COLOUR: [u8; 3] = [200, 70, 60];
 
 pub struct Push {
     world: World,
@@ -58,6 +60,46 @@ impl Push {
     fn agent(&self) -> [f32; 2] {
         self.world.pose(self.agent).0
     }
+}
+
+/// Whether a push frame (packed RGB, `size` x `size`) *shows* success by the task's own rule:
+/// the block's centre, found by its colour, within 0.05 of the goal's centre, found by its
+/// colour in `first`, a frame of the same episode from before the block covers the goal (the goal
+/// never moves). `None` when either is not in the picture.
+///
+/// This judges imagined frames without the reward model: where the two disagree, the reward
+/// model is scoring something other than the outcome the world model pictures. It reads only
+/// what [`Push`] draws and is meant for the built-in task's imagination, not for real cameras.
+pub fn depicted_success(first: &[u8], frame: &[u8], size: usize) -> Option<bool> {
+    let goal = centroid(first, size, is_goal)?;
+    let block = centroid(frame, size, is_block)?;
+    Some(v2::dist(goal, block) < SUCCESS_DISTANCE)
+}
+
+/// Close enough to the goal's colour, and well away from the background's and the block's (a
+/// drifted imagined frame blends colours; anti-aliased edges too).
+fn is_goal(p: [i32; 3]) -> bool {
+    let [r, g, b] = p;
+    g > 160 && r < 170 && b < 170 && g - r > 40
+}
+
+fn is_block(p: [i32; 3]) -> bool {
+    let [r, g, b] = p;
+    r > 140 && g < 130 && b < 120 && r - g > 60
+}
+
+/// Mean position in the unit square of the pixels `keep` accepts; `None` under two of them.
+fn centroid(frame: &[u8], size: usize, keep: fn([i32; 3]) -> bool) -> Option<[f32; 2]> {
+    let (mut n, mut x, mut y) = (0usize, 0f64, 0f64);
+    for (i, p) in frame.chunks_exact(3).take(size * size).enumerate() {
+        if keep([i32::from(p[0]), i32::from(p[1]), i32::from(p[2])]) {
+            n += 1;
+            x += (i % size) as f64 + 0.5;
+            y += (i / size) as f64 + 0.5;
+        }
+    }
+    let scale = size as f64 * n as f64;
+    (n >= 2).then(|| [(x / scale) as f32, (y / scale) as f32])
 }
 
 impl Default for Push {
@@ -138,7 +180,7 @@ impl Task for Push {
     }
     fn draw(&self, canvas: &mut Canvas) {
         canvas.clear([235, 235, 228]);
-        canvas.circle(self.goal, GOAL_RADIUS, [110, 200, 110]);
+        canvas.circle(self.goal, GOAL_RADIUS, GOAL_COLOUR);
         let (b, angle) = self.world.pose(self.block);
         let h = f64::from(BLOCK_HALF);
         let corners = geometry::transform(
@@ -147,7 +189,7 @@ impl Task for Push {
             f64::from(angle),
         );
         let corners: Vec<[f32; 2]> = corners.iter().map(|p| [p[0] as f32, p[1] as f32]).collect();
-        canvas.polygon(&corners, [200, 70, 60]);
+        canvas.polygon(&corners, BLOCK_COLOUR);
         canvas.circle(self.agent(), AGENT_RADIUS, [50, 90, 220]);
     }
     fn expert(&self) -> Vec<f32> {

@@ -133,6 +133,12 @@ pub struct PolicySummary {
     /// Success in imagination from the same kind of start; null for scripted policies or
     /// without a world model.
     pub imagined_success_rate: Option<f64>,
+    /// Share of the same imagined episodes whose frames *show* success by the task's rule, read
+    /// from the pixels ([`crate::sim::TaskKind::depicted_success`]; push only): the gap to
+    /// `imagined_success_rate` is success the reward model grants that the pictured outcome
+    /// does not have.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imagined_depicted_rate: Option<f64>,
     /// The behaviour name the policy artifact carries.
     pub policy: String,
 }
@@ -153,7 +159,7 @@ pub struct EvaluateStage;
 impl Stage for EvaluateStage {
     type Params = EvaluateParams;
     const KIND: &'static str = "evaluate";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str =
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
@@ -241,13 +247,13 @@ impl Stage for EvaluateStage {
             let started = std::time::Instant::now();
             let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
             record_cost(&mut compute, name, started, &episodes);
-            let imagined_success_rate = match &frozen {
+            let imagined = match &frozen {
                 Some(frozen) if policy::is_learned(&path) => {
                     Some(imagined_success(ctx, p, frozen, &path, config)?)
                 }
                 _ => None,
             };
-            let line = summarize(&episodes, imagined_success_rate, loaded.name());
+            let line = summarize(&episodes, imagined, loaded.name());
             ctx.log(format!("{name}: {line:?}"));
             summary.policies.insert(name.clone(), line);
             preview.push((
@@ -346,7 +352,7 @@ impl Frozen {
     }
 }
 
-fn summarize(episodes: &[Episode], imagined: Option<f64>, policy: String) -> PolicySummary {
+fn summarize(episodes: &[Episode], imagined: Option<Imagined>, policy: String) -> PolicySummary {
     let n = episodes.len();
     let successes = episodes.iter().filter(|e| e.success).count();
     let (ci_low, ci_high) = wilson(successes, n, Z95);
@@ -359,7 +365,8 @@ fn summarize(episodes: &[Episode], imagined: Option<f64>, policy: String) -> Pol
         successes,
         mean_return: per(&|e| e.transitions().map(|f| f64::from(f.reward)).sum()),
         mean_length: per(&|e| e.transitions().count() as f64),
-        imagined_success_rate: imagined,
+        imagined_success_rate: imagined.map(|i| i.success_rate),
+        imagined_depicted_rate: imagined.and_then(|i| i.depicted_rate),
         policy,
     }
 }
@@ -418,6 +425,15 @@ fn run_planner(
         .collect())
 }
 
+/// A learned policy's success in imagination.
+#[derive(Clone, Copy)]
+struct Imagined {
+    /// As the reward model judges it.
+    success_rate: f64,
+    /// As the imagined frames show it, where the task can be read from pixels.
+    depicted_rate: Option<f64>,
+}
+
 /// Success of a learned policy (acting with its mean) in imagination, from the first frames
 /// of the `starts` table's episodes.
 fn imagined_success(
@@ -426,7 +442,7 @@ fn imagined_success(
     frozen: &Frozen,
     policy_path: &std::path::Path,
     config: EnvConfig,
-) -> Result<f64, StageError> {
+) -> Result<Imagined, StageError> {
     let base = crate::model::default_device();
     let (file, model) = policy::load(policy_path, &base).map_err(failed)?;
     let mut env = ImaginedEnv::new(
@@ -449,7 +465,26 @@ fn imagined_success(
         }
         obs = step.obs;
     }
-    Ok(solved.iter().filter(|s| **s).count() as f64 / solved.len().max(1) as f64)
+    let share = |n: usize| n as f64 / solved.len().max(1) as f64;
+    let size = config.image_size as usize;
+    // A frame whose objects cannot be found (drifted away) shows no success; a task with no
+    // pixel reading has no rate.
+    let (mut readable, mut shown) = (false, 0);
+    for e in env.episodes("imagined", 0, 0) {
+        let Some((first, rest)) = e.frames.split_first() else {
+            continue;
+        };
+        let seen: Vec<Option<bool>> = rest
+            .iter()
+            .map(|f| config.task.depicted_success(&first.image, &f.image, size))
+            .collect();
+        readable |= seen.iter().any(Option::is_some);
+        shown += usize::from(seen.contains(&Some(true)));
+    }
+    Ok(Imagined {
+        success_rate: share(solved.iter().filter(|s| **s).count()),
+        depicted_rate: readable.then(|| share(shown)),
+    })
 }
 
 fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String> {
@@ -459,12 +494,11 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
             lines.iter().map(|(_, s)| f(s)).collect::<Vec<_>>(),
         ))
     };
-    let imagined: ArrayRef = Arc::new(Float64Array::from(
-        lines
-            .iter()
-            .map(|(_, s)| s.imagined_success_rate)
-            .collect::<Vec<_>>(),
-    ));
+    let optional = |f: &dyn Fn(&PolicySummary) -> Option<f64>| -> ArrayRef {
+        Arc::new(Float64Array::from(
+            lines.iter().map(|(_, s)| f(s)).collect::<Vec<_>>(),
+        ))
+    };
     let schema = Arc::new(Schema::new(vec![
         Field::new("policy", DataType::Utf8, false),
         Field::new("episodes", DataType::UInt64, false),
@@ -474,6 +508,7 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
         Field::new("mean_return", DataType::Float64, false),
         Field::new("mean_length", DataType::Float64, false),
         Field::new("imagined_success_rate", DataType::Float64, true),
+        Field::new("imagined_depicted_rate", DataType::Float64, true),
     ]));
     let columns: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from(
@@ -490,7 +525,8 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
         f64s(&|s| s.ci_high),
         f64s(&|s| s.mean_return),
         f64s(&|s| s.mean_length),
-        imagined,
+        optional(&|s| s.imagined_success_rate),
+        optional(&|s| s.imagined_depicted_rate),
     ];
     let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| e.to_string())?;
     let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -503,15 +539,15 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
 /// The summary as a Markdown table, for people who are not at a viewer.
 pub fn markdown(summary: &Summary, compute: &Compute) -> String {
     let mut out = format!(
-        "# Evaluation on `{}` (held-out seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | mean return | mean length | success in imagination | ms per step |\n|---|---|---|---|---|---|---|---|\n",
+        "# Evaluation on `{}` (held-out seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | mean return | mean length | success in imagination | shown in imagination | ms per step |\n|---|---|---|---|---|---|---|---|---|\n",
         summary.task
     );
     for (name, s) in &summary.policies {
-        let imagined = s
-            .imagined_success_rate
-            .map_or("-".to_owned(), |r| format!("{:.1}%", 100.0 * r));
+        let percent = |r: Option<f64>| r.map_or("-".to_owned(), |r| format!("{:.1}%", 100.0 * r));
+        let imagined = percent(s.imagined_success_rate);
+        let shown = percent(s.imagined_depicted_rate);
         out.push_str(&format!(
-            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {:.2} | {:.1} | {imagined} | {:.2} |\n",
+            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {:.2} | {:.1} | {imagined} | {shown} | {:.2} |\n",
             100.0 * s.success_rate,
             100.0 * s.ci_low,
             100.0 * s.ci_high,
