@@ -64,8 +64,8 @@ impl Push {
 
 /// Whether a push frame (packed RGB, `size` x `size`) *shows* success by the task's own rule:
 /// the block's centre, found by its colour, within 0.05 of the goal's centre, found by its
-/// colour in `first`, a frame of the same episode from before the block covers the goal (the goal
-/// never moves). `None` when either is not in the picture.
+/// colour in `first`, a frame of the same episode from before the block covers the goal (the
+/// goal never moves). `None` when either is not in the picture.
 ///
 /// This judges imagined frames without the reward model: where the two disagree, the reward
 /// model is scoring something other than the outcome the world model pictures. It reads only
