@@ -609,6 +609,8 @@ fn the_smoke_pipeline_runs() {
     )
     .unwrap();
     assert_eq!(fidelity["keyframe_horizon"], 10, "{fidelity}");
+    // The held-out random episodes fail: what their imagination shows is read from the pixels.
+    assert!(fidelity["failures_shown_succeeding"].is_f64(), "{fidelity}");
     let horizons = fidelity["horizons"].as_array().unwrap().len();
     assert_eq!(
         fidelity["psnr_other_actions"].as_array().map(Vec::len),

@@ -49,6 +49,13 @@ impl TaskKind {
         }
     }
 
+    /// The task called `name` (what a trajectory table's `task` column holds).
+    pub fn named(name: &str) -> Option<TaskKind> {
+        [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht]
+            .into_iter()
+            .find(|t| t.name() == name)
+    }
+
     /// Whether `frame` shows the task solved, read from the pixels alone (see
     /// [`push::depicted_success`]; `first` is the episode's first frame); `None` for tasks
     /// without such a reading, or when the frame does not show the objects.

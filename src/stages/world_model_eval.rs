@@ -22,6 +22,7 @@ use crate::model::edm::Sampler;
 use crate::model::metrics::{auc, mse, psnr, ssim};
 use crate::model::world_model::{Window, chw_to_rgb8, chw_to_unit_rgb};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::sim::TaskKind;
 use crate::viz::RolloutPair;
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
@@ -95,6 +96,15 @@ pub struct Fidelity {
     pub reward_auc_keyframes: f64,
     pub keyframe_horizon: usize,
     pub sampler_steps: usize,
+    /// Of the held-out episodes that succeed within the longest horizon, the share whose
+    /// open-loop imagination (their own actions, from the first frame) *shows* success, read
+    /// from the pixels ([`crate::sim::TaskKind::depicted_success`]; push only). A reward
+    /// computed from imagined frames can only reward what they show.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub successes_shown: Option<f64>,
+    /// Of those that do not succeed, the share whose imagination shows success anyway.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failures_shown_succeeding: Option<f64>,
 }
 
 pub struct WorldModelEvalStage;
@@ -109,7 +119,7 @@ fn mean(v: &[f64]) -> Option<f64> {
 impl Stage for WorldModelEvalStage {
     type Params = WorldModelEvalParams;
     const KIND: &'static str = "world_model_eval";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
 
     fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {
@@ -217,6 +227,8 @@ impl Stage for WorldModelEvalStage {
             reward_auc_keyframes: f64::NAN,
             keyframe_horizon: p.keyframe_horizon,
             sampler_steps: p.sampler_steps,
+            successes_shown: None,
+            failures_shown_succeeding: None,
         };
         for &h in &p.horizons {
             let (mut m, mut ps, mut ss, mut pc, mut sc, mut po) =
@@ -257,6 +269,28 @@ impl Stage for WorldModelEvalStage {
             }
         }
         let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
+        if let Some(task) = episodes.first().and_then(|e| TaskKind::named(&e.task)) {
+            // (episodes, of them shown succeeding) for real successes and real failures.
+            let mut tally = [(0usize, 0usize); 2];
+            let mut scored = imagined_refs.iter();
+            for ep in &episodes {
+                let steps = ep.frames.len().min(horizon + 1).saturating_sub(1);
+                let solved = ep.frames[..steps].iter().any(|f| f.success);
+                let shown = scored
+                    .by_ref()
+                    .take(steps)
+                    .filter(|frame| {
+                        task.depicted_success(&ep.frames[0].image, frame, s) == Some(true)
+                    })
+                    .count()
+                    > 0;
+                let t = &mut tally[usize::from(solved)];
+                *t = (t.0 + 1, t.1 + usize::from(shown));
+            }
+            let share = |(n, k): (usize, usize)| (n > 0).then(|| k as f64 / n as f64);
+            fid.successes_shown = share(tally[1]);
+            fid.failures_shown_succeeding = share(tally[0]);
+        }
         let p_real = super::train_reward::score(&reward, &rspec, &real_frames, &device);
         let p_imagined = super::train_reward::score(&reward, &rspec, &imagined_refs, &device);
         fid.reward_auc = auc(&p_real, &labels);
@@ -297,6 +331,10 @@ impl Stage for WorldModelEvalStage {
         ctx.log(format!(
             "reward AUC: real {:.3}, imagined from first frames {:.3}, imagined {}-step keyframe rollouts {:.3}",
             fid.reward_auc, fid.reward_auc_imagined, fid.keyframe_horizon, fid.reward_auc_keyframes
+        ));
+        ctx.log(format!(
+            "imagination shows success in {:?} of the real successes, {:?} of the failures",
+            fid.successes_shown, fid.failures_shown_succeeding
         ));
 
         let dir = ctx.output("report");
