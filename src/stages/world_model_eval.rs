@@ -270,7 +270,9 @@ impl Stage for WorldModelEvalStage {
         }
         let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
         if let Some(task) = episodes.first().and_then(|e| TaskKind::named(&e.task)) {
-            // (episodes, of them shown succeeding) for real successes and real failures.
+            // (episodes, of them shown succeeding) for real successes and real failures. Each
+            // episode takes exactly its `steps` frames from `scored` (count, not any, keeps the
+            // episodes aligned).
             let mut tally = [(0usize, 0usize); 2];
             let mut scored = imagined_refs.iter();
             for ep in &episodes {
