@@ -66,6 +66,25 @@ impl TaskKind {
         }
     }
 
+    /// Whether any of an episode's `frames` shows the task solved ([`Self::depicted_success`]
+    /// with its first frame `first`); `None` when no frame can be read. Reads every frame it
+    /// is given, so a caller can hand it a `take(n)` of a longer iterator and stay aligned.
+    pub fn episode_shows_success<'a>(
+        self,
+        first: &[u8],
+        frames: impl IntoIterator<Item = &'a [u8]>,
+        size: usize,
+    ) -> Option<bool> {
+        frames
+            .into_iter()
+            .map(|f| self.depicted_success(first, f, size))
+            .fold(None, |seen, shown| match (seen, shown) {
+                (Some(true), _) | (_, Some(true)) => Some(true),
+                (Some(false), _) | (_, Some(false)) => Some(false),
+                (None, None) => None,
+            })
+    }
+
     /// The episode length used when a pipeline does not set one.
     pub fn default_max_steps(self) -> u32 {
         match self {

@@ -474,12 +474,13 @@ fn imagined_success(
         let Some((first, rest)) = e.frames.split_first() else {
             continue;
         };
-        let seen: Vec<Option<bool>> = rest
-            .iter()
-            .map(|f| config.task.depicted_success(&first.image, &f.image, size))
-            .collect();
-        readable |= seen.iter().any(Option::is_some);
-        shown += usize::from(seen.contains(&Some(true)));
+        let seen = config.task.episode_shows_success(
+            &first.image,
+            rest.iter().map(|f| f.image.as_slice()),
+            size,
+        );
+        readable |= seen.is_some();
+        shown += usize::from(seen == Some(true));
     }
     Ok(Imagined {
         success_rate: share(solved.iter().filter(|s| **s).count()),

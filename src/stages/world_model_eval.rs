@@ -270,22 +270,16 @@ impl Stage for WorldModelEvalStage {
         }
         let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
         if let Some(task) = episodes.first().and_then(|e| TaskKind::named(&e.task)) {
-            // (episodes, of them shown succeeding) for real successes and real failures. Each
-            // episode takes exactly its `steps` frames from `scored` (count, not any, keeps the
-            // episodes aligned).
+            // (episodes, of them shown succeeding) for real successes and real failures; each
+            // episode's imagined frames are the next `steps` of `imagined_refs`.
             let mut tally = [(0usize, 0usize); 2];
-            let mut scored = imagined_refs.iter();
+            let mut scored = imagined_refs.iter().copied();
             for ep in &episodes {
                 let steps = ep.frames.len().min(horizon + 1).saturating_sub(1);
                 let solved = ep.frames[..steps].iter().any(|f| f.success);
-                let shown = scored
-                    .by_ref()
-                    .take(steps)
-                    .filter(|frame| {
-                        task.depicted_success(&ep.frames[0].image, frame, s) == Some(true)
-                    })
-                    .count()
-                    > 0;
+                let shown =
+                    task.episode_shows_success(&ep.frames[0].image, scored.by_ref().take(steps), s)
+                        == Some(true);
                 let t = &mut tally[usize::from(solved)];
                 *t = (t.0 + 1, t.1 + usize::from(shown));
             }
