@@ -692,6 +692,28 @@ fn the_smoke_pipeline_runs() {
         inspect.contains("10 episodes") && inspect.contains("expert") && inspect.contains("random"),
         "{inspect}"
     );
+    // Starts restricted to a behaviour the data lacks: the run fails, naming the table and
+    // what it does hold, and round 1's refinement artifact stays the one made above.
+    let refined = artifact("refine@1");
+    let out = p.run(&[
+        "run",
+        pipeline.to_str().unwrap(),
+        "--store",
+        store.to_str().unwrap(),
+        "--only",
+        "refine@1",
+        "--set",
+        "refine.params.start_policies=[nobody]",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("start_policies [\"nobody\"] have no episodes")
+            && stderr.contains("trajectories.parquet")
+            && stderr.contains("\"expert\""),
+        "{stderr}"
+    );
+    assert!(refined.join("policy").is_dir(), "{}", refined.display());
 }
 
 #[test]

@@ -490,12 +490,8 @@ fn imagined_success(
 
 fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String> {
     let lines: Vec<(&String, &PolicySummary)> = summary.policies.iter().collect();
-    let f64s = |f: &dyn Fn(&PolicySummary) -> f64| -> ArrayRef {
-        Arc::new(Float64Array::from(
-            lines.iter().map(|(_, s)| f(s)).collect::<Vec<_>>(),
-        ))
-    };
-    let optional = |f: &dyn Fn(&PolicySummary) -> Option<f64>| -> ArrayRef {
+    // `None` only in the nullable imagined columns.
+    let column = |f: &dyn Fn(&PolicySummary) -> Option<f64>| -> ArrayRef {
         Arc::new(Float64Array::from(
             lines.iter().map(|(_, s)| f(s)).collect::<Vec<_>>(),
         ))
@@ -521,13 +517,13 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
                 .map(|(_, s)| s.episodes as u64)
                 .collect::<Vec<_>>(),
         )),
-        f64s(&|s| s.success_rate),
-        f64s(&|s| s.ci_low),
-        f64s(&|s| s.ci_high),
-        f64s(&|s| s.mean_return),
-        f64s(&|s| s.mean_length),
-        optional(&|s| s.imagined_success_rate),
-        optional(&|s| s.imagined_depicted_rate),
+        column(&|s| Some(s.success_rate)),
+        column(&|s| Some(s.ci_low)),
+        column(&|s| Some(s.ci_high)),
+        column(&|s| Some(s.mean_return)),
+        column(&|s| Some(s.mean_length)),
+        column(&|s| s.imagined_success_rate),
+        column(&|s| s.imagined_depicted_rate),
     ];
     let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| e.to_string())?;
     let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
