@@ -46,8 +46,10 @@ pub struct TrainRewardParams {
     pub imagined: ImaginedFrames,
 }
 
+/// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
+/// one and keeps the others.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct ImaginedFrames {
     /// Imagined steps per open-loop rollout (refine's horizon is the natural choice).
     pub horizon: usize,
@@ -292,5 +294,30 @@ impl Classification {
             recall: tp / (tp + fn_).max(1.0),
             auc: auc(scores, labels),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn imagined_frames_take_the_defaults_of_the_fields_not_given() {
+        let p: TrainRewardParams =
+            serde_json::from_str(r#"{"imagined": {"sampler_steps": 3}}"#).unwrap();
+        assert_eq!(
+            p.imagined,
+            ImaginedFrames {
+                sampler_steps: 3,
+                ..ImaginedFrames::default()
+            }
+        );
+        let unknown = serde_json::from_str::<TrainRewardParams>(r#"{"imagined": {"steps": 3}}"#);
+        assert!(
+            unknown
+                .unwrap_err()
+                .to_string()
+                .contains("unknown field `steps`")
+        );
     }
 }
