@@ -272,6 +272,20 @@ fn spec_errors_name_file_line_column_and_exit_2() {
             "{file}: expected `{expected}` in:\n{stderr}"
         );
     }
+    // A bad value given by `--set` is reported where the value it replaced was written, not
+    // at its own position inside the override's text.
+    let out = p.run(&[
+        "run",
+        "ema.yaml",
+        "--set",
+        "d.params.behaviours=[{policy: random, episodes: lots}]",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("ema.yaml:5:38: stage `d` (kind `collect`): bad params at `behaviours[0]`"),
+        "{stderr}"
+    );
     let out = p.run(&["run", "cycle.yaml", "--set", "nope"]);
     assert_eq!(out.status.code(), Some(2));
     let out = p.run(&["run", "missing.yaml"]);

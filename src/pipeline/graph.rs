@@ -201,9 +201,10 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
         let params = merge_defaults(spec.defaults.get(&stage.kind.value), stage.params.as_ref());
         let prepared = kind.prepare(params.value.to_json()).map_err(|e| {
             let (pos, at) = match &e.path {
-                Some(path) if path.iter().next().is_some() => {
-                    (Node::locate(&params, path), format!(" at `{path}`"))
-                }
+                Some(path) if path.iter().next().is_some() => (
+                    Node::locate(&params, path).max_known(stage.kind.pos),
+                    format!(" at `{path}`"),
+                ),
                 _ => (params.pos.max_known(stage.kind.pos), String::new()),
             };
             err(

@@ -199,12 +199,17 @@ impl Node {
         }
     }
 
-    /// The position of the node at a serde path (`a.b[2].c`), or of its deepest existing
-    /// ancestor when the path leads nowhere (e.g. a missing field).
+    /// The position of the node at a serde path (`a.b[2].c`), or of its deepest ancestor
+    /// with a known position when the path leads nowhere (e.g. a missing field) or into a
+    /// value given by `--set`.
     pub fn locate(node: &Located<Node>, path: &serde_path_to_error::Path) -> Pos {
         use serde_path_to_error::Segment;
         let mut current = node;
+        let mut known = node.pos;
         for segment in path.iter() {
+            if current.pos != Pos::UNKNOWN {
+                known = current.pos;
+            }
             let next = match (segment, &current.value) {
                 (Segment::Map { key }, Node::Map(map)) => map.get(key),
                 (Segment::Seq { index }, Node::Seq(items)) => items.get(*index),
@@ -216,6 +221,7 @@ impl Node {
                     // An unknown field is reported on its key, which we can find by name.
                     if let (Segment::Map { key }, Node::Map(map)) = (segment, &current.value)
                         && let Some((k, _)) = map.iter().find(|(k, _)| &k.value == key)
+                        && k.pos != Pos::UNKNOWN
                     {
                         return k.pos;
                     }
@@ -223,7 +229,26 @@ impl Node {
                 }
             }
         }
-        current.pos
+        if current.pos == Pos::UNKNOWN {
+            known
+        } else {
+            current.pos
+        }
+    }
+
+    /// The same tree with every position unknown.
+    fn unlocated(self) -> Node {
+        let forget = |n: Located<Node>| Located::new(n.value.unlocated(), Pos::UNKNOWN);
+        match self {
+            Node::Seq(items) => Node::Seq(items.into_iter().map(forget).collect()),
+            Node::Map(map) => Node::Map(OrderedMap(
+                map.0
+                    .into_iter()
+                    .map(|(k, v)| (Located::new(k.value, Pos::UNKNOWN), forget(v)))
+                    .collect(),
+            )),
+            leaf => leaf,
+        }
     }
 
     /// Sets `value` at a dotted path, creating mappings on the way; used by `--set`.
@@ -413,6 +438,8 @@ pub fn apply_overrides(
                 first_line(&e.to_string())
             ))
         })?;
+        // Positions inside the override's text are not positions in the file.
+        let value = value.unlocated();
         let parts: Vec<&str> = o.target.split('.').collect();
         match parts.as_slice() {
             ["seed"] => match value {
