@@ -5,6 +5,8 @@
 # Measured on burn's LibTorch backend (README, "Co-evolution in short steps"): BC 48.5%, rounds
 # 53.5 / 50.0 / 47.5 / 47.0%, online PPO 50.5%; with `--set refine.params.threshold=0.97 --set
 # evaluate.params.threshold=0.97` rounds 29.5 / 26.0 / 20.5 / 24.5%.
+# With 3 denoising steps per imagined frame everywhere (README's `--set` list) rounds 50.5 /
+# 51.5 / 46.0 / 42.5%.
 #   cargo run --release --features tch -- run examples/coevolve.yaml
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: push-coevolve
