@@ -543,6 +543,106 @@ fn gc_removes_what_no_pipeline_uses() {
 }
 
 #[test]
+fn gc_deletes_nothing_outside_a_store_and_follows_no_link() {
+    let p = Project::new();
+    p.write("pipelines/p.yaml", CHAIN);
+    // A directory flywheel did not make: gc refuses it whole, exit 2, every file kept.
+    p.write("notes/docs/a", "x");
+    p.write("notes/src/b/c", "y");
+    let out = p.run(&["gc", "pipelines/p.yaml", "--store", "notes"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("not a flywheel store"), "{stderr}");
+    assert!(p.path("notes/docs/a").exists() && p.path("notes/src/b/c").exists());
+    // `run` will not write into it either, nor `status` create a mistyped store.
+    let out = p.run(&["run", "pipelines/p.yaml", "--store", "notes"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let out = p.run(&["status", "--store", "typo"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(!p.path("typo").exists());
+
+    // In a real store, a stage directory that links elsewhere and a look-alike directory
+    // without a manifest are left alone.
+    p.ok(&["run", "pipelines/p.yaml"]);
+    p.write("outside/keep/manifest.json", "{}");
+    p.write("outside/keep/data", "precious");
+    std::os::unix::fs::symlink(p.path("outside"), p.path("artifacts/linked")).unwrap();
+    p.write("artifacts/a/not-an-artifact/data", "mine");
+    let out = p.ok(&["gc", "pipelines/p.yaml"]);
+    assert!(out.contains("removed 0 artifacts"), "{out}");
+    assert!(p.path("outside/keep/data").exists());
+    assert!(p.path("artifacts/a/not-an-artifact/data").exists());
+}
+
+#[test]
+fn gc_waits_for_no_run_and_removes_nothing_a_live_run_uses() {
+    let p = Project::new();
+    steps_pipeline(&p);
+    p.ok(&["run", "p.yaml", "--set", "train.params.steps=2"]);
+    let mut child = p.spawn_quiet(&["run", "p.yaml"]);
+    wait_for_checkpoint(&p, "train", "state.json");
+    // The live run's checkpoint and the other run's artifacts are not in p.yaml's plan, but
+    // the run holds the store: gc refuses, exit 1.
+    let out = p.run(&["gc", "p.yaml"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("in use by a running"),
+        "{out:?}"
+    );
+    assert!(child.wait().unwrap().success());
+    let out = p.ok(&["gc", "p.yaml"]);
+    assert!(out.contains("removed 2 artifacts"), "{out}");
+}
+
+#[test]
+fn command_parameters_reach_the_shell_as_one_word() {
+    let p = Project::new();
+    p.write(
+        "p.yaml",
+        "name: q\nstages:\n  a:\n    kind: command\n    params:\n      run: \"echo {params.m} > {outputs.o}; echo $FLYWHEEL_PARAM_M >> {outputs.o}\"\n      outputs: [o]\n      m: plain\n",
+    );
+    for payload in [
+        "x; touch pwned",
+        "$(touch pwned)",
+        "`touch pwned`",
+        "a'b\"c && touch pwned",
+    ] {
+        p.ok(&["run", "p.yaml", "--set", &format!("a.params.m={payload:?}")]);
+        assert!(!p.path("pwned").exists(), "{payload} ran as shell code");
+        let o = std::fs::read_to_string(p.artifact_of("a").join("o")).unwrap();
+        assert_eq!(o, format!("{payload}\n{payload}\n"));
+    }
+}
+
+#[test]
+fn a_killed_command_leaves_no_writer_behind() {
+    let p = Project::new();
+    // Appends lines 0..39 to its checkpoint from a background child of `sh`, resuming where
+    // the file ends; a writer left over from a killed run would add lines of its own.
+    p.write(
+        "p.yaml",
+        concat!(
+            "name: w\nstages:\n  a:\n    kind: command\n    params:\n      outputs: [o]\n",
+            "      run: \"f={checkpoint}/lines; (n=$(cat $f 2>/dev/null | wc -l); ",
+            "while [ $n -lt 40 ]; do echo $n >> $f; n=$((n+1)); sleep 0.05; done) & wait; ",
+            "cp $f {outputs.o}\"\n",
+        ),
+    );
+    let mut child = p.spawn_quiet(&["run", "p.yaml"]);
+    let lines = wait_for_checkpoint(&p, "a", "lines");
+    std::thread::sleep(Duration::from_millis(300));
+    child.kill().unwrap(); // SIGKILL: `sh` dies with flywheel, its child does not
+    child.wait().unwrap();
+    let before = std::fs::read_to_string(&lines).unwrap().lines().count();
+    assert!(before < 40, "finished before the kill: {before} lines");
+    let out = p.run(&["run", "p.yaml"]);
+    assert!(out.status.success(), "{out:?}");
+    let o = std::fs::read_to_string(p.artifact_of("a").join("o")).unwrap();
+    let expected: String = (0..40).map(|i| format!("{i}\n")).collect();
+    assert_eq!(o, expected, "the killed run's writer went on writing");
+}
+
+#[test]
 fn file_inputs_are_digested_and_missing_ones_are_usage_errors() {
     let p = Project::new();
     p.write("script.sh", "echo v1");

@@ -236,9 +236,35 @@ fn parse_overrides(set: &[String]) -> Result<Vec<Override>> {
 }
 
 impl PipelineArgs {
-    fn load(&self, registry: &Registry) -> Result<(Pipeline, Store)> {
-        load(registry, &self.pipeline, &self.set, self.store.as_deref())
+    fn load(&self, registry: &Registry, access: Access) -> Result<(Pipeline, Store)> {
+        load(
+            registry,
+            &self.pipeline,
+            &self.set,
+            self.store.as_deref(),
+            access,
+        )
     }
+}
+
+/// How a command uses its store.
+#[derive(Clone, Copy)]
+enum Access {
+    /// `run`: the store is created (and marked) if missing.
+    Write,
+    /// `plan`, `explain`, `status`, ...: nothing is created.
+    Read,
+}
+
+fn open_store(root: &Path, access: Access) -> Result<Store> {
+    let opened = match access {
+        Access::Write => Store::open(root),
+        Access::Read => Store::open_existing(root),
+    };
+    opened.map_err(|e| match e {
+        crate::store::StoreError::NotAStore { .. } => Usage(e.to_string()).into(),
+        other => anyhow::Error::new(other).context(format!("opening store {}", root.display())),
+    })
 }
 
 fn load(
@@ -246,10 +272,11 @@ fn load(
     path: &Path,
     set: &[String],
     store: Option<&Path>,
+    access: Access,
 ) -> Result<(Pipeline, Store)> {
     let pipeline = Pipeline::load(path, &parse_overrides(set)?, registry)?;
     let root = store.map_or_else(|| pipeline.store.clone(), Path::to_path_buf);
-    let store = Store::open(&root).with_context(|| format!("opening store {}", root.display()))?;
+    let store = open_store(&root, access)?;
     Ok((pipeline, store))
 }
 
@@ -266,7 +293,8 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             quiet,
             connect,
         } => {
-            let (pipeline, store) = target.load(&registry)?;
+            let access = if dry_run { Access::Read } else { Access::Write };
+            let (pipeline, store) = target.load(&registry, access)?;
             if let Some(url) = &connect {
                 crate::viz::connect(url).map_err(|e| Usage(format!("--connect {e}")))?;
             }
@@ -305,7 +333,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             })
         }
         Command::Plan { target, json } => {
-            let (pipeline, store) = target.load(&registry)?;
+            let (pipeline, store) = target.load(&registry, Access::Read)?;
             print_plan(&pipeline, &store, &RunOptions::default(), json)?;
             Ok(ExitCode::SUCCESS)
         }
@@ -393,12 +421,12 @@ fn explain(
 ) -> Result<ExitCode> {
     let (pipeline, store, stage) = match args {
         [pipeline, stage] => {
-            let (p, s) = load(registry, Path::new(pipeline), set, store)?;
+            let (p, s) = load(registry, Path::new(pipeline), set, store, Access::Read)?;
             (p, s, stage.clone())
         }
         [stage] => {
             let root = store.map_or_else(|| PathBuf::from("artifacts"), Path::to_path_buf);
-            let last = runner::last_run(&Store::open(&root)?).ok_or_else(|| {
+            let last = runner::last_run(&open_store(&root, Access::Read)?).ok_or_else(|| {
                 Usage(format!(
                     "no run recorded in {}; name the pipeline: flywheel explain PIPELINE STAGE",
                     root.display()
@@ -406,7 +434,13 @@ fn explain(
             })?;
             let mut all = last.overrides.clone();
             all.extend(set.iter().cloned());
-            let (p, s) = load(registry, Path::new(&last.pipeline), &all, Some(&root))?;
+            let (p, s) = load(
+                registry,
+                Path::new(&last.pipeline),
+                &all,
+                Some(&root),
+                Access::Read,
+            )?;
             (p, s, stage.clone())
         }
         _ => return Err(Usage("explain takes [PIPELINE] STAGE".into()).into()),
@@ -449,7 +483,7 @@ fn explain(
 }
 
 fn status(store: &Path, json: bool) -> Result<ExitCode> {
-    let store = Store::open(store)?;
+    let store = open_store(store, Access::Read)?;
     let Some(record) = runner::last_run(&store) else {
         return Err(Usage(format!("no run recorded in {}", store.root().display())).into());
     };
@@ -512,7 +546,7 @@ fn gc(
     let mut keep: HashSet<(String, String)> = HashSet::new();
     let mut store_root: Option<PathBuf> = store.clone();
     for path in &pipelines {
-        let (pipeline, s) = load(registry, path, &[], store.as_deref())?;
+        let (pipeline, s) = load(registry, path, &[], store.as_deref(), Access::Read)?;
         if let Some(root) = &store_root {
             if root != s.root() {
                 // Pipelines with other stores are not about this store.
@@ -528,7 +562,9 @@ fn gc(
         }
     }
     let root = store_root.ok_or_else(|| anyhow!("no pipeline and no --store"))?;
-    let store = Store::open(&root)?;
+    let store = Store::open_marked(&root).map_err(|e| Usage(e.to_string()))?;
+    // No run may be live while gc deletes: every run holds the store shared.
+    let _exclusive = store.hold_exclusive()?;
     if let Some(last) = runner::last_run(&store) {
         for s in last.stages {
             if let Some(fp) = s.fingerprint {
@@ -543,12 +579,16 @@ fn gc(
             continue;
         }
         let dir = store.artifact_dir(&stage, &fp);
-        if dry_run {
-            println!("{verb} {}", dir.display());
-        } else {
-            bytes += store.remove(&stage, &fp)?;
-            println!("{verb} {}", dir.display());
+        if !dry_run {
+            match store.remove(&stage, &fp) {
+                Ok(b) => bytes += b,
+                Err(e) => {
+                    eprintln!("warning: {e}");
+                    continue;
+                }
+            }
         }
+        println!("{verb} {}", dir.display());
         count += 1;
     }
     // A checkpoint only matters while its artifact is still to be computed by some pipeline.
@@ -601,7 +641,7 @@ fn run_record(store: &Store, target: Option<&str>) -> Result<crate::pipeline::Ru
 }
 
 fn report(run: Option<&str>, store: &Path, out: Option<PathBuf>) -> Result<ExitCode> {
-    let store = Store::open(store)?;
+    let store = open_store(store, Access::Read)?;
     let record = run_record(&store, run)?;
     if let Some(run) = run
         && record.run_id != run
@@ -649,7 +689,7 @@ fn view(
     screenshot: Option<&Path>,
     window_size: &str,
 ) -> Result<ExitCode> {
-    let store = Store::open(store)?;
+    let store = open_store(store, Access::Read)?;
     let record = run_record(&store, Some(target))?;
     let is_run = record.run_id == target;
     let mut files = Vec::new();

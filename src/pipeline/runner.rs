@@ -522,6 +522,8 @@ pub fn run(
 ) -> Result<RunSummary, RunError> {
     let modes = modes(pipeline, opts)?;
     check_files(pipeline)?;
+    // Held until the run ends: `gc` deletes nothing while it is held.
+    let _in_use = store.hold(&mut || reporter.warn("waiting for a `flywheel gc` on this store"))?;
     let run = RunDir::create(store, pipeline, overrides)?;
     run.update(|r| {
         for (i, m) in modes.iter().enumerate() {
@@ -733,7 +735,7 @@ fn execute(
             node.name
         )),
     };
-    let _lock = match store.lock(&node.name, &fingerprint, &mut on_lock) {
+    let lock = match store.lock(&node.name, &fingerprint, &mut on_lock) {
         Ok(l) => l,
         Err(e) => return fail(&e),
     };
@@ -755,6 +757,10 @@ fn execute(
     };
     let progress = reporter.stage(&node.name);
     let checkpoints = store.checkpoints(&node.name, &fingerprint);
+    if mode == Mode::Forced {
+        // A forced rerun starts from scratch, whatever an earlier attempt left.
+        checkpoints.clear();
+    }
     let started_at = now();
     let started = Instant::now();
     let mut ctx = StageContext {
@@ -766,9 +772,16 @@ fn execute(
         progress: &progress,
         log_path,
         log: Mutex::new(log_file),
+        writer: lock.writer_token(),
     };
     let result = node.prepared.run(&mut ctx);
     progress.finish();
+    if let Some(reason) = checkpoints.discarded() {
+        reporter.warn(&format!(
+            "stage `{}`: its checkpoint was damaged and was discarded; it started afresh ({reason})",
+            node.name
+        ));
+    }
     if let Err(e) = result {
         store.abort(staging);
         return Outcome::Failed(format!("{e}{}", log_tail(log_path)));

@@ -181,6 +181,8 @@ pub struct StageContext<'a> {
     pub(crate) progress: &'a Progress,
     pub(crate) log_path: &'a Path,
     pub(crate) log: Mutex<File>,
+    /// Marks the processes the stage starts as this artifact's writers (`store::WRITER_ENV`).
+    pub(crate) writer: &'a str,
 }
 
 impl StageContext<'_> {
@@ -228,6 +230,12 @@ impl StageContext<'_> {
     /// The file that collects this stage's log lines (and a command stage's stdout/stderr).
     pub fn log_path(&self) -> &Path {
         self.log_path
+    }
+
+    /// The value of `store::WRITER_ENV` for programs the stage starts, so that a killed run's
+    /// leftover programs are found and ended before the stage runs again.
+    pub fn writer_token(&self) -> &str {
+        self.writer
     }
 
     /// Appends a line to the stage log in the run record.

@@ -2,11 +2,15 @@
 //! training script joins the flywheel unchanged.
 //!
 //! Inputs: any; outputs: as declared in `outputs`. In `run`, `{inputs.NAME}`,
-//! `{outputs.NAME}`, `{params.NAME}`, `{seed}`, `{checkpoint}` and `{stage}` are replaced
-//! (paths shell-quoted); other braces are left alone, so `${HOME}` still reaches the shell.
-//! The same values are in the environment as `FLYWHEEL_INPUT_<NAME>`, `FLYWHEEL_OUTPUT_<NAME>`,
-//! `FLYWHEEL_SEED`, `FLYWHEEL_CHECKPOINT_DIR` and `FLYWHEEL_STAGE`. stdout and stderr go to the
-//! stage log. A non-zero exit fails the stage; so does a declared output it did not write.
+//! `{outputs.NAME}`, `{params.NAME}`, `{seed}`, `{checkpoint}` and `{stage}` are replaced, each
+//! by its value shell-quoted as one word (so a parameter `x; rm -rf ~` reaches the program as
+//! that text, never as shell code; write `{params.m}`, not `'{params.m}'`); other braces are
+//! left alone, so `${HOME}` still reaches the shell. The same values are in the environment as
+//! `FLYWHEEL_INPUT_<NAME>`, `FLYWHEEL_OUTPUT_<NAME>`, `FLYWHEEL_PARAM_<NAME>`, `FLYWHEEL_SEED`,
+//! `FLYWHEEL_CHECKPOINT_DIR` and `FLYWHEEL_STAGE`. stdout and stderr go to the stage log. A
+//! non-zero exit fails the stage; so does a declared output it did not write. Every process the
+//! command starts ends with the stage: the ones still running when `sh` exits are killed, and so
+//! are the ones a killed run left behind, before the stage runs again.
 
 use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
@@ -82,8 +86,11 @@ fn pieces(template: &str) -> Vec<Piece<'_>> {
     out
 }
 
-fn quote(s: &str) -> String {
-    shlex::try_quote(s).map_or_else(|_| s.to_owned(), |q| q.into_owned())
+/// `s` as one shell word; a NUL byte, which no shell word can hold, is an error.
+fn quote(s: &str) -> Result<String, StageError> {
+    shlex::try_quote(s).map(|q| q.into_owned()).map_err(|_| {
+        StageError::Failed(format!("{s:?} holds a NUL byte, which a shell word cannot"))
+    })
 }
 
 fn param_text(v: &serde_json::Value) -> String {
@@ -152,15 +159,19 @@ impl Stage for CommandStage {
             .to_path_buf();
         let mut line = String::new();
         for piece in pieces(&p.run) {
-            match piece {
-                Piece::Text(t) => line.push_str(t),
-                Piece::Input(n) => line.push_str(&quote(&ctx.input(n)?.to_string_lossy())),
-                Piece::Output(n) => line.push_str(&quote(&ctx.output(n).to_string_lossy())),
-                Piece::Param(n) => line.push_str(&param_text(&p.vars[n])),
-                Piece::Seed => line.push_str(&ctx.seed().to_string()),
-                Piece::Checkpoint => line.push_str(&quote(&checkpoint.to_string_lossy())),
-                Piece::Stage => line.push_str(ctx.stage()),
-            }
+            let value = match piece {
+                Piece::Text(t) => {
+                    line.push_str(t);
+                    continue;
+                }
+                Piece::Input(n) => ctx.input(n)?.to_string_lossy().into_owned(),
+                Piece::Output(n) => ctx.output(n).to_string_lossy().into_owned(),
+                Piece::Param(n) => param_text(&p.vars[n]),
+                Piece::Seed => ctx.seed().to_string(),
+                Piece::Checkpoint => checkpoint.to_string_lossy().into_owned(),
+                Piece::Stage => ctx.stage().to_owned(),
+            };
+            line.push_str(&quote(&value)?);
         }
         ctx.log(format!("$ {line}"));
         let log = std::fs::OpenOptions::new()
@@ -179,7 +190,14 @@ impl Stage for CommandStage {
             .env("FLYWHEEL_SEED", ctx.seed().to_string())
             .env("FLYWHEEL_STAGE", ctx.stage())
             .env("FLYWHEEL_CHECKPOINT_DIR", &checkpoint)
-            .envs(&p.env);
+            .envs(&p.env)
+            .env(crate::store::WRITER_ENV, ctx.writer_token());
+        for (name, value) in &p.vars {
+            cmd.env(
+                format!("FLYWHEEL_PARAM_{}", env_name(name)),
+                param_text(value),
+            );
+        }
         for (name, path) in ctx.inputs() {
             cmd.env(format!("FLYWHEEL_INPUT_{}", env_name(name)), path);
         }
@@ -193,6 +211,9 @@ impl Stage for CommandStage {
         let status = cmd
             .status()
             .map_err(|e| StageError::io("cannot start `sh`", e))?;
+        // Programs it left running in the background would write on after the artifact is
+        // digested.
+        crate::store::kill_writers(ctx.writer_token());
         if !status.success() {
             return Err(StageError::Failed(format!("`{line}` exited with {status}")));
         }
@@ -200,7 +221,8 @@ impl Stage for CommandStage {
     }
 }
 
-/// The child gets SIGKILL if flywheel dies, so a killed run leaves no writer behind.
+/// `sh` gets SIGKILL if flywheel dies; what it started is found by `store::WRITER_ENV` and ended
+/// by the next holder of the artifact's lock.
 #[cfg(target_os = "linux")]
 fn kill_with_parent(cmd: &mut Command) {
     use std::os::unix::process::CommandExt;

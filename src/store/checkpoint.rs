@@ -70,11 +70,26 @@ impl SavedState {
 #[derive(Clone, Debug)]
 pub struct Checkpoints {
     dir: PathBuf,
+    /// Why a damaged saved state was thrown away, for the runner to tell the user.
+    discarded: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+}
+
+fn file_digest(path: &Path) -> Result<String, String> {
+    let bytes = fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(blake3::hash(&bytes).to_hex().to_string())
 }
 
 impl Checkpoints {
     pub(super) fn new(dir: PathBuf) -> Self {
-        Checkpoints { dir }
+        Checkpoints {
+            dir,
+            discarded: Default::default(),
+        }
+    }
+
+    /// Why [`Checkpoints::load_state`] threw a damaged state away, if it did.
+    pub fn discarded(&self) -> Option<String> {
+        self.discarded.lock().ok().and_then(|d| d.clone())
     }
 
     /// The checkpoint directory (created on demand), for stages that write files themselves;
@@ -119,6 +134,7 @@ impl Checkpoints {
     ) -> Result<(), String> {
         let previous = self.load_state().map_err(|e| e.to_string())?;
         let mut names = serde_json::Map::new();
+        let mut digests = serde_json::Map::new();
         for (name, write) in files {
             let tagged = match name.rsplit_once('.') {
                 Some((stem, ext)) => format!("{stem}.{tag}.{ext}"),
@@ -126,9 +142,15 @@ impl Checkpoints {
             };
             self.save_with(&tagged, write)
                 .map_err(|e| e.to_string())??;
+            digests.insert(
+                name.to_owned(),
+                file_digest(&self.dir.join(&tagged))?.into(),
+            );
             names.insert(name.to_owned(), tagged.into());
         }
-        let state = serde_json::json!({"tag": tag, "progress": progress, "files": names});
+        let state = serde_json::json!({
+            "tag": tag, "progress": progress, "files": names, "digests": digests,
+        });
         self.save(STATE, state.to_string().as_bytes())
             .map_err(|e| e.to_string())?;
         if let Some(previous) = previous {
@@ -144,33 +166,53 @@ impl Checkpoints {
         Ok(())
     }
 
-    /// The last state [`Checkpoints::save_state`] saved, if any.
+    /// The last state [`Checkpoints::save_state`] saved, if any. A damaged one (unreadable
+    /// `state.json`, a file missing or not matching its digest) is thrown away, so the stage
+    /// starts afresh instead of failing on every resume; [`Checkpoints::discarded`] says why.
     pub fn load_state(&self) -> Result<Option<SavedState>, StoreError> {
         let Some(bytes) = self.load(STATE)? else {
             return Ok(None);
         };
-        let path = self.dir.join(STATE);
-        let invalid = |message: &str| StoreError::Invalid {
-            path: path.clone(),
-            message: message.to_owned(),
-        };
+        match self.parse_state(&bytes) {
+            Ok(state) => Ok(Some(state)),
+            Err(reason) => {
+                let reason = format!("{}: {reason}", self.dir.join(STATE).display());
+                self.clear();
+                if let Ok(mut d) = self.discarded.lock() {
+                    *d = Some(reason);
+                }
+                Ok(None)
+            }
+        }
+    }
+
+    fn parse_state(&self, bytes: &[u8]) -> Result<SavedState, String> {
         let state: serde_json::Value =
-            serde_json::from_slice(&bytes).map_err(|e| invalid(&e.to_string()))?;
+            serde_json::from_slice(bytes).map_err(|e| format!("not a saved state: {e}"))?;
+        let digests = state["digests"].as_object();
         let files = state["files"]
             .as_object()
-            .ok_or_else(|| invalid("no `files`"))?
+            .ok_or("no `files`")?
             .iter()
             .map(|(name, file)| {
-                let file = file
-                    .as_str()
-                    .ok_or_else(|| invalid("a file name is not a string"))?;
-                Ok((name.clone(), self.dir.join(file)))
+                let file = file.as_str().ok_or("a file name is not a string")?;
+                let path = self.dir.join(file);
+                // States saved before digests were recorded are taken as they are.
+                if let Some(expected) = digests.and_then(|d| d.get(name)) {
+                    let found = file_digest(&path)?;
+                    if expected.as_str() != Some(found.as_str()) {
+                        return Err(format!("{file} does not match its digest"));
+                    }
+                } else if !path.is_file() {
+                    return Err(format!("{file} is missing"));
+                }
+                Ok((name.clone(), path))
             })
-            .collect::<Result<_, StoreError>>()?;
-        Ok(Some(SavedState {
+            .collect::<Result<_, String>>()?;
+        Ok(SavedState {
             progress: state["progress"].clone(),
             files,
-        }))
+        })
     }
 
     /// The last saved checkpoint `name`, if any.
@@ -246,5 +288,37 @@ mod tests {
             "the old state's files are gone"
         );
         assert!(state.file("progress.json").is_err());
+    }
+
+    #[test]
+    fn a_damaged_state_is_thrown_away_with_its_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        let ckpt = Checkpoints::new(dir.path().join("ckpt"));
+        let save = || {
+            ckpt.save_state(
+                4,
+                &serde_json::json!({"step": 4}),
+                vec![("model.bpk", writer("weights"))],
+            )
+            .unwrap()
+        };
+        save();
+        fs::write(dir.path().join("ckpt/model.4.bpk"), "weig").unwrap(); // truncated
+        assert!(ckpt.load_state().unwrap().is_none());
+        let reason = ckpt.discarded().unwrap();
+        assert!(
+            reason.contains("model.4.bpk") && reason.contains("digest"),
+            "{reason}"
+        );
+        assert!(!dir.path().join("ckpt").exists());
+        save();
+        fs::remove_file(dir.path().join("ckpt/model.4.bpk")).unwrap();
+        assert!(ckpt.load_state().unwrap().is_none());
+        save();
+        fs::write(dir.path().join("ckpt/state.json"), "garbage").unwrap();
+        assert!(ckpt.load_state().unwrap().is_none());
+        assert!(ckpt.discarded().unwrap().contains("state.json"));
+        save();
+        assert_eq!(ckpt.load_state().unwrap().unwrap().progress["step"], 4);
     }
 }

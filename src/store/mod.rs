@@ -9,6 +9,12 @@
 //! - At most one process computes a given artifact: an OS file lock guards each one, and the
 //!   kernel releases it when the holder dies.
 //!
+//! - A store is a directory that carries the [`MARKER`] file, written when flywheel created it
+//!   (or adopted a store that an older flywheel wrote). `gc` works only on marked stores, never
+//!   follows a symbolic link, and deletes only directories whose manifest it read.
+//! - Every run holds a shared lock on the marker for its whole duration; `gc` takes it
+//!   exclusively, so it never deletes what a live run is using.
+//!
 //! The store knows nothing about pipelines: fingerprints and their parts are opaque to it.
 
 mod checkpoint;
@@ -25,9 +31,13 @@ use serde::{Deserialize, Serialize};
 
 pub use checkpoint::{Checkpoints, SavedState, StateWriter, exact};
 pub use digest::{FileEntry, digest_output, digest_path};
-pub use lock::{ArtifactLock, LockEvent};
+pub use lock::{ArtifactLock, LockEvent, StoreUse, WRITER_ENV, kill_writers};
 
 pub const MANIFEST: &str = "manifest.json";
+/// The file that marks a directory as a flywheel store, and whose lock tells runs and `gc`
+/// apart.
+pub const MARKER: &str = ".flywheel-store";
+const MARKER_TEXT: &str = "{\"flywheel_store\": 1}\n";
 /// Names under the store root that are not stages.
 pub const RESERVED: &[&str] = &["runs"];
 
@@ -41,6 +51,13 @@ pub enum StoreError {
     },
     #[error("{}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
+    /// The directory exists but is not a store flywheel made (no marker, and it holds things
+    /// that are not artifacts).
+    #[error("{}: not a flywheel store: {reason}", path.display())]
+    NotAStore { path: PathBuf, reason: String },
+    /// `gc` found the store in use by a live run.
+    #[error("{}: in use by a running `flywheel run`; gc removes nothing while a run is live", path.display())]
+    Busy { path: PathBuf },
 }
 
 impl StoreError {
@@ -114,6 +131,14 @@ pub struct Staging {
     pub dir: PathBuf,
 }
 
+/// What [`Store::inspect`] found at a store's root.
+enum Place {
+    Marked,
+    Missing,
+    Empty,
+    Unmarked,
+}
+
 #[derive(Clone, Debug)]
 pub struct Store {
     root: PathBuf,
@@ -128,6 +153,11 @@ fn unique_suffix() -> String {
         std::process::id(),
         UNIQUE.fetch_add(1, Ordering::Relaxed)
     )
+}
+
+/// A directory entry that is a directory itself, not a link to one.
+fn is_real_dir(entry: &fs::DirEntry) -> bool {
+    entry.file_type().is_ok_and(|t| t.is_dir())
 }
 
 /// Writes a file so that readers see the old content or the new, never a mix.
@@ -147,11 +177,127 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 impl Store {
-    /// Opens (creating if needed) a store at `root`.
+    /// Opens the store at `root` for writing, creating it when the directory is missing or
+    /// holds nothing but hidden files. A directory written by an older flywheel (run records and
+    /// artifacts only) is adopted and marked; any other directory is refused.
     pub fn open(root: impl Into<PathBuf>) -> Result<Store> {
         let root = root.into();
-        fs::create_dir_all(&root).map_err(|e| StoreError::io(&root, e))?;
+        match Self::inspect(&root)? {
+            Place::Marked => {}
+            Place::Missing | Place::Empty | Place::Unmarked => {
+                fs::create_dir_all(&root).map_err(|e| StoreError::io(&root, e))?;
+                let marker = root.join(MARKER);
+                if !marker.exists() {
+                    write_atomic(&marker, MARKER_TEXT.as_bytes())?;
+                }
+            }
+        }
         Ok(Store { root })
+    }
+
+    /// Opens the store at `root` for reading (`plan`, `status`, `explain`, `view`, `report`):
+    /// nothing is created, and a missing directory reads as an empty store.
+    pub fn open_existing(root: impl Into<PathBuf>) -> Result<Store> {
+        let root = root.into();
+        Self::inspect(&root)?;
+        Ok(Store { root })
+    }
+
+    /// Opens the store at `root` for deleting from it: it must exist and carry the marker.
+    pub fn open_marked(root: impl Into<PathBuf>) -> Result<Store> {
+        let root = root.into();
+        match Self::inspect(&root)? {
+            Place::Marked => Ok(Store { root }),
+            Place::Missing => Err(StoreError::NotAStore {
+                path: root,
+                reason: "no such directory".into(),
+            }),
+            Place::Empty | Place::Unmarked => Err(StoreError::NotAStore {
+                path: root,
+                reason: format!(
+                    "it has no {MARKER} marker (flywheel writes one when it creates a store; \
+                     a store of an older flywheel gets it on its next `flywheel run`)"
+                ),
+            }),
+        }
+    }
+
+    /// What is at `root`: a marked store, nothing, an empty directory, an older flywheel's
+    /// unmarked store, or (an error) something else.
+    fn inspect(root: &Path) -> Result<Place> {
+        let meta = match fs::metadata(root) {
+            Ok(m) => m,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Place::Missing),
+            Err(e) => return Err(StoreError::io(root, e)),
+        };
+        let not_a_store = |reason: String| StoreError::NotAStore {
+            path: root.to_path_buf(),
+            reason,
+        };
+        if !meta.is_dir() {
+            return Err(not_a_store("it is not a directory".into()));
+        }
+        if root.join(MARKER).is_file() {
+            return Ok(Place::Marked);
+        }
+        let entries: Vec<fs::DirEntry> = fs::read_dir(root)
+            .map_err(|e| StoreError::io(root, e))?
+            .filter_map(|e| e.ok())
+            .collect();
+        let visible: Vec<&fs::DirEntry> = entries
+            .iter()
+            .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+            .collect();
+        let hidden_dirs = entries.iter().any(|e| {
+            e.file_name().to_string_lossy().starts_with('.')
+                && e.file_type().is_ok_and(|t| t.is_dir())
+                && e.file_name() != ".locks"
+        });
+        if visible.is_empty() && !hidden_dirs {
+            return Ok(Place::Empty);
+        }
+        // An older flywheel's store: run records, and stage directories holding only artifacts
+        // (each with its manifest) and hidden staging, trash and checkpoint directories.
+        let mut has_runs = false;
+        for entry in &visible {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
+            if name == "runs" && is_dir {
+                has_runs = true;
+                continue;
+            }
+            let artifacts_only = is_dir
+                && fs::read_dir(entry.path()).is_ok_and(|d| {
+                    d.filter_map(|e| e.ok()).all(|a| {
+                        a.file_name().to_string_lossy().starts_with('.')
+                            || (a.file_type().is_ok_and(|t| t.is_dir())
+                                && a.path().join(MANIFEST).is_file())
+                    })
+                });
+            if !artifacts_only {
+                return Err(not_a_store(format!(
+                    "it has no {MARKER} marker and `{name}` is not a stage's artifacts; \
+                     give an empty or new directory"
+                )));
+            }
+        }
+        if !has_runs {
+            return Err(not_a_store(format!(
+                "it has no {MARKER} marker and no run records; give an empty or new directory"
+            )));
+        }
+        Ok(Place::Unmarked)
+    }
+
+    /// Held by a run for its duration, so `gc` waits for no one and deletes nothing in use.
+    /// Blocks while a `gc` is deleting.
+    pub fn hold(&self, on_wait: &mut dyn FnMut()) -> Result<StoreUse> {
+        StoreUse::shared(&self.root.join(MARKER), on_wait)
+    }
+
+    /// Taken by `gc`: fails with [`StoreError::Busy`] while any run holds the store.
+    pub fn hold_exclusive(&self) -> Result<StoreUse> {
+        StoreUse::exclusive(&self.root.join(MARKER))
     }
 
     pub fn root(&self) -> &Path {
@@ -315,7 +461,7 @@ impl Store {
         };
         entries
             .filter_map(|e| e.ok())
-            .filter(|e| e.path().is_dir())
+            .filter(is_real_dir)
             .filter_map(|e| e.file_name().into_string().ok())
             .filter(|n| !n.starts_with('.'))
             .collect()
@@ -328,7 +474,7 @@ impl Store {
         };
         let mut stages: Vec<String> = entries
             .filter_map(|e| e.ok())
-            .filter(|e| e.path().is_dir())
+            .filter(is_real_dir)
             .filter_map(|e| e.file_name().into_string().ok())
             .filter(|n| !n.starts_with('.') && !RESERVED.contains(&n.as_str()))
             .collect();
@@ -342,10 +488,28 @@ impl Store {
         all
     }
 
-    /// Deletes an artifact (gc). The directory is renamed away first so no reader sees a
-    /// half-deleted artifact.
+    /// Deletes an artifact (gc). Only a real directory (not a link) whose manifest names this
+    /// very stage and fingerprint is deleted; anything else is an error and stays. The directory
+    /// is renamed away first so no reader sees a half-deleted artifact.
     pub fn remove(&self, stage: &str, fingerprint: &str) -> Result<u64> {
         let dir = self.artifact_dir(stage, fingerprint);
+        let real_dir = |p: &Path| fs::symlink_metadata(p).is_ok_and(|m| m.is_dir());
+        if !real_dir(&self.stage_dir(stage)) || !real_dir(&dir) {
+            return Err(StoreError::Invalid {
+                path: dir,
+                message: "not a directory of this store (a link?): left alone".into(),
+            });
+        }
+        let manifest = Self::read_manifest(&dir.join(MANIFEST))?;
+        if manifest.stage != stage || manifest.fingerprint != fingerprint {
+            return Err(StoreError::Invalid {
+                path: dir,
+                message: format!(
+                    "its manifest is for {}/{}: left alone",
+                    manifest.stage, manifest.fingerprint
+                ),
+            });
+        }
         let bytes = digest::tree_size(&dir);
         let aside = dir.with_file_name(format!(".trash-{fingerprint}-{}", unique_suffix()));
         fs::rename(&dir, &aside).map_err(|e| StoreError::io(&dir, e))?;
@@ -364,7 +528,7 @@ impl Store {
         let Ok(stages) = fs::read_dir(&self.root) else {
             return found;
         };
-        for stage in stages.filter_map(|e| e.ok()) {
+        for stage in stages.filter_map(|e| e.ok()).filter(is_real_dir) {
             let stage_name = stage.file_name().to_string_lossy().into_owned();
             if stage_name.starts_with('.') || RESERVED.contains(&stage_name.as_str()) {
                 continue;
@@ -372,7 +536,7 @@ impl Store {
             let Ok(entries) = fs::read_dir(stage.path()) else {
                 continue;
             };
-            for entry in entries.filter_map(|e| e.ok()) {
+            for entry in entries.filter_map(|e| e.ok()).filter(is_real_dir) {
                 let name = entry.file_name().to_string_lossy().into_owned();
                 let fingerprint = [".tmp-", ".trash-"]
                     .iter()
@@ -404,12 +568,15 @@ impl Store {
         let Ok(stages) = fs::read_dir(&self.root) else {
             return found;
         };
-        for stage in stages.filter_map(|e| e.ok()) {
+        for stage in stages.filter_map(|e| e.ok()).filter(is_real_dir) {
             let stage_name = stage.file_name().to_string_lossy().into_owned();
+            if stage_name.starts_with('.') || RESERVED.contains(&stage_name.as_str()) {
+                continue;
+            }
             let Ok(entries) = fs::read_dir(stage.path()) else {
                 continue;
             };
-            for entry in entries.filter_map(|e| e.ok()) {
+            for entry in entries.filter_map(|e| e.ok()).filter(is_real_dir) {
                 let name = entry.file_name().to_string_lossy().into_owned();
                 if let Some(fp) = name.strip_prefix(".ckpt-") {
                     found.push((stage_name.clone(), fp.to_owned(), entry.path()));
