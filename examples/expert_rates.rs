@@ -24,7 +24,7 @@ fn main() {
             let jobs: Vec<EpisodeJob> = (0..episodes)
                 .map(|i| EpisodeJob {
                     policy: &policy,
-                    seed: episode_seed(0, Split::Eval, i),
+                    seed: episode_seed(0, Split::Validation, i),
                     index: i as i64,
                 })
                 .collect();

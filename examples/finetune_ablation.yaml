@@ -23,7 +23,7 @@ stages:
   heldout:
     kind: collect
     params:
-      split: eval              # seeds no training episode uses
+      split: validation        # seeds no training episode uses; no reported figure either
       behaviours:
         - {policy: expert, episodes: 8}
         - {policy: noisy, std: 0.3, episodes: 16}

@@ -15,7 +15,7 @@ store: artifacts
 
 defaults:
   collect: {task: push, image_size: 32}
-  evaluate: {task: push, image_size: 32, episodes: 200}
+  evaluate: {task: push, image_size: 32, episodes: 200, split: validation}   # an ablation: choices are made on validation seeds
   refine: {dynamics: simulator, iterations: 30, starts: 64, horizon: 10}
 
 stages:

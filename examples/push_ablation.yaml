@@ -9,7 +9,7 @@ defaults:
   collect: {task: push, image_size: 32}
   fold: {task: push, image_size: 32, episodes: 50}
   online_ppo: {task: push, image_size: 32}
-  evaluate: {task: push, image_size: 32}
+  evaluate: {task: push, image_size: 32, split: validation}   # an ablation: choices are made on validation seeds
 
 stages:
   collect:
@@ -22,7 +22,7 @@ stages:
   heldout:
     kind: collect
     params:
-      split: eval              # seeds no training episode uses
+      split: validation        # seeds no training episode uses; no reported figure either
       behaviours:
         - {policy: expert, episodes: 8}
         - {policy: noisy, std: 0.3, episodes: 16}

@@ -16,7 +16,7 @@ store: artifacts
 
 defaults:
   collect: {task: push, image_size: 32}
-  evaluate: {task: push, image_size: 32, episodes: 200}
+  evaluate: {task: push, image_size: 32, episodes: 200, split: validation}   # an ablation: choices are made on validation seeds
 
 stages:
   collect:
@@ -29,7 +29,7 @@ stages:
   heldout:
     kind: collect
     params:
-      split: eval              # seeds no training episode uses
+      split: validation        # seeds no training episode uses; no reported figure either
       behaviours:
         - {policy: expert, episodes: 8}
         - {policy: noisy, std: 0.3, episodes: 16}

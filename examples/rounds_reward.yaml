@@ -13,7 +13,7 @@ defaults:
   collect: {task: push, image_size: 32}
   fold: {task: push, image_size: 32, episodes: 50}
   online_ppo: {task: push, image_size: 32}
-  evaluate: {task: push, image_size: 32, episodes: 200}
+  evaluate: {task: push, image_size: 32, episodes: 200, split: validation}   # an ablation: choices are made on validation seeds
 
 stages:
   collect:
@@ -26,7 +26,7 @@ stages:
   heldout:
     kind: collect
     params:
-      split: eval              # seeds no training episode uses
+      split: validation        # seeds no training episode uses; no reported figure either
       behaviours:
         - {policy: expert, episodes: 8}
         - {policy: noisy, std: 0.3, episodes: 16}
@@ -91,7 +91,7 @@ stages:
     params: {horizons: [1, 5, 10, 25, 50], sampler_steps: 1}
   online:
     kind: online_ppo
-    inputs: {policy: bc.policy, budget: fold@2.data}
+    inputs: {policy: bc.policy, budget: refine@2.policy}   # its real episodes beyond the demonstrations
   evaluate:
     kind: evaluate
     inputs:

@@ -31,7 +31,7 @@ stages:
   heldout:
     kind: collect
     params:
-      split: eval              # seeds no training episode uses
+      split: validation        # seeds no training episode uses; no reported figure either
       behaviours:
         - {policy: expert, episodes: 8}
         - {policy: noisy, std: 0.3, episodes: 16}
@@ -88,7 +88,7 @@ stages:
     params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
   online:
     kind: online_ppo
-    inputs: {policy: bc.policy, budget: fold@2.data}
+    inputs: {policy: bc.policy, budget: refine@2.policy}   # its real episodes beyond the demonstrations
   evaluate:
     kind: evaluate
     inputs:

@@ -26,7 +26,7 @@ stages:
   heldout:
     kind: collect
     params:
-      split: eval
+      split: validation
       behaviours:
         - {policy: expert, episodes: 2}
         - {policy: random, episodes: 2}
@@ -65,7 +65,7 @@ stages:
     params: {fine_tune: true, steps: 4, batch_size: 4}
   online:
     kind: online_ppo
-    inputs: {policy: bc.policy, budget: fold@2.data}
+    inputs: {policy: bc.policy, budget: refine@2.policy}   # its real episodes beyond the demonstrations
     params: {max_steps: 10}
   evaluate:
     kind: evaluate

@@ -3,8 +3,11 @@
 
 /// Tag of the training split (simulator episodes, training steps).
 pub const TRAIN: u64 = 0x7472_6169_6e00_0000;
-/// Tag of the evaluation split.
-pub const EVAL: u64 = 0x6576_616c_0000_0000;
+/// Tag of the validation split (called the evaluation split before the test split existed,
+/// hence its bytes, "eval"), and of evaluation's own random numbers.
+pub const VALIDATION: u64 = 0x6576_616c_0000_0000;
+/// Tag of the test split: the reported figures.
+pub const TEST: u64 = 0x7465_7374_0000_0000;
 
 pub fn mix(seed: u64, tag: u64, index: u64) -> u64 {
     let mut z = seed

@@ -708,6 +708,22 @@ fn the_smoke_pipeline_runs() {
         &std::fs::read_to_string(artifact("evaluate").join("summary/summary.json")).unwrap(),
     )
     .unwrap();
+    // Reported on the test split, each policy with the real episodes it used beyond BC's
+    // expert demonstrations (collect's 4 noisy + 2 random; round 2 adds fold@1's 2; the
+    // online baseline is held to round 2's count; the oracle also spends its 2 x 4 rollouts).
+    assert_eq!(summary["seed_split"], "test", "{summary}");
+    for (policy, real) in [
+        ("bc", 0),
+        ("refined_1", 6),
+        ("refined_2", 8),
+        ("online_ppo", 8),
+        ("oracle", 14),
+    ] {
+        assert_eq!(
+            summary["policies"][policy]["real_episodes"], real,
+            "{policy}: {summary}"
+        );
+    }
     // The reward model also learnt from, and was judged on, the world model's imagination.
     let metrics: Value = serde_json::from_str(
         &std::fs::read_to_string(artifact("reward").join("model/metrics.json")).unwrap(),

@@ -238,6 +238,41 @@ fn the_simulator_replays_recorded_episodes_to_the_starts_imagination_draws() {
 }
 
 #[test]
+fn a_replayed_start_keeps_the_recorded_time_limit_as_a_truncation() {
+    // Random episodes rarely succeed, so they run to the collection's limit of 12 steps.
+    let cfg = EnvConfig {
+        task: TaskKind::Push,
+        image_size: 16,
+        max_steps: 12,
+    };
+    let episodes: Vec<_> = (0..2)
+        .map(|i| run_episode(cfg, &Scripted::Random, 70 + i, i as i64))
+        .collect();
+    assert!(
+        episodes
+            .iter()
+            .all(|e| !e.success && e.transitions().count() == 12)
+    );
+    assert_eq!(flywheel::rl::imagined::time_limit(&episodes), Some(12));
+    let mut env = SimVecEnv::replaying(16, &episodes, true).unwrap();
+    let mut rng = Pcg64::seed_from_u64(3);
+    env.reset(1, 1, &mut rng);
+    let start = env.recorded("r", 0)[0].frames[0].state.clone();
+    let t = episodes
+        .iter()
+        .find_map(|e| e.frames.iter().position(|f| f.state == start))
+        .unwrap();
+    // 12 - t steps run; the last ends the episode as a truncation (bootstrapped), not a success.
+    for k in 0..12 - t {
+        let step = env.step(&[0.0, 0.0], &mut rng);
+        let last = k + 1 == 12 - t;
+        assert_eq!(step.done[0], last, "step {k} of a start at {t}");
+        assert_eq!(step.truncated[0], last, "step {k} of a start at {t}");
+        assert!(!step.success[0]);
+    }
+}
+
+#[test]
 fn replaying_refuses_an_episode_its_actions_do_not_reproduce() {
     let mut episodes = noisy_push_episodes(2);
     // A recording that does not match the simulator (another renderer, a lossy codec).

@@ -53,7 +53,7 @@ fn success_rate(task: TaskKind, policy: &Scripted, episodes: u64) -> f64 {
     let jobs: Vec<EpisodeJob> = (0..episodes)
         .map(|i| EpisodeJob {
             policy,
-            seed: episode_seed(1, Split::Eval, i),
+            seed: episode_seed(1, Split::Validation, i),
             index: i as i64,
         })
         .collect();
@@ -85,7 +85,7 @@ fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
             } else {
                 &noisy
             },
-            seed: episode_seed(1, Split::Eval, i),
+            seed: episode_seed(1, Split::Validation, i),
             index: i as i64,
         })
         .collect();

@@ -21,10 +21,16 @@ pub trait VecEnv {
 
 /// What one lockstep step returned.
 pub struct Step {
+    /// The observation after the step; for an environment that ended at it, its last one
+    /// (what a truncated episode bootstraps from).
     pub obs: Vec<f32>,
     pub reward: Vec<f32>,
-    /// The episode ended at this step (success or failure).
+    /// The episode ended at this step: by the task (success) or by its time limit.
     pub done: Vec<bool>,
+    /// Of the ended ones, those stopped by the time limit, not by the task: their return goes
+    /// on beyond it, so learning bootstraps from the value of the last observation (one rule
+    /// for real and imagined episodes).
+    pub truncated: Vec<bool>,
     pub success: Vec<bool>,
 }
 
@@ -42,6 +48,9 @@ pub struct Rollout {
     /// Whether environment `i` was still running when step `t` was taken.
     pub alive: Vec<bool>,
     pub done: Vec<bool>,
+    /// V(s_{t+1}) where step `t` of an environment hit its time limit (truncation), else 0.
+    pub truncated_values: Vec<f32>,
+    pub truncated: Vec<bool>,
     /// V(s_H) for environments still running at the horizon (bootstrapping truncation).
     pub last_values: Vec<f32>,
     /// Whether each environment succeeded at some step.
@@ -111,6 +120,8 @@ pub fn collect(
         rewards: Vec::with_capacity(horizon * n),
         alive: Vec::with_capacity(horizon * n),
         done: Vec::with_capacity(horizon * n),
+        truncated_values: Vec::with_capacity(horizon * n),
+        truncated: Vec::with_capacity(horizon * n),
         last_values: vec![0.0; n],
         success: vec![false; n],
         returns: vec![0.0; n],
@@ -127,11 +138,21 @@ pub fn collect(
             r.rewards.extend(std::iter::repeat_n(0.0, n));
             r.alive.extend(std::iter::repeat_n(false, n));
             r.done.extend(std::iter::repeat_n(true, n));
+            r.truncated.extend(std::iter::repeat_n(false, n));
+            r.truncated_values.extend(std::iter::repeat_n(0.0, n));
             continue;
         }
         let out = policy.act_batch(spec, &obs, device);
         let (actions, log_probs) = sample(&out, rng);
         let step = env.step(&actions, rng);
+        let cut: Vec<bool> = (0..n)
+            .map(|i| running[i] && step.done[i] && step.truncated[i])
+            .collect();
+        let cut_values = if cut.iter().any(|c| *c) {
+            policy.act_batch(spec, &step.obs, device).value
+        } else {
+            vec![0.0; n]
+        };
         r.obs.extend_from_slice(&obs);
         r.actions.extend_from_slice(&actions);
         r.log_probs.extend_from_slice(&log_probs);
@@ -142,6 +163,9 @@ pub fn collect(
             let reward = if alive { step.reward[i] } else { 0.0 };
             r.rewards.push(reward);
             r.done.push(!alive || step.done[i]);
+            r.truncated.push(cut[i]);
+            r.truncated_values
+                .push(if cut[i] { cut_values[i] } else { 0.0 });
             if alive {
                 r.returns[i] += reward;
                 r.lengths[i] += 1;

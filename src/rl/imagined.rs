@@ -22,7 +22,10 @@ pub enum RewardMode {
     /// 1 on the step the classifier first says "success" (p > threshold), which ends the
     /// episode; a trajectory's return is then "success anywhere in it".
     Success,
-    /// The classifier's probability at every step (dense), ending on success as above.
+    /// Dense progress: the change of the classifier's probability at every step (a potential
+    /// difference, so hovering near the goal earns nothing over time and a return sums to the
+    /// last probability minus the first), plus the success reward of 1 that ends the episode
+    /// as above. Succeeding at once therefore always scores more than never succeeding.
     Probability,
 }
 
@@ -53,6 +56,13 @@ pub fn start_points(episodes: &[Episode], keyframes: bool) -> Vec<(usize, usize)
         out.extend((0..=last.min(e.frames.len().saturating_sub(1))).map(|t| (i, t)));
     }
     out
+}
+
+/// The time limit the recorded episodes ran under, as far as they tell: the longest one's
+/// length in steps. Imagination and the simulator's replay both truncate there, counted from
+/// the recorded episode's first step.
+pub fn time_limit(episodes: &[Episode]) -> Option<usize> {
+    episodes.iter().map(|e| e.transitions().count()).max()
 }
 
 /// Start windows at [`start_points`].
@@ -91,6 +101,9 @@ pub struct Models<'a> {
     /// Actions are clipped into these bounds before encoding (the robot's limits).
     pub action_low: Vec<f32>,
     pub action_high: Vec<f32>,
+    /// The real episodes' time limit in steps: a rollout from step `t` of a recorded episode is
+    /// truncated after `time_limit - t` steps, as the real episode would have been.
+    pub time_limit: Option<usize>,
 }
 
 struct Slot {
@@ -98,6 +111,10 @@ struct Slot {
     reference: Vec<f32>,
     done: bool,
     start: usize,
+    /// Steps left before the time limit.
+    left: usize,
+    /// The reward model's probability for the latest frame (the progress reward's potential).
+    last_prob: f32,
     /// Imagined frames (packed RGB u8), actions and rewards, for the record.
     record: Recording,
 }
@@ -166,6 +183,10 @@ impl VecEnv for ImaginedEnv<'_> {
         for _ in 0..starts {
             let pick = rng.random_range(0..self.starts.len());
             let start = &self.starts[pick];
+            let left = self
+                .models
+                .time_limit
+                .map_or(usize::MAX, |limit| limit.saturating_sub(start.t).max(1));
             for _ in 0..group.max(1) {
                 let last = start.context.last().cloned().unwrap_or_default();
                 self.slots.push(Slot {
@@ -173,11 +194,23 @@ impl VecEnv for ImaginedEnv<'_> {
                     reference: start.reference.clone(),
                     done: false,
                     start: pick,
+                    left,
+                    last_prob: 0.0,
                     record: Recording::starting_at(chw_to_rgb8(&last, s), None),
                 });
             }
         }
-        self.latest()
+        let latest = self.latest();
+        if self.models.reward_mode == RewardMode::Probability && !self.slots.is_empty() {
+            let b = self.slots.len();
+            let frames =
+                Tensor::<4>::from_data(TensorData::new(latest.clone(), [b, 3, s, s]), &self.device);
+            let p = self.models.reward.probability(frames);
+            for (slot, prob) in self.slots.iter_mut().zip(p) {
+                slot.last_prob = prob;
+            }
+        }
+        latest
     }
 
     fn step(&mut self, actions: &[f32], rng: &mut Pcg64) -> Step {
@@ -189,6 +222,7 @@ impl VecEnv for ImaginedEnv<'_> {
         let alive: Vec<usize> = (0..n).filter(|&i| !self.slots[i].done).collect();
         let mut reward = vec![0.0; n];
         let mut success = vec![false; n];
+        let mut truncated = vec![false; n];
         if !alive.is_empty() {
             let b = alive.len();
             let ctx_ch = spec.in_channels() - 3;
@@ -231,12 +265,16 @@ impl VecEnv for ImaginedEnv<'_> {
                 let frame = next[j * plane..(j + 1) * plane].to_vec();
                 let prob = p.get(j).copied().unwrap_or(0.0);
                 let solved = prob > m.threshold;
-                reward[i] = match m.reward_mode {
-                    RewardMode::Success => f32::from(u8::from(solved)),
-                    RewardMode::Probability => prob,
-                };
-                success[i] = solved;
                 let slot = &mut self.slots[i];
+                let bonus = f32::from(u8::from(solved));
+                reward[i] = match m.reward_mode {
+                    RewardMode::Success => bonus,
+                    RewardMode::Probability => prob - slot.last_prob + bonus,
+                };
+                slot.last_prob = prob;
+                slot.left = slot.left.saturating_sub(1);
+                success[i] = solved;
+                truncated[i] = !solved && slot.left == 0;
                 slot.record.push(
                     clipped[j].clone(),
                     reward[i],
@@ -245,13 +283,14 @@ impl VecEnv for ImaginedEnv<'_> {
                 );
                 slot.window.remove(0);
                 slot.window.push(frame);
-                slot.done = solved;
+                slot.done = solved || truncated[i];
             }
         }
         Step {
             obs: self.latest(),
             reward,
             done: self.slots.iter().map(|s| s.done).collect(),
+            truncated,
             success,
         }
     }

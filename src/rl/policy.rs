@@ -200,6 +200,20 @@ pub struct PolicyFile {
     /// Recorded in trajectory tables as the behaviour policy.
     pub name: String,
     pub spec: PolicySpec,
+    /// Where the policy's training came from, counted as WoVR counts a method's real budget.
+    #[serde(default)]
+    pub budget: Budget,
+}
+
+/// A policy's real-data budget: the behaviours that were its demonstrations (cloned; both a
+/// method and its baselines start from them) and how many real episodes beyond those its
+/// training used, directly or through the models it learned in.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Budget {
+    #[serde(default)]
+    pub demonstrations: Vec<String>,
+    #[serde(default)]
+    pub real_episodes: u64,
 }
 
 /// Writes a policy artifact: `policy.json` and the weights.
@@ -208,6 +222,7 @@ pub fn save(
     name: &str,
     spec: &PolicySpec,
     model: &GaussianPolicy,
+    budget: Budget,
 ) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     crate::model::save_weights(model.clone(), &dir.join(WEIGHTS))?;
@@ -215,6 +230,7 @@ pub fn save(
         kind: POLICY_TYPE.into(),
         name: name.into(),
         spec: spec.clone(),
+        budget,
     };
     let json = serde_json::to_vec_pretty(&file).map_err(|e| e.to_string())?;
     let path = dir.join(crate::sim::policy::POLICY_FILE);

@@ -24,7 +24,10 @@ pub fn gae(r: &Rollout, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
             if !r.alive[idx] {
                 continue;
             }
-            let next_value = if r.done[idx] {
+            // A time limit is not an end of the task: bootstrap from the last observation.
+            let next_value = if r.truncated[idx] {
+                r.truncated_values[idx]
+            } else if r.done[idx] {
                 0.0
             } else if t + 1 < r.horizon {
                 r.values[(t + 1) * n + i]
@@ -301,6 +304,41 @@ mod tests {
         let device = crate::model::default_device();
         let t = |v: [f32; 2]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [1, 2]), &device);
         gaussian_kl(t(p.0), t(p.1), t(q.0), t(q.1)).into_scalar::<f32>()
+    }
+
+    /// Two environments, two steps: one hits its time limit at step 0, one succeeds there.
+    fn ended_at_step_0(truncated_value: f32) -> Rollout {
+        Rollout {
+            n: 2,
+            horizon: 2,
+            obs_len: 1,
+            action_dim: 1,
+            obs: vec![0.0; 4],
+            actions: vec![0.0; 4],
+            log_probs: vec![0.0; 4],
+            values: vec![0.5, 0.5, 0.0, 0.0],
+            rewards: vec![0.0, 1.0, 0.0, 0.0],
+            alive: vec![true, true, false, false],
+            done: vec![true, true, true, true],
+            truncated_values: vec![truncated_value, 0.0, 0.0, 0.0],
+            truncated: vec![true, false, false, false],
+            last_values: vec![0.0; 2],
+            success: vec![false, true],
+            returns: vec![0.0, 1.0],
+            lengths: vec![1, 1],
+        }
+    }
+
+    #[test]
+    fn a_time_limit_bootstraps_and_a_success_terminates() {
+        let (adv, ret) = gae(&ended_at_step_0(2.0), 0.9, 0.95);
+        // Truncated: r + gamma V(last observation) - V; terminated: r - V.
+        assert!((adv[0] - (0.9 * 2.0 - 0.5)).abs() < 1e-6, "{adv:?}");
+        assert!((ret[0] - 0.9 * 2.0).abs() < 1e-6, "{ret:?}");
+        assert!((adv[1] - 0.5).abs() < 1e-6, "{adv:?}");
+        // The truncated step's target follows the bootstrap value; nothing leaks past the end.
+        let (adv_low, _) = gae(&ended_at_step_0(0.0), 0.9, 0.95);
+        assert!(adv_low[0] < adv[0] && adv[2] == 0.0 && adv[3] == 0.0);
     }
 
     #[test]

@@ -12,7 +12,7 @@ use rand::Rng;
 use rand_pcg::Pcg64;
 
 use super::env::{Recording, Step, VecEnv};
-use super::imagined::start_points;
+use super::imagined::{start_points, time_limit};
 use crate::data::trajectory::Episode;
 use crate::model::world_model::push_frame;
 use crate::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
@@ -63,12 +63,14 @@ impl SimVecEnv {
     /// actions from its seed. Every episode is replayed once here and must reproduce its
     /// recorded frames byte for byte: data from another simulator (a LeRobot import, an older
     /// version of a task) cannot stand in for its own ground truth. Episodes run until
-    /// success; the caller's horizon ends them, as in imagination.
+    /// success or the task's time limit (counted from the recorded episode's start), or until
+    /// the caller's horizon ends them, as in imagination.
     pub fn replaying(
         image_size: u32,
         episodes: &[Episode],
         keyframes: bool,
     ) -> Result<SimVecEnv, String> {
+        let max_steps = time_limit(episodes).map_or(u32::MAX, |t| t as u32);
         let mut recorded = Vec::with_capacity(episodes.len());
         for e in episodes {
             let task: TaskKind = serde_json::from_value(serde_json::Value::String(e.task.clone()))
@@ -79,7 +81,7 @@ impl SimVecEnv {
                     )
                 })?;
             let actions: Vec<Vec<f32>> = e.transitions().map(|f| f.action.clone()).collect();
-            let mut env = Env::new(replay_config(task, image_size));
+            let mut env = Env::new(replay_config(task, image_size, max_steps));
             let mut image = env.reset(e.seed).image;
             for (t, frame) in e.frames.iter().enumerate() {
                 if frame.image != image {
@@ -105,7 +107,7 @@ impl SimVecEnv {
         }
         let task = recorded.first().map_or(TaskKind::Push, |r| r.task);
         Ok(SimVecEnv::with_source(
-            replay_config(task, image_size),
+            replay_config(task, image_size, max_steps),
             Source::Replayed {
                 episodes: recorded,
                 points,
@@ -156,11 +158,13 @@ impl SimVecEnv {
     }
 }
 
-fn replay_config(task: TaskKind, image_size: u32) -> EnvConfig {
+/// A replayed episode keeps the recorded episodes' time limit ([`time_limit`]), counted from
+/// its first step, as the real episode had it and as imagination counts it.
+fn replay_config(task: TaskKind, image_size: u32, max_steps: u32) -> EnvConfig {
     EnvConfig {
         task,
         image_size,
-        max_steps: u32::MAX,
+        max_steps,
     }
 }
 
@@ -194,7 +198,7 @@ impl VecEnv for SimVecEnv {
                     let (e, t) = points[rng.random_range(0..points.len())];
                     let r = &episodes[e];
                     (
-                        replay_config(r.task, self.config.image_size),
+                        replay_config(r.task, self.config.image_size, self.config.max_steps),
                         r.seed,
                         &r.actions[..t.min(r.actions.len())],
                     )
@@ -223,6 +227,7 @@ impl VecEnv for SimVecEnv {
         let mut images = Vec::with_capacity(n);
         let mut reward = vec![0.0; n];
         let mut success = vec![false; n];
+        let mut truncated = vec![false; n];
         for (i, env) in self.envs.iter_mut().enumerate() {
             if self.done[i] {
                 let s = self.config.image_size as usize;
@@ -234,6 +239,7 @@ impl VecEnv for SimVecEnv {
             reward[i] = if out.success { 1.0 } else { 0.0 };
             success[i] = out.success;
             self.done[i] = out.done;
+            truncated[i] = out.done && !out.success;
             let record = &mut self.records[i].2;
             record.push(
                 action,
@@ -248,6 +254,7 @@ impl VecEnv for SimVecEnv {
             obs: self.observe(&images),
             reward,
             done: self.done.clone(),
+            truncated,
             success,
         }
     }

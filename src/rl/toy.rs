@@ -57,6 +57,7 @@ impl VecEnv for ToyEnv {
             obs: self.x.clone(),
             reward,
             done: self.done.clone(),
+            truncated: vec![false; n],
             success,
         }
     }

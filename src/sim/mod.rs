@@ -263,20 +263,35 @@ impl Env {
     }
 }
 
-/// Episode seeds of a split. Data collection and evaluation draw from different splits, so an
-/// evaluation never replays a training episode.
+/// Episode seeds of a split: three disjoint streams. Data collection draws from `train`;
+/// every choice (held-out fidelity data, reward-model metrics, hyper-parameters, ablations)
+/// is made on `validation`; reported figures come from `test`, which no choice looks at.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
     Train,
-    Eval,
+    /// Written `eval` before the test split existed; those seeds are the validation split.
+    #[serde(alias = "eval")]
+    Validation,
+    Test,
+}
+
+impl Split {
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Validation => "validation",
+            Split::Test => "test",
+        }
+    }
 }
 
 /// The seed of episode `index` of `split` under a pipeline `seed` (splitmix64 of the three).
 pub fn episode_seed(seed: u64, split: Split, index: u64) -> u64 {
     let tag = match split {
         Split::Train => crate::seed::TRAIN,
-        Split::Eval => crate::seed::EVAL,
+        Split::Validation => crate::seed::VALIDATION,
+        Split::Test => crate::seed::TEST,
     };
     crate::seed::mix(seed, tag, index)
 }

@@ -65,7 +65,8 @@ pub struct CollectParams {
     pub explore: bool,
     #[serde(default = "default_encoding")]
     pub image_encoding: ImageEncoding,
-    /// Which seed split episodes come from: `train` for data, `eval` for evaluation.
+    /// Which seed split episodes come from: `train` for data, `validation` for held-out data
+    /// that choices are made on (`test` is for reported figures: `evaluate`).
     #[serde(default = "default_split")]
     pub split: Split,
     /// Offset into the split's episode seeds (so two collections can use disjoint seeds).

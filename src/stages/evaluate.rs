@@ -47,7 +47,11 @@ pub struct EvaluateParams {
     /// Ground-truth episodes per policy.
     #[serde(default = "episodes")]
     pub episodes: u32,
-    /// Offset into the evaluation split's seeds.
+    /// Whose seeds: `test` (the default) for figures to report, `validation` for every choice
+    /// made while tuning (ablations), so that no reported figure was looked at.
+    #[serde(default = "test_split")]
+    pub split: Split,
+    /// Offset into the split's seeds.
     #[serde(default)]
     pub first_episode: u64,
     /// Imagined episodes per learned policy (when the world model is wired).
@@ -104,6 +108,9 @@ fn plan_episodes() -> u32 {
 fn image_size() -> u32 {
     32
 }
+fn test_split() -> Split {
+    Split::Test
+}
 fn episodes() -> u32 {
     200
 }
@@ -139,6 +146,9 @@ pub struct PolicySummary {
     /// does not have.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imagined_depicted_rate: Option<f64>,
+    /// Real episodes the policy's training used beyond the demonstrations it started from
+    /// (WoVR's count; `policy.json`'s `budget`); null for scripted policies.
+    pub real_episodes: Option<u64>,
     /// The behaviour name the policy artifact carries.
     pub policy: String,
 }
@@ -159,13 +169,20 @@ pub struct EvaluateStage;
 impl Stage for EvaluateStage {
     type Params = EvaluateParams;
     const KIND: &'static str = "evaluate";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     const ABOUT: &'static str =
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
         if p.episodes == 0 || p.sampler_steps == 0 {
             return Err("episodes and sampler_steps must be at least 1".into());
+        }
+        if p.split == Split::Train {
+            return Err(
+                "split: `train` holds the seeds the data was collected with; evaluate on \
+                 `validation` (choices) or `test` (reported figures)"
+                    .into(),
+            );
         }
         if let Some(plan) = &p.planning
             && (plan.candidates == 0
@@ -222,7 +239,7 @@ impl Stage for EvaluateStage {
         };
         let mut summary = Summary {
             task: p.task.name().into(),
-            seed_split: "eval".into(),
+            seed_split: p.split.name().into(),
             policies: BTreeMap::new(),
         };
         let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
@@ -239,7 +256,7 @@ impl Stage for EvaluateStage {
             let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes)
                 .map(|i| EpisodeJob {
                     policy: loaded.as_ref(),
-                    seed: episode_seed(ctx.seed(), Split::Eval, p.first_episode + u64::from(i)),
+                    seed: episode_seed(ctx.seed(), p.split, p.first_episode + u64::from(i)),
                     index: i64::from(i),
                 })
                 .collect();
@@ -253,7 +270,8 @@ impl Stage for EvaluateStage {
                 }
                 _ => None,
             };
-            let line = summarize(&episodes, imagined, loaded.name());
+            let mut line = summarize(&episodes, imagined, loaded.name());
+            line.real_episodes = real_episodes(&path)?;
             ctx.log(format!("{name}: {line:?}"));
             summary.policies.insert(name.clone(), line);
             preview.push((
@@ -271,7 +289,8 @@ impl Stage for EvaluateStage {
             let started = std::time::Instant::now();
             let episodes = run_planner(ctx, p, frozen, plan, config, &name)?;
             record_cost(&mut compute, &name, started, &episodes);
-            let line = summarize(&episodes, None, name.clone());
+            let mut line = summarize(&episodes, None, name.clone());
+            line.real_episodes = real_episodes(ctx.input(&plan.policy)?)?;
             ctx.log(format!("{name}: {line:?}"));
             summary.policies.insert(name.clone(), line);
             preview.push((
@@ -348,6 +367,7 @@ impl Frozen {
             threshold: p.threshold,
             action_low: self.action_low.clone(),
             action_high: self.action_high.clone(),
+            time_limit: Some(p.max_steps.unwrap_or(p.task.default_max_steps()) as usize),
         }
     }
 }
@@ -367,8 +387,19 @@ fn summarize(episodes: &[Episode], imagined: Option<Imagined>, policy: String) -
         mean_length: per(&|e| e.transitions().count() as f64),
         imagined_success_rate: imagined.map(|i| i.success_rate),
         imagined_depicted_rate: imagined.and_then(|i| i.depicted_rate),
+        real_episodes: None,
         policy,
     }
+}
+
+/// The real-episode count a learned policy's artifact carries.
+fn real_episodes(path: &std::path::Path) -> Result<Option<u64>, StageError> {
+    if !policy::is_learned(path) {
+        return Ok(None);
+    }
+    let file: policy::PolicyFile =
+        crate::data::read_json(&path.join(crate::sim::policy::POLICY_FILE)).map_err(failed)?;
+    Ok(Some(file.budget.real_episodes))
 }
 
 fn record_cost(
@@ -417,7 +448,7 @@ fn run_planner(
     let n = plan.episodes.min(p.episodes);
     Ok((0..n)
         .map(|i| {
-            let seed = episode_seed(ctx.seed(), Split::Eval, p.first_episode + u64::from(i));
+            let seed = episode_seed(ctx.seed(), p.split, p.first_episode + u64::from(i));
             let episode = planner.run_episode(config, seed, i64::from(i), name);
             ctx.progress().inc(1);
             episode
@@ -451,7 +482,11 @@ fn imagined_success(
         base.clone(),
     )
     .map_err(failed)?;
-    let mut rng = Pcg64::seed_from_u64(crate::seed::mix(ctx.seed(), crate::seed::EVAL, 0x494D));
+    let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
+        ctx.seed(),
+        crate::seed::VALIDATION,
+        0x494D,
+    ));
     let mut obs = env.reset(p.imagined_episodes, 1, &mut rng);
     let mut solved = vec![false; p.imagined_episodes];
     for _ in 0..config.max_steps {
@@ -506,6 +541,7 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
         Field::new("mean_length", DataType::Float64, false),
         Field::new("imagined_success_rate", DataType::Float64, true),
         Field::new("imagined_depicted_rate", DataType::Float64, true),
+        Field::new("real_episodes", DataType::UInt64, true),
     ]));
     let columns: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from(
@@ -524,6 +560,12 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
         column(&|s| Some(s.mean_length)),
         column(&|s| s.imagined_success_rate),
         column(&|s| s.imagined_depicted_rate),
+        Arc::new(UInt64Array::from(
+            lines
+                .iter()
+                .map(|(_, s)| s.real_episodes)
+                .collect::<Vec<_>>(),
+        )),
     ];
     let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| e.to_string())?;
     let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -536,15 +578,16 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
 /// The summary as a Markdown table, for people who are not at a viewer.
 pub fn markdown(summary: &Summary, compute: &Compute) -> String {
     let mut out = format!(
-        "# Evaluation on `{}` (held-out seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | mean return | mean length | success in imagination | shown in imagination | ms per step |\n|---|---|---|---|---|---|---|---|---|\n",
-        summary.task
+        "# Evaluation on `{}` ({} seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | real episodes used | mean return | mean length | success in imagination | shown in imagination | ms per step |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        summary.task, summary.seed_split
     );
     for (name, s) in &summary.policies {
         let percent = |r: Option<f64>| r.map_or("-".to_owned(), |r| format!("{:.1}%", 100.0 * r));
         let imagined = percent(s.imagined_success_rate);
         let shown = percent(s.imagined_depicted_rate);
+        let real = s.real_episodes.map_or("-".to_owned(), |n| n.to_string());
         out.push_str(&format!(
-            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {:.2} | {:.1} | {imagined} | {shown} | {:.2} |\n",
+            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {real} | {:.2} | {:.1} | {imagined} | {shown} | {:.2} |\n",
             100.0 * s.success_rate,
             100.0 * s.ci_low,
             100.0 * s.ci_high,

@@ -1,10 +1,11 @@
 //! `online_ppo`: the equal-budget baseline (WoVR's protocol). PPO from the same starting
 //! policy, but in the ground-truth simulator, allowed exactly as many real episodes as the
-//! flywheel consumed: the episode count of the `budget` dataset (wire the last fold's data),
-//! or `episodes` when given.
+//! policy it is compared with used beyond the demonstrations both start from: wire that
+//! policy as `budget` (its `policy.json` carries the count), or give `episodes`. A trajectory
+//! table as `budget` allows its episodes that are not the starting policy's demonstrations.
 //!
-//! Inputs: `policy` (the starting policy), `budget` (a trajectory table; unless `episodes` is
-//! set). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`).
+//! Inputs: `policy` (the starting policy), `budget` (a policy or a trajectory table; unless
+//! `episodes` is set). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`).
 
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -75,7 +76,7 @@ pub struct OnlinePpoStage;
 impl Stage for OnlinePpoStage {
     type Params = OnlinePpoParams;
     const KIND: &'static str = "online_ppo";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     const ABOUT: &'static str =
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 
@@ -97,25 +98,39 @@ impl Stage for OnlinePpoStage {
 
     fn run(&self, p: &OnlinePpoParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let _exclusive = crate::model::exclusive();
+        let base = crate::model::default_device();
+        let autodiff = base.clone().autodiff();
+        let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
         let budget = match p.episodes {
             Some(n) => n,
             None => {
-                // Counted from the index columns only; the frames are never decoded.
-                u64::from(
-                    crate::data::inspect::summarize(ctx.input("budget")?)
-                        .map_err(failed)?
-                        .episodes,
-                )
+                let input = ctx.input("budget")?;
+                if input.join(crate::sim::policy::POLICY_FILE).is_file() {
+                    let compared: policy::PolicyFile =
+                        crate::data::read_json(&input.join(crate::sim::policy::POLICY_FILE))
+                            .map_err(failed)?;
+                    compared.budget.real_episodes
+                } else {
+                    let table = crate::data::inspect::table_path(input);
+                    let (_, episodes) = crate::data::trajectory::TrajectoryReader::read_all(&table)
+                        .map_err(failed)?;
+                    episodes
+                        .iter()
+                        .filter(|e| !file.budget.demonstrations.contains(&e.policy))
+                        .count() as u64
+                }
             }
         };
+        if budget == 0 {
+            return Err(failed(
+                "the budget is 0 real episodes: nothing to learn from (give `episodes`)",
+            ));
+        }
         let config = EnvConfig {
             task: p.task,
             image_size: p.image_size,
             max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
         };
-        let base = crate::model::default_device();
-        let autodiff = base.clone().autodiff();
-        let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let mut env = SimVecEnv::new(config, ctx.seed(), p.seed_offset);
         let mut curve = Vec::new();
@@ -163,11 +178,16 @@ impl Stage for OnlinePpoStage {
             curve.push(row);
             ctx.progress().set_position(env.episodes());
         }
+        let spent = policy::Budget {
+            demonstrations: file.budget.demonstrations.clone(),
+            real_episodes: file.budget.real_episodes + env.episodes(),
+        };
         policy::save(
             &ctx.output("policy"),
             ctx.stage(),
             &file.spec,
             &learner.model().clone().valid(),
+            spent,
         )
         .map_err(failed)?;
         write_curve(&ctx.output("curves"), ctx.stage(), &curve)

@@ -94,7 +94,7 @@ pub fn value_targets(episode: &Episode, gamma: f32) -> Vec<f32> {
 impl Stage for PretrainPolicyStage {
     type Params = PretrainPolicyParams;
     const KIND: &'static str = "pretrain_policy";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str = "behaviour-clone the Gaussian policy (and its value head)";
 
     fn ports(&self, p: &PretrainPolicyParams) -> Result<Ports, String> {
@@ -194,7 +194,12 @@ impl Stage for PretrainPolicyStage {
             }
         }
 
-        policy::save(&ctx.output("policy"), "bc", &spec, &model.valid()).map_err(failed)?;
+        // Cloned from demonstrations only: no real episode beyond them.
+        let budget = policy::Budget {
+            demonstrations: p.demonstrations.clone(),
+            real_episodes: 0,
+        };
+        policy::save(&ctx.output("policy"), "bc", &spec, &model.valid(), budget).map_err(failed)?;
         let curves = ctx.output("curves");
         std::fs::create_dir_all(&curves)
             .map_err(|e| StageError::io(curves.display().to_string(), e))?;

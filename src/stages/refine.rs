@@ -27,7 +27,7 @@ use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
-use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts};
+use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts, time_limit};
 use crate::rl::policy::{self, GaussianPolicy};
 use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::sim_env::SimVecEnv;
@@ -306,7 +306,7 @@ impl CurveRow {
 impl Stage for RefineStage {
     type Params = RefineParams;
     const KIND: &'static str = "refine";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
@@ -354,6 +354,13 @@ impl Stage for RefineStage {
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
         let data = table_path(ctx.input("data")?);
         let (meta, mut episodes) = TrajectoryReader::read_all(&data).map_err(failed)?;
+        // The real episodes this round stands on: the data's, beyond the demonstrations the
+        // starting policy was cloned from (the world and reward models learned from the same
+        // collection, or from less of it).
+        let beyond_demonstrations = episodes
+            .iter()
+            .filter(|e| !file.budget.demonstrations.contains(&e.policy))
+            .count() as u64;
         if !p.start_policies.is_empty() {
             let mut found: Vec<&str> = episodes.iter().map(|e| e.policy.as_str()).collect();
             found.sort_unstable();
@@ -409,6 +416,7 @@ impl Stage for RefineStage {
                     threshold: p.threshold,
                     action_low: meta.action_low.clone(),
                     action_high: meta.action_high.clone(),
+                    time_limit: time_limit(&episodes),
                 };
                 let starts = starts(spec, &episodes, p.keyframes);
                 Rollouts::Imagined(ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?)
@@ -510,11 +518,28 @@ impl Stage for RefineStage {
             }
         }
 
+        // With the simulator standing in for the world model, every rollout was a real
+        // episode too (counted from the settings, so a resumed run counts the same).
+        let simulated = match p.dynamics {
+            Dynamics::Simulator => {
+                let group = match p.algorithm {
+                    AlgorithmName::Ppo => 1,
+                    AlgorithmName::Grpo => p.group,
+                };
+                (p.iterations * p.starts * group) as u64
+            }
+            Dynamics::WorldModel => 0,
+        };
+        let budget = policy::Budget {
+            demonstrations: file.budget.demonstrations.clone(),
+            real_episodes: file.budget.real_episodes.max(beyond_demonstrations) + simulated,
+        };
         policy::save(
             &ctx.output("policy"),
             ctx.stage(),
             &file.spec,
             &learner.model().clone().valid(),
+            budget,
         )
         .map_err(failed)?;
         write_curve(&ctx.output("curves"), ctx.stage(), &progress.curve)?;
