@@ -37,7 +37,7 @@ stages:
   reward:
     kind: train_reward
     inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
-    params: {steps: 8, channels: 8, batch_size: 8, imagined: {horizon: 3, every: 4, sampler_steps: 1}}
+    params: {steps: 8, channels: 8, batch_size: 8, progress: true, imagined: {horizon: 3, every: 4, sampler_steps: 1}}
   fidelity:
     kind: world_model_eval
     inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
@@ -49,13 +49,13 @@ stages:
   refine:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {iterations: 2, starts: 4, horizon: 3, minibatch: 8, checkpoint_every: 1, keep_rollouts_every: 1}
+    params: {iterations: 2, starts: 4, horizon: 3, minibatch: 8, checkpoint_every: 1, keep_rollouts_every: 1, progress_reward: 1.0}
   # The same protocol in the ground-truth simulator, replaying collect's expert episodes to
   # their keyframes (an oracle).
   oracle:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, start_policies: [expert], iterations: 2, starts: 4, horizon: 3, minibatch: 8, keep_rollouts_every: 1}
+    params: {dynamics: simulator, start_policies: [expert], iterations: 2, starts: 4, horizon: 3, minibatch: 8, keep_rollouts_every: 1, progress_reward: 1.0}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}

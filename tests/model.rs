@@ -322,3 +322,66 @@ fn a_batch_split_over_threads_has_the_gradients_of_one_pass() {
         );
     }
 }
+
+/// The reward model's progress head reads the task's progress potential (block to goal, agent
+/// to block) off frames of layouts it never saw, better than their mean does.
+#[test]
+fn the_progress_head_reads_the_task_state_from_frames() {
+    use flywheel::model::reward::{self, RewardSpec, RewardTraining};
+    let _exclusive = flywheel::model::exclusive();
+    let cfg = EnvConfig {
+        task: TaskKind::Push,
+        image_size: 32,
+        max_steps: 8,
+    };
+    // Many short episodes: what varies is where the block, the goal and the agent start, and
+    // a few dozen layouts are learnt by heart rather than read.
+    let episodes: Vec<_> = (0..240)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, 500 + i, i as i64))
+        .collect();
+    let (train, heldout) = episodes.split_at(200);
+    let label = |e: &flywheel::data::trajectory::Episode, t: usize| {
+        TaskKind::Push.progress(&e.frames[t].state)
+    };
+    let data = reward::labelled_frames(train, &label);
+    let spec = RewardSpec {
+        image_size: 32,
+        channels: 16,
+        progress: reward::progress_scale(&data),
+    };
+    let device = flywheel::model::default_device();
+    let how = RewardTraining {
+        steps: 600,
+        batch_size: 32,
+        lr: 1e-3,
+        seed: 3,
+    };
+    let model = reward::train(
+        &spec,
+        &data,
+        how,
+        &device.clone().autodiff(),
+        &mut |_, _| {},
+    )
+    .unwrap()
+    .valid();
+    let test = reward::labelled_frames(heldout, &label);
+    let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
+    let truth: Vec<f32> = test.iter().map(|d| d.progress.unwrap()).collect();
+    let predicted = model
+        .progress(
+            spec.progress.unwrap(),
+            reward::frames_tensor(&frames, 32, &device),
+        )
+        .unwrap();
+    let mean = truth.iter().sum::<f32>() / truth.len() as f32;
+    let sse: f32 = predicted
+        .iter()
+        .zip(&truth)
+        .map(|(p, t)| (p - t).powi(2))
+        .sum();
+    let sst: f32 = truth.iter().map(|t| (t - mean).powi(2)).sum();
+    let r2 = 1.0 - sse / sst;
+    // 0.53 measured (0.84 on the training frames); an untrained or mean-only head is <= 0.
+    assert!(r2 > 0.4, "held-out R^2 {r2}");
+}

@@ -290,6 +290,52 @@ fn spec_errors_name_file_line_column_and_exit_2() {
     assert_eq!(out.status.code(), Some(2));
     let out = p.run(&["run", "missing.yaml"]);
     assert_eq!(out.status.code(), Some(2));
+    // Values of the right type that no stage can use: refused before anything runs, with the
+    // field named (they used to panic, hang or train on until a loss diverged).
+    for (set, expected) in [
+        ("w.params.lr=-1", "lr must be a positive number, not -1"),
+        (
+            "w.params.micro_batches=0",
+            "micro_batches must be at least 1",
+        ),
+        (
+            "d.params.behaviours=[{policy: noisy, std: -1, episodes: 1}]",
+            "std must be a number >= 0, not -1",
+        ),
+    ] {
+        let out = p.run(&[
+            "run",
+            "ema.yaml",
+            "--set",
+            "w.params.ema_decay=0.9",
+            "--set",
+            set,
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{set}: {stderr}");
+        assert!(stderr.contains(expected), "{set}: {stderr}");
+    }
+    p.write(
+        "huge.yaml",
+        "name: x\nstages:\n  a: {kind: echo, params: {text: hi, repeat: 18446744073709551615}}\n  s: {kind: steps, params: {steps: 1, sleep_ms: 18446744073709551615}}\n",
+    );
+    let out = p.run(&["run", "huge.yaml"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("repeat:") && !stderr.contains("panicked"),
+        "{stderr}"
+    );
+    let out = p.run(&["run", "huge.yaml", "--set", "a.params.repeat=1"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("sleep_ms:"), "{stderr}");
+    let out = p.run(&["run", "cycle.yaml", "--jobs", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        !p.path("artifacts/a").exists(),
+        "a refused run computed something"
+    );
 }
 
 #[test]
@@ -732,6 +778,12 @@ fn the_smoke_pipeline_runs() {
     assert!(
         metrics["imagined"]["training_frames"].as_u64().unwrap() > 0
             && metrics["imagined"]["heldout_frames"].as_u64().unwrap() > 0,
+        "{metrics}"
+    );
+    // With its progress head, judged on real and imagined held-out frames (refine and the
+    // oracle use it as a dense reward).
+    assert!(
+        metrics["progress"]["rmse"].is_f64() && metrics["imagined"]["progress"]["r2"].is_f64(),
         "{metrics}"
     );
     let fidelity: Value = serde_json::from_str(

@@ -273,6 +273,49 @@ fn a_replayed_start_keeps_the_recorded_time_limit_as_a_truncation() {
 }
 
 #[test]
+fn the_dense_progress_reward_is_a_potential_difference() {
+    let episodes = noisy_push_episodes(2);
+    let mut env = SimVecEnv::replaying(16, &episodes, false)
+        .unwrap()
+        .with_progress(2.0)
+        .unwrap();
+    let mut rng = Pcg64::seed_from_u64(5);
+    env.reset(2, 1, &mut rng);
+    let mut returns = [0.0f32; 2];
+    for _ in 0..6 {
+        let step = env.step(&[0.4, -0.2, -0.3, 0.5], &mut rng);
+        for (r, step_reward) in returns.iter_mut().zip(&step.reward) {
+            *r += step_reward;
+        }
+    }
+    // The return telescopes to weight * (phi(last) - phi(first)) (+ 1 had it succeeded).
+    for (i, kept) in env.recorded("p", 0).iter().enumerate() {
+        let phi = |t: usize| TaskKind::Push.progress(&kept.frames[t].state).unwrap();
+        let last = kept.frames.len() - 1;
+        let expected = 2.0 * (phi(last) - phi(0)) + f32::from(u8::from(kept.success));
+        assert!(
+            (returns[i] - expected).abs() < 1e-4,
+            "{i}: {} vs {expected}",
+            returns[i]
+        );
+        assert!(returns[i] != 0.0);
+    }
+    // A task without a potential refuses a dense reward.
+    let reach = EnvConfig {
+        task: TaskKind::Reach,
+        image_size: 16,
+        max_steps: 5,
+    };
+    let e = vec![run_episode(reach, &Scripted::Random, 1, 0)];
+    assert!(
+        SimVecEnv::replaying(16, &e, false)
+            .unwrap()
+            .with_progress(1.0)
+            .is_err()
+    );
+}
+
+#[test]
 fn replaying_refuses_an_episode_its_actions_do_not_reproduce() {
     let mut episodes = noisy_push_episodes(2);
     // A recording that does not match the simulator (another renderer, a lossy codec).

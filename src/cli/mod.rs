@@ -47,7 +47,8 @@ enum Command {
         #[command(flatten)]
         target: PipelineArgs,
         /// How many stages may run at once.
-        #[arg(long, short, default_value_t = default_jobs())]
+        #[arg(long, short, default_value_t = default_jobs(),
+              value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         jobs: usize,
         /// Rerun this stage and everything downstream of it.
         #[arg(long, value_name = "STAGE")]

@@ -19,6 +19,26 @@ use crate::data::trajectory::Episode;
 pub struct RewardSpec {
     pub image_size: usize,
     pub channels: usize,
+    /// A second head that regresses the task's progress potential from the frame (a dense
+    /// reward grounded in the task state); its targets' mean and spread, so that it predicts in
+    /// the potential's own units.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<ProgressScale>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ProgressScale {
+    pub mean: f32,
+    pub std: f32,
+}
+
+/// A frame with its labels: does it show success, and (where known) the task's progress
+/// potential in the state it shows.
+#[derive(Clone, Copy, Debug)]
+pub struct Labelled<'a> {
+    pub frame: &'a [u8],
+    pub success: bool,
+    pub progress: Option<f32>,
 }
 
 /// 3x3 convolutions of stride 2 between consecutive `widths`, each halving the frame: the
@@ -39,6 +59,21 @@ pub fn strided_convs(widths: &[usize], device: &Device) -> Vec<Conv2d> {
 pub struct RewardModel {
     convs: Vec<Conv2d>,
     head: Linear,
+    /// Regresses the standardised progress potential (with `RewardSpec::progress`).
+    progress_head: Option<ProgressHead>,
+}
+
+/// A small MLP over the spatial features: a distance between things is not linear in them.
+#[derive(Module, Debug)]
+pub struct ProgressHead {
+    hidden: Linear,
+    out: Linear,
+}
+
+impl ProgressHead {
+    fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        self.out.forward(silu(self.hidden.forward(x)))
+    }
 }
 
 impl RewardModel {
@@ -46,22 +81,47 @@ impl RewardModel {
         let c = spec.channels;
         let widths = [3, c, 2 * c, 2 * c, 2 * c];
         let convs = strided_convs(&widths, device);
+        // Features keep their positions for the progress head (where things are is the
+        // point); the classifier averages them away. Each convolution halves, rounding up.
+        let side = (0..convs.len()).fold(spec.image_size, |s, _| s.div_ceil(2));
         RewardModel {
             convs,
             head: LinearConfig::new(2 * c, 1).init(device),
+            progress_head: spec.progress.map(|_| ProgressHead {
+                hidden: LinearConfig::new(2 * c * side * side, 64).init(device),
+                out: LinearConfig::new(64, 1).init(device),
+            }),
         }
     }
 
-    /// Logits [B] for frames [B, 3, H, W] in [-1, 1].
-    pub fn logits(&self, frames: Tensor<4>) -> Tensor<1> {
+    fn features(&self, frames: Tensor<4>) -> Tensor<4> {
         let mut h = frames;
         for conv in &self.convs {
             h = silu(conv.forward(h));
         }
+        h
+    }
+
+    fn classify(&self, h: Tensor<4>) -> Tensor<1> {
         let [b, c, hh, ww] = h.dims();
         let pooled = h.reshape([b, c, hh * ww]).mean_dim(2).reshape([b, c]);
-        let out = self.head.forward(pooled);
-        out.reshape([b])
+        self.head.forward(pooled).reshape([b])
+    }
+
+    /// Logits [B] for frames [B, 3, H, W] in [-1, 1].
+    pub fn logits(&self, frames: Tensor<4>) -> Tensor<1> {
+        self.classify(self.features(frames))
+    }
+
+    /// Logits and standardised progress ([B] each; progress `None` without its head).
+    pub fn forward_both(&self, frames: Tensor<4>) -> (Tensor<1>, Option<Tensor<1>>) {
+        let h = self.features(frames);
+        let [b, c, hh, ww] = h.dims();
+        let progress = self.progress_head.as_ref().map(|head| {
+            head.forward(h.clone().reshape([b, c * hh * ww]))
+                .reshape([b])
+        });
+        (self.classify(h), progress)
     }
 
     /// P(success) per frame.
@@ -71,16 +131,41 @@ impl RewardModel {
             .try_to_vec::<f32>()
             .unwrap_or_default()
     }
+
+    /// Whether the model predicts progress ([`RewardModel::progress`]).
+    pub fn has_progress(&self) -> bool {
+        self.progress_head.is_some()
+    }
+
+    /// The task's progress potential per frame, in its own units (`scale` is the spec's
+    /// `progress`); `None` without the head.
+    pub fn progress(&self, scale: ProgressScale, frames: Tensor<4>) -> Option<Vec<f32>> {
+        let (_, progress) = self.forward_both(frames);
+        let values = progress?.into_data().try_to_vec::<f32>().ok()?;
+        Some(
+            values
+                .into_iter()
+                .map(|v| v * scale.std + scale.mean)
+                .collect(),
+        )
+    }
 }
 
 /// Every frame of the episodes with its label: does this frame show success? Row t's
 /// `next.success` describes frame t + 1; the first frame of an episode is never a success.
-pub fn labelled_frames(episodes: &[Episode]) -> Vec<(&[u8], bool)> {
+/// `progress` gives a frame's progress label from its episode and step, where there is one.
+pub fn labelled_frames<'a>(
+    episodes: &'a [Episode],
+    progress: &dyn Fn(&Episode, usize) -> Option<f32>,
+) -> Vec<Labelled<'a>> {
     let mut out = Vec::new();
     for e in episodes {
         for (t, f) in e.frames.iter().enumerate() {
-            let label = t > 0 && e.frames[t - 1].success;
-            out.push((f.image.as_slice(), label));
+            out.push(Labelled {
+                frame: f.image.as_slice(),
+                success: t > 0 && e.frames[t - 1].success,
+                progress: progress(e, t),
+            });
         }
     }
     out
@@ -103,11 +188,33 @@ pub struct RewardTraining {
     pub seed: u64,
 }
 
+/// The mean and spread of the progress labels, for [`RewardSpec::progress`]; `None` when no
+/// frame has one.
+pub fn progress_scale(data: &[Labelled<'_>]) -> Option<ProgressScale> {
+    let values: Vec<f64> = data
+        .iter()
+        .filter_map(|d| d.progress)
+        .map(f64::from)
+        .collect();
+    if values.is_empty() {
+        return None;
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    Some(ProgressScale {
+        mean: mean as f32,
+        std: (var.sqrt() as f32).max(1e-6),
+    })
+}
+
 /// Trains with class-balanced BCE: each batch draws positives and negatives equally, so the
-/// rare success frames are not drowned out. Calls `on_step(step, loss)`.
+/// rare success frames are not drowned out. With `spec.progress`, the progress head learns
+/// the standardised progress labels by squared error on a second batch of as many frames,
+/// drawn uniformly from those with a label. Calls `on_step(step, loss)`.
 pub fn train(
     spec: &RewardSpec,
-    data: &[(&[u8], bool)],
+    data: &[Labelled<'_>],
     how: RewardTraining,
     device: &Device,
     on_step: &mut dyn FnMut(usize, f32),
@@ -118,8 +225,8 @@ pub fn train(
         lr,
         seed,
     } = how;
-    let positives: Vec<&[u8]> = data.iter().filter(|d| d.1).map(|d| d.0).collect();
-    let negatives: Vec<&[u8]> = data.iter().filter(|d| !d.1).map(|d| d.0).collect();
+    let positives: Vec<&Labelled<'_>> = data.iter().filter(|d| d.success).collect();
+    let negatives: Vec<&Labelled<'_>> = data.iter().filter(|d| !d.success).collect();
     if positives.is_empty() || negatives.is_empty() {
         return Err(format!(
             "the reward model needs success and failure frames; got {} and {}",
@@ -132,21 +239,43 @@ pub fn train(
     let mut model = RewardModel::new(spec, device);
     let mut optim = AdamConfig::new().init();
     let half = (batch_size / 2).max(1);
+    let scale = spec.progress.unwrap_or(ProgressScale {
+        mean: 0.0,
+        std: 1.0,
+    });
+    // The progress head learns from frames drawn uniformly from those with a label (success
+    // is rare; the classifier's balanced batches would skew it towards the goal).
+    let with_progress: Vec<&Labelled<'_>> = data.iter().filter(|d| d.progress.is_some()).collect();
     for step in 0..steps {
         let mut frames: Vec<&[u8]> = Vec::with_capacity(2 * half);
         let mut labels = Vec::with_capacity(2 * half);
         for _ in 0..half {
-            frames.push(positives[rng.random_range(0..positives.len())]);
+            frames.push(positives[rng.random_range(0..positives.len())].frame);
             labels.push(1.0f32);
-            frames.push(negatives[rng.random_range(0..negatives.len())]);
+            frames.push(negatives[rng.random_range(0..negatives.len())].frame);
             labels.push(0.0);
         }
+        let b = 2 * half;
         let x = frames_tensor(&frames, spec.image_size, device);
-        let y = Tensor::<1>::from_data(TensorData::new(labels, [2 * half]), device);
+        let y = Tensor::<1>::from_data(TensorData::new(labels, [b]), device);
         let z = model.logits(x);
         // Numerically stable BCE with logits: max(z, 0) - z y + log(1 + exp(-|z|)).
-        let loss =
+        let mut loss =
             (z.clone().clamp_min(0.0) - z.clone() * y + (z.abs().neg().exp() + 1.0).log()).mean();
+        if spec.progress.is_some() && !with_progress.is_empty() {
+            let (frames, targets): (Vec<&[u8]>, Vec<f32>) = (0..b)
+                .map(|_| {
+                    let d = with_progress[rng.random_range(0..with_progress.len())];
+                    let v = d.progress.unwrap_or(scale.mean);
+                    (d.frame, (v - scale.mean) / scale.std)
+                })
+                .unzip();
+            let (_, pred) = model.forward_both(frames_tensor(&frames, spec.image_size, device));
+            if let Some(pred) = pred {
+                let target = Tensor::<1>::from_data(TensorData::new(targets, [b]), device);
+                loss = loss + (pred - target).powi_scalar(2).mean();
+            }
+        }
         on_step(step, loss.clone().into_scalar::<f32>());
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(lr, model, grads);

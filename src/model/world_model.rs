@@ -437,9 +437,9 @@ impl WorldModel {
 
     /// Open-loop frames of `episodes` for judging a reward model on imagination: a rollout of
     /// `horizon` steps with the recorded actions from the real context at every `every`-th
-    /// step (refine's keyframe starts), each imagined frame as RGB u8 with the real label of
-    /// the frame it imagines (frame j shows success when step j - 1 succeeded, as in
-    /// [`crate::model::reward::labelled_frames`]).
+    /// step (refine's keyframe starts), each imagined frame as RGB u8 with the episode and
+    /// step of the real frame it imagines, whose labels it takes (frame j shows success when
+    /// step j - 1 succeeded, as in [`crate::model::reward::labelled_frames`]).
     pub fn labelled_imagination(
         &self,
         spec: &WorldModelSpec,
@@ -448,7 +448,7 @@ impl WorldModel {
         every: usize,
         sampler: &Sampler,
         seed: u64,
-    ) -> Result<Vec<(Vec<u8>, bool)>, String> {
+    ) -> Result<Vec<ImaginedFrame>, String> {
         let starts: Vec<Window> = episodes
             .iter()
             .enumerate()
@@ -477,9 +477,25 @@ impl WorldModel {
                 if j >= e.frames.len() {
                     break;
                 }
-                out.push((chw_to_rgb8(frame, spec.image_size), e.frames[j - 1].success));
+                out.push(ImaginedFrame {
+                    frame: chw_to_rgb8(frame, spec.image_size),
+                    episode: w.episode,
+                    step: j,
+                    success: e.frames[j - 1].success,
+                });
             }
         }
         Ok(out)
     }
+}
+
+/// One frame of [`WorldModel::labelled_imagination`]: what it imagines, and of which real frame.
+#[derive(Clone, Debug)]
+pub struct ImaginedFrame {
+    pub frame: Vec<u8>,
+    pub episode: usize,
+    /// The step of the real frame it imagines.
+    pub step: usize,
+    /// That real frame's success label.
+    pub success: bool,
 }

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use super::env::{Recording, Step, VecEnv};
 use crate::data::trajectory::Episode;
 use crate::model::edm::Sampler;
-use crate::model::reward::RewardModel;
+use crate::model::reward::{ProgressScale, RewardModel};
 use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_rgb8, push_frame};
 
 /// How imagined frames become rewards.
@@ -104,6 +104,15 @@ pub struct Models<'a> {
     /// The real episodes' time limit in steps: a rollout from step `t` of a recorded episode is
     /// truncated after `time_limit - t` steps, as the real episode would have been.
     pub time_limit: Option<usize>,
+    /// A dense progress reward from the reward model's progress head: `weight` times the
+    /// change of the predicted potential each step, added to the reward mode's.
+    pub progress: Option<ProgressReward>,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct ProgressReward {
+    pub weight: f32,
+    pub scale: ProgressScale,
 }
 
 struct Slot {
@@ -113,8 +122,11 @@ struct Slot {
     start: usize,
     /// Steps left before the time limit.
     left: usize,
-    /// The reward model's probability for the latest frame (the progress reward's potential).
+    /// The reward model's probability for the latest frame (the probability reward's
+    /// potential).
     last_prob: f32,
+    /// The progress head's potential for the latest frame.
+    last_progress: f32,
     /// Imagined frames (packed RGB u8), actions and rewards, for the record.
     record: Recording,
 }
@@ -196,18 +208,27 @@ impl VecEnv for ImaginedEnv<'_> {
                     start: pick,
                     left,
                     last_prob: 0.0,
+                    last_progress: 0.0,
                     record: Recording::starting_at(chw_to_rgb8(&last, s), None),
                 });
             }
         }
         let latest = self.latest();
-        if self.models.reward_mode == RewardMode::Probability && !self.slots.is_empty() {
+        let m = &self.models;
+        if (m.reward_mode == RewardMode::Probability || m.progress.is_some())
+            && !self.slots.is_empty()
+        {
             let b = self.slots.len();
             let frames =
                 Tensor::<4>::from_data(TensorData::new(latest.clone(), [b, 3, s, s]), &self.device);
-            let p = self.models.reward.probability(frames);
-            for (slot, prob) in self.slots.iter_mut().zip(p) {
+            let p = m.reward.probability(frames.clone());
+            let progress = m
+                .progress
+                .and_then(|pr| m.reward.progress(pr.scale, frames))
+                .unwrap_or_else(|| vec![0.0; b]);
+            for ((slot, prob), potential) in self.slots.iter_mut().zip(p).zip(progress) {
                 slot.last_prob = prob;
+                slot.last_progress = potential;
             }
         }
         latest
@@ -259,6 +280,9 @@ impl VecEnv for ImaginedEnv<'_> {
                 .world_model
                 .predict(spec, context, encoded, &m.sampler, rng);
             let p = m.reward.probability(next.clone());
+            let progress = m
+                .progress
+                .and_then(|pr| m.reward.progress(pr.scale, next.clone()));
             let next = next.into_data().try_to_vec::<f32>().unwrap_or_default();
             let plane = 3 * s * s;
             for (j, &i) in alive.iter().enumerate() {
@@ -272,6 +296,12 @@ impl VecEnv for ImaginedEnv<'_> {
                     RewardMode::Probability => prob - slot.last_prob + bonus,
                 };
                 slot.last_prob = prob;
+                if let (Some(pr), Some(potential)) =
+                    (m.progress, progress.as_ref().and_then(|v| v.get(j)))
+                {
+                    reward[i] += pr.weight * (potential - slot.last_progress);
+                    slot.last_progress = *potential;
+                }
                 slot.left = slot.left.saturating_sub(1);
                 success[i] = solved;
                 truncated[i] = !solved && slot.left == 0;

@@ -6,7 +6,8 @@
 //!   can run its exact protocol with perfect dynamics and reward: the ceiling a better world
 //!   model could reach, and a fast place to tune the protocol.
 //!
-//! Reward is 1 on the step that succeeds, as the reward classifier gives in imagination.
+//! Reward is 1 on the step that succeeds, as the reward classifier gives in imagination, plus
+//! optionally a dense progress term from the task's state ([`SimVecEnv::with_progress`]).
 
 use rand::Rng;
 use rand_pcg::Pcg64;
@@ -42,6 +43,8 @@ pub struct SimVecEnv {
     started: u64,
     envs: Vec<Env>,
     done: Vec<bool>,
+    /// Weight of the dense progress reward ([`TaskKind::progress`]); 0: success only.
+    progress: f32,
     /// Each environment's task and seed, and what it did.
     records: Vec<(TaskKind, u64, Recording)>,
 }
@@ -122,8 +125,28 @@ impl SimVecEnv {
             started: 0,
             envs: Vec::new(),
             done: Vec::new(),
+            progress: 0.0,
             records: Vec::new(),
         }
+    }
+
+    /// Adds `weight * (phi(s') - phi(s))` of the task's progress potential to every step's
+    /// reward ([`TaskKind::progress`]). Fails for a task without a potential.
+    pub fn with_progress(mut self, weight: f32) -> Result<SimVecEnv, String> {
+        if weight != 0.0
+            && self
+                .config
+                .task
+                .progress(&Env::new(self.config).reset(0).state)
+                .is_none()
+        {
+            return Err(format!(
+                "task `{}` has no progress potential for a dense reward",
+                self.config.task.name()
+            ));
+        }
+        self.progress = weight;
+        Ok(self)
     }
 
     /// Real episodes started so far.
@@ -236,11 +259,18 @@ impl VecEnv for SimVecEnv {
             }
             let action = env.clip(&actions[i * a..(i + 1) * a]);
             let out = env.step(&action);
+            let (task, _, record) = &mut self.records[i];
             reward[i] = if out.success { 1.0 } else { 0.0 };
+            if self.progress != 0.0 {
+                let before = record.states.last().and_then(|s| task.progress(s));
+                let after = task.progress(&out.observation.state);
+                if let (Some(before), Some(after)) = (before, after) {
+                    reward[i] += self.progress * (after - before);
+                }
+            }
             success[i] = out.success;
             self.done[i] = out.done;
             truncated[i] = out.done && !out.success;
-            let record = &mut self.records[i].2;
             record.push(
                 action,
                 reward[i],

@@ -85,6 +85,22 @@ impl TaskKind {
             })
     }
 
+    /// A potential for dense progress rewards, from the task's state vector (its
+    /// `state_names` order): higher is closer to success. `r = phi(s') - phi(s)` shapes the
+    /// sparse success reward without changing which policies are optimal (Ng et al., 1999).
+    /// Push: minus the block's distance to the goal and half the agent's distance to the
+    /// block; `None` for tasks without one or a state of another length.
+    pub fn progress(self, state: &[f32]) -> Option<f32> {
+        match (self, state) {
+            (TaskKind::Push, [ax, ay, bx, by, _, gx, gy]) => {
+                let block_goal = ((bx - gx).powi(2) + (by - gy).powi(2)).sqrt();
+                let agent_block = ((ax - bx).powi(2) + (ay - by).powi(2)).sqrt();
+                Some(-(block_goal + 0.5 * agent_block))
+            }
+            _ => None,
+        }
+    }
+
     /// The episode length used when a pipeline does not set one.
     pub fn default_max_steps(self) -> u32 {
         match self {

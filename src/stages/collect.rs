@@ -139,6 +139,13 @@ impl Stage for CollectStage {
         if total == 0 {
             return Err("no episodes: give `behaviours` or `policy_episodes`".into());
         }
+        for b in &p.behaviours {
+            if let Behaviour::Noisy { std, .. } = b
+                && !(std.is_finite() && *std >= 0.0)
+            {
+                return Err(format!("noisy: std must be a number >= 0, not {std}"));
+            }
+        }
         Ok(Ports {
             inputs: if p.policy_episodes > 0 {
                 vec!["policy".into()]

@@ -28,7 +28,14 @@ impl Stage for EchoStage {
     const VERSION: u32 = 1;
     const ABOUT: &'static str = "write `text` (repeated `repeat` times) to output `out`";
 
-    fn ports(&self, _: &EchoParams) -> Result<Ports, String> {
+    fn ports(&self, p: &EchoParams) -> Result<Ports, String> {
+        const LIMIT: u64 = 1 << 30;
+        if p.repeat.saturating_mul(p.text.len() as u64) > LIMIT {
+            return Err(format!(
+                "repeat: {} copies of the text would exceed {LIMIT} bytes",
+                p.repeat
+            ));
+        }
         Ok(Ports {
             inputs: vec![],
             optional: vec![],

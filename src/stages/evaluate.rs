@@ -160,16 +160,12 @@ pub struct Summary {
     pub policies: BTreeMap<String, PolicySummary>,
 }
 
-/// Wall-clock cost per real step of each policy (`compute.json`; kept out of `summary.json`
-/// so that the summary is identical from run to run).
-pub type Compute = BTreeMap<String, f64>;
-
 pub struct EvaluateStage;
 
 impl Stage for EvaluateStage {
     type Params = EvaluateParams;
     const KIND: &'static str = "evaluate";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     const ABOUT: &'static str =
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
@@ -243,7 +239,6 @@ impl Stage for EvaluateStage {
             policies: BTreeMap::new(),
         };
         let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
-        let mut compute = Compute::new();
         let planned = p
             .planning
             .as_ref()
@@ -263,7 +258,7 @@ impl Stage for EvaluateStage {
             let progress = ctx.progress();
             let started = std::time::Instant::now();
             let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
-            record_cost(&mut compute, name, started, &episodes);
+            log_cost(ctx, name, started, &episodes);
             let imagined = match &frozen {
                 Some(frozen) if policy::is_learned(&path) => {
                     Some(imagined_success(ctx, p, frozen, &path, config)?)
@@ -288,7 +283,7 @@ impl Stage for EvaluateStage {
             let name = format!("planner({})", plan.policy);
             let started = std::time::Instant::now();
             let episodes = run_planner(ctx, p, frozen, plan, config, &name)?;
-            record_cost(&mut compute, &name, started, &episodes);
+            log_cost(ctx, &name, started, &episodes);
             let mut line = summarize(&episodes, None, name.clone());
             line.real_episodes = real_episodes(ctx.input(&plan.policy)?)?;
             ctx.log(format!("{name}: {line:?}"));
@@ -307,12 +302,7 @@ impl Stage for EvaluateStage {
         )
         .map_err(|e| StageError::io("summary.json", e))?;
         write_parquet(&dir.join("summary.parquet"), &summary).map_err(failed)?;
-        std::fs::write(
-            dir.join("compute.json"),
-            serde_json::to_vec_pretty(&compute).map_err(failed)?,
-        )
-        .map_err(|e| StageError::io("compute.json", e))?;
-        std::fs::write(dir.join("summary.md"), markdown(&summary, &compute))
+        std::fs::write(dir.join("summary.md"), markdown(&summary))
             .map_err(|e| StageError::io("summary.md", e))?;
         crate::viz::save_episodes(
             &dir.join("episodes.rrd"),
@@ -368,6 +358,8 @@ impl Frozen {
             action_low: self.action_low.clone(),
             action_high: self.action_high.clone(),
             time_limit: Some(p.max_steps.unwrap_or(p.task.default_max_steps()) as usize),
+            // Success is what evaluation counts; shaping would not change it.
+            progress: None,
         }
     }
 }
@@ -402,17 +394,14 @@ fn real_episodes(path: &std::path::Path) -> Result<Option<u64>, StageError> {
     Ok(Some(file.budget.real_episodes))
 }
 
-fn record_cost(
-    compute: &mut Compute,
-    name: &str,
-    started: std::time::Instant,
-    episodes: &[Episode],
-) {
+/// Logs a policy's wall-clock cost per real step. Kept out of the artifact, whose files
+/// depend on the inputs alone, so two runs give the same bytes.
+fn log_cost(ctx: &StageContext<'_>, name: &str, started: std::time::Instant, episodes: &[Episode]) {
     let steps: usize = episodes.iter().map(|e| e.transitions().count()).sum();
-    compute.insert(
-        name.to_owned(),
-        started.elapsed().as_secs_f64() / steps.max(1) as f64,
-    );
+    ctx.log(format!(
+        "{name}: {:.2} ms per real step",
+        1000.0 * started.elapsed().as_secs_f64() / steps.max(1) as f64
+    ));
 }
 
 /// Ground-truth episodes driven by the planner around `plan.policy`, on the first held-out
@@ -576,9 +565,9 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
 }
 
 /// The summary as a Markdown table, for people who are not at a viewer.
-pub fn markdown(summary: &Summary, compute: &Compute) -> String {
+pub fn markdown(summary: &Summary) -> String {
     let mut out = format!(
-        "# Evaluation on `{}` ({} seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | real episodes used | mean return | mean length | success in imagination | shown in imagination | ms per step |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "# Evaluation on `{}` ({} seeds)\n\n| policy | success | 95% CI (Wilson) | episodes | real episodes used | mean return | mean length | success in imagination | shown in imagination |\n|---|---|---|---|---|---|---|---|---|\n",
         summary.task, summary.seed_split
     );
     for (name, s) in &summary.policies {
@@ -587,14 +576,13 @@ pub fn markdown(summary: &Summary, compute: &Compute) -> String {
         let shown = percent(s.imagined_depicted_rate);
         let real = s.real_episodes.map_or("-".to_owned(), |n| n.to_string());
         out.push_str(&format!(
-            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {real} | {:.2} | {:.1} | {imagined} | {shown} | {:.2} |\n",
+            "| {name} | {:.1}% | {:.1}-{:.1}% | {} | {real} | {:.2} | {:.1} | {imagined} | {shown} |\n",
             100.0 * s.success_rate,
             100.0 * s.ci_low,
             100.0 * s.ci_high,
             s.episodes,
             s.mean_return,
             s.mean_length,
-            1000.0 * compute.get(name).copied().unwrap_or(f64::NAN),
         ));
     }
     out

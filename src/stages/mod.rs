@@ -27,6 +27,15 @@ pub(crate) fn is_default<T: Default + PartialEq>(value: &T) -> bool {
     *value == T::default()
 }
 
+/// A learning rate (or any rate) must be a positive, finite number.
+pub(crate) fn positive(name: &str, value: f64) -> Result<(), String> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("{name} must be a positive number, not {value}"))
+    }
+}
+
 pub(crate) fn failed(e: impl std::fmt::Display) -> StageError {
     StageError::Failed(e.to_string())
 }

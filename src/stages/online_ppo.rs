@@ -84,6 +84,7 @@ impl Stage for OnlinePpoStage {
         if p.starts == 0 || p.epochs == 0 || p.minibatch == 0 || p.episodes == Some(0) {
             return Err("starts, epochs, minibatch and episodes must be at least 1".into());
         }
+        super::positive("lr", p.lr)?;
         Ok(Ports {
             inputs: if p.episodes.is_some() {
                 vec!["policy".into()]

@@ -104,6 +104,7 @@ impl Stage for PretrainPolicyStage {
                     .into(),
             );
         }
+        super::positive("lr", p.lr)?;
         Ok(Ports {
             inputs: vec!["data".into()],
             optional: vec![],

@@ -27,7 +27,7 @@ use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
-use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts, time_limit};
+use crate::rl::imagined::{ImaginedEnv, Models, ProgressReward, RewardMode, starts, time_limit};
 use crate::rl::policy::{self, GaussianPolicy};
 use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::sim_env::SimVecEnv;
@@ -106,6 +106,13 @@ pub struct RefineParams {
     pub sampler_steps: usize,
     #[serde(default = "reward_mode")]
     pub reward: RewardMode,
+    /// Weight of a dense progress reward added to the success reward: the change of the
+    /// task's progress potential each step (potential-based shaping). In imagination the
+    /// potential is the reward model's progress head's reading of the imagined frame
+    /// (train_reward's `progress: true`); with `dynamics: simulator` the task's true state
+    /// (`TaskKind::progress`). 0: success only.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub progress_reward: f32,
     /// Reward-model probability above which an imagined frame counts as success.
     #[serde(default = "threshold")]
     pub threshold: f32,
@@ -321,6 +328,10 @@ impl Stage for RefineStage {
         {
             return Err("iterations, starts, horizon, epochs, minibatch, sampler_steps, checkpoint_every and keep_rollouts_every must be at least 1".into());
         }
+        super::positive("lr", p.lr)?;
+        if !p.progress_reward.is_finite() {
+            return Err("progress_reward must be a finite number".into());
+        }
         if p.algorithm == AlgorithmName::Grpo && p.group < 2 {
             return Err("GRPO needs a group of at least 2 rollouts per start".into());
         }
@@ -398,12 +409,24 @@ impl Stage for RefineStage {
                         wm_spec.image_size, reward_spec.image_size
                     )));
                 }
-                Some((wm_spec, world_model, reward))
+                let progress = match (p.progress_reward, reward_spec.progress) {
+                    (0.0, _) => None,
+                    (weight, Some(scale)) => Some(ProgressReward { weight, scale }),
+                    (_, None) => {
+                        return Err(failed(format!(
+                            "progress_reward needs a reward model with a progress head \
+                             (train_reward's `progress: true`); {} has none",
+                            ctx.input("reward")?.display()
+                        )));
+                    }
+                };
+                Some((wm_spec, world_model, reward, progress))
             }
             Dynamics::Simulator => None,
         };
         let mut env = match &frozen {
-            Some((spec, world_model, reward)) => {
+            Some((spec, world_model, reward, progress)) => {
+                let progress = *progress;
                 let models = Models {
                     world_model,
                     spec,
@@ -417,12 +440,14 @@ impl Stage for RefineStage {
                     action_low: meta.action_low.clone(),
                     action_high: meta.action_high.clone(),
                     time_limit: time_limit(&episodes),
+                    progress,
                 };
                 let starts = starts(spec, &episodes, p.keyframes);
                 Rollouts::Imagined(ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?)
             }
             None => Rollouts::Simulated(
                 SimVecEnv::replaying(meta.image_width, &episodes, p.keyframes)
+                    .and_then(|env| env.with_progress(p.progress_reward))
                     .map_err(|e| failed(format!("{}: {e}", data.display())))?,
             ),
         };

@@ -37,7 +37,13 @@ impl Stage for StepsStage {
     const VERSION: u32 = 1;
     const ABOUT: &'static str = "iterate a seeded state with checkpoints (a stand-in for training)";
 
-    fn ports(&self, _: &StepsParams) -> Result<Ports, String> {
+    fn ports(&self, p: &StepsParams) -> Result<Ports, String> {
+        if p.sleep_ms > 60_000 {
+            return Err(format!(
+                "sleep_ms: {} is more than a minute per step",
+                p.sleep_ms
+            ));
+        }
         Ok(Ports {
             inputs: vec![],
             optional: vec![],

@@ -23,8 +23,10 @@ use crate::data::inspect::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::model::metrics::auc;
-use crate::model::reward::{self, RewardModel, RewardSpec};
+use crate::model::reward::{self, Labelled, RewardModel, RewardSpec};
+use crate::model::world_model::ImaginedFrame;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::sim::TaskKind;
 
 pub const WEIGHTS: &str = "reward.bpk";
 pub const SPEC: &str = "spec.json";
@@ -44,6 +46,11 @@ pub struct TrainRewardParams {
     /// How imagined frames are made when a `world_model` is wired.
     #[serde(default, skip_serializing_if = "ImaginedFrames::is_default")]
     pub imagined: ImaginedFrames,
+    /// Also learn the task's progress potential from each frame (`TaskKind::progress` of the
+    /// state the frame shows; imagined frames get their real frame's), a dense reward grounded
+    /// in the task state for `refine`'s `progress_reward`. Needs a built-in task's states.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub progress: bool,
 }
 
 /// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
@@ -94,6 +101,9 @@ fn lr() -> f64 {
 pub struct RewardMetrics {
     #[serde(flatten)]
     pub real: Classification,
+    /// The progress head on the held-out real frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<ProgressFit>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imagined: Option<ImaginedMetrics>,
 }
@@ -103,6 +113,33 @@ pub struct ImaginedMetrics {
     pub training_frames: usize,
     #[serde(flatten)]
     pub heldout: Classification,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<ProgressFit>,
+}
+
+/// How well the progress head predicts held-out labels: root mean squared error (in the
+/// potential's units) and the share of their variance it explains.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct ProgressFit {
+    pub rmse: f64,
+    pub r2: f64,
+}
+
+impl ProgressFit {
+    fn of(predicted: &[f32], labels: &[f32]) -> ProgressFit {
+        let n = labels.len().max(1) as f64;
+        let mean = labels.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+        let sse: f64 = predicted
+            .iter()
+            .zip(labels)
+            .map(|(&p, &l)| (f64::from(p) - f64::from(l)).powi(2))
+            .sum();
+        let sst: f64 = labels.iter().map(|&l| (f64::from(l) - mean).powi(2)).sum();
+        ProgressFit {
+            rmse: (sse / n).sqrt(),
+            r2: 1.0 - sse / sst.max(1e-12),
+        }
+    }
 }
 
 /// Accuracy, precision and recall at p = 0.5, and ROC AUC, on held-out frames.
@@ -127,6 +164,26 @@ pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, Rewar
     Ok((spec, model))
 }
 
+/// The progress head's prediction for many frames, in batches (empty without the head).
+pub fn score_progress(
+    model: &RewardModel,
+    spec: &RewardSpec,
+    frames: &[&[u8]],
+    device: &Device,
+) -> Vec<f32> {
+    let Some(scale) = spec.progress else {
+        return Vec::new();
+    };
+    frames
+        .chunks(256)
+        .flat_map(|chunk| {
+            model
+                .progress(scale, reward::frames_tensor(chunk, spec.image_size, device))
+                .unwrap_or_default()
+        })
+        .collect()
+}
+
 /// P(success) for many frames, in batches.
 pub fn score(
     model: &RewardModel,
@@ -143,7 +200,7 @@ pub fn score(
 impl Stage for TrainRewardStage {
     type Params = TrainRewardParams;
     const KIND: &'static str = "train_reward";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str = "train the frame success classifier (reward model)";
 
     fn ports(&self, p: &TrainRewardParams) -> Result<Ports, String> {
@@ -154,6 +211,7 @@ impl Stage for TrainRewardStage {
         if i.horizon == 0 || i.every == 0 || i.sampler_steps == 0 {
             return Err("imagined: horizon, every and sampler_steps must be at least 1".into());
         }
+        super::positive("lr", p.lr)?;
         Ok(Ports {
             inputs: vec!["data".into(), "heldout".into()],
             optional: vec!["world_model".into()],
@@ -168,41 +226,47 @@ impl Stage for TrainRewardStage {
             TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
         let (_, heldout) =
             TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
-        let spec = RewardSpec {
+        let label = |e: &Episode, t: usize| -> Option<f32> {
+            if !p.progress {
+                return None;
+            }
+            TaskKind::named(&e.task)?.progress(&e.frames.get(t)?.state)
+        };
+        let mut spec = RewardSpec {
             image_size: meta.image_width as usize,
             channels: p.channels,
+            progress: None,
         };
         let device = crate::model::default_device();
         let world_model = match ctx.optional_input("world_model") {
             Some(dir) => Some(super::train_world_model::load(dir, &device).map_err(failed)?),
             None => None,
         };
-        let imagine =
-            |episodes: &[Episode], seed: u64| -> Result<Vec<(Vec<u8>, bool)>, StageError> {
-                match &world_model {
-                    Some((wm_spec, wm)) => {
-                        if wm_spec.image_size != spec.image_size {
-                            return Err(failed(format!(
-                                "the world model imagines {} pixel frames, the data has {}",
-                                wm_spec.image_size, spec.image_size
-                            )));
-                        }
-                        wm.labelled_imagination(
-                            wm_spec,
-                            episodes,
-                            p.imagined.horizon,
-                            p.imagined.every,
-                            &Sampler {
-                                steps: p.imagined.sampler_steps,
-                                ..Sampler::default()
-                            },
-                            seed,
-                        )
-                        .map_err(failed)
+        let imagine = |episodes: &[Episode], seed: u64| -> Result<Vec<ImaginedFrame>, StageError> {
+            match &world_model {
+                Some((wm_spec, wm)) => {
+                    if wm_spec.image_size != spec.image_size {
+                        return Err(failed(format!(
+                            "the world model imagines {} pixel frames, the data has {}",
+                            wm_spec.image_size, spec.image_size
+                        )));
                     }
-                    None => Ok(Vec::new()),
+                    wm.labelled_imagination(
+                        wm_spec,
+                        episodes,
+                        p.imagined.horizon,
+                        p.imagined.every,
+                        &Sampler {
+                            steps: p.imagined.sampler_steps,
+                            ..Sampler::default()
+                        },
+                        seed,
+                    )
+                    .map_err(failed)
                 }
-            };
+                None => Ok(Vec::new()),
+            }
+        };
         if world_model.is_some() {
             ctx.log(format!(
                 "imagining open-loop rollouts of {} steps from every {}th step of each episode",
@@ -210,14 +274,25 @@ impl Stage for TrainRewardStage {
             ));
         }
         let imagined_train = imagine(&train, ctx.seed())?;
-        let mut data = reward::labelled_frames(&train);
+        let mut data = reward::labelled_frames(&train, &label);
         let real_frames = data.len();
-        data.extend(imagined_train.iter().map(|(f, l)| (f.as_slice(), *l)));
+        data.extend(as_labelled(&imagined_train, &train, &label));
+        if p.progress {
+            spec.progress = reward::progress_scale(&data);
+            if spec.progress.is_none() {
+                return Err(failed(format!(
+                    "progress: no frame of {} has a progress label (it needs a built-in \
+                     task's states; the data's tasks are {:?})",
+                    table_path(ctx.input("data")?).display(),
+                    meta.tasks
+                )));
+            }
+        }
         ctx.log(format!(
             "{} training frames ({real_frames} real, {} imagined), {} of them successes",
             data.len(),
             imagined_train.len(),
-            data.iter().filter(|d| d.1).count()
+            data.iter().filter(|d| d.success).count()
         ));
         ctx.progress().set_total(p.steps as u64);
         let progress = ctx.progress();
@@ -237,23 +312,40 @@ impl Stage for TrainRewardStage {
         .map_err(failed)?;
         let model = model.valid();
 
-        let classify = |test: &[(&[u8], bool)]| -> Classification {
-            let frames: Vec<&[u8]> = test.iter().map(|d| d.0).collect();
-            let labels: Vec<bool> = test.iter().map(|d| d.1).collect();
+        let classify = |test: &[Labelled<'_>]| -> Classification {
+            let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
+            let labels: Vec<bool> = test.iter().map(|d| d.success).collect();
             Classification::of(&score(&model, &spec, &frames, &device), &labels)
         };
-        let real = classify(&reward::labelled_frames(&heldout));
+        let fit = |test: &[Labelled<'_>]| -> Option<ProgressFit> {
+            spec.progress?;
+            let known: Vec<&Labelled<'_>> = test.iter().filter(|d| d.progress.is_some()).collect();
+            let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
+            let labels: Vec<f32> = known.iter().filter_map(|d| d.progress).collect();
+            Some(ProgressFit::of(
+                &score_progress(&model, &spec, &frames, &device),
+                &labels,
+            ))
+        };
+        let heldout_real = reward::labelled_frames(&heldout, &label);
+        let real = classify(&heldout_real);
+        let progress_real = fit(&heldout_real);
         let imagined = if world_model.is_some() {
             let test = imagine(&heldout, ctx.seed().wrapping_add(1))?;
-            let test: Vec<(&[u8], bool)> = test.iter().map(|(f, l)| (f.as_slice(), *l)).collect();
+            let test = as_labelled(&test, &heldout, &label);
             Some(ImaginedMetrics {
                 training_frames: imagined_train.len(),
                 heldout: classify(&test),
+                progress: fit(&test),
             })
         } else {
             None
         };
-        let metrics = RewardMetrics { real, imagined };
+        let metrics = RewardMetrics {
+            real,
+            progress: progress_real,
+            imagined,
+        };
         ctx.log(format!("held-out: {metrics:?}"));
 
         let dir = ctx.output("model");
@@ -271,6 +363,22 @@ impl Stage for TrainRewardStage {
         .map_err(|e| StageError::io(METRICS, e))?;
         Ok(())
     }
+}
+
+/// Imagined frames with the labels of the real frames they imagine.
+fn as_labelled<'a>(
+    frames: &'a [ImaginedFrame],
+    episodes: &[Episode],
+    label: &dyn Fn(&Episode, usize) -> Option<f32>,
+) -> Vec<Labelled<'a>> {
+    frames
+        .iter()
+        .map(|f| Labelled {
+            frame: f.frame.as_slice(),
+            success: f.success,
+            progress: label(&episodes[f.episode], f.step),
+        })
+        .collect()
 }
 
 impl Classification {

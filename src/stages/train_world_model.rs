@@ -178,6 +178,10 @@ impl Stage for TrainWorldModelStage {
         if !(0.0..1.0).contains(&p.ema_decay) {
             return Err(format!("ema_decay must be in [0, 1), not {}", p.ema_decay));
         }
+        super::positive("lr", p.lr)?;
+        if p.action_bins == 0 || p.micro_batches == 0 {
+            return Err("action_bins and micro_batches must be at least 1".into());
+        }
         Ok(Ports {
             inputs: if p.fine_tune {
                 vec!["data".into(), "init".into()]

@@ -301,8 +301,8 @@ impl Stage for WorldModelEvalStage {
                 ctx.seed().wrapping_add(1),
             )
             .map_err(failed)?;
-        let keyframe_frames: Vec<&[u8]> = keyframed.iter().map(|(f, _)| f.as_slice()).collect();
-        let keyframe_labels: Vec<bool> = keyframed.iter().map(|(_, l)| *l).collect();
+        let keyframe_frames: Vec<&[u8]> = keyframed.iter().map(|f| f.frame.as_slice()).collect();
+        let keyframe_labels: Vec<bool> = keyframed.iter().map(|f| f.success).collect();
         fid.reward_auc_keyframes = auc(
             &super::train_reward::score(&reward, &rspec, &keyframe_frames, &device),
             &keyframe_labels,
