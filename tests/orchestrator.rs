@@ -460,6 +460,12 @@ fn a_corrupted_artifact_is_detected_and_recomputed() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("is corrupt and will be recomputed"));
     assert_states(&p, &[("a", "cached"), ("b", "done"), ("c", "cached")]);
     assert_eq!(std::fs::read_to_string(b.join("up")).unwrap(), "ALPHA one");
+    // A file dropped into an artifact is damage too.
+    std::fs::write(b.join("extra"), "x").unwrap();
+    let plan = p.ok(&["plan", "p.yaml"]);
+    assert!(plan.contains("corrupt") && plan.contains("extra"), "{plan}");
+    p.ok(&["run", "p.yaml"]);
+    assert!(!b.join("extra").exists());
 }
 
 #[test]
@@ -574,8 +580,15 @@ fn gc_removes_what_no_pipeline_uses() {
     p.ok(&["run", "pipelines/p.yaml"]);
     let out = p.ok(&["gc", "--dry-run"]);
     assert!(out.contains("would remove 1 artifacts"), "{out}");
+    let locks = || {
+        std::fs::read_dir(p.path("artifacts/.locks"))
+            .unwrap()
+            .count()
+    };
+    assert!(locks() > 0);
     let out = p.ok(&["gc"]);
     assert!(out.contains("removed 1 artifacts"), "{out}");
+    assert_eq!(locks(), 0, "released locks are pruned");
     p.ok(&["run", "pipelines/p.yaml"]);
     assert_states(
         &p,
@@ -658,6 +671,29 @@ fn command_parameters_reach_the_shell_as_one_word() {
         let o = std::fs::read_to_string(p.artifact_of("a").join("o")).unwrap();
         assert_eq!(o, format!("{payload}\n{payload}\n"));
     }
+}
+
+#[test]
+fn an_artifact_holds_its_declared_outputs_only() {
+    let p = Project::new();
+    // `{outputs.o}.tmp` lands beside the output, in the staging directory.
+    p.write(
+        "p.yaml",
+        "name: x\nstages:\n  a:\n    kind: command\n    params:\n      run: \"echo x > {outputs.o}.tmp; echo y > {outputs.o}\"\n      outputs: [o]\n",
+    );
+    let out = p.run(&["run", "p.yaml"]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("which is not one of its outputs"),
+        "{stderr}"
+    );
+    assert!(
+        !p.path("artifacts/a")
+            .read_dir()
+            .unwrap()
+            .any(|e| { !e.unwrap().file_name().to_string_lossy().starts_with('.') })
+    );
 }
 
 #[test]

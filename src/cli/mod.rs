@@ -565,7 +565,7 @@ fn gc(
     let root = store_root.ok_or_else(|| anyhow!("no pipeline and no --store"))?;
     let store = Store::open_marked(&root).map_err(|e| Usage(e.to_string()))?;
     // No run may be live while gc deletes: every run holds the store shared.
-    let _exclusive = store.hold_exclusive()?;
+    let exclusive = store.hold_exclusive()?;
     if let Some(last) = runner::last_run(&store) {
         for s in last.stages {
             if let Some(fp) = s.fingerprint {
@@ -606,6 +606,9 @@ fn gc(
         if !dry_run {
             let _ = std::fs::remove_dir_all(&leftover);
         }
+    }
+    if !dry_run {
+        store.prune_locks(&exclusive);
     }
     println!(
         "{verb} {count} artifacts ({:.1} MB) from {}",

@@ -95,8 +95,24 @@ pub fn digest_path(path: &Path) -> Result<String, StoreError> {
     Ok(digest_output(parent, &name.to_string_lossy())?.digest)
 }
 
-/// Checks that every file of a manifest exists with its size and digest.
+/// Checks that every file of a manifest exists with its size and digest, and that the
+/// directory holds no other file (one dropped in later would reach readers unverified).
 pub fn verify(dir: &Path, manifest: &Manifest) -> Result<(), String> {
+    let listed: std::collections::HashSet<&str> = manifest
+        .outputs
+        .values()
+        .flat_map(|o| o.files.iter().map(|f| f.path.as_str()))
+        .collect();
+    let present = list_files(dir, Path::new("")).map_err(|e| e.to_string())?;
+    for rel in present {
+        let rel = rel.to_string_lossy().replace('\\', "/");
+        if rel != super::MANIFEST && !listed.contains(rel.as_str()) {
+            return Err(format!(
+                "{}: a file the manifest does not list",
+                dir.join(&rel).display()
+            ));
+        }
+    }
     manifest
         .outputs
         .values()

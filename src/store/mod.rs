@@ -387,6 +387,20 @@ impl Store {
         staging: &Staging,
         outputs: &[String],
     ) -> Result<BTreeMap<String, OutputEntry>> {
+        // An artifact holds its declared outputs and its manifest, nothing else: `lookup`
+        // takes any other file for damage.
+        let entries = fs::read_dir(&staging.dir).map_err(|e| StoreError::io(&staging.dir, e))?;
+        for entry in entries.filter_map(|e| e.ok()) {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if !outputs.contains(&name) {
+                return Err(StoreError::Invalid {
+                    path: entry.path(),
+                    message: format!(
+                        "the stage wrote `{name}`, which is not one of its outputs {outputs:?}"
+                    ),
+                });
+            }
+        }
         outputs
             .iter()
             .map(|name| {
@@ -560,6 +574,23 @@ impl Store {
             .join(".locks")
             .join(format!("{stage}--{fingerprint}.lock"));
         !ArtifactLock::is_free(&lock)
+    }
+
+    /// Removes the lock files of artifacts nobody is computing and whose last holder left
+    /// cleanly (an empty file; a dead holder's name stays, so that the next run still ends
+    /// the writers it left). For gc, holding the store alone. Returns how many went.
+    pub fn prune_locks(&self, _exclusive: &StoreUse) -> usize {
+        let dir = self.root.join(".locks");
+        let Ok(entries) = fs::read_dir(&dir) else {
+            return 0;
+        };
+        entries
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+            .filter(|e| e.metadata().is_ok_and(|m| m.len() == 0))
+            .filter(|e| ArtifactLock::is_free(&e.path()))
+            .filter(|e| fs::remove_file(e.path()).is_ok())
+            .count()
     }
 
     /// In-progress checkpoints: `(stage, fingerprint, directory)`.
