@@ -75,11 +75,38 @@ stages:
     inputs: {policy: bc.policy, data: collect.data}
     params: {dynamics: simulator, horizon: 50, keyframes: false, progress_reward: 5.0}
 
+  # The whole-episode learner, tuned with perfect dynamics: a larger step, more epochs per
+  # batch, a longer discount, twice the iterations.
+  oracle_first_h50_lr3e4:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, horizon: 50, keyframes: false, lr: 3.0e-4}
+  oracle_first_h50_ep10:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, horizon: 50, keyframes: false, epochs: 10}
+  oracle_first_h50_g99:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, horizon: 50, keyframes: false, gamma: 0.99}
+  oracle_first_h50_it60:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, horizon: 50, keyframes: false, iterations: 60}
+
   # Imagination: the same protocols in the world model, rewarded by the reward model.
   imagined_h10_w5:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_progress.model, data: collect.data}
     params: {horizon: 10, progress_reward: 5.0}
+  imagined_first_h50:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_progress.model, data: collect.data}
+    params: {horizon: 50, keyframes: false}
+  imagined_first_h50_w5:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_progress.model, data: collect.data}
+    params: {horizon: 50, keyframes: false, progress_reward: 5.0}
 
   evaluate:
     kind: evaluate
@@ -90,4 +117,10 @@ stages:
       oracle_h10_w20: oracle_h10_w20.policy
       oracle_first_h50: oracle_first_h50.policy
       oracle_first_h50_w5: oracle_first_h50_w5.policy
+      oracle_first_h50_lr3e4: oracle_first_h50_lr3e4.policy
+      oracle_first_h50_ep10: oracle_first_h50_ep10.policy
+      oracle_first_h50_g99: oracle_first_h50_g99.policy
+      oracle_first_h50_it60: oracle_first_h50_it60.policy
       imagined_h10_w5: imagined_h10_w5.policy
+      imagined_first_h50: imagined_first_h50.policy
+      imagined_first_h50_w5: imagined_first_h50_w5.policy

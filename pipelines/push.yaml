@@ -6,7 +6,8 @@
 #   round k: PPO in imagination -> fold 50 real episodes of the refined policy into the data
 #            -> fine-tune the world model on them (used by round k + 1)
 #   baseline: online PPO in the simulator with as many real episodes as the flywheel used
-#   evaluate: every policy on 200 held-out seeds, with success in imagination beside it
+#   oracle: round 1's refine protocol with perfect dynamics (the simulator), its ceiling
+#   evaluate: every policy on 400 test-split seeds, with success in imagination beside it
 #
 # Run from the repository root: `cargo run --release -- run pipelines/push.yaml`.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
@@ -18,7 +19,7 @@ defaults:
   collect: {task: push, image_size: 32}
   fold: {task: push, image_size: 32, episodes: 50}
   online_ppo: {task: push, image_size: 32}
-  evaluate: {task: push, image_size: 32, episodes: 200}
+  evaluate: {task: push, image_size: 32, episodes: 400}
 
 stages:
   collect:
@@ -77,6 +78,11 @@ stages:
       horizon: 10
       sampler_steps: 1
       kl_coef: 1.0             # stay near BC, where the world model is right
+  # The same protocol with perfect dynamics and reward: what any world model could reach.
+  oracle:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, algorithm: ppo, iterations: 30, starts: 64, horizon: 10, kl_coef: 1.0}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}
@@ -96,6 +102,7 @@ stages:
       refined_round_1: refine@1.policy
       refined_round_2: refine@2.policy
       online_ppo: online.policy
+      oracle_round_1: oracle.policy
       expert: file:pipelines/policies/expert.json
       world_model: world_model.model
       reward: reward.model
