@@ -4,8 +4,9 @@
 //! Invariants:
 //! - An artifact directory appears only by `rename` of a finished staging directory, so a
 //!   reader never sees a partial artifact; a killed writer leaves only a `.tmp-*` directory.
-//! - An artifact whose files no longer match their manifest is reported as corrupt and treated
-//!   as missing.
+//! - An artifact directory holds its declared outputs and `manifest.json`, nothing else; an
+//!   artifact whose files no longer match their manifest (or that holds a file it does not
+//!   list) is reported as corrupt and treated as missing.
 //! - At most one process computes a given artifact: an OS file lock guards each one, and the
 //!   kernel releases it when the holder dies.
 //!
