@@ -638,7 +638,8 @@ fn gc_waits_for_no_run_and_removes_nothing_a_live_run_uses() {
     let p = Project::new();
     steps_pipeline(&p);
     p.ok(&["run", "p.yaml", "--set", "train.params.steps=2"]);
-    let mut child = p.spawn_quiet(&["run", "p.yaml"]);
+    // 200 steps of 25 ms: seconds of margin for gc to meet the run alive.
+    let mut child = p.spawn_quiet(&["run", "p.yaml", "--set", "train.params.steps=200"]);
     wait_for_checkpoint(&p, "train", "state.json");
     // The live run's checkpoint and the other run's artifacts are not in p.yaml's plan, but
     // the run holds the store: gc refuses, exit 1.
