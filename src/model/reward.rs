@@ -132,6 +132,27 @@ impl RewardModel {
             .unwrap_or_default()
     }
 
+    /// P(success) per frame and, with `scale` (the spec's `progress`), the progress potential
+    /// in its own units, from one pass of the encoder.
+    pub fn score(
+        &self,
+        frames: Tensor<4>,
+        scale: Option<ProgressScale>,
+    ) -> (Vec<f32>, Option<Vec<f32>>) {
+        let to_vec = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+        let Some(scale) = scale else {
+            return (self.probability(frames), None);
+        };
+        let (logits, progress) = self.forward_both(frames);
+        let progress = progress.map(|p| {
+            to_vec(p)
+                .into_iter()
+                .map(|v| v * scale.std + scale.mean)
+                .collect()
+        });
+        (to_vec(sigmoid(logits)), progress)
+    }
+
     /// Whether the model predicts progress ([`RewardModel::progress`]).
     pub fn has_progress(&self) -> bool {
         self.progress_head.is_some()

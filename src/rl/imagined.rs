@@ -221,11 +221,8 @@ impl VecEnv for ImaginedEnv<'_> {
             let b = self.slots.len();
             let frames =
                 Tensor::<4>::from_data(TensorData::new(latest.clone(), [b, 3, s, s]), &self.device);
-            let p = m.reward.probability(frames.clone());
-            let progress = m
-                .progress
-                .and_then(|pr| m.reward.progress(pr.scale, frames))
-                .unwrap_or_else(|| vec![0.0; b]);
+            let (p, progress) = m.reward.score(frames, m.progress.map(|pr| pr.scale));
+            let progress = progress.unwrap_or_else(|| vec![0.0; b]);
             for ((slot, prob), potential) in self.slots.iter_mut().zip(p).zip(progress) {
                 slot.last_prob = prob;
                 slot.last_progress = potential;
@@ -279,10 +276,7 @@ impl VecEnv for ImaginedEnv<'_> {
             let next = m
                 .world_model
                 .predict(spec, context, encoded, &m.sampler, rng);
-            let p = m.reward.probability(next.clone());
-            let progress = m
-                .progress
-                .and_then(|pr| m.reward.progress(pr.scale, next.clone()));
+            let (p, progress) = m.reward.score(next.clone(), m.progress.map(|pr| pr.scale));
             let next = next.into_data().try_to_vec::<f32>().unwrap_or_default();
             let plane = 3 * s * s;
             for (j, &i) in alive.iter().enumerate() {

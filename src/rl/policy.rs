@@ -237,10 +237,15 @@ pub fn save(
     std::fs::write(&path, json).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// Reads a learned policy artifact's `policy.json` (its spec and budget), not its weights.
+pub fn read_file(dir: &Path) -> Result<PolicyFile, String> {
+    crate::data::read_json(&dir.join(crate::sim::policy::POLICY_FILE))
+}
+
 /// Loads a learned policy artifact.
 pub fn load(dir: &Path, device: &Device) -> Result<(PolicyFile, GaussianPolicy), String> {
     let path = dir.join(crate::sim::policy::POLICY_FILE);
-    let file: PolicyFile = crate::data::read_json(&path)?;
+    let file = read_file(dir)?;
     if file.kind != POLICY_TYPE {
         return Err(format!(
             "{}: type `{}` is not a learned policy",

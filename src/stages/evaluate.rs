@@ -389,8 +389,7 @@ fn real_episodes(path: &std::path::Path) -> Result<Option<u64>, StageError> {
     if !policy::is_learned(path) {
         return Ok(None);
     }
-    let file: policy::PolicyFile =
-        crate::data::read_json(&path.join(crate::sim::policy::POLICY_FILE)).map_err(failed)?;
+    let file = policy::read_file(path).map_err(failed)?;
     Ok(Some(file.budget.real_episodes))
 }
 

@@ -107,10 +107,10 @@ impl Stage for OnlinePpoStage {
             None => {
                 let input = ctx.input("budget")?;
                 if input.join(crate::sim::policy::POLICY_FILE).is_file() {
-                    let compared: policy::PolicyFile =
-                        crate::data::read_json(&input.join(crate::sim::policy::POLICY_FILE))
-                            .map_err(failed)?;
-                    compared.budget.real_episodes
+                    policy::read_file(input)
+                        .map_err(failed)?
+                        .budget
+                        .real_episodes
                 } else {
                     let table = crate::data::inspect::table_path(input);
                     let (_, episodes) = crate::data::trajectory::TrajectoryReader::read_all(&table)
