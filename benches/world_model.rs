@@ -15,7 +15,7 @@ use flywheel::model::LrSchedule;
 use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
 use flywheel::model::edm::Sampler;
 use flywheel::model::unet::{Activation, UNetConfig};
-use flywheel::model::world_model::{TrainSettings, Trainer, WorldModelSpec, windows};
+use flywheel::model::world_model::{ResidualBase, TrainSettings, Trainer, WorldModelSpec, windows};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
@@ -71,6 +71,7 @@ fn bench(activation: Activation) {
         context_noise: 0.1,
         micro_batches: 1,
         ema_decay: 0.0,
+        residual_base: ResidualBase::Clean,
     };
     let device = flywheel::model::default_device().autodiff();
     let mut trainer = Trainer::new(&spec, &device, 1);

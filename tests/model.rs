@@ -9,7 +9,9 @@ use flywheel::model::LrSchedule;
 use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
 use flywheel::model::edm::Sampler;
 use flywheel::model::unet::UNetConfig;
-use flywheel::model::world_model::{TrainSettings, Trainer, WorldModel, WorldModelSpec, windows};
+use flywheel::model::world_model::{
+    ResidualBase, TrainSettings, Trainer, WorldModel, WorldModelSpec, windows,
+};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
@@ -91,6 +93,7 @@ fn a_tiny_model_overfits_a_tiny_dataset() {
         context_noise: 0.0,
         micro_batches: 1,
         ema_decay: 0.0,
+        residual_base: ResidualBase::Clean,
     };
     let all = windows(&episodes);
     let mut trainer = Trainer::new(&spec, &device, 9);
@@ -126,6 +129,7 @@ fn training_resumed_from_a_checkpoint_continues_exactly() {
         context_noise: 0.1,
         micro_batches: 1,
         ema_decay: 0.0,
+        residual_base: ResidualBase::Clean,
     };
     let all = windows(&episodes);
     let run = |trainer: &mut Trainer, steps: usize| -> Vec<f32> {
@@ -173,14 +177,21 @@ fn own_and_reversed_action_error(
     let device = Device::flex();
     let picks = windows(episodes);
     let mut rng = Pcg64::seed_from_u64(0);
-    let own = batch(spec, episodes, &picks, 0.0, &mut rng);
+    let own = batch(spec, episodes, &picks, 0.0, ResidualBase::Clean, &mut rng);
     let mut reversed_episodes = episodes.to_vec();
     for ep in &mut reversed_episodes {
         for f in &mut ep.frames {
             f.action.iter_mut().for_each(|a| *a = -*a);
         }
     }
-    let reversed = batch(spec, &reversed_episodes, &picks, 0.0, &mut rng);
+    let reversed = batch(
+        spec,
+        &reversed_episodes,
+        &picks,
+        0.0,
+        ResidualBase::Clean,
+        &mut rng,
+    );
     let error = |b: &flywheel::model::world_model::Batch| -> f32 {
         let (target, context, actions) = b.tensors(spec, &device);
         let mut rng = Pcg64::seed_from_u64(1);
@@ -231,6 +242,7 @@ fn the_world_model_learns_what_actions_do() {
         context_noise: 0.0,
         micro_batches: 1,
         ema_decay: 0.0,
+        residual_base: ResidualBase::Clean,
     };
     let all = windows(&episodes);
     let mut trainer = Trainer::new(&spec, &device, 3);

@@ -589,6 +589,11 @@ fn gc_removes_what_no_pipeline_uses() {
     let out = p.ok(&["gc"]);
     assert!(out.contains("removed 1 artifacts"), "{out}");
     assert_eq!(locks(), 0, "released locks are pruned");
+    let runs = || std::fs::read_dir(p.path("artifacts/runs")).unwrap().count();
+    assert_eq!(runs(), 3);
+    let out = p.ok(&["gc", "--keep-runs", "1"]);
+    assert!(out.contains("removed 0 artifacts"), "{out}");
+    assert_eq!(runs(), 1, "old run records go: {out}");
     p.ok(&["run", "pipelines/p.yaml"]);
     assert_states(
         &p,

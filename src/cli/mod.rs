@@ -102,6 +102,10 @@ enum Command {
         /// List what would be deleted.
         #[arg(long)]
         dry_run: bool,
+        /// Keep this many of the newest run records (`runs/<id>/`, with their reports and
+        /// logs); older ones go, except a live run's.
+        #[arg(long, value_name = "N", default_value_t = 20)]
+        keep_runs: usize,
     },
     /// Summarise a trajectory table: episodes, success per behaviour policy, action statistics.
     Inspect {
@@ -264,6 +268,11 @@ fn open_store(root: &Path, access: Access) -> Result<Store> {
     };
     opened.map_err(|e| match e {
         crate::store::StoreError::NotAStore { .. } => Usage(e.to_string()).into(),
+        // The place the user named cannot hold a store (unwritable, under a file, ...): a bad
+        // argument, not a failed run.
+        crate::store::StoreError::Io { .. } => {
+            Usage(format!("cannot use {} as a store: {e}", root.display())).into()
+        }
         other => anyhow::Error::new(other).context(format!("opening store {}", root.display())),
     })
 }
@@ -344,7 +353,8 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             pipelines,
             store,
             dry_run,
-        } => gc(&registry, pipelines, store, dry_run),
+            keep_runs,
+        } => gc(&registry, pipelines, store, dry_run, keep_runs),
         Command::Inspect { dataset } => inspect(&dataset),
         Command::Ingest {
             format,
@@ -532,6 +542,7 @@ fn gc(
     pipelines: Vec<PathBuf>,
     store: Option<PathBuf>,
     dry_run: bool,
+    keep_runs: usize,
 ) -> Result<ExitCode> {
     let pipelines = if pipelines.is_empty() {
         let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
@@ -605,6 +616,13 @@ fn gc(
         println!("{verb} {}", leftover.display());
         if !dry_run {
             let _ = std::fs::remove_dir_all(&leftover);
+        }
+    }
+    // The newest record stays whatever `keep_runs` says: `status` and gc itself read it.
+    for run in runner::stale_runs(&store, keep_runs.max(1)) {
+        println!("{verb} {}", run.display());
+        if !dry_run {
+            let _ = std::fs::remove_dir_all(&run);
         }
     }
     if !dry_run {

@@ -74,17 +74,48 @@ pub fn read(source: &Source, path: &Path, options: &Options) -> Result<Dataset, 
             message: format!("image_size {:?} is outside 1..=4096", options.image_size),
         });
     }
-    match source {
-        Source::Lerobot(mapping) => lerobot::read(path, mapping, options),
-        Source::Mcap(mapping) => mcap::read(path, mapping, options),
+    let dataset = match source {
+        Source::Lerobot(mapping) => lerobot::read(path, mapping, options)?,
+        Source::Mcap(mapping) => mcap::read(path, mapping, options)?,
         Source::Parquet(_) => {
             let mut dataset = load(path)?;
             if let Some(size) = options.image_size {
                 dataset = resized(dataset, size);
             }
-            Ok(dataset)
+            dataset
+        }
+    };
+    checked(dataset, path)
+}
+
+/// What every source must give: at least one transition, and finite actions and rewards.
+fn checked(dataset: Dataset, path: &Path) -> Result<Dataset, DataError> {
+    let invalid = |message: String| DataError::Invalid {
+        path: path.to_path_buf(),
+        message,
+    };
+    if !dataset.episodes.iter().any(|e| e.frames.len() > 1) {
+        return Err(invalid(format!(
+            "no transitions: {} episodes with {} frames in all",
+            dataset.episodes.len(),
+            dataset
+                .episodes
+                .iter()
+                .map(|e| e.frames.len())
+                .sum::<usize>()
+        )));
+    }
+    for e in &dataset.episodes {
+        for (i, f) in e.frames.iter().enumerate() {
+            if let Some(field) = f.non_finite() {
+                return Err(invalid(format!(
+                    "episode {} frame {i}: `{field}` holds a non-finite value",
+                    e.index
+                )));
+            }
         }
     }
+    Ok(dataset)
 }
 
 fn resized(mut dataset: Dataset, [height, width]: [u32; 2]) -> Dataset {
@@ -374,6 +405,36 @@ mod tests {
         let err = merge(vec![("one".into(), one), ("wide".into(), wide)]).unwrap_err();
         assert!(
             err.contains("`wide`") && err.contains("frame size"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_source_without_transitions_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = episode_from_steps(0, "t", "p", 10.0, vec![step(0.0, false)]);
+        let meta = ingested_meta(
+            std::slice::from_ref(&e),
+            [1, 1],
+            10.0,
+            vec![],
+            vec!["x".into()],
+        );
+        let path = dir.path().join("one_frame.parquet");
+        save(
+            Dataset {
+                meta,
+                episodes: vec![e],
+            },
+            &path,
+        )
+        .unwrap();
+        let source = Source::Parquet(ParquetSource {});
+        let err = read(&source, &path, &Options::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("one_frame.parquet") && err.contains("no transitions"),
             "{err}"
         );
     }

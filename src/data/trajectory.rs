@@ -98,6 +98,20 @@ pub struct Frame {
     pub terminal: bool,
 }
 
+impl Frame {
+    /// The first field that holds NaN or infinity where a number is needed: `action` or
+    /// `reward`. (`state` may hold NaN: imagined frames have no state.)
+    pub fn non_finite(&self) -> Option<&'static str> {
+        if self.action.iter().any(|v| !v.is_finite()) {
+            Some("action")
+        } else if !self.reward.is_finite() {
+            Some("reward")
+        } else {
+            None
+        }
+    }
+}
+
 /// An episode: consecutive rows with one `episode_index`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Episode {
@@ -335,6 +349,15 @@ impl TrajectoryWriter {
             if f.action.len() != m.action_names.len() {
                 return Err(bad("action", f.action.len(), m.action_names.len()));
             }
+            if let Some(field) = f.non_finite() {
+                return Err(invalid(
+                    &self.path,
+                    format!(
+                        "episode {} frame {i}: `{field}` holds a non-finite value",
+                        e.index
+                    ),
+                ));
+            }
         }
         if !m.tasks.contains(&e.task) {
             return Err(invalid(
@@ -480,6 +503,10 @@ pub struct TrajectoryReader {
     /// Episodes completed by the last batch, not yet handed out.
     ready: std::collections::VecDeque<Episode>,
     done: bool,
+    /// Rows read before the current batch (for errors that name a row).
+    rows_before: usize,
+    /// Episode indices already completed: an index that comes back is an error.
+    seen: std::collections::HashSet<i64>,
 }
 
 impl TrajectoryReader {
@@ -522,6 +549,8 @@ impl TrajectoryReader {
             carry: None,
             ready: Default::default(),
             done: false,
+            rows_before: 0,
+            seen: Default::default(),
         })
     }
 
@@ -571,6 +600,7 @@ impl TrajectoryReader {
     /// Appends a batch's rows to episodes; returns the episodes completed by it.
     fn absorb(&mut self, batch: &RecordBatch) -> Result<Vec<Episode>, DataError> {
         let ep: &Int64Array = self.column(batch, col::EPISODE_INDEX)?;
+        let frame_index: &Int64Array = self.column(batch, col::FRAME_INDEX)?;
         let task: &StringArray = self.column(batch, col::TASK)?;
         let policy: &StringArray = self.column(batch, col::POLICY)?;
         let seed: &UInt64Array = self.column(batch, col::EPISODE_SEED)?;
@@ -593,7 +623,18 @@ impl TrajectoryReader {
             if self.carry.as_ref().is_some_and(|e| e.index != index)
                 && let Some(e) = self.carry.take()
             {
+                self.seen.insert(e.index);
                 finished.push(e);
+            }
+            let file_row = self.rows_before + row;
+            if self.seen.contains(&index) {
+                return Err(invalid(
+                    &self.path,
+                    format!(
+                        "row {file_row}: episode {index} continues after another episode; \
+                         an episode's rows must be contiguous"
+                    ),
+                ));
             }
             let episode = self.carry.get_or_insert_with(|| Episode {
                 index,
@@ -634,6 +675,18 @@ impl TrajectoryReader {
                     ));
                 }
             };
+            let expected = episode.frames.len();
+            if frame_index.value(row) != expected as i64 {
+                return Err(invalid(
+                    &self.path,
+                    format!(
+                        "row {file_row}: episode {index} has `{}` {} where {expected} comes next \
+                         (rows must be in time order)",
+                        col::FRAME_INDEX,
+                        frame_index.value(row)
+                    ),
+                ));
+            }
             let frame = Frame {
                 image,
                 state: state[row * sd..(row + 1) * sd].to_vec(),
@@ -643,9 +696,19 @@ impl TrajectoryReader {
                 success: success.value(row),
                 terminal: terminal.value(row),
             };
+            if let Some(field) = frame.non_finite() {
+                return Err(invalid(
+                    &self.path,
+                    format!(
+                        "row {file_row}: episode {index} frame {expected}: `{field}` holds a \
+                         non-finite value"
+                    ),
+                ));
+            }
             episode.success |= frame.success && !frame.terminal;
             episode.frames.push(frame);
         }
+        self.rows_before += batch.num_rows();
         Ok(finished)
     }
 }
@@ -679,5 +742,115 @@ impl Iterator for TrajectoryReader {
                 },
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::frames::Rgb;
+    use crate::data::ingest::{Step, episode_from_steps, ingested_meta};
+
+    fn step(action: f32) -> Step {
+        Step {
+            image: Rgb {
+                width: 1,
+                height: 1,
+                pixels: vec![1, 2, 3],
+            },
+            state: vec![],
+            action: vec![action],
+            reward: 0.0,
+            success: false,
+        }
+    }
+
+    fn episode(index: i64, actions: &[f32]) -> Episode {
+        episode_from_steps(
+            index,
+            "t",
+            "p",
+            10.0,
+            actions.iter().map(|&a| step(a)).collect(),
+        )
+    }
+
+    fn table(dir: &Path, episodes: &[Episode]) -> PathBuf {
+        let meta = ingested_meta(episodes, [1, 1], 10.0, vec![], vec!["x".into()]);
+        let path = dir.join("t.parquet");
+        let mut writer = TrajectoryWriter::create(&path, meta).unwrap();
+        for e in episodes {
+            writer.write(e.clone()).unwrap();
+        }
+        writer.finish().unwrap();
+        path
+    }
+
+    /// Rewrites a table with its rows in the order `rows` (same schema and metadata).
+    fn reorder(path: &Path, rows: &[u32]) {
+        let builder = ParquetRecordBatchReaderBuilder::try_new(File::open(path).unwrap()).unwrap();
+        let schema = builder.schema().clone();
+        let batches: Vec<RecordBatch> = builder.build().unwrap().map(Result::unwrap).collect();
+        let all = arrow::compute::concat_batches(&schema, &batches).unwrap();
+        let indices = arrow::array::UInt32Array::from(rows.to_vec());
+        let columns = all
+            .columns()
+            .iter()
+            .map(|c| arrow::compute::take(c, &indices, None).unwrap())
+            .collect();
+        let out = RecordBatch::try_new(schema.clone(), columns).unwrap();
+        let mut writer = ArrowWriter::try_new(File::create(path).unwrap(), schema, None).unwrap();
+        writer.write(&out).unwrap();
+        writer.close().unwrap();
+    }
+
+    fn read_error(path: &Path) -> String {
+        match TrajectoryReader::read_all(path) {
+            Ok(_) => panic!("{} was read", path.display()),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn rows_out_of_time_order_are_refused_with_their_row() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = table(dir.path(), &[episode(0, &[0.1, 0.2, 0.3])]);
+        assert_eq!(
+            TrajectoryReader::read_all(&path).unwrap().1[0].frames.len(),
+            3
+        );
+        reorder(&path, &[2, 1, 0]);
+        let e = read_error(&path);
+        assert!(e.contains("row 0") && e.contains("time order"), "{e}");
+    }
+
+    #[test]
+    fn an_episode_split_by_another_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = table(
+            dir.path(),
+            &[episode(0, &[0.1, 0.2]), episode(1, &[0.3, 0.4])],
+        );
+        reorder(&path, &[0, 2, 3, 1]);
+        let e = read_error(&path);
+        assert!(e.contains("row 3") && e.contains("contiguous"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_actions_are_never_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let meta = ingested_meta(
+            &[episode(0, &[0.0, 0.0])],
+            [1, 1],
+            10.0,
+            vec![],
+            vec!["x".into()],
+        );
+        let mut writer = TrajectoryWriter::create(&dir.path().join("t.parquet"), meta).unwrap();
+        let e = writer
+            .write(episode(0, &[0.0, f32::NAN, 0.0]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("frame 1") && e.contains("`action`"), "{e}");
     }
 }

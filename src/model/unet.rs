@@ -61,7 +61,25 @@ impl Activation {
 }
 
 impl UNetConfig {
+    /// What can be checked before the frame size is known.
+    pub fn validate_shape(
+        channels: &[usize],
+        blocks: usize,
+        cond_dim: usize,
+    ) -> Result<(), String> {
+        if channels.is_empty() || channels.iter().any(|c| *c == 0 || c % 8 != 0) {
+            return Err(format!(
+                "channels {channels:?} must be non-empty multiples of 8"
+            ));
+        }
+        if blocks == 0 || cond_dim == 0 {
+            return Err("blocks and cond_dim must be at least 1".into());
+        }
+        Ok(())
+    }
+
     pub fn validate(&self, image_size: usize) -> Result<(), String> {
+        Self::validate_shape(&self.channels, self.blocks, self.cond_dim)?;
         if self.channels.is_empty() || self.channels.iter().any(|c| *c == 0 || c % 8 != 0) {
             return Err(format!(
                 "channels {:?} must be non-empty multiples of 8",

@@ -47,6 +47,23 @@ pub struct TrainSettings {
     /// Decay of the exponential moving average of the weights that is saved in place of the
     /// last iterate; 0 keeps the last iterate.
     pub ema_decay: f32,
+    /// Which frame a residual target is the change from (with `predict_residual`).
+    pub residual_base: ResidualBase,
+}
+
+/// What a residual world model is trained to add its prediction to. Imagination adds it to the
+/// last frame the model sees, which is its own, imperfect, prediction; training with
+/// `context_noise` shows it a noised last frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ResidualBase {
+    /// The change from the clean last frame: the noise in the context is not the model's to
+    /// undo, so an error in its input carries into its output unchanged.
+    #[default]
+    Clean,
+    /// The change from the (noised) last frame the model sees, as imagination uses it: the
+    /// target includes undoing the noise, so the model learns to correct its input.
+    Seen,
 }
 
 impl WorldModelSpec {
@@ -143,6 +160,7 @@ pub fn batch(
     episodes: &[Episode],
     picks: &[Window],
     context_noise: f32,
+    residual_base: ResidualBase,
     rng: &mut Pcg64,
 ) -> Batch {
     let mut b = Batch {
@@ -151,23 +169,32 @@ pub fn batch(
         action: Vec::new(),
         size: picks.len(),
     };
+    let plane = 3 * spec.image_size * spec.image_size;
     for w in picks {
         let ep = &episodes[w.episode];
-        let start = b.target.len();
-        push_frame(&ep.frames[w.t + 1].image, spec.image_size, &mut b.target);
-        if spec.predict_residual {
-            let mut current = Vec::with_capacity(b.target.len() - start);
-            push_frame(&ep.frames[w.t].image, spec.image_size, &mut current);
-            for (v, c) in b.target[start..].iter_mut().zip(current) {
-                *v -= c;
-            }
-        }
-        let start = b.context.len();
+        let context_start = b.context.len();
         context_of(spec, ep, w.t, &mut b.context);
         if context_noise > 0.0 {
             let level = rng.random_range(0.0..context_noise);
-            for v in &mut b.context[start..] {
+            for v in &mut b.context[context_start..] {
                 *v += level * rng.sample::<f32, _>(rand_distr::StandardNormal);
+            }
+        }
+        let start = b.target.len();
+        push_frame(&ep.frames[w.t + 1].image, spec.image_size, &mut b.target);
+        if spec.predict_residual {
+            let mut base = Vec::with_capacity(plane);
+            match residual_base {
+                ResidualBase::Clean => {
+                    push_frame(&ep.frames[w.t].image, spec.image_size, &mut base)
+                }
+                ResidualBase::Seen => {
+                    let last = context_start + (spec.context_frames - 1) * plane;
+                    base.extend_from_slice(&b.context[last..last + plane]);
+                }
+            }
+            for (v, c) in b.target[start..].iter_mut().zip(base) {
+                *v -= c;
             }
         }
         spec.encoder
@@ -241,7 +268,14 @@ impl Trainer {
         let picks: Vec<Window> = (0..settings.batch_size)
             .map(|_| all[rng.random_range(0..all.len())])
             .collect();
-        let b = batch(spec, episodes, &picks, settings.context_noise, &mut rng);
+        let b = batch(
+            spec,
+            episodes,
+            &picks,
+            settings.context_noise,
+            settings.residual_base,
+            &mut rng,
+        );
         let (target, context, action) = b.tensors(spec, device);
         let model = self
             .model

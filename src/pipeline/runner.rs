@@ -484,6 +484,26 @@ pub fn last_run(store: &Store) -> Option<RunRecord> {
     None
 }
 
+/// The run records beyond the newest `keep`, oldest first, that no live run holds: what
+/// `gc --keep-runs` removes. (A record whose run is alive is never listed.)
+pub fn stale_runs(store: &Store, keep: usize) -> Vec<PathBuf> {
+    let runs = store.runs_dir();
+    let Ok(entries) = fs::read_dir(&runs) else {
+        return Vec::new();
+    };
+    let mut dirs: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
+        .map(|e| e.path())
+        .collect();
+    // Run ids start with their UTC start time, so names sort by age.
+    dirs.sort();
+    let old = dirs.len().saturating_sub(keep);
+    dirs.truncate(old);
+    dirs.retain(|dir| run_is_dead(dir));
+    dirs
+}
+
 fn run_is_dead(dir: &Path) -> bool {
     match File::open(dir.join("alive.lock")) {
         Ok(f) => {

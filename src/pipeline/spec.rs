@@ -417,9 +417,32 @@ fn first_line(message: &str) -> String {
         .strip_prefix("line ")
         .and_then(|rest| rest.split_once(": "))
     {
-        Some((position, rest)) if position.contains(" column ") => rest.to_owned(),
-        _ => line.to_owned(),
+        Some((position, rest)) if position.contains(" column ") => plain(rest),
+        _ => plain(line),
     }
+}
+
+/// The parser's messages in the user's terms: no advice about its own options or debug dumps
+/// of its types.
+fn plain(message: &str) -> String {
+    if let Some(key) = message
+        .strip_prefix("duplicate mapping key: ")
+        .and_then(|rest| rest.split(", set DuplicateKeyPolicy").next())
+    {
+        return format!("duplicate key `{key}` (a mapping may name each key once)");
+    }
+    if let Some(rest) = message.strip_prefix("budget breached: ") {
+        let depth = rest
+            .strip_prefix("Depth { depth: ")
+            .and_then(|d| d.strip_suffix(" }"));
+        return match depth {
+            Some(depth) => {
+                format!("the document nests {depth} levels deep, more than a pipeline may")
+            }
+            None => "the document is larger or deeper than a pipeline may be".to_owned(),
+        };
+    }
+    message.to_owned()
 }
 
 /// Applies `--set` overrides to a parsed spec.
@@ -510,6 +533,24 @@ mod tests {
     }
 
     #[test]
+    fn parser_messages_speak_of_the_document_not_the_parser() {
+        let dup = parse(Path::new("t.yaml"), "name: a\nname: b\nstages: {}\n").unwrap_err();
+        let dup = dup.to_string();
+        assert!(dup.starts_with("t.yaml:2:1: duplicate key `name`"), "{dup}");
+        assert!(!dup.contains("DuplicateKeyPolicy"), "{dup}");
+        let deep = format!(
+            "name: a\nstages: {{x: {{kind: echo, params: {{v: {}{}}}}}}}\n",
+            "[".repeat(70),
+            "]".repeat(70)
+        );
+        let deep = parse(Path::new("t.yaml"), &deep).unwrap_err().to_string();
+        assert!(
+            deep.contains("levels deep") && !deep.contains("Depth {"),
+            "{deep}"
+        );
+    }
+
+    #[test]
     fn overrides_set_nested_params_and_seeds() {
         let mut spec = parse(Path::new("t.yaml"), SPEC).unwrap();
         let overrides: Vec<Override> = [
@@ -546,10 +587,7 @@ mod tests {
             "name: t\nstages:\n  a: {kind: echo}\n  a: {kind: echo}\n",
         )
         .unwrap_err();
-        assert!(
-            err.to_string().contains("duplicate mapping key: a"),
-            "{err}"
-        );
+        assert!(err.to_string().contains("duplicate key `a`"), "{err}");
         assert_eq!(err.pos.line, 4);
     }
 }

@@ -15,7 +15,9 @@ use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
 use crate::model::action_encoding::{ActionEncoder, EncodingKind};
 use crate::model::unet::{Activation, UNetConfig};
-use crate::model::world_model::{TrainSettings, Trainer, WorldModel, WorldModelSpec, windows};
+use crate::model::world_model::{
+    ResidualBase, TrainSettings, Trainer, WorldModel, WorldModelSpec, windows,
+};
 use crate::model::{LrSchedule, WeightAverage};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::store::StateWriter;
@@ -40,6 +42,10 @@ pub struct TrainWorldModelParams {
     /// Max std of the noise added to context frames in training (WoVR; 0 turns it off).
     #[serde(default = "context_noise")]
     pub context_noise: f32,
+    /// With `predict_residual`: the change from the `clean` last frame, or from the noised
+    /// one the model `seen`s, which is what imagination adds its prediction to.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub residual_base: ResidualBase,
     #[serde(default = "two_hot")]
     pub action_encoding: EncodingKind,
     #[serde(default = "bins")]
@@ -179,6 +185,9 @@ impl Stage for TrainWorldModelStage {
             return Err(format!("ema_decay must be in [0, 1), not {}", p.ema_decay));
         }
         super::positive("lr", p.lr)?;
+        if !p.fine_tune {
+            UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)?;
+        }
         if p.action_bins == 0 || p.micro_batches == 0 {
             return Err("action_bins and micro_batches must be at least 1".into());
         }
@@ -254,6 +263,7 @@ impl Stage for TrainWorldModelStage {
             context_noise: p.context_noise,
             micro_batches: p.micro_batches,
             ema_decay: p.ema_decay,
+            residual_base: p.residual_base,
         };
         let all = windows(&episodes);
         if all.is_empty() {
