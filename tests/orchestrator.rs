@@ -941,10 +941,10 @@ fn the_smoke_pipeline_runs() {
 }
 
 #[test]
-fn the_smoke_pipeline_gives_the_same_models_twice() {
+fn the_smoke_pipeline_gives_the_same_artifacts_twice() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let pipeline = root.join("pipelines/smoke.yaml");
-    let results: Vec<(String, String, String, Vec<String>)> = (0..2)
+    let results: Vec<(Vec<String>, Vec<String>)> = (0..2)
         .map(|_| {
             let p = Project::new();
             let store = p.path("store");
@@ -956,34 +956,39 @@ fn the_smoke_pipeline_gives_the_same_models_twice() {
                 "--jobs",
                 "2",
             ]);
-            let read = |stage: &str, file: &str| -> String {
-                let dir = std::fs::read_dir(store.join(stage))
-                    .unwrap()
-                    .filter_map(|e| e.ok())
-                    .find(|e| !e.file_name().to_string_lossy().starts_with('.'))
-                    .unwrap()
-                    .path();
-                std::fs::read_to_string(dir.join(file)).unwrap()
-            };
             // Every artifact's fingerprint: a stage's includes the content digests of its
-            // inputs, so equal names mean every weights file upstream was byte-identical.
-            // Except `report`'s: it reads evaluate's summary, which holds the wall-clock cost
-            // per step of each policy (and Rerun recordings, whose chunk ids are time-based).
-            let mut artifacts: Vec<String> = walk_artifacts(&store)
-                .into_iter()
-                .filter(|a| !a.starts_with("report/"))
-                .collect();
+            // inputs, so equal names mean every file upstream was byte-identical, `report`'s
+            // included (it reads evaluate's summary beside its Rerun recording).
+            let mut artifacts = walk_artifacts(&store);
             artifacts.sort();
-            (
-                read("reward", "model/metrics.json"),
-                read("fidelity", "report/fidelity.json"),
-                read("evaluate", "summary/summary.json"),
-                artifacts,
-            )
+            // And every file of every artifact but the Rerun views (whose chunk ids are the
+            // SDK's, from the clock): weights, tables, MCAP copies, metrics, summaries.
+            let mut files = Vec::new();
+            for artifact in &artifacts {
+                let manifest: Value = serde_json::from_str(
+                    &std::fs::read_to_string(store.join(artifact).join("manifest.json")).unwrap(),
+                )
+                .unwrap();
+                for output in manifest["outputs"].as_object().unwrap().values() {
+                    for f in output["files"].as_array().unwrap() {
+                        let path = f["path"].as_str().unwrap();
+                        if !path.ends_with(".rrd") {
+                            files.push(format!("{artifact}/{path} {}", f["digest"]));
+                        }
+                    }
+                }
+            }
+            (artifacts, files)
         })
         .collect();
-    assert!(results[0].3.len() > 10, "{:?}", results[0].3);
-    assert_eq!(results[0], results[1]);
+    assert!(results[0].0.len() > 10, "{:?}", results[0].0);
+    assert!(
+        results[0].1.iter().any(|f| f.contains(".mcap ")),
+        "{:?}",
+        results[0].1
+    );
+    assert_eq!(results[0].1, results[1].1);
+    assert_eq!(results[0].0, results[1].0);
 }
 
 /// `stage/fingerprint` of every artifact in a store.

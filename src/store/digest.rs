@@ -42,8 +42,34 @@ fn list_files(root: &Path, rel: &Path) -> Result<Vec<PathBuf>, StoreError> {
     Ok(out)
 }
 
-/// Digests one output (`root/name`, a file or a directory) into its manifest entry.
+/// Rerun recordings (`.rrd`) are views of an artifact, not its data: the Rerun SDK stamps
+/// every chunk and row with an id made of the wall-clock time and randomness, so the same
+/// data never gives the same bytes twice. Their files are listed and verified like any other,
+/// but an artifact's output digest, which the fingerprints of the stages downstream hash, leaves
+/// them out: two runs that compute the same data get the same digests and the same
+/// fingerprints downstream.
+pub fn is_view(path: &str) -> bool {
+    path.ends_with(".rrd")
+}
+
+/// Digests one output of an artifact (`root/name`, a file or a directory) into its manifest
+/// entry: every file with its own digest, and the output's digest over all but the views.
 pub fn digest_output(root: &Path, name: &str) -> Result<OutputEntry, StoreError> {
+    let entry = digest_files(root, name)?;
+    let data: Vec<FileEntry> = entry
+        .files
+        .iter()
+        .filter(|f| !is_view(&f.path))
+        .cloned()
+        .collect();
+    Ok(OutputEntry {
+        digest: combine(&data),
+        files: entry.files,
+    })
+}
+
+/// Every file of `root/name` and the digest over all of them.
+fn digest_files(root: &Path, name: &str) -> Result<OutputEntry, StoreError> {
     let files = list_files(root, Path::new(name))?;
     let files: Vec<FileEntry> = files
         .par_iter()
@@ -80,7 +106,8 @@ fn combine(files: &[FileEntry]) -> String {
     hasher.finalize().to_hex().to_string()
 }
 
-/// The digest of a user file or directory named by a `file:` input.
+/// The digest of a user file or directory named by a `file:` input (every file counts: a
+/// user's own recording is the user's data).
 pub fn digest_path(path: &Path) -> Result<String, StoreError> {
     let parent = path.parent().unwrap_or(Path::new("."));
     let name = path.file_name().ok_or_else(|| StoreError::Invalid {
@@ -92,7 +119,7 @@ pub fn digest_path(path: &Path) -> Result<String, StoreError> {
     } else {
         parent
     };
-    Ok(digest_output(parent, &name.to_string_lossy())?.digest)
+    Ok(digest_files(parent, &name.to_string_lossy())?.digest)
 }
 
 /// Checks that every file of a manifest exists with its size and digest, and that the
