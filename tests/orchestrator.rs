@@ -944,7 +944,7 @@ fn the_smoke_pipeline_runs() {
 fn the_smoke_pipeline_gives_the_same_artifacts_twice() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let pipeline = root.join("pipelines/smoke.yaml");
-    let results: Vec<(Vec<String>, Vec<String>)> = (0..2)
+    let results: Vec<(Vec<String>, Vec<String>, serde_json::Map<String, Value>)> = (0..2)
         .map(|_| {
             let p = Project::new();
             let store = p.path("store");
@@ -978,7 +978,8 @@ fn the_smoke_pipeline_gives_the_same_artifacts_twice() {
                     }
                 }
             }
-            (artifacts, files)
+            let golden = golden_entries(&store, &artifacts);
+            (artifacts, files, golden)
         })
         .collect();
     assert!(results[0].0.len() > 10, "{:?}", results[0].0);
@@ -989,6 +990,103 @@ fn the_smoke_pipeline_gives_the_same_artifacts_twice() {
     );
     assert_eq!(results[0].1, results[1].1);
     assert_eq!(results[0].0, results[1].0);
+    check_golden(&results[0].2);
+}
+
+/// The committed per-stage outputs of `pipelines/smoke.yaml`: a kind whose code changes what
+/// it computes without a `VERSION` bump would leave its fingerprint as it was and serve stale
+/// artifacts from every store that holds it. This test catches that: a stage with its golden
+/// fingerprint (same kind version, params and input digests) must give its golden output
+/// digests. After a deliberate change (with its `VERSION` bumped), rewrite the file with
+/// `FLYWHEEL_BLESS=1 cargo test --release --test orchestrator same_artifacts`. Float results
+/// depend on the CPU's vector units, so the comparison runs where the file was written
+/// (`platform`) and says so where it cannot.
+const GOLDEN: &str = "tests/golden/smoke.json";
+
+fn platform() -> String {
+    let mut features = vec![std::env::consts::ARCH.to_owned()];
+    #[cfg(target_arch = "x86_64")]
+    for (name, present) in [
+        ("avx2", std::arch::is_x86_feature_detected!("avx2")),
+        ("fma", std::arch::is_x86_feature_detected!("fma")),
+        ("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
+    ] {
+        if present {
+            features.push(name.to_owned());
+        }
+    }
+    features.join("+")
+}
+
+/// stage -> {kind, version, fingerprint, outputs: {name: digest}} of a store's manifests.
+fn golden_entries(store: &Path, artifacts: &[String]) -> serde_json::Map<String, Value> {
+    let mut out = serde_json::Map::new();
+    for artifact in artifacts {
+        let manifest: Value = serde_json::from_str(
+            &std::fs::read_to_string(store.join(artifact).join("manifest.json")).unwrap(),
+        )
+        .unwrap();
+        let outputs: serde_json::Map<String, Value> = manifest["outputs"]
+            .as_object()
+            .unwrap()
+            .iter()
+            .map(|(name, o)| (name.clone(), o["digest"].clone()))
+            .collect();
+        out.insert(
+            manifest["stage"].as_str().unwrap().to_owned(),
+            serde_json::json!({
+                "kind": manifest["kind"],
+                "version": manifest["fingerprint_parts"]["kind_version"],
+                "fingerprint": manifest["fingerprint"],
+                "outputs": outputs,
+            }),
+        );
+    }
+    out
+}
+
+fn check_golden(current: &serde_json::Map<String, Value>) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(GOLDEN);
+    if std::env::var_os("FLYWHEEL_BLESS").is_some() {
+        let file = serde_json::json!({"platform": platform(), "stages": current});
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, serde_json::to_string_pretty(&file).unwrap() + "\n").unwrap();
+        eprintln!("wrote {}", path.display());
+        return;
+    }
+    let golden: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    if golden["platform"] != platform() {
+        eprintln!(
+            "{GOLDEN} was written on {}, this is {}: its digests are not compared here",
+            golden["platform"],
+            platform()
+        );
+        return;
+    }
+    let mut problems = Vec::new();
+    for (stage, now) in current {
+        let Some(then) = golden["stages"].get(stage) else {
+            problems.push(format!("{stage}: not in {GOLDEN}"));
+            continue;
+        };
+        if then["fingerprint"] != now["fingerprint"] {
+            problems.push(format!(
+                "{stage}: its fingerprint changed (a param, an input or a VERSION): re-bless"
+            ));
+        } else if then["outputs"] != now["outputs"] {
+            problems.push(format!(
+                "{stage}: kind `{}` VERSION {} computes other outputs from the same inputs and \
+                 params: its code changed what it computes, so bump its VERSION (then re-bless)",
+                now["kind"].as_str().unwrap_or("?"),
+                now["version"]
+            ));
+        }
+    }
+    assert!(
+        problems.is_empty(),
+        "{GOLDEN} (rewrite with FLYWHEEL_BLESS=1 once every VERSION that must move has moved):\n{}",
+        problems.join("\n")
+    );
 }
 
 /// `stage/fingerprint` of every artifact in a store.
