@@ -39,6 +39,7 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
+      residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
       # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
@@ -83,7 +84,7 @@ stages:
   finetune:
     kind: train_world_model
     inputs: {data: fold.data, init: world_model.model}
-    params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
+    params: {residual_base: clean, fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
   reward_round:
     kind: train_reward
     inputs: {data: fold.data, heldout: heldout.data, world_model: finetune.model}

@@ -32,6 +32,7 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
+      residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
       # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
@@ -77,7 +78,7 @@ stages:
     kind: train_world_model
     inputs: {data: fold.data, init: world_model.model}
     # push.yaml's fine-tuning before it took the weight average (as measured here).
-    params: {fine_tune: true, steps: 300, batch_size: 16}
+    params: {residual_base: clean, fine_tune: true, steps: 300, batch_size: 16}
   fidelity_no_average:
     kind: world_model_eval
     inputs: {world_model: finetune@1.model, reward: reward.model, heldout: heldout.data}
@@ -85,7 +86,7 @@ stages:
   ft_average:
     kind: train_world_model
     inputs: {data: fold@1.data, init: world_model.model}
-    params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
+    params: {residual_base: clean, fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
   fidelity_average:
     kind: world_model_eval
     inputs: {world_model: ft_average.model, reward: reward.model, heldout: heldout.data}
@@ -93,7 +94,7 @@ stages:
   ft_average_slow:
     kind: train_world_model
     inputs: {data: fold@1.data, init: world_model.model}
-    params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995, lr: 1.0e-4}
+    params: {residual_base: clean, fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995, lr: 1.0e-4}
   fidelity_average_slow:
     kind: world_model_eval
     inputs: {world_model: ft_average_slow.model, reward: reward.model, heldout: heldout.data}
@@ -101,7 +102,7 @@ stages:
   ft_pretrain_rate:
     kind: train_world_model
     inputs: {data: fold@1.data, init: world_model.model}
-    params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995, lr: 2.0e-3}
+    params: {residual_base: clean, fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995, lr: 2.0e-3}
   fidelity_pretrain_rate:
     kind: world_model_eval
     inputs: {world_model: ft_pretrain_rate.model, reward: reward.model, heldout: heldout.data}

@@ -34,11 +34,11 @@ stages:
     inputs: {data: collect.data}
     params: {demonstrations: [expert, noisy_expert_0.3], steps: 2000}
 
-  # push.yaml's world model (residual from the clean last frame) and its judges.
+  # push.yaml's world model before VERSION 2 (residual from the clean last frame) and its judges.
   world_model:
     kind: train_world_model
     inputs: {data: collect.data}
-    params: {steps: 2400, batch_size: 16, lr: 2.0e-3, ema_decay: 0.995, channels: [16, 32], cond_dim: 32, context_frames: 4}
+    params: {residual_base: clean, steps: 2400, batch_size: 16, lr: 2.0e-3, ema_decay: 0.995, channels: [16, 32], cond_dim: 32, context_frames: 4}
   reward:
     kind: train_reward
     inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}

@@ -40,7 +40,7 @@ stages:
   world_model:
     kind: train_world_model
     inputs: {data: collect.data}
-    params: {steps: 2400, batch_size: 16, lr: 2.0e-3, ema_decay: 0.995, channels: [16, 32], cond_dim: 32, context_frames: 4}
+    params: {residual_base: clean, steps: 2400, batch_size: 16, lr: 2.0e-3, ema_decay: 0.995, channels: [16, 32], cond_dim: 32, context_frames: 4}
   bc:
     kind: pretrain_policy
     inputs: {data: collect.data}

@@ -31,6 +31,7 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
+      residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
       channels: [16, 32]

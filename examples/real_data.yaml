@@ -33,4 +33,4 @@ stages:
   world_model:
     kind: train_world_model
     inputs: {data: ingest.data}
-    params: {steps: 2400, batch_size: 16, channels: [16, 32], context_frames: 4}
+    params: {residual_base: clean, steps: 2400, batch_size: 16, channels: [16, 32], context_frames: 4}

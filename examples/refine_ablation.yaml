@@ -38,6 +38,7 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
+      residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
       # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default

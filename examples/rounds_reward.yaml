@@ -35,6 +35,7 @@ stages:
     kind: train_world_model
     inputs: {data: collect.data}
     params:
+      residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
       # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
@@ -80,7 +81,7 @@ stages:
     kind: train_world_model
     inputs: {data: fold.data, init: world_model.model}
     # push.yaml's fine-tuning before it took the weight average (as measured here).
-    params: {fine_tune: true, steps: 300, batch_size: 16}
+    params: {residual_base: clean, fine_tune: true, steps: 300, batch_size: 16}
   reward_round:
     kind: train_reward
     inputs: {data: fold.data, heldout: heldout.data, world_model: finetune.model}

@@ -58,11 +58,12 @@ pub struct TrainSettings {
 #[serde(rename_all = "snake_case")]
 pub enum ResidualBase {
     /// The change from the clean last frame: the noise in the context is not the model's to
-    /// undo, so an error in its input carries into its output unchanged.
-    #[default]
+    /// undo, so an error in its input carries into its output unchanged (the ghost trails of
+    /// earlier models; kept to reproduce their studies).
     Clean,
     /// The change from the (noised) last frame the model sees, as imagination uses it: the
     /// target includes undoing the noise, so the model learns to correct its input.
+    #[default]
     Seen,
 }
 
@@ -532,4 +533,94 @@ pub struct ImaginedFrame {
     pub step: usize,
     /// That real frame's success label.
     pub success: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::trajectory::Frame;
+    use crate::model::action_encoding::EncodingKind;
+    use crate::model::unet::Activation;
+
+    fn episode(size: usize) -> Episode {
+        let frames = (0..3u8)
+            .map(|k| Frame {
+                image: (0..size * size * 3)
+                    .map(|i| (i as u8).wrapping_mul(7).wrapping_add(40 * k))
+                    .collect(),
+                state: vec![],
+                action: vec![f32::from(k)],
+                reward: 0.0,
+                done: k == 1,
+                success: false,
+                terminal: k == 2,
+            })
+            .collect();
+        Episode {
+            index: 0,
+            task: "t".into(),
+            policy: "p".into(),
+            seed: 0,
+            fps: 10.0,
+            success: false,
+            frames,
+        }
+    }
+
+    /// A residual target plus the frame it is the change from gives the clean next frame:
+    /// with `seen` that frame is the noised last context frame the model is shown.
+    #[test]
+    fn a_residual_target_is_the_change_from_its_base() {
+        let size = 4;
+        let e = episode(size);
+        let encoder = ActionEncoder::fit(
+            EncodingKind::TwoHot,
+            3,
+            e.frames.iter().map(|f| f.action.as_slice()),
+        )
+        .unwrap();
+        let spec = WorldModelSpec {
+            image_size: size,
+            context_frames: 2,
+            reference_frame: true,
+            predict_residual: true,
+            unet: UNetConfig {
+                channels: vec![8],
+                blocks: 1,
+                cond_dim: 8,
+                in_channels: 12,
+                out_channels: 3,
+                cond_inputs: encoder.width(),
+                cond_planes: false,
+                activation: Activation::default(),
+            },
+            encoder,
+        };
+        let episodes = [e];
+        let picks = [Window { episode: 0, t: 1 }];
+        let plane = 3 * size * size;
+        let mut next = Vec::new();
+        push_frame(&episodes[0].frames[2].image, size, &mut next);
+        let mut current = Vec::new();
+        push_frame(&episodes[0].frames[1].image, size, &mut current);
+        for base in [ResidualBase::Clean, ResidualBase::Seen] {
+            let mut rng = Pcg64::seed_from_u64(3);
+            let b = batch(&spec, &episodes, &picks, 0.5, base, &mut rng);
+            let last = &b.context[plane..2 * plane];
+            let from: &[f32] = match base {
+                ResidualBase::Clean => &current,
+                ResidualBase::Seen => last,
+            };
+            assert!(
+                last.iter().zip(&current).any(|(a, b)| (a - b).abs() > 1e-3),
+                "noised"
+            );
+            for i in 0..plane {
+                assert!(
+                    (b.target[i] + from[i] - next[i]).abs() < 1e-5,
+                    "{base:?} pixel {i}"
+                );
+            }
+        }
+    }
 }

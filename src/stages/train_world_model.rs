@@ -42,8 +42,10 @@ pub struct TrainWorldModelParams {
     /// Max std of the noise added to context frames in training (WoVR; 0 turns it off).
     #[serde(default = "context_noise")]
     pub context_noise: f32,
-    /// With `predict_residual`: the change from the `clean` last frame, or from the noised
-    /// one the model `seen`s, which is what imagination adds its prediction to.
+    /// With `predict_residual`: the change from the noised last frame the model sees
+    /// (`seen`, what imagination adds its prediction to), or from the `clean` one (before
+    /// VERSION 2; the model cannot learn to undo its own errors, which then pile up over an
+    /// imagined episode). `docs/results/imagination.md` measures both.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub residual_base: ResidualBase,
     #[serde(default = "two_hot")]
@@ -172,7 +174,7 @@ pub fn load(
 impl Stage for TrainWorldModelStage {
     type Params = TrainWorldModelParams;
     const KIND: &'static str = "train_world_model";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str = "train the EDM diffusion world model on trajectories";
 
     fn ports(&self, p: &TrainWorldModelParams) -> Result<Ports, String> {
