@@ -2,10 +2,10 @@
 # from first frames (no KL), then 50 real episodes of the refined policy folded in, the world
 # model fine-tuned on them (with the weight average) and the reward model retrained on its
 # imagination, so the learned simulator and reward follow the policy before it strays far.
-# Measured on burn's LibTorch backend (README, "Co-evolution in short steps"): BC 48.5%, rounds
+# Measured on burn's LibTorch backend (docs/results/closing-the-loop.md, "Co-evolution in short steps"): BC 48.5%, rounds
 # 53.5 / 50.0 / 47.5 / 47.0%, online PPO 50.5%; with `--set refine.params.threshold=0.97 --set
 # evaluate.params.threshold=0.97` rounds 29.5 / 26.0 / 20.5 / 24.5%.
-# With 3 denoising steps per imagined frame everywhere (README's `--set` list) rounds 50.5 /
+# With 3 denoising steps per imagined frame everywhere (docs/results/closing-the-loop.md) rounds 50.5 /
 # 51.5 / 46.0 / 42.5%.
 #   cargo run --release --features tch -- run examples/coevolve.yaml
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
@@ -42,7 +42,7 @@ stages:
       residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
-      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # Measured at 1,200 steps (docs/results/world-model.md): lr 2e-3 with a weight average beats the 3e-4 default
       # without one trained 3,600 steps, at every horizon.
       lr: 2.0e-3
       ema_decay: 0.995

@@ -1,7 +1,7 @@
 # How `finetune` (WoVR's PACE) should fine-tune the world model on folded-back episodes:
 # round 1 of examples/rounds_reward.yaml (whole-episode PPO, KL 0.3, 60 iterations; fold of 50
 # real episodes), then fine-tuning variants of the same world model on the same data, each
-# with a fidelity report on the held-out episodes. Measured on burn's LibTorch backend (README):
+# with a fidelity report on the held-out episodes. Measured on burn's LibTorch backend (docs/results/closing-the-loop.md):
 #   cargo run --release --features tch -- run examples/finetune_ablation.yaml
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: push-finetune-ablation
@@ -35,7 +35,7 @@ stages:
       residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
-      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # Measured at 1,200 steps (docs/results/world-model.md): lr 2e-3 with a weight average beats the 3e-4 default
       # without one trained 3,600 steps, at every horizon.
       lr: 2.0e-3
       ema_decay: 0.995

@@ -86,3 +86,13 @@ stages:
       oracle_kl1: oracle_kl1.policy
       imagined_kl1: imagined_kl1.policy
       imagined_seen: imagined_seen.policy
+  # Where the whole-episode policy's imagined success comes from: the same policies imagined
+  # from the held-out first frames, judged by the reward model and by the pixels.
+  diagnose:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      imagined_seen: imagined_seen.policy
+      world_model: world_model_seen.model
+      reward: reward_progress_seen.model
+      starts: heldout.data

@@ -7,7 +7,7 @@
 # (cached in a store that ran it); no world model is needed. Every policy is evaluated on the
 # same 200 held-out seeds. Run from the repository root:
 #   cargo run --release -- run examples/oracle_refine.yaml
-# The figures are in the README.
+# The figures are in docs/results/closing-the-loop.md.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: oracle-refine
 seed: 1

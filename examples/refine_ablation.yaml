@@ -7,7 +7,7 @@
 # stages, so a store that ran push.yaml has them cached. Every policy is evaluated on the
 # same 200 held-out seeds. Run from the repository root:
 #   cargo run --release -- run examples/refine_ablation.yaml
-# The figures are in the README. Earlier versions (git show 8768adf:examples/refine_ablation.yaml
+# The figures are in docs/results/closing-the-loop.md. Earlier versions (git show 8768adf:examples/refine_ablation.yaml
 # and c282b29 before it) measured earlier world models, and online PPO in the simulator.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: refine-ablation
@@ -41,7 +41,7 @@ stages:
       residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
-      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # Measured at 1,200 steps (docs/results/world-model.md): lr 2e-3 with a weight average beats the 3e-4 default
       # without one trained 3,600 steps, at every horizon.
       lr: 2.0e-3
       ema_decay: 0.995

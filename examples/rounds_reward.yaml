@@ -2,7 +2,7 @@
 # model's imagination (push.yaml keeps round 1's reward model, which learned the frames of the
 # world model before fine-tuning), and the protocol that works with perfect dynamics: PPO over
 # whole episodes from first frames, KL 0.3 to BC, 60 iterations. A fidelity report per round.
-# Measured on burn's LibTorch backend (README, "Closing the loop"):
+# Measured on burn's LibTorch backend (docs/results/closing-the-loop.md):
 #   cargo run --release --features tch -- run examples/rounds_reward.yaml
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: push-rounds-reward
@@ -38,7 +38,7 @@ stages:
       residual_base: clean    # the figures of this study predate the `seen` default
       steps: 2400
       batch_size: 16
-      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # Measured at 1,200 steps (docs/results/world-model.md): lr 2e-3 with a weight average beats the 3e-4 default
       # without one trained 3,600 steps, at every horizon.
       lr: 2.0e-3
       ema_decay: 0.995

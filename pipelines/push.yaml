@@ -43,7 +43,7 @@ stages:
     params:
       steps: 2400
       batch_size: 16
-      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # Measured at 1,200 steps (docs/results/world-model.md): lr 2e-3 with a weight average beats the 3e-4 default
       # without one trained 3,600 steps, at every horizon.
       lr: 2.0e-3
       ema_decay: 0.995

@@ -31,7 +31,7 @@ stages:
     params:
       steps: 2400
       batch_size: 16
-      # Measured at 1,200 steps (README): lr 2e-3 with a weight average beats the 3e-4 default
+      # Measured at 1,200 steps (docs/results/world-model.md): lr 2e-3 with a weight average beats the 3e-4 default
       # without one trained 3,600 steps, at every horizon.
       lr: 2.0e-3
       ema_decay: 0.995
@@ -42,7 +42,7 @@ stages:
       context_noise: 0.6
       action_encoding: two_hot
       action_bins: 21
-      action_planes: true      # without them the model ignores the action (README)
+      action_planes: true      # without them the model ignores the action (docs/results/world-model.md)
   reward:
     kind: train_reward
     # Real frames and the world model's imagination of them, labelled with the real outcome.

@@ -546,7 +546,7 @@ fn gc(
 ) -> Result<ExitCode> {
     let pipelines = if pipelines.is_empty() {
         let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
-            .context("no pipelines given and no pipelines/ directory")?
+            .map_err(|e| Usage(format!("no pipelines given and no pipelines/ directory: {e}")))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
             .collect();

@@ -55,7 +55,7 @@ pub struct TrainWorldModelParams {
     /// Also feed the encoded action to the U-Net's first convolution as constant image planes,
     /// besides adaptive group norm. With adaptive group norm alone, 2,400 steps on the push task
     /// hardly used the action (the pusher was imagined as a ring of every way it might move);
-    /// with the planes a tiny model learns it in 800 steps (`tests/model.rs`, README).
+    /// with the planes a tiny model learns it in 800 steps (`tests/model.rs`, docs/results/world-model.md).
     #[serde(default = "yes")]
     pub action_planes: bool,
     #[serde(default = "channels")]
@@ -72,7 +72,7 @@ pub struct TrainWorldModelParams {
     #[serde(default = "batch")]
     pub batch_size: usize,
     /// Adam's learning rate. On the push task's small model, 2e-3 with `ema_decay: 0.995`
-    /// trained in 1,200 steps a better model than this default did in 3,600 (README).
+    /// trained in 1,200 steps a better model than this default did in 3,600 (docs/results/world-model.md).
     #[serde(default = "lr")]
     pub lr: f64,
     /// `cosine` anneals the rate to zero over `steps` (a fine-tuning's steps count from its own
@@ -106,7 +106,7 @@ fn four() -> usize {
 fn yes() -> bool {
     true
 }
-/// Measured on `pipelines/world_model.yaml` (README): 0.6 beat 0.1 and 0.3 on PSNR up to 10
+/// Measured on `pipelines/world_model.yaml` (docs/results/world-model.md): 0.6 beat 0.1 and 0.3 on PSNR up to 10
 /// steps ahead and on the reward model's AUC on imagined frames.
 fn context_noise() -> f32 {
     0.6
