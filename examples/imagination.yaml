@@ -78,6 +78,14 @@ stages:
   imagined_seen:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model_seen.model, reward: reward_progress_seen.model, data: collect.data}
+  oracle_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, kl_coef: 0.3}
+  imagined_seen_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model_seen.model, reward: reward_progress_seen.model, data: collect.data}
+    params: {kl_coef: 0.3}
 
   evaluate:
     kind: evaluate
@@ -86,6 +94,12 @@ stages:
       oracle_kl1: oracle_kl1.policy
       imagined_kl1: imagined_kl1.policy
       imagined_seen: imagined_seen.policy
+  evaluate_kl03:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      oracle_kl03: oracle_kl03.policy
+      imagined_seen_kl03: imagined_seen_kl03.policy
   # Where the whole-episode policy's imagined success comes from: the same policies imagined
   # from the held-out first frames, judged by the reward model and by the pixels.
   diagnose:

@@ -173,33 +173,49 @@ stages:
     params: {steps: 30, checkpoint_every: 3, sleep_ms: 30}
   b:
     kind: command
-    inputs: {a: a.state}
-    params: {run: "cat {inputs.a}/* > {outputs.o}; echo {params.v} >> {outputs.o}", outputs: [o], v: "0"}
+    inputs: {a: a.out}
+    params: {run: "cat {inputs.a} > {outputs.o}; echo {params.v} >> {outputs.o}", outputs: [o], v: "0"}
 """
 
 
 def part_gc(fw):
     work = Path(tempfile.mkdtemp(prefix="fw-gc-"))
     (work / "p.yaml").write_text(GC_PIPELINE)
-    runs = [
-        subprocess.Popen(
+    # Staggered, so that gc also runs between them and on the artifacts they just committed.
+    runs = []
+    for v in range(3):
+        runs.append(subprocess.Popen(
             [str(fw), "run", "p.yaml", "--store", "s", "--quiet", "--set", f"b.params.v={v}",
              "--set", f"a.params.steps={30 + v}"],
             cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        )
-        for v in range(3)
-    ]
-    loops = 0
+        ))
+        for _ in range(10):
+            code, _, err = run(fw, ["gc", "p.yaml", "--store", "s"], work)
+            refusal = (code == 1 and "while a run is live" in err) or (
+                code == 2 and "no such directory" in err)  # before the first run made it
+            if code != 0 and not refusal:
+                fail("gc", f"gc exited {code}: {err[-300:]}")
+            time.sleep(0.1)
+    loops = refused = 0
     while any(r.poll() is None for r in runs):
         code, _, err = run(fw, ["gc", "p.yaml", "--store", "s"], work)
         loops += 1
-        if code not in (0,):
+        if code == 1 and "removes nothing while a run is live" in err:
+            refused += 1  # what gc must do beside a live run
+        elif code != 0:
             fail("gc", f"gc exited {code}: {err[-300:]}")
+        time.sleep(0.05)
     for r in runs:
         err = r.stderr.read()
         if r.returncode != 0:
             fail("gc", f"a run beside gc exited {r.returncode}: {err[-500:]}")
-    print(f"gc: {loops} gc runs beside 3 runs on one store")
+    # Once they are done gc may remove what p.yaml (without the --set values) does not use;
+    # what the last run used stays, and a fresh run of it is all cached.
+    code, _, err = run(fw, ["gc", "p.yaml", "--store", "s"], work)
+    if code != 0:
+        fail("gc", f"gc after the runs exited {code}: {err[-300:]}")
+    print(f"gc: {loops} gc runs beside 3 runs on one store ({refused} refused while a run "
+          f"was live), every run exit 0")
     shutil.rmtree(work, ignore_errors=True)
 
 
