@@ -572,6 +572,43 @@ fn status_json_lists_every_stage_with_its_artifact() {
 }
 
 #[test]
+fn status_checks_the_store_as_it_is_now() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml"]);
+    // A copied store shows its own paths, not the original's.
+    let copy = p.path("copy");
+    let status = Command::new("cp")
+        .args(["-r", "artifacts", copy.to_str().unwrap()])
+        .current_dir(p.path(""))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let json: Value =
+        serde_json::from_str(&p.ok(&["status", "--json", "--store", copy.to_str().unwrap()]))
+            .unwrap();
+    for s in json["stages"].as_array().unwrap() {
+        let artifact = s["artifact"].as_str().unwrap();
+        assert!(artifact.starts_with(copy.to_str().unwrap()), "{artifact}");
+        assert!(s.get("problem").is_none(), "{s}");
+    }
+    // A damaged and a removed artifact are reported, not replayed as done.
+    let a = p.artifact_of("a");
+    std::fs::write(a.join("out"), "tampered").unwrap();
+    std::fs::remove_dir_all(p.artifact_of("b")).unwrap();
+    let out = p.ok(&["status"]);
+    assert!(
+        out.contains("artifact damaged") && out.contains("out"),
+        "{out}"
+    );
+    assert!(out.contains("artifact missing"), "{out}");
+    assert!(
+        out.contains("2 artifacts of this run are missing or damaged"),
+        "{out}"
+    );
+}
+
+#[test]
 fn gc_removes_what_no_pipeline_uses() {
     let p = Project::new();
     p.write("pipelines/p.yaml", CHAIN);

@@ -5,7 +5,7 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Result, anyhow};
 use clap::{Args, Parser, Subcommand};
 
 mod data;
@@ -495,9 +495,32 @@ fn explain(
 
 fn status(store: &Path, json: bool) -> Result<ExitCode> {
     let store = open_store(store, Access::Read)?;
-    let Some(record) = runner::last_run(&store) else {
+    let Some(mut record) = runner::last_run(&store) else {
         return Err(Usage(format!("no run recorded in {}", store.root().display())).into());
     };
+    // The record is what the run saw; the store is what is there now. Paths are this store's
+    // (a copied or moved store has its own), and every artifact is checked against its
+    // manifest, as a run would before reusing it.
+    for s in &mut record.stages {
+        let Some(fp) = s.fingerprint.clone() else {
+            continue;
+        };
+        if !matches!(
+            s.state,
+            runner::StageState::Done | runner::StageState::Cached
+        ) {
+            continue;
+        }
+        s.artifact = Some(store.artifact_dir(&s.name, &fp).display().to_string());
+        s.problem = match store.lookup(&s.name, &fp) {
+            crate::store::Lookup::Valid(_) => None,
+            crate::store::Lookup::Missing => {
+                Some("artifact missing (removed since the run)".into())
+            }
+            crate::store::Lookup::Corrupt(reason) => Some(format!("artifact damaged: {reason}")),
+        };
+    }
+    let problems = record.stages.iter().filter(|s| s.problem.is_some()).count();
     if json {
         println!("{}", serde_json::to_string_pretty(&record)?);
         return Ok(ExitCode::SUCCESS);
@@ -531,7 +554,16 @@ fn status(store: &Path, json: bool) -> Result<ExitCode> {
             s.name,
             s.duration_s.map(|d| format!("{d:.1}s")).unwrap_or_default(),
             s.fingerprint.as_deref().map(short).unwrap_or(""),
-            s.error.as_deref().or(s.artifact.as_deref()).unwrap_or("")
+            s.problem
+                .as_deref()
+                .or(s.error.as_deref())
+                .or(s.artifact.as_deref())
+                .unwrap_or("")
+        );
+    }
+    if problems > 0 {
+        println!(
+            "{problems} artifacts of this run are missing or damaged: the next run recomputes them"
         );
     }
     Ok(ExitCode::SUCCESS)
@@ -546,7 +578,11 @@ fn gc(
 ) -> Result<ExitCode> {
     let pipelines = if pipelines.is_empty() {
         let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
-            .map_err(|e| Usage(format!("no pipelines given and no pipelines/ directory: {e}")))?
+            .map_err(|e| {
+                Usage(format!(
+                    "no pipelines given and no pipelines/ directory: {e}"
+                ))
+            })?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
             .collect();

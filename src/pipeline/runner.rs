@@ -349,6 +349,10 @@ pub struct StageRecord {
     pub duration_s: Option<f64>,
     pub error: Option<String>,
     pub log: Option<String>,
+    /// What `flywheel status` found wrong with the artifact since the run (missing, or which
+    /// file no longer matches its manifest); never written by a run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub problem: Option<String>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -424,6 +428,7 @@ impl RunDir {
                     duration_s: None,
                     error: None,
                     log: None,
+                    problem: None,
                 })
                 .collect(),
         };
