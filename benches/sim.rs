@@ -10,7 +10,7 @@ use flywheel::data::trajectory::{ImageEncoding, TrajectoryReader, TrajectoryWrit
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::{EpisodeJob, run_episodes};
 use flywheel::sim::{Env, EnvConfig, TaskKind};
-use flywheel::stages::collect::dataset_meta;
+use flywheel::stages::artifacts::dataset_meta;
 use rayon::prelude::*;
 
 /// Steps per second over `envs` environments stepped in parallel with random actions.

@@ -5,7 +5,7 @@ use flywheel::data::trajectory::{ImageEncoding, TrajectoryReader, TrajectoryWrit
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::{EpisodeJob, run_episode, run_episodes};
 use flywheel::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
-use flywheel::stages::collect::dataset_meta;
+use flywheel::stages::artifacts::dataset_meta;
 
 fn config(task: TaskKind, size: u32) -> EnvConfig {
     EnvConfig {

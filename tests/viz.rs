@@ -8,7 +8,7 @@ use flywheel::data::trajectory::ImageEncoding;
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
-use flywheel::stages::collect::dataset_meta;
+use flywheel::stages::artifacts::dataset_meta;
 
 fn rerun(args: &[&str], home: &std::path::Path) -> String {
     let out = Command::new("rerun")

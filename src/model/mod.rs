@@ -202,6 +202,17 @@ pub fn save_weights<M: burn::module::Module>(
         .map_err(|e| format!("{}: {e:?}", path.display()))
 }
 
+/// Reads weights saved by [`save_weights`] into `module` (built from the artifact's spec); the
+/// error names the file.
+pub fn load_weights<M: burn::module::Module>(
+    module: M,
+    path: &std::path::Path,
+) -> Result<M, String> {
+    module
+        .try_load_file(path)
+        .map_err(|e| format!("{}: {e:?}", path.display()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -303,3 +303,47 @@ pub fn train(
     }
     Ok(model)
 }
+
+/// The files of a reward model artifact (`train_reward`'s `model` output).
+pub const WEIGHTS: &str = "reward.bpk";
+pub const SPEC: &str = "spec.json";
+
+/// Loads a trained reward model from its artifact directory ([`SPEC`] and [`WEIGHTS`]).
+pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, RewardModel), String> {
+    let spec: RewardSpec = crate::data::read_json(&dir.join(SPEC))?;
+    let model = super::load_weights(RewardModel::new(&spec, device), &dir.join(WEIGHTS))?;
+    Ok((spec, model))
+}
+
+/// The progress head's prediction for many frames, in batches (empty without the head).
+pub fn score_progress(
+    model: &RewardModel,
+    spec: &RewardSpec,
+    frames: &[&[u8]],
+    device: &Device,
+) -> Vec<f32> {
+    let Some(scale) = spec.progress else {
+        return Vec::new();
+    };
+    frames
+        .chunks(256)
+        .flat_map(|chunk| {
+            model
+                .progress(scale, frames_tensor(chunk, spec.image_size, device))
+                .unwrap_or_default()
+        })
+        .collect()
+}
+
+/// P(success) for many frames, in batches.
+pub fn score(
+    model: &RewardModel,
+    spec: &RewardSpec,
+    frames: &[&[u8]],
+    device: &Device,
+) -> Vec<f32> {
+    frames
+        .chunks(256)
+        .flat_map(|chunk| model.probability(frames_tensor(chunk, spec.image_size, device)))
+        .collect()
+}

@@ -15,6 +15,20 @@ use super::edm::{self, Sampler, TrainingNoise};
 use super::unet::{UNet, UNetConfig};
 use crate::data::trajectory::Episode;
 
+/// The files of a world model artifact (`train_world_model`'s `model` output).
+pub const WEIGHTS: &str = "world_model.bpk";
+pub const SPEC: &str = "spec.json";
+
+/// Loads a trained world model from its artifact directory ([`SPEC`] and [`WEIGHTS`]).
+pub fn load(
+    dir: &std::path::Path,
+    device: &Device,
+) -> Result<(WorldModelSpec, WorldModel), String> {
+    let spec: WorldModelSpec = crate::data::read_json(&dir.join(SPEC))?;
+    let model = super::load_weights(WorldModel::new(&spec, device), &dir.join(WEIGHTS))?;
+    Ok((spec, model))
+}
+
 /// Everything needed to rebuild a trained world model (saved next to its weights).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WorldModelSpec {

@@ -9,12 +9,12 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::data::trajectory::{DatasetMeta, Episode, ImageEncoding, TrajectoryWriter};
+use super::artifacts::{dataset_meta, write_dataset};
+use crate::data::trajectory::ImageEncoding;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::policy::{Policy, Scripted};
 use crate::sim::rollout::{EpisodeJob, run_episodes};
-use crate::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
-use crate::viz;
+use crate::sim::{EnvConfig, Split, TaskKind, episode_seed};
 
 /// A group of episodes of one scripted behaviour.
 #[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
@@ -103,23 +103,6 @@ impl CollectParams {
 
 pub struct CollectStage;
 
-/// The dataset description of an environment.
-pub fn dataset_meta(config: EnvConfig, encoding: ImageEncoding) -> DatasetMeta {
-    let spec = Env::new(config).spec();
-    DatasetMeta {
-        version: 1,
-        image_height: config.image_size,
-        image_width: config.image_size,
-        image_encoding: encoding,
-        fps: spec.fps,
-        state_names: spec.state_names,
-        action_names: spec.action_names,
-        action_low: spec.action_low,
-        action_high: spec.action_high,
-        tasks: vec![config.task.name().to_owned()],
-    }
-}
-
 impl Stage for CollectStage {
     type Params = CollectParams;
     const KIND: &'static str = "collect";
@@ -195,49 +178,4 @@ impl Stage for CollectStage {
         let preview = episodes.iter().take(p.preview_episodes).cloned().collect();
         write_dataset(ctx, &meta, episodes, preview)
     }
-}
-
-/// Writes `data/trajectories.parquet` and `preview/episodes.rrd` (of `preview`), logging
-/// each behaviour's success.
-pub fn write_dataset(
-    ctx: &StageContext<'_>,
-    meta: &DatasetMeta,
-    episodes: Vec<Episode>,
-    preview: Vec<Episode>,
-) -> Result<(), StageError> {
-    let data_dir = ctx.output("data");
-    std::fs::create_dir_all(&data_dir)
-        .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
-    let mut writer = TrajectoryWriter::create(
-        &data_dir.join(crate::data::trajectory::TRAJECTORIES),
-        meta.clone(),
-    )
-    .map_err(super::failed)?;
-    let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
-    for e in &episodes {
-        let entry = by_policy.entry(e.policy.clone()).or_default();
-        entry.0 += 1;
-        entry.1 += u32::from(e.success);
-    }
-    for e in episodes {
-        writer.write(e).map_err(super::failed)?;
-    }
-    let rows = writer.finish().map_err(super::failed)?;
-    for (name, (n, ok)) in &by_policy {
-        ctx.log(format!("{name}: {ok}/{n} episodes succeeded"));
-    }
-    ctx.log(format!("{rows} rows written"));
-
-    let preview_dir = ctx.output("preview");
-    std::fs::create_dir_all(&preview_dir)
-        .map_err(|e| StageError::io(preview_dir.display().to_string(), e))?;
-    viz::save_episodes(
-        &preview_dir.join("episodes.rrd"),
-        ctx.stage(),
-        meta,
-        &[(String::new(), preview)],
-        viz::Camera::Real,
-    )
-    .map_err(super::failed)?;
-    Ok(())
 }

@@ -227,7 +227,7 @@ impl Stage for EvaluateStage {
             max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
         };
         let meta =
-            super::collect::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
+            super::artifacts::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
         let frozen = if wired.is_empty() {
             None
         } else {
@@ -330,8 +330,8 @@ struct Frozen {
 impl Frozen {
     fn load(ctx: &StageContext<'_>, base: &burn::prelude::Device) -> Result<Frozen, StageError> {
         let (wm_spec, world_model) =
-            super::train_world_model::load(ctx.input("world_model")?, base).map_err(failed)?;
-        let (_, reward) = super::train_reward::load(ctx.input("reward")?, base).map_err(failed)?;
+            crate::model::world_model::load(ctx.input("world_model")?, base).map_err(failed)?;
+        let (_, reward) = crate::model::reward::load(ctx.input("reward")?, base).map_err(failed)?;
         let (meta, episodes) =
             TrajectoryReader::read_all(&table_path(ctx.input("starts")?)).map_err(failed)?;
         Ok(Frozen {

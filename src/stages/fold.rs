@@ -78,7 +78,7 @@ impl Stage for FoldStage {
         };
         let data = table_path(ctx.input("data")?);
         let (meta, mut episodes) = TrajectoryReader::read_all(&data).map_err(failed)?;
-        let expected = super::collect::dataset_meta(config, meta.image_encoding);
+        let expected = super::artifacts::dataset_meta(config, meta.image_encoding);
         if meta.image_width != expected.image_width
             || meta.action_names != expected.action_names
             || meta.state_names != expected.state_names
@@ -118,6 +118,6 @@ impl Stage for FoldStage {
         ));
         let preview = new.iter().take(p.preview_episodes).cloned().collect();
         episodes.extend(new);
-        super::collect::write_dataset(ctx, &meta, episodes, preview)
+        super::artifacts::write_dataset(ctx, &meta, episodes, preview)
     }
 }

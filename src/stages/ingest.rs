@@ -91,6 +91,6 @@ impl Stage for IngestStage {
             .take(p.preview_episodes)
             .cloned()
             .collect();
-        super::collect::write_dataset(ctx, &merged.meta, merged.episodes, preview)
+        super::artifacts::write_dataset(ctx, &merged.meta, merged.episodes, preview)
     }
 }

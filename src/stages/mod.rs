@@ -1,6 +1,7 @@
 //! The built-in stage kinds, one file each. Every kind says its inputs, outputs and parameters
 //! in its own file; [`builtin`] is the registry the CLI uses.
 
+pub mod artifacts;
 pub mod collect;
 pub mod command;
 pub mod concat;

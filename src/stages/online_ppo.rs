@@ -13,8 +13,8 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::artifacts::{CurveRow, write_curve};
 use super::failed;
-use super::refine::{CurveRow, write_curve};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::policy;
 use crate::rl::ppo::{Learner, UpdateSettings};

@@ -19,6 +19,7 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::artifacts::{CurveRow, write_curve};
 use super::failed;
 use crate::data::ingest::{self, Dataset};
 use crate::data::inspect::table_path;
@@ -209,31 +210,6 @@ impl RefineParams {
     }
 }
 
-/// One row of the learning curve.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct CurveRow {
-    pub iteration: usize,
-    /// Of the iteration's rollouts: imagined ones for `refine`, real ones for `online_ppo`.
-    #[serde(with = "crate::store::exact::f64")]
-    pub success_rate: f64,
-    #[serde(with = "crate::store::exact::f64")]
-    pub mean_return: f64,
-    #[serde(with = "crate::store::exact::f64")]
-    pub mean_length: f64,
-    pub samples: usize,
-    #[serde(with = "crate::store::exact::f64")]
-    pub policy_loss: f64,
-    #[serde(with = "crate::store::exact::f64")]
-    pub value_loss: f64,
-    #[serde(with = "crate::store::exact::f64")]
-    pub entropy: f64,
-    #[serde(with = "crate::store::exact::f64")]
-    pub clip_fraction: f64,
-    /// Mean KL(policy || starting policy) over the update.
-    #[serde(default, with = "crate::store::exact::f64")]
-    pub kl: f64,
-}
-
 #[derive(Default, Serialize, Deserialize)]
 struct Progress {
     iteration: usize,
@@ -260,52 +236,6 @@ impl Rollouts<'_> {
         match self {
             Rollouts::Imagined(env) => env.episodes(name, 0, state_dims),
             Rollouts::Simulated(env) => env.recorded(name, 0),
-        }
-    }
-}
-
-/// The learning curve as Parquet columns and Rerun scalars.
-pub fn write_curve(
-    dir: &std::path::Path,
-    stage: &str,
-    curve: &[CurveRow],
-) -> Result<(), StageError> {
-    std::fs::create_dir_all(dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-    let col = |f: &dyn Fn(&CurveRow) -> f64| curve.iter().map(f).collect::<Vec<f64>>();
-    let columns = [
-        ("iteration", col(&|r| r.iteration as f64)),
-        ("success_rate", col(&|r| r.success_rate)),
-        ("mean_return", col(&|r| r.mean_return)),
-        ("mean_length", col(&|r| r.mean_length)),
-        ("samples", col(&|r| r.samples as f64)),
-        ("policy_loss", col(&|r| r.policy_loss)),
-        ("value_loss", col(&|r| r.value_loss)),
-        ("entropy", col(&|r| r.entropy)),
-        ("clip_fraction", col(&|r| r.clip_fraction)),
-        ("kl", col(&|r| r.kl)),
-    ];
-    crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns).map_err(failed)?;
-    let series: Vec<(String, Vec<f64>)> = columns[1..]
-        .iter()
-        .map(|(name, values)| (format!("rl/{name}"), values.clone()))
-        .collect();
-    crate::viz::save_curves(&dir.join("learning.rrd"), stage, &series).map_err(failed)
-}
-
-impl CurveRow {
-    /// Iteration `iteration`'s row (1-based) from its report.
-    pub fn from_report(iteration: usize, report: &crate::rl::IterationReport) -> CurveRow {
-        CurveRow {
-            iteration,
-            success_rate: report.success_rate,
-            mean_return: report.mean_return,
-            mean_length: report.mean_length,
-            samples: report.samples,
-            policy_loss: report.update.policy_loss,
-            value_loss: report.update.value_loss,
-            entropy: report.update.entropy,
-            clip_fraction: report.update.clip_fraction,
-            kl: report.update.kl,
         }
     }
 }
@@ -399,10 +329,10 @@ impl Stage for RefineStage {
         let frozen = match p.dynamics {
             Dynamics::WorldModel => {
                 let (wm_spec, world_model) =
-                    super::train_world_model::load(ctx.input("world_model")?, &base)
+                    crate::model::world_model::load(ctx.input("world_model")?, &base)
                         .map_err(failed)?;
                 let (reward_spec, reward) =
-                    super::train_reward::load(ctx.input("reward")?, &base).map_err(failed)?;
+                    crate::model::reward::load(ctx.input("reward")?, &base).map_err(failed)?;
                 if wm_spec.image_size != size || reward_spec.image_size != size {
                     return Err(failed(format!(
                         "image sizes differ: world model {}, reward model {}, data {size}",

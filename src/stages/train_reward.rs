@@ -23,13 +23,12 @@ use crate::data::inspect::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::model::metrics::auc;
-use crate::model::reward::{self, Labelled, RewardModel, RewardSpec};
+use crate::model::reward::{self, Labelled, RewardSpec, score, score_progress};
 use crate::model::world_model::ImaginedFrame;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
 
-pub const WEIGHTS: &str = "reward.bpk";
-pub const SPEC: &str = "spec.json";
+use crate::model::reward::{SPEC, WEIGHTS};
 pub const METRICS: &str = "metrics.json";
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
@@ -155,48 +154,6 @@ pub struct Classification {
 
 pub struct TrainRewardStage;
 
-/// Loads a trained reward model from its artifact directory.
-pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, RewardModel), String> {
-    let spec: RewardSpec = crate::data::read_json(&dir.join(SPEC))?;
-    let model = RewardModel::new(&spec, device)
-        .try_load_file(dir.join(WEIGHTS))
-        .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
-    Ok((spec, model))
-}
-
-/// The progress head's prediction for many frames, in batches (empty without the head).
-pub fn score_progress(
-    model: &RewardModel,
-    spec: &RewardSpec,
-    frames: &[&[u8]],
-    device: &Device,
-) -> Vec<f32> {
-    let Some(scale) = spec.progress else {
-        return Vec::new();
-    };
-    frames
-        .chunks(256)
-        .flat_map(|chunk| {
-            model
-                .progress(scale, reward::frames_tensor(chunk, spec.image_size, device))
-                .unwrap_or_default()
-        })
-        .collect()
-}
-
-/// P(success) for many frames, in batches.
-pub fn score(
-    model: &RewardModel,
-    spec: &RewardSpec,
-    frames: &[&[u8]],
-    device: &Device,
-) -> Vec<f32> {
-    frames
-        .chunks(256)
-        .flat_map(|chunk| model.probability(reward::frames_tensor(chunk, spec.image_size, device)))
-        .collect()
-}
-
 impl Stage for TrainRewardStage {
     type Params = TrainRewardParams;
     const KIND: &'static str = "train_reward";
@@ -239,7 +196,7 @@ impl Stage for TrainRewardStage {
         };
         let device = crate::model::default_device();
         let world_model = match ctx.optional_input("world_model") {
-            Some(dir) => Some(super::train_world_model::load(dir, &device).map_err(failed)?),
+            Some(dir) => Some(crate::model::world_model::load(dir, &device).map_err(failed)?),
             None => None,
         };
         let imagine = |episodes: &[Episode], seed: u64| -> Result<Vec<ImaginedFrame>, StageError> {

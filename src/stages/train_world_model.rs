@@ -22,8 +22,7 @@ use crate::model::{LrSchedule, WeightAverage};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::store::StateWriter;
 
-pub const WEIGHTS: &str = "world_model.bpk";
-pub const SPEC: &str = "spec.json";
+use crate::model::world_model::{SPEC, WEIGHTS};
 /// The checkpoint's copy of the weight average.
 const EMA: &str = "ema.bpk";
 
@@ -159,18 +158,6 @@ struct Progress {
     losses: Vec<f32>,
 }
 
-/// Loads a trained world model from its artifact directory.
-pub fn load(
-    dir: &std::path::Path,
-    device: &Device,
-) -> Result<(WorldModelSpec, WorldModel), String> {
-    let spec: WorldModelSpec = crate::data::read_json(&dir.join(SPEC))?;
-    let model = WorldModel::new(&spec, device)
-        .try_load_file(dir.join(WEIGHTS))
-        .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
-    Ok((spec, model))
-}
-
 impl Stage for TrainWorldModelStage {
     type Params = TrainWorldModelParams;
     const KIND: &'static str = "train_world_model";
@@ -245,7 +232,8 @@ impl Stage for TrainWorldModelStage {
         spec.unet.validate(image_size).map_err(failed)?;
         let device = crate::model::default_device().autodiff();
         let init = if p.fine_tune {
-            let (init_spec, model) = load(ctx.input("init")?, &device).map_err(failed)?;
+            let (init_spec, model) =
+                crate::model::world_model::load(ctx.input("init")?, &device).map_err(failed)?;
             if init_spec.image_size != image_size {
                 return Err(failed(format!(
                     "the init world model predicts {} px frames, the data has {image_size} px",

@@ -147,9 +147,9 @@ impl Stage for WorldModelEvalStage {
         let _exclusive = crate::model::exclusive();
         let device = crate::model::default_device();
         let (spec, wm) =
-            super::train_world_model::load(ctx.input("world_model")?, &device).map_err(failed)?;
+            crate::model::world_model::load(ctx.input("world_model")?, &device).map_err(failed)?;
         let (rspec, reward) =
-            super::train_reward::load(ctx.input("reward")?, &device).map_err(failed)?;
+            crate::model::reward::load(ctx.input("reward")?, &device).map_err(failed)?;
         let (meta, mut episodes) =
             TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
         if meta.image_width as usize != spec.image_size {
@@ -287,8 +287,8 @@ impl Stage for WorldModelEvalStage {
             fid.successes_shown = share(tally[1]);
             fid.failures_shown_succeeding = share(tally[0]);
         }
-        let p_real = super::train_reward::score(&reward, &rspec, &real_frames, &device);
-        let p_imagined = super::train_reward::score(&reward, &rspec, &imagined_refs, &device);
+        let p_real = crate::model::reward::score(&reward, &rspec, &real_frames, &device);
+        let p_imagined = crate::model::reward::score(&reward, &rspec, &imagined_refs, &device);
         fid.reward_auc = auc(&p_real, &labels);
         fid.reward_auc_imagined = auc(&p_imagined, &labels);
         let keyframed = wm
@@ -304,7 +304,7 @@ impl Stage for WorldModelEvalStage {
         let keyframe_frames: Vec<&[u8]> = keyframed.iter().map(|f| f.frame.as_slice()).collect();
         let keyframe_labels: Vec<bool> = keyframed.iter().map(|f| f.success).collect();
         fid.reward_auc_keyframes = auc(
-            &super::train_reward::score(&reward, &rspec, &keyframe_frames, &device),
+            &crate::model::reward::score(&reward, &rspec, &keyframe_frames, &device),
             &keyframe_labels,
         );
         fid.reward_agreement = p_real

@@ -1,0 +1,144 @@
+//! What several stage kinds write the same way: a dataset output (`collect`, `fold`, `ingest`)
+//! and a learning curve (`refine`, `online_ppo`). A kind file uses these and the `Stage` trait,
+//! never another kind's file.
+
+use serde::{Deserialize, Serialize};
+
+use super::failed;
+use crate::data::trajectory::{DatasetMeta, Episode, ImageEncoding, TrajectoryWriter};
+use crate::pipeline::{StageContext, StageError};
+use crate::sim::{Env, EnvConfig};
+use crate::viz;
+
+/// The dataset description of an environment.
+pub fn dataset_meta(config: EnvConfig, encoding: ImageEncoding) -> DatasetMeta {
+    let spec = Env::new(config).spec();
+    DatasetMeta {
+        version: 1,
+        image_height: config.image_size,
+        image_width: config.image_size,
+        image_encoding: encoding,
+        fps: spec.fps,
+        state_names: spec.state_names,
+        action_names: spec.action_names,
+        action_low: spec.action_low,
+        action_high: spec.action_high,
+        tasks: vec![config.task.name().to_owned()],
+    }
+}
+
+/// Writes `data/trajectories.parquet` and `preview/episodes.rrd` (of `preview`), logging
+/// each behaviour's success.
+pub fn write_dataset(
+    ctx: &StageContext<'_>,
+    meta: &DatasetMeta,
+    episodes: Vec<Episode>,
+    preview: Vec<Episode>,
+) -> Result<(), StageError> {
+    let data_dir = ctx.output("data");
+    std::fs::create_dir_all(&data_dir)
+        .map_err(|e| StageError::io(data_dir.display().to_string(), e))?;
+    let mut writer = TrajectoryWriter::create(
+        &data_dir.join(crate::data::trajectory::TRAJECTORIES),
+        meta.clone(),
+    )
+    .map_err(failed)?;
+    let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
+    for e in &episodes {
+        let entry = by_policy.entry(e.policy.clone()).or_default();
+        entry.0 += 1;
+        entry.1 += u32::from(e.success);
+    }
+    for e in episodes {
+        writer.write(e).map_err(failed)?;
+    }
+    let rows = writer.finish().map_err(failed)?;
+    for (name, (n, ok)) in &by_policy {
+        ctx.log(format!("{name}: {ok}/{n} episodes succeeded"));
+    }
+    ctx.log(format!("{rows} rows written"));
+
+    let preview_dir = ctx.output("preview");
+    std::fs::create_dir_all(&preview_dir)
+        .map_err(|e| StageError::io(preview_dir.display().to_string(), e))?;
+    viz::save_episodes(
+        &preview_dir.join("episodes.rrd"),
+        ctx.stage(),
+        meta,
+        &[(String::new(), preview)],
+        viz::Camera::Real,
+    )
+    .map_err(failed)?;
+    Ok(())
+}
+
+/// One row of the learning curve.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CurveRow {
+    pub iteration: usize,
+    /// Of the iteration's rollouts: imagined ones for `refine`, real ones for `online_ppo`.
+    #[serde(with = "crate::store::exact::f64")]
+    pub success_rate: f64,
+    #[serde(with = "crate::store::exact::f64")]
+    pub mean_return: f64,
+    #[serde(with = "crate::store::exact::f64")]
+    pub mean_length: f64,
+    pub samples: usize,
+    #[serde(with = "crate::store::exact::f64")]
+    pub policy_loss: f64,
+    #[serde(with = "crate::store::exact::f64")]
+    pub value_loss: f64,
+    #[serde(with = "crate::store::exact::f64")]
+    pub entropy: f64,
+    #[serde(with = "crate::store::exact::f64")]
+    pub clip_fraction: f64,
+    /// Mean KL(policy || starting policy) over the update.
+    #[serde(default, with = "crate::store::exact::f64")]
+    pub kl: f64,
+}
+
+/// The learning curve as Parquet columns and Rerun scalars.
+pub fn write_curve(
+    dir: &std::path::Path,
+    stage: &str,
+    curve: &[CurveRow],
+) -> Result<(), StageError> {
+    std::fs::create_dir_all(dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
+    let col = |f: &dyn Fn(&CurveRow) -> f64| curve.iter().map(f).collect::<Vec<f64>>();
+    let columns = [
+        ("iteration", col(&|r| r.iteration as f64)),
+        ("success_rate", col(&|r| r.success_rate)),
+        ("mean_return", col(&|r| r.mean_return)),
+        ("mean_length", col(&|r| r.mean_length)),
+        ("samples", col(&|r| r.samples as f64)),
+        ("policy_loss", col(&|r| r.policy_loss)),
+        ("value_loss", col(&|r| r.value_loss)),
+        ("entropy", col(&|r| r.entropy)),
+        ("clip_fraction", col(&|r| r.clip_fraction)),
+        ("kl", col(&|r| r.kl)),
+    ];
+    crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns).map_err(failed)?;
+    let series: Vec<(String, Vec<f64>)> = columns[1..]
+        .iter()
+        .map(|(name, values)| (format!("rl/{name}"), values.clone()))
+        .collect();
+    crate::viz::save_curves(&dir.join("learning.rrd"), stage, &series).map_err(failed)
+}
+
+impl CurveRow {
+    /// Iteration `iteration`'s row (1-based) from its report.
+    pub fn from_report(iteration: usize, report: &crate::rl::IterationReport) -> CurveRow {
+        CurveRow {
+            iteration,
+            success_rate: report.success_rate,
+            mean_return: report.mean_return,
+            mean_length: report.mean_length,
+            samples: report.samples,
+            policy_loss: report.update.policy_loss,
+            value_loss: report.update.value_loss,
+            entropy: report.update.entropy,
+            clip_fraction: report.update.clip_fraction,
+            kl: report.update.kl,
+        }
+    }
+}
