@@ -253,9 +253,8 @@ pub fn load(dir: &Path, device: &Device) -> Result<(PolicyFile, GaussianPolicy),
             file.kind
         ));
     }
-    let model = GaussianPolicy::new(&file.spec, device)
-        .try_load_file(dir.join(WEIGHTS))
-        .map_err(|e| format!("{}: {e:?}", dir.join(WEIGHTS).display()))?;
+    let model =
+        crate::model::load_weights(GaussianPolicy::new(&file.spec, device), &dir.join(WEIGHTS))?;
     Ok((file, model))
 }
 
