@@ -86,6 +86,12 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model_seen.model, reward: reward_progress_seen.model, data: collect.data}
     params: {kl_coef: 0.3}
+  # The control: imagined frames judged by the task's own rules read from their pixels, so the
+  # policy can fool no learned reward, only the world model.
+  pixels_seen:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model_seen.model, data: collect.data}
+    params: {judge: pixels}
 
   evaluate:
     kind: evaluate
@@ -107,6 +113,14 @@ stages:
     inputs:
       bc: bc.policy
       imagined_seen: imagined_seen.policy
+      world_model: world_model_seen.model
+      reward: reward_progress_seen.model
+      starts: heldout.data
+  evaluate_pixels:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      pixels_seen: pixels_seen.policy
       world_model: world_model_seen.model
       reward: reward_progress_seen.model
       starts: heldout.data

@@ -90,8 +90,18 @@ fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
         })
         .collect();
     let (mut frames, mut agree, mut solved, mut solved_seen) = (0, 0, 0, 0);
+    let mut potential_error = Vec::new();
     for e in run_episodes(cfg, &jobs, &|| {}) {
         let first = &e.frames[0].image;
+        // The progress potential read from the pixels follows the true one.
+        for f in &e.frames {
+            if let (Some(seen), Some(truth)) = (
+                TaskKind::Push.depicted_progress(first, &f.image, 32),
+                TaskKind::Push.progress(&f.state),
+            ) {
+                potential_error.push((seen - truth).abs());
+            }
+        }
         // Frame t + 1 is what transition t's `success` judged.
         for pair in e.frames.windows(2) {
             let seen = TaskKind::Push.depicted_success(first, &pair[1].image, 32);
@@ -111,6 +121,13 @@ fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
     assert!(
         solved_seen as f64 >= 0.9 * solved as f64,
         "{solved_seen} of {solved} solved frames seen"
+    );
+    potential_error.sort_by(f32::total_cmp);
+    let median = potential_error[potential_error.len() / 2];
+    assert!(
+        potential_error.len() > 1000 && median < 0.03,
+        "median |depicted - true potential| {median} over {} frames",
+        potential_error.len()
     );
     let blank = vec![235u8; 32 * 32 * 3];
     assert_eq!(TaskKind::Push.depicted_success(&blank, &blank, 32), None);

@@ -94,7 +94,8 @@ pub fn starts(spec: &WorldModelSpec, episodes: &[Episode], keyframes: bool) -> V
 pub struct Models<'a> {
     pub world_model: &'a WorldModel,
     pub spec: &'a WorldModelSpec,
-    pub reward: &'a RewardModel,
+    /// Who says what an imagined frame is worth.
+    pub judge: Judge<'a>,
     pub sampler: Sampler,
     pub reward_mode: RewardMode,
     pub threshold: f32,
@@ -109,6 +110,20 @@ pub struct Models<'a> {
     pub progress: Option<ProgressReward>,
 }
 
+/// What scores imagined frames.
+#[derive(Clone, Copy)]
+pub enum Judge<'a> {
+    /// The learned reward model: its success probability, and its progress head for a
+    /// progress reward.
+    Model(&'a RewardModel),
+    /// The task's own rules read from the pixels ([`crate::sim::TaskKind::depicted_success`],
+    /// [`crate::sim::TaskKind::depicted_progress`]): success is 1 or 0, and the potential is
+    /// read from the objects' colours. Only the built-in simulator's frames can be read so;
+    /// it is the control that tells exploiting the reward model from exploiting the world
+    /// model (a policy can still make the world model draw success it did not earn).
+    Pixels(crate::sim::TaskKind),
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct ProgressReward {
     pub weight: f32,
@@ -118,6 +133,8 @@ pub struct ProgressReward {
 struct Slot {
     window: Vec<Vec<f32>>,
     reference: Vec<f32>,
+    /// The episode's first frame as RGB u8, where the pixel judge finds the goal.
+    first: Vec<u8>,
     done: bool,
     start: usize,
     /// Steps left before the time limit.
@@ -136,6 +153,36 @@ pub struct ImaginedEnv<'a> {
     starts: Vec<Start>,
     slots: Vec<Slot>,
     device: Device,
+}
+
+impl Models<'_> {
+    /// Success probabilities and (with a progress reward) potentials of a batch of frames;
+    /// a potential is NaN where the pixel judge cannot read the frame (no reward for it).
+    fn judge(&self, frames: Tensor<4>, firsts: &[&[u8]]) -> (Vec<f32>, Option<Vec<f32>>) {
+        match self.judge {
+            Judge::Model(reward) => reward.score(frames, self.progress.map(|p| p.scale)),
+            Judge::Pixels(task) => {
+                let s = self.spec.image_size;
+                let plane = 3 * s * s;
+                let chw = frames.into_data().try_to_vec::<f32>().unwrap_or_default();
+                let rgb: Vec<Vec<u8>> = chw.chunks(plane).map(|f| chw_to_rgb8(f, s)).collect();
+                let success = rgb
+                    .iter()
+                    .zip(firsts)
+                    .map(|(f, first)| {
+                        f32::from(u8::from(task.depicted_success(first, f, s) == Some(true)))
+                    })
+                    .collect();
+                let progress = self.progress.map(|_| {
+                    rgb.iter()
+                        .zip(firsts)
+                        .map(|(f, first)| task.depicted_progress(first, f, s).unwrap_or(f32::NAN))
+                        .collect()
+                });
+                (success, progress)
+            }
+        }
+    }
 }
 
 impl<'a> ImaginedEnv<'a> {
@@ -204,6 +251,7 @@ impl VecEnv for ImaginedEnv<'_> {
                 self.slots.push(Slot {
                     window: start.context.clone(),
                     reference: start.reference.clone(),
+                    first: chw_to_rgb8(&start.reference, s),
                     done: false,
                     start: pick,
                     left,
@@ -221,7 +269,8 @@ impl VecEnv for ImaginedEnv<'_> {
             let b = self.slots.len();
             let frames =
                 Tensor::<4>::from_data(TensorData::new(latest.clone(), [b, 3, s, s]), &self.device);
-            let (p, progress) = m.reward.score(frames, m.progress.map(|pr| pr.scale));
+            let firsts: Vec<&[u8]> = self.slots.iter().map(|s| s.first.as_slice()).collect();
+            let (p, progress) = m.judge(frames, &firsts);
             let progress = progress.unwrap_or_else(|| vec![0.0; b]);
             for ((slot, prob), potential) in self.slots.iter_mut().zip(p).zip(progress) {
                 slot.last_prob = prob;
@@ -276,7 +325,11 @@ impl VecEnv for ImaginedEnv<'_> {
             let next = m
                 .world_model
                 .predict(spec, context, encoded, &m.sampler, rng);
-            let (p, progress) = m.reward.score(next.clone(), m.progress.map(|pr| pr.scale));
+            let firsts: Vec<&[u8]> = alive
+                .iter()
+                .map(|&i| self.slots[i].first.as_slice())
+                .collect();
+            let (p, progress) = m.judge(next.clone(), &firsts);
             let next = next.into_data().try_to_vec::<f32>().unwrap_or_default();
             let plane = 3 * s * s;
             for (j, &i) in alive.iter().enumerate() {
@@ -290,11 +343,17 @@ impl VecEnv for ImaginedEnv<'_> {
                     RewardMode::Probability => prob - slot.last_prob + bonus,
                 };
                 slot.last_prob = prob;
-                if let (Some(pr), Some(potential)) =
+                if let (Some(pr), Some(&potential)) =
                     (m.progress, progress.as_ref().and_then(|v| v.get(j)))
                 {
-                    reward[i] += pr.weight * (potential - slot.last_progress);
-                    slot.last_progress = *potential;
+                    // An unreadable frame (NaN) earns nothing and leaves the potential; a
+                    // potential first read now starts from here.
+                    if potential.is_finite() {
+                        if slot.last_progress.is_finite() {
+                            reward[i] += pr.weight * (potential - slot.last_progress);
+                        }
+                        slot.last_progress = potential;
+                    }
                 }
                 slot.left = slot.left.saturating_sub(1);
                 success[i] = solved;

@@ -101,6 +101,15 @@ impl TaskKind {
         }
     }
 
+    /// [`Self::progress`] read from a frame's pixels ([`push::depicted_progress`]); `None` for
+    /// tasks without a reader or where the frame does not show every object.
+    pub fn depicted_progress(self, first: &[u8], frame: &[u8], size: usize) -> Option<f32> {
+        match self {
+            TaskKind::Push => push::depicted_progress(first, frame, size),
+            _ => None,
+        }
+    }
+
     /// The episode length used when a pipeline does not set one.
     pub fn default_max_steps(self) -> u32 {
         match self {

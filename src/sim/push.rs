@@ -76,6 +76,21 @@ pub fn depicted_success(first: &[u8], frame: &[u8], size: usize) -> Option<bool>
     Some(v2::dist(goal, block) < SUCCESS_DISTANCE)
 }
 
+/// The task's progress potential ([`crate::sim::TaskKind::progress`]) read from a push frame:
+/// the agent's, block's and goal's centres found by their colours (the goal's in `first`).
+/// `None` when one of them is not in the picture.
+pub fn depicted_progress(first: &[u8], frame: &[u8], size: usize) -> Option<f32> {
+    let goal = centroid(first, size, is_goal)?;
+    let block = centroid(frame, size, is_block)?;
+    let agent = centroid(frame, size, is_agent)?;
+    Some(-(v2::dist(block, goal) + 0.5 * v2::dist(agent, block)))
+}
+
+fn is_agent(p: [i32; 3]) -> bool {
+    let [r, g, b] = p;
+    b > 150 && r < 130 && b - r > 80 && b - g > 50
+}
+
 /// Close enough to the goal's colour, and well away from the background's and the block's (a
 /// drifted imagined frame blends colours; anti-aliased edges too).
 fn is_goal(p: [i32; 3]) -> bool {

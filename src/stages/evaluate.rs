@@ -27,7 +27,7 @@ use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
-use crate::rl::imagined::{ImaginedEnv, Models, RewardMode, starts};
+use crate::rl::imagined::{ImaginedEnv, Judge, Models, RewardMode, starts};
 use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
 use crate::rl::stats::{Z95, wilson};
@@ -348,7 +348,7 @@ impl Frozen {
         Models {
             world_model: &self.world_model,
             spec: &self.wm_spec,
-            reward: &self.reward,
+            judge: Judge::Model(&self.reward),
             sampler: Sampler {
                 steps: p.sampler_steps,
                 ..Sampler::default()

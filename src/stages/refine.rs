@@ -26,13 +26,17 @@ use crate::data::inspect::table_path;
 use crate::data::mcap;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
+use crate::model::reward::ProgressScale;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
-use crate::rl::imagined::{ImaginedEnv, Models, ProgressReward, RewardMode, starts, time_limit};
+use crate::rl::imagined::{
+    ImaginedEnv, Judge, Models, ProgressReward, RewardMode, starts, time_limit,
+};
 use crate::rl::policy::{self, GaussianPolicy};
 use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate};
+use crate::sim::TaskKind;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
@@ -107,6 +111,13 @@ pub struct RefineParams {
     pub sampler_steps: usize,
     #[serde(default = "reward_mode")]
     pub reward: RewardMode,
+    /// What scores imagined frames: the reward model (`model`), or the built-in task's own
+    /// rules read from the frames' colours (`pixels`: success and progress potential from where
+    /// the frame draws the block, the agent and the goal; push only, no `reward` input
+    /// needed). `pixels` is a control: a policy can no longer fool a learned reward, only make
+    /// the world model draw what it did not earn.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub judge: JudgeName,
     /// Weight of a dense progress reward added to the success reward: the change of the
     /// task's progress potential each step (potential-based shaping). In imagination the
     /// potential is the reward model's progress head's reading of the imagined frame
@@ -153,6 +164,14 @@ fn horizon() -> usize {
 fn one() -> usize {
     1
 }
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JudgeName {
+    #[default]
+    Model,
+    Pixels,
+}
+
 fn reward_mode() -> RewardMode {
     RewardMode::Success
 }
@@ -275,9 +294,12 @@ impl Stage for RefineStage {
             ));
         }
         let models: Vec<String> = vec!["world_model".into(), "reward".into()];
-        let (mut inputs, optional) = match p.dynamics {
-            Dynamics::WorldModel => (models, vec![]),
-            Dynamics::Simulator => (vec![], models),
+        let (mut inputs, optional) = match (p.dynamics, p.judge) {
+            (Dynamics::WorldModel, JudgeName::Model) => (models, vec![]),
+            (Dynamics::WorldModel, JudgeName::Pixels) => {
+                (vec!["world_model".into()], vec!["reward".into()])
+            }
+            (Dynamics::Simulator, _) => (vec![], models),
         };
         inputs.extend(["policy".into(), "data".into()]);
         Ok(Ports {
@@ -331,36 +353,91 @@ impl Stage for RefineStage {
                 let (wm_spec, world_model) =
                     crate::model::world_model::load(ctx.input("world_model")?, &base)
                         .map_err(failed)?;
-                let (reward_spec, reward) =
-                    crate::model::reward::load(ctx.input("reward")?, &base).map_err(failed)?;
-                if wm_spec.image_size != size || reward_spec.image_size != size {
+                if wm_spec.image_size != size {
                     return Err(failed(format!(
-                        "image sizes differ: world model {}, reward model {}, data {size}",
-                        wm_spec.image_size, reward_spec.image_size
+                        "image sizes differ: world model {}, data {size}",
+                        wm_spec.image_size
                     )));
                 }
-                let progress = match (p.progress_reward, reward_spec.progress) {
+                let reward = match p.judge {
+                    JudgeName::Model => Some(
+                        crate::model::reward::load(ctx.input("reward")?, &base).map_err(failed)?,
+                    ),
+                    JudgeName::Pixels => None,
+                };
+                let progress = match (p.progress_reward, &reward) {
                     (0.0, _) => None,
-                    (weight, Some(scale)) => Some(ProgressReward { weight, scale }),
-                    (_, None) => {
-                        return Err(failed(format!(
-                            "progress_reward needs a reward model with a progress head \
-                             (train_reward's `progress: true`); {} has none",
-                            ctx.input("reward")?.display()
-                        )));
+                    (weight, None) => Some(ProgressReward {
+                        weight,
+                        scale: ProgressScale {
+                            mean: 0.0,
+                            std: 1.0,
+                        },
+                    }),
+                    (weight, Some((spec, _))) => match spec.progress {
+                        Some(scale) => Some(ProgressReward { weight, scale }),
+                        None => {
+                            return Err(failed(format!(
+                                "progress_reward needs a reward model with a progress head \
+                                 (train_reward's `progress: true`); {} has none",
+                                ctx.input("reward")?.display()
+                            )));
+                        }
+                    },
+                };
+                if let Some((reward_spec, _)) = &reward
+                    && reward_spec.image_size != size
+                {
+                    return Err(failed(format!(
+                        "image sizes differ: reward model {}, data {size}",
+                        reward_spec.image_size
+                    )));
+                }
+                let pixels = match p.judge {
+                    JudgeName::Model => None,
+                    JudgeName::Pixels => {
+                        let task = episodes
+                            .first()
+                            .and_then(|e| {
+                                serde_json::from_value::<TaskKind>(serde_json::Value::String(
+                                    e.task.clone(),
+                                ))
+                                .ok()
+                            })
+                            .filter(|t| *t == TaskKind::Push)
+                            .ok_or_else(|| {
+                                failed(format!(
+                                    "judge: pixels reads only the built-in push task's frames; \
+                                     {} holds {:?}",
+                                    data.display(),
+                                    episodes.first().map(|e| e.task.as_str())
+                                ))
+                            })?;
+                        Some(task)
                     }
                 };
-                Some((wm_spec, world_model, reward, progress))
+                Some((
+                    wm_spec,
+                    world_model,
+                    reward.map(|(_, r)| r),
+                    pixels,
+                    progress,
+                ))
             }
             Dynamics::Simulator => None,
         };
         let mut env = match &frozen {
-            Some((spec, world_model, reward, progress)) => {
+            Some((spec, world_model, reward, pixels, progress)) => {
                 let progress = *progress;
+                let judge = match (reward, pixels) {
+                    (Some(reward), _) => Judge::Model(reward),
+                    (None, Some(task)) => Judge::Pixels(*task),
+                    (None, None) => unreachable!("a judge is loaded above"),
+                };
                 let models = Models {
                     world_model,
                     spec,
-                    reward,
+                    judge,
                     sampler: Sampler {
                         steps: p.sampler_steps,
                         ..Sampler::default()
