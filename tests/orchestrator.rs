@@ -981,7 +981,9 @@ fn the_smoke_pipeline_runs() {
 fn the_smoke_pipeline_gives_the_same_artifacts_twice() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let pipeline = root.join("pipelines/smoke.yaml");
-    let results: Vec<(Vec<String>, Vec<String>, serde_json::Map<String, Value>)> = (0..2)
+    // Per store: its artifacts, their non-view files with digests, and the golden entries.
+    type StoreView = (Vec<String>, Vec<String>, serde_json::Map<String, Value>);
+    let results: Vec<StoreView> = (0..2)
         .map(|_| {
             let p = Project::new();
             let store = p.path("store");
