@@ -120,7 +120,7 @@ def part_kills(fw, n, rng):
         fail("kills", f"the uninterrupted run failed: {err[-500:]}")
         return
     reference = artifacts(work / "ref")
-    kills = resumed = 0
+    kills = resumed = survivors = 0
     round_ = 0
     while kills < n:
         round_ += 1
@@ -147,21 +147,26 @@ def part_kills(fw, n, rng):
             partial = [k for k, v in artifacts(store).items() if v == "PARTIAL"]
             if partial:
                 fail("kills", f"kill {kills}: partial artifacts visible: {partial}")
-            writers = live_writers(str(store))
-            if writers:
-                fail("kills", f"kill {kills}: processes of the killed run live on: {writers}")
+            # `sh` dies with flywheel (PR_SET_PDEATHSIG); what it started in the background
+            # may outlive both until the next run takes the artifact's lock and ends it
+            # (`store::kill_writers`). Counted here, required gone after the resume.
+            survivors += bool(live_writers(str(store)))
         # Resume to completion.
         code, _, err = run(fw, ["run", "p.yaml", "--store", str(store), "--quiet"], work, 600)
         resumed += 1
         if code != 0:
             fail("kills", f"resume of {store.name} exited {code}: {err[-500:]}")
             continue
+        writers = live_writers(str(store))
+        if writers:
+            fail("kills", f"{store.name}: writers of killed runs live on after the resume: {writers}")
         got = artifacts(store)
         if got != reference:
             diff = [k for k in set(got) | set(reference) if got.get(k) != reference.get(k)]
             fail("kills", f"{store.name}: artifacts differ from the uninterrupted run: {diff}")
-    print(f"kills: {kills} SIGKILLs over {round_} stores, {resumed} resumes, "
-          f"artifacts compared with an uninterrupted run")
+    print(f"kills: {kills} SIGKILLs over {round_} stores, {resumed} resumes, artifacts "
+          f"byte-compared with an uninterrupted run; after {survivors} kills a background "
+          f"writer outlived flywheel until the resume ended it")
     shutil.rmtree(work, ignore_errors=True)
 
 
@@ -183,6 +188,7 @@ def part_gc(fw):
     (work / "p.yaml").write_text(GC_PIPELINE)
     # Staggered, so that gc also runs between them and on the artifacts they just committed.
     runs = []
+    loops = refused = 0
     for v in range(3):
         runs.append(subprocess.Popen(
             [str(fw), "run", "p.yaml", "--store", "s", "--quiet", "--set", f"b.params.v={v}",
@@ -191,12 +197,14 @@ def part_gc(fw):
         ))
         for _ in range(10):
             code, _, err = run(fw, ["gc", "p.yaml", "--store", "s"], work)
+            loops += 1
+            # Refusals: beside a live run; before the first run has made (and marked) the store.
             refusal = (code == 1 and "while a run is live" in err) or (
-                code == 2 and "no such directory" in err)  # before the first run made it
+                code == 2 and ("no such directory" in err or "not a flywheel store" in err))
+            refused += int(refusal)
             if code != 0 and not refusal:
                 fail("gc", f"gc exited {code}: {err[-300:]}")
             time.sleep(0.1)
-    loops = refused = 0
     while any(r.poll() is None for r in runs):
         code, _, err = run(fw, ["gc", "p.yaml", "--store", "s"], work)
         loops += 1
@@ -214,8 +222,8 @@ def part_gc(fw):
     code, _, err = run(fw, ["gc", "p.yaml", "--store", "s"], work)
     if code != 0:
         fail("gc", f"gc after the runs exited {code}: {err[-300:]}")
-    print(f"gc: {loops} gc runs beside 3 runs on one store ({refused} refused while a run "
-          f"was live), every run exit 0")
+    print(f"gc: {loops} gc runs beside 3 runs on one store ({refused} refused: a run was "
+          f"live, or the store not made yet), every run exit 0")
     shutil.rmtree(work, ignore_errors=True)
 
 
