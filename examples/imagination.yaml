@@ -92,6 +92,10 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model_seen.model, data: collect.data}
     params: {judge: pixels}
+  pixels_seen_it60:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model_seen.model, data: collect.data}
+    params: {judge: pixels, iterations: 60}
 
   evaluate:
     kind: evaluate
@@ -121,6 +125,7 @@ stages:
     inputs:
       bc: bc.policy
       pixels_seen: pixels_seen.policy
+      pixels_seen_it60: pixels_seen_it60.policy
       world_model: world_model_seen.model
       reward: reward_progress_seen.model
       starts: heldout.data

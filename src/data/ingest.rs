@@ -338,11 +338,12 @@ pub fn merge(parts: Vec<(String, Dataset)>) -> Result<Dataset, String> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::data::frames::Rgb;
 
-    fn step(action: f32, success: bool) -> Step {
+    /// A one-pixel step with a one-dimensional action (shared with the trajectory tests).
+    pub(crate) fn step(action: f32, success: bool) -> Step {
         Step {
             image: Rgb {
                 width: 1,
@@ -354,6 +355,11 @@ mod tests {
             reward: f32::from(u8::from(success)),
             success,
         }
+    }
+
+    /// The metadata of [`step`]'s episodes.
+    pub(crate) fn one_pixel_meta(episodes: &[Episode]) -> DatasetMeta {
+        ingested_meta(episodes, [1, 1], 10.0, vec![], vec!["x".into()])
     }
 
     #[test]
@@ -382,13 +388,7 @@ mod tests {
     #[test]
     fn merge_renumbers_and_checks_shapes() {
         let e = episode_from_steps(7, "a", "p", 10.0, vec![step(0.0, false), step(1.0, true)]);
-        let meta = ingested_meta(
-            std::slice::from_ref(&e),
-            [1, 1],
-            10.0,
-            vec![],
-            vec!["x".into()],
-        );
+        let meta = one_pixel_meta(std::slice::from_ref(&e));
         let one = Dataset {
             meta: meta.clone(),
             episodes: vec![e.clone()],
@@ -413,13 +413,7 @@ mod tests {
     fn a_source_without_transitions_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let e = episode_from_steps(0, "t", "p", 10.0, vec![step(0.0, false)]);
-        let meta = ingested_meta(
-            std::slice::from_ref(&e),
-            [1, 1],
-            10.0,
-            vec![],
-            vec!["x".into()],
-        );
+        let meta = one_pixel_meta(std::slice::from_ref(&e));
         let path = dir.path().join("one_frame.parquet");
         save(
             Dataset {

@@ -748,22 +748,8 @@ impl Iterator for TrajectoryReader {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::frames::Rgb;
-    use crate::data::ingest::{Step, episode_from_steps, ingested_meta};
-
-    fn step(action: f32) -> Step {
-        Step {
-            image: Rgb {
-                width: 1,
-                height: 1,
-                pixels: vec![1, 2, 3],
-            },
-            state: vec![],
-            action: vec![action],
-            reward: 0.0,
-            success: false,
-        }
-    }
+    use crate::data::ingest::episode_from_steps;
+    use crate::data::ingest::tests::{one_pixel_meta, step};
 
     fn episode(index: i64, actions: &[f32]) -> Episode {
         episode_from_steps(
@@ -771,12 +757,12 @@ mod tests {
             "t",
             "p",
             10.0,
-            actions.iter().map(|&a| step(a)).collect(),
+            actions.iter().map(|&a| step(a, false)).collect(),
         )
     }
 
     fn table(dir: &Path, episodes: &[Episode]) -> PathBuf {
-        let meta = ingested_meta(episodes, [1, 1], 10.0, vec![], vec!["x".into()]);
+        let meta = one_pixel_meta(episodes);
         let path = dir.join("t.parquet");
         let mut writer = TrajectoryWriter::create(&path, meta).unwrap();
         for e in episodes {
@@ -839,13 +825,7 @@ mod tests {
     #[test]
     fn non_finite_actions_are_never_written() {
         let dir = tempfile::tempdir().unwrap();
-        let meta = ingested_meta(
-            &[episode(0, &[0.0, 0.0])],
-            [1, 1],
-            10.0,
-            vec![],
-            vec!["x".into()],
-        );
+        let meta = one_pixel_meta(&[episode(0, &[0.0, 0.0])]);
         let mut writer = TrajectoryWriter::create(&dir.path().join("t.parquet"), meta).unwrap();
         let e = writer
             .write(episode(0, &[0.0, f32::NAN, 0.0]))
