@@ -293,6 +293,13 @@ impl Stage for RefineStage {
                 p.critic_warmup, p.iterations
             ));
         }
+        if p.dynamics == Dynamics::Simulator && p.judge == JudgeName::Pixels {
+            return Err(
+                "judge: pixels scores imagined frames; with dynamics: simulator the \
+                        simulator's own success and state are used"
+                    .into(),
+            );
+        }
         let models: Vec<String> = vec!["world_model".into(), "reward".into()];
         let (mut inputs, optional) = match (p.dynamics, p.judge) {
             (Dynamics::WorldModel, JudgeName::Model) => (models, vec![]),

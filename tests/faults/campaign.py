@@ -379,6 +379,7 @@ CLI_CASES = [
     ["export", "no-such", "--format", "lerobot", "--out", "x"],
     ["view", "nope", "--print", "--store", "PLAIN"], ["report", "nope", "--store", "PLAIN"],
     ["nosuchcommand"],
+    ["plan", "BASE", "--set", "f.params.dynamics=simulator", "--set", "f.params.judge=pixels"],
 ]
 
 
