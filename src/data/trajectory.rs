@@ -558,6 +558,66 @@ impl TrajectoryReader {
         &self.meta
     }
 
+    /// The behaviour policy of every episode, in file order, read from the `episode_index`
+    /// and `policy` columns alone (no frame is decoded).
+    pub fn episode_policies(path: &Path) -> Result<Vec<String>, DataError> {
+        let file = File::open(path).map_err(|source| DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let parquet = |source| DataError::Parquet {
+            path: path.to_path_buf(),
+            source,
+        };
+        let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
+        if !builder.schema().metadata().contains_key(META_KEY) {
+            return Err(invalid(
+                path,
+                format!("not a flywheel trajectory table (no `{META_KEY}` schema metadata)"),
+            ));
+        }
+        let columns: Vec<usize> = [col::EPISODE_INDEX, col::POLICY]
+            .iter()
+            .map(|name| {
+                builder
+                    .schema()
+                    .index_of(name)
+                    .map_err(|_| invalid(path, format!("column `{name}` is missing")))
+            })
+            .collect::<Result<_, _>>()?;
+        let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), columns);
+        let reader = builder.with_projection(mask).build().map_err(parquet)?;
+        let mut out: Vec<String> = Vec::new();
+        let mut last: Option<i64> = None;
+        for batch in reader {
+            let batch = batch.map_err(|source| DataError::Arrow {
+                path: path.to_path_buf(),
+                source,
+            })?;
+            let typed = |name: &str| {
+                invalid(
+                    path,
+                    format!("column `{name}` is missing or has the wrong type"),
+                )
+            };
+            let index = batch
+                .column_by_name(col::EPISODE_INDEX)
+                .and_then(|c| c.as_any().downcast_ref::<Int64Array>())
+                .ok_or_else(|| typed(col::EPISODE_INDEX))?;
+            let policy = batch
+                .column_by_name(col::POLICY)
+                .and_then(|c| c.as_any().downcast_ref::<StringArray>())
+                .ok_or_else(|| typed(col::POLICY))?;
+            for row in 0..batch.num_rows() {
+                if last != Some(index.value(row)) {
+                    last = Some(index.value(row));
+                    out.push(policy.value(row).to_owned());
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// Every episode, in file order.
     pub fn read_all(path: &Path) -> Result<(DatasetMeta, Vec<Episode>), DataError> {
         let reader = TrajectoryReader::open(path)?;
@@ -820,6 +880,18 @@ mod tests {
         reorder(&path, &[0, 2, 3, 1]);
         let e = read_error(&path);
         assert!(e.contains("row 3") && e.contains("contiguous"), "{e}");
+    }
+
+    #[test]
+    fn episode_policies_come_from_two_columns() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut b = episode(1, &[0.3, 0.4]);
+        b.policy = "other".into();
+        let path = table(dir.path(), &[episode(0, &[0.1, 0.2]), b]);
+        assert_eq!(
+            TrajectoryReader::episode_policies(&path).unwrap(),
+            vec!["p".to_owned(), "other".to_owned()]
+        );
     }
 
     #[test]

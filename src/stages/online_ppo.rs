@@ -113,11 +113,10 @@ impl Stage for OnlinePpoStage {
                         .real_episodes
                 } else {
                     let table = crate::data::inspect::table_path(input);
-                    let (_, episodes) = crate::data::trajectory::TrajectoryReader::read_all(&table)
-                        .map_err(failed)?;
-                    episodes
+                    crate::data::trajectory::TrajectoryReader::episode_policies(&table)
+                        .map_err(failed)?
                         .iter()
-                        .filter(|e| !file.budget.demonstrations.contains(&e.policy))
+                        .filter(|policy| !file.budget.demonstrations.contains(policy))
                         .count() as u64
                 }
             }
