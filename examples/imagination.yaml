@@ -96,6 +96,10 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model_seen.model, data: collect.data}
     params: {judge: pixels, iterations: 60}
+  pixels_seen_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model_seen.model, data: collect.data}
+    params: {judge: pixels, kl_coef: 0.3}
 
   evaluate:
     kind: evaluate
@@ -126,6 +130,7 @@ stages:
       bc: bc.policy
       pixels_seen: pixels_seen.policy
       pixels_seen_it60: pixels_seen_it60.policy
+      pixels_seen_kl03: pixels_seen_kl03.policy
       world_model: world_model_seen.model
       reward: reward_progress_seen.model
       starts: heldout.data
