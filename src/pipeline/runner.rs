@@ -35,6 +35,9 @@ pub enum RunError {
     Usage(String),
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// A bug or a broken invariant of flywheel itself (exit code 1, like a failed stage).
+    #[error("internal error: {0}")]
+    Internal(String),
 }
 
 /// What the selection options make of each node.
@@ -688,11 +691,9 @@ pub fn run(
         r.finished_at = Some(now());
         r.state = if failed == 0 { "ok" } else { "failed" }.into();
     })?;
-    let record = run
-        .record
-        .lock()
-        .map(|r| r.clone())
-        .map_err(|_| RunError::Usage("the run record's lock was poisoned".into()))?;
+    let record = run.record.lock().map(|r| r.clone()).map_err(|_| {
+        RunError::Internal("the run record's lock was poisoned (a thread panicked)".into())
+    })?;
     Ok(RunSummary {
         run_id,
         record,
