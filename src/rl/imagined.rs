@@ -156,16 +156,22 @@ pub struct ImaginedEnv<'a> {
 }
 
 impl Models<'_> {
-    /// Success probabilities and (with a progress reward) potentials of a batch of frames;
-    /// a potential is NaN where the pixel judge cannot read the frame (no reward for it).
-    fn judge(&self, frames: Tensor<4>, firsts: &[&[u8]]) -> (Vec<f32>, Option<Vec<f32>>) {
+    /// Success probabilities and (with a progress reward) potentials of a batch of frames,
+    /// given on the device (`frames`, for the reward model) and on the host (`host`, the same
+    /// values, for the pixel judge); a potential is NaN where the pixel judge cannot read the
+    /// frame (no reward for it).
+    fn judge(
+        &self,
+        frames: Tensor<4>,
+        host: &[f32],
+        firsts: &[&[u8]],
+    ) -> (Vec<f32>, Option<Vec<f32>>) {
         match self.judge {
             Judge::Model(reward) => reward.score(frames, self.progress.map(|p| p.scale)),
             Judge::Pixels(task) => {
                 let s = self.spec.image_size;
                 let plane = 3 * s * s;
-                let chw = frames.into_data().try_to_vec::<f32>().unwrap_or_default();
-                let rgb: Vec<Vec<u8>> = chw.chunks(plane).map(|f| chw_to_rgb8(f, s)).collect();
+                let rgb: Vec<Vec<u8>> = host.chunks(plane).map(|f| chw_to_rgb8(f, s)).collect();
                 let success = rgb
                     .iter()
                     .zip(firsts)
@@ -270,7 +276,7 @@ impl VecEnv for ImaginedEnv<'_> {
             let frames =
                 Tensor::<4>::from_data(TensorData::new(latest.clone(), [b, 3, s, s]), &self.device);
             let firsts: Vec<&[u8]> = self.slots.iter().map(|s| s.first.as_slice()).collect();
-            let (p, progress) = m.judge(frames, &firsts);
+            let (p, progress) = m.judge(frames, &latest, &firsts);
             let progress = progress.unwrap_or_else(|| vec![0.0; b]);
             for ((slot, prob), potential) in self.slots.iter_mut().zip(p).zip(progress) {
                 slot.last_prob = prob;
@@ -329,8 +335,13 @@ impl VecEnv for ImaginedEnv<'_> {
                 .iter()
                 .map(|&i| self.slots[i].first.as_slice())
                 .collect();
-            let (p, progress) = m.judge(next.clone(), &firsts);
-            let next = next.into_data().try_to_vec::<f32>().unwrap_or_default();
+            let host = next
+                .clone()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap_or_default();
+            let (p, progress) = m.judge(next, &host, &firsts);
+            let next = host;
             let plane = 3 * s * s;
             for (j, &i) in alive.iter().enumerate() {
                 let frame = next[j * plane..(j + 1) * plane].to_vec();

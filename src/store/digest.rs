@@ -55,23 +55,22 @@ pub fn is_view(path: &str) -> bool {
 /// Digests one output of an artifact (`root/name`, a file or a directory) into its manifest
 /// entry: every file with its own digest, and the output's digest over all but the views.
 pub fn digest_output(root: &Path, name: &str) -> Result<OutputEntry, StoreError> {
-    let entry = digest_files(root, name)?;
-    let data: Vec<FileEntry> = entry
-        .files
+    let files = file_entries(root, name)?;
+    let data: Vec<FileEntry> = files
         .iter()
         .filter(|f| !is_view(&f.path))
         .cloned()
         .collect();
     Ok(OutputEntry {
         digest: combine(&data),
-        files: entry.files,
+        files,
     })
 }
 
-/// Every file of `root/name` and the digest over all of them.
-fn digest_files(root: &Path, name: &str) -> Result<OutputEntry, StoreError> {
+/// Every file of `root/name` with its size and digest.
+fn file_entries(root: &Path, name: &str) -> Result<Vec<FileEntry>, StoreError> {
     let files = list_files(root, Path::new(name))?;
-    let files: Vec<FileEntry> = files
+    files
         .par_iter()
         .map(|rel| {
             let full = root.join(rel);
@@ -85,11 +84,7 @@ fn digest_files(root: &Path, name: &str) -> Result<OutputEntry, StoreError> {
                 digest,
             })
         })
-        .collect::<Result<_, StoreError>>()?;
-    Ok(OutputEntry {
-        digest: combine(&files),
-        files,
-    })
+        .collect()
 }
 
 /// The digest of a set of files: their paths and contents, independent of where they live.
@@ -119,7 +114,7 @@ pub fn digest_path(path: &Path) -> Result<String, StoreError> {
     } else {
         parent
     };
-    Ok(digest_files(parent, &name.to_string_lossy())?.digest)
+    Ok(combine(&file_entries(parent, &name.to_string_lossy())?))
 }
 
 /// Checks that every file of a manifest exists with its size and digest, and that the
