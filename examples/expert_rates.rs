@@ -10,7 +10,7 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(200);
-    for task in [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht] {
+    for task in TaskKind::ALL {
         let cfg = EnvConfig {
             task,
             image_size: 32,

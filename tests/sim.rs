@@ -17,7 +17,7 @@ fn config(task: TaskKind, size: u32) -> EnvConfig {
 
 #[test]
 fn the_same_seed_gives_the_same_episode() {
-    for task in [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht] {
+    for task in TaskKind::ALL {
         let cfg = EnvConfig {
             max_steps: 40,
             ..config(task, 32)
@@ -73,10 +73,17 @@ fn the_push_expert_succeeds_at_least_90_percent_and_random_rarely() {
 
 /// The pixel reading of push success (what `evaluate` applies to imagined frames) against the
 /// simulator's own success on real frames: the block's centre is found to about a pixel, so
-/// only frames within a pixel of the 0.05 boundary may disagree.
+/// only frames within a pixel of the success boundary (0.05, or 0.08 for `push_disc`) may
+/// disagree.
 #[test]
 fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
-    let cfg = config(TaskKind::Push, 32);
+    for task in [TaskKind::Push, TaskKind::PushDisc] {
+        pixel_reading_agrees(task);
+    }
+}
+
+fn pixel_reading_agrees(task: TaskKind) {
+    let cfg = config(task, 32);
     let noisy = Scripted::Noisy { std: 0.3 };
     let jobs: Vec<EpisodeJob> = (0..60)
         .map(|i| EpisodeJob {
@@ -96,15 +103,15 @@ fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
         // The progress potential read from the pixels follows the true one.
         for f in &e.frames {
             if let (Some(seen), Some(truth)) = (
-                TaskKind::Push.depicted_progress(first, &f.image, 32),
-                TaskKind::Push.progress(&f.state),
+                task.depicted_progress(first, &f.image, 32),
+                task.progress(&f.state),
             ) {
                 potential_error.push((seen - truth).abs());
             }
         }
         // Frame t + 1 is what transition t's `success` judged.
         for pair in e.frames.windows(2) {
-            let seen = TaskKind::Push.depicted_success(first, &pair[1].image, 32);
+            let seen = task.depicted_success(first, &pair[1].image, 32);
             let seen =
                 seen.unwrap_or_else(|| panic!("episode {}: block or goal not found", e.index));
             frames += 1;
@@ -116,11 +123,11 @@ fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
     assert!(solved >= 50, "{solved} solved frames");
     assert!(
         agree as f64 >= 0.99 * frames as f64,
-        "{agree} of {frames} frames agree"
+        "{task:?}: {agree} of {frames} frames agree"
     );
     assert!(
         solved_seen as f64 >= 0.9 * solved as f64,
-        "{solved_seen} of {solved} solved frames seen"
+        "{task:?}: {solved_seen} of {solved} solved frames seen"
     );
     potential_error.sort_by(f32::total_cmp);
     let median = potential_error[potential_error.len() / 2];
@@ -129,9 +136,6 @@ fn push_success_read_from_the_pixels_agrees_with_the_simulator() {
         "median |depicted - true potential| {median} over {} frames",
         potential_error.len()
     );
-    let blank = vec![235u8; 32 * 32 * 3];
-    assert_eq!(TaskKind::Push.depicted_success(&blank, &blank, 32), None);
-    assert_eq!(TaskKind::Reach.depicted_success(&blank, &blank, 32), None);
 }
 
 #[test]

@@ -26,17 +26,30 @@ use render::Canvas;
 pub enum TaskKind {
     /// Move the pusher onto a target (sanity task).
     Reach,
-    /// Push a block onto a goal region (the default flywheel task).
+    /// Push a block onto a goal region (the default flywheel task): its centre within 0.05
+    /// of the goal's, 1.6 px at 32x32.
     Push,
+    /// The same push, solved when the block's centre is on the goal disc (within 0.08, 2.6 px
+    /// at 32x32): a success a pixel model at 32x32 can draw.
+    #[serde(rename = "push_disc")]
+    PushDisc,
     /// PushT as in Diffusion Policy and LeRobot.
     Pusht,
 }
 
 impl TaskKind {
+    pub const ALL: [TaskKind; 4] = [
+        TaskKind::Reach,
+        TaskKind::Push,
+        TaskKind::PushDisc,
+        TaskKind::Pusht,
+    ];
+
     pub fn name(self) -> &'static str {
         match self {
             TaskKind::Reach => "reach",
             TaskKind::Push => "push",
+            TaskKind::PushDisc => "push_disc",
             TaskKind::Pusht => "pusht",
         }
     }
@@ -45,15 +58,16 @@ impl TaskKind {
         match self {
             TaskKind::Reach => Box::new(reach::Reach::new()),
             TaskKind::Push => Box::new(push::Push::new()),
+            TaskKind::PushDisc => Box::new(push::Push::with_success_distance(
+                push::DISC_SUCCESS_DISTANCE,
+            )),
             TaskKind::Pusht => Box::new(pusht::PushT::new()),
         }
     }
 
     /// The task called `name` (what a trajectory table's `task` column holds).
     pub fn named(name: &str) -> Option<TaskKind> {
-        [TaskKind::Reach, TaskKind::Push, TaskKind::Pusht]
-            .into_iter()
-            .find(|t| t.name() == name)
+        TaskKind::ALL.into_iter().find(|t| t.name() == name)
     }
 
     /// Whether `frame` shows the task solved, read from the pixels alone (see
@@ -61,7 +75,10 @@ impl TaskKind {
     /// without such a reading, or when the frame does not show the objects.
     pub fn depicted_success(self, first: &[u8], frame: &[u8], size: usize) -> Option<bool> {
         match self {
-            TaskKind::Push => push::depicted_success(first, frame, size),
+            TaskKind::Push => push::depicted_success(first, frame, size, push::SUCCESS_DISTANCE),
+            TaskKind::PushDisc => {
+                push::depicted_success(first, frame, size, push::DISC_SUCCESS_DISTANCE)
+            }
             TaskKind::Reach | TaskKind::Pusht => None,
         }
     }
@@ -92,7 +109,7 @@ impl TaskKind {
     /// block; `None` for tasks without one or a state of another length.
     pub fn progress(self, state: &[f32]) -> Option<f32> {
         match (self, state) {
-            (TaskKind::Push, [ax, ay, bx, by, _, gx, gy]) => {
+            (TaskKind::Push | TaskKind::PushDisc, [ax, ay, bx, by, _, gx, gy]) => {
                 let block_goal = ((bx - gx).powi(2) + (by - gy).powi(2)).sqrt();
                 let agent_block = ((ax - bx).powi(2) + (ay - by).powi(2)).sqrt();
                 Some(-(block_goal + 0.5 * agent_block))
@@ -105,7 +122,7 @@ impl TaskKind {
     /// tasks without a reader or where the frame does not show every object.
     pub fn depicted_progress(self, first: &[u8], frame: &[u8], size: usize) -> Option<f32> {
         match self {
-            TaskKind::Push => push::depicted_progress(first, frame, size),
+            TaskKind::Push | TaskKind::PushDisc => push::depicted_progress(first, frame, size),
             _ => None,
         }
     }
@@ -113,7 +130,7 @@ impl TaskKind {
     /// The episode length used when a pipeline does not set one.
     pub fn default_max_steps(self) -> u32 {
         match self {
-            TaskKind::Reach | TaskKind::Push => 50,
+            TaskKind::Reach | TaskKind::Push | TaskKind::PushDisc => 50,
             TaskKind::Pusht => 300,
         }
     }

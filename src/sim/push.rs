@@ -4,7 +4,9 @@
 //! command in [-1, 1]^2 (0.06 units per 10 Hz step at full speed); the block is a dynamic
 //! square that moves only while pushed (velocities are zeroed each substep, the quasi-static
 //! table top that PushT's pymunk space models with damping 0). Success: block centre within
-//! 0.05 of the goal centre. Sparse reward: 1 on success.
+//! 0.05 of the goal centre ([`SUCCESS_DISTANCE`], 1.6 px at 32x32); the `push_disc` variant
+//! asks only that the centre be on the goal disc ([`DISC_SUCCESS_DISTANCE`], its radius 0.08,
+//! 2.6 px), a success a 32x32 pixel model can draw. Sparse reward: 1 on success.
 
 use rand::Rng;
 use rand_pcg::Pcg64;
@@ -20,7 +22,10 @@ use super::v2;
 const AGENT_RADIUS: f32 = 0.05;
 const BLOCK_HALF: f32 = 0.06;
 const GOAL_RADIUS: f32 = 0.08;
-const SUCCESS_DISTANCE: f32 = 0.05;
+/// `push`: the block's centre within this of the goal's.
+pub const SUCCESS_DISTANCE: f32 = 0.05;
+/// `push_disc`: the block's centre on the goal disc.
+pub const DISC_SUCCESS_DISTANCE: f32 = GOAL_RADIUS;
 const MAX_SPEED: f32 = super::reach::MAX_SPEED;
 const GOAL_COLOUR: [u8; 3] = [110, 200, 110];
 const BLOCK_COLOUR: [u8; 3] = [200, 70, 60];
@@ -30,10 +35,18 @@ pub struct Push {
     agent: RigidBodyHandle,
     block: RigidBodyHandle,
     goal: [f32; 2],
+    success_distance: f32,
 }
 
 impl Push {
+    /// The `push` task: success within [`SUCCESS_DISTANCE`].
     pub fn new() -> Push {
+        Push::with_success_distance(SUCCESS_DISTANCE)
+    }
+
+    /// The same world, solved when the block's centre is within `success_distance` of the
+    /// goal's.
+    pub fn with_success_distance(success_distance: f32) -> Push {
         let mut world = World::new(1.0 / (FPS * SUBSTEPS as f32), 0.1);
         world.add_walls(0.0, 1.0, 0.1);
         let agent = add_pusher(&mut world, AGENT_RADIUS);
@@ -54,6 +67,7 @@ impl Push {
             agent,
             block,
             goal: [0.5, 0.5],
+            success_distance,
         }
     }
 
@@ -63,17 +77,17 @@ impl Push {
 }
 
 /// Whether a push frame (packed RGB, `size` x `size`) *shows* success by the task's own rule:
-/// the block's centre, found by its colour, within 0.05 of the goal's centre, found by its
+/// the block's centre, found by its colour, within `distance` of the goal's centre, found by its
 /// colour in `first`, a frame of the same episode from before the block covers the goal (the
 /// goal never moves). `None` when either is not in the picture.
 ///
 /// This judges imagined frames without the reward model: where the two disagree, the reward
 /// model is scoring something other than the outcome the world model pictures. It reads only
 /// what [`Push`] draws and is meant for the built-in task's imagination, not for real cameras.
-pub fn depicted_success(first: &[u8], frame: &[u8], size: usize) -> Option<bool> {
+pub fn depicted_success(first: &[u8], frame: &[u8], size: usize, distance: f32) -> Option<bool> {
     let goal = centroid(first, size, is_goal)?;
     let block = centroid(frame, size, is_block)?;
-    Some(v2::dist(goal, block) < SUCCESS_DISTANCE)
+    Some(v2::dist(goal, block) < distance)
 }
 
 /// The task's progress potential ([`crate::sim::TaskKind::progress`]) read from a push frame:
@@ -191,7 +205,7 @@ impl Task for Push {
         (vec![-1.0, -1.0], vec![1.0, 1.0])
     }
     fn success(&self) -> bool {
-        v2::dist(self.world.pose(self.block).0, self.goal) < SUCCESS_DISTANCE
+        v2::dist(self.world.pose(self.block).0, self.goal) < self.success_distance
     }
     fn draw(&self, canvas: &mut Canvas) {
         canvas.clear([235, 235, 228]);

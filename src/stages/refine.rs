@@ -411,10 +411,10 @@ impl Stage for RefineStage {
                                 ))
                                 .ok()
                             })
-                            .filter(|t| *t == TaskKind::Push)
+                            .filter(|t| matches!(t, TaskKind::Push | TaskKind::PushDisc))
                             .ok_or_else(|| {
                                 failed(format!(
-                                    "judge: pixels reads only the built-in push task's frames; \
+                                    "judge: pixels reads only the built-in push tasks' frames; \
                                      {} holds {:?}",
                                     data.display(),
                                     episodes.first().map(|e| e.task.as_str())
