@@ -11,9 +11,33 @@ pub mod scalars;
 pub mod trajectory;
 pub mod video;
 
-/// Reads a JSON side file of an artifact (a model's `spec.json`, a `policy.json`), naming the
-/// file in the error.
-pub fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+use std::path::{Path, PathBuf};
+
+/// A JSON side file of an artifact that could not be read, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum JsonFileError {
+    #[error("{}: {source}", .path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", .path.display())]
+    Parse {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
+/// Reads a JSON side file of an artifact (a model's `spec.json`, a `policy.json`).
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, JsonFileError> {
+    let text = std::fs::read_to_string(path).map_err(|source| JsonFileError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|source| JsonFileError::Parse {
+        path: path.to_path_buf(),
+        source,
+    })
 }

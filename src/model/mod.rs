@@ -189,17 +189,43 @@ impl burn::module::ModuleMapper for Blend {
     }
 }
 
+/// Why a model artifact could not be read or written, or a network built or trained.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// A spec or policy description that is missing or malformed.
+    #[error(transparent)]
+    File(#[from] crate::data::JsonFileError),
+    /// A weights file burn could not read or write.
+    #[error("{}: {message}", .path.display())]
+    Weights {
+        path: std::path::PathBuf,
+        message: String,
+    },
+    #[error("{}: {source}", .path.display())]
+    Io {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A configuration or data the model cannot use (says which and why).
+    #[error("{0}")]
+    Invalid(String),
+}
+
 /// Saves final weights so that the file depends on the weights alone (not on the process that
 /// made them): parameter ids are renumbered first. Resumable checkpoints keep burn's ids, which
 /// their optimiser state is keyed by.
 pub fn save_weights<M: burn::module::Module>(
     module: M,
     path: &std::path::Path,
-) -> Result<(), String> {
+) -> Result<(), ModelError> {
     module
         .map(&mut SequentialIds { next: 0 })
         .save_file(path)
-        .map_err(|e| format!("{}: {e:?}", path.display()))
+        .map_err(|e| ModelError::Weights {
+            path: path.to_path_buf(),
+            message: format!("{e:?}"),
+        })
 }
 
 /// Reads weights saved by [`save_weights`] into `module` (built from the artifact's spec); the
@@ -207,10 +233,11 @@ pub fn save_weights<M: burn::module::Module>(
 pub fn load_weights<M: burn::module::Module>(
     module: M,
     path: &std::path::Path,
-) -> Result<M, String> {
-    module
-        .try_load_file(path)
-        .map_err(|e| format!("{}: {e:?}", path.display()))
+) -> Result<M, ModelError> {
+    module.try_load_file(path).map_err(|e| ModelError::Weights {
+        path: path.to_path_buf(),
+        message: format!("{e:?}"),
+    })
 }
 
 #[cfg(test)]

@@ -239,7 +239,7 @@ pub fn train(
     how: RewardTraining,
     device: &Device,
     on_step: &mut dyn FnMut(usize, f32),
-) -> Result<RewardModel, String> {
+) -> Result<RewardModel, super::ModelError> {
     let RewardTraining {
         steps,
         batch_size,
@@ -249,11 +249,11 @@ pub fn train(
     let positives: Vec<&Labelled<'_>> = data.iter().filter(|d| d.success).collect();
     let negatives: Vec<&Labelled<'_>> = data.iter().filter(|d| !d.success).collect();
     if positives.is_empty() || negatives.is_empty() {
-        return Err(format!(
+        return Err(super::ModelError::Invalid(format!(
             "the reward model needs success and failure frames; got {} and {}",
             positives.len(),
             negatives.len()
-        ));
+        )));
     }
     device.seed(seed);
     let mut rng = Pcg64::seed_from_u64(seed);
@@ -309,7 +309,10 @@ pub const WEIGHTS: &str = "reward.bpk";
 pub const SPEC: &str = "spec.json";
 
 /// Loads a trained reward model from its artifact directory ([`SPEC`] and [`WEIGHTS`]).
-pub fn load(dir: &std::path::Path, device: &Device) -> Result<(RewardSpec, RewardModel), String> {
+pub fn load(
+    dir: &std::path::Path,
+    device: &Device,
+) -> Result<(RewardSpec, RewardModel), super::ModelError> {
     let spec: RewardSpec = crate::data::read_json(&dir.join(SPEC))?;
     let model = super::load_weights(RewardModel::new(&spec, device), &dir.join(WEIGHTS))?;
     Ok((spec, model))

@@ -66,35 +66,29 @@ impl UNetConfig {
         channels: &[usize],
         blocks: usize,
         cond_dim: usize,
-    ) -> Result<(), String> {
+    ) -> Result<(), super::ModelError> {
         if channels.is_empty() || channels.iter().any(|c| *c == 0 || c % 8 != 0) {
-            return Err(format!(
+            return Err(super::ModelError::Invalid(format!(
                 "channels {channels:?} must be non-empty multiples of 8"
-            ));
+            )));
         }
         if blocks == 0 || cond_dim == 0 {
-            return Err("blocks and cond_dim must be at least 1".into());
+            return Err(super::ModelError::Invalid(
+                "blocks and cond_dim must be at least 1".into(),
+            ));
         }
         Ok(())
     }
 
-    pub fn validate(&self, image_size: usize) -> Result<(), String> {
+    /// [`Self::validate_shape`], and that `image_size` halves cleanly at every level.
+    pub fn validate(&self, image_size: usize) -> Result<(), super::ModelError> {
         Self::validate_shape(&self.channels, self.blocks, self.cond_dim)?;
-        if self.channels.is_empty() || self.channels.iter().any(|c| *c == 0 || c % 8 != 0) {
-            return Err(format!(
-                "channels {:?} must be non-empty multiples of 8",
-                self.channels
-            ));
-        }
         let factor = 1usize << (self.channels.len() - 1);
         if !image_size.is_multiple_of(factor) {
-            return Err(format!(
+            return Err(super::ModelError::Invalid(format!(
                 "image size {image_size} is not divisible by {factor} ({} levels)",
                 self.channels.len()
-            ));
-        }
-        if self.blocks == 0 || self.cond_dim == 0 {
-            return Err("blocks and cond_dim must be at least 1".into());
+            )));
         }
         Ok(())
     }

@@ -23,7 +23,7 @@ pub const SPEC: &str = "spec.json";
 pub fn load(
     dir: &std::path::Path,
     device: &Device,
-) -> Result<(WorldModelSpec, WorldModel), String> {
+) -> Result<(WorldModelSpec, WorldModel), super::ModelError> {
     let spec: WorldModelSpec = crate::data::read_json(&dir.join(SPEC))?;
     let model = super::load_weights(WorldModel::new(&spec, device), &dir.join(WEIGHTS))?;
     Ok((spec, model))

@@ -58,6 +58,10 @@ pub enum StageError {
     },
     #[error("{0}")]
     Failed(String),
+    /// An error of a library the stage runs (a model that would not load, ...), with its
+    /// source chain. The stage layer says which library errors convert into it.
+    #[error(transparent)]
+    Library(Box<dyn std::error::Error + Send + Sync>),
 }
 
 impl StageError {

@@ -14,6 +14,7 @@ use burn::tensor::activation::{silu, tanh};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
+use crate::model::ModelError;
 use crate::model::edm::normal;
 use crate::model::world_model::push_frame;
 use crate::sim::Observation;
@@ -223,8 +224,12 @@ pub fn save(
     spec: &PolicySpec,
     model: &GaussianPolicy,
     budget: Budget,
-) -> Result<(), String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+) -> Result<(), ModelError> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| ModelError::Io { path, source }
+    };
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
     crate::model::save_weights(model.clone(), &dir.join(WEIGHTS))?;
     let file = PolicyFile {
         kind: POLICY_TYPE.into(),
@@ -232,26 +237,28 @@ pub fn save(
         spec: spec.clone(),
         budget,
     };
-    let json = serde_json::to_vec_pretty(&file).map_err(|e| e.to_string())?;
+    let json = serde_json::to_vec_pretty(&file).expect("a policy file serialises");
     let path = dir.join(crate::sim::policy::POLICY_FILE);
-    std::fs::write(&path, json).map_err(|e| format!("{}: {e}", path.display()))
+    std::fs::write(&path, json).map_err(io(&path))
 }
 
 /// Reads a learned policy artifact's `policy.json` (its spec and budget), not its weights.
-pub fn read_file(dir: &Path) -> Result<PolicyFile, String> {
-    crate::data::read_json(&dir.join(crate::sim::policy::POLICY_FILE))
+pub fn read_file(dir: &Path) -> Result<PolicyFile, ModelError> {
+    Ok(crate::data::read_json(
+        &dir.join(crate::sim::policy::POLICY_FILE),
+    )?)
 }
 
 /// Loads a learned policy artifact.
-pub fn load(dir: &Path, device: &Device) -> Result<(PolicyFile, GaussianPolicy), String> {
+pub fn load(dir: &Path, device: &Device) -> Result<(PolicyFile, GaussianPolicy), ModelError> {
     let path = dir.join(crate::sim::policy::POLICY_FILE);
     let file = read_file(dir)?;
     if file.kind != POLICY_TYPE {
-        return Err(format!(
+        return Err(ModelError::Invalid(format!(
             "{}: type `{}` is not a learned policy",
             path.display(),
             file.kind
-        ));
+        )));
     }
     let model =
         crate::model::load_weights(GaussianPolicy::new(&file.spec, device), &dir.join(WEIGHTS))?;
@@ -312,7 +319,7 @@ impl Policy for NeuralPolicy {
 
 /// Loads any policy artifact: a learned one (`"type": "gaussian"`) or a scripted one. The
 /// simulator knows only the scripted kinds; this is where learned ones join them.
-pub fn load_any(path: &Path, deterministic: bool) -> Result<Box<dyn Policy>, String> {
+pub fn load_any(path: &Path, deterministic: bool) -> Result<Box<dyn Policy>, ModelError> {
     let (dir, file) = policy_paths(path);
     let value: serde_json::Value = crate::data::read_json(&file)?;
     if value.get("type").and_then(|t| t.as_str()) == Some(POLICY_TYPE) {
@@ -325,8 +332,9 @@ pub fn load_any(path: &Path, deterministic: bool) -> Result<Box<dyn Policy>, Str
             deterministic,
         )))
     } else {
-        let scripted: Scripted = serde_json::from_value(value)
-            .map_err(|e| format!("{}: not a policy description: {e}", file.display()))?;
+        let scripted: Scripted = serde_json::from_value(value).map_err(|e| {
+            ModelError::Invalid(format!("{}: not a policy description: {e}", file.display()))
+        })?;
         Ok(Box::new(scripted))
     }
 }

@@ -156,8 +156,7 @@ impl Stage for CollectStage {
             && crate::rl::policy::is_learned(ctx.input("policy")?))
         .then(crate::model::exclusive);
         if p.policy_episodes > 0 {
-            let loaded = crate::rl::policy::load_any(ctx.input("policy")?, !p.explore)
-                .map_err(StageError::Failed)?;
+            let loaded = crate::rl::policy::load_any(ctx.input("policy")?, !p.explore)?;
             policies.push((loaded, p.policy_episodes));
         }
         let mut jobs = Vec::new();

@@ -247,7 +247,7 @@ impl Stage for EvaluateStage {
             .set_total(u64::from(p.episodes) * names.len() as u64 + u64::from(planned));
         for name in &names {
             let path = ctx.input(name)?.to_path_buf();
-            let loaded = policy::load_any(&path, true).map_err(failed)?;
+            let loaded = policy::load_any(&path, true)?;
             let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes)
                 .map(|i| EpisodeJob {
                     policy: loaded.as_ref(),
@@ -330,8 +330,8 @@ struct Frozen {
 impl Frozen {
     fn load(ctx: &StageContext<'_>, base: &burn::prelude::Device) -> Result<Frozen, StageError> {
         let (wm_spec, world_model) =
-            crate::model::world_model::load(ctx.input("world_model")?, base).map_err(failed)?;
-        let (_, reward) = crate::model::reward::load(ctx.input("reward")?, base).map_err(failed)?;
+            crate::model::world_model::load(ctx.input("world_model")?, base)?;
+        let (_, reward) = crate::model::reward::load(ctx.input("reward")?, base)?;
         let (meta, episodes) =
             TrajectoryReader::read_all(&table_path(ctx.input("starts")?)).map_err(failed)?;
         Ok(Frozen {
@@ -389,7 +389,7 @@ fn real_episodes(path: &std::path::Path) -> Result<Option<u64>, StageError> {
     if !policy::is_learned(path) {
         return Ok(None);
     }
-    let file = policy::read_file(path).map_err(failed)?;
+    let file = policy::read_file(path)?;
     Ok(Some(file.budget.real_episodes))
 }
 
@@ -463,7 +463,7 @@ fn imagined_success(
     config: EnvConfig,
 ) -> Result<Imagined, StageError> {
     let base = crate::model::default_device();
-    let (file, model) = policy::load(policy_path, &base).map_err(failed)?;
+    let (file, model) = policy::load(policy_path, &base)?;
     let mut env = ImaginedEnv::new(
         frozen.models(p, RewardMode::Success),
         frozen.starts.clone(),

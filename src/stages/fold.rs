@@ -94,8 +94,7 @@ impl Stage for FoldStage {
         }
         let _exclusive =
             crate::rl::policy::is_learned(ctx.input("policy")?).then(crate::model::exclusive);
-        let policy =
-            crate::rl::policy::load_any(ctx.input("policy")?, !p.explore).map_err(failed)?;
+        let policy = crate::rl::policy::load_any(ctx.input("policy")?, !p.explore)?;
         let first_index = episodes.iter().map(|e| e.index + 1).max().unwrap_or(0);
         let first_seed = p.seed_offset + episodes.len() as u64;
         let jobs: Vec<EpisodeJob<'_>> = (0..u64::from(p.episodes))

@@ -20,8 +20,6 @@ pub mod world_model_eval;
 
 use crate::pipeline::{Registry, StageError};
 
-/// A stage failure carrying any error's message (what every kind reports for errors of its
-/// own libraries).
 /// `skip_serializing_if` for a param added later with its default: leaving it out of the
 /// serialized params keeps every fingerprint made before it existed.
 pub(crate) fn is_default<T: Default + PartialEq>(value: &T) -> bool {
@@ -37,9 +35,22 @@ pub(crate) fn positive(name: &str, value: f64) -> Result<(), String> {
     }
 }
 
+/// A stage failure carrying a message (for the kind's own checks).
 pub(crate) fn failed(e: impl std::fmt::Display) -> StageError {
     StageError::Failed(e.to_string())
 }
+
+/// The libraries' typed errors, kept whole (the orchestrator knows none of their types).
+macro_rules! library_errors {
+    ($($error:ty),*) => {$(
+        impl From<$error> for StageError {
+            fn from(e: $error) -> Self {
+                StageError::Library(Box::new(e))
+            }
+        }
+    )*};
+}
+library_errors!(crate::model::ModelError, crate::data::JsonFileError);
 
 /// Every built-in kind.
 pub fn builtin() -> Registry {

@@ -101,16 +101,13 @@ impl Stage for OnlinePpoStage {
         let _exclusive = crate::model::exclusive();
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
-        let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
+        let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
         let budget = match p.episodes {
             Some(n) => n,
             None => {
                 let input = ctx.input("budget")?;
                 if input.join(crate::sim::policy::POLICY_FILE).is_file() {
-                    policy::read_file(input)
-                        .map_err(failed)?
-                        .budget
-                        .real_episodes
+                    policy::read_file(input)?.budget.real_episodes
                 } else {
                     let table = crate::data::inspect::table_path(input);
                     crate::data::trajectory::TrajectoryReader::episode_policies(&table)
@@ -188,8 +185,7 @@ impl Stage for OnlinePpoStage {
             &file.spec,
             &learner.model().clone().valid(),
             spent,
-        )
-        .map_err(failed)?;
+        )?;
         write_curve(&ctx.output("curves"), ctx.stage(), &curve)
     }
 }

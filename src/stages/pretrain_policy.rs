@@ -200,7 +200,7 @@ impl Stage for PretrainPolicyStage {
             demonstrations: p.demonstrations.clone(),
             real_episodes: 0,
         };
-        policy::save(&ctx.output("policy"), "bc", &spec, &model.valid(), budget).map_err(failed)?;
+        policy::save(&ctx.output("policy"), "bc", &spec, &model.valid(), budget)?;
         let curves = ctx.output("curves");
         std::fs::create_dir_all(&curves)
             .map_err(|e| StageError::io(curves.display().to_string(), e))?;

@@ -321,7 +321,7 @@ impl Stage for RefineStage {
         let _exclusive = crate::model::exclusive();
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
-        let (file, model) = policy::load(ctx.input("policy")?, &autodiff).map_err(failed)?;
+        let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
         let data = table_path(ctx.input("data")?);
         let (meta, mut episodes) = TrajectoryReader::read_all(&data).map_err(failed)?;
         // The real episodes this round stands on: the data's, beyond the demonstrations the
@@ -358,8 +358,7 @@ impl Stage for RefineStage {
         let frozen = match p.dynamics {
             Dynamics::WorldModel => {
                 let (wm_spec, world_model) =
-                    crate::model::world_model::load(ctx.input("world_model")?, &base)
-                        .map_err(failed)?;
+                    crate::model::world_model::load(ctx.input("world_model")?, &base)?;
                 if wm_spec.image_size != size {
                     return Err(failed(format!(
                         "image sizes differ: world model {}, data {size}",
@@ -367,9 +366,9 @@ impl Stage for RefineStage {
                     )));
                 }
                 let reward = match p.judge {
-                    JudgeName::Model => Some(
-                        crate::model::reward::load(ctx.input("reward")?, &base).map_err(failed)?,
-                    ),
+                    JudgeName::Model => {
+                        Some(crate::model::reward::load(ctx.input("reward")?, &base)?)
+                    }
                     JudgeName::Pixels => None,
                 };
                 let progress = match (p.progress_reward, &reward) {
@@ -579,8 +578,7 @@ impl Stage for RefineStage {
             &file.spec,
             &learner.model().clone().valid(),
             budget,
-        )
-        .map_err(failed)?;
+        )?;
         write_curve(&ctx.output("curves"), ctx.stage(), &progress.curve)?;
 
         let rollouts = ctx.output("rollouts");

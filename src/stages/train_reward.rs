@@ -196,7 +196,7 @@ impl Stage for TrainRewardStage {
         };
         let device = crate::model::default_device();
         let world_model = match ctx.optional_input("world_model") {
-            Some(dir) => Some(crate::model::world_model::load(dir, &device).map_err(failed)?),
+            Some(dir) => Some(crate::model::world_model::load(dir, &device)?),
             None => None,
         };
         let imagine = |episodes: &[Episode], seed: u64| -> Result<Vec<ImaginedFrame>, StageError> {
@@ -307,7 +307,7 @@ impl Stage for TrainRewardStage {
 
         let dir = ctx.output("model");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-        crate::model::save_weights(model, &dir.join(WEIGHTS)).map_err(failed)?;
+        crate::model::save_weights(model, &dir.join(WEIGHTS))?;
         std::fs::write(
             dir.join(SPEC),
             serde_json::to_vec_pretty(&spec).map_err(failed)?,

@@ -175,7 +175,8 @@ impl Stage for TrainWorldModelStage {
         }
         super::positive("lr", p.lr)?;
         if !p.fine_tune {
-            UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)?;
+            UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)
+                .map_err(|e| e.to_string())?;
         }
         if p.action_bins == 0 || p.micro_batches == 0 {
             return Err("action_bins and micro_batches must be at least 1".into());
@@ -229,11 +230,10 @@ impl Stage for TrainWorldModelStage {
             encoder,
         };
         spec.unet.in_channels = spec.in_channels();
-        spec.unet.validate(image_size).map_err(failed)?;
+        spec.unet.validate(image_size)?;
         let device = crate::model::default_device().autodiff();
         let init = if p.fine_tune {
-            let (init_spec, model) =
-                crate::model::world_model::load(ctx.input("init")?, &device).map_err(failed)?;
+            let (init_spec, model) = crate::model::world_model::load(ctx.input("init")?, &device)?;
             if init_spec.image_size != image_size {
                 return Err(failed(format!(
                     "the init world model predicts {} px frames, the data has {image_size} px",
@@ -340,8 +340,7 @@ impl Stage for TrainWorldModelStage {
         let model_dir = ctx.output("model");
         std::fs::create_dir_all(&model_dir)
             .map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
-        crate::model::save_weights(trainer.final_model(), &model_dir.join(WEIGHTS))
-            .map_err(failed)?;
+        crate::model::save_weights(trainer.final_model(), &model_dir.join(WEIGHTS))?;
         let spec_json = serde_json::to_vec_pretty(&spec).map_err(failed)?;
         std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
 

@@ -146,10 +146,8 @@ impl Stage for WorldModelEvalStage {
     fn run(&self, p: &WorldModelEvalParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let _exclusive = crate::model::exclusive();
         let device = crate::model::default_device();
-        let (spec, wm) =
-            crate::model::world_model::load(ctx.input("world_model")?, &device).map_err(failed)?;
-        let (rspec, reward) =
-            crate::model::reward::load(ctx.input("reward")?, &device).map_err(failed)?;
+        let (spec, wm) = crate::model::world_model::load(ctx.input("world_model")?, &device)?;
+        let (rspec, reward) = crate::model::reward::load(ctx.input("reward")?, &device)?;
         let (meta, mut episodes) =
             TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
         if meta.image_width as usize != spec.image_size {
