@@ -11,7 +11,7 @@ use flywheel::rl::policy::{GaussianPolicy, PolicySpec};
 use flywheel::rl::ppo::{Learner, UpdateSettings};
 use flywheel::rl::sim_env::SimVecEnv;
 use flywheel::rl::toy::ToyEnv;
-use flywheel::rl::{Algorithm, IterationSettings, iterate};
+use flywheel::rl::{Algorithm, IterationSettings, RlError, iterate};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
@@ -320,16 +320,23 @@ fn replaying_refuses_an_episode_its_actions_do_not_reproduce() {
     let mut episodes = noisy_push_episodes(2);
     // A recording that does not match the simulator (another renderer, a lossy codec).
     episodes[1].frames[3].image[0] ^= 0xFF;
-    let Err(message) = SimVecEnv::replaying(16, &episodes, true) else {
+    let Err(error) = SimVecEnv::replaying(16, &episodes, true) else {
         panic!("a tampered episode replayed");
     };
     assert!(
-        message.contains("episode 1") && message.contains("frame 3"),
-        "{message}"
+        matches!(
+            error,
+            RlError::NotReproduced {
+                episode: 1,
+                frame: 3,
+                ..
+            }
+        ),
+        "{error}"
     );
     episodes[0].task = "cartpole".into();
-    let Err(message) = SimVecEnv::replaying(16, &episodes, true) else {
+    let Err(error) = SimVecEnv::replaying(16, &episodes, true) else {
         panic!("an unknown task replayed");
     };
-    assert!(message.contains("cartpole"), "{message}");
+    assert!(error.to_string().contains("cartpole"), "{error}");
 }

@@ -9,6 +9,7 @@ use rand::Rng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
+use super::RlError;
 use super::env::{Recording, Step, VecEnv};
 use crate::data::trajectory::Episode;
 use crate::model::edm::Sampler;
@@ -192,9 +193,9 @@ impl Models<'_> {
 }
 
 impl<'a> ImaginedEnv<'a> {
-    pub fn new(models: Models<'a>, starts: Vec<Start>, device: Device) -> Result<Self, String> {
+    pub fn new(models: Models<'a>, starts: Vec<Start>, device: Device) -> Result<Self, RlError> {
         if starts.is_empty() {
-            return Err("no start states to imagine from".into());
+            return Err(RlError::NoStarts("imagine from"));
         }
         Ok(ImaginedEnv {
             models,

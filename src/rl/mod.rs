@@ -17,6 +17,25 @@ use burn::prelude::*;
 use rand_pcg::Pcg64;
 
 use env::{Rollout, VecEnv};
+
+/// Why an environment for learning could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum RlError {
+    #[error("no start states to {0}")]
+    NoStarts(&'static str),
+    #[error("episode {episode}: task {task:?} is not a built-in simulator task")]
+    UnknownTask { episode: i64, task: String },
+    #[error(
+        "episode {episode} (seed {seed}): replaying its actions does not reproduce frame {frame}"
+    )]
+    NotReproduced {
+        episode: i64,
+        seed: u64,
+        frame: usize,
+    },
+    #[error("task `{0}` has no progress potential for a dense reward")]
+    NoProgress(&'static str),
+}
 use ppo::{Learner, Samples, UpdateSettings, UpdateStats};
 
 /// Which policy-gradient algorithm turns rollouts into an update.

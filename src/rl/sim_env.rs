@@ -12,6 +12,7 @@
 use rand::Rng;
 use rand_pcg::Pcg64;
 
+use super::RlError;
 use super::env::{Recording, Step, VecEnv};
 use super::imagined::{start_points, time_limit};
 use crate::data::trajectory::Episode;
@@ -72,26 +73,25 @@ impl SimVecEnv {
         image_size: u32,
         episodes: &[Episode],
         keyframes: bool,
-    ) -> Result<SimVecEnv, String> {
+    ) -> Result<SimVecEnv, RlError> {
         let max_steps = time_limit(episodes).map_or(u32::MAX, |t| t as u32);
         let mut recorded = Vec::with_capacity(episodes.len());
         for e in episodes {
             let task: TaskKind = serde_json::from_value(serde_json::Value::String(e.task.clone()))
-                .map_err(|_| {
-                    format!(
-                        "episode {}: task {:?} is not a built-in simulator task",
-                        e.index, e.task
-                    )
+                .map_err(|_| RlError::UnknownTask {
+                    episode: e.index,
+                    task: e.task.clone(),
                 })?;
             let actions: Vec<Vec<f32>> = e.transitions().map(|f| f.action.clone()).collect();
             let mut env = Env::new(replay_config(task, image_size, max_steps));
             let mut image = env.reset(e.seed).image;
             for (t, frame) in e.frames.iter().enumerate() {
                 if frame.image != image {
-                    return Err(format!(
-                        "episode {} (seed {}): replaying its actions does not reproduce frame {t}",
-                        e.index, e.seed
-                    ));
+                    return Err(RlError::NotReproduced {
+                        episode: e.index,
+                        seed: e.seed,
+                        frame: t,
+                    });
                 }
                 match actions.get(t) {
                     Some(a) => image = env.step(a).observation.image,
@@ -106,7 +106,7 @@ impl SimVecEnv {
         }
         let points = start_points(episodes, keyframes);
         if points.is_empty() {
-            return Err("no start states to replay".into());
+            return Err(RlError::NoStarts("replay"));
         }
         let task = recorded.first().map_or(TaskKind::Push, |r| r.task);
         Ok(SimVecEnv::with_source(
@@ -132,7 +132,7 @@ impl SimVecEnv {
 
     /// Adds `weight * (phi(s') - phi(s))` of the task's progress potential to every step's
     /// reward ([`TaskKind::progress`]). Fails for a task without a potential.
-    pub fn with_progress(mut self, weight: f32) -> Result<SimVecEnv, String> {
+    pub fn with_progress(mut self, weight: f32) -> Result<SimVecEnv, RlError> {
         if weight != 0.0
             && self
                 .config
@@ -140,10 +140,7 @@ impl SimVecEnv {
                 .progress(&Env::new(self.config).reset(0).state)
                 .is_none()
         {
-            return Err(format!(
-                "task `{}` has no progress potential for a dense reward",
-                self.config.task.name()
-            ));
+            return Err(RlError::NoProgress(self.config.task.name()));
         }
         self.progress = weight;
         Ok(self)

@@ -332,8 +332,7 @@ impl Frozen {
         let (wm_spec, world_model) =
             crate::model::world_model::load(ctx.input("world_model")?, base)?;
         let (_, reward) = crate::model::reward::load(ctx.input("reward")?, base)?;
-        let (meta, episodes) =
-            TrajectoryReader::read_all(&table_path(ctx.input("starts")?)).map_err(failed)?;
+        let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("starts")?))?;
         Ok(Frozen {
             starts: starts(&wm_spec, &episodes, false),
             wm_spec,
@@ -468,8 +467,7 @@ fn imagined_success(
         frozen.models(p, RewardMode::Success),
         frozen.starts.clone(),
         base.clone(),
-    )
-    .map_err(failed)?;
+    )?;
     let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
         ctx.seed(),
         crate::seed::VALIDATION,

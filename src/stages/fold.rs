@@ -77,7 +77,7 @@ impl Stage for FoldStage {
             max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
         };
         let data = table_path(ctx.input("data")?);
-        let (meta, mut episodes) = TrajectoryReader::read_all(&data).map_err(failed)?;
+        let (meta, mut episodes) = TrajectoryReader::read_all(&data)?;
         let expected = super::artifacts::dataset_meta(config, meta.image_encoding);
         if meta.image_width != expected.image_width
             || meta.action_names != expected.action_names

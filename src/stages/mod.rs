@@ -50,7 +50,13 @@ macro_rules! library_errors {
         }
     )*};
 }
-library_errors!(crate::model::ModelError, crate::data::JsonFileError);
+library_errors!(
+    crate::model::ModelError,
+    crate::data::JsonFileError,
+    crate::rl::RlError,
+    crate::store::StoreError,
+    crate::data::trajectory::DataError
+);
 
 /// Every built-in kind.
 pub fn builtin() -> Registry {

@@ -115,8 +115,7 @@ impl Stage for PretrainPolicyStage {
 
     fn run(&self, p: &PretrainPolicyParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let _exclusive = crate::model::exclusive();
-        let (meta, episodes) =
-            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("data")?))?;
         let mut demos: Vec<&Episode> = episodes
             .iter()
             .filter(|e| p.demonstrations.contains(&e.policy))

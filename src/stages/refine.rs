@@ -323,7 +323,7 @@ impl Stage for RefineStage {
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
         let data = table_path(ctx.input("data")?);
-        let (meta, mut episodes) = TrajectoryReader::read_all(&data).map_err(failed)?;
+        let (meta, mut episodes) = TrajectoryReader::read_all(&data)?;
         // The real episodes this round stands on: the data's, beyond the demonstrations the
         // starting policy was cloned from (the world and reward models learned from the same
         // collection, or from less of it).
@@ -456,7 +456,7 @@ impl Stage for RefineStage {
                     progress,
                 };
                 let starts = starts(spec, &episodes, p.keyframes);
-                Rollouts::Imagined(ImaginedEnv::new(models, starts, base.clone()).map_err(failed)?)
+                Rollouts::Imagined(ImaginedEnv::new(models, starts, base.clone())?)
             }
             None => Rollouts::Simulated(
                 SimVecEnv::replaying(meta.image_width, &episodes, p.keyframes)
@@ -468,16 +468,16 @@ impl Stage for RefineStage {
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
-        if let Some(state) = ckpt.load_state().map_err(failed)? {
+        if let Some(state) = ckpt.load_state()? {
             progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
             let model = GaussianPolicy::new(&file.spec, &autodiff)
-                .try_load_file(state.file("policy.bpk").map_err(failed)?)
+                .try_load_file(state.file("policy.bpk")?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             learner.replace_model(model);
             learner.optim = learner
                 .optim
                 .clone()
-                .load(state.file("optim.bpk").map_err(failed)?)
+                .load(state.file("optim.bpk")?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             ctx.log(format!("resuming from iteration {}", progress.iteration));
         }
@@ -551,8 +551,7 @@ impl Stage for RefineStage {
                             Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
                         ),
                     ],
-                )
-                .map_err(failed)?;
+                )?;
             }
         }
 

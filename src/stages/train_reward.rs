@@ -179,10 +179,8 @@ impl Stage for TrainRewardStage {
 
     fn run(&self, p: &TrainRewardParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let _exclusive = crate::model::exclusive();
-        let (meta, train) =
-            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
-        let (_, heldout) =
-            TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
+        let (meta, train) = TrajectoryReader::read_all(&table_path(ctx.input("data")?))?;
+        let (_, heldout) = TrajectoryReader::read_all(&table_path(ctx.input("heldout")?))?;
         let label = |e: &Episode, t: usize| -> Option<f32> {
             if !p.progress {
                 return None;

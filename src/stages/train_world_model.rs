@@ -195,8 +195,7 @@ impl Stage for TrainWorldModelStage {
 
     fn run(&self, p: &TrainWorldModelParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let _exclusive = crate::model::exclusive();
-        let (meta, episodes) =
-            TrajectoryReader::read_all(&table_path(ctx.input("data")?)).map_err(failed)?;
+        let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("data")?))?;
         if meta.image_height != meta.image_width {
             return Err(failed(format!(
                 "frames are {}x{}; the world model needs square frames",
@@ -266,20 +265,20 @@ impl Stage for TrainWorldModelStage {
         }
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
-        if let Some(state) = ckpt.load_state().map_err(failed)? {
+        if let Some(state) = ckpt.load_state()? {
             progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
             let model = WorldModel::new(&spec, &device)
-                .try_load_file(state.file("model.bpk").map_err(failed)?)
+                .try_load_file(state.file("model.bpk")?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             trainer.replace_model(model);
             trainer.optim = trainer
                 .optim
                 .clone()
-                .load(state.file("optim.bpk").map_err(failed)?)
+                .load(state.file("optim.bpk")?)
                 .map_err(|e| failed(format!("{e:?}")))?;
             if p.ema_decay > 0.0 {
                 let average = WorldModel::new(&spec, &crate::model::default_device())
-                    .try_load_file(state.file(EMA).map_err(failed)?)
+                    .try_load_file(state.file(EMA)?)
                     .map_err(|e| failed(format!("{e:?}")))?;
                 trainer.average = Some(WeightAverage::new(average, p.ema_decay));
             }
@@ -329,8 +328,7 @@ impl Stage for TrainWorldModelStage {
                     trainer.step as u64,
                     &serde_json::to_value(&progress).map_err(failed)?,
                     files,
-                )
-                .map_err(failed)?;
+                )?;
             }
             if trainer.step.is_multiple_of(50) {
                 ctx.log(format!("step {} loss {loss:.4}", trainer.step));

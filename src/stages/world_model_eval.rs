@@ -148,8 +148,7 @@ impl Stage for WorldModelEvalStage {
         let device = crate::model::default_device();
         let (spec, wm) = crate::model::world_model::load(ctx.input("world_model")?, &device)?;
         let (rspec, reward) = crate::model::reward::load(ctx.input("reward")?, &device)?;
-        let (meta, mut episodes) =
-            TrajectoryReader::read_all(&table_path(ctx.input("heldout")?)).map_err(failed)?;
+        let (meta, mut episodes) = TrajectoryReader::read_all(&table_path(ctx.input("heldout")?))?;
         if meta.image_width as usize != spec.image_size {
             return Err(failed(format!(
                 "held-out frames are {} pixels, the world model's {}",

@@ -45,7 +45,8 @@ pub mod exact {
     }
 }
 
-/// Writes one file of a training state at the path it is given.
+/// Writes one file of a training state at the path it is given; the error says why (the
+/// path is added).
 pub type StateWriter<'a> = Box<dyn FnOnce(&Path) -> Result<(), String> + 'a>;
 
 const STATE: &str = "state.json";
@@ -59,11 +60,14 @@ pub struct SavedState {
 
 impl SavedState {
     /// The path of file `name` of this state.
-    pub fn file(&self, name: &str) -> Result<&Path, String> {
-        self.files
-            .get(name)
-            .map(PathBuf::as_path)
-            .ok_or_else(|| format!("the saved training state has no `{name}`"))
+    pub fn file(&self, name: &str) -> Result<&Path, StoreError> {
+        self.files.get(name).map(PathBuf::as_path).ok_or_else(|| {
+            let dir = self.files.values().next().and_then(|f| f.parent());
+            StoreError::Invalid {
+                path: dir.map(|d| d.join(STATE)).unwrap_or_else(|| STATE.into()),
+                message: format!("the saved training state has no `{name}`"),
+            }
+        })
     }
 }
 
@@ -74,8 +78,8 @@ pub struct Checkpoints {
     discarded: std::sync::Arc<std::sync::Mutex<Option<String>>>,
 }
 
-fn file_digest(path: &Path) -> Result<String, String> {
-    let bytes = fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+fn file_digest(path: &Path) -> Result<String, StoreError> {
+    let bytes = fs::read(path).map_err(|e| StoreError::io(path, e))?;
     Ok(blake3::hash(&bytes).to_hex().to_string())
 }
 
@@ -131,8 +135,8 @@ impl Checkpoints {
         tag: u64,
         progress: &serde_json::Value,
         files: Vec<(&str, StateWriter<'_>)>,
-    ) -> Result<(), String> {
-        let previous = self.load_state().map_err(|e| e.to_string())?;
+    ) -> Result<(), StoreError> {
+        let previous = self.load_state()?;
         let mut names = serde_json::Map::new();
         let mut digests = serde_json::Map::new();
         for (name, write) in files {
@@ -140,19 +144,19 @@ impl Checkpoints {
                 Some((stem, ext)) => format!("{stem}.{tag}.{ext}"),
                 None => format!("{name}.{tag}"),
             };
-            self.save_with(&tagged, write)
-                .map_err(|e| e.to_string())??;
-            digests.insert(
-                name.to_owned(),
-                file_digest(&self.dir.join(&tagged))?.into(),
-            );
+            let path = self.dir.join(&tagged);
+            self.save_with(&tagged, write)?
+                .map_err(|message| StoreError::Invalid {
+                    path: path.clone(),
+                    message,
+                })?;
+            digests.insert(name.to_owned(), file_digest(&path)?.into());
             names.insert(name.to_owned(), tagged.into());
         }
         let state = serde_json::json!({
             "tag": tag, "progress": progress, "files": names, "digests": digests,
         });
-        self.save(STATE, state.to_string().as_bytes())
-            .map_err(|e| e.to_string())?;
+        self.save(STATE, state.to_string().as_bytes())?;
         if let Some(previous) = previous {
             for old in previous.files.values() {
                 if !names
@@ -199,7 +203,7 @@ impl Checkpoints {
                 let path = self.dir.join(file);
                 // States saved before digests were recorded are taken as they are.
                 if let Some(expected) = digests.and_then(|d| d.get(name)) {
-                    let found = file_digest(&path)?;
+                    let found = file_digest(&path).map_err(|e| e.to_string())?;
                     if expected.as_str() != Some(found.as_str()) {
                         return Err(format!("{file} does not match its digest"));
                     }
@@ -264,7 +268,7 @@ mod tests {
                 vec![("model.bpk", writer("m2")), ("optim.bpk", failing)],
             )
             .unwrap_err();
-        assert!(err.contains("disk full"));
+        assert!(err.to_string().contains("disk full"), "{err}");
         let state = ckpt.load_state().unwrap().unwrap();
         assert_eq!(state.progress["step"], 1);
         assert_eq!(
