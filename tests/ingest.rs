@@ -142,6 +142,53 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
             }
         }
     }
+    // The raw bag again as `ros2 bag record` leaves a split recording: a directory with
+    // metadata.yaml and one MCAP file per episode reads the same as the single file.
+    let dir = t.path("bag");
+    python("make_ros2_bag.py", &[dir.to_str().unwrap(), "bag"]);
+    let maps = [
+        "action_topic=/joint_states",
+        "state_topic=/cmd_vel",
+        "episodes.gap=1.0",
+        "align=hold",
+    ];
+    let out = t.path("bag.parquet");
+    let args = ingest(
+        "mcap",
+        &maps,
+        &[],
+        dir.to_str().unwrap(),
+        out.to_str().unwrap(),
+    );
+    ok(t.dir(), &args);
+    let (bag, file) = (read(&out).1, read(&t.path("raw.parquet")).1);
+    assert_eq!(bag.len(), file.len());
+    for (b, f) in bag.iter().zip(&file) {
+        // Only the task differs: it is named after the recording (`bag`, `raw`).
+        assert!(
+            b.frames == f.frames,
+            "a rosbag2 directory reads as its single-file twin (episode {})",
+            b.index
+        );
+        assert_eq!((&b.task, &f.task), (&"bag".to_owned(), &"raw".to_owned()));
+    }
+    std::fs::remove_file(dir.join("metadata.yaml")).unwrap();
+    let out = t.path("bag_no_metadata.parquet");
+    ok(
+        t.dir(),
+        &ingest(
+            "mcap",
+            &maps,
+            &[],
+            dir.to_str().unwrap(),
+            out.to_str().unwrap(),
+        ),
+    );
+    assert_eq!(
+        read(&out).1.len(),
+        2,
+        "without metadata.yaml: every *.mcap by name"
+    );
     // A Float32MultiArray action topic.
     let out = t.path("multi.parquet");
     let bag = t.path("raw.mcap");
@@ -468,6 +515,27 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         t.dir(),
         &ingest("mcap", &["action_topic=/nope"], &[], b, o),
         &["bag.mcap", "`/nope` is not in the file", "/joint_states"],
+        &out,
+    );
+    // A directory that is no bag, and a bag of another storage.
+    let empty = t.path("empty_bag");
+    std::fs::create_dir(&empty).unwrap();
+    let e = empty.to_str().unwrap();
+    fails(
+        t.dir(),
+        &ingest("mcap", &["action_topic=/joint_states"], &[], e, o),
+        &["empty_bag", "no MCAP files"],
+        &out,
+    );
+    std::fs::write(
+        empty.join("metadata.yaml"),
+        "rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n  relative_file_paths: [a.db3]\n",
+    )
+    .unwrap();
+    fails(
+        t.dir(),
+        &ingest("mcap", &["action_topic=/joint_states"], &[], e, o),
+        &["metadata.yaml", "storage `sqlite3`", "ros2 bag convert"],
         &out,
     );
     fails(

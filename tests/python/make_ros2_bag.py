@@ -1,11 +1,14 @@
 """Writes a ROS 2 bag (MCAP, ros2msg schemas, CDR) with the independent `mcap-ros2-support`
-writer, for the ingest tests. Usage: make_ros2_bag.py OUT.mcap raw|compressed
+writer, for the ingest tests. Usage: make_ros2_bag.py OUT.mcap raw|compressed, or
+make_ros2_bag.py OUT_DIR bag: the raw bag as `ros2 bag record` leaves a split recording, a
+directory with `metadata.yaml` and one MCAP file per episode.
 
 Two episodes of 2 s each, 3 s apart: a camera at 10 Hz (12x16; frame k has red = 10 k, green
 = 100 + episode, blue 200) and /joint_states at 50 Hz with position = [t, -t] (t in seconds
 since the bag started) and names j0, j1. Also /cmd_vel (Twist) and /gripper
 (Float32MultiArray, data [k, 2 k, 0.5]) at 10 Hz."""
 import io
+import os
 import sys
 
 from mcap_ros2.writer import Writer
@@ -40,7 +43,7 @@ def header(ns):
     return {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "camera"}
 
 
-with open(out, "wb") as f:
+def write(f, kind, episodes):
     writer = Writer(output=f)
     if kind == "raw":
         image_schema = writer.register_msgdef("sensor_msgs/msg/Image", IMAGE)
@@ -49,7 +52,8 @@ with open(out, "wb") as f:
     joints = writer.register_msgdef("sensor_msgs/msg/JointState", JOINTS)
     twist = writer.register_msgdef("geometry_msgs/msg/Twist", TWIST)
     multi = writer.register_msgdef("std_msgs/msg/Float32MultiArray", MULTI)
-    for episode, start in enumerate([0, 5 * 10**9]):
+    for episode in episodes:
+        start = episode * 5 * 10**9
         for k in range(20):
             ns = start + k * 100_000_000
             pixel = bytes([10 * k, 100 + episode, 200])
@@ -78,3 +82,33 @@ with open(out, "wb") as f:
                                   "velocity": [1.0, -1.0], "effort": []},
                                  log_time=ns, publish_time=ns)
     writer.finish()
+
+
+METADATA = """rosbag2_bagfile_information:
+  version: 5
+  storage_identifier: mcap
+  duration:
+    nanoseconds: 6980000000
+  starting_time:
+    nanoseconds_since_epoch: 0
+  message_count: 320
+  topics_with_message_count: []
+  compression_format: ""
+  compression_mode: ""
+  relative_file_paths:
+%s
+  files: []
+"""
+
+if kind == "bag":
+    os.makedirs(out, exist_ok=True)
+    name = os.path.basename(os.path.normpath(out))
+    files = [f"{name}_{i}.mcap" for i in range(2)]
+    for i, file in enumerate(files):
+        with open(os.path.join(out, file), "wb") as f:
+            write(f, "raw", [i])
+    with open(os.path.join(out, "metadata.yaml"), "w") as f:
+        f.write(METADATA % "\n".join(f"    - {file}" for file in files))
+else:
+    with open(out, "wb") as f:
+        write(f, kind, [0, 1])

@@ -3,14 +3,15 @@
 //!
 //! Reading aligns an image stream and an action stream (and optionally a state stream) to a
 //! fixed rate: each tick takes the nearest message, or the last one at or before it
-//! (`hold`). Times are MCAP log times. Episodes are one per file, split at gaps in the image
-//! stream, or started by each message on a marker topic.
+//! (`hold`). Times are MCAP log times. Episodes are one per recording (a file, or a rosbag2
+//! directory as `ros2 bag record` leaves it: `metadata.yaml` and its split `*.mcap` files),
+//! split at gaps in the image stream, or started by each message on a marker topic.
 
 pub mod foxglove;
 pub mod ros2;
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 use schemars::JsonSchema;
@@ -133,6 +134,97 @@ const IMAGE_SCHEMAS: [&str; 4] = [
     "foxglove.RawImage",
     "foxglove.CompressedImage",
 ];
+
+/// The MCAP files of a recording: `path` itself, or a rosbag2 directory's files in the order
+/// its `metadata.yaml` lists them (every `*.mcap` in name order where it has none).
+fn recording_files(path: &Path) -> Result<Vec<PathBuf>, DataError> {
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    #[derive(Deserialize)]
+    struct Metadata {
+        rosbag2_bagfile_information: BagInfo,
+    }
+    #[derive(Deserialize)]
+    struct BagInfo {
+        #[serde(default)]
+        storage_identifier: Option<String>,
+        #[serde(default)]
+        relative_file_paths: Vec<String>,
+    }
+    let metadata = path.join("metadata.yaml");
+    let files = if metadata.is_file() {
+        let text = std::fs::read_to_string(&metadata).map_err(DataError::io(&metadata))?;
+        let info = serde_saphyr::from_str::<Metadata>(&text)
+            .map_err(|e| invalid(&metadata, format!("not a rosbag2 metadata file: {e}")))?
+            .rosbag2_bagfile_information;
+        if let Some(storage) = info.storage_identifier.filter(|s| s != "mcap") {
+            return Err(invalid(
+                &metadata,
+                format!(
+                    "storage `{storage}`: only MCAP bags are read (`ros2 bag convert` makes one)"
+                ),
+            ));
+        }
+        info.relative_file_paths
+            .iter()
+            .map(|f| path.join(f))
+            .collect::<Vec<_>>()
+    } else {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+            .map_err(DataError::io(path))?
+            .filter_map(|entry| entry.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        files.sort();
+        files
+    };
+    if files.is_empty() {
+        return Err(invalid(
+            path,
+            "a directory with no MCAP files (a rosbag2 bag holds metadata.yaml and *.mcap)",
+        ));
+    }
+    Ok(files)
+}
+
+/// [`read_messages`] over every file of a recording ([`recording_files`]): a channel is one
+/// topic, schema and encoding wherever it appears, renumbered in the order first seen.
+fn read_recording(
+    path: &Path,
+    wanted: impl Fn(&Channel) -> bool,
+) -> Result<(BTreeMap<u16, Channel>, Vec<Message>), DataError> {
+    let files = recording_files(path)?;
+    let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
+    let mut messages = Vec::new();
+    for file in &files {
+        let bytes = std::fs::read(file).map_err(DataError::io(file))?;
+        let (theirs, mut kept) = read_messages(file, &bytes, &wanted)?;
+        let mut renumber = BTreeMap::new();
+        for (id, channel) in theirs {
+            let same = channels.iter().find(|(_, c)| {
+                (&c.topic, &c.schema, &c.encoding)
+                    == (&channel.topic, &channel.schema, &channel.encoding)
+            });
+            let ours = match same {
+                Some((ours, _)) => *ours,
+                None => {
+                    let ours = u16::try_from(channels.len())
+                        .map_err(|_| invalid(path, "more than 65,536 channels"))?;
+                    channels.insert(ours, channel);
+                    ours
+                }
+            };
+            renumber.insert(id, ours);
+        }
+        for m in &mut kept {
+            m.channel = renumber[&m.channel];
+        }
+        messages.append(&mut kept);
+    }
+    messages.sort_by_key(|m| m.time);
+    Ok((channels, messages))
+}
 
 /// Every channel, and the messages of the channels `wanted` keeps (copied out of the file's
 /// buffer), in log-time order. Other topics (lidar, logs) are read past, not kept.
@@ -316,7 +408,6 @@ fn pick(times: &[u64], t: u64, align: Align) -> Option<usize> {
 
 /// Reads an MCAP file into episodes.
 pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
-    let bytes = std::fs::read(path).map_err(DataError::io(path))?;
     let named: Vec<&str> = [
         mapping.image_topic.as_deref(),
         Some(mapping.action_topic.as_str()),
@@ -331,7 +422,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     .flatten()
     .collect();
     // Without an image topic named, any image channel may turn out to be the camera.
-    let (channels, messages) = read_messages(path, &bytes, |c| {
+    let (channels, messages) = read_recording(path, |c| {
         named.contains(&c.topic.as_str())
             || (mapping.image_topic.is_none() && IMAGE_SCHEMAS.contains(&c.schema.as_str()))
     })?;
