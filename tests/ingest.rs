@@ -486,7 +486,19 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
     );
     let (_, episodes) = read(&back);
     assert_eq!(episodes, original);
-    // An existing export is never overwritten.
+    // An existing ingest or export is never overwritten.
+    fails(
+        t.dir(),
+        &ingest(
+            "parquet",
+            &[],
+            &[],
+            table.to_str().unwrap(),
+            back.to_str().unwrap(),
+        ),
+        &["already exists"],
+        &t.path("never"),
+    );
     fails(
         t.dir(),
         &[

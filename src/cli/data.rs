@@ -82,6 +82,14 @@ pub fn ingest(
     out: &Path,
 ) -> Result<ExitCode> {
     let source = source_from_map(format, map)?;
+    // As `export`: an existing path is never replaced.
+    if out.exists() {
+        return Err(Usage(format!(
+            "{}: already exists; choose a new path",
+            out.display()
+        ))
+        .into());
+    }
     let options = Options {
         image_size: image_size.map(parse_size).transpose()?,
         policy,
