@@ -26,9 +26,10 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
+use super::feature_stats;
 use super::frames::{self, Rgb};
 use super::ingest::{Dataset, Options, Step, common_size, episode_from_steps, ingested_meta};
-use super::scalars::{read_batches, write_table};
+use super::scalars::{read_batches, write_table, write_table_with};
 use super::trajectory::{DataError, Episode};
 use super::video;
 
@@ -843,7 +844,22 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         ],
         true,
     )?;
-    write_table(
+    // LeRobot keeps its tasks as a pandas frame indexed by the task string (`item["task"]` is
+    // `tasks.iloc[task_index].name`): the `pandas` metadata makes `task` that index.
+    let pandas = json!({
+        "index_columns": ["task"],
+        "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode",
+                            "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+             "numpy_type": "int64", "metadata": null},
+            {"name": "task", "field_name": "task", "pandas_type": "unicode",
+             "numpy_type": "object", "metadata": null},
+        ],
+        "creator": {"library": "flywheel", "version": env!("CARGO_PKG_VERSION")},
+        "pandas_version": "2.2.0",
+    });
+    write_table_with(
         &dir.join("meta/tasks.parquet"),
         vec![
             (
@@ -853,6 +869,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
             ("task", Arc::new(StringArray::from(meta.tasks.clone()))),
         ],
         true,
+        [("pandas".to_owned(), pandas.to_string())].into(),
     )?;
 
     // info.json and stats.json.
@@ -899,40 +916,33 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         "video_path": null,
         "features": features,
     });
-    let mut stats = serde_json::Map::new();
-    let mut add_stats = |name: &str, vectors: Vec<&Vec<f32>>, dims: usize| {
-        if dims == 0 || vectors.is_empty() {
-            return;
-        }
-        let count = vectors.len() as f64;
-        let stat = |f: &dyn Fn(&[f64]) -> f64| -> Vec<f64> {
-            (0..dims)
-                .map(|d| f(&vectors.iter().map(|v| f64::from(v[d])).collect::<Vec<_>>()))
-                .collect()
-        };
-        let mean = stat(&|x| x.iter().sum::<f64>() / x.len() as f64);
-        let std = stat(&|x| {
-            let m = x.iter().sum::<f64>() / x.len() as f64;
-            (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len() as f64).sqrt()
-        });
-        let min = stat(&|x| x.iter().copied().fold(f64::INFINITY, f64::min));
-        let max = stat(&|x| x.iter().copied().fold(f64::NEG_INFINITY, f64::max));
-        stats.insert(
-            name.into(),
-            json!({"min": min, "max": max, "mean": mean, "std": std, "count": [count]}),
-        );
-    };
+    // What LeRobot's normaliser reads (meta/stats.json): actions and states over the
+    // transitions (a terminal row's zero action is not one), images over every frame.
     let transitions: Vec<&super::trajectory::Frame> = dataset
         .episodes
         .iter()
         .flat_map(|e| e.transitions())
         .collect();
-    add_stats("action", transitions.iter().map(|f| &f.action).collect(), a);
-    add_stats(
-        "observation.state",
-        transitions.iter().map(|f| &f.state).collect(),
-        s,
-    );
+    let mut stats = serde_json::Map::new();
+    let features = [
+        (
+            "action",
+            feature_stats::vectors(transitions.iter().map(|f| f.action.as_slice()), a),
+        ),
+        (
+            "observation.state",
+            feature_stats::vectors(transitions.iter().map(|f| f.state.as_slice()), s),
+        ),
+        (
+            "observation.image",
+            feature_stats::images(rows.iter().map(|(e, i)| e.frames[*i].image.as_slice())),
+        ),
+    ];
+    for (name, value) in features {
+        if let Some(value) = value {
+            stats.insert(name.into(), value);
+        }
+    }
     for (name, value) in [("info.json", info), ("stats.json", Value::Object(stats))] {
         let path = dir.join("meta").join(name);
         let text = serde_json::to_string_pretty(&value).expect("JSON values serialise");

@@ -26,11 +26,22 @@ pub(crate) fn write_table(
     columns: Vec<(&str, ArrayRef)>,
     nullable: bool,
 ) -> Result<(), DataError> {
+    write_table_with(path, columns, nullable, Default::default())
+}
+
+/// [`write_table`] with key-value metadata on the schema (e.g. the `pandas` key that tells
+/// pandas which column is the index).
+pub(crate) fn write_table_with(
+    path: &Path,
+    columns: Vec<(&str, ArrayRef)>,
+    nullable: bool,
+    metadata: std::collections::HashMap<String, String>,
+) -> Result<(), DataError> {
     let fields: Vec<Field> = columns
         .iter()
         .map(|(name, array)| Field::new(*name, array.data_type().clone(), nullable))
         .collect();
-    let schema = Arc::new(Schema::new(fields));
+    let schema = Arc::new(Schema::new_with_metadata(fields, metadata));
     let arrays = columns.into_iter().map(|(_, a)| a).collect();
     let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(DataError::arrow(path))?;
     let file = File::create(path).map_err(DataError::io(path))?;

@@ -65,6 +65,34 @@ else:
     assert ends[-1] == frames
     tasks = pq.read_table(f"{path}/meta/tasks.parquet")
     assert tasks.column_names == ["task_index", "task"]
+    # LeRobotDataset's reads: pandas.read_parquet(tasks) is indexed by the task string, and an
+    # item's task is tasks.iloc[task_index].name.
+    import pandas as pd
+
+    frame = pd.read_parquet(f"{path}/meta/tasks.parquet")
+    names = tasks.column("task").to_pylist()
+    assert list(frame.columns) == ["task_index"], list(frame.columns)
+    for i, row in enumerate(data.column("task_index").to_pylist()[:3]):
+        assert isinstance(frame.iloc[row].name, str) and frame.iloc[row].name == names[row], (
+            frame.iloc[row].name, names)
+    # meta/stats.json as LeRobot's compute_stats writes it: every key its normaliser reads
+    # (MEAN_STD, MIN_MAX, QUANTILES), images per channel in [0, 1] shaped [3, 1, 1].
+    import numpy as np
+
     stats = json.load(open(f"{path}/meta/stats.json"))
-    assert len(stats["action"]["mean"]) == info["features"]["action"]["shape"][0]
+    keys = {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
+    for name in ["action", "observation.state", "observation.image"]:
+        assert set(stats[name]) == keys, (name, sorted(stats[name]))
+    dims = info["features"]["action"]["shape"][0]
+    for key in keys - {"count"}:
+        assert np.array(stats["action"][key]).shape == (dims,), key
+        assert np.array(stats["observation.image"][key]).shape == (3, 1, 1), key
+    image = np.array(stats["observation.image"]["mean"])
+    assert ((0 <= image) & (image <= 1)).all()
+    assert np.all(np.array(stats["action"]["q01"]) <= np.array(stats["action"]["q99"]))
+    # The pixel mean in stats agrees with the frames themselves.
+    pixels = np.stack([np.asarray(Image.open(io.BytesIO(data.column("observation.image")[i].as_py()["bytes"])))
+                       for i in range(frames)]) / 255.0
+    assert np.allclose(pixels.mean(axis=(0, 1, 2)), image.reshape(3), atol=1e-6), (
+        pixels.mean(axis=(0, 1, 2)), image)
 print("ok")
