@@ -74,6 +74,7 @@ enum Command {
     Plan {
         #[command(flatten)]
         target: PipelineArgs,
+        /// Print the plan as JSON (one object per stage) instead of a table.
         #[arg(long)]
         json: bool,
     },
@@ -82,21 +83,27 @@ enum Command {
         /// `[PIPELINE] STAGE`; without PIPELINE, the last run's pipeline and overrides.
         #[arg(num_args = 1..=2, required = true, value_names = ["PIPELINE", "STAGE"])]
         args: Vec<String>,
+        /// Override a parameter, as `run --set` does.
         #[arg(long = "set", value_name = "STAGE.params.KEY=VALUE")]
         set: Vec<String>,
+        /// Use this artifact store instead of the pipeline's `store`.
         #[arg(long, value_name = "DIR")]
         store: Option<PathBuf>,
     },
     /// Show the last run of a store.
     Status {
+        /// Print the run record as JSON.
         #[arg(long)]
         json: bool,
+        /// The artifact store to read.
         #[arg(long, value_name = "DIR", default_value = "artifacts")]
         store: PathBuf,
     },
     /// Delete artifacts that no given pipeline (default: pipelines/*.yaml) nor the last run uses.
     Gc {
+        /// The pipelines whose artifacts to keep (default: pipelines/*.yaml).
         pipelines: Vec<PathBuf>,
+        /// The artifact store to clean (default: the pipelines' `store`).
         #[arg(long, value_name = "DIR")]
         store: Option<PathBuf>,
         /// List what would be deleted.
@@ -114,6 +121,7 @@ enum Command {
     },
     /// Read recorded trajectories (LeRobot, MCAP, our Parquet) into one trajectory table.
     Ingest {
+        /// The source's format.
         #[arg(long, value_enum)]
         format: data::InFormat,
         /// How fields map (repeatable): e.g. `image=observation.images.top` (lerobot),
@@ -137,6 +145,7 @@ enum Command {
     Export {
         /// A trajectory Parquet file or a dataset directory (e.g. a stage's `data`).
         artifact: PathBuf,
+        /// The format to write.
         #[arg(long, value_enum)]
         format: data::OutFormat,
         /// MCAP: PNG `foxglove.CompressedImage` frames instead of `RawImage`.
@@ -150,6 +159,7 @@ enum Command {
     View {
         /// A stage name (`world_model`, `train@2`) or a run id.
         target: String,
+        /// The artifact store to read.
         #[arg(long, value_name = "DIR", default_value = "artifacts")]
         store: PathBuf,
         /// Only print the recordings' paths.
@@ -168,6 +178,7 @@ enum Command {
     Report {
         /// A run id (default: the last run).
         run: Option<String>,
+        /// The artifact store to read.
         #[arg(long, value_name = "DIR", default_value = "artifacts")]
         store: PathBuf,
         /// Where to write it (default: the run's record directory, `runs/<id>/report/`).
