@@ -11,7 +11,8 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use flywheel::data::ingest::{self, Options, Source};
+use flywheel::data::dataset::Options;
+use flywheel::data::ingest::{self, Source};
 use flywheel::data::lerobot;
 use flywheel::data::mcap::{self as bag, ros2};
 

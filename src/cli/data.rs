@@ -7,7 +7,8 @@ use anyhow::Result;
 use clap::ValueEnum;
 
 use super::Usage;
-use crate::data::ingest::{self, Dataset, Options, Source};
+use crate::data::dataset::{Dataset, Options};
+use crate::data::ingest::{self, Source};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum InFormat {

@@ -2,6 +2,7 @@
 //! (`inspect`); foreign formats in (`ingest`: `lerobot`, `mcap`, with `frames` and `video`
 //! decoding their images) and out (`lerobot::write`, `mcap::write`).
 
+pub mod dataset;
 pub mod feature_stats;
 pub mod frames;
 pub mod ingest;

@@ -808,8 +808,8 @@ impl Iterator for TrajectoryReader {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::ingest::episode_from_steps;
-    use crate::data::ingest::tests::{one_pixel_meta, step};
+    use crate::data::dataset::episode_from_steps;
+    use crate::data::dataset::tests::{one_pixel_meta, step};
 
     fn episode(index: i64, actions: &[f32]) -> Episode {
         episode_from_steps(

@@ -11,7 +11,8 @@ use std::collections::BTreeMap;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::data::ingest::{self, Options, Source};
+use crate::data::dataset::Options;
+use crate::data::ingest::{self, Source};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]

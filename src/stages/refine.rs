@@ -21,7 +21,8 @@ use serde::{Deserialize, Serialize};
 
 use super::artifacts::{CurveRow, write_curve};
 use super::failed;
-use crate::data::ingest::{self, Dataset};
+use crate::data::dataset::Dataset;
+use crate::data::ingest;
 use crate::data::inspect::table_path;
 use crate::data::mcap;
 use crate::data::trajectory::{Episode, TrajectoryReader};

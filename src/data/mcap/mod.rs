@@ -18,8 +18,8 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
+use super::dataset::{Dataset, Options, Step, common_size, episode_from_steps, ingested_meta};
 use super::frames::{self, Rgb};
-use super::ingest::{Dataset, Options, Step, common_size, episode_from_steps, ingested_meta};
 use super::trajectory::DataError;
 
 /// Which channels become our columns, and how they are aligned.
