@@ -336,7 +336,8 @@ fn a_batch_split_over_threads_has_the_gradients_of_one_pass() {
 }
 
 /// The reward model's progress head reads the task's progress potential (block to goal, agent
-/// to block) off frames of layouts it never saw, better than their mean does.
+/// to block) off frames of layouts it never saw, better than their mean does; its state head
+/// reads where the block is.
 #[test]
 fn the_progress_head_reads_the_task_state_from_frames() {
     use flywheel::model::reward::{self, RewardSpec, RewardTraining};
@@ -360,6 +361,7 @@ fn the_progress_head_reads_the_task_state_from_frames() {
         image_size: 32,
         channels: 16,
         progress: reward::progress_scale(&data),
+        state: reward::state_scale(&data),
     };
     let device = flywheel::model::default_device();
     let how = RewardTraining {
@@ -396,4 +398,19 @@ fn the_progress_head_reads_the_task_state_from_frames() {
     let r2 = 1.0 - sse / sst;
     // 0.53 measured (0.84 on the training frames); an untrained or mean-only head is <= 0.
     assert!(r2 > 0.4, "held-out R^2 {r2}");
+    // The state head: the block's position on held-out frames, against the mean's error.
+    let read = reward::read_state(&model, &spec, &frames, &device);
+    for d in [2, 3] {
+        let truth: Vec<f32> = test.iter().map(|l| l.state.unwrap()[d]).collect();
+        let mean = truth.iter().sum::<f32>() / truth.len() as f32;
+        let sse: f32 = read
+            .iter()
+            .zip(&truth)
+            .map(|(p, t)| (p[d] - t).powi(2))
+            .sum();
+        let sst: f32 = truth.iter().map(|t| (t - mean).powi(2)).sum();
+        let r2 = 1.0 - sse / sst;
+        // 0.92 and 0.89 measured.
+        assert!(r2 > 0.75, "state dimension {d}: held-out R^2 {r2}");
+    }
 }

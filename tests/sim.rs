@@ -116,6 +116,8 @@ fn pixel_reading_agrees(task: TaskKind) {
                 seen.unwrap_or_else(|| panic!("episode {}: block or goal not found", e.index));
             frames += 1;
             agree += usize::from(seen == pair[0].success);
+            // The rule on the state agrees with the simulator exactly.
+            assert_eq!(task.solved(&pair[1].state), Some(pair[0].success));
             solved += usize::from(pair[0].success);
             solved_seen += usize::from(pair[0].success && seen);
         }

@@ -24,6 +24,11 @@ pub struct RewardSpec {
     /// the potential's own units.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub progress: Option<ProgressScale>,
+    /// A third head that reads the task state (`observation.state`: positions of the agent
+    /// and the objects) from the frame; each dimension's mean and spread, so that it predicts
+    /// in the state's own units. The task's rules then judge the state it reads.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<Vec<ProgressScale>>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -39,6 +44,8 @@ pub struct Labelled<'a> {
     pub frame: &'a [u8],
     pub success: bool,
     pub progress: Option<f32>,
+    /// The task state the frame shows (an imagined frame: its real frame's), where known.
+    pub state: Option<&'a [f32]>,
 }
 
 /// 3x3 convolutions of stride 2 between consecutive `widths`, each halving the frame: the
@@ -61,6 +68,8 @@ pub struct RewardModel {
     head: Linear,
     /// Regresses the standardised progress potential (with `RewardSpec::progress`).
     progress_head: Option<ProgressHead>,
+    /// Regresses the standardised task state (with `RewardSpec::state`).
+    state_head: Option<ProgressHead>,
 }
 
 /// A small MLP over the spatial features: a distance between things is not linear in them.
@@ -90,6 +99,10 @@ impl RewardModel {
             progress_head: spec.progress.map(|_| ProgressHead {
                 hidden: LinearConfig::new(2 * c * side * side, 64).init(device),
                 out: LinearConfig::new(64, 1).init(device),
+            }),
+            state_head: spec.state.as_ref().map(|dims| ProgressHead {
+                hidden: LinearConfig::new(2 * c * side * side, 64).init(device),
+                out: LinearConfig::new(64, dims.len()).init(device),
             }),
         }
     }
@@ -122,6 +135,37 @@ impl RewardModel {
                 .reshape([b])
         });
         (self.classify(h), progress)
+    }
+
+    /// The standardised task state [B, D] (`None` without its head).
+    fn state_standardised(&self, frames: Tensor<4>) -> Option<Tensor<2>> {
+        let head = self.state_head.as_ref()?;
+        let h = self.features(frames);
+        let [b, c, hh, ww] = h.dims();
+        Some(head.forward(h.reshape([b, c * hh * ww])))
+    }
+
+    /// The task state each frame shows, in the state's own units (`scales` is the spec's
+    /// `state`); `None` without the head.
+    pub fn state(&self, scales: &[ProgressScale], frames: Tensor<4>) -> Option<Vec<Vec<f32>>> {
+        let out = self.state_standardised(frames)?;
+        let values = out.into_data().try_to_vec::<f32>().ok()?;
+        Some(
+            values
+                .chunks(scales.len().max(1))
+                .map(|row| {
+                    row.iter()
+                        .zip(scales)
+                        .map(|(v, s)| v * s.std + s.mean)
+                        .collect()
+                })
+                .collect(),
+        )
+    }
+
+    /// Whether the model reads the task state ([`RewardModel::state`]).
+    pub fn has_state(&self) -> bool {
+        self.state_head.is_some()
     }
 
     /// P(success) per frame.
@@ -186,6 +230,7 @@ pub fn labelled_frames<'a>(
                 frame: f.image.as_slice(),
                 success: t > 0 && e.frames[t - 1].success,
                 progress: progress(e, t),
+                state: Some(f.state.as_slice()).filter(|s| !s.is_empty()),
             });
         }
     }
@@ -209,14 +254,24 @@ pub struct RewardTraining {
     pub seed: u64,
 }
 
+/// Each state dimension's mean and spread over the frames that have a state, for
+/// [`RewardSpec::state`]; `None` when none has one.
+pub fn state_scale(data: &[Labelled<'_>]) -> Option<Vec<ProgressScale>> {
+    let states: Vec<&[f32]> = data.iter().filter_map(|d| d.state).collect();
+    let dims = states.first()?.len();
+    (0..dims)
+        .map(|i| scale_of(states.iter().filter_map(|s| s.get(i).copied())))
+        .collect()
+}
+
 /// The mean and spread of the progress labels, for [`RewardSpec::progress`]; `None` when no
 /// frame has one.
 pub fn progress_scale(data: &[Labelled<'_>]) -> Option<ProgressScale> {
-    let values: Vec<f64> = data
-        .iter()
-        .filter_map(|d| d.progress)
-        .map(f64::from)
-        .collect();
+    scale_of(data.iter().filter_map(|d| d.progress))
+}
+
+fn scale_of(values: impl Iterator<Item = f32>) -> Option<ProgressScale> {
+    let values: Vec<f64> = values.map(f64::from).collect();
     if values.is_empty() {
         return None;
     }
@@ -267,6 +322,12 @@ pub fn train(
     // The progress head learns from frames drawn uniformly from those with a label (success
     // is rare; the classifier's balanced batches would skew it towards the goal).
     let with_progress: Vec<&Labelled<'_>> = data.iter().filter(|d| d.progress.is_some()).collect();
+    // The state head likewise, from frames whose state is known and as long as the spec says.
+    let dims = spec.state.as_ref().map_or(0, Vec::len);
+    let with_state: Vec<&Labelled<'_>> = data
+        .iter()
+        .filter(|d| d.state.is_some_and(|s| s.len() == dims))
+        .collect();
     for step in 0..steps {
         let mut frames: Vec<&[u8]> = Vec::with_capacity(2 * half);
         let mut labels = Vec::with_capacity(2 * half);
@@ -294,6 +355,30 @@ pub fn train(
             let (_, pred) = model.forward_both(frames_tensor(&frames, spec.image_size, device));
             if let Some(pred) = pred {
                 let target = Tensor::<1>::from_data(TensorData::new(targets, [b]), device);
+                loss = loss + (pred - target).powi_scalar(2).mean();
+            }
+        }
+        if let Some(scales) = &spec.state
+            && !with_state.is_empty()
+        {
+            let d = scales.len();
+            let (frames, targets): (Vec<&[u8]>, Vec<Vec<f32>>) = (0..b)
+                .map(|_| {
+                    let l = with_state[rng.random_range(0..with_state.len())];
+                    let state = l.state.unwrap_or_default();
+                    let z = state
+                        .iter()
+                        .zip(scales)
+                        .map(|(v, s)| (v - s.mean) / s.std)
+                        .collect();
+                    (l.frame, z)
+                })
+                .unzip();
+            if let Some(pred) =
+                model.state_standardised(frames_tensor(&frames, spec.image_size, device))
+            {
+                let target =
+                    Tensor::<2>::from_data(TensorData::new(targets.concat(), [b, d]), device);
                 loss = loss + (pred - target).powi_scalar(2).mean();
             }
         }
@@ -333,6 +418,26 @@ pub fn score_progress(
         .flat_map(|chunk| {
             model
                 .progress(scale, frames_tensor(chunk, spec.image_size, device))
+                .unwrap_or_default()
+        })
+        .collect()
+}
+
+/// The state head's reading of many frames, in batches (empty without the head).
+pub fn read_state(
+    model: &RewardModel,
+    spec: &RewardSpec,
+    frames: &[&[u8]],
+    device: &Device,
+) -> Vec<Vec<f32>> {
+    let Some(scales) = &spec.state else {
+        return Vec::new();
+    };
+    frames
+        .chunks(256)
+        .flat_map(|chunk| {
+            model
+                .state(scales, frames_tensor(chunk, spec.image_size, device))
                 .unwrap_or_default()
         })
         .collect()

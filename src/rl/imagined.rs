@@ -123,6 +123,14 @@ pub enum Judge<'a> {
     /// it is the control that tells exploiting the reward model from exploiting the world
     /// model (a policy can still make the world model draw success it did not earn).
     Pixels(crate::sim::TaskKind),
+    /// The task's own rules applied to the state the reward model's state head reads from
+    /// the frame ([`crate::sim::TaskKind::solved`], [`crate::sim::TaskKind::progress`]): a
+    /// learned judge whose success is a rule on positions, not a classifier's score.
+    State {
+        reward: &'a RewardModel,
+        scales: &'a [ProgressScale],
+        task: crate::sim::TaskKind,
+    },
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -184,6 +192,24 @@ impl Models<'_> {
                     rgb.iter()
                         .zip(firsts)
                         .map(|(f, first)| task.depicted_progress(first, f, s).unwrap_or(f32::NAN))
+                        .collect()
+                });
+                (success, progress)
+            }
+            Judge::State {
+                reward,
+                scales,
+                task,
+            } => {
+                let states = reward.state(scales, frames).unwrap_or_default();
+                let success = states
+                    .iter()
+                    .map(|s| f32::from(u8::from(task.solved(s) == Some(true))))
+                    .collect();
+                let progress = self.progress.map(|_| {
+                    states
+                        .iter()
+                        .map(|s| task.progress(s).unwrap_or(f32::NAN))
                         .collect()
                 });
                 (success, progress)

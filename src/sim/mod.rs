@@ -118,6 +118,21 @@ impl TaskKind {
         }
     }
 
+    /// Whether `state` (in the task's `state_names` order) is solved by the task's own rule,
+    /// for a judge that reads the state from a frame; `None` for tasks without such a rule or
+    /// a state of another length.
+    pub fn solved(self, state: &[f32]) -> Option<bool> {
+        let distance = match self {
+            TaskKind::Push => push::SUCCESS_DISTANCE,
+            TaskKind::PushDisc => push::DISC_SUCCESS_DISTANCE,
+            TaskKind::Reach | TaskKind::Pusht => return None,
+        };
+        match state {
+            [_, _, bx, by, _, gx, gy] => Some(v2::dist([*bx, *by], [*gx, *gy]) < distance),
+            _ => None,
+        }
+    }
+
     /// [`Self::progress`] read from a frame's pixels ([`push::depicted_progress`]); `None` for
     /// tasks without a reader or where the frame does not show every object.
     pub fn depicted_progress(self, first: &[u8], frame: &[u8], size: usize) -> Option<f32> {

@@ -27,7 +27,7 @@ use crate::data::inspect::table_path;
 use crate::data::mcap;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
-use crate::model::reward::ProgressScale;
+use crate::model::reward::{ProgressScale, RewardModel};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
 use crate::rl::imagined::{
@@ -112,11 +112,13 @@ pub struct RefineParams {
     pub sampler_steps: usize,
     #[serde(default = "reward_mode")]
     pub reward: RewardMode,
-    /// What scores imagined frames: the reward model (`model`), or the built-in task's own
-    /// rules read from the frames' colours (`pixels`: success and progress potential from where
-    /// the frame draws the block, the agent and the goal; push only, no `reward` input
-    /// needed). `pixels` is a control: a policy can no longer fool a learned reward, only make
-    /// the world model draw what it did not earn.
+    /// What scores imagined frames: the reward model's classifier and progress head
+    /// (`model`); the task's own rules applied to the state the reward model's state head reads
+    /// from the frame (`state`, train_reward's `state: true`: success and progress are rules on
+    /// positions, not scores a policy can push up directly); or the built-in task's rules read
+    /// from the frames' colours (`pixels`: push only, no `reward` input needed). `pixels` is a
+    /// control: a policy can no longer fool a learned reward, only make the world model draw
+    /// what it did not earn.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub judge: JudgeName,
     /// Weight of a dense progress reward added to the success reward: the change of the
@@ -165,11 +167,30 @@ fn horizon() -> usize {
 fn one() -> usize {
     1
 }
+/// The judge `run` loads for `JudgeName`.
+enum Loaded {
+    Model(RewardModel),
+    State(RewardModel, Vec<ProgressScale>, TaskKind),
+    Pixels(TaskKind),
+}
+
+/// A progress reward whose potential the judge computes in the task's own units.
+fn raw_units(weight: f32) -> Option<ProgressReward> {
+    (weight != 0.0).then_some(ProgressReward {
+        weight,
+        scale: ProgressScale {
+            mean: 0.0,
+            std: 1.0,
+        },
+    })
+}
+
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum JudgeName {
     #[default]
     Model,
+    State,
     Pixels,
 }
 
@@ -294,16 +315,16 @@ impl Stage for RefineStage {
                 p.critic_warmup, p.iterations
             ));
         }
-        if p.dynamics == Dynamics::Simulator && p.judge == JudgeName::Pixels {
+        if p.dynamics == Dynamics::Simulator && p.judge != JudgeName::Model {
             return Err(
-                "judge: pixels scores imagined frames; with dynamics: simulator the \
-                        simulator's own success and state are used"
+                "judge: pixels and state score imagined frames; with dynamics: simulator the \
+                 simulator's own success and state are used"
                     .into(),
             );
         }
         let models: Vec<String> = vec!["world_model".into(), "reward".into()];
         let (mut inputs, optional) = match (p.dynamics, p.judge) {
-            (Dynamics::WorldModel, JudgeName::Model) => (models, vec![]),
+            (Dynamics::WorldModel, JudgeName::Model | JudgeName::State) => (models, vec![]),
             (Dynamics::WorldModel, JudgeName::Pixels) => {
                 (vec!["world_model".into()], vec!["reward".into()])
             }
@@ -366,51 +387,67 @@ impl Stage for RefineStage {
                         wm_spec.image_size
                     )));
                 }
+                let task = episodes.first().and_then(|e| TaskKind::named(&e.task));
                 let reward = match p.judge {
-                    JudgeName::Model => {
-                        Some(crate::model::reward::load(ctx.input("reward")?, &base)?)
+                    JudgeName::Model | JudgeName::State => {
+                        let (spec, model) =
+                            crate::model::reward::load(ctx.input("reward")?, &base)?;
+                        if spec.image_size != size {
+                            return Err(failed(format!(
+                                "image sizes differ: reward model {}, data {size}",
+                                spec.image_size
+                            )));
+                        }
+                        Some((spec, model))
                     }
                     JudgeName::Pixels => None,
                 };
-                let progress = match (p.progress_reward, &reward) {
-                    (0.0, _) => None,
-                    (weight, None) => Some(ProgressReward {
-                        weight,
-                        scale: ProgressScale {
-                            mean: 0.0,
-                            std: 1.0,
-                        },
-                    }),
-                    (weight, Some((spec, _))) => match spec.progress {
-                        Some(scale) => Some(ProgressReward { weight, scale }),
-                        None => {
-                            return Err(failed(format!(
-                                "progress_reward needs a reward model with a progress head \
-                                 (train_reward's `progress: true`); {} has none",
-                                ctx.input("reward")?.display()
-                            )));
-                        }
-                    },
-                };
-                if let Some((reward_spec, _)) = &reward
-                    && reward_spec.image_size != size
-                {
-                    return Err(failed(format!(
-                        "image sizes differ: reward model {}, data {size}",
-                        reward_spec.image_size
-                    )));
-                }
-                let pixels = match p.judge {
-                    JudgeName::Model => None,
-                    JudgeName::Pixels => {
-                        let task = episodes
-                            .first()
-                            .and_then(|e| {
-                                serde_json::from_value::<TaskKind>(serde_json::Value::String(
-                                    e.task.clone(),
-                                ))
-                                .ok()
+                let judge = match (p.judge, reward) {
+                    (JudgeName::Model, Some((spec, model))) => {
+                        let progress = match (p.progress_reward, spec.progress) {
+                            (0.0, _) => None,
+                            (weight, Some(scale)) => Some(ProgressReward { weight, scale }),
+                            (_, None) => {
+                                return Err(failed(format!(
+                                    "progress_reward needs a reward model with a progress \
+                                     head (train_reward's `progress: true`); {} has none",
+                                    ctx.input("reward")?.display()
+                                )));
+                            }
+                        };
+                        (Loaded::Model(model), progress)
+                    }
+                    (JudgeName::State, Some((spec, model))) => {
+                        let reward_dir = ctx.input("reward")?.to_path_buf();
+                        let scales = spec.state.ok_or_else(|| {
+                            failed(format!(
+                                "judge: state needs a reward model with a state head \
+                                 (train_reward's `state: true`); {} has none",
+                                reward_dir.display()
+                            ))
+                        })?;
+                        let task = task
+                            .filter(|t| {
+                                let state = vec![0.0; scales.len()];
+                                t.solved(&state).is_some() && t.progress(&state).is_some()
                             })
+                            .ok_or_else(|| {
+                                failed(format!(
+                                    "judge: state needs a built-in task with a success rule on \
+                                     its state (push, push_disc) and a state head as long as \
+                                     its state; {} holds {:?} and the head reads {} values",
+                                    data.display(),
+                                    episodes.first().map(|e| e.task.as_str()),
+                                    scales.len()
+                                ))
+                            })?;
+                        (
+                            Loaded::State(model, scales, task),
+                            raw_units(p.progress_reward),
+                        )
+                    }
+                    _ => {
+                        let task = task
                             .filter(|t| matches!(t, TaskKind::Push | TaskKind::PushDisc))
                             .ok_or_else(|| {
                                 failed(format!(
@@ -420,26 +457,24 @@ impl Stage for RefineStage {
                                     episodes.first().map(|e| e.task.as_str())
                                 ))
                             })?;
-                        Some(task)
+                        (Loaded::Pixels(task), raw_units(p.progress_reward))
                     }
                 };
-                Some((
-                    wm_spec,
-                    world_model,
-                    reward.map(|(_, r)| r),
-                    pixels,
-                    progress,
-                ))
+                Some((wm_spec, world_model, judge))
             }
             Dynamics::Simulator => None,
         };
         let mut env = match &frozen {
-            Some((spec, world_model, reward, pixels, progress)) => {
+            Some((spec, world_model, (loaded, progress))) => {
                 let progress = *progress;
-                let judge = match (reward, pixels) {
-                    (Some(reward), _) => Judge::Model(reward),
-                    (None, Some(task)) => Judge::Pixels(*task),
-                    (None, None) => unreachable!("a judge is loaded above"),
+                let judge = match loaded {
+                    Loaded::Model(reward) => Judge::Model(reward),
+                    Loaded::State(reward, scales, task) => Judge::State {
+                        reward,
+                        scales,
+                        task: *task,
+                    },
+                    Loaded::Pixels(task) => Judge::Pixels(*task),
                 };
                 let models = Models {
                     world_model,

@@ -50,6 +50,11 @@ pub struct TrainRewardParams {
     /// in the task state for `refine`'s `progress_reward`. Needs a built-in task's states.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub progress: bool,
+    /// Also learn to read the task state (`observation.state`) from each frame (imagined
+    /// frames get their real frame's state), for `refine`'s `judge: state`: the task's own
+    /// rules applied to the state read from an imagined frame. Needs states in the data.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub state: bool,
 }
 
 /// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
@@ -103,6 +108,9 @@ pub struct RewardMetrics {
     /// The progress head on the held-out real frames.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub progress: Option<ProgressFit>,
+    /// The state head on the held-out real frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<StateFit>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imagined: Option<ImaginedMetrics>,
 }
@@ -114,6 +122,59 @@ pub struct ImaginedMetrics {
     pub heldout: Classification,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub progress: Option<ProgressFit>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<StateFit>,
+}
+
+/// How well the state head reads held-out frames: root mean squared error per state
+/// dimension, and how often the task's rule on the state it reads agrees with the frame's
+/// success label (overall, and on the successes), for tasks with such a rule.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct StateFit {
+    pub rmse: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solved_agreement: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solved_recall: Option<f64>,
+}
+
+impl StateFit {
+    fn of(predicted: &[Vec<f32>], known: &[&Labelled<'_>], task: Option<TaskKind>) -> StateFit {
+        let dims = predicted.first().map_or(0, Vec::len);
+        let n = predicted.len().max(1) as f64;
+        let rmse = (0..dims)
+            .map(|d| {
+                let sse: f64 = predicted
+                    .iter()
+                    .zip(known)
+                    .map(|(p, l)| {
+                        let truth = l.state.and_then(|s| s.get(d)).copied().unwrap_or(0.0);
+                        (f64::from(p[d]) - f64::from(truth)).powi(2)
+                    })
+                    .sum();
+                (sse / n).sqrt()
+            })
+            .collect();
+        let solved: Option<Vec<(bool, bool)>> = task.and_then(|task| {
+            predicted
+                .iter()
+                .zip(known)
+                .map(|(p, l)| Some((task.solved(p)?, l.success)))
+                .collect()
+        });
+        let share = |pairs: &[(bool, bool)], keep: fn(&(bool, bool)) -> bool| {
+            let kept: Vec<&(bool, bool)> = pairs.iter().filter(|p| keep(p)).collect();
+            (!kept.is_empty())
+                .then(|| kept.iter().filter(|(a, b)| a == b).count() as f64 / kept.len() as f64)
+        };
+        StateFit {
+            rmse,
+            solved_agreement: solved.as_deref().and_then(|s| share(s, |_| true)),
+            solved_recall: solved
+                .as_deref()
+                .and_then(|s| share(s, |(_, label)| *label)),
+        }
+    }
 }
 
 /// How well the progress head predicts held-out labels: root mean squared error (in the
@@ -191,6 +252,7 @@ impl Stage for TrainRewardStage {
             image_size: meta.image_width as usize,
             channels: p.channels,
             progress: None,
+            state: None,
         };
         let device = crate::model::default_device();
         let world_model = match ctx.optional_input("world_model") {
@@ -243,6 +305,15 @@ impl Stage for TrainRewardStage {
                 )));
             }
         }
+        if p.state {
+            spec.state = reward::state_scale(&data);
+            if spec.state.is_none() {
+                return Err(failed(format!(
+                    "state: no frame of {} has a state to learn",
+                    table_path(ctx.input("data")?).display()
+                )));
+            }
+        }
         ctx.log(format!(
             "{} training frames ({real_frames} real, {} imagined), {} of them successes",
             data.len(),
@@ -282,9 +353,24 @@ impl Stage for TrainRewardStage {
                 &labels,
             ))
         };
+        let task = meta.tasks.first().and_then(|t| TaskKind::named(t));
+        let read = |test: &[Labelled<'_>]| -> Option<StateFit> {
+            let scales = spec.state.as_ref()?;
+            let known: Vec<&Labelled<'_>> = test
+                .iter()
+                .filter(|d| d.state.is_some_and(|s| s.len() == scales.len()))
+                .collect();
+            let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
+            Some(StateFit::of(
+                &reward::read_state(&model, &spec, &frames, &device),
+                &known,
+                task,
+            ))
+        };
         let heldout_real = reward::labelled_frames(&heldout, &label);
         let real = classify(&heldout_real);
         let progress_real = fit(&heldout_real);
+        let state_real = read(&heldout_real);
         let imagined = if world_model.is_some() {
             let test = imagine(&heldout, ctx.seed().wrapping_add(1))?;
             let test = as_labelled(&test, &heldout, &label);
@@ -292,6 +378,7 @@ impl Stage for TrainRewardStage {
                 training_frames: imagined_train.len(),
                 heldout: classify(&test),
                 progress: fit(&test),
+                state: read(&test),
             })
         } else {
             None
@@ -299,6 +386,7 @@ impl Stage for TrainRewardStage {
         let metrics = RewardMetrics {
             real,
             progress: progress_real,
+            state: state_real,
             imagined,
         };
         ctx.log(format!("held-out: {metrics:?}"));
@@ -323,7 +411,7 @@ impl Stage for TrainRewardStage {
 /// Imagined frames with the labels of the real frames they imagine.
 fn as_labelled<'a>(
     frames: &'a [ImaginedFrame],
-    episodes: &[Episode],
+    episodes: &'a [Episode],
     label: &dyn Fn(&Episode, usize) -> Option<f32>,
 ) -> Vec<Labelled<'a>> {
     frames
@@ -332,6 +420,11 @@ fn as_labelled<'a>(
             frame: f.frame.as_slice(),
             success: f.success,
             progress: label(&episodes[f.episode], f.step),
+            state: episodes[f.episode]
+                .frames
+                .get(f.step)
+                .map(|real| real.state.as_slice())
+                .filter(|s| !s.is_empty()),
         })
         .collect()
 }
