@@ -38,3 +38,57 @@ fn every_shipped_pipeline_and_example_loads() {
     }
     assert!(count >= 4, "{count} pipelines");
 }
+
+/// Every committed pipeline validates against the committed schema in an independent validator
+/// (python-jsonschema, as an editor would check it), also where `defaults:` supplies required
+/// parameters; typos inside `defaults:` and unknown kinds there do not.
+#[test]
+fn an_independent_validator_accepts_our_files_and_refuses_typos() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut good = Vec::new();
+    for dir in ["pipelines", "examples"] {
+        for entry in std::fs::read_dir(root.join(dir)).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "yaml") {
+                good.push(path);
+            }
+        }
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let stage = "stages:\n  r:\n    kind: refine\n    inputs: {policy: file:p, data: file:d}\n";
+    let bad = [
+        format!("name: a\ndefaults:\n  refine: {{iteratons: 3}}\n{stage}"),
+        format!("name: b\ndefaults:\n  refnie: {{iterations: 3}}\n{stage}"),
+        format!("name: c\ndefaults:\n  refine: {{iterations: many}}\n{stage}"),
+        format!("name: d\n{stage}    params: {{judge: colours}}\n"),
+    ];
+    let bad: Vec<std::path::PathBuf> = bad
+        .iter()
+        .enumerate()
+        .map(|(i, text)| {
+            let path = tmp.path().join(format!("bad{i}.yaml"));
+            std::fs::write(&path, text).unwrap();
+            // The loader refuses them too.
+            let loaded =
+                flywheel::pipeline::Pipeline::load(&path, &[], &flywheel::stages::builtin());
+            assert!(loaded.is_err(), "{text}");
+            path
+        })
+        .collect();
+    let schema = root.join("schemas/pipeline.schema.json");
+    for (expect, files) in [("good", &good), ("bad", &bad)] {
+        let out = std::process::Command::new("python3")
+            .arg(root.join("tests/python/check_schema.py"))
+            .arg(&schema)
+            .arg(expect)
+            .args(files)
+            .output()
+            .expect("python3 runs");
+        assert!(
+            out.status.success(),
+            "check_schema.py {expect} (pip install -r tests/python/requirements.txt):\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}

@@ -12,23 +12,44 @@ use super::stage::Registry;
 pub fn pipeline_schema(registry: &Registry) -> String {
     let mut generator = SchemaGenerator::new(SchemaSettings::draft2020_12());
     let mut root = generator.root_schema_for::<SpecFile>().to_value();
-    // One branch per kind: `kind: K` selects K's parameters.
-    let branches: Vec<Value> = registry
-        .kinds()
-        .map(|k| {
-            let params = k.params_schema(&mut generator).to_value();
-            json!({
-                "if": { "properties": { "kind": { "const": k.kind() } }, "required": ["kind"] },
-                "then": { "properties": { "params": params } },
-            })
-        })
-        .collect();
+    // One branch per kind: `kind: K` selects K's parameters. No parameter is required there,
+    // nor under `defaults:`: `defaults:` may supply any of them, and the loader says which is
+    // missing once both are merged. Unknown keys still fail in both places.
+    let mut branches = Vec::new();
+    let mut defaults = serde_json::Map::new();
+    let mut referenced = Vec::new();
+    for k in registry.kinds() {
+        let mut params = k.params_schema(&mut generator).to_value();
+        if let Some(obj) = params.as_object_mut() {
+            obj.remove("required");
+        }
+        if let Some(name) = params["$ref"]
+            .as_str()
+            .and_then(|r| r.strip_prefix("#/$defs/"))
+        {
+            referenced.push(name.to_owned());
+        }
+        branches.push(json!({
+            "if": { "properties": { "kind": { "const": k.kind() } }, "required": ["kind"] },
+            "then": { "properties": { "params": params.clone() } },
+        }));
+        defaults.insert(k.kind().to_owned(), params);
+    }
     let kinds: Vec<Value> = registry.kinds().map(|k| json!(k.kind())).collect();
     let defs = generator.take_definitions(true);
     if let Some(obj) = root.as_object_mut() {
         let all = obj.entry("$defs").or_insert_with(|| json!({}));
         if let (Some(all), Value::Object(new)) = (all.as_object_mut(), Value::Object(defs)) {
             all.extend(new);
+        }
+        for name in &referenced {
+            if let Some(def) = obj
+                .get_mut("$defs")
+                .and_then(|d| d.get_mut(name))
+                .and_then(|d| d.as_object_mut())
+            {
+                def.remove("required");
+            }
         }
         if let Some(stage) = obj
             .get_mut("$defs")
@@ -44,6 +65,17 @@ pub fn pipeline_schema(registry: &Registry) -> String {
                 kind.insert("enum".into(), Value::Array(kinds));
             }
         }
+    }
+    if let Some(props) = root.get_mut("properties").and_then(|p| p.as_object_mut()) {
+        props.insert(
+            "defaults".into(),
+            json!({
+                "description": "Default parameters per stage kind, merged under each stage's own `params`.",
+                "type": "object",
+                "properties": defaults,
+                "additionalProperties": false,
+            }),
+        );
     }
     let mut text = serde_json::to_string_pretty(&root).unwrap_or_default();
     text.push('\n');
