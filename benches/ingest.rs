@@ -107,7 +107,7 @@ fn main() {
     write_bag(&bag_path);
     let bag_source = Source::Mcap(bag::Mapping {
         image_topic: Some("/camera/image".into()),
-        action_topic: "/joint_states".into(),
+        action_topic: Some("/joint_states".into()),
         state_topic: None,
         joint_field: bag::JointField::Position,
         rate: None,

@@ -432,15 +432,10 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
         let back = t.path(&format!("{name}.parquet"));
         ok(
             t.dir(),
+            // Our own export needs no mapping.
             &ingest(
                 "mcap",
-                &[
-                    "image_topic=/camera",
-                    "action_topic=/action",
-                    "state_topic=/state",
-                    "reward_topic=/reward",
-                    "episodes.topic=/episode",
-                ],
+                &[],
                 &[],
                 out.to_str().unwrap(),
                 back.to_str().unwrap(),
@@ -453,6 +448,7 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
                 a.frames, b.frames,
                 "{name}: frames, actions, state, rewards, flags"
             );
+            assert_eq!((&a.task, &a.policy), (&b.task, &b.policy), "{name}");
         }
     }
 
@@ -527,6 +523,13 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         t.dir(),
         &ingest("mcap", &["action_topic=/nope"], &[], b, o),
         &["bag.mcap", "`/nope` is not in the file", "/joint_states"],
+        &out,
+    );
+    // A bag our export did not write needs its action topic named.
+    fails(
+        t.dir(),
+        &ingest("mcap", &[], &[], b, o),
+        &["bag.mcap", "`action_topic` is required", "/joint_states"],
         &out,
     );
     // A directory that is no bag, and a bag of another storage.

@@ -156,7 +156,7 @@ mod tests {
         let Source::Mcap(m) = source_from_map(InFormat::Mcap, &pairs).unwrap() else {
             panic!("not mcap")
         };
-        assert_eq!(m.action_topic, "/cmd_vel");
+        assert_eq!(m.action_topic.as_deref(), Some("/cmd_vel"));
         assert_eq!(m.rate, Some(10.0));
         assert_eq!(m.episodes, crate::data::mcap::Boundaries::Gap(0.5));
         let err = source_from_map(InFormat::Lerobot, &["imag=x".into()]).unwrap_err();

@@ -31,8 +31,11 @@ pub struct Mapping {
     pub image_topic: Option<String>,
     /// The action topic: `sensor_msgs/msg/JointState`, `geometry_msgs/msg/Twist` or
     /// `TwistStamped`, `std_msgs/msg/Float32MultiArray` or `Float64MultiArray`, or a JSON
-    /// channel with an `action` array (what `flywheel export --format mcap` writes).
-    pub action_topic: String,
+    /// channel with an `action` array. Required, except for a file `flywheel export --format
+    /// mcap` wrote: without it that file is read as it was written ([`export_mapping`]:
+    /// its camera, action, state, reward and episode channels, each episode's task and policy).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_topic: Option<String>,
     /// A state topic, of the same kinds as the action topic.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state_topic: Option<String>,
@@ -406,11 +409,41 @@ fn pick(times: &[u64], t: u64, align: Align) -> Option<usize> {
     }
 }
 
+/// The mapping for a file without an `action_topic`: [`export_mapping`] if our export wrote it
+/// (keeping the user's `task`), else an error naming the file's topics.
+fn own_export(path: &Path, mapping: &Mapping) -> Result<Mapping, DataError> {
+    let (channels, _) = read_recording(path, |_| false)?;
+    let ours = channels.values().any(|c| c.schema == ACTION_SCHEMA);
+    if !ours {
+        let mut topics: Vec<&str> = channels.values().map(|c| c.topic.as_str()).collect();
+        topics.sort_unstable();
+        topics.dedup();
+        return Err(invalid(
+            path,
+            format!("`action_topic` is required: name the action topic (the file has {topics:?})"),
+        ));
+    }
+    let with_state = channels.values().any(|c| c.topic == STATE_TOPIC);
+    Ok(Mapping {
+        task: mapping.task.clone(),
+        ..export_mapping(with_state)
+    })
+}
+
 /// Reads an MCAP file into episodes.
 pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
+    let resolved;
+    let mapping = match &mapping.action_topic {
+        Some(_) => mapping,
+        None => {
+            resolved = own_export(path, mapping)?;
+            &resolved
+        }
+    };
+    let action_topic = mapping.action_topic.as_deref().unwrap_or_default();
     let named: Vec<&str> = [
         mapping.image_topic.as_deref(),
-        Some(mapping.action_topic.as_str()),
+        Some(action_topic),
         mapping.state_topic.as_deref(),
         mapping.reward_topic.as_deref(),
         match &mapping.episodes {
@@ -472,7 +505,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         }
     };
     let image_ids = find(&image_topic)?;
-    let action_ids = find(&mapping.action_topic)?;
+    let action_ids = find(action_topic)?;
     let state_ids = mapping.state_topic.as_deref().map(find).transpose()?;
     let rewards: Option<Stream<(f32, bool)>> = match &mapping.reward_topic {
         Some(topic) => {
@@ -560,7 +593,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             names,
         })
     };
-    let actions = vectors(&action_ids, &mapping.action_topic)?;
+    let actions = vectors(&action_ids, action_topic)?;
     let state = match (&state_ids, &mapping.state_topic) {
         (Some(ids), Some(topic)) => Some(vectors(ids, topic)?),
         _ => None,
@@ -569,6 +602,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     // Episode segments, as ranges of log time.
     let image_times: Vec<u64> = images.iter().map(|m| m.time).collect();
     let mut starts = vec![image_times[0]];
+    let mut names: Vec<(Option<String>, Option<String>)> = Vec::new();
     match &mapping.episodes {
         Boundaries::File => {}
         Boundaries::Gap(seconds) => {
@@ -583,6 +617,22 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         Boundaries::Topic(_) => {
             let markers = on(marker_ids.as_deref().unwrap_or_default());
             starts = markers.iter().map(|m| m.time).collect();
+            // JSON markers (our export's /episode) name each episode's task and policy.
+            names = markers
+                .iter()
+                .map(|m| {
+                    let body: Option<serde_json::Value> = (channels[&m.channel].encoding == "json")
+                        .then(|| serde_json::from_slice(&m.data).ok())
+                        .flatten();
+                    let text = |key: &str| {
+                        body.as_ref()
+                            .and_then(|b| b.get(key))
+                            .and_then(|v| v.as_str())
+                            .map(str::to_owned)
+                    };
+                    (text("task"), text("policy"))
+                })
+                .collect();
             if starts.is_empty() {
                 return Err(invalid(path, "the episode topic has no messages"));
             }
@@ -606,6 +656,17 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             .unwrap_or_else(|| "mcap".into())
     });
     let policy = options.policy_or("mcap");
+    let named = |k: usize| -> (String, String) {
+        let (t, p) = names.get(k).cloned().unwrap_or_default();
+        (
+            mapping.task.clone().or(t).unwrap_or_else(|| task.clone()),
+            options
+                .policy
+                .clone()
+                .or(p)
+                .unwrap_or_else(|| policy.clone()),
+        )
+    };
     let mut episodes = Vec::new();
     let mut sizes = Vec::new();
     for (k, &start) in starts.iter().enumerate() {
@@ -674,6 +735,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
                 }
             })
             .collect();
+        let (task, policy) = named(k);
         episodes.push(episode_from_steps(
             episodes.len() as i64,
             &task,
@@ -686,8 +748,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         return Err(invalid(
             path,
             format!(
-                "no episode with at least 2 steps where `{image_topic}` and `{}` overlap",
-                mapping.action_topic
+                "no episode with at least 2 steps where `{image_topic}` and `{action_topic}` overlap"
             ),
         ));
     };
@@ -719,6 +780,8 @@ pub enum ImageChannel {
 /// Channels of an export.
 pub const CAMERA_TOPIC: &str = "/camera";
 pub const ACTION_TOPIC: &str = "/action";
+/// The schema of our export's action channel, by which [`read`] knows the file.
+const ACTION_SCHEMA: &str = "flywheel.Action";
 pub const REWARD_TOPIC: &str = "/reward";
 pub const STATE_TOPIC: &str = "/state";
 pub const EPISODE_TOPIC: &str = "/episode";
@@ -766,7 +829,7 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
     };
     let action = json_channel(
         &mut writer,
-        "flywheel.Action",
+        ACTION_SCHEMA,
         ACTION_TOPIC,
         vector_schema("action"),
     )
@@ -887,7 +950,7 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
 pub fn export_mapping(with_state: bool) -> Mapping {
     Mapping {
         image_topic: Some(CAMERA_TOPIC.into()),
-        action_topic: ACTION_TOPIC.into(),
+        action_topic: Some(ACTION_TOPIC.into()),
         state_topic: with_state.then(|| STATE_TOPIC.into()),
         joint_field: JointField::Position,
         rate: None,
