@@ -1,5 +1,7 @@
-# The default flywheel on the built-in `push` task (32x32 pixels): World4RL's recipe with
-# WoVR's stabilisers, two rounds.
+# The flywheel as pipelines/push.yaml ran it until the visible-success task and the state judge
+# (docs/results/visible_success.md): the `push` task, short keyframe rollouts of 10 steps with
+# KL 1.0 and the classifier's reward. Its figures are in docs/results/closing-the-loop.md.
+# World4RL's recipe with WoVR's stabilisers, two rounds.
 #
 #   collect (expert / noisy / random)  ->  world model, reward model, fidelity report
 #   expert + noisy-expert episodes     ->  BC policy
@@ -9,9 +11,9 @@
 #   oracle: round 1's refine protocol with perfect dynamics (the simulator), its ceiling
 #   evaluate: every policy on 400 test-split seeds, with success in imagination beside it
 #
-# Run from the repository root: `cargo run --release -- run pipelines/push.yaml`.
+# Run from the repository root: `cargo run --release -- run examples/push_keyframes.yaml`.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
-name: push
+name: push_keyframes
 seed: 1
 store: artifacts
 
