@@ -167,6 +167,92 @@ fn horizon() -> usize {
 fn one() -> usize {
     1
 }
+
+/// The judge of imagined frames `p.judge` names, with its progress reward: the reward model
+/// (checked against the frame size) for `model` and `state`, the built-in task (`task`, the
+/// data's) for `state` and `pixels`.
+fn load_judge(
+    p: &RefineParams,
+    ctx: &StageContext<'_>,
+    task: Option<&str>,
+    data: &std::path::Path,
+    size: usize,
+    base: &Device,
+) -> Result<(Loaded, Option<ProgressReward>), StageError> {
+    let named = task.and_then(TaskKind::named);
+    let reward = match p.judge {
+        JudgeName::Model | JudgeName::State => {
+            let (spec, model) = crate::model::reward::load(ctx.input("reward")?, base)?;
+            if spec.image_size != size {
+                return Err(failed(format!(
+                    "image sizes differ: reward model {}, data {size}",
+                    spec.image_size
+                )));
+            }
+            Some((spec, model))
+        }
+        JudgeName::Pixels => None,
+    };
+    Ok(match (p.judge, reward) {
+        (JudgeName::Model, Some((spec, model))) => {
+            let progress = match (p.progress_reward, spec.progress) {
+                (0.0, _) => None,
+                (weight, Some(scale)) => Some(ProgressReward { weight, scale }),
+                (_, None) => {
+                    return Err(failed(format!(
+                        "progress_reward needs a reward model with a progress \
+                         head (train_reward's `progress: true`); {} has none",
+                        ctx.input("reward")?.display()
+                    )));
+                }
+            };
+            (Loaded::Model(model), progress)
+        }
+        (JudgeName::State, Some((spec, model))) => {
+            let reward_dir = ctx.input("reward")?.to_path_buf();
+            let scales = spec.state.ok_or_else(|| {
+                failed(format!(
+                    "judge: state needs a reward model with a state head \
+                     (train_reward's `state: true`); {} has none",
+                    reward_dir.display()
+                ))
+            })?;
+            let task = named
+                .filter(|t| {
+                    let state = vec![0.0; scales.len()];
+                    t.solved(&state).is_some() && t.progress(&state).is_some()
+                })
+                .ok_or_else(|| {
+                    failed(format!(
+                        "judge: state needs a built-in task with a success rule on \
+                         its state (push, push_disc) and a state head as long as \
+                         its state; {} holds {:?} and the head reads {} values",
+                        data.display(),
+                        task,
+                        scales.len()
+                    ))
+                })?;
+            (
+                Loaded::State(model, scales, task),
+                raw_units(p.progress_reward),
+            )
+        }
+        _ => {
+            let task = named
+                .filter(|t| matches!(t, TaskKind::Push | TaskKind::PushDisc))
+                .ok_or_else(|| {
+                    failed(format!(
+                        "judge: pixels reads only the built-in push tasks' frames; \
+                         {} holds {:?}",
+                        data.display(),
+                        task
+                    ))
+                })?;
+            (Loaded::Pixels(task), raw_units(p.progress_reward))
+        }
+    })
+}
+
 /// The judge `run` loads for `JudgeName`.
 enum Loaded {
     Model(RewardModel),
@@ -387,79 +473,8 @@ impl Stage for RefineStage {
                         wm_spec.image_size
                     )));
                 }
-                let task = episodes.first().and_then(|e| TaskKind::named(&e.task));
-                let reward = match p.judge {
-                    JudgeName::Model | JudgeName::State => {
-                        let (spec, model) =
-                            crate::model::reward::load(ctx.input("reward")?, &base)?;
-                        if spec.image_size != size {
-                            return Err(failed(format!(
-                                "image sizes differ: reward model {}, data {size}",
-                                spec.image_size
-                            )));
-                        }
-                        Some((spec, model))
-                    }
-                    JudgeName::Pixels => None,
-                };
-                let judge = match (p.judge, reward) {
-                    (JudgeName::Model, Some((spec, model))) => {
-                        let progress = match (p.progress_reward, spec.progress) {
-                            (0.0, _) => None,
-                            (weight, Some(scale)) => Some(ProgressReward { weight, scale }),
-                            (_, None) => {
-                                return Err(failed(format!(
-                                    "progress_reward needs a reward model with a progress \
-                                     head (train_reward's `progress: true`); {} has none",
-                                    ctx.input("reward")?.display()
-                                )));
-                            }
-                        };
-                        (Loaded::Model(model), progress)
-                    }
-                    (JudgeName::State, Some((spec, model))) => {
-                        let reward_dir = ctx.input("reward")?.to_path_buf();
-                        let scales = spec.state.ok_or_else(|| {
-                            failed(format!(
-                                "judge: state needs a reward model with a state head \
-                                 (train_reward's `state: true`); {} has none",
-                                reward_dir.display()
-                            ))
-                        })?;
-                        let task = task
-                            .filter(|t| {
-                                let state = vec![0.0; scales.len()];
-                                t.solved(&state).is_some() && t.progress(&state).is_some()
-                            })
-                            .ok_or_else(|| {
-                                failed(format!(
-                                    "judge: state needs a built-in task with a success rule on \
-                                     its state (push, push_disc) and a state head as long as \
-                                     its state; {} holds {:?} and the head reads {} values",
-                                    data.display(),
-                                    episodes.first().map(|e| e.task.as_str()),
-                                    scales.len()
-                                ))
-                            })?;
-                        (
-                            Loaded::State(model, scales, task),
-                            raw_units(p.progress_reward),
-                        )
-                    }
-                    _ => {
-                        let task = task
-                            .filter(|t| matches!(t, TaskKind::Push | TaskKind::PushDisc))
-                            .ok_or_else(|| {
-                                failed(format!(
-                                    "judge: pixels reads only the built-in push tasks' frames; \
-                                     {} holds {:?}",
-                                    data.display(),
-                                    episodes.first().map(|e| e.task.as_str())
-                                ))
-                            })?;
-                        (Loaded::Pixels(task), raw_units(p.progress_reward))
-                    }
-                };
+                let task = episodes.first().map(|e| e.task.as_str());
+                let judge = load_judge(p, ctx, task, &data, size, &base)?;
                 Some((wm_spec, world_model, judge))
             }
             Dynamics::Simulator => None,
