@@ -128,6 +128,23 @@ fn assert_states(p: &Project, expected: &[(&str, &str)]) {
 }
 
 #[test]
+fn shell_completions_name_every_command() {
+    let p = Project::new();
+    for shell in ["bash", "zsh", "fish"] {
+        let script = p.ok(&["completions", shell]);
+        for command in ["run", "ingest", "export", "gc", "completions"] {
+            assert!(script.contains(command), "{shell}: no `{command}`");
+        }
+    }
+    let out = p.run(&["completions", "tcsh"]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "an unknown shell is a usage error"
+    );
+}
+
+#[test]
 fn a_second_run_recomputes_nothing() {
     let p = Project::new();
     p.write("p.yaml", CHAIN);

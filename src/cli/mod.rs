@@ -189,6 +189,12 @@ enum Command {
     Kinds,
     /// Print the JSON Schema of pipeline files (committed as schemas/pipeline.schema.json).
     Schema,
+    /// Print a shell completion script (e.g. `flywheel completions bash > ~/.local/share/bash-completion/completions/flywheel`).
+    Completions {
+        /// The shell.
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
 }
 
 fn default_jobs() -> usize {
@@ -397,6 +403,16 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
         }
         Command::Schema => {
             print!("{}", crate::pipeline::schema::pipeline_schema(&registry));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Completions { shell } => {
+            use clap::CommandFactory;
+            clap_complete::generate(
+                shell,
+                &mut Cli::command(),
+                "flywheel",
+                &mut std::io::stdout(),
+            );
             Ok(ExitCode::SUCCESS)
         }
     }
