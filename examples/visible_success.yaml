@@ -110,3 +110,14 @@ stages:
     inputs:
       bc: bc.policy
       state: state.policy
+
+  # The same policies on 400 test-split episodes: reported, never used for a choice.
+  evaluate_test:
+    kind: evaluate
+    params: {split: test, episodes: 400}
+    inputs:
+      bc: bc.policy
+      oracle: oracle.policy
+      imagined: imagined.policy
+      state: state.policy
+      pixels: pixels.policy
