@@ -121,3 +121,15 @@ stages:
       imagined: imagined.policy
       state: state.policy
       pixels: pixels.policy
+
+  # A KL term against the collapse of a misread judge (pipelines/push.yaml's seed 2).
+  state_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_state.model, data: collect.data}
+    params: {judge: state, kl_coef: 0.3}
+  evaluate_kl03:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      state: state.policy
+      state_kl03: state_kl03.policy
