@@ -163,11 +163,6 @@ impl RewardModel {
         )
     }
 
-    /// Whether the model reads the task state ([`RewardModel::state`]).
-    pub fn has_state(&self) -> bool {
-        self.state_head.is_some()
-    }
-
     /// P(success) per frame.
     pub fn probability(&self, frames: Tensor<4>) -> Vec<f32> {
         sigmoid(self.logits(frames))
