@@ -409,10 +409,13 @@ fn pick(times: &[u64], t: u64, align: Align) -> Option<usize> {
     }
 }
 
-/// The mapping for a file without an `action_topic`: [`export_mapping`] if our export wrote it
-/// (keeping the user's `task`), else an error naming the file's topics.
-fn own_export(path: &Path, mapping: &Mapping) -> Result<Mapping, DataError> {
-    let (channels, _) = read_recording(path, |_| false)?;
+/// The mapping for a file without an `action_topic`, given its `channels`: [`export_mapping`]
+/// if our export wrote it (keeping the user's `task`), else an error naming the file's topics.
+fn own_export(
+    path: &Path,
+    mapping: &Mapping,
+    channels: &BTreeMap<u16, Channel>,
+) -> Result<Mapping, DataError> {
     let ours = channels.values().any(|c| c.schema == ACTION_SCHEMA);
     if !ours {
         let mut topics: Vec<&str> = channels.values().map(|c| c.topic.as_str()).collect();
@@ -432,21 +435,23 @@ fn own_export(path: &Path, mapping: &Mapping) -> Result<Mapping, DataError> {
 
 /// Reads an MCAP file into episodes.
 pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
-    let resolved;
-    let mapping = match &mapping.action_topic {
-        Some(_) => mapping,
-        None => {
-            resolved = own_export(path, mapping)?;
-            &resolved
-        }
+    // Without an action topic the file can only be our export: read its topics in the one pass,
+    // and check from the channels that it is.
+    let export = Mapping {
+        task: mapping.task.clone(),
+        ..export_mapping(true)
     };
-    let action_topic = mapping.action_topic.as_deref().unwrap_or_default();
+    let reading = if mapping.action_topic.is_some() {
+        mapping
+    } else {
+        &export
+    };
     let named: Vec<&str> = [
-        mapping.image_topic.as_deref(),
-        Some(action_topic),
-        mapping.state_topic.as_deref(),
-        mapping.reward_topic.as_deref(),
-        match &mapping.episodes {
+        reading.image_topic.as_deref(),
+        reading.action_topic.as_deref(),
+        reading.state_topic.as_deref(),
+        reading.reward_topic.as_deref(),
+        match &reading.episodes {
             Boundaries::Topic(topic) => Some(topic.as_str()),
             _ => None,
         },
@@ -457,8 +462,16 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     // Without an image topic named, any image channel may turn out to be the camera.
     let (channels, messages) = read_recording(path, |c| {
         named.contains(&c.topic.as_str())
-            || (mapping.image_topic.is_none() && IMAGE_SCHEMAS.contains(&c.schema.as_str()))
+            || (reading.image_topic.is_none() && IMAGE_SCHEMAS.contains(&c.schema.as_str()))
     })?;
+    let resolved;
+    let mapping = if mapping.action_topic.is_some() {
+        mapping
+    } else {
+        resolved = own_export(path, mapping, &channels)?;
+        &resolved
+    };
+    let action_topic = mapping.action_topic.as_deref().unwrap_or_default();
     let topics: Vec<&str> = {
         let mut t: Vec<&str> = channels.values().map(|c| c.topic.as_str()).collect();
         t.dedup();
