@@ -72,27 +72,6 @@ stages:
       reward: reward.model
       starts: heldout.data
 
-  # Twice the iterations.
-  oracle_it60:
-    kind: refine
-    inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, iterations: 60}
-  imagined_it60:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {iterations: 60}
-  pixels_it60:
-    kind: refine
-    inputs: {policy: bc.policy, world_model: world_model.model, data: collect.data}
-    params: {judge: pixels, iterations: 60}
-  evaluate_it60:
-    kind: evaluate
-    inputs:
-      bc: bc.policy
-      oracle_it60: oracle_it60.policy
-      imagined_it60: imagined_it60.policy
-      pixels_it60: pixels_it60.policy
-
   # A learned judge grounded in the task state: the reward model also reads the positions of
   # the agent, the block and the goal from each frame (trained on real frames and on the world
   # model's imagination of them, labelled with the real state), and refine applies the task's
