@@ -1,7 +1,9 @@
 //! Real data in and out, checked against independent implementations: ROS 2 bags written by
 //! `mcap-ros2-support`, LeRobot datasets written by pyarrow as the format documents, and our
 //! exports read back by Python's `mcap` (+ `mcap-protobuf-support`) and pyarrow. The Python
-//! packages come from tests/python/requirements.txt (installed by .ci/run).
+//! packages come from tests/python/requirements.txt (the harness's environment: tests/support).
+
+mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -12,14 +14,14 @@ fn python(script: &str, args: &[&str]) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/python")
         .join(script);
-    let out = Command::new("python3")
+    let out = support::python()
         .arg(&script)
         .args(args)
         .output()
         .expect("python3 runs");
     assert!(
         out.status.success(),
-        "{} {args:?} failed (pip install -r tests/python/requirements.txt):\n{}{}",
+        "{} {args:?} failed:\n{}{}",
         script.display(),
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
@@ -310,7 +312,7 @@ fn lerobot_v2_1_and_v3_0_datasets_are_read() {
 
 /// imageio-ffmpeg's static ffmpeg (a PyPI wheel), so the test needs no system ffmpeg.
 fn pip_ffmpeg() -> String {
-    let out = Command::new("python3")
+    let out = support::python()
         .args([
             "-c",
             "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
@@ -319,7 +321,8 @@ fn pip_ffmpeg() -> String {
         .expect("python3 runs");
     assert!(
         out.status.success(),
-        "pip install -r tests/python/requirements.txt"
+        "imageio_ffmpeg: {}",
+        String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).trim().to_owned()
 }

@@ -1,5 +1,7 @@
 //! The committed JSON Schema matches the Rust types, and every shipped pipeline loads.
 
+mod support;
+
 use std::path::Path;
 
 #[test]
@@ -77,7 +79,7 @@ fn an_independent_validator_accepts_our_files_and_refuses_typos() {
         .collect();
     let schema = root.join("schemas/pipeline.schema.json");
     for (expect, files) in [("good", &good), ("bad", &bad)] {
-        let out = std::process::Command::new("python3")
+        let out = support::python()
             .arg(root.join("tests/python/check_schema.py"))
             .arg(&schema)
             .arg(expect)
@@ -86,7 +88,7 @@ fn an_independent_validator_accepts_our_files_and_refuses_typos() {
             .expect("python3 runs");
         assert!(
             out.status.success(),
-            "check_schema.py {expect} (pip install -r tests/python/requirements.txt):\n{}{}",
+            "check_schema.py {expect}:\n{}{}",
             String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)
         );

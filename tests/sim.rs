@@ -1,6 +1,8 @@
 //! The ground-truth simulator: determinism, expert quality, the trajectory table round trip and
 //! an independent reader (pyarrow).
 
+mod support;
+
 use flywheel::data::trajectory::{ImageEncoding, TrajectoryReader, TrajectoryWriter};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::{EpisodeJob, run_episode, run_episodes};
@@ -214,13 +216,13 @@ fn pyarrow_reads_the_documented_columns() {
             env!("CARGO_MANIFEST_DIR"),
             "/tests/python/check_trajectory.py"
         );
-        let out = std::process::Command::new("python3")
+        let out = support::python()
             .args([script, path.to_str().unwrap(), &rows.to_string()])
             .output()
             .expect("python3 runs");
         assert!(
             out.status.success(),
-            "pyarrow check failed (is pyarrow installed? .ci/run installs it):\n{}{}",
+            "pyarrow check failed:\n{}{}",
             String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)
         );

@@ -1,5 +1,8 @@
 //! Rerun recordings, read back by the `rerun` CLI of the Python `rerun-sdk` of the same version
-//! (installed by .ci/run): the file verifies, and every episode's entities hold all its frames.
+//! (the harness's environment: tests/support): the file verifies, and every episode's entities
+//! hold all its frames.
+
+mod support;
 
 use std::collections::BTreeMap;
 use std::process::Command;
@@ -11,12 +14,12 @@ use flywheel::sim::{EnvConfig, TaskKind};
 use flywheel::stages::artifacts::dataset_meta;
 
 fn rerun(args: &[&str], home: &std::path::Path) -> String {
-    let out = Command::new("rerun")
+    let out = support::program("rerun")
         .args(args)
         .env("XDG_CONFIG_HOME", home.join("config"))
         .env("XDG_DATA_HOME", home.join("data"))
         .output()
-        .expect("the `rerun` CLI runs (pip install rerun-sdk==0.36.3; .ci/run installs it)");
+        .expect("the `rerun` CLI runs");
     assert!(
         out.status.success(),
         "rerun {args:?}: {}",
@@ -114,6 +117,7 @@ fn flywheel(dir: &std::path::Path, args: &[&str]) -> std::process::Output {
     let out = Command::new(env!("CARGO_BIN_EXE_flywheel"))
         .args(args)
         .current_dir(dir)
+        .env("PATH", support::path_with_venv())
         .env("XDG_CONFIG_HOME", dir.join("config"))
         .env("XDG_DATA_HOME", dir.join("data"))
         .output()
@@ -137,7 +141,7 @@ fn a_run_streams_its_recordings_live_to_a_viewer() {
         .port();
     let received = dir.path().join("received.rrd");
     // A headless gRPC server standing in for the viewer, saving what reaches it.
-    let mut server = Command::new("rerun")
+    let mut server = support::program("rerun")
         .args(["--serve-grpc", "--port", &port.to_string(), "--save"])
         .arg(&received)
         .env("XDG_CONFIG_HOME", dir.path().join("config"))
@@ -193,6 +197,7 @@ fn connecting_to_no_viewer_is_refused_before_anything_runs() {
 
 #[test]
 fn a_headless_viewer_screenshots_imagined_beside_real_frames() {
+    support::require_vulkan();
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("live.yaml"), PIPELINE).unwrap();
     flywheel(dir.path(), &["run", "live.yaml", "-q"]);

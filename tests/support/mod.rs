@@ -1,0 +1,147 @@
+//! What the integration tests share: the Python that runs the independent readers and writers
+//! of `tests/python/requirements.txt` (pyarrow, mcap, the `rerun` CLI, ...), set up by the
+//! tests themselves so that `cargo test --release` works on a fresh clone.
+//!
+//! `FLYWHEEL_TEST_VENV=DIR` names a virtual environment (or any prefix with `bin/python3`) that
+//! already has them. Otherwise the first test that needs Python creates one under the target
+//! directory (`CARGO_TARGET_TMPDIR/python-venv`) with `python3 -m venv` and `pip install -r
+//! tests/python/requirements.txt`, says so once on stderr, and reuses it until the
+//! requirements file changes. What it cannot do (no `python3`, no `venv` module, no network
+//! to PyPI) fails every such test with one line naming what to install.
+
+#![allow(dead_code)]
+
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+const REQUIREMENTS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python/requirements.txt");
+
+/// The environment's root: `bin/python3`, `bin/rerun`.
+pub fn venv() -> &'static Path {
+    static VENV: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    match VENV.get_or_init(set_up) {
+        Ok(dir) => dir,
+        Err(why) => panic!("{why}"),
+    }
+}
+
+/// The Python with the test requirements.
+pub fn python() -> Command {
+    Command::new(venv().join("bin/python3"))
+}
+
+/// A program the requirements install (e.g. `rerun`).
+pub fn program(name: &str) -> Command {
+    Command::new(venv().join("bin").join(name))
+}
+
+/// `PATH` with the environment's `bin/` first, for programs that start its tools themselves
+/// (`flywheel view` starts `rerun`).
+pub fn path_with_venv() -> OsString {
+    let mut dirs = vec![venv().join("bin")];
+    if let Some(path) = std::env::var_os("PATH") {
+        dirs.extend(std::env::split_paths(&path));
+    }
+    std::env::join_paths(dirs).unwrap_or_default()
+}
+
+/// Fails with one line naming the package when no Vulkan driver is installed (the headless
+/// viewer renders through one).
+pub fn require_vulkan() {
+    let found = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d"]
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flatten()
+        .any(|e| e.is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json")));
+    assert!(
+        found || std::env::var_os("VK_ICD_FILENAMES").is_some(),
+        "no Vulkan driver: the headless viewer needs one (Debian: apt install mesa-vulkan-drivers)"
+    );
+}
+
+fn set_up() -> Result<PathBuf, String> {
+    if let Some(dir) = std::env::var_os("FLYWHEEL_TEST_VENV") {
+        let dir = PathBuf::from(dir);
+        return if dir.join("bin/python3").exists() {
+            Ok(dir)
+        } else {
+            Err(format!(
+                "FLYWHEEL_TEST_VENV={} has no bin/python3",
+                dir.display()
+            ))
+        };
+    }
+    let wanted = std::fs::read_to_string(REQUIREMENTS)
+        .map_err(|e| format!("cannot read {REQUIREMENTS}: {e}"))?;
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("python-venv");
+    let stamp = dir.join("requirements.txt");
+    std::fs::create_dir_all(env!("CARGO_TARGET_TMPDIR"))
+        .map_err(|e| format!("cannot create {}: {e}", env!("CARGO_TARGET_TMPDIR")))?;
+    // One test binary at a time sets it up; the others wait here and then find it ready.
+    let lock = std::fs::File::create(dir.with_extension("lock"))
+        .and_then(|f| f.lock().map(|()| f))
+        .map_err(|e| format!("cannot lock {}: {e}", dir.display()))?;
+    if std::fs::read_to_string(&stamp).is_ok_and(|have| have == wanted) {
+        return Ok(dir);
+    }
+    eprintln!(
+        "tests: setting up a Python environment at {} from tests/python/requirements.txt \
+         (once, about a minute; FLYWHEEL_TEST_VENV=DIR uses one you have)",
+        dir.display()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    let created = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&dir)
+        .output();
+    match created {
+        Err(e) => {
+            return Err(format!(
+                "the tests need python3 (3.10 or later) on PATH: {e} (Debian: apt install python3 python3-venv)"
+            ));
+        }
+        Ok(out) if !out.status.success() => {
+            return Err(format!(
+                "python3 -m venv failed; install Python's venv module (Debian: apt install \
+                 python3-venv): {}",
+                last_line(&out.stderr)
+            ));
+        }
+        Ok(_) => {}
+    }
+    let installed = Command::new(dir.join("bin/python3"))
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "-r",
+        ])
+        .arg(REQUIREMENTS)
+        .output()
+        .map_err(|e| format!("cannot run the new environment's python3: {e}"))?;
+    if !installed.status.success() {
+        return Err(format!(
+            "pip install -r tests/python/requirements.txt into {} failed (it needs PyPI): {}",
+            dir.display(),
+            last_line(&installed.stderr)
+        ));
+    }
+    // Written last: an interrupted install is redone next time.
+    std::fs::write(&stamp, wanted).map_err(|e| format!("cannot write {}: {e}", stamp.display()))?;
+    drop(lock);
+    Ok(dir)
+}
+
+fn last_line(bytes: &[u8]) -> String {
+    let text = String::from_utf8_lossy(bytes);
+    text.lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("")
+        .trim()
+        .to_owned()
+}
