@@ -112,3 +112,32 @@ stages:
       bc: bc.policy
       state: state.policy
       state_kl03: state_kl03.policy
+
+  # Against exploitation (MOPO): three reward models trained apart; refine reads their mean
+  # state, and with `disagreement_penalty` charges each imagined step the members' spread of
+  # the block-to-goal distance, so the policy keeps to frames the models agree on. KL 0: the
+  # setting in which seed 2's single judge collapsed.
+  reward_members:
+    kind: train_reward
+    inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
+    params: {steps: 2000, progress: true, state: true, members: 3}
+  members:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
+    params: {judge: state}
+  members_penalty2:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
+    params: {judge: state, disagreement_penalty: 2.0}
+  members_penalty10:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
+    params: {judge: state, disagreement_penalty: 10.0}
+  evaluate_members:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      state: state.policy
+      members: members.policy
+      members_penalty2: members_penalty2.policy
+      members_penalty10: members_penalty10.policy

@@ -362,6 +362,7 @@ fn the_progress_head_reads_the_task_state_from_frames() {
         channels: 16,
         progress: reward::progress_scale(&data),
         state: reward::state_scale(&data),
+        members: 2,
     };
     let device = flywheel::model::default_device();
     let how = RewardTraining {
@@ -370,15 +371,13 @@ fn the_progress_head_reads_the_task_state_from_frames() {
         lr: 1e-3,
         seed: 3,
     };
-    let model = reward::train(
-        &spec,
-        &data,
-        how,
-        &device.clone().autodiff(),
-        &mut |_, _| {},
-    )
-    .unwrap()
-    .valid();
+    let members: Vec<_> =
+        reward::train_members(&spec, &data, how, &device.clone().autodiff(), &|| {})
+            .unwrap()
+            .into_iter()
+            .map(|m| m.valid())
+            .collect();
+    let model = &members[0];
     let test = reward::labelled_frames(heldout, &label);
     let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
     let truth: Vec<f32> = test.iter().map(|d| d.progress.unwrap()).collect();
@@ -399,7 +398,7 @@ fn the_progress_head_reads_the_task_state_from_frames() {
     // 0.53 measured (0.84 on the training frames); an untrained or mean-only head is <= 0.
     assert!(r2 > 0.4, "held-out R^2 {r2}");
     // The state head: the block's position on held-out frames, against the mean's error.
-    let read = reward::read_state(&model, &spec, &frames, &device);
+    let read = reward::read_state(model, &spec, &frames, &device);
     for d in [2, 3] {
         let truth: Vec<f32> = test.iter().map(|l| l.state.unwrap()[d]).collect();
         let mean = truth.iter().sum::<f32>() / truth.len() as f32;
@@ -412,5 +411,28 @@ fn the_progress_head_reads_the_task_state_from_frames() {
         let r2 = 1.0 - sse / sst;
         // 0.92 and 0.89 measured.
         assert!(r2 > 0.75, "state dimension {d}: held-out R^2 {r2}");
+    }
+    // Two members trained apart read the same frames differently (refine's disagreement
+    // penalty charges the spread), and their mean reads the block at least about as well as
+    // one does. (How the spread tracks the reading's error is measured at full size, in
+    // train_reward's metrics.json: docs/results/visible_success.md.)
+    let distance = |s: &[f32]| TaskKind::Push.goal_distance(s);
+    let (mean, spread) = reward::read_state_members(&members, &spec, &frames, &device, &distance);
+    let average = spread.iter().sum::<f32>() / spread.len() as f32;
+    assert!(average > 1e-3, "members that read alike: spread {average}");
+    let rmse = |read: &[Vec<f32>], d: usize| {
+        let sse: f32 = read
+            .iter()
+            .zip(&test)
+            .map(|(p, l)| (p[d] - l.state.unwrap()[d]).powi(2))
+            .sum();
+        (sse / read.len() as f32).sqrt()
+    };
+    for d in [2, 3] {
+        let (one, both) = (rmse(&read, d), rmse(&mean, d));
+        assert!(
+            both < 1.1 * one,
+            "dimension {d}: mean of two {both}, one {one}"
+        );
     }
 }

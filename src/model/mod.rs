@@ -157,6 +157,20 @@ impl<M: burn::module::Module> WeightAverage<M> {
     }
 }
 
+/// Draws every lazily initialised parameter of `module` now, on this thread. burn draws a
+/// parameter's initial value from the device's random generator on its first use, so modules
+/// created in turn but first used on threads of their own would draw in whatever order the
+/// threads happen to run.
+pub fn materialise<M: burn::module::Module>(module: &M) {
+    struct Touch;
+    impl burn::module::ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    module.visit(&mut Touch);
+}
+
 struct FlatParams(Vec<burn::Tensor<1>>);
 
 impl burn::module::ModuleVisitor for FlatParams {

@@ -29,6 +29,18 @@ pub struct RewardSpec {
     /// in the state's own units. The task's rules then judge the state it reads.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<Vec<ProgressScale>>,
+    /// Independently trained copies (own initialisation, own batches) in the artifact: their
+    /// mean reading of the state is the state judge's, their spread its uncertainty (a
+    /// MOPO/MOReL-style ensemble). 1: one model.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub members: usize,
+}
+
+fn one() -> usize {
+    1
+}
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -290,6 +302,65 @@ pub fn train(
     device: &Device,
     on_step: &mut dyn FnMut(usize, f32),
 ) -> Result<RewardModel, super::ModelError> {
+    device.seed(how.seed);
+    let model = RewardModel::new(spec, device);
+    super::materialise(&model);
+    fit(model, spec, data, how, device, on_step)
+}
+
+/// `spec.members` models trained as [`train`] trains one: all initialised in turn from the
+/// same device seed, then each fitted on its own thread with its own batches (member k draws
+/// them with seed `how.seed + k`; member 0 is exactly [`train`]'s model). Calls `on_step()`
+/// once per step of any member.
+pub fn train_members(
+    spec: &RewardSpec,
+    data: &[Labelled<'_>],
+    how: RewardTraining,
+    device: &Device,
+    on_step: &(dyn Fn() + Sync),
+) -> Result<Vec<RewardModel>, super::ModelError> {
+    device.seed(how.seed);
+    let models: Vec<RewardModel> = (0..spec.members.max(1))
+        .map(|_| {
+            let model = RewardModel::new(spec, device);
+            super::materialise(&model);
+            model
+        })
+        .collect();
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = models
+            .into_iter()
+            .enumerate()
+            .map(|(k, model)| {
+                let how = RewardTraining {
+                    seed: how.seed.wrapping_add(k as u64),
+                    ..how
+                };
+                scope.spawn(move || fit(model, spec, data, how, device, &mut |_, _| on_step()))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(super::ModelError::Invalid(
+                        "a reward model member's training thread panicked".into(),
+                    ))
+                })
+            })
+            .collect()
+    })
+}
+
+/// Trains `model` (see [`train`]).
+fn fit(
+    mut model: RewardModel,
+    spec: &RewardSpec,
+    data: &[Labelled<'_>],
+    how: RewardTraining,
+    device: &Device,
+    on_step: &mut dyn FnMut(usize, f32),
+) -> Result<RewardModel, super::ModelError> {
     let RewardTraining {
         steps,
         batch_size,
@@ -305,9 +376,7 @@ pub fn train(
             negatives.len()
         )));
     }
-    device.seed(seed);
     let mut rng = Pcg64::seed_from_u64(seed);
-    let mut model = RewardModel::new(spec, device);
     let mut optim = AdamConfig::new().init();
     let half = (batch_size / 2).max(1);
     let scale = spec.progress.unwrap_or(ProgressScale {
@@ -388,7 +457,68 @@ pub fn train(
 pub const WEIGHTS: &str = "reward.bpk";
 pub const SPEC: &str = "spec.json";
 
-/// Loads a trained reward model from its artifact directory ([`SPEC`] and [`WEIGHTS`]).
+/// The weights file of member `k` of an artifact with [`RewardSpec::members`] ([`WEIGHTS`]
+/// for the first, so a one-model reader loads it).
+pub fn member_weights(k: usize) -> String {
+    if k == 0 {
+        WEIGHTS.to_string()
+    } else {
+        format!("reward.{k}.bpk")
+    }
+}
+
+/// Loads every member of a trained reward model ([`RewardSpec::members`]; one without).
+pub fn load_members(
+    dir: &std::path::Path,
+    device: &Device,
+) -> Result<(RewardSpec, Vec<RewardModel>), super::ModelError> {
+    let spec: RewardSpec = crate::data::read_json(&dir.join(SPEC))?;
+    let members = (0..spec.members.max(1))
+        .map(|k| {
+            super::load_weights(
+                RewardModel::new(&spec, device),
+                &dir.join(member_weights(k)),
+            )
+        })
+        .collect::<Result<_, _>>()?;
+    Ok((spec, members))
+}
+
+/// The members' mean reading of each frame's state and, per frame, the spread of `of` over
+/// the members' readings (their population standard deviation; 0 for one member). `None`
+/// without a state head.
+pub fn read_state_ensemble(
+    members: &[RewardModel],
+    scales: &[ProgressScale],
+    frames: Tensor<4>,
+    of: &dyn Fn(&[f32]) -> Option<f32>,
+) -> Option<(Vec<Vec<f32>>, Vec<f32>)> {
+    let readings: Vec<Vec<Vec<f32>>> = members
+        .iter()
+        .map(|m| m.state(scales, frames.clone()))
+        .collect::<Option<_>>()?;
+    let first = readings.first()?;
+    let k = readings.len() as f32;
+    let mean = (0..first.len())
+        .map(|i| {
+            (0..scales.len())
+                .map(|d| readings.iter().map(|r| r[i][d]).sum::<f32>() / k)
+                .collect()
+        })
+        .collect();
+    let spread = (0..first.len())
+        .map(|i| {
+            let values: Vec<f32> = readings.iter().filter_map(|r| of(&r[i])).collect();
+            let n = values.len().max(1) as f32;
+            let m = values.iter().sum::<f32>() / n;
+            (values.iter().map(|v| (v - m).powi(2)).sum::<f32>() / n).sqrt()
+        })
+        .collect();
+    Some((mean, spread))
+}
+
+/// Loads a trained reward model from its artifact directory ([`SPEC`] and [`WEIGHTS`]; the
+/// first member of an ensemble).
 pub fn load(
     dir: &std::path::Path,
     device: &Device,
@@ -438,6 +568,30 @@ pub fn read_state(
         .collect()
 }
 
+/// [`read_state_ensemble`] for many frames, in batches: the members' mean reading and the
+/// spread of `of` per frame (both empty without a state head).
+pub fn read_state_members(
+    members: &[RewardModel],
+    spec: &RewardSpec,
+    frames: &[&[u8]],
+    device: &Device,
+    of: &dyn Fn(&[f32]) -> Option<f32>,
+) -> (Vec<Vec<f32>>, Vec<f32>) {
+    let Some(scales) = &spec.state else {
+        return (Vec::new(), Vec::new());
+    };
+    let mut mean = Vec::with_capacity(frames.len());
+    let mut spread = Vec::with_capacity(frames.len());
+    for chunk in frames.chunks(256) {
+        let x = frames_tensor(chunk, spec.image_size, device);
+        if let Some((m, s)) = read_state_ensemble(members, scales, x, of) {
+            mean.extend(m);
+            spread.extend(s);
+        }
+    }
+    (mean, spread)
+}
+
 /// P(success) for many frames, in batches.
 pub fn score(
     model: &RewardModel,
@@ -449,4 +603,59 @@ pub fn score(
         .chunks(256)
         .flat_map(|chunk| model.probability(frames_tensor(chunk, spec.image_size, device)))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A spec with `members` copies and a few labelled 8x8 frames.
+    fn tiny(members: usize) -> (RewardSpec, Vec<Vec<u8>>) {
+        let spec = RewardSpec {
+            image_size: 8,
+            channels: 4,
+            progress: None,
+            state: Some(vec![
+                ProgressScale {
+                    mean: 0.0,
+                    std: 1.0
+                };
+                2
+            ]),
+            members,
+        };
+        let frames = (0..8u8).map(|i| vec![i * 30; 8 * 8 * 3]).collect();
+        (spec, frames)
+    }
+
+    #[test]
+    fn the_first_member_is_the_one_model_train_gives() {
+        let (spec, frames) = tiny(2);
+        let states: Vec<[f32; 2]> = (0..8).map(|i| [i as f32 / 8.0, 0.5]).collect();
+        let data: Vec<Labelled<'_>> = frames
+            .iter()
+            .zip(&states)
+            .enumerate()
+            .map(|(i, (f, s))| Labelled {
+                frame: f,
+                success: i >= 6,
+                progress: None,
+                state: Some(s.as_slice()),
+            })
+            .collect();
+        let how = RewardTraining {
+            steps: 3,
+            batch_size: 4,
+            lr: 1e-2,
+            seed: 5,
+        };
+        let device = crate::model::default_device().autodiff();
+        let one = train(&spec, &data, how, &device, &mut |_, _| {}).unwrap();
+        let members = train_members(&spec, &data, how, &device, &|| {}).unwrap();
+        assert_eq!(members.len(), 2);
+        let x = frames_tensor(&[&frames[3]], 8, &device);
+        let read = |m: &RewardModel| m.state_standardised(x.clone()).unwrap().into_data();
+        assert_eq!(read(&one), read(&members[0]));
+        assert_ne!(read(&members[0]), read(&members[1]));
+    }
 }

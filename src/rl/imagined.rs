@@ -13,7 +13,7 @@ use super::RlError;
 use super::env::{Recording, Step, VecEnv};
 use crate::data::trajectory::Episode;
 use crate::model::edm::Sampler;
-use crate::model::reward::{ProgressScale, RewardModel};
+use crate::model::reward::{ProgressScale, RewardModel, read_state_ensemble};
 use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_rgb8, push_frame};
 
 /// How imagined frames become rewards.
@@ -125,12 +125,27 @@ pub enum Judge<'a> {
     Pixels(crate::sim::TaskKind),
     /// The task's own rules applied to the state the reward model's state head reads from
     /// the frame ([`crate::sim::TaskKind::solved`], [`crate::sim::TaskKind::progress`]): a
-    /// learned judge whose success is a rule on positions, not a classifier's score.
+    /// learned judge whose success is a rule on positions, not a classifier's score. With
+    /// several `members` it reads their mean, and `penalty` times the members' spread of the
+    /// distance the rule judges ([`crate::sim::TaskKind::goal_distance`]) is taken from every
+    /// step's reward: where the models disagree the frame is one they do not know, and a
+    /// policy that goes there is exploiting them (MOPO's uncertainty penalty).
     State {
-        reward: &'a RewardModel,
+        members: &'a [RewardModel],
         scales: &'a [ProgressScale],
         task: crate::sim::TaskKind,
+        penalty: f32,
     },
+}
+
+/// What the judge says of a batch of frames.
+struct Verdict {
+    /// 1 or 0 (a rule), or a probability.
+    success: Vec<f32>,
+    /// The progress potential per frame (with a progress reward); NaN where unreadable.
+    progress: Option<Vec<f32>>,
+    /// Reward to take away per frame (the state judge's disagreement penalty).
+    penalty: Option<Vec<f32>>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -169,14 +184,16 @@ impl Models<'_> {
     /// given on the device (`frames`, for the reward model) and on the host (`host`, the same
     /// values, for the pixel judge); a potential is NaN where the pixel judge cannot read the
     /// frame (no reward for it).
-    fn judge(
-        &self,
-        frames: Tensor<4>,
-        host: &[f32],
-        firsts: &[&[u8]],
-    ) -> (Vec<f32>, Option<Vec<f32>>) {
+    fn judge(&self, frames: Tensor<4>, host: &[f32], firsts: &[&[u8]]) -> Verdict {
         match self.judge {
-            Judge::Model(reward) => reward.score(frames, self.progress.map(|p| p.scale)),
+            Judge::Model(reward) => {
+                let (success, progress) = reward.score(frames, self.progress.map(|p| p.scale));
+                Verdict {
+                    success,
+                    progress,
+                    penalty: None,
+                }
+            }
             Judge::Pixels(task) => {
                 let s = self.spec.image_size;
                 let plane = 3 * s * s;
@@ -194,14 +211,21 @@ impl Models<'_> {
                         .map(|(f, first)| task.depicted_progress(first, f, s).unwrap_or(f32::NAN))
                         .collect()
                 });
-                (success, progress)
+                Verdict {
+                    success,
+                    progress,
+                    penalty: None,
+                }
             }
             Judge::State {
-                reward,
+                members,
                 scales,
                 task,
+                penalty,
             } => {
-                let states = reward.state(scales, frames).unwrap_or_default();
+                let (states, spread) =
+                    read_state_ensemble(members, scales, frames, &|s| task.goal_distance(s))
+                        .unwrap_or_default();
                 let success = states
                     .iter()
                     .map(|s| f32::from(u8::from(task.solved(s) == Some(true))))
@@ -212,7 +236,12 @@ impl Models<'_> {
                         .map(|s| task.progress(s).unwrap_or(f32::NAN))
                         .collect()
                 });
-                (success, progress)
+                Verdict {
+                    success,
+                    progress,
+                    penalty: (penalty != 0.0)
+                        .then(|| spread.into_iter().map(|u| penalty * u).collect()),
+                }
             }
         }
     }
@@ -303,9 +332,11 @@ impl VecEnv for ImaginedEnv<'_> {
             let frames =
                 Tensor::<4>::from_data(TensorData::new(latest.clone(), [b, 3, s, s]), &self.device);
             let firsts: Vec<&[u8]> = self.slots.iter().map(|s| s.first.as_slice()).collect();
-            let (p, progress) = m.judge(frames, &latest, &firsts);
-            let progress = progress.unwrap_or_else(|| vec![0.0; b]);
-            for ((slot, prob), potential) in self.slots.iter_mut().zip(p).zip(progress) {
+            let verdict = m.judge(frames, &latest, &firsts);
+            let progress = verdict.progress.unwrap_or_else(|| vec![0.0; b]);
+            for ((slot, prob), potential) in
+                self.slots.iter_mut().zip(verdict.success).zip(progress)
+            {
                 slot.last_prob = prob;
                 slot.last_progress = potential;
             }
@@ -367,7 +398,11 @@ impl VecEnv for ImaginedEnv<'_> {
                 .into_data()
                 .try_to_vec::<f32>()
                 .unwrap_or_default();
-            let (p, progress) = m.judge(next, &host, &firsts);
+            let Verdict {
+                success: p,
+                progress,
+                penalty,
+            } = m.judge(next, &host, &firsts);
             let next = host;
             let plane = 3 * s * s;
             for (j, &i) in alive.iter().enumerate() {
@@ -392,6 +427,9 @@ impl VecEnv for ImaginedEnv<'_> {
                         }
                         slot.last_progress = potential;
                     }
+                }
+                if let Some(&u) = penalty.as_ref().and_then(|v| v.get(j)) {
+                    reward[i] -= u;
                 }
                 slot.left = slot.left.saturating_sub(1);
                 success[i] = solved;

@@ -127,8 +127,16 @@ impl TaskKind {
             TaskKind::PushDisc => push::DISC_SUCCESS_DISTANCE,
             TaskKind::Reach | TaskKind::Pusht => return None,
         };
-        match state {
-            [_, _, bx, by, _, gx, gy] => Some(v2::dist([*bx, *by], [*gx, *gy]) < distance),
+        Some(self.goal_distance(state)? < distance)
+    }
+
+    /// The distance the success rule ([`Self::solved`]) judges: on the push tasks the block's
+    /// centre to the goal's; `None` where [`Self::solved`] is.
+    pub fn goal_distance(self, state: &[f32]) -> Option<f32> {
+        match (self, state) {
+            (TaskKind::Push | TaskKind::PushDisc, [_, _, bx, by, _, gx, gy]) => {
+                Some(v2::dist([*bx, *by], [*gx, *gy]))
+            }
             _ => None,
         }
     }

@@ -121,6 +121,12 @@ pub struct RefineParams {
     /// what it did not earn.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub judge: JudgeName,
+    /// With `judge: state` and a reward model of several members (train_reward's
+    /// `members`): this weight times the members' spread of the distance the task's success
+    /// rule judges is taken from each imagined step's reward, so the policy keeps to frames
+    /// the models agree on (MOPO). 0: none.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub disagreement_penalty: f32,
     /// Weight of a dense progress reward added to the success reward: the change of the
     /// task's progress potential each step (potential-based shaping). In imagination the
     /// potential is the reward model's progress head's reading of the imagined frame
@@ -182,19 +188,20 @@ fn load_judge(
     let named = task.and_then(TaskKind::named);
     let reward = match p.judge {
         JudgeName::Model | JudgeName::State => {
-            let (spec, model) = crate::model::reward::load(ctx.input("reward")?, base)?;
+            let (spec, members) = crate::model::reward::load_members(ctx.input("reward")?, base)?;
             if spec.image_size != size {
                 return Err(failed(format!(
                     "image sizes differ: reward model {}, data {size}",
                     spec.image_size
                 )));
             }
-            Some((spec, model))
+            Some((spec, members))
         }
         JudgeName::Pixels => None,
     };
     Ok(match (p.judge, reward) {
-        (JudgeName::Model, Some((spec, model))) => {
+        (JudgeName::Model, Some((spec, mut members))) => {
+            let model = members.swap_remove(0);
             let progress = match (p.progress_reward, spec.progress) {
                 (0.0, _) => None,
                 (weight, Some(scale)) => Some(ProgressReward { weight, scale }),
@@ -206,10 +213,17 @@ fn load_judge(
                     )));
                 }
             };
-            (Loaded::Model(model), progress)
+            (Loaded::Model(Box::new(model)), progress)
         }
-        (JudgeName::State, Some((spec, model))) => {
+        (JudgeName::State, Some((spec, members))) => {
             let reward_dir = ctx.input("reward")?.to_path_buf();
+            if p.disagreement_penalty != 0.0 && members.len() < 2 {
+                return Err(failed(format!(
+                    "disagreement_penalty needs a reward model of two or more members \
+                     (train_reward's `members`); {} has one",
+                    reward_dir.display()
+                )));
+            }
             let scales = spec.state.ok_or_else(|| {
                 failed(format!(
                     "judge: state needs a reward model with a state head \
@@ -233,7 +247,7 @@ fn load_judge(
                     ))
                 })?;
             (
-                Loaded::State(model, scales, task),
+                Loaded::State(members, scales, task),
                 raw_units(p.progress_reward),
             )
         }
@@ -255,8 +269,8 @@ fn load_judge(
 
 /// The judge `run` loads for `JudgeName`.
 enum Loaded {
-    Model(RewardModel),
-    State(RewardModel, Vec<ProgressScale>, TaskKind),
+    Model(Box<RewardModel>),
+    State(Vec<RewardModel>, Vec<ProgressScale>, TaskKind),
     Pixels(TaskKind),
 }
 
@@ -408,6 +422,15 @@ impl Stage for RefineStage {
                     .into(),
             );
         }
+        if p.disagreement_penalty != 0.0
+            && (p.judge != JudgeName::State || !p.disagreement_penalty.is_finite())
+        {
+            return Err(
+                "disagreement_penalty is a finite weight on the state judge's members \
+                 (judge: state)"
+                    .into(),
+            );
+        }
         let models: Vec<String> = vec!["world_model".into(), "reward".into()];
         let (mut inputs, optional) = match (p.dynamics, p.judge) {
             (Dynamics::WorldModel, JudgeName::Model | JudgeName::State) => (models, vec![]),
@@ -484,10 +507,11 @@ impl Stage for RefineStage {
                 let progress = *progress;
                 let judge = match loaded {
                     Loaded::Model(reward) => Judge::Model(reward),
-                    Loaded::State(reward, scales, task) => Judge::State {
-                        reward,
+                    Loaded::State(members, scales, task) => Judge::State {
+                        members,
                         scales,
                         task: *task,
+                        penalty: p.disagreement_penalty,
                     },
                     Loaded::Pixels(task) => Judge::Pixels(*task),
                 };

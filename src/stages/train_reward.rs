@@ -28,7 +28,7 @@ use crate::model::world_model::ImaginedFrame;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
 
-use crate::model::reward::{SPEC, WEIGHTS};
+use crate::model::reward::SPEC;
 pub const METRICS: &str = "metrics.json";
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
@@ -55,6 +55,19 @@ pub struct TrainRewardParams {
     /// rules applied to the state read from an imagined frame. Needs states in the data.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub state: bool,
+    /// Train this many models, each from its own initialisation and batches, into one
+    /// artifact: `refine`'s `judge: state` reads their mean state, and its
+    /// `disagreement_penalty` their spread. The first is the one model every other reader
+    /// loads.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub members: usize,
+}
+
+fn one() -> usize {
+    1
+}
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
@@ -136,6 +149,19 @@ pub struct StateFit {
     pub solved_agreement: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub solved_recall: Option<f64>,
+    /// With several members: their spread of the distance the success rule judges.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disagreement: Option<Disagreement>,
+}
+
+/// The members' spread (standard deviation) of the distance the task's success rule judges,
+/// on held-out frames: its mean, and the correlation of spread and the mean reading's error
+/// of that distance (does the spread say where the reading is wrong?).
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Disagreement {
+    pub mean_spread: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error_correlation: Option<f64>,
 }
 
 impl StateFit {
@@ -173,6 +199,36 @@ impl StateFit {
             solved_recall: solved
                 .as_deref()
                 .and_then(|s| share(s, |(_, label)| *label)),
+            disagreement: None,
+        }
+    }
+}
+
+impl Disagreement {
+    fn of(task: TaskKind, spread: &[f32], read: &[Vec<f32>], known: &[&Labelled<'_>]) -> Self {
+        let pairs: Vec<(f64, f64)> = spread
+            .iter()
+            .zip(read)
+            .zip(known)
+            .filter_map(|((&u, r), l)| {
+                let error = task.goal_distance(r)? - task.goal_distance(l.state?)?;
+                Some((f64::from(u), f64::from(error.abs())))
+            })
+            .collect();
+        let n = pairs.len().max(1) as f64;
+        let (mu, me) = pairs
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (u, e)| (a + u / n, b + e / n));
+        let (cov, vu, ve) = pairs.iter().fold((0.0, 0.0, 0.0), |(c, x, y), (u, e)| {
+            (
+                c + (u - mu) * (e - me),
+                x + (u - mu).powi(2),
+                y + (e - me).powi(2),
+            )
+        });
+        Disagreement {
+            mean_spread: mu,
+            error_correlation: (vu > 0.0 && ve > 0.0).then(|| cov / (vu * ve).sqrt()),
         }
     }
 }
@@ -222,8 +278,10 @@ impl Stage for TrainRewardStage {
     const ABOUT: &'static str = "train the frame success classifier (reward model)";
 
     fn ports(&self, p: &TrainRewardParams) -> Result<Ports, String> {
-        if p.channels == 0 || p.steps == 0 || p.batch_size < 2 {
-            return Err("channels and steps must be at least 1, batch_size at least 2".into());
+        if p.channels == 0 || p.steps == 0 || p.batch_size < 2 || p.members == 0 {
+            return Err(
+                "channels, steps and members must be at least 1, batch_size at least 2".into(),
+            );
         }
         let i = &p.imagined;
         if i.horizon == 0 || i.every == 0 || i.sampler_steps == 0 {
@@ -253,6 +311,7 @@ impl Stage for TrainRewardStage {
             channels: p.channels,
             progress: None,
             state: None,
+            members: p.members,
         };
         let device = crate::model::default_device();
         let world_model = match ctx.optional_input("world_model") {
@@ -320,7 +379,7 @@ impl Stage for TrainRewardStage {
             imagined_train.len(),
             data.iter().filter(|d| d.success).count()
         ));
-        ctx.progress().set_total(p.steps as u64);
+        ctx.progress().set_total((p.steps * p.members) as u64);
         let progress = ctx.progress();
         let how = reward::RewardTraining {
             steps: p.steps,
@@ -328,20 +387,22 @@ impl Stage for TrainRewardStage {
             lr: p.lr,
             seed: ctx.seed(),
         };
-        let model = reward::train(
-            &spec,
-            &data,
-            how,
-            &device.clone().autodiff(),
-            &mut |_, _| progress.inc(1),
-        )
-        .map_err(failed)?;
-        let model = model.valid();
+        if p.members > 1 {
+            ctx.log(format!("{} members, each on its own thread", p.members));
+        }
+        let members: Vec<_> =
+            reward::train_members(&spec, &data, how, &device.clone().autodiff(), &|| {
+                progress.inc(1)
+            })?
+            .into_iter()
+            .map(|m| m.valid())
+            .collect();
+        let model = &members[0];
 
         let classify = |test: &[Labelled<'_>]| -> Classification {
             let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
             let labels: Vec<bool> = test.iter().map(|d| d.success).collect();
-            Classification::of(&score(&model, &spec, &frames, &device), &labels)
+            Classification::of(&score(model, &spec, &frames, &device), &labels)
         };
         let fit = |test: &[Labelled<'_>]| -> Option<ProgressFit> {
             spec.progress?;
@@ -349,7 +410,7 @@ impl Stage for TrainRewardStage {
             let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
             let labels: Vec<f32> = known.iter().filter_map(|d| d.progress).collect();
             Some(ProgressFit::of(
-                &score_progress(&model, &spec, &frames, &device),
+                &score_progress(model, &spec, &frames, &device),
                 &labels,
             ))
         };
@@ -361,11 +422,15 @@ impl Stage for TrainRewardStage {
                 .filter(|d| d.state.is_some_and(|s| s.len() == scales.len()))
                 .collect();
             let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
-            Some(StateFit::of(
-                &reward::read_state(&model, &spec, &frames, &device),
-                &known,
-                task,
-            ))
+            let (mean, spread) =
+                reward::read_state_members(&members, &spec, &frames, &device, &|s| {
+                    task.and_then(|t| t.goal_distance(s))
+                });
+            let mut fit = StateFit::of(&mean, &known, task);
+            if members.len() > 1 {
+                fit.disagreement = task.map(|t| Disagreement::of(t, &spread, &mean, &known));
+            }
+            Some(fit)
         };
         let heldout_real = reward::labelled_frames(&heldout, &label);
         let real = classify(&heldout_real);
@@ -393,7 +458,9 @@ impl Stage for TrainRewardStage {
 
         let dir = ctx.output("model");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-        crate::model::save_weights(model, &dir.join(WEIGHTS))?;
+        for (k, member) in members.into_iter().enumerate() {
+            crate::model::save_weights(member, &dir.join(reward::member_weights(k)))?;
+        }
         std::fs::write(
             dir.join(SPEC),
             serde_json::to_vec_pretty(&spec).map_err(failed)?,
