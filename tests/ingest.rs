@@ -227,6 +227,58 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
     assert_eq!((meta.image_height, meta.image_width, meta.fps), (8, 8, 5.0));
     assert_eq!(episodes[0].frames.len(), 10);
     assert_eq!(red_green(&episodes[0], 3).0, 60);
+
+    // The grid starts at the first camera frame, so one logged 3 ms before its action still
+    // becomes a row; the summary line counts the camera frames no tick took (dropped) and
+    // the ticks that repeat the frame before (duplicated).
+    let late = t.path("late.mcap");
+    python("make_ros2_bag.py", &[late.to_str().unwrap(), "late"]);
+    // (rate, rows and camera frames spanned per episode, dropped, duplicated)
+    for (rate, rows, spanned, dropped, duplicated) in [
+        (None, 20, 20, 0, 0),
+        (Some(5), 10, 19, 9, 0),
+        (Some(20), 39, 20, 0, 19),
+    ] {
+        let out = t.path(&format!("late_{rate:?}.parquet"));
+        let mut maps = vec![
+            "action_topic=/gripper".to_owned(),
+            "episodes.gap=1.0".into(),
+        ];
+        maps.extend(rate.map(|r| format!("rate={r}")));
+        let maps: Vec<&str> = maps.iter().map(String::as_str).collect();
+        let args = ingest(
+            "mcap",
+            &maps,
+            &[],
+            late.to_str().unwrap(),
+            out.to_str().unwrap(),
+        );
+        let result = flywheel(t.dir(), &args);
+        let stdout = String::from_utf8_lossy(&result.stdout);
+        assert!(
+            result.status.success(),
+            "{stdout}{}",
+            String::from_utf8_lossy(&result.stderr)
+        );
+        let (_, episodes) = read(&out);
+        assert_eq!(episodes.len(), 2);
+        for episode in &episodes {
+            assert_eq!(episode.frames.len(), rows, "rate {rate:?}");
+            assert_eq!(
+                red_green(episode, 0).0,
+                0,
+                "the first camera frame is the first row"
+            );
+            assert_eq!(episode.frames[0].action, vec![0.0, 0.0, 0.5]);
+        }
+        let expect = format!(
+            "of the {} camera frames they span, {} dropped, {} duplicated",
+            2 * spanned,
+            2 * dropped,
+            2 * duplicated
+        );
+        assert!(stdout.contains(&expect), "rate {rate:?}: {stdout}");
+    }
 }
 
 #[test]

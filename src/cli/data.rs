@@ -104,9 +104,15 @@ pub fn ingest(
     let merged = ingest::merge(parts).map_err(Usage)?;
     let (episodes, frames) = counts(&merged);
     let (h, w) = (merged.meta.image_height, merged.meta.image_width);
+    let camera = merged.alignment.map_or(String::new(), |a| {
+        format!(
+            "; of the {} camera frames they span, {} dropped, {} duplicated",
+            a.frames, a.dropped, a.duplicated
+        )
+    });
     let rows = ingest::save(merged, out).map_err(|e| Usage(e.to_string()))?;
     println!(
-        "{}: {episodes} episodes, {frames} frames ({rows} rows, {h}x{w}) in {:.2} s",
+        "{}: {episodes} episodes, {frames} frames ({rows} rows, {h}x{w}) in {:.2} s{camera}",
         out.display(),
         started.elapsed().as_secs_f64()
     );

@@ -13,6 +13,42 @@ use super::trajectory::{DatasetMeta, Episode, Frame, ImageEncoding};
 pub struct Dataset {
     pub meta: DatasetMeta,
     pub episodes: Vec<Episode>,
+    /// For sources resampled to a fixed rate (MCAP): how the grid met the camera's frames.
+    pub alignment: Option<Alignment>,
+}
+
+/// How the fixed-rate grid met the camera's frames, over every episode: how many frames it
+/// spans, how many of those no tick took (dropped), and how many ticks repeat the frame the
+/// tick before took (duplicated: the camera skipped a beat or runs slower than the rate).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Alignment {
+    pub frames: usize,
+    pub dropped: usize,
+    pub duplicated: usize,
+}
+
+impl Alignment {
+    /// Counts one episode's ticks, given the camera frame each took (in time order).
+    pub(crate) fn add(&mut self, picked: &[usize]) {
+        let (Some(&first), Some(&last)) = (picked.first(), picked.last()) else {
+            return;
+        };
+        let spanned = last.saturating_sub(first) + 1;
+        let mut taken = picked.to_vec();
+        taken.dedup();
+        self.frames += spanned;
+        self.dropped += spanned.saturating_sub(taken.len());
+        self.duplicated += picked.windows(2).filter(|w| w[0] == w[1]).count();
+    }
+
+    /// Sums two sources' counts.
+    pub fn merged(self, other: Alignment) -> Alignment {
+        Alignment {
+            frames: self.frames + other.frames,
+            dropped: self.dropped + other.dropped,
+            duplicated: self.duplicated + other.duplicated,
+        }
+    }
 }
 
 /// What applies to every source.

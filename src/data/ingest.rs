@@ -127,7 +127,11 @@ pub fn save(dataset: Dataset, path: &Path) -> Result<u64, DataError> {
 /// Reads our trajectory table (a file or a dataset directory).
 pub fn load(path: &Path) -> Result<Dataset, DataError> {
     let (meta, episodes) = TrajectoryReader::read_all(&super::inspect::table_path(path))?;
-    Ok(Dataset { meta, episodes })
+    Ok(Dataset {
+        meta,
+        episodes,
+        alignment: None,
+    })
 }
 
 /// Merges datasets into one: same frame size, fps, state and action names; tasks united,
@@ -183,6 +187,10 @@ pub fn merge(parts: Vec<(String, Dataset)>) -> Result<Dataset, String> {
             }
         }
         merged.episodes.extend(part.episodes);
+        merged.alignment = match (merged.alignment, part.alignment) {
+            (Some(a), Some(b)) => Some(a.merged(b)),
+            (a, b) => a.or(b),
+        };
     }
     for (i, episode) in merged.episodes.iter_mut().enumerate() {
         episode.index = i as i64;
@@ -203,6 +211,7 @@ mod tests {
         let one = Dataset {
             meta: meta.clone(),
             episodes: vec![e.clone()],
+            alignment: None,
         };
         let mut other = one.clone();
         other.meta.tasks = vec!["b".into()];
@@ -230,6 +239,7 @@ mod tests {
             Dataset {
                 meta,
                 episodes: vec![e],
+                alignment: None,
             },
             &path,
         )

@@ -667,7 +667,11 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         ));
     }
     let meta = ingested_meta(&episodes, size, info.fps, state_names, action_names);
-    Ok(Dataset { meta, episodes })
+    Ok(Dataset {
+        meta,
+        episodes,
+        alignment: None,
+    })
 }
 
 /// Writes a LeRobot v3.0 dataset directory at `out` (which must not exist): one data file,

@@ -601,6 +601,7 @@ impl Stage for RefineStage {
                 let table = Dataset {
                     meta: table_meta.clone(),
                     episodes: rollouts,
+                    alignment: None,
                 };
                 ckpt.save_with(&format!("{name}.parquet"), |path| {
                     ingest::save(table, path).map(drop)

@@ -1,7 +1,9 @@
 """Writes a ROS 2 bag (MCAP, ros2msg schemas, CDR) with the independent `mcap-ros2-support`
 writer, for the ingest tests. Usage: make_ros2_bag.py OUT.mcap raw|compressed, or
 make_ros2_bag.py OUT_DIR bag: the raw bag as `ros2 bag record` leaves a split recording, a
-directory with `metadata.yaml` and one MCAP file per episode.
+directory with `metadata.yaml` and one MCAP file per episode; or make_ros2_bag.py OUT.mcap
+late: the raw bag with every message but the camera's logged 3 ms after the frame it belongs
+to (a camera frame is the first message of the bag).
 
 Two episodes of 2 s each, 3 s apart: a camera at 10 Hz (12x16; frame k has red = 10 k, green
 = 100 + episode, blue 200) and /joint_states at 50 Hz with position = [t, -t] (t in seconds
@@ -45,7 +47,8 @@ def header(ns):
 
 def write(f, kind, episodes):
     writer = Writer(output=f)
-    if kind == "raw":
+    late = 3_000_000 if kind == "late" else 0
+    if kind in ("raw", "late"):
         image_schema = writer.register_msgdef("sensor_msgs/msg/Image", IMAGE)
     else:
         image_schema = writer.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED)
@@ -58,7 +61,7 @@ def write(f, kind, episodes):
             ns = start + k * 100_000_000
             pixel = bytes([10 * k, 100 + episode, 200])
             raw = pixel * (H * W)
-            if kind == "raw":
+            if kind in ("raw", "late"):
                 msg = {"header": header(ns), "height": H, "width": W, "encoding": "rgb8",
                        "is_bigendian": 0, "step": W * 3, "data": raw}
             else:
@@ -66,6 +69,7 @@ def write(f, kind, episodes):
                 Image.frombytes("RGB", (W, H), raw).save(buf, format="PNG")
                 msg = {"header": header(ns), "format": "png", "data": buf.getvalue()}
             writer.write_message("/camera/image", image_schema, msg, log_time=ns, publish_time=ns)
+            ns += late
             writer.write_message("/cmd_vel", twist,
                                  {"linear": {"x": k / 10, "y": 0.0, "z": 0.0},
                                   "angular": {"x": 0.0, "y": 0.0, "z": -k / 10}},
@@ -75,7 +79,7 @@ def write(f, kind, episodes):
                                   "data": [float(k), 2.0 * k, 0.5]},
                                  log_time=ns, publish_time=ns)
         for k in range(100):
-            ns = start + k * 20_000_000
+            ns = start + k * 20_000_000 + late
             t = ns / 1e9
             writer.write_message("/joint_states", joints,
                                  {"header": header(ns), "name": ["j0", "j1"], "position": [t, -t],

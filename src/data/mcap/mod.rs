@@ -2,8 +2,9 @@
 //! (Foxglove image channels plus JSON action, reward and episode channels).
 //!
 //! Reading aligns an image stream and an action stream (and optionally a state stream) to a
-//! fixed rate: each tick takes the nearest message, or the last one at or before it
-//! (`hold`). Times are MCAP log times. Episodes are one per recording (a file, or a rosbag2
+//! fixed rate: ticks start at the episode's first camera frame, and each takes the nearest
+//! message, or the last one at or before it (`hold`); the camera frames no tick took, or two
+//! ticks took, are counted ([`Alignment`]) for the summary `flywheel ingest` prints. Times are MCAP log times. Episodes are one per recording (a file, or a rosbag2
 //! directory as `ros2 bag record` leaves it: `metadata.yaml` and its split `*.mcap` files),
 //! split at gaps in the image stream, or started by each message on a marker topic.
 
@@ -18,7 +19,9 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::dataset::{Dataset, Options, Step, common_size, episode_from_steps, ingested_meta};
+use super::dataset::{
+    Alignment, Dataset, Options, Step, common_size, episode_from_steps, ingested_meta,
+};
 use super::frames::{self, Rgb};
 use super::trajectory::DataError;
 
@@ -682,6 +685,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     };
     let mut episodes = Vec::new();
     let mut sizes = Vec::new();
+    let mut alignment = Alignment::default();
     for (k, &start) in starts.iter().enumerate() {
         let end = starts.get(k + 1).copied().unwrap_or(u64::MAX);
         // Ticks run where every stream has begun (and, for `hold`, has a message to hold).
@@ -700,22 +704,17 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         let Some(ranges) = ranges.into_iter().collect::<Option<Vec<_>>>() else {
             continue;
         };
-        let t0 = ranges.iter().map(|r| r.0).max().unwrap_or(start);
-        let t1 = ranges.iter().map(|r| r.1).min().unwrap_or(start);
-        if t1 <= t0 {
+        let Some(ticks) = grid(&image_times, &ranges, period, mapping.align) else {
             continue;
-        }
-        let ticks: Vec<u64> = (0..)
-            .map(|i| t0 + i * period)
-            .take_while(|&t| t <= t1)
+        };
+        let picked: Vec<usize> = ticks
+            .iter()
+            .map(|&t| pick(&image_times, t, mapping.align).unwrap_or(0))
             .collect();
-        if ticks.len() < 2 {
-            continue;
-        }
-        let frames: Vec<Rgb> = ticks
+        alignment.add(&picked);
+        let frames: Vec<Rgb> = picked
             .par_iter()
-            .map(|&t| {
-                let i = pick(&image_times, t, mapping.align).unwrap_or(0);
+            .map(|&i| {
                 let m = images[i];
                 decode_image(&channels[&m.channel], &m.data)
                     .map(|rgb| rgb.fit(options.image_size))
@@ -776,7 +775,32 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     }
     let state_names = state.map(|s| s.names).unwrap_or_default();
     let meta = ingested_meta(&episodes, size, rate as f32, state_names, actions.names);
-    Ok(Dataset { meta, episodes })
+    Ok(Dataset {
+        meta,
+        episodes,
+        alignment: Some(alignment),
+    })
+}
+
+/// The ticks of one episode: every `period` from its first camera frame, while every stream
+/// has begun and not yet ended (`ranges`: each stream's first and last time in the episode,
+/// the camera's first). Under `nearest` a stream may begin or end up to half a period from a
+/// tick, so a camera frame recorded a few milliseconds before the first action still starts
+/// the episode; under `hold` the other streams must have begun by the first tick. `None`
+/// with fewer than two ticks.
+fn grid(camera: &[u64], ranges: &[(u64, u64)], period: u64, align: Align) -> Option<Vec<u64>> {
+    let slack = if align.is_nearest() { period / 2 } else { 0 };
+    let (first_frame, last_frame) = *ranges.first()?;
+    let others_begin = ranges[1..].iter().map(|r| r.0).max().unwrap_or(first_frame);
+    let others_end = ranges[1..].iter().map(|r| r.1).min().unwrap_or(last_frame);
+    let from = camera.partition_point(|&t| t < first_frame.max(others_begin.saturating_sub(slack)));
+    let t0 = *camera.get(from)?;
+    let t1 = last_frame.min(others_end.saturating_add(slack));
+    let ticks: Vec<u64> = (0..)
+        .map(|i| t0 + i * period)
+        .take_while(|&t| t <= t1)
+        .collect();
+    (ticks.len() >= 2).then_some(ticks)
 }
 
 /// How exported frames are stored.
