@@ -464,6 +464,36 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
     );
     let (_, original) = read(&table);
 
+    // With `--json` each command's result is one JSON value on stdout.
+    let json = |args: &[String]| -> serde_json::Value {
+        let out = flywheel(t.dir(), args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).expect("stdout is one JSON value")
+    };
+    let strings = |args: &[&str]| -> Vec<String> { args.iter().map(|a| (*a).to_owned()).collect() };
+    let table_arg = table.to_str().unwrap();
+    let inspected = json(&strings(&["inspect", table_arg, "--json"]));
+    assert_eq!(inspected["episodes"], 3, "{inspected}");
+    let (mcap, back) = (t.path("json.mcap"), t.path("json.parquet"));
+    let (mcap, back) = (mcap.to_str().unwrap(), back.to_str().unwrap());
+    let exported = json(&strings(&[
+        "export", table_arg, "--format", "mcap", "--out", mcap, "--json",
+    ]));
+    assert_eq!(
+        (&exported["episodes"], &exported["frames"]),
+        (&3.into(), &18.into())
+    );
+    let ingested = json(&ingest("mcap", &[], &["--json"], mcap, back));
+    assert_eq!(
+        ingested["camera"],
+        serde_json::json!({"frames": 18, "dropped": 0, "duplicated": 0}),
+        "{ingested}"
+    );
+
     // MCAP, raw and PNG frames: python's mcap reader (CRCs checked) and protobuf decoder.
     for (name, extra, images) in [
         ("raw.mcap", None, "raw"),

@@ -170,6 +170,46 @@ fn a_second_run_recomputes_nothing() {
 }
 
 #[test]
+fn json_results_go_to_stdout_and_events_to_stderr() {
+    let p = Project::new();
+    p.write("pipelines/p.yaml", CHAIN);
+    let out = p.run(&["run", "pipelines/p.yaml", "--json"]);
+    assert!(out.status.success());
+    // stdout is the run record and nothing else; the events went to stderr.
+    let record: Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON value");
+    assert_eq!(record["state"], "ok");
+    let done: Vec<&str> = record["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["state"].as_str().unwrap())
+        .collect();
+    assert_eq!(done, ["done"; 4]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("4 done, 0 cached"), "{stderr}");
+    let kinds: Value = serde_json::from_str(&p.ok(&["kinds", "--json"])).unwrap();
+    assert!(
+        kinds
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|k| k["kind"] == "command" && k["version"].is_u64()),
+        "{kinds}"
+    );
+    p.ok(&["run", "pipelines/p.yaml", "--set", "d.params.text=other"]);
+    p.ok(&["run", "pipelines/p.yaml"]);
+    let gc: Value = serde_json::from_str(&p.ok(&["gc", "--dry-run", "--json"])).unwrap();
+    assert_eq!(
+        (gc["artifacts"].as_u64(), gc["dry_run"].as_bool()),
+        (Some(1), Some(true))
+    );
+    assert!(
+        gc["paths"][0].as_str().unwrap().contains("artifacts/d/"),
+        "{gc}"
+    );
+}
+
+#[test]
 fn a_param_change_reruns_only_the_affected_sub_dag_and_explain_says_why() {
     let p = Project::new();
     p.write("p.yaml", CHAIN);
@@ -503,10 +543,11 @@ fn two_concurrent_runs_on_one_store_stay_correct() {
     let (x, y) = (x.wait_with_output().unwrap(), y.wait_with_output().unwrap());
     assert!(x.status.success() && y.status.success());
     // Each stage computed once in all; the other run took it from the cache.
+    // (Events go to stderr.)
     let both = format!(
         "{}{}",
-        String::from_utf8_lossy(&x.stdout),
-        String::from_utf8_lossy(&y.stdout)
+        String::from_utf8_lossy(&x.stderr),
+        String::from_utf8_lossy(&y.stderr)
     );
     assert_eq!(both.matches("done    slow").count(), 1, "{both}");
     assert_eq!(both.matches("done    a").count(), 1, "{both}");
@@ -821,8 +862,9 @@ fn the_smoke_pipeline_runs() {
         store.to_str().unwrap(),
     ];
     p.ok(&args);
-    let out = p.ok(&args);
-    assert!(out.contains("0 done"), "{out}");
+    let out = p.run(&args);
+    let events = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && events.contains("0 done"), "{events}");
     let status = p.ok(&["status", "--json", "--store", store.to_str().unwrap()]);
     let status: Value = serde_json::from_str(&status).unwrap();
     let artifact = |name: &str| -> std::path::PathBuf {

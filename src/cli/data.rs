@@ -81,6 +81,7 @@ pub fn ingest(
     policy: Option<String>,
     sources: &[PathBuf],
     out: &Path,
+    json: bool,
 ) -> Result<ExitCode> {
     let source = source_from_map(format, map)?;
     // As `export`: an existing path is never replaced.
@@ -104,17 +105,35 @@ pub fn ingest(
     let merged = ingest::merge(parts).map_err(Usage)?;
     let (episodes, frames) = counts(&merged);
     let (h, w) = (merged.meta.image_height, merged.meta.image_width);
-    let camera = merged.alignment.map_or(String::new(), |a| {
+    let alignment = merged.alignment;
+    let rows = ingest::save(merged, out).map_err(|e| Usage(e.to_string()))?;
+    let seconds = started.elapsed().as_secs_f64();
+    if json {
+        let mut result = serde_json::json!({
+            "out": out.display().to_string(),
+            "episodes": episodes,
+            "frames": frames,
+            "rows": rows,
+            "image_size": [h, w],
+            "seconds": seconds,
+        });
+        if let Some(a) = alignment {
+            result["camera"] = serde_json::json!({
+                "frames": a.frames, "dropped": a.dropped, "duplicated": a.duplicated
+            });
+        }
+        println!("{}", serde_json::to_string_pretty(&result)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let camera = alignment.map_or(String::new(), |a| {
         format!(
             "; of the {} camera frames they span, {} dropped, {} duplicated",
             a.frames, a.dropped, a.duplicated
         )
     });
-    let rows = ingest::save(merged, out).map_err(|e| Usage(e.to_string()))?;
     println!(
-        "{}: {episodes} episodes, {frames} frames ({rows} rows, {h}x{w}) in {:.2} s{camera}",
+        "{}: {episodes} episodes, {frames} frames ({rows} rows, {h}x{w}) in {seconds:.2} s{camera}",
         out.display(),
-        started.elapsed().as_secs_f64()
     );
     Ok(ExitCode::SUCCESS)
 }
@@ -129,6 +148,7 @@ pub fn export(
     format: OutFormat,
     compressed: bool,
     out: &Path,
+    json: bool,
 ) -> Result<ExitCode> {
     let dataset = ingest::load(artifact).map_err(|e| Usage(e.to_string()))?;
     let (episodes, frames) = counts(&dataset);
@@ -144,7 +164,21 @@ pub fn export(
         }
     }
     .map_err(|e| Usage(e.to_string()))?;
-    println!("{}: {episodes} episodes, {frames} frames", out.display());
+    if json {
+        let format = match format {
+            OutFormat::Lerobot => "lerobot",
+            OutFormat::Mcap => "mcap",
+        };
+        let result = serde_json::json!({
+            "out": out.display().to_string(),
+            "format": format,
+            "episodes": episodes,
+            "frames": frames,
+        });
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        println!("{}: {episodes} episodes, {frames} frames", out.display());
+    }
     Ok(ExitCode::SUCCESS)
 }
 

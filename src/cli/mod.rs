@@ -69,6 +69,10 @@ enum Command {
         #[arg(long, value_name = "ADDR", num_args = 0..=1,
               default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
         connect: Option<String>,
+        /// Print the run record as JSON on stdout when the run ends (as `status --json`;
+        /// events and progress go to stderr).
+        #[arg(long)]
+        json: bool,
     },
     /// Show which stages are cached, stale (and why) or new.
     Plan {
@@ -113,11 +117,17 @@ enum Command {
         /// logs); older ones go, except a live run's.
         #[arg(long, value_name = "N", default_value_t = 20)]
         keep_runs: usize,
+        /// Print the result as JSON on stdout (events and progress go to stderr).
+        #[arg(long)]
+        json: bool,
     },
     /// Summarise a trajectory table: episodes, success per behaviour policy, action statistics.
     Inspect {
         /// A trajectory Parquet file or a dataset directory (a `collect` stage's `data`).
         dataset: PathBuf,
+        /// Print the result as JSON on stdout (events and progress go to stderr).
+        #[arg(long)]
+        json: bool,
     },
     /// Read recorded trajectories (LeRobot, MCAP, our Parquet) into one trajectory table.
     Ingest {
@@ -140,6 +150,9 @@ enum Command {
         /// The trajectory table to write.
         #[arg(long, value_name = "FILE.parquet")]
         out: PathBuf,
+        /// Print the result as JSON on stdout (events and progress go to stderr).
+        #[arg(long)]
+        json: bool,
     },
     /// Write a trajectory table (a file or dataset directory) as LeRobot v3.0 or MCAP.
     Export {
@@ -154,6 +167,9 @@ enum Command {
         /// The LeRobot directory or MCAP file to create.
         #[arg(long)]
         out: PathBuf,
+        /// Print the result as JSON on stdout (events and progress go to stderr).
+        #[arg(long)]
+        json: bool,
     },
     /// Open the Rerun recordings of a stage of the last run (or of every stage of a run).
     View {
@@ -186,7 +202,11 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// List the stage kinds.
-    Kinds,
+    Kinds {
+        /// Print them as JSON (`[{"kind", "version", "about"}]`).
+        #[arg(long)]
+        json: bool,
+    },
     /// Print the JSON Schema of pipeline files (committed as schemas/pipeline.schema.json).
     Schema,
     /// Print a shell completion script (e.g. `flywheel completions bash > ~/.local/share/bash-completion/completions/flywheel`).
@@ -319,6 +339,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             dry_run,
             quiet,
             connect,
+            json,
         } => {
             let access = if dry_run { Access::Read } else { Access::Write };
             let (pipeline, store) = target.load(&registry, access)?;
@@ -353,6 +374,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 counts(StageState::Failed),
                 counts(StageState::Skipped),
             ));
+            if json {
+                println!("{}", serde_json::to_string_pretty(&summary.record)?);
+            }
             Ok(if summary.failed > 0 {
                 ExitCode::from(1)
             } else {
@@ -371,8 +395,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             store,
             dry_run,
             keep_runs,
-        } => gc(&registry, pipelines, store, dry_run, keep_runs),
-        Command::Inspect { dataset } => inspect(&dataset),
+            json,
+        } => gc(&registry, pipelines, store, dry_run, keep_runs, json),
+        Command::Inspect { dataset, json } => inspect(&dataset, json),
         Command::Ingest {
             format,
             map,
@@ -380,13 +405,23 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             policy,
             sources,
             out,
-        } => data::ingest(format, &map, image_size.as_deref(), policy, &sources, &out),
+            json,
+        } => data::ingest(
+            format,
+            &map,
+            image_size.as_deref(),
+            policy,
+            &sources,
+            &out,
+            json,
+        ),
         Command::Export {
             artifact,
             format,
             compressed,
             out,
-        } => data::export(&artifact, format, compressed, &out),
+            json,
+        } => data::export(&artifact, format, compressed, &out, json),
         Command::View {
             target,
             store,
@@ -395,9 +430,21 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             window_size,
         } => view(&target, &store, print, screenshot.as_deref(), &window_size),
         Command::Report { run, store, out } => report(run.as_deref(), &store, out),
-        Command::Kinds => {
-            for k in registry.kinds() {
-                println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
+        Command::Kinds { json } => {
+            if json {
+                let kinds: Vec<serde_json::Value> = registry
+                    .kinds()
+                    .map(|k| {
+                        serde_json::json!({
+                            "kind": k.kind(), "version": k.version(), "about": k.about()
+                        })
+                    })
+                    .collect();
+                println!("{}", serde_json::to_string_pretty(&kinds)?);
+            } else {
+                for k in registry.kinds() {
+                    println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
+                }
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -602,6 +649,7 @@ fn gc(
     store: Option<PathBuf>,
     dry_run: bool,
     keep_runs: usize,
+    json: bool,
 ) -> Result<ExitCode> {
     let pipelines = if pipelines.is_empty() {
         let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
@@ -648,6 +696,13 @@ fn gc(
         }
     }
     let verb = if dry_run { "would remove" } else { "removed" };
+    let mut removed: Vec<String> = Vec::new();
+    let mut say = |path: &Path| {
+        if !json {
+            println!("{verb} {}", path.display());
+        }
+        removed.push(path.display().to_string());
+    };
     let (mut count, mut bytes) = (0, 0);
     for (stage, fp) in store.all_artifacts() {
         if keep.contains(&(stage.clone(), fp.clone())) {
@@ -663,27 +718,27 @@ fn gc(
                 }
             }
         }
-        println!("{verb} {}", dir.display());
+        say(&dir);
         count += 1;
     }
     // A checkpoint only matters while its artifact is still to be computed by some pipeline.
     for (stage, fp, dir) in store.checkpoint_dirs() {
         if !keep.contains(&(stage.clone(), fp.clone())) && !store.is_being_written(&stage, &fp) {
-            println!("{verb} {}", dir.display());
+            say(&dir);
             if !dry_run {
                 let _ = std::fs::remove_dir_all(&dir);
             }
         }
     }
     for leftover in store.leftovers() {
-        println!("{verb} {}", leftover.display());
+        say(&leftover);
         if !dry_run {
             let _ = std::fs::remove_dir_all(&leftover);
         }
     }
     // The newest record stays whatever `keep_runs` says: `status` and gc itself read it.
     for run in runner::stale_runs(&store, keep_runs.max(1)) {
-        println!("{verb} {}", run.display());
+        say(&run);
         if !dry_run {
             let _ = std::fs::remove_dir_all(&run);
         }
@@ -691,16 +746,36 @@ fn gc(
     if !dry_run {
         store.prune_locks(&exclusive);
     }
-    println!(
-        "{verb} {count} artifacts ({:.1} MB) from {}",
-        bytes as f64 / 1e6,
-        root.display()
-    );
+    if json {
+        let result = serde_json::json!({
+            "store": root.display().to_string(),
+            "dry_run": dry_run,
+            "artifacts": count,
+            "bytes": bytes,
+            "paths": removed,
+        });
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        println!(
+            "{verb} {count} artifacts ({:.1} MB) from {}",
+            bytes as f64 / 1e6,
+            root.display()
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 
-fn inspect(dataset: &Path) -> Result<ExitCode> {
+fn inspect(dataset: &Path, json: bool) -> Result<ExitCode> {
     let summary = crate::data::inspect::summarize(dataset).map_err(Usage)?;
+    if json {
+        let mut value = summary.to_json();
+        value["path"] = crate::data::inspect::table_path(dataset)
+            .display()
+            .to_string()
+            .into();
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(ExitCode::SUCCESS);
+    }
     println!(
         "{}: {} episodes, {} transitions",
         crate::data::inspect::table_path(dataset).display(),

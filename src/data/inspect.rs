@@ -94,3 +94,45 @@ pub fn summarize(path: &Path) -> Result<Summary, String> {
         actions,
     })
 }
+
+impl Summary {
+    /// The summary as JSON: `{"episodes", "transitions", "policies": [{"policy", "episodes",
+    /// "transitions", "success_rate", "mean_length"}], "actions": {"NAME.mean": ..., ...}}`.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut actions = rows(&self.actions);
+        serde_json::json!({
+            "episodes": self.episodes,
+            "transitions": self.transitions,
+            "policies": rows(&self.per_policy),
+            "actions": if actions.is_empty() { serde_json::Value::Null } else { actions.swap_remove(0) },
+        })
+    }
+}
+
+/// A frame's rows as JSON objects: strings as strings, numbers as numbers, the rest null.
+fn rows(frame: &DataFrame) -> Vec<serde_json::Value> {
+    (0..frame.height())
+        .map(|i| {
+            let row = frame
+                .columns()
+                .iter()
+                .map(|c| {
+                    let value = match c.get(i) {
+                        Ok(AnyValue::String(s)) => serde_json::Value::from(s),
+                        Ok(AnyValue::StringOwned(s)) => serde_json::Value::from(s.as_str()),
+                        Ok(v) if v.dtype().is_integer() => v
+                            .extract::<i64>()
+                            .map_or(serde_json::Value::Null, serde_json::Value::from),
+                        Ok(v) => v
+                            .extract::<f64>()
+                            .filter(|x| x.is_finite())
+                            .map_or(serde_json::Value::Null, serde_json::Value::from),
+                        Err(_) => serde_json::Value::Null,
+                    };
+                    (c.name().to_string(), value)
+                })
+                .collect();
+            serde_json::Value::Object(row)
+        })
+        .collect()
+}

@@ -17,11 +17,12 @@ pub enum Mode {
 }
 
 impl Mode {
-    /// Bars when stdout is a terminal, plain lines otherwise.
+    /// Bars when stderr (where events and progress go; results go to stdout) is a terminal,
+    /// plain lines otherwise.
     pub fn detect(quiet: bool) -> Mode {
         if quiet {
             Mode::Quiet
-        } else if std::io::stdout().is_terminal() {
+        } else if std::io::stderr().is_terminal() {
             Mode::Bars
         } else {
             Mode::Lines
@@ -39,7 +40,7 @@ pub struct Reporter {
 impl Reporter {
     pub fn new(mode: Mode) -> Self {
         let multi = MultiProgress::with_draw_target(match mode {
-            Mode::Bars => ProgressDrawTarget::stdout(),
+            Mode::Bars => ProgressDrawTarget::stderr(),
             _ => ProgressDrawTarget::hidden(),
         });
         Reporter {
@@ -56,7 +57,7 @@ impl Reporter {
             Mode::Bars => {
                 let _ = self.multi.println(message);
             }
-            Mode::Lines => println!("[{:>7.1}s] {message}", self.started.elapsed().as_secs_f64()),
+            Mode::Lines => eprintln!("[{:>7.1}s] {message}", self.started.elapsed().as_secs_f64()),
         }
     }
 
@@ -161,13 +162,13 @@ impl Progress {
         let elapsed = self.started.elapsed().as_secs_f64();
         if total > 0 {
             let eta = elapsed * (total.saturating_sub(pos)) as f64 / pos.max(1) as f64;
-            println!(
+            eprintln!(
                 "  {}: {pos}/{total} ({:.0}%) elapsed {elapsed:.1}s eta {eta:.1}s",
                 self.name,
                 100.0 * pos as f64 / total as f64
             );
         } else {
-            println!("  {}: {pos} elapsed {elapsed:.1}s", self.name);
+            eprintln!("  {}: {pos} elapsed {elapsed:.1}s", self.name);
         }
     }
 

@@ -95,4 +95,9 @@ else:
                        for i in range(frames)]) / 255.0
     assert np.allclose(pixels.mean(axis=(0, 1, 2)), image.reshape(3), atol=1e-6), (
         pixels.mean(axis=(0, 1, 2)), image)
-print("ok")
+print("ok", flush=True)
+# Skip the interpreter's teardown: under load, pyarrow's thread pool has aborted there
+# ("terminate called without an active exception") after every check had passed.
+import os  # noqa: E402
+
+os._exit(0)
