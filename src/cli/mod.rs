@@ -814,8 +814,8 @@ fn report(run: Option<&str>, store: &Path, out: Option<PathBuf>) -> Result<ExitC
         .filter_map(|s| {
             Some(crate::viz::report::StageArtifact {
                 name: s.name.clone(),
-                kind: s.kind.clone(),
                 dir: PathBuf::from(s.artifact.as_ref()?),
+                charts: stages::charts(&s.kind),
             })
         })
         .collect();

@@ -33,6 +33,7 @@ use crate::rl::policy;
 use crate::rl::stats::{Z95, wilson};
 use crate::sim::rollout::{EpisodeJob, run_episodes};
 use crate::sim::{EnvConfig, Split, TaskKind, episode_seed};
+use crate::viz::report::Chart;
 
 const RESERVED: [&str; 3] = ["world_model", "reward", "starts"];
 
@@ -159,6 +160,12 @@ pub struct Summary {
     pub seed_split: String,
     pub policies: BTreeMap<String, PolicySummary>,
 }
+
+/// What `flywheel report` draws from an artifact of this kind.
+pub const CHARTS: &[Chart] = &[Chart::Success {
+    summary: "summary/summary.json",
+    table: "summary/summary.md",
+}];
 
 pub struct EvaluateStage;
 

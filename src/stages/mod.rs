@@ -18,7 +18,7 @@ pub mod train_reward;
 pub mod train_world_model;
 pub mod world_model_eval;
 
-use crate::pipeline::{Registry, StageError};
+use crate::pipeline::{Registry, Stage, StageError};
 
 /// `skip_serializing_if` for a param added later with its default: leaving it out of the
 /// serialized params keeps every fingerprint made before it existed.
@@ -59,6 +59,20 @@ library_errors!(
 );
 
 /// Every built-in kind.
+/// What `flywheel report` draws from an artifact of `kind` (each kind declares it in its
+/// file); nothing for kinds that declare no charts.
+pub fn charts(kind: &str) -> &'static [crate::viz::report::Chart] {
+    match kind {
+        evaluate::EvaluateStage::KIND => evaluate::CHARTS,
+        online_ppo::OnlinePpoStage::KIND => online_ppo::CHARTS,
+        pretrain_policy::PretrainPolicyStage::KIND => pretrain_policy::CHARTS,
+        refine::RefineStage::KIND => refine::CHARTS,
+        train_world_model::TrainWorldModelStage::KIND => train_world_model::CHARTS,
+        world_model_eval::WorldModelEvalStage::KIND => world_model_eval::CHARTS,
+        _ => &[],
+    }
+}
+
 pub fn builtin() -> Registry {
     let mut registry = Registry::new();
     registry

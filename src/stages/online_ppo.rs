@@ -21,6 +21,7 @@ use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate};
 use crate::sim::{EnvConfig, TaskKind};
+use crate::viz::report::Chart;
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -70,6 +71,15 @@ fn starts() -> usize {
 fn seed_offset() -> u64 {
     2_000_000
 }
+
+/// What `flywheel report` draws from an artifact of this kind.
+pub const CHARTS: &[Chart] = &[Chart::Curve {
+    figure: "online_success",
+    title: "online PPO: success of the iteration's real rollouts",
+    file: "curves/learning.parquet",
+    x: "iteration",
+    y: "success_rate",
+}];
 
 pub struct OnlinePpoStage;
 

@@ -21,6 +21,7 @@ use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::world_model::push_frame;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
+use crate::viz::report::Chart;
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -75,6 +76,15 @@ fn init_log_std() -> f32 {
 fn gamma() -> f32 {
     0.97
 }
+
+/// What `flywheel report` draws from an artifact of this kind.
+pub const CHARTS: &[Chart] = &[Chart::Curve {
+    figure: "training_loss",
+    title: "training losses",
+    file: "curves/bc.parquet",
+    x: "step",
+    y: "loss",
+}];
 
 pub struct PretrainPolicyStage;
 

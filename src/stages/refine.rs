@@ -38,6 +38,7 @@ use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate};
 use crate::sim::TaskKind;
+use crate::viz::report::Chart;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
@@ -356,6 +357,15 @@ struct Progress {
     iteration: usize,
     curve: Vec<CurveRow>,
 }
+
+/// What `flywheel report` draws from an artifact of this kind.
+pub const CHARTS: &[Chart] = &[Chart::Curve {
+    figure: "refine_success",
+    title: "refinement: success of the iteration's rollouts in imagination",
+    file: "curves/learning.parquet",
+    x: "iteration",
+    y: "success_rate",
+}];
 
 pub struct RefineStage;
 

@@ -23,6 +23,7 @@ use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::store::StateWriter;
 
 use crate::model::world_model::{SPEC, WEIGHTS};
+use crate::viz::report::Chart;
 /// The checkpoint's copy of the weight average.
 const EMA: &str = "ema.bpk";
 
@@ -148,6 +149,15 @@ fn lr() -> f64 {
 fn checkpoint_every() -> usize {
     100
 }
+
+/// What `flywheel report` draws from an artifact of this kind.
+pub const CHARTS: &[Chart] = &[Chart::Curve {
+    figure: "training_loss",
+    title: "training losses",
+    file: "curves/loss.parquet",
+    x: "step",
+    y: "loss",
+}];
 
 pub struct TrainWorldModelStage;
 

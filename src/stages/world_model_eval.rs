@@ -24,6 +24,7 @@ use crate::model::world_model::{Window, chw_to_rgb8, chw_to_unit_rgb};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
 use crate::viz::RolloutPair;
+use crate::viz::report::Chart;
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -106,6 +107,11 @@ pub struct Fidelity {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failures_shown_succeeding: Option<f64>,
 }
+
+/// What `flywheel report` draws from an artifact of this kind.
+pub const CHARTS: &[Chart] = &[Chart::Fidelity {
+    file: "report/fidelity.json",
+}];
 
 pub struct WorldModelEvalStage;
 

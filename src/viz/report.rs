@@ -1,6 +1,8 @@
 //! `flywheel report`: a Markdown page with PNG charts of a run, for people who are not at a
 //! viewer. It reads artifacts (never writes them): evaluation summaries as success bars with
-//! their Wilson intervals, learning curves, training losses and world-model fidelity.
+//! their Wilson intervals, learning curves, training losses and world-model fidelity. Which
+//! file of an artifact holds what is each stage kind's declaration ([`Chart`]); nothing here
+//! knows a kind.
 //! Charts are drawn with plotters into an RGB buffer with a bundled DejaVu Sans subset
 //! (`assets/`), so no system font is needed.
 
@@ -13,11 +15,37 @@ use serde_json::Value;
 use super::VizError;
 use crate::data::scalars::read_columns;
 
-/// A stage of the run: its name, kind and artifact directory.
+/// A stage of the run: its name, artifact directory, and the charts its kind declares.
 pub struct StageArtifact {
     pub name: String,
-    pub kind: String,
     pub dir: PathBuf,
+    pub charts: &'static [Chart],
+}
+
+/// What a stage kind's artifact can show in a report, and where in it (paths are relative to
+/// the artifact). The report knows these file formats, not the kinds that write them.
+#[derive(Clone, Copy, Debug)]
+pub enum Chart {
+    /// Success with its 95% interval per policy, as bars, from a summary
+    /// (`{"policies": {NAME: {"success_rate", "ci_low", "ci_high", "episodes"}}}`), with a
+    /// Markdown table printed beside it.
+    Success {
+        summary: &'static str,
+        table: &'static str,
+    },
+    /// A learning curve: column `y` against `x` of a Parquet table. Every stage's curve with
+    /// the same `figure` goes into one chart, titled `title`.
+    Curve {
+        figure: &'static str,
+        title: &'static str,
+        file: &'static str,
+        x: &'static str,
+        y: &'static str,
+    },
+    /// Open-loop PSNR by horizon against copying the last frame (and against another
+    /// episode's actions), from a fidelity JSON (`horizons`, `psnr`, `psnr_copy_last`,
+    /// optional `psnr_other_actions` and `reward_auc`).
+    Fidelity { file: &'static str },
 }
 
 const WIDTH: u32 = 900;
@@ -227,16 +255,17 @@ pub fn write_report(
 ) -> Result<PathBuf, VizError> {
     std::fs::create_dir_all(out).map_err(|e| fail(out, e))?;
     let mut md = format!("# {title}\n\n");
-    let of_kind = |kinds: &[&str]| -> Vec<&StageArtifact> {
+    let charts = || {
         stages
             .iter()
-            .filter(|s| kinds.contains(&s.kind.as_str()))
-            .collect()
+            .flat_map(|s| s.charts.iter().map(move |c| (s, *c)))
     };
 
-    for stage in of_kind(&["evaluate"]) {
-        let summary_dir = stage.dir.join("summary");
-        let Some(summary) = read_json(&summary_dir.join("summary.json")) else {
+    for (stage, chart) in charts() {
+        let Chart::Success { summary, table } = chart else {
+            continue;
+        };
+        let Some(summary) = read_json(&stage.dir.join(summary)) else {
             continue;
         };
         let mut bars = Vec::new();
@@ -270,71 +299,56 @@ pub fn write_report(
             "## {}: evaluation\n\n![success]({file})\n\n",
             stage.name
         );
-        if let Ok(table) = std::fs::read_to_string(summary_dir.join("summary.md")) {
+        if let Ok(table) = std::fs::read_to_string(stage.dir.join(table)) {
             md.push_str(&table);
             md.push('\n');
         }
     }
 
-    let curves = |kinds: &[&str], file: &str, column: &str| -> Series {
-        of_kind(kinds)
-            .into_iter()
-            .filter_map(|s| {
-                Some((
-                    s.name.clone(),
-                    curve(&s.dir.join("curves").join(file), "iteration", column)?,
-                ))
-            })
-            .collect()
-    };
-    let imagined = curves(&["refine"], "learning.parquet", "success_rate");
-    let real = curves(&["online_ppo"], "learning.parquet", "success_rate");
-    for (series, file, what) in [
-        (
-            imagined,
-            "refine_success.png",
-            "refinement: success of the iteration's rollouts in imagination",
-        ),
-        (
-            real,
-            "online_success.png",
-            "online PPO: success of the iteration's real rollouts",
-        ),
-    ] {
-        if series.is_empty() {
+    // The curves, one chart per figure in the order the figures first appear.
+    let mut figures: Vec<(&str, &str, Series)> = Vec::new();
+    for (stage, chart) in charts() {
+        let Chart::Curve {
+            figure,
+            title,
+            file,
+            x,
+            y,
+        } = chart
+        else {
             continue;
-        }
-        line_chart(&out.join(file), what, "iteration", "success rate", &series)?;
-        let _ = write!(md, "## {}\n\n![{file}]({file})\n\n", upper_first(what));
+        };
+        let Some(points) = curve(&stage.dir.join(file), x, y) else {
+            continue;
+        };
+        let at = match figures.iter().position(|(f, _, _)| *f == figure) {
+            Some(at) => at,
+            None => {
+                figures.push((figure, title, Vec::new()));
+                figures.len() - 1
+            }
+        };
+        figures[at].2.push((stage.name.clone(), points));
+    }
+    for (figure, title, series) in figures {
+        let file = format!("{figure}.png");
+        let (x, y) = charts()
+            .find_map(|(_, c)| match c {
+                Chart::Curve {
+                    figure: f, x, y, ..
+                } if f == figure => Some((x, y)),
+                _ => None,
+            })
+            .unwrap_or(("x", "y"));
+        line_chart(&out.join(&file), title, x, &y.replace('_', " "), &series)?;
+        let _ = write!(md, "## {}\n\n![{title}]({file})\n\n", upper_first(title));
     }
 
-    let losses: Series = of_kind(&["train_world_model", "pretrain_policy"])
-        .into_iter()
-        .filter_map(|s| {
-            let file = if s.kind == "pretrain_policy" {
-                "bc.parquet"
-            } else {
-                "loss.parquet"
-            };
-            Some((
-                s.name.clone(),
-                curve(&s.dir.join("curves").join(file), "step", "loss")?,
-            ))
-        })
-        .collect();
-    if !losses.is_empty() {
-        line_chart(
-            &out.join("training_loss.png"),
-            "training losses",
-            "step",
-            "loss",
-            &losses,
-        )?;
-        md.push_str("## Training losses\n\n![training losses](training_loss.png)\n\n");
-    }
-
-    for stage in of_kind(&["world_model_eval"]) {
-        let Some(f) = read_json(&stage.dir.join("report/fidelity.json")) else {
+    for (stage, chart) in charts() {
+        let Chart::Fidelity { file } = chart else {
+            continue;
+        };
+        let Some(f) = read_json(&stage.dir.join(file)) else {
             continue;
         };
         let numbers = |k: &str| -> Vec<f64> {
