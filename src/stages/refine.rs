@@ -33,7 +33,7 @@ use crate::rl::env::VecEnv;
 use crate::rl::imagined::{
     ImaginedEnv, Judge, Models, ProgressReward, RewardMode, starts, time_limit,
 };
-use crate::rl::policy::{self, GaussianPolicy};
+use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate};
@@ -315,6 +315,21 @@ fn preview() -> usize {
 }
 
 impl RefineParams {
+    /// With the simulator standing in for the world model every rollout was a real episode
+    /// too: how many (counted from the settings, so a resumed run counts the same).
+    fn simulated_episodes(&self) -> u64 {
+        match self.dynamics {
+            Dynamics::Simulator => {
+                let group = match self.algorithm {
+                    AlgorithmName::Ppo => 1,
+                    AlgorithmName::Grpo => self.group,
+                };
+                (self.iterations * self.starts * group) as u64
+            }
+            Dynamics::WorldModel => 0,
+        }
+    }
+
     pub fn settings(&self) -> IterationSettings {
         let (algorithm, clip_high, value_coef) = match self.algorithm {
             AlgorithmName::Ppo => (
@@ -472,23 +487,7 @@ impl Stage for RefineStage {
             .iter()
             .filter(|e| !file.budget.demonstrations.contains(&e.policy))
             .count() as u64;
-        if !p.start_policies.is_empty() {
-            let mut found: Vec<&str> = episodes.iter().map(|e| e.policy.as_str()).collect();
-            found.sort_unstable();
-            found.dedup();
-            let missing: Vec<&String> = p
-                .start_policies
-                .iter()
-                .filter(|name| !found.contains(&name.as_str()))
-                .collect();
-            if !missing.is_empty() {
-                return Err(failed(format!(
-                    "{}: start_policies {missing:?} have no episodes (it holds {found:?})",
-                    data.display()
-                )));
-            }
-            episodes.retain(|e| p.start_policies.contains(&e.policy));
-        }
+        keep_start_policies(&p.start_policies, &mut episodes, &data)?;
         let size = meta.image_width as usize;
         if file.spec.obs_shape != [3, size, size] {
             return Err(failed(format!(
@@ -554,16 +553,7 @@ impl Stage for RefineStage {
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
         if let Some(state) = ckpt.load_state()? {
-            progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
-            let model = GaussianPolicy::new(&file.spec, &autodiff)
-                .try_load_file(state.file("policy.bpk")?)
-                .map_err(|e| failed(format!("{e:?}")))?;
-            learner.replace_model(model);
-            learner.optim = learner
-                .optim
-                .clone()
-                .load(state.file("optim.bpk")?)
-                .map_err(|e| failed(format!("{e:?}")))?;
+            progress = resume(&state, &mut learner, &file.spec, &autodiff)?;
             ctx.log(format!("resuming from iteration {}", progress.iteration));
         }
         let table_meta = meta.clone();
@@ -620,42 +610,14 @@ impl Stage for RefineStage {
                 .map_err(failed)?;
             }
             if done % p.checkpoint_every == 0 && done < p.iterations {
-                let model = learner.model().clone();
-                let optim = &learner.optim;
-                ckpt.save_state(
-                    done as u64,
-                    &serde_json::to_value(&progress).map_err(failed)?,
-                    vec![
-                        (
-                            "policy.bpk",
-                            Box::new(move |path| {
-                                model.save_file(path).map_err(|e| format!("{e:?}"))
-                            }),
-                        ),
-                        (
-                            "optim.bpk",
-                            Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
-                        ),
-                    ],
-                )?;
+                save_checkpoint(&ckpt, &progress, &learner)?;
             }
         }
 
-        // With the simulator standing in for the world model, every rollout was a real
-        // episode too (counted from the settings, so a resumed run counts the same).
-        let simulated = match p.dynamics {
-            Dynamics::Simulator => {
-                let group = match p.algorithm {
-                    AlgorithmName::Ppo => 1,
-                    AlgorithmName::Grpo => p.group,
-                };
-                (p.iterations * p.starts * group) as u64
-            }
-            Dynamics::WorldModel => 0,
-        };
         let budget = policy::Budget {
             demonstrations: file.budget.demonstrations.clone(),
-            real_episodes: file.budget.real_episodes.max(beyond_demonstrations) + simulated,
+            real_episodes: file.budget.real_episodes.max(beyond_demonstrations)
+                + p.simulated_episodes(),
         };
         policy::save(
             &ctx.output("policy"),
@@ -666,38 +628,120 @@ impl Stage for RefineStage {
         )?;
         write_curve(&ctx.output("curves"), ctx.stage(), &progress.curve)?;
 
-        let rollouts = ctx.output("rollouts");
-        std::fs::create_dir_all(&rollouts)
-            .map_err(|e| StageError::io(rollouts.display().to_string(), e))?;
-        let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
-        for done in 1..=p.iterations {
-            let name = format!("iteration_{done:04}");
-            let Some(path) = ckpt.path(&format!("{name}.parquet")) else {
-                continue;
-            };
-            let target = rollouts.join(format!("{name}.parquet"));
-            std::fs::copy(&path, &target)
-                .map_err(|e| StageError::io(target.display().to_string(), e))?;
-            let kept = ingest::load(&target).map_err(failed)?;
-            // The same rollouts for Foxglove and the `mcap` tools.
-            mcap::write(
-                &kept,
-                &rollouts.join(format!("{name}.mcap")),
-                mcap::ImageChannel::Raw,
-            )
-            .map_err(failed)?;
-            let mut kept = kept.episodes;
-            kept.truncate(p.preview_rollouts);
-            preview.push((format!("iteration/{done}"), kept));
-        }
-        crate::viz::save_episodes(
-            &rollouts.join("rollouts.rrd"),
-            ctx.stage(),
-            &table_meta,
-            &preview,
-            crate::viz::Camera::Imagined,
+        write_rollouts(p, ctx, &ckpt, &table_meta)
+    }
+}
+
+/// Keeps only the episodes of `names` (all when empty); an unknown name is an error naming
+/// the policies `data` holds.
+fn keep_start_policies(
+    names: &[String],
+    episodes: &mut Vec<Episode>,
+    data: &std::path::Path,
+) -> Result<(), StageError> {
+    if names.is_empty() {
+        return Ok(());
+    }
+    let mut found: Vec<&str> = episodes.iter().map(|e| e.policy.as_str()).collect();
+    found.sort_unstable();
+    found.dedup();
+    let missing: Vec<&String> = names
+        .iter()
+        .filter(|name| !found.contains(&name.as_str()))
+        .collect();
+    if !missing.is_empty() {
+        return Err(failed(format!(
+            "{}: start_policies {missing:?} have no episodes (it holds {found:?})",
+            data.display()
+        )));
+    }
+    episodes.retain(|e| names.contains(&e.policy));
+    Ok(())
+}
+
+/// The policy, optimiser and curve of a checkpoint: where a killed run goes on from.
+fn resume(
+    state: &crate::store::SavedState,
+    learner: &mut Learner,
+    spec: &PolicySpec,
+    autodiff: &Device,
+) -> Result<Progress, StageError> {
+    let progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
+    let model = GaussianPolicy::new(spec, autodiff)
+        .try_load_file(state.file("policy.bpk")?)
+        .map_err(|e| failed(format!("{e:?}")))?;
+    learner.replace_model(model);
+    learner.optim = learner
+        .optim
+        .clone()
+        .load(state.file("optim.bpk")?)
+        .map_err(|e| failed(format!("{e:?}")))?;
+    Ok(progress)
+}
+
+fn save_checkpoint(
+    ckpt: &crate::store::Checkpoints,
+    progress: &Progress,
+    learner: &Learner,
+) -> Result<(), StageError> {
+    let model = learner.model().clone();
+    let optim = &learner.optim;
+    ckpt.save_state(
+        progress.iteration as u64,
+        &serde_json::to_value(progress).map_err(failed)?,
+        vec![
+            (
+                "policy.bpk",
+                Box::new(move |path| model.save_file(path).map_err(|e| format!("{e:?}"))),
+            ),
+            (
+                "optim.bpk",
+                Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
+            ),
+        ],
+    )?;
+    Ok(())
+}
+
+/// The `rollouts` output: every kept iteration's rollouts as Parquet and MCAP, and the first
+/// `preview_rollouts` of each in one Rerun recording.
+fn write_rollouts(
+    p: &RefineParams,
+    ctx: &StageContext<'_>,
+    ckpt: &crate::store::Checkpoints,
+    table_meta: &crate::data::trajectory::DatasetMeta,
+) -> Result<(), StageError> {
+    let rollouts = ctx.output("rollouts");
+    std::fs::create_dir_all(&rollouts)
+        .map_err(|e| StageError::io(rollouts.display().to_string(), e))?;
+    let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
+    for done in 1..=p.iterations {
+        let name = format!("iteration_{done:04}");
+        let Some(path) = ckpt.path(&format!("{name}.parquet")) else {
+            continue;
+        };
+        let target = rollouts.join(format!("{name}.parquet"));
+        std::fs::copy(&path, &target)
+            .map_err(|e| StageError::io(target.display().to_string(), e))?;
+        let kept = ingest::load(&target).map_err(failed)?;
+        // The same rollouts for Foxglove and the `mcap` tools.
+        mcap::write(
+            &kept,
+            &rollouts.join(format!("{name}.mcap")),
+            mcap::ImageChannel::Raw,
         )
         .map_err(failed)?;
-        Ok(())
+        let mut kept = kept.episodes;
+        kept.truncate(p.preview_rollouts);
+        preview.push((format!("iteration/{done}"), kept));
     }
+    crate::viz::save_episodes(
+        &rollouts.join("rollouts.rrd"),
+        ctx.stage(),
+        table_meta,
+        &preview,
+        crate::viz::Camera::Imagined,
+    )
+    .map_err(failed)?;
+    Ok(())
 }
