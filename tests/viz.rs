@@ -214,6 +214,22 @@ fn a_headless_viewer_screenshots_imagined_beside_real_frames() {
         ],
     );
     let shot = image::open(&png).expect("a PNG").into_rgb8();
+    // Without a viewer on PATH there is no screenshot, and the exit status says so.
+    let missing = dir.path().join("missing.png");
+    let out = Command::new(env!("CARGO_BIN_EXE_flywheel"))
+        .args(["view", "fidelity", "--screenshot"])
+        .arg(&missing)
+        .current_dir(dir.path())
+        .env("PATH", "/nonexistent")
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!missing.exists());
     assert!(
         shot.width() >= 640 && shot.height() >= 360,
         "{}x{}",

@@ -872,6 +872,12 @@ fn view(
         .arg("--version")
         .output()
         .is_ok_and(|o| o.status.success());
+    if screenshot.is_some() && !has_viewer {
+        // Nothing to fall back on: a script asked for a picture and gets none.
+        return Err(anyhow!(
+            "--screenshot needs the Rerun viewer on PATH: `pip install rerun-sdk==0.36.3`"
+        ));
+    }
     if print || !has_viewer {
         for f in &files {
             println!("{}", f.display());
