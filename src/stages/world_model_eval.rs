@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::failed;
 use crate::data::inspect::table_path;
-use crate::data::trajectory::TrajectoryReader;
+use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::model::metrics::{auc, mse, psnr, ssim};
 use crate::model::world_model::{Window, chw_to_rgb8, chw_to_unit_rgb};
@@ -208,13 +208,6 @@ impl Stage for WorldModelEvalStage {
             .collect();
         let imagined_other = imagine(&other_actions)?;
 
-        let unit_real = |e: usize, k: usize| -> Vec<f32> {
-            episodes[e].frames[k]
-                .image
-                .iter()
-                .map(|&v| f32::from(v) / 255.0)
-                .collect()
-        };
         let mut fid = Fidelity {
             horizons: p.horizons.clone(),
             episodes: Vec::new(),
@@ -233,32 +226,7 @@ impl Stage for WorldModelEvalStage {
             successes_shown: None,
             failures_shown_succeeding: None,
         };
-        for &h in &p.horizons {
-            let (mut m, mut ps, mut ss, mut pc, mut sc, mut po) =
-                (vec![], vec![], vec![], vec![], vec![], vec![]);
-            for e in 0..b {
-                if episodes[e].frames.len() <= h {
-                    continue;
-                }
-                let real = unit_real(e, h);
-                let pred = chw_to_unit_rgb(&imagined[e][h - 1], s);
-                let first = unit_real(e, 0);
-                m.push(mse(&pred, &real));
-                ps.push(psnr(&pred, &real).min(100.0));
-                ss.push(ssim(&pred, &real, s, s));
-                pc.push(psnr(&first, &real).min(100.0));
-                sc.push(ssim(&first, &real, s, s));
-                let other = chw_to_unit_rgb(&imagined_other[e][h - 1], s);
-                po.push(psnr(&other, &real).min(100.0));
-            }
-            fid.episodes.push(m.len());
-            fid.mse.push(mean(&m));
-            fid.psnr.push(mean(&ps));
-            fid.ssim.push(mean(&ss));
-            fid.psnr_copy_last.push(mean(&pc));
-            fid.ssim_copy_last.push(mean(&sc));
-            fid.psnr_other_actions.push(mean(&po));
-        }
+        pixel_metrics(&mut fid, &episodes, &imagined, &imagined_other, s);
 
         // The reward model on real and on imagined frames of the scored steps.
         let mut real_frames: Vec<&[u8]> = Vec::new();
@@ -273,22 +241,8 @@ impl Stage for WorldModelEvalStage {
         }
         let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
         if let Some(task) = episodes.first().and_then(|e| TaskKind::named(&e.task)) {
-            // (episodes, of them shown succeeding) for real successes and real failures; each
-            // episode's imagined frames are the next `steps` of `imagined_refs`.
-            let mut tally = [(0usize, 0usize); 2];
-            let mut scored = imagined_refs.iter().copied();
-            for ep in &episodes {
-                let steps = ep.frames.len().min(horizon + 1).saturating_sub(1);
-                let solved = ep.frames[..steps].iter().any(|f| f.success);
-                let shown =
-                    task.episode_shows_success(&ep.frames[0].image, scored.by_ref().take(steps), s)
-                        == Some(true);
-                let t = &mut tally[usize::from(solved)];
-                *t = (t.0 + 1, t.1 + usize::from(shown));
-            }
-            let share = |(n, k): (usize, usize)| (n > 0).then(|| k as f64 / n as f64);
-            fid.successes_shown = share(tally[1]);
-            fid.failures_shown_succeeding = share(tally[0]);
+            (fid.successes_shown, fid.failures_shown_succeeding) =
+                shown_success(task, &episodes, &imagined_refs, horizon, s);
         }
         let p_real = crate::model::reward::score(&reward, &rspec, &real_frames, &device);
         let p_imagined = crate::model::reward::score(&reward, &rspec, &imagined_refs, &device);
@@ -338,53 +292,153 @@ impl Stage for WorldModelEvalStage {
 
         let dir = ctx.output("report");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-        let json = serde_json::to_vec_pretty(&fid).map_err(failed)?;
-        std::fs::write(dir.join("fidelity.json"), json)
-            .map_err(|e| StageError::io("fidelity.json", e))?;
-        let col = |v: &[Option<f64>]| v.iter().map(|x| x.unwrap_or(f64::NAN)).collect::<Vec<_>>();
-        crate::data::scalars::write_columns(
-            &dir.join("fidelity.parquet"),
-            &[
-                ("horizon", fid.horizons.iter().map(|&h| h as f64).collect()),
-                ("episodes", fid.episodes.iter().map(|&n| n as f64).collect()),
-                ("psnr", col(&fid.psnr)),
-                ("ssim", col(&fid.ssim)),
-                ("psnr_copy_last", col(&fid.psnr_copy_last)),
-                ("psnr_other_actions", col(&fid.psnr_other_actions)),
-                ("ssim_copy_last", col(&fid.ssim_copy_last)),
-            ],
-        )
-        .map_err(failed)?;
-        let pairs: Vec<RolloutPair> = episodes
+        write_tables(&dir, &fid)?;
+        let previews = Previews {
+            episodes: &episodes,
+            imagined: &imagined,
+            other: &imagined_other,
+            size: s,
+            horizon,
+        };
+        previews.write(&dir, ctx.stage(), p.preview_episodes)
+    }
+}
+
+/// PSNR, SSIM and MSE at each of `fid.horizons` over the episodes long enough, beside copying
+/// the first frame and beside the other episode's actions.
+fn pixel_metrics(
+    fid: &mut Fidelity,
+    episodes: &[Episode],
+    imagined: &[Vec<Vec<f32>>],
+    imagined_other: &[Vec<Vec<f32>>],
+    s: usize,
+) {
+    let unit_real = |e: usize, k: usize| -> Vec<f32> {
+        episodes[e].frames[k]
+            .image
+            .iter()
+            .map(|&v| f32::from(v) / 255.0)
+            .collect()
+    };
+    let b = episodes.len();
+    let horizons = fid.horizons.clone();
+    for &h in &horizons {
+        let (mut m, mut ps, mut ss, mut pc, mut sc, mut po) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for e in 0..b {
+            if episodes[e].frames.len() <= h {
+                continue;
+            }
+            let real = unit_real(e, h);
+            let pred = chw_to_unit_rgb(&imagined[e][h - 1], s);
+            let first = unit_real(e, 0);
+            m.push(mse(&pred, &real));
+            ps.push(psnr(&pred, &real).min(100.0));
+            ss.push(ssim(&pred, &real, s, s));
+            pc.push(psnr(&first, &real).min(100.0));
+            sc.push(ssim(&first, &real, s, s));
+            let other = chw_to_unit_rgb(&imagined_other[e][h - 1], s);
+            po.push(psnr(&other, &real).min(100.0));
+        }
+        fid.episodes.push(m.len());
+        fid.mse.push(mean(&m));
+        fid.psnr.push(mean(&ps));
+        fid.ssim.push(mean(&ss));
+        fid.psnr_copy_last.push(mean(&pc));
+        fid.ssim_copy_last.push(mean(&sc));
+        fid.psnr_other_actions.push(mean(&po));
+    }
+}
+
+/// The share of real successes (and of real failures) whose imagination from the first frame
+/// shows success, by the task's reading of the frames; each episode's imagined frames are the
+/// next of `imagined` in order.
+fn shown_success(
+    task: TaskKind,
+    episodes: &[Episode],
+    imagined: &[&[u8]],
+    horizon: usize,
+    s: usize,
+) -> (Option<f64>, Option<f64>) {
+    let mut tally = [(0usize, 0usize); 2];
+    let mut scored = imagined.iter().copied();
+    for ep in episodes {
+        let steps = ep.frames.len().min(horizon + 1).saturating_sub(1);
+        let solved = ep.frames[..steps].iter().any(|f| f.success);
+        let shown = task.episode_shows_success(&ep.frames[0].image, scored.by_ref().take(steps), s)
+            == Some(true);
+        let t = &mut tally[usize::from(solved)];
+        *t = (t.0 + 1, t.1 + usize::from(shown));
+    }
+    let share = |(n, k): (usize, usize)| (n > 0).then(|| k as f64 / n as f64);
+    (share(tally[1]), share(tally[0]))
+}
+
+/// `fidelity.json` and `fidelity.parquet` (one row per horizon).
+fn write_tables(dir: &std::path::Path, fid: &Fidelity) -> Result<(), StageError> {
+    let json = serde_json::to_vec_pretty(fid).map_err(failed)?;
+    std::fs::write(dir.join("fidelity.json"), json)
+        .map_err(|e| StageError::io("fidelity.json", e))?;
+    let col = |v: &[Option<f64>]| v.iter().map(|x| x.unwrap_or(f64::NAN)).collect::<Vec<_>>();
+    crate::data::scalars::write_columns(
+        &dir.join("fidelity.parquet"),
+        &[
+            ("horizon", fid.horizons.iter().map(|&h| h as f64).collect()),
+            ("episodes", fid.episodes.iter().map(|&n| n as f64).collect()),
+            ("psnr", col(&fid.psnr)),
+            ("ssim", col(&fid.ssim)),
+            ("psnr_copy_last", col(&fid.psnr_copy_last)),
+            ("psnr_other_actions", col(&fid.psnr_other_actions)),
+            ("ssim_copy_last", col(&fid.ssim_copy_last)),
+        ],
+    )
+    .map_err(failed)
+}
+
+/// The imagined rollouts shown beside the real episodes.
+struct Previews<'a> {
+    episodes: &'a [Episode],
+    imagined: &'a [Vec<Vec<f32>>],
+    other: &'a [Vec<Vec<f32>>],
+    size: usize,
+    horizon: usize,
+}
+
+impl Previews<'_> {
+    /// `rollouts.rrd` (real beside imagined, the first `count` episodes) and `rollouts.png`
+    /// (real, imagined, imagined with the other episode's actions).
+    fn write(&self, dir: &std::path::Path, stage: &str, count: usize) -> Result<(), StageError> {
+        let (s, horizon) = (self.size, self.horizon);
+        let pairs: Vec<RolloutPair> = self
+            .episodes
             .iter()
             .enumerate()
-            .take(p.preview_episodes)
+            .take(count)
             .map(|(e, ep)| {
                 let n = ep.frames.len().min(horizon + 1);
                 RolloutPair {
                     episode: ep.index,
                     real: ep.frames[..n].iter().map(|f| f.image.clone()).collect(),
                     imagined: std::iter::once(ep.frames[0].image.clone())
-                        .chain(imagined[e][..n - 1].iter().map(|f| chw_to_rgb8(f, s)))
+                        .chain(self.imagined[e][..n - 1].iter().map(|f| chw_to_rgb8(f, s)))
                         .collect(),
                 }
             })
             .collect();
-        crate::viz::save_rollouts(&dir.join("rollouts.rrd"), ctx.stage(), s as u32, &pairs)
+        crate::viz::save_rollouts(&dir.join("rollouts.rrd"), stage, s as u32, &pairs)
             .map_err(failed)?;
         let sheet_rows: Vec<Vec<Vec<u8>>> = pairs
             .iter()
             .enumerate()
             .flat_map(|(e, pair)| {
-                let other = std::iter::once(episodes[e].frames[0].image.clone())
-                    .chain(imagined_other[e].iter().map(|f| chw_to_rgb8(f, s)))
+                let other = std::iter::once(self.episodes[e].frames[0].image.clone())
+                    .chain(self.other[e].iter().map(|f| chw_to_rgb8(f, s)))
                     .take(pair.real.len())
                     .collect();
                 [pair.real.clone(), pair.imagined.clone(), other]
             })
             .collect();
         crate::viz::save_contact_sheet(&dir.join("rollouts.png"), s, &sheet_rows, SHEET_FRAMES)
-            .map_err(failed)?;
-        Ok(())
+            .map_err(failed)
     }
 }
