@@ -692,16 +692,23 @@ pub fn write(dataset: &Dataset, out: &Path) -> Result<(), DataError> {
 }
 
 fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
-    let meta = &dataset.meta;
-    let (height, width) = (meta.image_height, meta.image_width);
     let data_dir = dir.join("data/chunk-000");
     let episodes_dir = dir.join("meta/episodes/chunk-000");
     for d in [&data_dir, &episodes_dir] {
         std::fs::create_dir_all(d).map_err(DataError::io(d))?;
     }
-    let task_index = |task: &str| meta.tasks.iter().position(|t| t == task).unwrap_or(0) as i64;
+    write_frames(dataset, dir, &data_dir.join("file-000.parquet"))?;
+    write_episodes(dataset, &episodes_dir.join("file-000.parquet"))?;
+    write_tasks(&dataset.meta, &dir.join("meta/tasks.parquet"))?;
+    write_info_and_stats(dataset, &dir.join("meta"))
+}
 
-    // Frames: one data file (fine at our dataset sizes; LeRobot splits at ~100 MB).
+/// `data/chunk-000/file-000.parquet`: every frame, one row each (one data file is fine at our
+/// dataset sizes; LeRobot splits at ~100 MB). Errors name the dataset `dir`.
+fn write_frames(dataset: &Dataset, dir: &Path, file: &Path) -> Result<(), DataError> {
+    let meta = &dataset.meta;
+    let (height, width) = (meta.image_height, meta.image_width);
+    let task_index = |task: &str| meta.tasks.iter().position(|t| t == task).unwrap_or(0) as i64;
     let rows: Vec<(&Episode, usize)> = dataset
         .episodes
         .iter()
@@ -801,9 +808,11 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
             )),
         ),
     ]);
-    write_table(&data_dir.join("file-000.parquet"), columns, true)?;
+    write_table(file, columns, true)
+}
 
-    // Episodes and tasks.
+/// `meta/episodes/chunk-000/file-000.parquet`: each episode's tasks, length and rows.
+fn write_episodes(dataset: &Dataset, file: &Path) -> Result<(), DataError> {
     let mut from = 0i64;
     let mut bounds = Vec::new();
     for e in &dataset.episodes {
@@ -818,7 +827,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         tasks.append(true);
     }
     write_table(
-        &episodes_dir.join("file-000.parquet"),
+        file,
         vec![
             (
                 "episode_index",
@@ -847,9 +856,13 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
             ("meta/episodes/file_index", zeros()),
         ],
         true,
-    )?;
-    // LeRobot keeps its tasks as a pandas frame indexed by the task string (`item["task"]` is
-    // `tasks.iloc[task_index].name`): the `pandas` metadata makes `task` that index.
+    )
+}
+
+/// `meta/tasks.parquet`. LeRobot keeps its tasks as a pandas frame indexed by the task string
+/// (`item["task"]` is `tasks.iloc[task_index].name`): the `pandas` metadata makes `task` that
+/// index.
+fn write_tasks(meta: &super::trajectory::DatasetMeta, file: &Path) -> Result<(), DataError> {
     let pandas = json!({
         "index_columns": ["task"],
         "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode",
@@ -864,7 +877,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         "pandas_version": "2.2.0",
     });
     write_table_with(
-        &dir.join("meta/tasks.parquet"),
+        file,
         vec![
             (
                 "task_index",
@@ -874,9 +887,16 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         ],
         true,
         [("pandas".to_owned(), pandas.to_string())].into(),
-    )?;
+    )
+}
 
-    // info.json and stats.json.
+/// `meta/info.json` and `meta/stats.json` (in `meta_dir`).
+fn write_info_and_stats(dataset: &Dataset, meta_dir: &Path) -> Result<(), DataError> {
+    let meta = &dataset.meta;
+    let (height, width) = (meta.image_height, meta.image_width);
+    let (s, a) = (meta.state_names.len(), meta.action_names.len());
+    let n = dataset.episodes.len();
+    let frames = || dataset.episodes.iter().flat_map(|e| e.frames.iter());
     let scalar = |dtype: &str| json!({"dtype": dtype, "shape": [1], "names": null});
     let mut features = serde_json::Map::new();
     features.insert(
@@ -909,7 +929,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         "codebase_version": "v3.0",
         "robot_type": null,
         "total_episodes": n,
-        "total_frames": rows.len(),
+        "total_frames": frames().count(),
         "total_tasks": meta.tasks.len(),
         "chunks_size": 1000,
         "data_files_size_in_mb": 100,
@@ -939,7 +959,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         ),
         (
             "observation.image",
-            feature_stats::images(rows.iter().map(|(e, i)| e.frames[*i].image.as_slice())),
+            feature_stats::images(frames().map(|f| f.image.as_slice())),
         ),
     ];
     for (name, value) in features {
@@ -948,7 +968,7 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
         }
     }
     for (name, value) in [("info.json", info), ("stats.json", Value::Object(stats))] {
-        let path = dir.join("meta").join(name);
+        let path = meta_dir.join(name);
         let text = serde_json::to_string_pretty(&value).expect("JSON values serialise");
         std::fs::write(&path, text).map_err(DataError::io(&path))?;
     }
