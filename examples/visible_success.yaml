@@ -115,8 +115,9 @@ stages:
 
   # Against exploitation (MOPO): three reward models trained apart; refine reads their mean
   # state, and with `disagreement_penalty` charges each imagined step the members' spread of
-  # the block-to-goal distance, so the policy keeps to frames the models agree on. KL 0: the
-  # setting in which seed 2's single judge collapsed.
+  # the block-to-goal distance, so the policy keeps to frames the models agree on. KL 0 (the
+  # setting in which seed 2's single judge collapsed) and KL 0.3; pipelines/push.yaml takes
+  # `members_kl03` (its reward and refine@1 are these stages' artifacts).
   reward_members:
     kind: train_reward
     inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
@@ -129,10 +130,10 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
     params: {judge: state, disagreement_penalty: 2.0}
-  members_penalty10:
+  members_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
-    params: {judge: state, disagreement_penalty: 10.0}
+    params: {judge: state, kl_coef: 0.3}
   evaluate_members:
     kind: evaluate
     inputs:
@@ -140,4 +141,5 @@ stages:
       state: state.policy
       members: members.policy
       members_penalty2: members_penalty2.policy
-      members_penalty10: members_penalty10.policy
+      members_kl03: members_kl03.policy
+      state_kl03: state_kl03.policy

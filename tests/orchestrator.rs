@@ -864,7 +864,10 @@ fn the_smoke_pipeline_runs() {
     p.ok(&args);
     let out = p.run(&args);
     let events = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success() && events.contains("0 done"), "{events}");
+    assert!(
+        out.status.success() && events.contains("0 done"),
+        "{events}"
+    );
     let status = p.ok(&["status", "--json", "--store", store.to_str().unwrap()]);
     let status: Value = serde_json::from_str(&status).unwrap();
     let artifact = |name: &str| -> std::path::PathBuf {
