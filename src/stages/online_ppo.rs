@@ -79,6 +79,7 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     file: "curves/learning.parquet",
     x: "iteration",
     y: "success_rate",
+    y_range: Some((0.0, 1.0)),
 }];
 
 pub struct OnlinePpoStage;

@@ -84,6 +84,7 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     file: "curves/bc.parquet",
     x: "step",
     y: "loss",
+    y_range: None,
 }];
 
 pub struct PretrainPolicyStage;

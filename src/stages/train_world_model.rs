@@ -157,6 +157,7 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     file: "curves/loss.parquet",
     x: "step",
     y: "loss",
+    y_range: None,
 }];
 
 pub struct TrainWorldModelStage;

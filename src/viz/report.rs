@@ -41,6 +41,8 @@ pub enum Chart {
         file: &'static str,
         x: &'static str,
         y: &'static str,
+        /// A fixed y axis (a success rate: 0 to 1); `None`: the data's range.
+        y_range: Option<(f64, f64)>,
     },
     /// Open-loop PSNR by horizon against copying the last frame (and against another
     /// episode's actions), from a fidelity JSON (`horizons`, `psnr`, `psnr_copy_last`,
@@ -118,8 +120,8 @@ type Series = Vec<(String, Vec<(f64, f64)>)>;
 fn line_chart(
     path: &Path,
     title: &str,
-    x_label: &str,
-    y_label: &str,
+    (x_label, y_label): (&str, &str),
+    y_range: Option<(f64, f64)>,
     series: &Series,
 ) -> Result<(), VizError> {
     let points = || {
@@ -138,15 +140,32 @@ fn line_chart(
         return Err(fail(path, "nothing to plot"));
     }
     let pad = ((y1 - y0) * 0.05).max(1e-3);
+    let (low, high) = y_range.unwrap_or((y0 - pad, y1 + pad));
+    // Steps and iterations are whole numbers: whole-number ticks, no more than there are.
+    let whole = points().all(|(x, _)| x.fract() == 0.0);
+    let x_ticks = if whole {
+        ((x1 - x0) as usize + 1).clamp(2, 10)
+    } else {
+        10
+    };
+    let x1 = x1.max(x0 + 1.0);
     chart(path, |root| {
         let e = |e: &dyn std::fmt::Display| e.to_string();
         let mut chart = framed(root, title)
-            .build_cartesian_2d(x0..x1.max(x0 + 1.0), (y0 - pad)..(y1 + pad))
+            .build_cartesian_2d(x0..x1, low..high)
             .map_err(|x| e(&x))?;
         chart
             .configure_mesh()
             .x_desc(x_label)
             .y_desc(y_label)
+            .x_labels(x_ticks)
+            .x_label_formatter(&|x| {
+                if whole {
+                    format!("{x:.0}")
+                } else {
+                    format!("{x}")
+                }
+            })
             .label_style((FONT, 13))
             .draw()
             .map_err(|x| e(&x))?;
@@ -163,8 +182,19 @@ fn line_chart(
                     PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
                 });
         }
+        // The legend where the curves are not: they mostly rise, so the lower right is
+        // empty for a success rate and the upper right for a falling loss.
+        let rising = series.iter().all(|(_, p)| match (p.first(), p.last()) {
+            (Some(a), Some(b)) => b.1 >= a.1,
+            _ => true,
+        });
         chart
             .configure_series_labels()
+            .position(if rising {
+                SeriesLabelPosition::LowerRight
+            } else {
+                SeriesLabelPosition::UpperRight
+            })
             .label_font((FONT, 13))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
@@ -224,6 +254,26 @@ fn bar_chart(path: &Path, title: &str, bars: &[Bar]) -> Result<(), VizError> {
                 .draw_series([bar.low, bar.high].map(|y| {
                     PathElement::new(vec![(x - 0.08, y), (x + 0.08, y)], BLACK.stroke_width(2))
                 }))
+                .map_err(|x| e(&x))?;
+            // The estimate as a line across the bar and as a number, so a 0% bar shows too.
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(x - 0.35, bar.value), (x + 0.35, bar.value)],
+                    colour.stroke_width(3),
+                )))
+                .map_err(|x| e(&x))?;
+            let text = if bar.value.is_finite() {
+                format!("{:.1}%", 100.0 * bar.value)
+            } else {
+                "-".to_owned()
+            };
+            let above = if bar.high.is_finite() { bar.high } else { 0.0 };
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    text,
+                    (x + 0.1, (above + 0.06).min(0.97)),
+                    (FONT, 13).into_font().color(&BLACK),
+                )))
                 .map_err(|x| e(&x))?;
         }
         Ok(())
@@ -314,6 +364,7 @@ pub fn write_report(
             file,
             x,
             y,
+            ..
         } = chart
         else {
             continue;
@@ -332,15 +383,25 @@ pub fn write_report(
     }
     for (figure, title, series) in figures {
         let file = format!("{figure}.png");
-        let (x, y) = charts()
+        let (x, y, y_range) = charts()
             .find_map(|(_, c)| match c {
                 Chart::Curve {
-                    figure: f, x, y, ..
-                } if f == figure => Some((x, y)),
+                    figure: f,
+                    x,
+                    y,
+                    y_range,
+                    ..
+                } if f == figure => Some((x, y, y_range)),
                 _ => None,
             })
-            .unwrap_or(("x", "y"));
-        line_chart(&out.join(&file), title, x, &y.replace('_', " "), &series)?;
+            .unwrap_or(("x", "y", None));
+        line_chart(
+            &out.join(&file),
+            title,
+            (x, &y.replace('_', " ")),
+            y_range,
+            &series,
+        )?;
         let _ = write!(md, "## {}\n\n![{title}]({file})\n\n", upper_first(title));
     }
 
@@ -372,8 +433,8 @@ pub fn write_report(
         line_chart(
             &out.join(&file),
             &format!("{}: open-loop PSNR on held-out episodes", stage.name),
-            "horizon (steps)",
-            "PSNR (dB)",
+            ("horizon (steps)", "PSNR (dB)"),
+            None,
             &series,
         )?;
         let _ = write!(
