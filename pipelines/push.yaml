@@ -61,9 +61,10 @@ stages:
   reward:
     kind: train_reward
     # Trained on real frames and on the world model's imagination of them, labelled with the
-    # real outcome and state; `state` is what refine's judge reads.
+    # real outcome and state; `state` is what refine's judge reads, as the mean of three
+    # models trained apart (validation: docs/results/visible_success.md).
     inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
-    params: {steps: 2000, progress: true, state: true}
+    params: {steps: 2000, progress: true, state: true, members: 3}
   fidelity:
     kind: world_model_eval
     inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
