@@ -4,7 +4,6 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::failed;
 use crate::data::trajectory::{DatasetMeta, Episode, ImageEncoding, TrajectoryWriter};
 use crate::pipeline::{StageContext, StageError};
 use crate::sim::{Env, EnvConfig};
@@ -41,8 +40,7 @@ pub fn write_dataset(
     let mut writer = TrajectoryWriter::create(
         &data_dir.join(crate::data::trajectory::TRAJECTORIES),
         meta.clone(),
-    )
-    .map_err(failed)?;
+    )?;
     let mut by_policy: std::collections::BTreeMap<String, (u32, u32)> = Default::default();
     for e in &episodes {
         let entry = by_policy.entry(e.policy.clone()).or_default();
@@ -50,9 +48,9 @@ pub fn write_dataset(
         entry.1 += u32::from(e.success);
     }
     for e in episodes {
-        writer.write(e).map_err(failed)?;
+        writer.write(e)?;
     }
-    let rows = writer.finish().map_err(failed)?;
+    let rows = writer.finish()?;
     for (name, (n, ok)) in &by_policy {
         ctx.log(format!("{name}: {ok}/{n} episodes succeeded"));
     }
@@ -67,8 +65,7 @@ pub fn write_dataset(
         meta,
         &[(String::new(), preview)],
         viz::Camera::Real,
-    )
-    .map_err(failed)?;
+    )?;
     Ok(())
 }
 
@@ -117,12 +114,16 @@ pub fn write_curve(
         ("clip_fraction", col(&|r| r.clip_fraction)),
         ("kl", col(&|r| r.kl)),
     ];
-    crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns).map_err(failed)?;
+    crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns)?;
     let series: Vec<(String, Vec<f64>)> = columns[1..]
         .iter()
         .map(|(name, values)| (format!("rl/{name}"), values.clone()))
         .collect();
-    crate::viz::save_curves(&dir.join("learning.rrd"), stage, &series).map_err(failed)
+    Ok(crate::viz::save_curves(
+        &dir.join("learning.rrd"),
+        stage,
+        &series,
+    )?)
 }
 
 impl CurveRow {

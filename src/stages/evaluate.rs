@@ -305,7 +305,7 @@ impl Stage for EvaluateStage {
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
         std::fs::write(
             dir.join("summary.json"),
-            serde_json::to_vec_pretty(&summary).map_err(failed)?,
+            serde_json::to_vec_pretty(&summary)?,
         )
         .map_err(|e| StageError::io("summary.json", e))?;
         write_parquet(&dir.join("summary.parquet"), &summary).map_err(failed)?;
@@ -317,8 +317,7 @@ impl Stage for EvaluateStage {
             &meta,
             &preview,
             crate::viz::Camera::Real,
-        )
-        .map_err(failed)?;
+        )?;
         Ok(())
     }
 }

@@ -55,10 +55,11 @@ library_errors!(
     crate::data::JsonFileError,
     crate::rl::RlError,
     crate::store::StoreError,
-    crate::data::trajectory::DataError
+    crate::data::trajectory::DataError,
+    crate::viz::VizError,
+    serde_json::Error
 );
 
-/// Every built-in kind.
 /// What `flywheel report` draws from an artifact of `kind` (each kind declares it in its
 /// file); nothing for kinds that declare no charts.
 pub fn charts(kind: &str) -> &'static [crate::viz::report::Chart] {
@@ -73,6 +74,7 @@ pub fn charts(kind: &str) -> &'static [crate::viz::report::Chart] {
     }
 }
 
+/// Every built-in kind.
 pub fn builtin() -> Registry {
     let mut registry = Registry::new();
     registry

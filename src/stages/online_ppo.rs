@@ -121,8 +121,7 @@ impl Stage for OnlinePpoStage {
                     policy::read_file(input)?.budget.real_episodes
                 } else {
                     let table = crate::data::inspect::table_path(input);
-                    crate::data::trajectory::TrajectoryReader::episode_policies(&table)
-                        .map_err(failed)?
+                    crate::data::trajectory::TrajectoryReader::episode_policies(&table)?
                         .iter()
                         .filter(|policy| !file.budget.demonstrations.contains(policy))
                         .count() as u64

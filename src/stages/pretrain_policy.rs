@@ -218,15 +218,13 @@ impl Stage for PretrainPolicyStage {
         crate::data::scalars::write_columns(
             &curves.join("bc.parquet"),
             &[("step", steps), ("loss", losses.clone())],
-        )
-        .map_err(failed)?;
+        )?;
         crate::viz::save_curve(
             &curves.join("training.rrd"),
             ctx.stage(),
             "bc/loss",
             &losses,
-        )
-        .map_err(failed)?;
+        )?;
         Ok(())
     }
 }

@@ -606,9 +606,7 @@ impl Stage for RefineStage {
                 };
                 ckpt.save_with(&format!("{name}.parquet"), |path| {
                     ingest::save(table, path).map(drop)
-                })
-                .map_err(failed)?
-                .map_err(failed)?;
+                })??;
             }
             if done % p.checkpoint_every == 0 && done < p.iterations {
                 save_checkpoint(&ckpt, &progress, &learner)?;
@@ -667,7 +665,7 @@ fn resume(
     spec: &PolicySpec,
     autodiff: &Device,
 ) -> Result<Progress, StageError> {
-    let progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
+    let progress = serde_json::from_value(state.progress.clone())?;
     let model = GaussianPolicy::new(spec, autodiff)
         .try_load_file(state.file("policy.bpk")?)
         .map_err(|e| failed(format!("{e:?}")))?;
@@ -689,7 +687,7 @@ fn save_checkpoint(
     let optim = &learner.optim;
     ckpt.save_state(
         progress.iteration as u64,
-        &serde_json::to_value(progress).map_err(failed)?,
+        &serde_json::to_value(progress)?,
         vec![
             (
                 "policy.bpk",
@@ -724,14 +722,13 @@ fn write_rollouts(
         let target = rollouts.join(format!("{name}.parquet"));
         std::fs::copy(&path, &target)
             .map_err(|e| StageError::io(target.display().to_string(), e))?;
-        let kept = ingest::load(&target).map_err(failed)?;
+        let kept = ingest::load(&target)?;
         // The same rollouts for Foxglove and the `mcap` tools.
         mcap::write(
             &kept,
             &rollouts.join(format!("{name}.mcap")),
             mcap::ImageChannel::Raw,
-        )
-        .map_err(failed)?;
+        )?;
         let mut kept = kept.episodes;
         kept.truncate(p.preview_rollouts);
         preview.push((format!("iteration/{done}"), kept));
@@ -742,7 +739,6 @@ fn write_rollouts(
         table_meta,
         &preview,
         crate::viz::Camera::Imagined,
-    )
-    .map_err(failed)?;
+    )?;
     Ok(())
 }

@@ -461,16 +461,10 @@ impl Stage for TrainRewardStage {
         for (k, member) in members.into_iter().enumerate() {
             crate::model::save_weights(member, &dir.join(reward::member_weights(k)))?;
         }
-        std::fs::write(
-            dir.join(SPEC),
-            serde_json::to_vec_pretty(&spec).map_err(failed)?,
-        )
-        .map_err(|e| StageError::io(SPEC, e))?;
-        std::fs::write(
-            dir.join(METRICS),
-            serde_json::to_vec_pretty(&metrics).map_err(failed)?,
-        )
-        .map_err(|e| StageError::io(METRICS, e))?;
+        std::fs::write(dir.join(SPEC), serde_json::to_vec_pretty(&spec)?)
+            .map_err(|e| StageError::io(SPEC, e))?;
+        std::fs::write(dir.join(METRICS), serde_json::to_vec_pretty(&metrics)?)
+            .map_err(|e| StageError::io(METRICS, e))?;
         Ok(())
     }
 }

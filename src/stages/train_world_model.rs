@@ -277,7 +277,7 @@ impl Stage for TrainWorldModelStage {
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
         if let Some(state) = ckpt.load_state()? {
-            progress = serde_json::from_value(state.progress.clone()).map_err(failed)?;
+            progress = serde_json::from_value(state.progress.clone())?;
             let model = WorldModel::new(&spec, &device)
                 .try_load_file(state.file("model.bpk")?)
                 .map_err(|e| failed(format!("{e:?}")))?;
@@ -337,7 +337,7 @@ impl Stage for TrainWorldModelStage {
                 }
                 ckpt.save_state(
                     trainer.step as u64,
-                    &serde_json::to_value(&progress).map_err(failed)?,
+                    &serde_json::to_value(&progress)?,
                     files,
                 )?;
             }
@@ -350,7 +350,7 @@ impl Stage for TrainWorldModelStage {
         std::fs::create_dir_all(&model_dir)
             .map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
         crate::model::save_weights(trainer.final_model(), &model_dir.join(WEIGHTS))?;
-        let spec_json = serde_json::to_vec_pretty(&spec).map_err(failed)?;
+        let spec_json = serde_json::to_vec_pretty(&spec)?;
         std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
 
         let curves = ctx.output("curves");
@@ -361,15 +361,13 @@ impl Stage for TrainWorldModelStage {
         crate::data::scalars::write_columns(
             &curves.join("loss.parquet"),
             &[("step", steps), ("loss", losses.clone())],
-        )
-        .map_err(failed)?;
+        )?;
         crate::viz::save_curve(
             &curves.join("training.rrd"),
             ctx.stage(),
             "world_model/loss",
             &losses,
-        )
-        .map_err(failed)?;
+        )?;
         Ok(())
     }
 }

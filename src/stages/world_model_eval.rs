@@ -376,7 +376,7 @@ fn shown_success(
 
 /// `fidelity.json` and `fidelity.parquet` (one row per horizon).
 fn write_tables(dir: &std::path::Path, fid: &Fidelity) -> Result<(), StageError> {
-    let json = serde_json::to_vec_pretty(fid).map_err(failed)?;
+    let json = serde_json::to_vec_pretty(fid)?;
     std::fs::write(dir.join("fidelity.json"), json)
         .map_err(|e| StageError::io("fidelity.json", e))?;
     let col = |v: &[Option<f64>]| v.iter().map(|x| x.unwrap_or(f64::NAN)).collect::<Vec<_>>();
@@ -391,8 +391,8 @@ fn write_tables(dir: &std::path::Path, fid: &Fidelity) -> Result<(), StageError>
             ("psnr_other_actions", col(&fid.psnr_other_actions)),
             ("ssim_copy_last", col(&fid.ssim_copy_last)),
         ],
-    )
-    .map_err(failed)
+    )?;
+    Ok(())
 }
 
 /// The imagined rollouts shown beside the real episodes.
@@ -425,8 +425,7 @@ impl Previews<'_> {
                 }
             })
             .collect();
-        crate::viz::save_rollouts(&dir.join("rollouts.rrd"), stage, s as u32, &pairs)
-            .map_err(failed)?;
+        crate::viz::save_rollouts(&dir.join("rollouts.rrd"), stage, s as u32, &pairs)?;
         let sheet_rows: Vec<Vec<Vec<u8>>> = pairs
             .iter()
             .enumerate()
@@ -438,7 +437,11 @@ impl Previews<'_> {
                 [pair.real.clone(), pair.imagined.clone(), other]
             })
             .collect();
-        crate::viz::save_contact_sheet(&dir.join("rollouts.png"), s, &sheet_rows, SHEET_FRAMES)
-            .map_err(failed)
+        Ok(crate::viz::save_contact_sheet(
+            &dir.join("rollouts.png"),
+            s,
+            &sheet_rows,
+            SHEET_FRAMES,
+        )?)
     }
 }
