@@ -428,7 +428,7 @@ impl WorldModel {
         batch: usize,
         rng: &mut Pcg64,
         on_step: &mut dyn FnMut(),
-    ) -> Result<Vec<Vec<Vec<f32>>>, String> {
+    ) -> Result<Vec<Vec<Vec<f32>>>, super::ModelError> {
         let s = spec.image_size;
         let plane = 3 * s * s;
         let device = crate::model::default_device();
@@ -470,7 +470,7 @@ impl WorldModel {
                     .predict(spec, context, actions, sampler, rng)
                     .into_data()
                     .try_into_vec::<f32>()
-                    .map_err(|e| format!("imagined frames: {e:?}"))?;
+                    .map_err(|e| super::ModelError::Invalid(format!("imagined frames: {e:?}")))?;
                 for i in 0..b {
                     let frame = next[i * plane..(i + 1) * plane].to_vec();
                     windows[i].remove(0);
@@ -497,7 +497,7 @@ impl WorldModel {
         every: usize,
         sampler: &Sampler,
         seed: u64,
-    ) -> Result<Vec<ImaginedFrame>, String> {
+    ) -> Result<Vec<ImaginedFrame>, super::ModelError> {
         let starts: Vec<Window> = episodes
             .iter()
             .enumerate()

@@ -338,7 +338,7 @@ impl Stage for TrainRewardStage {
                         },
                         seed,
                     )
-                    .map_err(failed)
+                    .map_err(StageError::from)
                 }
                 None => Ok(Vec::new()),
             }

@@ -190,7 +190,6 @@ impl Stage for WorldModelEvalStage {
                 &mut rng,
                 &mut || progress.inc(1),
             )
-            .map_err(failed)
         };
         let imagined = imagine(&episodes)?;
         // The counterfactual: the same first frames, the next episode's actions.
@@ -248,16 +247,14 @@ impl Stage for WorldModelEvalStage {
         let p_imagined = crate::model::reward::score(&reward, &rspec, &imagined_refs, &device);
         fid.reward_auc = auc(&p_real, &labels);
         fid.reward_auc_imagined = auc(&p_imagined, &labels);
-        let keyframed = wm
-            .labelled_imagination(
-                &spec,
-                &episodes,
-                p.keyframe_horizon,
-                p.keyframe_every,
-                &sampler,
-                ctx.seed().wrapping_add(1),
-            )
-            .map_err(failed)?;
+        let keyframed = wm.labelled_imagination(
+            &spec,
+            &episodes,
+            p.keyframe_horizon,
+            p.keyframe_every,
+            &sampler,
+            ctx.seed().wrapping_add(1),
+        )?;
         let keyframe_frames: Vec<&[u8]> = keyframed.iter().map(|f| f.frame.as_slice()).collect();
         let keyframe_labels: Vec<bool> = keyframed.iter().map(|f| f.success).collect();
         fid.reward_auc_keyframes = auc(
