@@ -128,8 +128,9 @@ pub enum Judge<'a> {
     /// learned judge whose success is a rule on positions, not a classifier's score. With
     /// several `members` it reads their mean, and `penalty` times the members' spread of the
     /// distance the rule judges ([`crate::sim::TaskKind::goal_distance`]) is taken from every
-    /// step's reward: where the models disagree the frame is one they do not know, and a
-    /// policy that goes there is exploiting them (MOPO's uncertainty penalty).
+    /// step's reward (MOPO's uncertainty penalty: where the models disagree the frame may be
+    /// one they do not know; on push their spread measured reading noise instead, and the
+    /// penalty hurt: docs/results/visible_success.md).
     State {
         members: &'a [RewardModel],
         scales: &'a [ProgressScale],

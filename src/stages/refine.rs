@@ -125,7 +125,7 @@ pub struct RefineParams {
     /// With `judge: state` and a reward model of several members (train_reward's
     /// `members`): this weight times the members' spread of the distance the task's success
     /// rule judges is taken from each imagined step's reward, so the policy keeps to frames
-    /// the models agree on (MOPO). 0: none.
+    /// the models agree on (MOPO; on push it hurt, docs/results/visible_success.md). 0: none.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub disagreement_penalty: f32,
     /// Weight of a dense progress reward added to the success reward: the change of the
