@@ -189,7 +189,14 @@ fn load_judge(
     let named = task.and_then(TaskKind::named);
     let reward = match p.judge {
         JudgeName::Model | JudgeName::State => {
-            let (spec, members) = crate::model::reward::load_members(ctx.input("reward")?, base)?;
+            // The classifier's judge is the first member alone: the others are not read.
+            let dir = ctx.input("reward")?;
+            let (spec, members) = if p.judge == JudgeName::Model {
+                let (spec, model) = crate::model::reward::load(dir, base)?;
+                (spec, vec![model])
+            } else {
+                crate::model::reward::load_members(dir, base)?
+            };
             if spec.image_size != size {
                 return Err(failed(format!(
                     "image sizes differ: reward model {}, data {size}",

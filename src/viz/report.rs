@@ -355,8 +355,16 @@ pub fn write_report(
         }
     }
 
-    // The curves, one chart per figure in the order the figures first appear.
-    let mut figures: Vec<(&str, &str, Series)> = Vec::new();
+    // The curves, one chart per figure in the order the figures first appear; a figure's
+    // title and axes are its first curve's.
+    struct Figure {
+        name: &'static str,
+        title: &'static str,
+        axes: (&'static str, &'static str),
+        y_range: Option<(f64, f64)>,
+        series: Series,
+    }
+    let mut figures: Vec<Figure> = Vec::new();
     for (stage, chart) in charts() {
         let Chart::Curve {
             figure,
@@ -364,7 +372,7 @@ pub fn write_report(
             file,
             x,
             y,
-            ..
+            y_range,
         } = chart
         else {
             continue;
@@ -372,35 +380,30 @@ pub fn write_report(
         let Some(points) = curve(&stage.dir.join(file), x, y) else {
             continue;
         };
-        let at = match figures.iter().position(|(f, _, _)| *f == figure) {
+        let at = match figures.iter().position(|f| f.name == figure) {
             Some(at) => at,
             None => {
-                figures.push((figure, title, Vec::new()));
+                figures.push(Figure {
+                    name: figure,
+                    title,
+                    axes: (x, y),
+                    y_range,
+                    series: Vec::new(),
+                });
                 figures.len() - 1
             }
         };
-        figures[at].2.push((stage.name.clone(), points));
+        figures[at].series.push((stage.name.clone(), points));
     }
-    for (figure, title, series) in figures {
-        let file = format!("{figure}.png");
-        let (x, y, y_range) = charts()
-            .find_map(|(_, c)| match c {
-                Chart::Curve {
-                    figure: f,
-                    x,
-                    y,
-                    y_range,
-                    ..
-                } if f == figure => Some((x, y, y_range)),
-                _ => None,
-            })
-            .unwrap_or(("x", "y", None));
+    for figure in figures {
+        let (file, title) = (format!("{}.png", figure.name), figure.title);
+        let (x, y) = figure.axes;
         line_chart(
             &out.join(&file),
             title,
             (x, &y.replace('_', " ")),
-            y_range,
-            &series,
+            figure.y_range,
+            &figure.series,
         )?;
         let _ = write!(md, "## {}\n\n![{title}]({file})\n\n", upper_first(title));
     }
