@@ -82,33 +82,41 @@ fn bench(activation: Activation) {
     for _ in 0..3 {
         trainer.step(&spec, &settings, &episodes, &all, &device);
     }
-    // One pass vs the batch split over two threads, alternated (best of three rounds of ten
-    // steps each) so that load on the machine hits both alike.
+    // burn's own ops and flywheel's kernels (`model::kernels`), each in one pass and with the
+    // batch split over two threads, alternated (best of three rounds of ten steps each) so that
+    // load on the machine hits all four alike.
     let halves = TrainSettings {
         micro_batches: 2,
         ema_decay: 0.0,
         ..settings.clone()
     };
-    let (mut train, mut split) = (f64::MAX, f64::MAX);
+    // [burn ops, kernels] x [one pass, split]
+    let mut best = [[f64::MAX; 2]; 2];
     for _ in 0..3 {
-        for (settings, best) in [(&settings, &mut train), (&halves, &mut split)] {
-            let n = 10;
-            let start = Instant::now();
-            for _ in 0..n {
-                trainer.step(&spec, settings, &episodes, &all, &device);
+        for (ops, row) in best.iter_mut().enumerate() {
+            flywheel::model::kernels::use_burn_ops(ops == 0);
+            for (settings, best) in [&settings, &halves].into_iter().zip(row.iter_mut()) {
+                let n = 10;
+                let start = Instant::now();
+                for _ in 0..n {
+                    trainer.step(&spec, settings, &episodes, &all, &device);
+                }
+                *best = best.min(start.elapsed().as_secs_f64() / n as f64);
             }
-            *best = best.min(start.elapsed().as_secs_f64() / n as f64);
         }
     }
     let backend = flywheel::build::BACKEND;
+    for (ops, [one, split]) in ["burn ops", "kernels"].iter().zip(best) {
+        println!(
+            "  {backend} {ops:<8} train step (batch 16)      {one:>8.3} s   (2 x 8 threads) {split:>8.3} s"
+        );
+    }
     println!(
-        "  burn {backend:<8} train step (batch 16)      {:>8.3} s",
-        train
+        "  ratio burn ops / kernels, train step: {:.2}x (split: {:.2}x)",
+        best[0][0] / best[1][0],
+        best[0][1] / best[1][1]
     );
-    println!(
-        "  burn {backend:<8} train step (2 x 8 threads) {:>8.3} s",
-        split
-    );
+    let [train, split] = best[1];
 
     let base = flywheel::model::default_device();
     let model = trainer.model().valid();
@@ -121,23 +129,32 @@ fn bench(activation: Activation) {
             ..Sampler::default()
         };
         let mut rng = Pcg64::seed_from_u64(0);
-        let _ = model
-            .predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng)
-            .into_data();
-        let start = Instant::now();
-        let reps = 3;
-        for _ in 0..reps {
-            let _ = model
-                .predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng)
-                .into_data();
+        let mut rates = [0.0; 2];
+        for _ in 0..2 {
+            for (ops, rate) in rates.iter_mut().enumerate() {
+                flywheel::model::kernels::use_burn_ops(ops == 0);
+                let _ = model
+                    .predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng)
+                    .into_data();
+                let start = Instant::now();
+                let reps = 3;
+                for _ in 0..reps {
+                    let _ = model
+                        .predict(&spec, context.clone(), actions.clone(), &sampler, &mut rng)
+                        .into_data();
+                }
+                let per = start.elapsed().as_secs_f64() / reps as f64;
+                *rate = f64::max(*rate, b as f64 / per);
+            }
         }
-        let per = start.elapsed().as_secs_f64() / reps as f64;
         println!(
-            "  burn {backend:<8} imagined frames/s ({steps} step{}) {:>8.1}",
+            "  {backend} imagined frames/s ({steps} step{}): burn ops {:>7.1}, kernels {:>7.1}",
             if steps == 1 { " " } else { "s" },
-            b as f64 / per
+            rates[0],
+            rates[1]
         );
     }
+    flywheel::model::kernels::use_burn_ops(false);
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_world_model.py");
     match Command::new("python3")

@@ -4,6 +4,7 @@
 
 pub mod action_encoding;
 pub mod edm;
+pub mod kernels;
 pub mod metrics;
 pub mod reward;
 pub mod unet;

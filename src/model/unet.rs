@@ -7,6 +7,8 @@ use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d
 use burn::prelude::*;
 use burn::tensor::activation::{hard_swish, silu};
 use schemars::JsonSchema;
+
+use super::kernels::{conv2d as conv, norm_act};
 use serde::{Deserialize, Serialize};
 
 const NOISE_FEATURES: usize = 64;
@@ -135,15 +137,17 @@ impl ResBlock {
     fn forward(&self, x: Tensor<4>, cond: Tensor<2>) -> Tensor<4> {
         let [b, _, _, _] = x.dims();
         let act = self.activation;
-        let h = self.conv1.forward(act.apply(self.norm1.forward(x.clone())));
+        let h = conv(&self.conv1, norm_act(&self.norm1, x.clone(), None, act));
         let c = h.dims()[1];
-        let ada = self.ada.forward(cond).reshape([b, 2 * c, 1, 1]);
-        let scale = ada.clone().slice([0..b, 0..c, 0..1, 0..1]);
-        let shift = ada.slice([0..b, c..2 * c, 0..1, 0..1]);
-        let h = self.norm2.forward(h) * (scale + 1.0) + shift;
-        let h = self.conv2.forward(act.apply(h));
+        let ada = self.ada.forward(cond);
+        let scale = ada.clone().slice([0..b, 0..c]);
+        let shift = ada.slice([0..b, c..2 * c]);
+        let h = conv(
+            &self.conv2,
+            norm_act(&self.norm2, h, Some((scale, shift)), act),
+        );
         let s = match &self.skip {
-            Some(conv) => conv.forward(x),
+            Some(skip) => conv(skip, x),
             None => x,
         };
         h + s
@@ -264,29 +268,29 @@ impl UNet {
             x
         };
         let cond = act.apply(noise + self.cond_in.forward(cond));
-        let mut h = self.conv_in.forward(x);
+        let mut h = conv(&self.conv_in, x);
         let mut skips = Vec::with_capacity(self.down.len());
         for level in &self.down {
             for block in &level.blocks {
                 h = block.forward(h, cond.clone());
             }
             skips.push(h.clone());
-            if let Some(conv) = &level.resample {
-                h = conv.forward(h);
+            if let Some(resample) = &level.resample {
+                h = conv(resample, h);
             }
         }
         for block in &self.mid {
             h = block.forward(h, cond.clone());
         }
         for level in &self.up {
-            if let Some(conv) = &level.resample {
+            if let Some(resample) = &level.resample {
                 let [_, _, hh, ww] = h.dims();
                 let up = Interpolate2dConfig::new()
                     .with_output_size(Some([hh * 2, ww * 2]))
                     .with_mode(InterpolateMode::Nearest)
                     .with_align_corners(false)
                     .init();
-                h = conv.forward(up.forward(h));
+                h = conv(resample, up.forward(h));
             }
             let skip = skips.pop().expect("one skip per level");
             h = Tensor::cat(vec![h, skip], 1);
@@ -294,6 +298,6 @@ impl UNet {
                 h = block.forward(h, cond.clone());
             }
         }
-        self.conv_out.forward(act.apply(self.norm_out.forward(h)))
+        conv(&self.conv_out, norm_act(&self.norm_out, h, None, act))
     }
 }

@@ -417,7 +417,7 @@ impl Rollouts<'_> {
 impl Stage for RefineStage {
     type Params = RefineParams;
     const KIND: &'static str = "refine";
-    const VERSION: u32 = 4;
+    const VERSION: u32 = 5;
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {

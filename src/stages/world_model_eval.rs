@@ -125,7 +125,7 @@ fn mean(v: &[f64]) -> Option<f64> {
 impl Stage for WorldModelEvalStage {
     type Params = WorldModelEvalParams;
     const KIND: &'static str = "world_model_eval";
-    const VERSION: u32 = 4;
+    const VERSION: u32 = 5;
     const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
 
     fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {

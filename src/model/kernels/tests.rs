@@ -1,0 +1,242 @@
+//! Each kernel against burn's reference op on random inputs: values, and the gradients of a
+//! random linear function of the output with respect to every input.
+
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2dConfig;
+use burn::prelude::*;
+use burn::tensor::Distribution;
+
+/// Largest |a - b| over max(1, |b|) across two tensors of the same shape.
+fn relative_error<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    let a = a.into_data().try_to_vec::<f32>().expect("f32 values");
+    let b = b.into_data().try_to_vec::<f32>().expect("f32 values");
+    a.iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs() / y.abs().max(1.0))
+        .fold(0.0, f32::max)
+}
+
+struct Case {
+    batch: usize,
+    cin: usize,
+    cout: usize,
+    size: [usize; 2],
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    bias: bool,
+}
+
+fn check(case: Case) {
+    let device = crate::model::default_device().autodiff();
+    let conv = Conv2dConfig::new([case.cin, case.cout], [case.kernel, case.kernel])
+        .with_stride([case.stride, case.stride])
+        .with_padding(PaddingConfig2d::Explicit(
+            case.padding,
+            case.padding,
+            case.padding,
+            case.padding,
+        ))
+        .with_bias(case.bias)
+        .init(&device);
+    let [h, w] = case.size;
+    let x = Tensor::<4>::random(
+        [case.batch, case.cin, h, w],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let reference = conv.forward(x.clone());
+    let ours = super::conv2d(&conv, x.clone());
+    let forward = relative_error(ours.clone(), reference.clone());
+    assert!(forward < 1e-4, "forward differs by {forward}");
+
+    let weights = Tensor::<4>::random(reference.dims(), Distribution::Normal(0.0, 1.0), &device);
+    let x_ref = x.clone().require_grad();
+    let x_ours = x.require_grad();
+    let g_ref = (conv.forward(x_ref.clone()) * weights.clone())
+        .sum()
+        .backward();
+    let g_ours = (super::conv2d(&conv, x_ours.clone()) * weights)
+        .sum()
+        .backward();
+    let dx = relative_error(
+        x_ours.grad(&g_ours).expect("x grad"),
+        x_ref.grad(&g_ref).expect("x grad"),
+    );
+    assert!(dx < 1e-4, "input gradient differs by {dx}");
+    let dw = relative_error(
+        conv.weight.grad(&g_ours).expect("weight grad"),
+        conv.weight.grad(&g_ref).expect("weight grad"),
+    );
+    assert!(dw < 1e-4, "weight gradient differs by {dw}");
+    if let Some(bias) = &conv.bias {
+        let db = relative_error(
+            bias.grad(&g_ours).expect("bias grad"),
+            bias.grad(&g_ref).expect("bias grad"),
+        );
+        assert!(db < 1e-4, "bias gradient differs by {db}");
+    }
+}
+
+#[test]
+fn a_3x3_convolution_matches_burns() {
+    check(Case {
+        batch: 3,
+        cin: 5,
+        cout: 8,
+        size: [9, 7],
+        kernel: 3,
+        stride: 1,
+        padding: 1,
+        bias: true,
+    });
+}
+
+#[test]
+fn a_strided_convolution_matches_burns() {
+    check(Case {
+        batch: 2,
+        cin: 8,
+        cout: 8,
+        size: [8, 11],
+        kernel: 3,
+        stride: 2,
+        padding: 1,
+        bias: true,
+    });
+}
+
+#[test]
+fn a_1x1_convolution_without_padding_matches_burns() {
+    check(Case {
+        batch: 2,
+        cin: 6,
+        cout: 4,
+        size: [5, 5],
+        kernel: 1,
+        stride: 1,
+        padding: 0,
+        bias: true,
+    });
+}
+
+#[test]
+fn a_wide_padding_larger_than_the_kernel_reach_matches_burns() {
+    check(Case {
+        batch: 1,
+        cin: 2,
+        cout: 3,
+        size: [4, 3],
+        kernel: 3,
+        stride: 1,
+        padding: 2,
+        bias: true,
+    });
+}
+
+fn check_norm(activation: super::Activation, adaptive: bool) {
+    use burn::nn::GroupNormConfig;
+    let device = crate::model::default_device().autodiff();
+    let (b, c, h, w) = (3, 16, 5, 7);
+    let mut norm: burn::nn::GroupNorm = GroupNormConfig::new(8, c).init(&device);
+    // Away from γ = 1, β = 0, so that their gradients are tested where they matter.
+    let random = |mean| {
+        burn::module::Param::from_tensor(Tensor::<1>::random(
+            [c],
+            Distribution::Normal(mean, 0.3),
+            &device,
+        ))
+    };
+    norm.gamma = Some(random(1.0));
+    norm.beta = Some(random(0.0));
+    let x = Tensor::<4>::random([b, c, h, w], Distribution::Normal(0.5, 2.0), &device);
+    let st = adaptive.then(|| {
+        (
+            Tensor::<2>::random([b, c], Distribution::Normal(0.0, 0.5), &device).require_grad(),
+            Tensor::<2>::random([b, c], Distribution::Normal(0.0, 0.5), &device).require_grad(),
+        )
+    });
+    let reference = super::reference_norm_act(&norm, x.clone(), st.clone(), activation);
+    let ours = super::norm_act(&norm, x.clone(), st.clone(), activation);
+    let forward = relative_error(ours, reference.clone());
+    assert!(forward < 1e-4, "forward differs by {forward}");
+
+    let weights = Tensor::<4>::random(reference.dims(), Distribution::Normal(0.0, 1.0), &device);
+    let x_ref = x.clone().require_grad();
+    let x_ours = x.require_grad();
+    let g_ref = (super::reference_norm_act(&norm, x_ref.clone(), st.clone(), activation)
+        * weights.clone())
+    .sum()
+    .backward();
+    let g_ours = (super::norm_act(&norm, x_ours.clone(), st.clone(), activation) * weights)
+        .sum()
+        .backward();
+    let pairs = [
+        ("input", x_ours.grad(&g_ours), x_ref.grad(&g_ref)),
+        (
+            "gamma",
+            norm.gamma
+                .as_ref()
+                .and_then(|p| p.grad(&g_ours))
+                .map(|t| t.reshape([1, 1, 1, c])),
+            norm.gamma
+                .as_ref()
+                .and_then(|p| p.grad(&g_ref))
+                .map(|t| t.reshape([1, 1, 1, c])),
+        ),
+        (
+            "beta",
+            norm.beta
+                .as_ref()
+                .and_then(|p| p.grad(&g_ours))
+                .map(|t| t.reshape([1, 1, 1, c])),
+            norm.beta
+                .as_ref()
+                .and_then(|p| p.grad(&g_ref))
+                .map(|t| t.reshape([1, 1, 1, c])),
+        ),
+    ];
+    for (name, ours, reference) in pairs {
+        let error = relative_error(
+            ours.unwrap_or_else(|| panic!("{name} grad")),
+            reference.unwrap_or_else(|| panic!("{name} grad")),
+        );
+        assert!(error < 1e-4, "{name} gradient differs by {error}");
+    }
+    if let Some((scale, shift)) = st {
+        for (name, t) in [("scale", scale), ("shift", shift)] {
+            let error = relative_error(
+                t.grad(&g_ours).expect("grad").reshape([1, 1, b, c]),
+                t.grad(&g_ref).expect("grad").reshape([1, 1, b, c]),
+            );
+            assert!(error < 1e-4, "{name} gradient differs by {error}");
+        }
+    }
+}
+
+#[test]
+fn group_norm_with_silu_matches_burns() {
+    check_norm(super::Activation::Silu, false);
+}
+
+#[test]
+fn adaptive_group_norm_with_silu_matches_burns() {
+    check_norm(super::Activation::Silu, true);
+}
+
+#[test]
+fn adaptive_group_norm_with_hard_swish_matches_burns() {
+    check_norm(super::Activation::HardSwish, true);
+}
+
+#[test]
+fn the_polynomial_exponential_is_close_to_libms() {
+    let mut worst = 0f32;
+    for i in -8000..=8000 {
+        let x = i as f32 / 100.0;
+        let (ours, libm) = (super::norm::exp(x), x.exp());
+        worst = worst.max((ours - libm).abs() / libm);
+    }
+    assert!(worst < 5e-7, "relative error {worst}");
+}
