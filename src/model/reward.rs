@@ -12,6 +12,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
+use super::kernels;
 use super::world_model::push_frame;
 use crate::data::trajectory::Episode;
 
@@ -122,7 +123,7 @@ impl RewardModel {
     fn features(&self, frames: Tensor<4>) -> Tensor<4> {
         let mut h = frames;
         for conv in &self.convs {
-            h = silu(conv.forward(h));
+            h = kernels::silu(kernels::conv2d(conv, h));
         }
         h
     }

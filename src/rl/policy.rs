@@ -14,9 +14,9 @@ use burn::tensor::activation::{silu, tanh};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
-use crate::model::ModelError;
 use crate::model::edm::normal;
 use crate::model::world_model::push_frame;
+use crate::model::{ModelError, kernels};
 use crate::sim::Observation;
 use crate::sim::policy::{ActContext, Policy, Scripted};
 
@@ -114,7 +114,7 @@ impl GaussianPolicy {
         let b = obs.dims()[0];
         let mut h = obs;
         for conv in &self.convs {
-            h = silu(conv.forward(h));
+            h = kernels::silu(kernels::conv2d(conv, h));
         }
         let flat = h.reshape([b as i32, -1]);
         let z = silu(self.trunk2.forward(silu(self.trunk.forward(flat))));

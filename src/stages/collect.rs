@@ -106,7 +106,7 @@ pub struct CollectStage;
 impl Stage for CollectStage {
     type Params = CollectParams;
     const KIND: &'static str = "collect";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str = "run behaviour policies in the simulator; write a trajectory table";
 
     fn ports(&self, p: &CollectParams) -> Result<Ports, String> {

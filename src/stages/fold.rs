@@ -55,7 +55,7 @@ pub struct FoldStage;
 impl Stage for FoldStage {
     type Params = FoldParams;
     const KIND: &'static str = "fold";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ABOUT: &'static str = "collect a policy's real episodes and append them to the dataset";
 
     fn ports(&self, p: &FoldParams) -> Result<Ports, String> {

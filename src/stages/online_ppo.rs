@@ -87,7 +87,7 @@ pub struct OnlinePpoStage;
 impl Stage for OnlinePpoStage {
     type Params = OnlinePpoParams;
     const KIND: &'static str = "online_ppo";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     const ABOUT: &'static str =
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 

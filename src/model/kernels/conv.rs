@@ -6,10 +6,12 @@
 //! parallel; per-image weight gradients are summed in image order, so results do not depend on
 //! how rayon splits the work.
 
+use burn::tensor::DType;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, TensorData};
 use burn_flex::FlexTensor;
 use rayon::prelude::*;
+
+use super::pointwise::{contiguous, tensor, values};
 
 /// Whether [`forward`] and [`backward`] take this convolution (else burn's op does).
 pub(super) fn handles(x: &FlexTensor, weight: &FlexTensor, options: &ConvOptions<2>) -> bool {
@@ -95,23 +97,6 @@ impl Geometry {
         };
         (lo.min(out), hi.max(lo.min(out)))
     }
-}
-
-/// The values of a tensor in row-major order (a copy only when it is not contiguous).
-fn values(t: &FlexTensor) -> FlexTensor {
-    t.to_contiguous()
-}
-
-fn slice(t: &FlexTensor) -> &[f32] {
-    let (start, end) = t
-        .layout()
-        .contiguous_offsets()
-        .expect("a tensor made contiguous has contiguous offsets");
-    &t.storage::<f32>()[start..end]
-}
-
-fn tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape))
 }
 
 /// Fills `col` (`[K, N]`) from one image `x` (`[Cin, H, W]`); every element is written.
@@ -247,9 +232,9 @@ pub(super) fn forward(
 ) -> FlexTensor {
     let g = Geometry::new(x, weight, options);
     let (x, weight) = (values(x), values(weight));
-    let (xv, wv) = (slice(&x), slice(&weight));
+    let (xv, wv) = (contiguous(&x), contiguous(&weight));
     let bias = values(bias);
-    let bv = slice(&bias);
+    let bv = contiguous(&bias);
     let (k, n) = (g.k(), g.n());
     let mut out = vec![0f32; g.batch * g.cout * n];
     out.par_chunks_mut(g.cout * n).enumerate().for_each_init(
@@ -281,7 +266,7 @@ pub(super) fn backward(
 ) -> (FlexTensor, FlexTensor, FlexTensor) {
     let g = Geometry::new(x, weight, options);
     let (x, weight, grad) = (values(x), values(weight), values(grad));
-    let (xv, wv, gv) = (slice(&x), slice(&weight), slice(&grad));
+    let (xv, wv, gv) = (contiguous(&x), contiguous(&weight), contiguous(&grad));
     let (k, n) = (g.k(), g.n());
     let mut dx = vec![0f32; g.batch * g.image()];
     // Each image's weight and bias gradient in its own row, summed in image order below.

@@ -15,6 +15,7 @@
 
 mod conv;
 mod norm;
+mod pointwise;
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -61,6 +62,9 @@ pub trait Kernels: Backend {
         epsilon: f64,
         activation: Activation,
     ) -> FloatTensor<Self>;
+
+    /// `x σ(x)`, element-wise.
+    fn kernel_silu(x: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
 impl Kernels for Flex {
@@ -94,6 +98,10 @@ impl Kernels for Flex {
             epsilon,
             activation,
         )
+    }
+
+    fn kernel_silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        pointwise::silu(&x)
     }
 }
 
@@ -179,6 +187,28 @@ impl Backward<Flex, 5> for NormActBackward {
     }
 }
 
+/// The backward step of [`Kernels::kernel_silu`] on `Autodiff<Flex>`.
+#[derive(Debug)]
+struct SiluBackward;
+
+impl Backward<Flex, 1> for SiluBackward {
+    type State = NodeId;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 1>,
+        grads: &mut Gradients,
+        checkpointer: &mut Checkpointer,
+    ) {
+        let grad = grads.consume::<Flex>(&ops.node);
+        let x = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(ops.state);
+        let [node] = ops.parents;
+        if let Some(node) = node {
+            grads.register::<Flex>(node.id, pointwise::silu_backward(&x, &grad));
+        }
+    }
+}
+
 impl<C: CheckpointStrategy> Kernels for Autodiff<Flex, C> {
     fn kernel_conv2d(
         x: FloatTensor<Self>,
@@ -250,6 +280,20 @@ impl<C: CheckpointStrategy> Kernels for Autodiff<Flex, C> {
                 prep.finish((ids, groups, epsilon, activation), run(inputs))
             }
             OpsKind::UnTracked(prep) => prep.finish(run(inputs)),
+        }
+    }
+
+    fn kernel_silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        match SiluBackward
+            .prepare::<C>([x.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(mut prep) => {
+                let state = prep.checkpoint(&x);
+                prep.finish(state, Flex::kernel_silu(x.into_primitive()))
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::kernel_silu(x.into_primitive())),
         }
     }
 }
@@ -327,6 +371,14 @@ pub fn norm_act(
         activation,
     );
     Tensor::from_dispatch(out)
+}
+
+/// `x σ(x)` (burn's `silu`), in one pass each way.
+pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if !ON_FLEX || BURN_OPS.load(Ordering::Relaxed) {
+        return burn::tensor::activation::silu(x);
+    }
+    Tensor::from_dispatch(<Dispatch as Kernels>::kernel_silu(x.into_dispatch()))
 }
 
 /// [`norm_act`] in burn's ops.

@@ -7,32 +7,16 @@
 //! gradients are summed in image order. Sums run over 8 fixed lanes, so they vectorise and
 //! their rounding does not depend on the CPU.
 
-use burn::tensor::TensorData;
 use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
+use super::pointwise::{act, act_grad, contiguous, tensor, values, wide};
 use crate::model::unet::Activation;
 
 /// Whether [`forward`] and [`backward`] take a `[B, C, H, W]` input in `groups` groups
 /// (else burn's ops do). Only f32 reaches them: the models are f32 throughout.
 pub(super) fn handles_shape(shape: &[usize; 4], groups: usize) -> bool {
     groups > 0 && shape[1].is_multiple_of(groups) && shape[2] * shape[3] > 0
-}
-
-fn values(t: &FlexTensor) -> FlexTensor {
-    t.to_contiguous()
-}
-
-fn slice(t: &FlexTensor) -> &[f32] {
-    let (start, end) = t
-        .layout()
-        .contiguous_offsets()
-        .expect("a tensor made contiguous has contiguous offsets");
-    &t.storage::<f32>()[start..end]
-}
-
-fn tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape))
 }
 
 const LANES: usize = 8;
@@ -71,60 +55,6 @@ fn lane_sum2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
         total += f(*u, *v);
     }
     total
-}
-
-/// `e^x` without a libm call, branch-free so that loops of it vectorise: `x = n ln 2 + r`
-/// with `|r| <= ln 2 / 2`, a degree-6 Taylor polynomial for `e^r` (relative error under
-/// 2e-7) and `2^n` built from its exponent bits. Saturates below -87 and above 88.
-#[inline(always)]
-pub(super) fn exp(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_145_75;
-    const LN2_LO: f32 = 1.428_606_8e-6;
-    // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer.
-    const ROUND: f32 = 12_582_912.0;
-    let x = x.clamp(-87.0, 88.0);
-    let n = (x * LOG2E + ROUND) - ROUND;
-    let r = x - n * LN2_HI - n * LN2_LO;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let bits = ((n as i32 + 127) as u32) << 23;
-    p * f32::from_bits(bits)
-}
-
-#[inline(always)]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + exp(-x))
-}
-
-#[inline(always)]
-fn act(kind: Activation, m: f32) -> f32 {
-    match kind {
-        Activation::Silu => m * sigmoid(m),
-        Activation::HardSwish => m * (m + 3.0).clamp(0.0, 6.0) / 6.0,
-    }
-}
-
-/// The activation's derivative at `m`.
-#[inline(always)]
-fn act_grad(kind: Activation, m: f32) -> f32 {
-    match kind {
-        Activation::Silu => {
-            let s = sigmoid(m);
-            s * (1.0 + m * (1.0 - s))
-        }
-        Activation::HardSwish => {
-            if m < -3.0 {
-                0.0
-            } else if m > 3.0 {
-                1.0
-            } else {
-                (2.0 * m + 3.0) / 6.0
-            }
-        }
-    }
 }
 
 /// The sizes of one call.
@@ -239,24 +169,6 @@ fn backward_image(
     }
 }
 
-/// Runs `body` compiled for AVX2 where the CPU has it (the same operations, so the same
-/// results, in wider registers), else for the build's baseline.
-#[inline(always)]
-fn wide<R>(body: impl FnOnce() -> R) -> R {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2<R>(body: impl FnOnce() -> R) -> R {
-            body()
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2.
-            return unsafe { avx2(body) };
-        }
-    }
-    body()
-}
-
 #[allow(clippy::too_many_arguments)]
 fn geometry(x: &FlexTensor, groups: usize, epsilon: f64, activation: Activation) -> Geometry {
     let shape = x.layout().shape();
@@ -289,11 +201,11 @@ pub(super) fn forward(
         values(shift),
     );
     let (xv, gv, bv, sv, tv) = (
-        slice(&x),
-        slice(&gamma),
-        slice(&beta),
-        slice(&scale),
-        slice(&shift),
+        contiguous(&x),
+        contiguous(&gamma),
+        contiguous(&beta),
+        contiguous(&scale),
+        contiguous(&shift),
     );
     let mut y = vec![0f32; g.batch * g.image()];
     y.par_chunks_mut(g.image()).enumerate().for_each(|(b, y)| {
@@ -328,12 +240,12 @@ pub(super) fn backward(
         values(dy),
     );
     let (xv, gv, bv, sv, tv, dyv) = (
-        slice(&x),
-        slice(&gamma),
-        slice(&beta),
-        slice(&scale),
-        slice(&shift),
-        slice(&dy),
+        contiguous(&x),
+        contiguous(&gamma),
+        contiguous(&beta),
+        contiguous(&scale),
+        contiguous(&shift),
+        contiguous(&dy),
     );
     let c = g.channels;
     let mut dx = vec![0f32; g.batch * g.image()];

@@ -235,8 +235,32 @@ fn the_polynomial_exponential_is_close_to_libms() {
     let mut worst = 0f32;
     for i in -8000..=8000 {
         let x = i as f32 / 100.0;
-        let (ours, libm) = (super::norm::exp(x), x.exp());
+        let (ours, libm) = (super::pointwise::exp(x), x.exp());
         worst = worst.max((ours - libm).abs() / libm);
     }
     assert!(worst < 5e-7, "relative error {worst}");
+}
+
+#[test]
+fn silu_matches_burns() {
+    let device = crate::model::default_device().autodiff();
+    let x = Tensor::<3>::random([3, 7, 1001], Distribution::Normal(0.0, 4.0), &device);
+    let weights = Tensor::<3>::random([3, 7, 1001], Distribution::Normal(0.0, 1.0), &device);
+    let forward = relative_error(
+        super::silu(x.clone()),
+        burn::tensor::activation::silu(x.clone()),
+    );
+    assert!(forward < 1e-5, "forward differs by {forward}");
+    let (x_ours, x_ref) = (x.clone().require_grad(), x.require_grad());
+    let g_ours = (super::silu(x_ours.clone()) * weights.clone())
+        .sum()
+        .backward();
+    let g_ref = (burn::tensor::activation::silu(x_ref.clone()) * weights)
+        .sum()
+        .backward();
+    let dx = relative_error(
+        x_ours.grad(&g_ours).expect("grad"),
+        x_ref.grad(&g_ref).expect("grad"),
+    );
+    assert!(dx < 1e-5, "gradient differs by {dx}");
 }
