@@ -160,118 +160,170 @@ fn merge_defaults(
 }
 
 fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline, SpecError> {
-    let err = |pos: Pos, msg: String| SpecError::new(file, pos, msg);
-
     for (kind, _) in spec.defaults.iter() {
         if registry.get(&kind.value).is_none() {
-            return Err(err(
+            return Err(SpecError::new(
+                file,
                 kind.pos,
                 format!("defaults for unknown stage kind `{}`", kind.value),
             ));
         }
     }
     if spec.stages.0.is_empty() {
-        return Err(err(spec.name.pos, "the pipeline has no stages".into()));
+        return Err(SpecError::new(
+            file,
+            spec.name.pos,
+            "the pipeline has no stages",
+        ));
     }
-
     // 1. Each stage on its own: name, kind, typed parameters, wired inputs.
-    let mut templates: Vec<Template> = Vec::new();
-    for (name, stage) in spec.stages.iter() {
-        if !valid_name(&name.value) || RESERVED.contains(&name.value.as_str()) {
-            return Err(err(
-                name.pos,
-                format!(
-                    "stage name `{}` must start with a letter or `_` and hold only letters, digits, `_` and `-` (and not be {:?})",
-                    name.value, RESERVED
-                ),
-            ));
-        }
-        let Some(kind) = registry.get(&stage.kind.value) else {
-            let known: Vec<&str> = registry.kinds().map(|k| k.kind()).collect();
-            return Err(err(
-                stage.kind.pos,
-                format!(
-                    "stage `{}`: unknown kind `{}` (known kinds: {})",
-                    name.value,
-                    stage.kind.value,
-                    known.join(", ")
-                ),
-            ));
-        };
-        let params = merge_defaults(spec.defaults.get(&stage.kind.value), stage.params.as_ref());
-        let prepared = kind.prepare(params.value.to_json()).map_err(|e| {
-            let (pos, at) = match &e.path {
-                Some(path) if path.iter().next().is_some() => (
-                    Node::locate(&params, path).max_known(stage.kind.pos),
-                    format!(" at `{path}`"),
-                ),
-                _ => (params.pos.max_known(stage.kind.pos), String::new()),
-            };
-            err(
-                pos,
-                format!(
-                    "stage `{}` (kind `{}`): bad params{at}: {}",
-                    name.value, stage.kind.value, e.message
-                ),
-            )
-        })?;
-        let ports = &prepared.ports;
-        for required in &ports.inputs {
-            if stage.inputs.get(required).is_none() {
-                return Err(err(
-                    name.pos,
-                    format!(
-                        "stage `{}` (kind `{}`) needs input `{required}`",
-                        name.value, stage.kind.value
-                    ),
-                ));
-            }
-        }
-        if !ports.extra_inputs {
-            for (input, _) in stage.inputs.iter() {
-                if !ports.inputs.contains(&input.value) && !ports.optional.contains(&input.value) {
-                    return Err(err(
-                        input.pos,
-                        format!(
-                            "stage `{}` (kind `{}`) has no input `{}` (its inputs: {})",
-                            name.value,
-                            stage.kind.value,
-                            input.value,
-                            ports
-                                .inputs
-                                .iter()
-                                .chain(&ports.optional)
-                                .cloned()
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ),
-                    ));
-                }
-            }
-        }
-        templates.push(Template {
-            name,
-            spec: stage,
-            kind_version: kind.version(),
-            kind: stage.kind.value.clone(),
-            prepared,
-        });
-    }
+    let templates = spec
+        .stages
+        .iter()
+        .map(|(name, stage)| template(file, spec, registry, name, stage))
+        .collect::<Result<Vec<_>, _>>()?;
     let by_name: HashMap<&str, usize> = templates
         .iter()
         .enumerate()
         .map(|(i, t)| (t.name.value.as_str(), i))
         .collect();
-
     // 2. Rounds.
-    let rounds = spec.rounds.as_ref();
-    let round_count = rounds.map_or(0, |r| r.count.value);
-    let mut in_group: HashSet<usize> = HashSet::new();
-    let mut carry: HashMap<(usize, String), (usize, String)> = HashMap::new();
-    if let Some(r) = rounds {
+    let rounds = Rounds::new(file, spec, &templates, &by_name)?;
+    // 3. Template-level edges, checked for dangling references and cycles.
+    check_edges(file, &templates, &by_name, &rounds)?;
+    // 4. Unroll.
+    let nodes = unroll(spec, &templates, &by_name, &rounds);
+    let resolved = resolved_record(spec, &nodes);
+    Ok(Pipeline {
+        name: spec.name.value.clone(),
+        source: file.to_path_buf(),
+        seed: spec.seed,
+        store: PathBuf::from(spec.store.clone().unwrap_or_else(|| "artifacts".into())),
+        nodes,
+        resolved,
+    })
+}
+
+/// One stage of the file, checked on its own: its name, its kind, its parameters (the kind's
+/// defaults merged under them) typed by the kind, and its inputs against the kind's ports.
+fn template<'a>(
+    file: &Path,
+    spec: &SpecFile,
+    registry: &Registry,
+    name: &'a Located<String>,
+    stage: &'a StageSpec,
+) -> Result<Template<'a>, SpecError> {
+    let err = |pos: Pos, msg: String| SpecError::new(file, pos, msg);
+    if !valid_name(&name.value) || RESERVED.contains(&name.value.as_str()) {
+        return Err(err(
+            name.pos,
+            format!(
+                "stage name `{}` must start with a letter or `_` and hold only letters, digits, `_` and `-` (and not be {:?})",
+                name.value, RESERVED
+            ),
+        ));
+    }
+    let Some(kind) = registry.get(&stage.kind.value) else {
+        let known: Vec<&str> = registry.kinds().map(|k| k.kind()).collect();
+        return Err(err(
+            stage.kind.pos,
+            format!(
+                "stage `{}`: unknown kind `{}` (known kinds: {})",
+                name.value,
+                stage.kind.value,
+                known.join(", ")
+            ),
+        ));
+    };
+    let params = merge_defaults(spec.defaults.get(&stage.kind.value), stage.params.as_ref());
+    let prepared = kind.prepare(params.value.to_json()).map_err(|e| {
+        let (pos, at) = match &e.path {
+            Some(path) if path.iter().next().is_some() => (
+                Node::locate(&params, path).max_known(stage.kind.pos),
+                format!(" at `{path}`"),
+            ),
+            _ => (params.pos.max_known(stage.kind.pos), String::new()),
+        };
+        err(
+            pos,
+            format!(
+                "stage `{}` (kind `{}`): bad params{at}: {}",
+                name.value, stage.kind.value, e.message
+            ),
+        )
+    })?;
+    let ports = &prepared.ports;
+    for required in &ports.inputs {
+        if stage.inputs.get(required).is_none() {
+            return Err(err(
+                name.pos,
+                format!(
+                    "stage `{}` (kind `{}`) needs input `{required}`",
+                    name.value, stage.kind.value
+                ),
+            ));
+        }
+    }
+    if !ports.extra_inputs {
+        for (input, _) in stage.inputs.iter() {
+            if !ports.inputs.contains(&input.value) && !ports.optional.contains(&input.value) {
+                return Err(err(
+                    input.pos,
+                    format!(
+                        "stage `{}` (kind `{}`) has no input `{}` (its inputs: {})",
+                        name.value,
+                        stage.kind.value,
+                        input.value,
+                        ports
+                            .inputs
+                            .iter()
+                            .chain(&ports.optional)
+                            .cloned()
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(Template {
+        name,
+        spec: stage,
+        kind_version: kind.version(),
+        kind: stage.kind.value.clone(),
+        prepared,
+    })
+}
+
+/// The file's `rounds:`, checked: which templates repeat, how often, and what each round
+/// reads from the previous one.
+struct Rounds {
+    count: u32,
+    in_group: HashSet<usize>,
+    /// (template, output) read by the group -> (group template, output) of the round before.
+    carry: HashMap<(usize, String), (usize, String)>,
+}
+
+impl Rounds {
+    fn new(
+        file: &Path,
+        spec: &SpecFile,
+        templates: &[Template],
+        by_name: &HashMap<&str, usize>,
+    ) -> Result<Rounds, SpecError> {
+        let err = |pos: Pos, msg: String| SpecError::new(file, pos, msg);
+        let mut rounds = Rounds {
+            count: 0,
+            in_group: HashSet::new(),
+            carry: HashMap::new(),
+        };
+        let Some(r) = spec.rounds.as_ref() else {
+            return Ok(rounds);
+        };
         if r.count.value == 0 {
             return Err(err(r.count.pos, "rounds.count must be at least 1".into()));
         }
+        rounds.count = r.count.value;
         for s in &r.stages {
             let Some(&i) = by_name.get(s.value.as_str()) else {
                 return Err(err(
@@ -279,49 +331,62 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                     format!("rounds.stages names no stage `{}`", s.value),
                 ));
             };
-            in_group.insert(i);
+            rounds.in_group.insert(i);
         }
-        for (from, to) in r.carry.iter() {
-            let parsed = |l: &Located<String>, group: bool| -> Result<(usize, String), SpecError> {
-                let Some(reference) = parse_ref(&l.value).filter(|r| r.round.is_none()) else {
-                    return Err(err(
-                        l.pos,
-                        format!("rounds.carry: `{}` is not STAGE.OUTPUT", l.value),
-                    ));
-                };
-                let Some(&i) = by_name.get(reference.stage) else {
-                    return Err(err(
-                        l.pos,
-                        format!("rounds.carry: no stage `{}`", reference.stage),
-                    ));
-                };
-                if !templates[i].has_output(reference.output) {
-                    return Err(err(
-                        l.pos,
-                        format!(
-                            "rounds.carry: stage `{}` has no output `{}`",
-                            reference.stage, reference.output
-                        ),
-                    ));
-                }
-                if in_group.contains(&i) != group {
-                    let want = if group {
-                        "one of rounds.stages"
-                    } else {
-                        "outside rounds.stages"
-                    };
-                    return Err(err(
-                        l.pos,
-                        format!("rounds.carry: `{}` must be {want}", l.value),
-                    ));
-                }
-                Ok((i, reference.output.to_owned()))
+        let in_group = &rounds.in_group;
+        let parsed = |l: &Located<String>, group: bool| -> Result<(usize, String), SpecError> {
+            let Some(reference) = parse_ref(&l.value).filter(|r| r.round.is_none()) else {
+                return Err(err(
+                    l.pos,
+                    format!("rounds.carry: `{}` is not STAGE.OUTPUT", l.value),
+                ));
             };
+            let Some(&i) = by_name.get(reference.stage) else {
+                return Err(err(
+                    l.pos,
+                    format!("rounds.carry: no stage `{}`", reference.stage),
+                ));
+            };
+            if !templates[i].has_output(reference.output) {
+                return Err(err(
+                    l.pos,
+                    format!(
+                        "rounds.carry: stage `{}` has no output `{}`",
+                        reference.stage, reference.output
+                    ),
+                ));
+            }
+            if in_group.contains(&i) != group {
+                let want = if group {
+                    "one of rounds.stages"
+                } else {
+                    "outside rounds.stages"
+                };
+                return Err(err(
+                    l.pos,
+                    format!("rounds.carry: `{}` must be {want}", l.value),
+                ));
+            }
+            Ok((i, reference.output.to_owned()))
+        };
+        let mut carry = HashMap::new();
+        for (from, to) in r.carry.iter() {
             carry.insert(parsed(from, false)?, parsed(to, true)?);
         }
+        rounds.carry = carry;
+        Ok(rounds)
     }
+}
 
-    // 3. Template-level edges, checked for dangling references and cycles.
+/// Every stage input names an existing stage's output (and an existing round of it), and the
+/// stages form no cycle.
+fn check_edges(
+    file: &Path,
+    templates: &[Template],
+    by_name: &HashMap<&str, usize>,
+    rounds: &Rounds,
+) -> Result<(), SpecError> {
+    let err = |pos: Pos, msg: String| SpecError::new(file, pos, msg);
     let mut edges: Vec<Vec<(usize, Pos)>> = vec![Vec::new(); templates.len()];
     for (i, t) in templates.iter().enumerate() {
         for (input, source) in t.spec.inputs.iter() {
@@ -360,7 +425,7 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                 ));
             }
             if let Some(k) = reference.round
-                && (!in_group.contains(&j) || k == 0 || k > round_count)
+                && (!rounds.in_group.contains(&j) || k == 0 || k > rounds.count)
             {
                 return Err(err(
                     source.pos,
@@ -388,13 +453,22 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
             ),
         ));
     }
+    Ok(())
+}
 
-    // 4. Unroll: every (template, round) pair becomes a node; its parents follow from the
-    // references, with carried inputs of later rounds read from the previous round.
+/// Every (template, round) pair becomes a node, in dependency order; its parents follow from
+/// the references, with carried inputs of later rounds read from the previous round. The
+/// references were checked by [`check_edges`].
+fn unroll(
+    spec: &SpecFile,
+    templates: &[Template],
+    by_name: &HashMap<&str, usize>,
+    rounds: &Rounds,
+) -> Vec<StageNode> {
     let mut virtual_nodes: Vec<(usize, Option<u32>)> = Vec::new();
     for i in 0..templates.len() {
-        if in_group.contains(&i) {
-            virtual_nodes.extend((1..=round_count).map(|k| (i, Some(k))));
+        if rounds.in_group.contains(&i) {
+            virtual_nodes.extend((1..=rounds.count).map(|k| (i, Some(k))));
         } else {
             virtual_nodes.push((i, None));
         }
@@ -412,20 +486,21 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
             let resolved = if let Some(path) = source.value.strip_prefix("file:") {
                 InputRef::File(PathBuf::from(path))
             } else {
-                let r = parse_ref(&source.value).expect("checked above");
+                let r = parse_ref(&source.value).expect("checked by check_edges");
                 let j = by_name[r.stage];
                 let carried = round
                     .filter(|&k| k > 1)
-                    .and_then(|k| carry.get(&(j, r.output.to_owned())).map(|c| (k, c)));
+                    .and_then(|k| rounds.carry.get(&(j, r.output.to_owned())).map(|c| (k, c)));
                 match carried {
                     Some((k, (to, to_out))) => InputRef::Stage {
                         node: slot[&(*to, Some(k - 1))],
                         output: to_out.clone(),
                     },
                     None => {
-                        let src_round = in_group
+                        let src_round = rounds
+                            .in_group
                             .contains(&j)
-                            .then(|| r.round.or(round).unwrap_or(round_count));
+                            .then(|| r.round.or(round).unwrap_or(rounds.count));
                         InputRef::Stage {
                             node: slot[&(j, src_round)],
                             output: r.output.to_owned(),
@@ -453,7 +528,7 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
     for (at, &v) in order.iter().enumerate() {
         position[v] = at;
     }
-    let nodes: Vec<StageNode> = order
+    order
         .iter()
         .map(|&v| {
             let (t_idx, round) = virtual_nodes[v];
@@ -485,9 +560,12 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                 prepared: t.prepared.clone(),
             }
         })
-        .collect();
+        .collect()
+}
 
-    let resolved = serde_json::json!({
+/// The unrolled pipeline as the run record keeps it: names, kinds, typed params, inputs.
+fn resolved_record(spec: &SpecFile, nodes: &[StageNode]) -> serde_json::Value {
+    serde_json::json!({
         "name": spec.name.value,
         "seed": spec.seed,
         "stages": nodes.iter().map(|n| serde_json::json!({
@@ -499,14 +577,6 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
                 InputRef::File(p) => serde_json::Value::String(format!("file:{}", p.display())),
             })).collect::<serde_json::Map<_, _>>(),
         })).collect::<Vec<_>>(),
-    });
-    Ok(Pipeline {
-        name: spec.name.value.clone(),
-        source: file.to_path_buf(),
-        seed: spec.seed,
-        store: PathBuf::from(spec.store.clone().unwrap_or_else(|| "artifacts".into())),
-        nodes,
-        resolved,
     })
 }
 
