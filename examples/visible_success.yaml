@@ -143,3 +143,26 @@ stages:
       members_penalty2: members_penalty2.policy
       members_kl03: members_kl03.policy
       state_kl03: state_kl03.policy
+
+  # More iterations, now that a step costs half (model::kernels): push.yaml's protocol (mean
+  # of three readers, KL 0.3) and its oracle at 30 and 60 iterations.
+  members_kl03_it60:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
+    params: {judge: state, kl_coef: 0.3, iterations: 60}
+  oracle_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, kl_coef: 0.3}
+  oracle_kl03_it60:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, kl_coef: 0.3, iterations: 60}
+  evaluate_iterations:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      members_kl03: members_kl03.policy
+      members_kl03_it60: members_kl03_it60.policy
+      oracle_kl03: oracle_kl03.policy
+      oracle_kl03_it60: oracle_kl03_it60.policy
