@@ -38,9 +38,9 @@ pub struct UNetConfig {
 }
 
 /// The U-Net's nonlinearity. SiLU is the published choice; hard-swish (x * relu6(x + 3) / 6,
-/// MobileNetV3's piecewise-linear SiLU) needs no exponential, which on burn's CPU backend is a
-/// scalar libm call per element and was a third of a training step (`cargo bench --bench
-/// world_model` reports both).
+/// MobileNetV3's piecewise-linear SiLU) needs no exponential; since `model::kernels` computes
+/// SiLU's with a vectorised polynomial, the two cost about the same on `flex` (`cargo bench
+/// --bench world_model` reports both).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Activation {
