@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use super::failed;
 use crate::data::inspect::table_path;
-use crate::data::trajectory::{Episode, TrajectoryReader};
+use crate::data::trajectory::{DataError, Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
@@ -308,7 +308,7 @@ impl Stage for EvaluateStage {
             serde_json::to_vec_pretty(&summary)?,
         )
         .map_err(|e| StageError::io("summary.json", e))?;
-        write_parquet(&dir.join("summary.parquet"), &summary).map_err(failed)?;
+        write_parquet(&dir.join("summary.parquet"), &summary)?;
         std::fs::write(dir.join("summary.md"), markdown(&summary))
             .map_err(|e| StageError::io("summary.md", e))?;
         crate::viz::save_episodes(
@@ -515,7 +515,7 @@ fn imagined_success(
     })
 }
 
-fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String> {
+fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), DataError> {
     let lines: Vec<(&String, &PolicySummary)> = summary.policies.iter().collect();
     // `None` only in the nullable imagined columns.
     let column = |f: &dyn Fn(&PolicySummary) -> Option<f64>| -> ArrayRef {
@@ -559,11 +559,11 @@ fn write_parquet(path: &std::path::Path, summary: &Summary) -> Result<(), String
                 .collect::<Vec<_>>(),
         )),
     ];
-    let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|e| e.to_string())?;
-    let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(|e| e.to_string())?;
-    writer.write(&batch).map_err(|e| e.to_string())?;
-    writer.close().map_err(|e| e.to_string())?;
+    let batch = RecordBatch::try_new(schema.clone(), columns).map_err(DataError::arrow(path))?;
+    let file = std::fs::File::create(path).map_err(DataError::io(path))?;
+    let mut writer = ArrowWriter::try_new(file, schema, None).map_err(DataError::parquet(path))?;
+    writer.write(&batch).map_err(DataError::parquet(path))?;
+    writer.close().map_err(DataError::parquet(path))?;
     Ok(())
 }
 
