@@ -1,7 +1,8 @@
 //! The world model's hot operations, written for the CPU backend through burn's
-//! backend-extension mechanism: each op is a method of [`Kernels`], whose default body is burn's
-//! own op, so every backend but `flex` (cuda, wgpu, LibTorch) runs exactly what it ran before;
-//! `flex` gets this module's kernels, and `Autodiff<B>` gets their backward passes.
+//! backend-extension mechanism: each op is a method of [`Kernels`], implemented for `flex`
+//! (the kernels) and for `Autodiff<Flex>` (their backward passes). The functions the models
+//! call ([`conv2d`], [`norm_act`], [`silu`]) use them on a `flex` build for f32 tensors and run
+//! burn's own ops otherwise, so a cuda, wgpu or LibTorch build computes exactly what it did.
 //!
 //! Why: on `flex` a training step of the push world model spent more time around its
 //! convolutions (a scalar im2col gather into an NHWC copy, a col2im scatter through a
@@ -28,6 +29,7 @@ use burn::backend::{Autodiff, Backend, Dispatch, Flex, backend_extension};
 use burn::nn::conv::Conv2d;
 use burn::nn::{GroupNorm, PaddingConfig2d};
 use burn::prelude::*;
+use burn::tensor::DType;
 use burn::tensor::ops::ConvOptions;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -349,6 +351,7 @@ pub fn norm_act(
     };
     if !ON_FLEX
         || BURN_OPS.load(Ordering::Relaxed)
+        || x.dtype() != DType::F32
         || !norm::handles_shape(&x.dims(), norm.num_groups)
     {
         return reference_norm_act(norm, x, scale_shift, activation);
@@ -375,7 +378,7 @@ pub fn norm_act(
 
 /// `x σ(x)` (burn's `silu`), in one pass each way.
 pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if !ON_FLEX || BURN_OPS.load(Ordering::Relaxed) {
+    if !ON_FLEX || BURN_OPS.load(Ordering::Relaxed) || x.dtype() != DType::F32 {
         return burn::tensor::activation::silu(x);
     }
     Tensor::from_dispatch(<Dispatch as Kernels>::kernel_silu(x.into_dispatch()))

@@ -14,7 +14,7 @@ use super::pointwise::{act, act_grad, contiguous, tensor, values, wide};
 use crate::model::unet::Activation;
 
 /// Whether [`forward`] and [`backward`] take a `[B, C, H, W]` input in `groups` groups
-/// (else burn's ops do). Only f32 reaches them: the models are f32 throughout.
+/// (else burn's ops do); [`super::norm_act`] sends only f32 tensors.
 pub(super) fn handles_shape(shape: &[usize; 4], groups: usize) -> bool {
     groups > 0 && shape[1].is_multiple_of(groups) && shape[2] * shape[3] > 0
 }
