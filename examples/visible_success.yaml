@@ -166,3 +166,21 @@ stages:
       members_kl03_it60: members_kl03_it60.policy
       oracle_kl03: oracle_kl03.policy
       oracle_kl03_it60: oracle_kl03_it60.policy
+
+  # A smaller KL weight, for a higher ceiling: the oracle and push.yaml's judge at KL 0.1.
+  members_kl01:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
+    params: {judge: state, kl_coef: 0.1}
+  oracle_kl01:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, kl_coef: 0.1}
+  evaluate_kl01:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      members_kl03: members_kl03.policy
+      members_kl01: members_kl01.policy
+      oracle_kl03: oracle_kl03.policy
+      oracle_kl01: oracle_kl01.policy
