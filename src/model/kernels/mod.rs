@@ -12,7 +12,8 @@
 //! gradients from one column matrix per image.
 //!
 //! Each op is checked against burn's reference op on random inputs, values and gradients
-//! (`tests` below), and timed beside PyTorch's by `cargo bench --bench world_model`.
+//! (`tests` below), and timed beside burn's and PyTorch's by `cargo bench --bench kernels`
+//! (each op alone) and `cargo bench --bench world_model` (a training step, imagination).
 
 mod conv;
 mod norm;

@@ -8,8 +8,9 @@ use rayon::prelude::*;
 use crate::model::unet::Activation;
 
 /// `e^x` without a libm call, branch-free so that loops of it vectorise: `x = n ln 2 + r`
-/// with `|r| <= ln 2 / 2`, a degree-6 Taylor polynomial for `e^r` (relative error under
-/// 2e-7) and `2^n` built from its exponent bits. Saturates below -87 and above 88.
+/// with `|r| <= ln 2 / 2`, a degree-6 Taylor polynomial for `e^r` and `2^n` built from its
+/// exponent bits: within 5e-7 of libm's relative to it on [-80, 80] (tested). Saturates below
+/// -87 and above 88.
 #[inline(always)]
 pub(super) fn exp(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -61,8 +62,10 @@ pub(super) fn act_grad(kind: Activation, m: f32) -> f32 {
     }
 }
 
-/// Runs `body` compiled for AVX2 where the CPU has it (the same operations, so the same
-/// results, in wider registers), else for the build's baseline.
+/// Runs `body` inside a function compiled for AVX2 where the CPU has it, else directly. What
+/// LLVM inlines into it uses the wider registers (the same operations with no FMA contraction,
+/// so the same results); a closure it does not inline keeps the baseline (the profile found
+/// `norm::backward`'s so, `benches/README.md`).
 #[inline(always)]
 pub(super) fn wide<R>(body: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
