@@ -65,6 +65,11 @@ pub struct EvaluateParams {
     /// Ground-truth episodes per policy kept in the Rerun recording.
     #[serde(default = "preview")]
     pub preview_episodes: usize,
+    /// Sample the learned policies' actions (their exploration noise, as refine's and
+    /// online_ppo's rollouts do) instead of acting with the mean: what the learners optimise.
+    /// Scripted policies are unchanged.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub explore: bool,
     /// Also evaluate imaginative planning (MPC in the world model) around one of the learned
     /// policies; needs the world model inputs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -254,7 +259,7 @@ impl Stage for EvaluateStage {
             .set_total(u64::from(p.episodes) * names.len() as u64 + u64::from(planned));
         for name in &names {
             let path = ctx.input(name)?.to_path_buf();
-            let loaded = policy::load_any(&path, true)?;
+            let loaded = policy::load_any(&path, !p.explore)?;
             let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes)
                 .map(|i| EpisodeJob {
                     policy: loaded.as_ref(),
