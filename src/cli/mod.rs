@@ -73,6 +73,27 @@ enum Command {
         /// events and progress go to stderr).
         #[arg(long)]
         json: bool,
+        /// Where the stages that the YAML does not place run: `local` (this process) or
+        /// `slurm` (one `sbatch` job each); default: the YAML's `executor.kind`.
+        #[arg(long, value_enum)]
+        executor: Option<ExecutorArg>,
+    },
+    /// A cluster job's command: computes one stage whose inputs are committed, under the lock
+    /// of the `flywheel run` that submitted it.
+    #[command(hide = true)]
+    RunStage {
+        #[command(flatten)]
+        target: PipelineArgs,
+        #[arg(long)]
+        stage: String,
+        #[arg(long)]
+        fingerprint: String,
+        #[arg(long)]
+        run_id: String,
+        #[arg(long)]
+        log: PathBuf,
+        #[arg(long)]
+        fresh: bool,
     },
     /// Show which stages are cached, stale (and why) or new.
     Plan {
@@ -226,6 +247,22 @@ fn default_jobs() -> usize {
 #[error("{0}")]
 struct Usage(String);
 
+/// `run --executor`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ExecutorArg {
+    Local,
+    Slurm,
+}
+
+impl From<ExecutorArg> for crate::pipeline::spec::ExecutorKind {
+    fn from(e: ExecutorArg) -> Self {
+        match e {
+            ExecutorArg::Local => Self::Local,
+            ExecutorArg::Slurm => Self::Slurm,
+        }
+    }
+}
+
 /// Runs the CLI and turns the outcome into an exit code.
 pub fn main() -> ExitCode {
     // `flywheel plan | head` should stop quietly when the reader goes away, as Unix tools do,
@@ -340,9 +377,13 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             quiet,
             connect,
             json,
+            executor,
         } => {
             let access = if dry_run { Access::Read } else { Access::Write };
-            let (pipeline, store) = target.load(&registry, access)?;
+            let (mut pipeline, store) = target.load(&registry, access)?;
+            if let Some(executor) = executor {
+                pipeline.set_default_executor(executor.into());
+            }
             if let Some(url) = &connect {
                 crate::viz::connect(url).map_err(|e| Usage(format!("--connect {e}")))?;
             }
@@ -382,6 +423,26 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             } else {
                 ExitCode::SUCCESS
             })
+        }
+        Command::RunStage {
+            target,
+            stage,
+            fingerprint,
+            run_id,
+            log,
+            fresh,
+        } => {
+            let (pipeline, store) = target.load(&registry, Access::Read)?;
+            let reporter = Reporter::new(Mode::Lines);
+            let job = runner::StageJob {
+                stage: &stage,
+                fingerprint: &fingerprint,
+                run_id: &run_id,
+                log: &log,
+                fresh,
+            };
+            runner::run_stage(&pipeline, &store, &job, &reporter)?;
+            Ok(ExitCode::SUCCESS)
         }
         Command::Plan { target, json } => {
             let (pipeline, store) = target.load(&registry, Access::Read)?;
@@ -623,8 +684,13 @@ fn status(store: &Path, json: bool) -> Result<ExitCode> {
             .as_str()
             .unwrap_or("")
             .to_owned();
+        let job = s
+            .job
+            .as_ref()
+            .map(|j| format!("  ({} job {} {})", j.executor, j.id, j.state))
+            .unwrap_or_default();
         println!(
-            "  {state:<8} {:<width$}  {:>7}  {}  {}",
+            "  {state:<8} {:<width$}  {:>7}  {}  {}{job}",
             s.name,
             s.duration_s.map(|d| format!("{d:.1}s")).unwrap_or_default(),
             s.fingerprint.as_deref().map(short).unwrap_or(""),

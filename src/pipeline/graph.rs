@@ -4,7 +4,9 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
-use super::spec::{self, Located, Node, Override, Pos, SpecError, SpecFile, StageSpec};
+use super::spec::{
+    self, ExecutorKind, Located, Node, Override, Pos, Resources, SpecError, SpecFile, StageSpec,
+};
 use super::stage::{Prepared, Registry};
 use crate::store::RESERVED;
 
@@ -30,6 +32,35 @@ pub struct StageNode {
     pub seed: u64,
     pub inputs: BTreeMap<String, InputRef>,
     pub prepared: Prepared,
+    /// Where it runs and what it asks for there (no part of its fingerprint).
+    pub placement: Placement,
+}
+
+/// A stage's executor and its resources, resolved from the stage, the pipeline's
+/// `executor:` and `run --executor`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Placement {
+    pub executor: ExecutorKind,
+    pub resources: Resources,
+    /// The stage's YAML names its executor (`run --executor` leaves it).
+    pub pinned: bool,
+}
+
+/// The pipeline's executor settings that are not per stage.
+#[derive(Clone, Debug)]
+pub struct ExecutorSettings {
+    /// The flywheel binary cluster jobs run (None: this one).
+    pub binary: Option<PathBuf>,
+    pub poll: std::time::Duration,
+}
+
+impl Default for ExecutorSettings {
+    fn default() -> Self {
+        ExecutorSettings {
+            binary: None,
+            poll: std::time::Duration::from_millis(500),
+        }
+    }
 }
 
 impl StageNode {
@@ -55,6 +86,7 @@ pub struct Pipeline {
     pub nodes: Vec<StageNode>,
     /// The spec as resolved (after `--set` and defaults), for the run record.
     pub resolved: serde_json::Value,
+    pub executor: ExecutorSettings,
 }
 
 impl Pipeline {
@@ -69,6 +101,23 @@ impl Pipeline {
         let mut spec = spec::parse(path, &text)?;
         spec::apply_overrides(&mut spec, path, overrides)?;
         resolve(path, &spec, registry)
+    }
+
+    /// Runs every stage whose YAML does not name its own executor on `kind` instead of the
+    /// pipeline's default (`run --executor`).
+    pub fn set_default_executor(&mut self, kind: ExecutorKind) {
+        for node in &mut self.nodes {
+            if !node.placement.pinned {
+                node.placement.executor = kind;
+            }
+        }
+    }
+
+    /// Whether any stage runs on a cluster executor.
+    pub fn uses_cluster(&self) -> bool {
+        self.nodes
+            .iter()
+            .any(|n| n.placement.executor != ExecutorKind::Local)
     }
 
     /// Nodes matching a name given on the command line: an unrolled name (`train@2`) or a
@@ -126,6 +175,7 @@ struct Template<'a> {
     kind_version: u32,
     kind: String,
     prepared: Prepared,
+    placement: Placement,
 }
 
 impl Template<'_> {
@@ -194,6 +244,29 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
     // 4. Unroll.
     let nodes = unroll(spec, &templates, &by_name, &rounds);
     let resolved = resolved_record(spec, &nodes);
+    if let Some(executor) = &spec.executor {
+        for (kind, _) in executor.resources.iter() {
+            if kind.value != "default" && registry.get(&kind.value).is_none() {
+                return Err(SpecError::new(
+                    file,
+                    kind.pos,
+                    format!(
+                        "executor.resources: unknown stage kind `{}` (a kind, or `default`)",
+                        kind.value
+                    ),
+                ));
+            }
+        }
+    }
+    let settings = spec.executor.as_ref();
+    let poll = settings.and_then(|e| e.poll_s).unwrap_or(0.5);
+    if !(poll.is_finite() && (0.01..=600.0).contains(&poll)) {
+        return Err(SpecError::new(
+            file,
+            Pos::UNKNOWN,
+            format!("executor.poll_s: {poll} is not between 0.01 and 600 seconds"),
+        ));
+    }
     Ok(Pipeline {
         name: spec.name.value.clone(),
         source: file.to_path_buf(),
@@ -201,6 +274,10 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
         store: PathBuf::from(spec.store.clone().unwrap_or_else(|| "artifacts".into())),
         nodes,
         resolved,
+        executor: ExecutorSettings {
+            binary: settings.and_then(|e| e.binary.as_ref()).map(PathBuf::from),
+            poll: std::time::Duration::from_secs_f64(poll),
+        },
     })
 }
 
@@ -292,7 +369,70 @@ fn template<'a>(
         kind_version: kind.version(),
         kind: stage.kind.value.clone(),
         prepared,
+        placement: placement(file, spec, stage)?,
     })
+}
+
+/// A stage's executor and resources: its own, over its kind's in `executor.resources`, over
+/// `executor.resources.default`, after the executor's `sbatch_args`.
+fn placement(file: &Path, spec: &SpecFile, stage: &StageSpec) -> Result<Placement, SpecError> {
+    let executor = spec.executor.as_ref();
+    let table = |key: &str| {
+        executor
+            .and_then(|e| e.resources.get(key))
+            .map(|r| r.value.clone())
+            .unwrap_or_default()
+    };
+    let common = Resources {
+        sbatch_args: executor.map(|e| e.sbatch_args.clone()).unwrap_or_default(),
+        ..Resources::default()
+    };
+    let own = stage.resources.as_ref();
+    let resources = own
+        .map(|r| r.value.clone())
+        .unwrap_or_default()
+        .or(&table(&stage.kind.value).or(&table("default").or(&common)));
+    let pos = own.map_or(stage.kind.pos, |r| r.pos);
+    check_resources(file, pos, &resources)?;
+    Ok(Placement {
+        executor: stage
+            .executor
+            .as_ref()
+            .map(|e| e.value)
+            .or(executor.map(|e| e.kind))
+            .unwrap_or_default(),
+        resources,
+        pinned: stage.executor.is_some(),
+    })
+}
+
+fn check_resources(file: &Path, pos: Pos, r: &Resources) -> Result<(), SpecError> {
+    let err = |msg: String| Err(SpecError::new(file, pos, msg));
+    if r.cpus == Some(0) {
+        return err("resources: `cpus` must be at least 1".into());
+    }
+    if let Some(mem) = &r.mem {
+        let digits = mem.trim_end_matches(['K', 'M', 'G', 'T', 'k', 'm', 'g', 't']);
+        if digits.is_empty()
+            || !digits.bytes().all(|b| b.is_ascii_digit())
+            || mem.len() > digits.len() + 1
+        {
+            return err(format!(
+                "resources: `mem: {mem}` is not a size as Slurm writes it (e.g. `500M`, `4G`)"
+            ));
+        }
+    }
+    if let Some(time) = &r.time
+        && (time.is_empty()
+            || !time
+                .bytes()
+                .all(|b| b.is_ascii_digit() || b == b':' || b == b'-'))
+    {
+        return err(format!(
+            "resources: `time: {time}` is not a time as Slurm writes it (e.g. `30`, `2:00:00`, `1-00:00:00`)"
+        ));
+    }
+    Ok(())
 }
 
 /// The file's `rounds:`, checked: which templates repeat, how often, and what each round
@@ -558,6 +698,7 @@ fn unroll(
                 seed: t.spec.seed.unwrap_or(spec.seed),
                 inputs,
                 prepared: t.prepared.clone(),
+                placement: t.placement.clone(),
             }
         })
         .collect()

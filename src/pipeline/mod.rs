@@ -2,6 +2,7 @@
 //! [`Stage`] trait and never what any kind computes.
 
 pub mod cache;
+pub mod executor;
 pub mod graph;
 pub mod progress;
 pub mod runner;

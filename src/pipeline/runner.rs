@@ -10,8 +10,10 @@ use std::time::{Instant, SystemTime};
 use serde::{Deserialize, Serialize};
 
 use super::cache::{FLYWHEEL_VERSION, FingerprintParts};
+use super::executor::{Executor, JobEvent, JobRequest, slurm::Slurm};
 use super::graph::{InputRef, Pipeline, StageNode};
 use super::progress::Reporter;
+use super::spec::ExecutorKind;
 use super::stage::StageContext;
 use crate::store::{self, LockEvent, Lookup, Manifest, Parent, Store, StoreError};
 
@@ -38,6 +40,9 @@ pub enum RunError {
     /// A bug or a broken invariant of flywheel itself (exit code 1, like a failed stage).
     #[error("internal error: {0}")]
     Internal(String),
+    /// The stage `run-stage` computes failed (exit code 1).
+    #[error("{0}")]
+    Stage(String),
 }
 
 /// What the selection options make of each node.
@@ -356,6 +361,37 @@ pub struct StageRecord {
     /// file no longer matches its manifest); never written by a run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub problem: Option<String>,
+    /// The cluster job that computed it, for a stage not run locally.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub job: Option<JobRecord>,
+}
+
+/// A stage's cluster job as the run saw it.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct JobRecord {
+    pub executor: String,
+    pub id: String,
+    /// The engine's last reported state (`PENDING`, `RUNNING`, `COMPLETED`, `FAILED`, ...).
+    pub state: String,
+}
+
+impl StageRecord {
+    fn job_event(&mut self, event: &JobEvent) {
+        match event {
+            JobEvent::Submitted { id } => {
+                self.job = Some(JobRecord {
+                    executor: "slurm".into(),
+                    id: id.clone(),
+                    state: "SUBMITTED".into(),
+                });
+            }
+            JobEvent::State { state, .. } => {
+                if let Some(job) = &mut self.job {
+                    job.state = state.clone();
+                }
+            }
+        }
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -432,6 +468,7 @@ impl RunDir {
                     error: None,
                     log: None,
                     problem: None,
+                    job: None,
                 })
                 .collect(),
         };
@@ -585,6 +622,23 @@ pub fn run(
     let jobs = opts.jobs.max(1);
     let (tx, rx) = mpsc::channel::<(usize, Outcome)>();
     let mut failed = 0;
+    let cluster = Cluster::for_pipeline(pipeline)?;
+    // Ctrl-C or SIGTERM cancels the run's cluster jobs before it ends; a run without any
+    // keeps the default (the process ends, and the next run resumes from the checkpoints).
+    let signals = match &cluster {
+        Some(c) => Some(cancel_on_signal(std::sync::Arc::clone(c))?),
+        None => None,
+    };
+    let env = RunEnv {
+        pipeline,
+        store,
+        run_id: &run_id,
+        reporter,
+        cluster: cluster.as_deref(),
+        overrides,
+    };
+    let env = &env;
+    let run_dir = &run;
 
     std::thread::scope(|scope| -> Result<(), RunError> {
         let mut running = 0;
@@ -625,10 +679,12 @@ pub fn run(
                 let parents = finished.clone();
                 let tx = tx.clone();
                 let mode = modes[i];
-                let run_id = run_id.clone();
                 scope.spawn(move || {
+                    let on_job = |event: &JobEvent| {
+                        let _ = run_dir.update(|r| r.stages[i].job_event(event));
+                    };
                     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        execute(pipeline, i, store, &parents, mode, &run_id, &log, reporter)
+                        execute(env, i, &parents, mode, &log, &on_job)
                     }))
                     .unwrap_or_else(|panic| {
                         let what = panic
@@ -687,6 +743,9 @@ pub fn run(
         Ok(())
     })?;
 
+    if let Some(signals) = signals {
+        signals.close();
+    }
     run.update(|r| {
         r.finished_at = Some(now());
         r.state = if failed == 0 { "ok" } else { "failed" }.into();
@@ -701,18 +760,127 @@ pub fn run(
     })
 }
 
-/// Brings one node's artifact into existence: from the cache, or by running the stage.
-#[allow(clippy::too_many_arguments)]
-fn execute(
+/// What a cluster job asks `flywheel run-stage` to compute.
+#[derive(Debug)]
+pub struct StageJob<'a> {
+    pub stage: &'a str,
+    /// The fingerprint the submitting run computed: the job refuses to compute anything else.
+    pub fingerprint: &'a str,
+    pub run_id: &'a str,
+    /// The stage's log (the submitting run's `logs/STAGE.log`).
+    pub log: &'a Path,
+    /// Start from scratch (the run was `--force`d).
+    pub fresh: bool,
+}
+
+/// Computes one stage whose inputs are committed in `store` and commits its artifact: the
+/// command of a cluster job. It takes no artifact lock: the `flywheel run` that submitted
+/// the job holds it while the job lives, and passes its writer token in the environment.
+pub fn run_stage(
     pipeline: &Pipeline,
-    i: usize,
     store: &Store,
+    job: &StageJob<'_>,
+    reporter: &Reporter,
+) -> Result<(), RunError> {
+    let _in_use = store.hold(&mut || reporter.warn("waiting for a `flywheel gc` on this store"))?;
+    let nodes = &pipeline.nodes;
+    let target = nodes
+        .iter()
+        .position(|n| n.name == job.stage)
+        .ok_or_else(|| {
+            RunError::Usage(format!(
+                "pipeline `{}` has no stage `{}`",
+                pipeline.name, job.stage
+            ))
+        })?;
+    let mut needed = vec![false; nodes.len()];
+    needed[target] = true;
+    for i in (0..=target).rev() {
+        if needed[i] {
+            for p in nodes[i].parents() {
+                needed[p] = true;
+            }
+        }
+    }
+    let mut finished: Vec<Option<Finished>> = vec![None; nodes.len()];
+    for i in (0..target).filter(|&i| needed[i]) {
+        let fingerprint = parts_of(pipeline, &nodes[i], &finished)?
+            .parts
+            .fingerprint();
+        match store.lookup(&nodes[i].name, &fingerprint) {
+            Lookup::Valid(m) => finished[i] = Some(Finished::from_manifest(store, &nodes[i], &m)),
+            _ => {
+                return Err(RunError::Usage(format!(
+                    "stage `{}` needs `{}`, which is not committed in {}",
+                    job.stage,
+                    nodes[i].name,
+                    store.root().display()
+                )));
+            }
+        }
+    }
+    let node = &nodes[target];
+    let resolved = parts_of(pipeline, node, &finished)?;
+    let fingerprint = resolved.parts.fingerprint();
+    if fingerprint != job.fingerprint {
+        return Err(RunError::Usage(format!(
+            "stage `{}` has fingerprint {fingerprint} here, and the run asked for {}: the \
+             pipeline file, an input file or the flywheel binary differ between the two",
+            job.stage, job.fingerprint
+        )));
+    }
+    if let Lookup::Valid(_) = store.lookup(&node.name, &fingerprint) {
+        reporter.event(&format!("cached  {}", node.name));
+        return Ok(());
+    }
+    let writer = std::env::var(store::WRITER_ENV).unwrap_or_default();
+    reporter.event(&format!("run     {}  ({})", node.name, node.kind));
+    let here = Here {
+        node,
+        store,
+        fingerprint: &fingerprint,
+        fresh: job.fresh,
+        run_id: job.run_id,
+        log_path: job.log,
+        writer: &writer,
+    };
+    let (f, secs) = here.run(resolved, reporter).map_err(RunError::Stage)?;
+    reporter.event(&format!(
+        "done    {}  {secs:.1}s  {}",
+        node.name,
+        f.artifact.display()
+    ));
+    Ok(())
+}
+
+/// Brings one node's artifact into existence: from the cache, or by running the stage.
+/// What every stage of one run shares.
+struct RunEnv<'a> {
+    pipeline: &'a Pipeline,
+    store: &'a Store,
+    run_id: &'a str,
+    reporter: &'a Reporter,
+    /// Where stages placed on a cluster go; None when none is.
+    cluster: Option<&'a Cluster>,
+    overrides: &'a [String],
+}
+
+fn execute(
+    env: &RunEnv<'_>,
+    i: usize,
     finished: &[Option<Finished>],
     mode: Mode,
-    run_id: &str,
     log_path: &Path,
-    reporter: &Reporter,
+    on_job: &(dyn Fn(&JobEvent) + Sync),
 ) -> Outcome {
+    let RunEnv {
+        pipeline,
+        store,
+        run_id,
+        reporter,
+        cluster,
+        overrides,
+    } = *env;
     let node = &pipeline.nodes[i];
     let fail = |e: &dyn std::fmt::Display| Outcome::Failed(e.to_string());
     let ResolvedInputs {
@@ -772,75 +940,326 @@ fn execute(
         return Outcome::Cached(f);
     }
 
-    reporter.event(&format!("run     {}  ({})", node.name, node.kind));
-    let staging = match store.begin(&node.name, &fingerprint) {
-        Ok(s) => s,
-        Err(e) => return fail(&e),
-    };
-    let log_file = match File::create(log_path) {
-        Ok(f) => f,
-        Err(e) => return fail(&StoreError::io(log_path, e)),
-    };
-    let progress = reporter.stage(&node.name);
-    let checkpoints = store.checkpoints(&node.name, &fingerprint);
-    if mode == Mode::Forced {
-        // A forced rerun starts from scratch, whatever an earlier attempt left.
-        checkpoints.clear();
-    }
-    let started_at = now();
-    let started = Instant::now();
-    let mut ctx = StageContext {
-        stage: &node.name,
-        seed: node.seed,
-        inputs: &inputs,
-        output_dir: &staging.dir,
-        checkpoints: checkpoints.clone(),
-        progress: &progress,
-        log_path,
-        log: Mutex::new(log_file),
-        writer: lock.writer_token(),
-    };
-    let result = node.prepared.run(&mut ctx);
-    progress.finish();
-    if let Some(reason) = checkpoints.discarded() {
-        reporter.warn(&format!(
-            "stage `{}`: its checkpoint was damaged and was discarded; it started afresh ({reason})",
-            node.name
-        ));
-    }
-    if let Err(e) = result {
-        store.abort(staging);
-        return Outcome::Failed(format!("{e}{}", log_tail(log_path)));
-    }
-    let outputs = match store.digest_staged(&staging, node.outputs()) {
-        Ok(o) => o,
-        Err(e) => {
-            store.abort(staging);
-            return fail(&e);
-        }
-    };
-    let duration = started.elapsed().as_secs_f64();
-    let manifest = Manifest {
-        stage: node.name.clone(),
-        kind: node.kind.clone(),
-        fingerprint: fingerprint.clone(),
-        fingerprint_parts: serde_json::to_value(&parts).unwrap_or_default(),
-        params: node.prepared.params.clone(),
-        outputs,
+    let resolved = ResolvedInputs {
+        parts,
+        paths: inputs,
         parents,
-        run_id: run_id.to_owned(),
-        started_at,
-        finished_at: now(),
-        duration_s: duration,
-        host: gethostname::gethostname().to_string_lossy().into_owned(),
-        flywheel_version: FLYWHEEL_VERSION.to_owned(),
     };
-    match store.commit(staging, &manifest) {
-        Ok(_) => {
-            checkpoints.clear();
-            Outcome::Done(Finished::from_manifest(store, node, &manifest), duration)
+    match cluster {
+        Some(executor) if node.placement.executor != ExecutorKind::Local => {
+            let job = Job {
+                pipeline,
+                node,
+                store,
+                fingerprint: &fingerprint,
+                fresh: mode == Mode::Forced,
+                run_id,
+                log_path,
+                writer: lock.writer_token(),
+                overrides,
+            };
+            submit(executor, &job, on_job, reporter)
         }
-        Err(e) => fail(&e),
+        _ => {
+            reporter.event(&format!("run     {}  ({})", node.name, node.kind));
+            let here = Here {
+                node,
+                store,
+                fingerprint: &fingerprint,
+                fresh: mode == Mode::Forced,
+                run_id,
+                log_path,
+                writer: lock.writer_token(),
+            };
+            match here.run(resolved, reporter) {
+                Ok((f, secs)) => Outcome::Done(f, secs),
+                Err(e) => Outcome::Failed(e),
+            }
+        }
+    }
+}
+
+/// A stage computed in this process, under a lock someone holds for it: this run's, or (for
+/// `run-stage`) the `flywheel run` that submitted the job.
+struct Here<'a> {
+    node: &'a StageNode,
+    store: &'a Store,
+    fingerprint: &'a str,
+    /// Start from scratch, whatever checkpoint an earlier attempt left (`--force`).
+    fresh: bool,
+    run_id: &'a str,
+    log_path: &'a Path,
+    writer: &'a str,
+}
+
+impl Here<'_> {
+    /// Stages, runs, digests and commits the stage: its artifact and how long it took.
+    fn run(
+        &self,
+        resolved: ResolvedInputs,
+        reporter: &Reporter,
+    ) -> Result<(Finished, f64), String> {
+        let Here {
+            node,
+            store,
+            fingerprint,
+            log_path,
+            ..
+        } = *self;
+        let ResolvedInputs {
+            parts,
+            paths: inputs,
+            parents,
+        } = resolved;
+        let staging = store
+            .begin(&node.name, fingerprint)
+            .map_err(|e| e.to_string())?;
+        let log_file = match File::create(log_path) {
+            Ok(f) => f,
+            Err(e) => {
+                store.abort(staging);
+                return Err(StoreError::io(log_path, e).to_string());
+            }
+        };
+        let progress = reporter.stage(&node.name);
+        let checkpoints = store.checkpoints(&node.name, fingerprint);
+        if self.fresh {
+            checkpoints.clear();
+        }
+        let started_at = now();
+        let started = Instant::now();
+        let mut ctx = StageContext {
+            stage: &node.name,
+            seed: node.seed,
+            inputs: &inputs,
+            output_dir: &staging.dir,
+            checkpoints: checkpoints.clone(),
+            progress: &progress,
+            log_path,
+            log: Mutex::new(log_file),
+            writer: self.writer,
+        };
+        let result = node.prepared.run(&mut ctx);
+        progress.finish();
+        if let Some(reason) = checkpoints.discarded() {
+            reporter.warn(&format!(
+                "stage `{}`: its checkpoint was damaged and was discarded; it started afresh ({reason})",
+                node.name
+            ));
+        }
+        if let Err(e) = result {
+            store.abort(staging);
+            return Err(format!("{e}{}", log_tail(log_path)));
+        }
+        let outputs = match store.digest_staged(&staging, node.outputs()) {
+            Ok(o) => o,
+            Err(e) => {
+                store.abort(staging);
+                return Err(e.to_string());
+            }
+        };
+        let duration = started.elapsed().as_secs_f64();
+        let manifest = Manifest {
+            stage: node.name.clone(),
+            kind: node.kind.clone(),
+            fingerprint: fingerprint.to_owned(),
+            fingerprint_parts: serde_json::to_value(&parts).unwrap_or_default(),
+            params: node.prepared.params.clone(),
+            outputs,
+            parents,
+            run_id: self.run_id.to_owned(),
+            started_at,
+            finished_at: now(),
+            duration_s: duration,
+            host: gethostname::gethostname().to_string_lossy().into_owned(),
+            flywheel_version: FLYWHEEL_VERSION.to_owned(),
+        };
+        store
+            .commit(staging, &manifest)
+            .map_err(|e| e.to_string())?;
+        checkpoints.clear();
+        Ok((Finished::from_manifest(store, node, &manifest), duration))
+    }
+}
+
+/// A stage to hand to a cluster executor.
+struct Job<'a> {
+    pipeline: &'a Pipeline,
+    node: &'a StageNode,
+    store: &'a Store,
+    fingerprint: &'a str,
+    fresh: bool,
+    run_id: &'a str,
+    log_path: &'a Path,
+    writer: &'a str,
+    overrides: &'a [String],
+}
+
+impl Job<'_> {
+    /// `flywheel run-stage ...`: the same pipeline, overrides and store, this one stage.
+    fn request(&self, binary: &Path, workdir: &Path) -> Result<JobRequest, String> {
+        let absolute = |p: &Path| {
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                workdir.join(p)
+            }
+        };
+        let logs = self.log_path.parent().unwrap_or(Path::new("."));
+        let jobs = logs.with_file_name("jobs");
+        fs::create_dir_all(&jobs).map_err(|e| StoreError::io(&jobs, e).to_string())?;
+        let mut argv = vec![
+            binary.display().to_string(),
+            "run-stage".to_owned(),
+            absolute(&self.pipeline.source).display().to_string(),
+            "--stage".to_owned(),
+            self.node.name.clone(),
+            "--fingerprint".to_owned(),
+            self.fingerprint.to_owned(),
+            "--run-id".to_owned(),
+            self.run_id.to_owned(),
+            "--store".to_owned(),
+            absolute(self.store.root()).display().to_string(),
+            "--log".to_owned(),
+            absolute(self.log_path).display().to_string(),
+        ];
+        if self.fresh {
+            argv.push("--fresh".to_owned());
+        }
+        for set in self.overrides {
+            argv.push("--set".to_owned());
+            argv.push(set.clone());
+        }
+        Ok(JobRequest {
+            stage: self.node.name.clone(),
+            argv,
+            env: vec![(store::WRITER_ENV.to_owned(), self.writer.to_owned())],
+            workdir: workdir.to_path_buf(),
+            output: absolute(&logs.join(format!("{}.job.log", self.node.name))),
+            script: absolute(&jobs.join(format!("{}.sh", self.node.name))),
+            resources: self.node.placement.resources.clone(),
+        })
+    }
+}
+
+/// The cluster executor of a run and the binary its jobs run.
+struct Cluster {
+    executor: Box<dyn Executor>,
+    binary: PathBuf,
+    workdir: PathBuf,
+}
+
+impl Cluster {
+    /// The cluster executor the pipeline's stages are placed on, if any is.
+    fn for_pipeline(pipeline: &Pipeline) -> Result<Option<std::sync::Arc<Cluster>>, RunError> {
+        if !pipeline.uses_cluster() {
+            return Ok(None);
+        }
+        let binary = match &pipeline.executor.binary {
+            Some(b) => b.clone(),
+            None => std::env::current_exe().map_err(|e| {
+                RunError::Internal(format!("cannot find the flywheel binary for the jobs: {e}"))
+            })?,
+        };
+        let workdir = std::env::current_dir()
+            .map_err(|e| RunError::Usage(format!("cannot read the working directory: {e}")))?;
+        Ok(Some(std::sync::Arc::new(Cluster {
+            executor: Box::new(Slurm::new(pipeline.executor.poll)),
+            binary,
+            workdir,
+        })))
+    }
+}
+
+/// A thread that, on SIGINT or SIGTERM, cancels the cluster's jobs and ends the process with
+/// the signal's exit code (130 or 143). Closed when the run ends.
+fn cancel_on_signal(
+    cluster: std::sync::Arc<Cluster>,
+) -> Result<signal_hook::iterator::Handle, RunError> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])
+        .map_err(|e| RunError::Internal(format!("cannot watch for Ctrl-C: {e}")))?;
+    let handle = signals.handle();
+    std::thread::spawn(move || {
+        if let Some(signal) = signals.forever().next() {
+            let ids = cluster.executor.cancel_all();
+            eprintln!(
+                "warning: interrupted: cancelled {} {} job(s) {}; `flywheel run` again resumes",
+                ids.len(),
+                cluster.executor.name(),
+                ids.join(" ")
+            );
+            std::process::exit(128 + signal);
+        }
+    });
+    Ok(handle)
+}
+
+/// Runs a stage as a cluster job and reads what it committed. The job's failure, or an end
+/// without a valid artifact, fails the stage with the tails of both logs; whatever checkpoint
+/// the job left stays for the next run to resume from.
+fn submit(
+    cluster: &Cluster,
+    job: &Job<'_>,
+    on_job: &(dyn Fn(&JobEvent) + Sync),
+    reporter: &Reporter,
+) -> Outcome {
+    let node = job.node;
+    let request = match job.request(&cluster.binary, &cluster.workdir) {
+        Ok(r) => r,
+        Err(e) => return Outcome::Failed(e),
+    };
+    let name = cluster.executor.name();
+    let mut on_event = |event: &JobEvent| {
+        match event {
+            JobEvent::Submitted { id } => reporter.event(&format!(
+                "submit  {}  ({}) {name} job {id}",
+                node.name, node.kind
+            )),
+            JobEvent::State { id, state } => {
+                reporter.event(&format!("job     {}  {name} job {id} {state}", node.name))
+            }
+        }
+        on_job(event);
+    };
+    let end = match cluster.executor.run(&request, &mut on_event) {
+        Ok(end) => end,
+        Err(e) => return Outcome::Failed(format!("{name}: {e}")),
+    };
+    on_job(&JobEvent::State {
+        id: end.id.clone(),
+        state: end.state.clone(),
+    });
+    let tails = || format!("{}{}", log_tail(&request.output), log_tail(job.log_path));
+    match job.store.lookup(&node.name, job.fingerprint) {
+        Lookup::Valid(m) => {
+            if !end.completed() && end.state != "UNKNOWN" {
+                // Committed, then ended (a cancel or time limit after the commit): the
+                // artifact is whole all the same.
+                reporter.warn(&format!(
+                    "stage `{}`: {name} job {} ended {} after committing its artifact",
+                    node.name, end.id, end.state
+                ));
+            }
+            Outcome::Done(Finished::from_manifest(job.store, node, &m), m.duration_s)
+        }
+        _ if end.reason.is_some() => Outcome::Failed(format!(
+            "{name} job {} would never start: {} holds it {} ({}), so it was cancelled; \
+             ask for less (`resources:`) or another partition",
+            end.id,
+            name,
+            end.state,
+            end.reason.as_deref().unwrap_or_default(),
+        )),
+        _ => Outcome::Failed(format!(
+            "{name} job {} ended {}{} without committing the artifact{}",
+            end.id,
+            end.state,
+            end.exit_code
+                .map(|c| format!(" (exit code {c})"))
+                .unwrap_or_default(),
+            tails()
+        )),
     }
 }
 

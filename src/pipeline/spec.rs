@@ -306,6 +306,98 @@ pub struct SpecFile {
     /// Repeat a group of stages: the flywheel's rounds.
     #[serde(default)]
     pub rounds: Option<RoundsSpec>,
+    /// Where stages run: in this process (`local`, the default) or each as a cluster job.
+    /// Not part of any fingerprint: the same stage gives the same artifact wherever it runs.
+    #[serde(default)]
+    pub executor: Option<ExecutorSpec>,
+}
+
+/// `executor:` how the stages that are not cached get computed.
+#[derive(Debug, Default, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ExecutorSpec {
+    /// The default for every stage (a stage's own `executor` wins; `run --executor` replaces
+    /// this default).
+    #[serde(default)]
+    pub kind: ExecutorKind,
+    /// Resources per stage kind (`default`: every kind); a stage's own `resources` win,
+    /// field by field.
+    #[serde(default)]
+    pub resources: OrderedMap<Located<Resources>>,
+    /// Extra `sbatch` flags for every job, e.g. `["--account=robots", "--qos=normal"]`.
+    #[serde(default)]
+    pub sbatch_args: Vec<String>,
+    /// The flywheel binary the jobs run (default: the one running the pipeline). The nodes
+    /// must reach it, the working directory and the store at the same paths.
+    #[serde(default)]
+    pub binary: Option<String>,
+    /// Seconds between two looks at a job's state (`squeue`).
+    #[serde(default)]
+    pub poll_s: Option<f64>,
+}
+
+/// Where a stage runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ExecutorKind {
+    /// In the `flywheel run` process.
+    #[default]
+    Local,
+    /// One Slurm job per stage (`sbatch`), running `flywheel run-stage` against the store.
+    Slurm,
+}
+
+impl ExecutorKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ExecutorKind::Local => "local",
+            ExecutorKind::Slurm => "slurm",
+        }
+    }
+}
+
+/// What a cluster job asks for. Unset fields take the cluster's defaults.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Resources {
+    /// CPU cores (`--cpus-per-task`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpus: Option<u32>,
+    /// Memory, as Slurm writes it: `4G`, `500M` (`--mem`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mem: Option<String>,
+    /// GPUs (`--gres=gpu:N`); the model stages use them when the binary is built with
+    /// `--features cuda`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gpus: Option<u32>,
+    /// Wall-clock limit, as Slurm writes it: `30`, `2:00:00`, `1-00:00:00` (`--time`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time: Option<String>,
+    /// Partition (`--partition`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partition: Option<String>,
+    /// More `sbatch` flags for this stage, after the executor's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sbatch_args: Vec<String>,
+}
+
+impl Resources {
+    /// These resources, with each unset field taken from `base`.
+    pub fn or(&self, base: &Resources) -> Resources {
+        Resources {
+            cpus: self.cpus.or(base.cpus),
+            mem: self.mem.clone().or_else(|| base.mem.clone()),
+            gpus: self.gpus.or(base.gpus),
+            time: self.time.clone().or_else(|| base.time.clone()),
+            partition: self.partition.clone().or_else(|| base.partition.clone()),
+            sbatch_args: base
+                .sbatch_args
+                .iter()
+                .chain(&self.sbatch_args)
+                .cloned()
+                .collect(),
+        }
+    }
 }
 
 /// One stage as written.
@@ -324,6 +416,12 @@ pub struct StageSpec {
     /// Overrides the pipeline seed for this stage.
     #[serde(default)]
     pub seed: Option<u64>,
+    /// Where this stage runs, over the pipeline's `executor.kind`.
+    #[serde(default)]
+    pub executor: Option<Located<ExecutorKind>>,
+    /// What its cluster job asks for, over `executor.resources`.
+    #[serde(default)]
+    pub resources: Option<Located<Resources>>,
 }
 
 /// `rounds:` repeats a group of stages `count` times. In round k > 1 an input of a group stage
