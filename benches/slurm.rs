@@ -30,11 +30,23 @@ fn run(dir: &Path, store: &str, executor: &str) -> f64 {
     let _ = std::fs::remove_dir_all(dir.join(store));
     let start = Instant::now();
     let out = Command::new(env!("CARGO_BIN_EXE_flywheel"))
-        .args(["run", "p.yaml", "-q", "--store", store, "--executor", executor])
+        .args([
+            "run",
+            "p.yaml",
+            "-q",
+            "--store",
+            store,
+            "--executor",
+            executor,
+        ])
         .current_dir(dir)
         .output()
         .expect("flywheel runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     start.elapsed().as_secs_f64()
 }
 
@@ -48,7 +60,10 @@ fn main() {
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/slurm/start.sh"))
         .status()
         .expect("bash runs");
-    assert!(start.success(), "tests/slurm/start.sh could not start Slurm");
+    assert!(
+        start.success(),
+        "tests/slurm/start.sh could not start Slurm"
+    );
     let dir = tempfile::tempdir().expect("temp dir");
     println!("| poll_s | local, {STAGES} stages | slurm, {STAGES} stages | overhead per stage |");
     println!("|---|---|---|---|");

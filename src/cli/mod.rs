@@ -16,6 +16,7 @@ use crate::pipeline::runner::{self, RunError, StageState};
 use crate::pipeline::{Override, Pipeline, PlanState, Registry, Reporter, RunOptions, SpecError};
 use crate::stages;
 use crate::store::Store;
+use crate::store::remote::{self, Remote};
 
 #[derive(Parser)]
 #[command(
@@ -315,8 +316,13 @@ fn parse_overrides(set: &[String]) -> Result<Vec<Override>> {
 }
 
 impl PipelineArgs {
-    fn load(&self, registry: &Registry, access: Access) -> Result<(Pipeline, Store)> {
-        load(
+    /// The pipeline, its store, and the bucket the store caches when it is `s3://`.
+    fn load(
+        &self,
+        registry: &Registry,
+        access: Access,
+    ) -> Result<(Pipeline, Store, Option<Remote>)> {
+        load_with_remote(
             registry,
             &self.pipeline,
             &self.set,
@@ -358,10 +364,41 @@ fn load(
     store: Option<&Path>,
     access: Access,
 ) -> Result<(Pipeline, Store)> {
-    let pipeline = Pipeline::load(path, &parse_overrides(set)?, registry)?;
-    let root = store.map_or_else(|| pipeline.store.clone(), Path::to_path_buf);
-    let store = open_store(&root, access)?;
+    let (pipeline, store, _) = load_with_remote(registry, path, set, store, access)?;
     Ok((pipeline, store))
+}
+
+/// The pipeline and its store: a directory, or for `s3://BUCKET/PREFIX` the bucket with the
+/// local store that caches it.
+fn load_with_remote(
+    registry: &Registry,
+    path: &Path,
+    set: &[String],
+    store: Option<&Path>,
+    access: Access,
+) -> Result<(Pipeline, Store, Option<Remote>)> {
+    let pipeline = Pipeline::load(path, &parse_overrides(set)?, registry)?;
+    let named = store.map_or_else(|| pipeline.store.clone(), Path::to_path_buf);
+    let (root, remote) = open_remote(&named)?;
+    let store = open_store(
+        &root,
+        if remote.is_some() {
+            Access::Write
+        } else {
+            access
+        },
+    )?;
+    Ok((pipeline, store, remote))
+}
+
+/// `s3://...` opens the bucket and names its local cache; anything else is a directory.
+fn open_remote(named: &Path) -> Result<(PathBuf, Option<Remote>)> {
+    let text = named.to_string_lossy();
+    if !remote::is_remote(&text) {
+        return Ok((named.to_path_buf(), None));
+    }
+    let remote = Remote::open(&text).map_err(|e| Usage(e.to_string()))?;
+    Ok((remote.cache_dir(), Some(remote)))
 }
 
 fn dispatch(cli: Cli) -> Result<ExitCode> {
@@ -380,7 +417,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             executor,
         } => {
             let access = if dry_run { Access::Read } else { Access::Write };
-            let (mut pipeline, store) = target.load(&registry, access)?;
+            let (mut pipeline, store, remote) = target.load(&registry, access)?;
             if let Some(executor) = executor {
                 pipeline.set_default_executor(executor.into());
             }
@@ -392,6 +429,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 force,
                 from,
                 only,
+                remote,
             };
             if dry_run {
                 print_plan(&pipeline, &store, &opts, false)?;
@@ -432,7 +470,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             log,
             fresh,
         } => {
-            let (pipeline, store) = target.load(&registry, Access::Read)?;
+            let (pipeline, store, remote) = target.load(&registry, Access::Read)?;
             let reporter = Reporter::new(Mode::Lines);
             let job = runner::StageJob {
                 stage: &stage,
@@ -441,12 +479,16 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 log: &log,
                 fresh,
             };
-            runner::run_stage(&pipeline, &store, &job, &reporter)?;
+            runner::run_stage(&pipeline, &store, remote.as_ref(), &job, &reporter)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Plan { target, json } => {
-            let (pipeline, store) = target.load(&registry, Access::Read)?;
-            print_plan(&pipeline, &store, &RunOptions::default(), json)?;
+            let (pipeline, store, remote) = target.load(&registry, Access::Read)?;
+            let opts = RunOptions {
+                remote,
+                ..RunOptions::default()
+            };
+            print_plan(&pipeline, &store, &opts, json)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Explain { args, set, store } => explain(&registry, &args, &set, store.as_deref()),
@@ -629,7 +671,9 @@ fn explain(
 }
 
 fn status(store: &Path, json: bool) -> Result<ExitCode> {
-    let store = open_store(store, Access::Read)?;
+    // A bucket's runs are recorded in its local cache, by the runs of this machine.
+    let (root, _) = open_remote(store)?;
+    let store = open_store(&root, Access::Read)?;
     let Some(mut record) = runner::last_run(&store) else {
         return Err(Usage(format!("no run recorded in {}", store.root().display())).into());
     };
@@ -733,6 +777,15 @@ fn gc(
         pipelines
     };
     let mut keep: HashSet<(String, String)> = HashSet::new();
+    if let Some(s) = &store
+        && remote::is_remote(&s.to_string_lossy())
+    {
+        return Err(Usage(format!(
+            "gc of a bucket ({}) is not supported yet; `gc --store DIR` cleans its local cache",
+            s.display()
+        ))
+        .into());
+    }
     let mut store_root: Option<PathBuf> = store.clone();
     for path in &pipelines {
         let (pipeline, s) = load(registry, path, &[], store.as_deref(), Access::Read)?;

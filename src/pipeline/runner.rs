@@ -15,6 +15,7 @@ use super::graph::{InputRef, Pipeline, StageNode};
 use super::progress::Reporter;
 use super::spec::ExecutorKind;
 use super::stage::StageContext;
+use crate::store::remote::{Fetched, Leased, Remote};
 use crate::store::{self, LockEvent, Lookup, Manifest, Parent, Store, StoreError};
 
 /// Which stages to (re)compute.
@@ -28,6 +29,9 @@ pub struct RunOptions {
     pub from: Option<String>,
     /// Compute only these; their upstream must already be cached.
     pub only: Vec<String>,
+    /// The bucket whose local cache `store` is (`--store s3://...`): artifacts missing
+    /// locally are fetched from it, and computed ones published to it.
+    pub remote: Option<Remote>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -317,13 +321,27 @@ pub fn plan(
                     entry.state = PlanState::Stale;
                     entry.reasons = vec![format!("cached artifact is corrupt: {reason}")];
                 }
-                Lookup::Missing => match staleness(store, node, &parts) {
-                    Some(reasons) => {
-                        entry.state = PlanState::Stale;
-                        entry.reasons = reasons;
+                Lookup::Missing => {
+                    let in_bucket = match &opts.remote {
+                        Some(r) if modes[i] != Mode::Forced => r
+                            .manifest(&node.name, &fp)
+                            .map_err(|e| RunError::Usage(e.to_string()))?,
+                        _ => None,
+                    };
+                    if let (Some(m), Some(r)) = (in_bucket, &opts.remote) {
+                        entry.state = PlanState::Cached;
+                        entry.artifact = Some(PathBuf::from(r.artifact_url(&node.name, &fp)));
+                        finished[i] = Some(Finished::from_manifest(store, node, &m));
+                    } else {
+                        match staleness(store, node, &parts) {
+                            Some(reasons) => {
+                                entry.state = PlanState::Stale;
+                                entry.reasons = reasons;
+                            }
+                            None => entry.state = PlanState::New,
+                        }
                     }
-                    None => entry.state = PlanState::New,
-                },
+                }
             }
         }
         entries.push(entry);
@@ -603,11 +621,14 @@ pub fn run(
         .lock()
         .map(|r| r.run_id.clone())
         .unwrap_or_default();
+    let place = match &opts.remote {
+        Some(r) => format!("{} (cached in {})", r.url(), store.root().display()),
+        None => store.root().display().to_string(),
+    };
     reporter.event(&format!(
-        "run {run_id}: pipeline `{}`, {} stages, store {}, backend {}",
+        "run {run_id}: pipeline `{}`, {} stages, store {place}, backend {}",
         pipeline.name,
         pipeline.nodes.len(),
-        store.root().display(),
         crate::build::BACKEND
     ));
 
@@ -636,6 +657,7 @@ pub fn run(
         reporter,
         cluster: cluster.as_deref(),
         overrides,
+        remote: opts.remote.as_ref(),
     };
     let env = &env;
     let run_dir = &run;
@@ -779,6 +801,7 @@ pub struct StageJob<'a> {
 pub fn run_stage(
     pipeline: &Pipeline,
     store: &Store,
+    remote: Option<&Remote>,
     job: &StageJob<'_>,
     reporter: &Reporter,
 ) -> Result<(), RunError> {
@@ -807,9 +830,9 @@ pub fn run_stage(
         let fingerprint = parts_of(pipeline, &nodes[i], &finished)?
             .parts
             .fingerprint();
-        match store.lookup(&nodes[i].name, &fingerprint) {
-            Lookup::Valid(m) => finished[i] = Some(Finished::from_manifest(store, &nodes[i], &m)),
-            _ => {
+        match find(store, remote, &nodes[i], &fingerprint, reporter).map_err(RunError::Stage)? {
+            Some(f) => finished[i] = Some(f),
+            None => {
                 return Err(RunError::Usage(format!(
                     "stage `{}` needs `{}`, which is not committed in {}",
                     job.stage,
@@ -829,7 +852,10 @@ pub fn run_stage(
             job.stage, job.fingerprint
         )));
     }
-    if let Lookup::Valid(_) = store.lookup(&node.name, &fingerprint) {
+    if find(store, remote, node, &fingerprint, reporter)
+        .map_err(RunError::Stage)?
+        .is_some()
+    {
         reporter.event(&format!("cached  {}", node.name));
         return Ok(());
     }
@@ -845,6 +871,9 @@ pub fn run_stage(
         writer: &writer,
     };
     let (f, secs) = here.run(resolved, reporter).map_err(RunError::Stage)?;
+    if let Some(r) = remote {
+        publish(r, store, node, &fingerprint, reporter).map_err(RunError::Stage)?;
+    }
     reporter.event(&format!(
         "done    {}  {secs:.1}s  {}",
         node.name,
@@ -863,6 +892,8 @@ struct RunEnv<'a> {
     /// Where stages placed on a cluster go; None when none is.
     cluster: Option<&'a Cluster>,
     overrides: &'a [String],
+    /// The bucket behind `store`, when the store is `s3://`.
+    remote: Option<&'a Remote>,
 }
 
 fn execute(
@@ -880,6 +911,7 @@ fn execute(
         reporter,
         cluster,
         overrides,
+        remote: opts_remote,
     } = *env;
     let node = &pipeline.nodes[i];
     let fail = |e: &dyn std::fmt::Display| Outcome::Failed(e.to_string());
@@ -892,21 +924,10 @@ fn execute(
         Err(e) => return fail(&e),
     };
     let fingerprint = parts.fingerprint();
-    let cached = |lookup: Lookup| -> Result<Option<Finished>, String> {
-        match lookup {
-            Lookup::Valid(m) => Ok(Some(Finished::from_manifest(store, node, &m))),
-            Lookup::Missing => Ok(None),
-            Lookup::Corrupt(reason) => {
-                reporter.warn(&format!(
-                    "artifact {}/{fingerprint} is corrupt and will be recomputed: {reason}",
-                    node.name
-                ));
-                Ok(None)
-            }
-        }
-    };
+    let remote = opts_remote;
+    let cached = || find(store, remote, node, &fingerprint, reporter);
     if mode != Mode::Forced {
-        match cached(store.lookup(&node.name, &fingerprint)) {
+        match cached() {
             Ok(Some(f)) => return Outcome::Cached(f),
             Ok(None) if mode == Mode::CacheOnly => {
                 return Outcome::Failed(format!(
@@ -933,9 +954,28 @@ fn execute(
         Ok(l) => l,
         Err(e) => return fail(&e),
     };
+    // Runs on other machines against the same bucket: one computes, the others wait for
+    // its manifest.
+    let _lease = match remote {
+        Some(r) => {
+            let mut on_wait = |holder: &str| {
+                reporter.event(&format!(
+                    "wait    {}  another writer ({holder}) is computing it in {}",
+                    node.name,
+                    r.url()
+                ))
+            };
+            match r.lease(&node.name, &fingerprint, &mut on_wait) {
+                Ok(Leased::Held(lease)) => Some(lease),
+                Ok(Leased::Published) => None,
+                Err(e) => return fail(&e),
+            }
+        }
+        None => None,
+    };
     // Another run may have finished it while we waited.
     if mode != Mode::Forced
-        && let Ok(Some(f)) = cached(store.lookup(&node.name, &fingerprint))
+        && let Ok(Some(f)) = cached()
     {
         return Outcome::Cached(f);
     }
@@ -945,12 +985,13 @@ fn execute(
         paths: inputs,
         parents,
     };
-    match cluster {
+    let outcome = match cluster {
         Some(executor) if node.placement.executor != ExecutorKind::Local => {
             let job = Job {
                 pipeline,
                 node,
                 store,
+                remote,
                 fingerprint: &fingerprint,
                 fresh: mode == Mode::Forced,
                 run_id,
@@ -958,7 +999,7 @@ fn execute(
                 writer: lock.writer_token(),
                 overrides,
             };
-            submit(executor, &job, on_job, reporter)
+            return submit(executor, &job, on_job, reporter);
         }
         _ => {
             reporter.event(&format!("run     {}  ({})", node.name, node.kind));
@@ -973,9 +1014,83 @@ fn execute(
             };
             match here.run(resolved, reporter) {
                 Ok((f, secs)) => Outcome::Done(f, secs),
-                Err(e) => Outcome::Failed(e),
+                Err(e) => return Outcome::Failed(e),
             }
         }
+    };
+    match remote.map(|r| publish(r, store, node, &fingerprint, reporter)) {
+        Some(Err(e)) => Outcome::Failed(e),
+        _ => outcome,
+    }
+}
+
+/// A node's artifact if the store has it: the local one, else (with a bucket) the bucket's,
+/// fetched into the local store with every digest checked. A corrupt copy, local or in the
+/// bucket, is reported and reads as missing, so the stage is recomputed.
+fn find(
+    store: &Store,
+    remote: Option<&Remote>,
+    node: &StageNode,
+    fingerprint: &str,
+    reporter: &Reporter,
+) -> Result<Option<Finished>, String> {
+    match store.lookup(&node.name, fingerprint) {
+        Lookup::Valid(m) => return Ok(Some(Finished::from_manifest(store, node, &m))),
+        Lookup::Missing => {}
+        Lookup::Corrupt(reason) => reporter.warn(&format!(
+            "artifact {}/{fingerprint} is corrupt and will be recomputed: {reason}",
+            node.name
+        )),
+    }
+    let Some(remote) = remote else {
+        return Ok(None);
+    };
+    match remote
+        .fetch(store, &node.name, fingerprint)
+        .map_err(|e| e.to_string())?
+    {
+        Fetched::Valid => match store.lookup(&node.name, fingerprint) {
+            Lookup::Valid(m) => Ok(Some(Finished::from_manifest(store, node, &m))),
+            _ => Ok(None),
+        },
+        Fetched::Missing => Ok(None),
+        Fetched::Corrupt(reason) => {
+            reporter.warn(&format!(
+                "artifact {}/{fingerprint} in {} is corrupt and will be recomputed: {reason}",
+                node.name,
+                remote.url()
+            ));
+            remote
+                .forget(&node.name, fingerprint)
+                .map_err(|e| e.to_string())?;
+            Ok(None)
+        }
+    }
+}
+
+/// Uploads a freshly committed artifact to the bucket.
+fn publish(
+    remote: &Remote,
+    store: &Store,
+    node: &StageNode,
+    fingerprint: &str,
+    reporter: &Reporter,
+) -> Result<(), String> {
+    match remote.publish(store, &node.name, fingerprint) {
+        Ok(true) => Ok(()),
+        Ok(false) => {
+            reporter.warn(&format!(
+                "stage `{}`: another writer published {fingerprint} to {} first; its copy stands",
+                node.name,
+                remote.url()
+            ));
+            Ok(())
+        }
+        Err(e) => Err(format!(
+            "committed in {} but not published to {}: {e}",
+            store.root().display(),
+            remote.url()
+        )),
     }
 }
 
@@ -1087,6 +1202,7 @@ struct Job<'a> {
     pipeline: &'a Pipeline,
     node: &'a StageNode,
     store: &'a Store,
+    remote: Option<&'a Remote>,
     fingerprint: &'a str,
     fresh: bool,
     run_id: &'a str,
@@ -1119,7 +1235,10 @@ impl Job<'_> {
             "--run-id".to_owned(),
             self.run_id.to_owned(),
             "--store".to_owned(),
-            absolute(self.store.root()).display().to_string(),
+            match self.remote {
+                Some(r) => r.url().to_owned(),
+                None => absolute(self.store.root()).display().to_string(),
+            },
             "--log".to_owned(),
             absolute(self.log_path).display().to_string(),
         ];
@@ -1231,7 +1350,15 @@ fn submit(
         state: end.state.clone(),
     });
     let tails = || format!("{}{}", log_tail(&request.output), log_tail(job.log_path));
-    match job.store.lookup(&node.name, job.fingerprint) {
+    // The job published to the bucket, if there is one: fetch it into the local cache.
+    let lookup = match job.remote {
+        Some(r) => match find(job.store, Some(r), node, job.fingerprint, reporter) {
+            Ok(_) => job.store.lookup(&node.name, job.fingerprint),
+            Err(e) => return Outcome::Failed(e),
+        },
+        None => job.store.lookup(&node.name, job.fingerprint),
+    };
+    match lookup {
         Lookup::Valid(m) => {
             if !end.completed() && end.state != "UNKNOWN" {
                 // Committed, then ended (a cancel or time limit after the commit): the

@@ -295,7 +295,8 @@ pub struct SpecFile {
     /// Seed handed to every stage (part of every fingerprint); a stage may override it.
     #[serde(default)]
     pub seed: u64,
-    /// Artifact store directory, relative to the working directory (default `artifacts`).
+    /// Artifact store: a directory, relative to the working directory (default `artifacts`),
+    /// or `s3://BUCKET/PREFIX` (S3-compatible object storage, cached locally).
     #[serde(default)]
     pub store: Option<String>,
     /// Default parameters per stage kind, merged under each stage's own `params`.

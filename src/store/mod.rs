@@ -21,6 +21,7 @@
 mod checkpoint;
 mod digest;
 mod lock;
+pub mod remote;
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -148,7 +149,7 @@ pub struct Store {
 static UNIQUE: AtomicU64 = AtomicU64::new(0);
 
 /// A name no other writer uses: pid plus a per-process counter.
-fn unique_suffix() -> String {
+pub(crate) fn unique_suffix() -> String {
     format!(
         "{}-{}",
         std::process::id(),

@@ -1,0 +1,513 @@
+//! A store's second tier in object storage (`s3://BUCKET/PREFIX`, through the `object_store`
+//! crate, configured the standard way: `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`,
+//! `AWS_REGION`, `AWS_ENDPOINT` for an S3-compatible server, `AWS_ALLOW_HTTP=true` for one on
+//! plain HTTP). Stages still read and write a local [`Store`], the read-through cache: an
+//! artifact missing there is fetched from the bucket (every file's digest checked before it
+//! is committed locally), and an artifact computed here is published to the bucket.
+//!
+//! Layout under PREFIX, per artifact `STAGE/FINGERPRINT/`:
+//! - `DATA/OUTPUT/...`: the files, under a name (`DATA`) no other writer uses;
+//! - `manifest.json`: `{"data": DATA, "manifest": ...}`, put create-only (`If-None-Match: *`)
+//!   after every file is up, so of two writers exactly one wins, and a reader that finds a
+//!   manifest finds every file it lists;
+//! - `lease`: who computes it now, until when: create-only to take, compare-and-swap on its
+//!   ETag to renew or to take over once expired, so runs on any machines compute each stage once.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use object_store::aws::AmazonS3Builder;
+use object_store::path::Path as Key;
+use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutOptions, UpdateVersion};
+use serde::{Deserialize, Serialize};
+
+use super::{Lookup, Manifest, Store, StoreError};
+
+/// How long a lease lasts without renewal; its holder renews it every third of that.
+const LEASE: Duration = Duration::from_secs(30);
+
+#[derive(Debug, thiserror::Error)]
+pub enum RemoteError {
+    #[error("{url}: {message}")]
+    Url { url: String, message: String },
+    #[error("{url}/{key}: {source}")]
+    Object {
+        url: String,
+        key: String,
+        #[source]
+        source: object_store::Error,
+    },
+    #[error("{url}/{key}: {message}")]
+    Invalid {
+        url: String,
+        key: String,
+        message: String,
+    },
+    #[error(transparent)]
+    Local(#[from] StoreError),
+}
+
+type Result<T, E = RemoteError> = std::result::Result<T, E>;
+
+/// What the bucket's `manifest.json` holds.
+#[derive(Serialize, Deserialize)]
+struct Published {
+    /// The directory under `STAGE/FINGERPRINT/` that holds the files.
+    data: String,
+    manifest: Manifest,
+}
+
+#[derive(Serialize, Deserialize)]
+struct LeaseBody {
+    holder: String,
+    expires_unix_ms: u64,
+}
+
+/// What [`Remote::fetch`] found.
+#[derive(Debug, PartialEq)]
+pub enum Fetched {
+    /// Now committed in the local store, every digest checked.
+    Valid,
+    /// The bucket has no such artifact.
+    Missing,
+    /// The bucket's copy does not match its manifest (which file, how); it is recomputed.
+    Corrupt(String),
+}
+
+/// What [`Remote::lease`] got.
+pub enum Leased {
+    /// This run computes the artifact; dropping the lease releases it.
+    Held(Lease),
+    /// Another writer published it while we waited.
+    Published,
+}
+
+struct Inner {
+    objects: Box<dyn ObjectStore>,
+    runtime: tokio::runtime::Runtime,
+    url: String,
+    prefix: String,
+}
+
+impl Inner {
+    fn key(&self, rel: &str) -> Key {
+        Key::from(format!("{}{rel}", self.prefix))
+    }
+
+    fn object_err(&self, rel: &str, source: object_store::Error) -> RemoteError {
+        RemoteError::Object {
+            url: self.url.clone(),
+            key: rel.to_owned(),
+            source,
+        }
+    }
+
+    /// An object's bytes and ETag; None when there is none.
+    fn get(&self, rel: &str) -> Result<Option<(Vec<u8>, Option<String>)>> {
+        let key = self.key(rel);
+        let got = self.runtime.block_on(async {
+            let result = self.objects.get(&key).await?;
+            let e_tag = result.meta.e_tag.clone();
+            let bytes = result.bytes().await?;
+            Ok::<_, object_store::Error>((bytes.to_vec(), e_tag))
+        });
+        match got {
+            Ok(x) => Ok(Some(x)),
+            Err(object_store::Error::NotFound { .. }) => Ok(None),
+            Err(e) => Err(self.object_err(rel, e)),
+        }
+    }
+
+    /// Puts an object; `Ok(None)` when `mode`'s precondition failed (it exists, or changed).
+    fn put(&self, rel: &str, bytes: Vec<u8>, mode: PutMode) -> Result<Option<Option<String>>> {
+        let key = self.key(rel);
+        let opts = PutOptions {
+            mode,
+            ..PutOptions::default()
+        };
+        match self
+            .runtime
+            .block_on(self.objects.put_opts(&key, bytes.into(), opts))
+        {
+            Ok(r) => Ok(Some(r.e_tag)),
+            Err(
+                object_store::Error::AlreadyExists { .. }
+                | object_store::Error::Precondition { .. },
+            ) => Ok(None),
+            Err(e) => Err(self.object_err(rel, e)),
+        }
+    }
+
+    fn delete(&self, rel: &str) -> Result<()> {
+        match self.runtime.block_on(self.objects.delete(&self.key(rel))) {
+            Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+            Err(e) => Err(self.object_err(rel, e)),
+        }
+    }
+}
+
+/// The bucket side of a store. Cheap to share between threads.
+#[derive(Clone)]
+pub struct Remote {
+    inner: Arc<Inner>,
+    /// Names this process's uploads and leases.
+    writer: String,
+}
+
+impl std::fmt::Debug for Remote {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Remote({})", self.inner.url)
+    }
+}
+
+/// Whether a store argument names object storage rather than a directory.
+pub fn is_remote(store: &str) -> bool {
+    store.starts_with("s3://")
+}
+
+fn now_ms() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+impl Remote {
+    /// Opens `s3://BUCKET/PREFIX` with credentials and endpoint from the environment.
+    pub fn open(url: &str) -> Result<Remote> {
+        let bad = |message: String| RemoteError::Url {
+            url: url.to_owned(),
+            message,
+        };
+        let rest = url
+            .strip_prefix("s3://")
+            .ok_or_else(|| bad("not an s3:// URL".into()))?;
+        let (bucket, prefix) = rest.split_once('/').unwrap_or((rest, ""));
+        if bucket.is_empty() {
+            return Err(bad("names no bucket (s3://BUCKET/PREFIX)".into()));
+        }
+        let prefix = prefix.trim_matches('/');
+        let objects = AmazonS3Builder::from_env()
+            .with_bucket_name(bucket)
+            .build()
+            .map_err(|e| bad(e.to_string()))?;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| bad(format!("cannot start the I/O runtime: {e}")))?;
+        Ok(Remote {
+            inner: Arc::new(Inner {
+                objects: Box::new(objects),
+                runtime,
+                url: format!("s3://{bucket}/{prefix}")
+                    .trim_end_matches('/')
+                    .to_owned(),
+                prefix: if prefix.is_empty() {
+                    String::new()
+                } else {
+                    format!("{prefix}/")
+                },
+            }),
+            // Host, pid and a per-process counter.
+            writer: format!(
+                "{}-{}",
+                gethostname::gethostname().to_string_lossy(),
+                super::unique_suffix()
+            ),
+        })
+    }
+
+    pub fn url(&self) -> &str {
+        &self.inner.url
+    }
+
+    /// The local read-through cache for this bucket and prefix: `$FLYWHEEL_CACHE/s3/...`, or
+    /// the user's cache directory (`$XDG_CACHE_HOME` or `~/.cache`) under `flywheel/s3/...`.
+    pub fn cache_dir(&self) -> PathBuf {
+        let base = std::env::var_os("FLYWHEEL_CACHE")
+            .map(PathBuf::from)
+            .or_else(|| {
+                std::env::var_os("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("flywheel"))
+            })
+            .or_else(|| std::env::var_os("HOME").map(|d| PathBuf::from(d).join(".cache/flywheel")))
+            .unwrap_or_else(|| PathBuf::from(".flywheel-cache"));
+        let path = self.inner.url.trim_start_matches("s3://");
+        base.join("s3").join(path)
+    }
+
+    fn manifest_key(stage: &str, fingerprint: &str) -> String {
+        format!("{stage}/{fingerprint}/manifest.json")
+    }
+
+    /// Whether the bucket holds a published artifact (its manifest; nothing is downloaded).
+    pub fn has(&self, stage: &str, fingerprint: &str) -> Result<bool> {
+        let key = self.inner.key(&Self::manifest_key(stage, fingerprint));
+        match self.inner.runtime.block_on(self.inner.objects.head(&key)) {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::NotFound { .. }) => Ok(false),
+            Err(e) => Err(self
+                .inner
+                .object_err(&Self::manifest_key(stage, fingerprint), e)),
+        }
+    }
+
+    /// The manifest of the bucket's artifact, if there is one (nothing else is downloaded).
+    pub fn manifest(&self, stage: &str, fingerprint: &str) -> Result<Option<Manifest>> {
+        let key = Self::manifest_key(stage, fingerprint);
+        let Some((bytes, _)) = self.inner.get(&key)? else {
+            return Ok(None);
+        };
+        let published: Published =
+            serde_json::from_slice(&bytes).map_err(|e| RemoteError::Invalid {
+                url: self.inner.url.clone(),
+                key,
+                message: format!("not a flywheel manifest: {e}"),
+            })?;
+        Ok(Some(published.manifest))
+    }
+
+    /// Where the bucket keeps an artifact, for display.
+    pub fn artifact_url(&self, stage: &str, fingerprint: &str) -> String {
+        format!("{}/{stage}/{fingerprint}", self.inner.url)
+    }
+
+    /// Brings the bucket's artifact into the local store, checking every file's digest
+    /// before it is committed there.
+    pub fn fetch(&self, local: &Store, stage: &str, fingerprint: &str) -> Result<Fetched> {
+        let key = Self::manifest_key(stage, fingerprint);
+        let Some((bytes, _)) = self.inner.get(&key)? else {
+            return Ok(Fetched::Missing);
+        };
+        let published: Published =
+            serde_json::from_slice(&bytes).map_err(|e| RemoteError::Invalid {
+                url: self.inner.url.clone(),
+                key: key.clone(),
+                message: format!("not a flywheel manifest: {e}"),
+            })?;
+        let manifest = published.manifest;
+        if manifest.fingerprint != fingerprint || manifest.stage != stage {
+            return Ok(Fetched::Corrupt(format!(
+                "{key} describes {}/{}",
+                manifest.stage, manifest.fingerprint
+            )));
+        }
+        let staging = local.begin(stage, fingerprint)?;
+        let result = (|| -> Result<Option<String>> {
+            for entry in manifest.outputs.values() {
+                for file in &entry.files {
+                    if file.path.split('/').any(|p| p == ".." || p.is_empty()) {
+                        return Ok(Some(format!("{key} lists the path `{}`", file.path)));
+                    }
+                    let rel = format!("{stage}/{fingerprint}/{}/{}", published.data, file.path);
+                    let Some((bytes, _)) = self.inner.get(&rel)? else {
+                        return Ok(Some(format!("{rel} is missing")));
+                    };
+                    let path = staging.dir.join(&file.path);
+                    if let Some(parent) = path.parent() {
+                        std::fs::create_dir_all(parent).map_err(|e| StoreError::io(parent, e))?;
+                    }
+                    std::fs::write(&path, &bytes).map_err(|e| StoreError::io(&path, e))?;
+                }
+            }
+            let names: Vec<String> = manifest.outputs.keys().cloned().collect();
+            let found = local.digest_staged(&staging, &names)?;
+            for (name, entry) in &manifest.outputs {
+                let Some(got) = found.get(name) else {
+                    return Ok(Some(format!("output `{name}` is missing")));
+                };
+                for (want, have) in entry.files.iter().zip(&got.files) {
+                    if want.path != have.path || want.digest != have.digest {
+                        return Ok(Some(format!(
+                            "{}/{}/{}/{}: digest {} where the manifest says {}",
+                            stage, fingerprint, published.data, want.path, have.digest, want.digest
+                        )));
+                    }
+                }
+                if entry.files.len() != got.files.len() || entry.digest != got.digest {
+                    return Ok(Some(format!("output `{name}` does not match its manifest")));
+                }
+            }
+            Ok(None)
+        })();
+        match result {
+            Ok(None) => {
+                local.commit(staging, &manifest)?;
+                match local.lookup(stage, fingerprint) {
+                    Lookup::Valid(_) => Ok(Fetched::Valid),
+                    Lookup::Corrupt(reason) => Ok(Fetched::Corrupt(reason)),
+                    Lookup::Missing => Ok(Fetched::Missing),
+                }
+            }
+            Ok(Some(reason)) => {
+                local.abort(staging);
+                Ok(Fetched::Corrupt(reason))
+            }
+            Err(e) => {
+                local.abort(staging);
+                Err(e)
+            }
+        }
+    }
+
+    /// Uploads a locally committed artifact: its files under a name of this writer's, then
+    /// the manifest, create-only. Returns false when another writer's manifest was there
+    /// first (theirs stands; ours is left for `gc`).
+    pub fn publish(&self, local: &Store, stage: &str, fingerprint: &str) -> Result<bool> {
+        let Lookup::Valid(manifest) = local.lookup(stage, fingerprint) else {
+            return Err(RemoteError::Invalid {
+                url: self.inner.url.clone(),
+                key: Self::manifest_key(stage, fingerprint),
+                message: "the local artifact to publish is not valid".into(),
+            });
+        };
+        let dir = local.artifact_dir(stage, fingerprint);
+        for entry in manifest.outputs.values() {
+            for file in &entry.files {
+                let path = dir.join(&file.path);
+                let bytes = std::fs::read(&path).map_err(|e| StoreError::io(&path, e))?;
+                let rel = format!("{stage}/{fingerprint}/{}/{}", self.writer, file.path);
+                self.inner.put(&rel, bytes, PutMode::Overwrite)?;
+            }
+        }
+        let body = serde_json::to_vec_pretty(&Published {
+            data: self.writer.clone(),
+            manifest: *manifest,
+        })
+        .map_err(|e| RemoteError::Invalid {
+            url: self.inner.url.clone(),
+            key: Self::manifest_key(stage, fingerprint),
+            message: e.to_string(),
+        })?;
+        Ok(self
+            .inner
+            .put(
+                &Self::manifest_key(stage, fingerprint),
+                body,
+                PutMode::Create,
+            )?
+            .is_some())
+    }
+
+    /// Deletes the bucket's manifest of an artifact found corrupt, so that the recomputed
+    /// one can be published in its place.
+    pub fn forget(&self, stage: &str, fingerprint: &str) -> Result<()> {
+        self.inner.delete(&Self::manifest_key(stage, fingerprint))
+    }
+
+    /// Takes the artifact's lease, waiting while another live writer holds it (`on_wait` is
+    /// told the holder once) and taking over one that expired. Returns `Published` when the
+    /// artifact appeared while waiting.
+    pub fn lease(
+        &self,
+        stage: &str,
+        fingerprint: &str,
+        on_wait: &mut dyn FnMut(&str),
+    ) -> Result<Leased> {
+        let rel = format!("{stage}/{fingerprint}/lease");
+        let body = |writer: &str| {
+            serde_json::to_vec(&LeaseBody {
+                holder: writer.to_owned(),
+                expires_unix_ms: now_ms() + LEASE.as_millis() as u64,
+            })
+            .unwrap_or_default()
+        };
+        let mut told = false;
+        loop {
+            if let Some(e_tag) = self.inner.put(&rel, body(&self.writer), PutMode::Create)? {
+                return Ok(Leased::Held(Lease::start(self, rel, e_tag)));
+            }
+            if self.has(stage, fingerprint)? {
+                return Ok(Leased::Published);
+            }
+            if let Some((bytes, e_tag)) = self.inner.get(&rel)? {
+                let held: Option<LeaseBody> = serde_json::from_slice(&bytes).ok();
+                let expired = held.as_ref().is_none_or(|h| h.expires_unix_ms < now_ms());
+                if expired {
+                    let mode = PutMode::Update(UpdateVersion {
+                        e_tag: e_tag.clone(),
+                        version: None,
+                    });
+                    if let Some(e_tag) = self.inner.put(&rel, body(&self.writer), mode)? {
+                        return Ok(Leased::Held(Lease::start(self, rel, e_tag)));
+                    }
+                } else if !told {
+                    on_wait(held.as_ref().map_or("?", |h| h.holder.as_str()));
+                    told = true;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+}
+
+/// A held lease, renewed by a thread until dropped; dropping it deletes the lease object.
+pub struct Lease {
+    remote: Remote,
+    rel: String,
+    stop: Arc<AtomicBool>,
+    renewer: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Lease {
+    fn start(remote: &Remote, rel: String, e_tag: Option<String>) -> Lease {
+        let stop = Arc::new(AtomicBool::new(false));
+        let renewer = {
+            let (remote, rel, stop) = (remote.clone(), rel.clone(), Arc::clone(&stop));
+            std::thread::spawn(move || {
+                let mut e_tag = e_tag;
+                let step = Duration::from_millis(200);
+                let mut waited = Duration::ZERO;
+                while !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(step);
+                    waited += step;
+                    if waited < LEASE / 3 {
+                        continue;
+                    }
+                    waited = Duration::ZERO;
+                    let body = serde_json::to_vec(&LeaseBody {
+                        holder: remote.writer.clone(),
+                        expires_unix_ms: now_ms() + LEASE.as_millis() as u64,
+                    })
+                    .unwrap_or_default();
+                    let mode = PutMode::Update(UpdateVersion {
+                        e_tag: e_tag.clone(),
+                        version: None,
+                    });
+                    match remote.inner.put(&rel, body, mode) {
+                        Ok(Some(tag)) => e_tag = tag,
+                        // Taken over (we were presumed dead) or unreachable: stop renewing;
+                        // the artifact's manifest stays create-only whoever finishes first.
+                        _ => break,
+                    }
+                }
+            })
+        };
+        Lease {
+            remote: remote.clone(),
+            rel,
+            stop,
+            renewer: Some(renewer),
+        }
+    }
+}
+
+impl Drop for Lease {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.renewer.take() {
+            let _ = t.join();
+        }
+        let _ = self.remote.inner.delete(&self.rel);
+    }
+}
+
+/// Where a store argument points: a local directory, or a bucket with its local cache.
+pub fn local_root(store: &str) -> Result<(PathBuf, Option<Remote>)> {
+    if is_remote(store) {
+        let remote = Remote::open(store)?;
+        Ok((remote.cache_dir(), Some(remote)))
+    } else {
+        Ok((Path::new(store).to_path_buf(), None))
+    }
+}
