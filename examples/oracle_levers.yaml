@@ -78,6 +78,23 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
     params: {dynamics: simulator, algorithm: grpo, starts: 16, group: 4}
+  # The two settings that do move it: the KL weight and the number of iterations.
+  oracle_it120:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, iterations: 120}
+  oracle_kl01_it60:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, iterations: 60, kl_coef: 0.1}
+  oracle_kl0_it60:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, iterations: 60, kl_coef: 0.0}
+  oracle_kl0_it120:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, iterations: 120, kl_coef: 0.0}
   oracle_big:
     kind: refine
     inputs: {policy: bc_big.policy, data: collect.data}
@@ -98,6 +115,10 @@ stages:
       oracle_grpo: oracle_grpo.policy
       oracle_grpo16: oracle_grpo16.policy
       oracle_big: oracle_big.policy
+      oracle_it120: oracle_it120.policy
+      oracle_kl01_it60: oracle_kl01_it60.policy
+      oracle_kl0_it60: oracle_kl0_it60.policy
+      oracle_kl0_it120: oracle_kl0_it120.policy
   # The same policies acting with sampled actions (what PPO optimises) instead of the mean.
   evaluate_explore:
     kind: evaluate
