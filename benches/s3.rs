@@ -38,11 +38,6 @@ fn flywheel(dir: &Path, cache: &str, args: &[&str]) -> f64 {
     start.elapsed().as_secs_f64()
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 fn main() {
     let dir = tempfile::tempdir().expect("temp dir");
     let data = dir.path().join("weed");
@@ -111,7 +106,12 @@ fn main() {
     }
     let _ = server.kill();
     let _ = server.wait();
-    let (l, u, f, c) = (median(local), median(upload), median(fetch), median(copy));
+    let (l, u, f, c) = (
+        support::median(local),
+        support::median(upload),
+        support::median(fetch),
+        support::median(copy),
+    );
     println!("| 64 MB artifact | local disk | S3 (SeaweedFS, loopback) |");
     println!("|---|---|---|");
     println!(

@@ -6,6 +6,9 @@
 //!
 //! `cargo bench --bench slurm`.
 
+#[path = "../tests/support/mod.rs"]
+mod support;
+
 use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
@@ -50,11 +53,6 @@ fn run(dir: &Path, store: &str, executor: &str) -> f64 {
     start.elapsed().as_secs_f64()
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 fn main() {
     let start = Command::new("bash")
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/slurm/start.sh"))
@@ -74,7 +72,7 @@ fn main() {
             local.push(run(dir.path(), "local", "local"));
             slurm.push(run(dir.path(), "slurm", "slurm"));
         }
-        let (l, s) = (median(local), median(slurm));
+        let (l, s) = (support::median(local), support::median(slurm));
         println!(
             "| {poll} | {l:.2} s | {s:.2} s | {:.2} s |",
             (s - l) / STAGES as f64

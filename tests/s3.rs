@@ -139,35 +139,6 @@ fn counts(said: &str) -> (usize, usize) {
     (number(" done"), number(" cached"))
 }
 
-/// Every committed artifact under a store directory: (stage, fingerprint, output digests).
-fn artifacts(store: &Path) -> Vec<(String, String, String)> {
-    let mut all = Vec::new();
-    for stage in std::fs::read_dir(store).unwrap().flatten() {
-        let name = stage.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') || name == "runs" {
-            continue;
-        }
-        for artifact in std::fs::read_dir(stage.path()).unwrap().flatten() {
-            if let Ok(bytes) = std::fs::read(artifact.path().join("manifest.json")) {
-                let m: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
-                let digests: Vec<String> = m["outputs"]
-                    .as_object()
-                    .unwrap()
-                    .iter()
-                    .map(|(k, v)| format!("{k}={}", v["digest"].as_str().unwrap()))
-                    .collect();
-                all.push((
-                    name.clone(),
-                    m["fingerprint"].as_str().unwrap().to_owned(),
-                    digests.join(","),
-                ));
-            }
-        }
-    }
-    all.sort();
-    all
-}
-
 fn cache_of(dir: &Path, cache: &str, prefix: &str) -> std::path::PathBuf {
     dir.join(cache).join("s3").join(BUCKET).join(prefix)
 }
@@ -181,9 +152,9 @@ fn the_smoke_pipeline_through_a_bucket_gives_the_local_artifacts_and_a_fresh_cac
     assert_eq!(counts(&text(&out)), (16, 0));
     let out = run(dir.path(), "a", &["run", SMOKE, "--store", "local", "-q"]);
     assert!(out.status.success(), "{}", text(&out));
-    let bucket = artifacts(&cache_of(dir.path(), "a", "smoke"));
+    let bucket = support::committed(&cache_of(dir.path(), "a", "smoke"));
     assert_eq!(bucket.len(), 16);
-    assert_eq!(bucket, artifacts(&dir.path().join("local")));
+    assert_eq!(bucket, support::committed(&dir.path().join("local")));
 
     // Another machine (a fresh cache): the plan finds every stage in the bucket without
     // downloading it, and the run fetches them all, digests checked, computing nothing.
@@ -205,7 +176,10 @@ fn the_smoke_pipeline_through_a_bucket_gives_the_local_artifacts_and_a_fresh_cac
     let out = run(dir.path(), "b", &["run", SMOKE, "--store", &store]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(counts(&text(&out)), (0, 16));
-    assert_eq!(artifacts(&cache_of(dir.path(), "b", "smoke")), bucket);
+    assert_eq!(
+        support::committed(&cache_of(dir.path(), "b", "smoke")),
+        bucket
+    );
 
     // The bucket holds one manifest per artifact and no lease once the runs are over.
     let listed = boto(&format!(
@@ -248,8 +222,8 @@ fn a_corrupted_object_is_detected_and_recomputed() {
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(counts(&text(&out)), (0, 16));
     assert_eq!(
-        artifacts(&cache_of(dir.path(), "c", "damaged")),
-        artifacts(&cache_of(dir.path(), "a", "damaged"))
+        support::committed(&cache_of(dir.path(), "c", "damaged")),
+        support::committed(&cache_of(dir.path(), "a", "damaged"))
     );
 }
 
@@ -283,8 +257,8 @@ fn two_runs_against_one_bucket_compute_each_stage_once() {
         text(&b)
     );
     assert_eq!(
-        artifacts(&cache_of(dir.path(), "a", "twice")),
-        artifacts(&cache_of(dir.path(), "b", "twice"))
+        support::committed(&cache_of(dir.path(), "a", "twice")),
+        support::committed(&cache_of(dir.path(), "b", "twice"))
     );
 }
 

@@ -10,6 +10,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+mod support;
+
 const START: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/slurm/start.sh");
 const SMOKE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/pipelines/smoke.yaml");
 
@@ -53,40 +55,6 @@ fn text(out: &Output) -> String {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     )
-}
-
-/// One committed artifact: stage name, fingerprint, (output, digest) pairs.
-type Artifact = (String, String, Vec<(String, String)>);
-
-/// Every committed artifact of a store, from the manifests, sorted.
-fn artifacts(store: &Path) -> Vec<Artifact> {
-    let mut all = Vec::new();
-    for stage in std::fs::read_dir(store).unwrap().flatten() {
-        let name = stage.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') || name == "runs" {
-            continue;
-        }
-        for artifact in std::fs::read_dir(stage.path()).unwrap().flatten() {
-            let Ok(bytes) = std::fs::read(artifact.path().join("manifest.json")) else {
-                continue;
-            };
-            let m: Value = serde_json::from_slice(&bytes).unwrap();
-            let mut outputs: Vec<(String, String)> = m["outputs"]
-                .as_object()
-                .unwrap()
-                .iter()
-                .map(|(k, v)| (k.clone(), v["digest"].as_str().unwrap().to_owned()))
-                .collect();
-            outputs.sort();
-            all.push((
-                name.clone(),
-                m["fingerprint"].as_str().unwrap().to_owned(),
-                outputs,
-            ));
-        }
-    }
-    all.sort();
-    all
 }
 
 fn status(dir: &Path, store: &str) -> Value {
@@ -162,8 +130,8 @@ fn the_smoke_pipeline_on_slurm_gives_the_local_artifacts() {
     let out = run(dir.path(), &["run", SMOKE, "--store", "local", "-q"]);
     assert!(out.status.success(), "{}", text(&out));
     let (cluster, local) = (
-        artifacts(&dir.path().join("cluster")),
-        artifacts(&dir.path().join("local")),
+        support::committed(&dir.path().join("cluster")),
+        support::committed(&dir.path().join("local")),
     );
     assert_eq!(cluster.len(), record["stages"].as_array().unwrap().len());
     assert_eq!(
@@ -236,8 +204,8 @@ fn a_cancelled_job_fails_its_stage_and_the_next_run_resumes_it() {
     );
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(
-        artifacts(&dir.path().join("s")),
-        artifacts(&dir.path().join("l"))
+        support::committed(&dir.path().join("s")),
+        support::committed(&dir.path().join("l"))
     );
 }
 

@@ -1,4 +1,5 @@
-//! What the integration tests share: the Python that runs the independent readers and writers
+//! What the integration tests (and benches) share: the committed artifacts of a store as
+//! their manifests list them, a median, and the Python that runs the independent readers and writers
 //! of `tests/python/requirements.txt` (pyarrow, mcap, the `rerun` CLI, ...), set up by the
 //! tests themselves so that `cargo test --release` works on a fresh clone.
 //!
@@ -144,4 +145,44 @@ fn last_line(bytes: &[u8]) -> String {
         .unwrap_or("")
         .trim()
         .to_owned()
+}
+
+/// One committed artifact: stage name, fingerprint, (output, digest) pairs.
+pub type Artifact = (String, String, Vec<(String, String)>);
+
+/// Every committed artifact of a store, from the manifests, sorted.
+pub fn committed(store: &Path) -> Vec<Artifact> {
+    let mut all = Vec::new();
+    for stage in std::fs::read_dir(store).unwrap().flatten() {
+        let name = stage.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') || name == "runs" {
+            continue;
+        }
+        for artifact in std::fs::read_dir(stage.path()).unwrap().flatten() {
+            let Ok(bytes) = std::fs::read(artifact.path().join("manifest.json")) else {
+                continue;
+            };
+            let m: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+            let mut outputs: Vec<(String, String)> = m["outputs"]
+                .as_object()
+                .unwrap()
+                .iter()
+                .map(|(k, v)| (k.clone(), v["digest"].as_str().unwrap().to_owned()))
+                .collect();
+            outputs.sort();
+            all.push((
+                name.clone(),
+                m["fingerprint"].as_str().unwrap().to_owned(),
+                outputs,
+            ));
+        }
+    }
+    all.sort();
+    all
+}
+
+/// The middle value (the upper one of an even count).
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
