@@ -394,11 +394,11 @@ pub struct JobRecord {
 }
 
 impl StageRecord {
-    fn job_event(&mut self, event: &JobEvent) {
+    fn job_event(&mut self, executor: &str, event: &JobEvent) {
         match event {
             JobEvent::Submitted { id } => {
                 self.job = Some(JobRecord {
-                    executor: "slurm".into(),
+                    executor: executor.to_owned(),
                     id: id.clone(),
                     state: "SUBMITTED".into(),
                 });
@@ -703,7 +703,8 @@ pub fn run(
                 let mode = modes[i];
                 scope.spawn(move || {
                     let on_job = |event: &JobEvent| {
-                        let _ = run_dir.update(|r| r.stages[i].job_event(event));
+                        let executor = env.cluster.map_or("", |c| c.executor.name());
+                        let _ = run_dir.update(|r| r.stages[i].job_event(executor, event));
                     };
                     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         execute(env, i, &parents, mode, &log, &on_job)
