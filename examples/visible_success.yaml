@@ -184,3 +184,16 @@ stages:
       members_kl01: members_kl01.policy
       oracle_kl03: oracle_kl03.policy
       oracle_kl01: oracle_kl01.policy
+
+  # No anchor, twice the iterations: the oracle's best setting (docs/results/oracle_levers.md:
+  # 87.0% with perfect dynamics), with push.yaml's judge.
+  members_kl0_it60:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
+    params: {judge: state, kl_coef: 0.0, iterations: 60}
+  evaluate_kl0_it60:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      members_kl03: members_kl03.policy
+      members_kl0_it60: members_kl0_it60.policy
