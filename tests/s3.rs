@@ -289,3 +289,48 @@ fn a_bucket_that_cannot_be_reached_fails_the_stage_naming_it_and_a_bad_url_is_re
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(text(&out).contains("names no bucket"), "{}", text(&out));
 }
+
+#[test]
+fn gc_of_a_bucket_keeps_what_a_pipeline_uses_and_deletes_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = format!("s3://{BUCKET}/gc");
+    let yaml = |text: &str| {
+        format!(
+            "name: g\nstages:\n  a: {{kind: echo, params: {{text: {text}}}}}\n  b:\n    kind: concat\n    inputs: {{m: a.out}}\n"
+        )
+    };
+    std::fs::write(dir.path().join("old.yaml"), yaml("old")).unwrap();
+    std::fs::write(dir.path().join("new.yaml"), yaml("new")).unwrap();
+    for p in ["old.yaml", "new.yaml"] {
+        let out = run(dir.path(), "a", &["run", p, "--store", &store, "-q"]);
+        assert!(out.status.success(), "{}", text(&out));
+    }
+    let manifests = || {
+        let out = boto(&format!(
+            "print(sum(o['Key'].endswith('/manifest.json') for o in s3.list_objects_v2(Bucket='{BUCKET}', Prefix='gc/').get('Contents', [])))"
+        ));
+        assert!(out.status.success(), "{}", text(&out));
+        String::from_utf8_lossy(&out.stdout)
+            .trim()
+            .parse::<usize>()
+            .unwrap()
+    };
+    assert_eq!(manifests(), 4);
+    // A fresh cache (another machine, no run of its own): only new.yaml's two artifacts stay.
+    let out = run(
+        dir.path(),
+        "b",
+        &["gc", "new.yaml", "--store", &store, "--dry-run", "--json"],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let said: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(said["artifacts"], 2, "{said}");
+    assert_eq!(manifests(), 4, "a dry run deleted something");
+    let out = run(dir.path(), "b", &["gc", "new.yaml", "--store", &store]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("removed 2 artifacts"), "{}", text(&out));
+    assert_eq!(manifests(), 2);
+    let out = run(dir.path(), "c", &["run", "new.yaml", "--store", &store]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(counts(&text(&out)), (0, 2));
+}

@@ -753,6 +753,109 @@ fn status(store: &Path, json: bool) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `gc --store s3://...`: deletes the bucket's artifacts that none of the pipelines (nor this
+/// machine's last run) uses, and the data of writers that lost a race; an artifact a live
+/// lease says is being computed is left alone. The local cache is a store of its own
+/// (`gc --store CACHE_DIR`).
+fn gc_bucket(
+    registry: &Registry,
+    pipelines: &[PathBuf],
+    store: &Path,
+    dry_run: bool,
+    json: bool,
+) -> Result<ExitCode> {
+    let mut keep: HashSet<(String, String)> = HashSet::new();
+    let mut bucket: Option<(Store, Remote)> = None;
+    for path in pipelines {
+        let (pipeline, local, remote) =
+            load_with_remote(registry, path, &[], Some(store), Access::Read)?;
+        let Some(remote) = remote else { continue };
+        let opts = RunOptions {
+            remote: Some(remote.clone()),
+            ..RunOptions::default()
+        };
+        for e in runner::plan(&pipeline, &local, &opts)? {
+            if let Some(fp) = e.fingerprint {
+                keep.insert((e.name, fp));
+            }
+        }
+        bucket = Some((local, remote));
+    }
+    let (local, remote) = match bucket {
+        Some(b) => b,
+        None => {
+            let (root, remote) = open_remote(store)?;
+            let remote = remote.ok_or_else(|| anyhow!("{} is not a bucket", store.display()))?;
+            (open_store(&root, Access::Read)?, remote)
+        }
+    };
+    if let Some(last) = runner::last_run(&local) {
+        for s in last.stages {
+            if let Some(fp) = s.fingerprint {
+                keep.insert((s.name, fp));
+            }
+        }
+    }
+    let verb = if dry_run { "would remove" } else { "removed" };
+    let (mut count, mut bytes, mut removed) = (0usize, 0u64, Vec::<String>::new());
+    for artifact in remote.artifacts()? {
+        if artifact.leased {
+            continue;
+        }
+        let kept = keep.contains(&(artifact.stage.clone(), artifact.fingerprint.clone()));
+        let doomed: Vec<&(String, u64)> = match (&artifact.published, kept) {
+            (_, false) => artifact.objects.iter().collect(),
+            // Kept: only the files of writers whose manifest lost the race, and leases.
+            (Some(data), true) => {
+                let ours = format!("{}/{}/{data}/", artifact.stage, artifact.fingerprint);
+                artifact
+                    .objects
+                    .iter()
+                    .filter(|(k, _)| !k.starts_with(&ours) && !k.ends_with("/manifest.json"))
+                    .collect()
+            }
+            (None, true) => Vec::new(),
+        };
+        if doomed.is_empty() {
+            continue;
+        }
+        if !kept {
+            count += 1;
+        }
+        bytes += doomed.iter().map(|(_, size)| size).sum::<u64>();
+        let keys: Vec<String> = doomed.iter().map(|(k, _)| k.clone()).collect();
+        let place = format!(
+            "{}{}",
+            remote.artifact_url(&artifact.stage, &artifact.fingerprint),
+            if kept { " (a lost writer's files)" } else { "" }
+        );
+        if !json {
+            println!("{verb} {place}");
+        }
+        removed.push(place);
+        if !dry_run {
+            remote.delete(&keys)?;
+        }
+    }
+    if json {
+        let result = serde_json::json!({
+            "store": remote.url(),
+            "dry_run": dry_run,
+            "artifacts": count,
+            "bytes": bytes,
+            "paths": removed,
+        });
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        println!(
+            "{verb} {count} artifacts ({:.1} MB) from {}",
+            bytes as f64 / 1e6,
+            remote.url()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn gc(
     registry: &Registry,
     pipelines: Vec<PathBuf>,
@@ -780,11 +883,7 @@ fn gc(
     if let Some(s) = &store
         && remote::is_remote(&s.to_string_lossy())
     {
-        return Err(Usage(format!(
-            "gc of a bucket ({}) is not supported yet; `gc --store DIR` cleans its local cache",
-            s.display()
-        ))
-        .into());
+        return gc_bucket(registry, &pipelines, s, dry_run, json);
     }
     let mut store_root: Option<PathBuf> = store.clone();
     for path in &pipelines {

@@ -441,6 +441,70 @@ impl Remote {
     }
 }
 
+/// What `gc` found of one artifact in the bucket.
+#[derive(Debug, Default)]
+pub struct BucketArtifact {
+    pub stage: String,
+    pub fingerprint: String,
+    /// Every object under `STAGE/FINGERPRINT/`, with its size.
+    pub objects: Vec<(String, u64)>,
+    /// The data directory its manifest names; None without a manifest.
+    pub published: Option<String>,
+    /// A lease that has not expired: a writer is computing it now.
+    pub leased: bool,
+}
+
+impl Remote {
+    /// Every artifact the bucket holds under the prefix (published or not), for `gc`.
+    pub fn artifacts(&self) -> Result<Vec<BucketArtifact>> {
+        use futures::TryStreamExt;
+        let inner = &self.inner;
+        let root =
+            (!inner.prefix.is_empty()).then(|| Key::from(inner.prefix.trim_end_matches('/')));
+        let listed: Vec<object_store::ObjectMeta> = inner
+            .runtime
+            .block_on(inner.objects.list(root.as_ref()).try_collect())
+            .map_err(|e| inner.object_err("", e))?;
+        let mut found: std::collections::BTreeMap<(String, String), BucketArtifact> =
+            std::collections::BTreeMap::new();
+        for meta in listed {
+            let key = meta.location.to_string();
+            let rel = key.strip_prefix(&inner.prefix).unwrap_or(&key);
+            let mut parts = rel.splitn(3, '/');
+            let (Some(stage), Some(fp), Some(rest)) = (parts.next(), parts.next(), parts.next())
+            else {
+                continue;
+            };
+            let entry = found
+                .entry((stage.to_owned(), fp.to_owned()))
+                .or_insert_with(|| BucketArtifact {
+                    stage: stage.to_owned(),
+                    fingerprint: fp.to_owned(),
+                    ..BucketArtifact::default()
+                });
+            entry.objects.push((rel.to_owned(), meta.size));
+            if rest == "lease" {
+                let held: Option<LeaseBody> = inner
+                    .get(rel)?
+                    .and_then(|(bytes, _)| serde_json::from_slice(&bytes).ok());
+                entry.leased = held.is_some_and(|h| h.expires_unix_ms >= now_ms());
+            }
+            if rest == "manifest.json" {
+                entry.published = inner
+                    .get(rel)?
+                    .and_then(|(bytes, _)| serde_json::from_slice::<Published>(&bytes).ok())
+                    .map(|p| p.data);
+            }
+        }
+        Ok(found.into_values().collect())
+    }
+
+    /// Deletes objects by their keys under the prefix.
+    pub fn delete(&self, keys: &[String]) -> Result<()> {
+        keys.iter().try_for_each(|k| self.inner.delete(k))
+    }
+}
+
 /// A held lease, renewed by a thread until dropped; dropping it deletes the lease object.
 pub struct Lease {
     remote: Remote,
