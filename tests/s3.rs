@@ -172,6 +172,17 @@ fn the_smoke_pipeline_through_a_bucket_gives_the_local_artifacts_and_a_fresh_cac
             "{entry}"
         );
     }
+    let out = run(
+        dir.path(),
+        "b",
+        &["explain", SMOKE, "world_model", "--store", &store],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("world_model: cached, fingerprint") && text(&out).contains(&store),
+        "{}",
+        text(&out)
+    );
     assert!(!cache_of(dir.path(), "b", "smoke").join("collect").exists());
     let out = run(dir.path(), "b", &["run", SMOKE, "--store", &store]);
     assert!(out.status.success(), "{}", text(&out));

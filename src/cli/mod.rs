@@ -607,13 +607,15 @@ fn explain(
     set: &[String],
     store: Option<&Path>,
 ) -> Result<ExitCode> {
-    let (pipeline, store, stage) = match args {
+    let (pipeline, store, remote, stage) = match args {
         [pipeline, stage] => {
-            let (p, s) = load(registry, Path::new(pipeline), set, store, Access::Read)?;
-            (p, s, stage.clone())
+            let (p, s, r) =
+                load_with_remote(registry, Path::new(pipeline), set, store, Access::Read)?;
+            (p, s, r, stage.clone())
         }
         [stage] => {
-            let root = store.map_or_else(|| PathBuf::from("artifacts"), Path::to_path_buf);
+            let named = store.map_or_else(|| PathBuf::from("artifacts"), Path::to_path_buf);
+            let root = open_remote(&named)?.0;
             let last = runner::last_run(&open_store(&root, Access::Read)?).ok_or_else(|| {
                 Usage(format!(
                     "no run recorded in {}; name the pipeline: flywheel explain PIPELINE STAGE",
@@ -622,14 +624,14 @@ fn explain(
             })?;
             let mut all = last.overrides.clone();
             all.extend(set.iter().cloned());
-            let (p, s) = load(
+            let (p, s, r) = load_with_remote(
                 registry,
                 Path::new(&last.pipeline),
                 &all,
-                Some(&root),
+                Some(&named),
                 Access::Read,
             )?;
-            (p, s, stage.clone())
+            (p, s, r, stage.clone())
         }
         _ => return Err(Usage("explain takes [PIPELINE] STAGE".into()).into()),
     };
@@ -641,7 +643,11 @@ fn explain(
         ))
         .into());
     }
-    let entries = runner::plan(&pipeline, &store, &RunOptions::default())?;
+    let opts = RunOptions {
+        remote,
+        ..RunOptions::default()
+    };
+    let entries = runner::plan(&pipeline, &store, &opts)?;
     for i in selected {
         let e = &entries[i];
         match e.state {
