@@ -47,10 +47,11 @@ enum Command {
     Run {
         #[command(flatten)]
         target: PipelineArgs,
-        /// How many stages may run at once.
-        #[arg(long, short, default_value_t = default_jobs(),
+        /// How many stages may run at once (default: the cores here; with stages on a
+        /// cluster, 32 jobs).
+        #[arg(long, short,
               value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
-        jobs: usize,
+        jobs: Option<usize>,
         /// Rerun this stage and everything downstream of it.
         #[arg(long, value_name = "STAGE")]
         from: Option<String>,
@@ -239,6 +240,10 @@ enum Command {
     },
 }
 
+/// `run`'s default `--jobs` when stages run as cluster jobs: the cluster, not this machine,
+/// bounds how many compute at once.
+const CLUSTER_JOBS: usize = 32;
+
 fn default_jobs() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }
@@ -424,6 +429,13 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             if let Some(url) = &connect {
                 crate::viz::connect(url).map_err(|e| Usage(format!("--connect {e}")))?;
             }
+            let jobs = jobs.unwrap_or_else(|| {
+                if pipeline.uses_cluster() {
+                    CLUSTER_JOBS
+                } else {
+                    default_jobs()
+                }
+            });
             let opts = RunOptions {
                 jobs,
                 force,
