@@ -22,6 +22,17 @@ const BUCKET: &str = "flywheel-tests";
 fn server() -> &'static str {
     static UP: OnceLock<Result<String, String>> = OnceLock::new();
     let up = UP.get_or_init(|| {
+        // A server of an earlier run of this binary may still be shutting down.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while [19433, S3_PORT]
+            .iter()
+            .any(|&p| std::net::TcpListener::bind(("127.0.0.1", p)).is_err())
+        {
+            if Instant::now() > deadline {
+                return Err(format!("ports 19433 and {S3_PORT} stay taken"));
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
         let dir = tempfile::tempdir().map_err(|e| e.to_string())?.keep();
         let weed = support::venv().join("bin/weed");
         let mut cmd = Command::new(&weed);
@@ -191,6 +202,21 @@ fn the_smoke_pipeline_through_a_bucket_gives_the_local_artifacts_and_a_fresh_cac
         support::committed(&cache_of(dir.path(), "b", "smoke")),
         bucket
     );
+
+    // Two runs sharing one fresh cache fetch the same artifacts at once, and both succeed.
+    let spawn = || {
+        flywheel(dir.path(), "d", &["run", SMOKE, "--store", &store])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let (x, y) = (spawn(), spawn());
+    for out in [x.wait_with_output().unwrap(), y.wait_with_output().unwrap()] {
+        assert!(out.status.success(), "{}", text(&out));
+        assert_eq!(counts(&text(&out)), (0, 16));
+    }
+    assert_eq!(support::committed(&cache_of(dir.path(), "d", "smoke")), bucket);
 
     // The bucket holds one manifest per artifact and no lease once the runs are over.
     let listed = boto(&format!(

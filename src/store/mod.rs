@@ -382,6 +382,22 @@ impl Store {
         })
     }
 
+    /// A fresh directory to download `stage/fingerprint` into from a bucket
+    /// ([`remote::Remote::fetch`]). Unlike [`Store::begin`] it takes no lock and so leaves
+    /// other such directories alone: two processes sharing a cache may fetch the same
+    /// artifact at once, and the second commit replaces the first with the same bytes.
+    pub fn begin_fetch(&self, stage: &str, fingerprint: &str) -> Result<Staging> {
+        let stage_dir = self.stage_dir(stage);
+        fs::create_dir_all(&stage_dir).map_err(|e| StoreError::io(&stage_dir, e))?;
+        let dir = stage_dir.join(format!(".fetch-{fingerprint}-{}", unique_suffix()));
+        fs::create_dir(&dir).map_err(|e| StoreError::io(&dir, e))?;
+        Ok(Staging {
+            stage: stage.to_owned(),
+            fingerprint: fingerprint.to_owned(),
+            dir,
+        })
+    }
+
     /// Digests the staged outputs; `outputs` are the names the stage declared, each of which
     /// must exist.
     pub fn digest_staged(
@@ -554,7 +570,7 @@ impl Store {
             };
             for entry in entries.filter_map(|e| e.ok()).filter(is_real_dir) {
                 let name = entry.file_name().to_string_lossy().into_owned();
-                let fingerprint = [".tmp-", ".trash-"]
+                let fingerprint = [".tmp-", ".trash-", ".fetch-"]
                     .iter()
                     .find_map(|p| name.strip_prefix(p))
                     .map(|rest| rest.split('-').next().unwrap_or(rest).to_owned());

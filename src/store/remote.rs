@@ -292,7 +292,7 @@ impl Remote {
                 manifest.stage, manifest.fingerprint
             )));
         }
-        let staging = local.begin(stage, fingerprint)?;
+        let staging = local.begin_fetch(stage, fingerprint)?;
         let result = (|| -> Result<Option<String>> {
             for entry in manifest.outputs.values() {
                 for file in &entry.files {
@@ -332,7 +332,14 @@ impl Remote {
         })();
         match result {
             Ok(None) => {
-                local.commit(staging, &manifest)?;
+                let dir = staging.dir.clone();
+                if let Err(e) = local.commit(staging, &manifest) {
+                    // Another process sharing the cache committed the same artifact first.
+                    let _ = std::fs::remove_dir_all(&dir);
+                    if !matches!(local.lookup(stage, fingerprint), Lookup::Valid(_)) {
+                        return Err(e.into());
+                    }
+                }
                 match local.lookup(stage, fingerprint) {
                     Lookup::Valid(_) => Ok(Fetched::Valid),
                     Lookup::Corrupt(reason) => Ok(Fetched::Corrupt(reason)),
