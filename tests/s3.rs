@@ -216,7 +216,10 @@ fn the_smoke_pipeline_through_a_bucket_gives_the_local_artifacts_and_a_fresh_cac
         assert!(out.status.success(), "{}", text(&out));
         assert_eq!(counts(&text(&out)), (0, 16));
     }
-    assert_eq!(support::committed(&cache_of(dir.path(), "d", "smoke")), bucket);
+    assert_eq!(
+        support::committed(&cache_of(dir.path(), "d", "smoke")),
+        bucket
+    );
 
     // The bucket holds one manifest per artifact and no lease once the runs are over.
     let listed = boto(&format!(

@@ -631,6 +631,8 @@ mod tests {
 
     #[test]
     fn the_first_member_is_the_one_model_train_gives() {
+        // The device's generator is shared with the tests that seed it.
+        let _exclusive = crate::model::exclusive();
         let (spec, frames) = tiny(2);
         let states: Vec<[f32; 2]> = (0..8).map(|i| [i as f32 / 8.0, 0.5]).collect();
         let data: Vec<Labelled<'_>> = frames

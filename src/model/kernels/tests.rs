@@ -29,6 +29,9 @@ struct Case {
 }
 
 fn check(case: Case) {
+    // The device's generator is shared: hold the model lock, so that a test that seeds it
+    // (`equal_weights_save_to_equal_bytes`) sees no draw of ours in between.
+    let _exclusive = crate::model::exclusive();
     let device = crate::model::default_device().autodiff();
     let conv = Conv2dConfig::new([case.cin, case.cout], [case.kernel, case.kernel])
         .with_stride([case.stride, case.stride])
@@ -136,6 +139,9 @@ fn a_wide_padding_larger_than_the_kernel_reach_matches_burns() {
 }
 
 fn check_norm(activation: super::Activation, adaptive: bool) {
+    // The device's generator is shared: hold the model lock, so that a test that seeds it
+    // (`equal_weights_save_to_equal_bytes`) sees no draw of ours in between.
+    let _exclusive = crate::model::exclusive();
     use burn::nn::GroupNormConfig;
     let device = crate::model::default_device().autodiff();
     let (b, c, h, w) = (3, 16, 5, 7);
@@ -243,6 +249,9 @@ fn the_polynomial_exponential_is_close_to_libms() {
 
 #[test]
 fn silu_matches_burns() {
+    // The device's generator is shared: hold the model lock, so that a test that seeds it
+    // (`equal_weights_save_to_equal_bytes`) sees no draw of ours in between.
+    let _exclusive = crate::model::exclusive();
     let device = crate::model::default_device().autodiff();
     let x = Tensor::<3>::random([3, 7, 1001], Distribution::Normal(0.0, 4.0), &device);
     let weights = Tensor::<3>::random([3, 7, 1001], Distribution::Normal(0.0, 1.0), &device);
