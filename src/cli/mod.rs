@@ -855,23 +855,7 @@ fn gc_bucket(
             remote.delete(&keys)?;
         }
     }
-    if json {
-        let result = serde_json::json!({
-            "store": remote.url(),
-            "dry_run": dry_run,
-            "artifacts": count,
-            "bytes": bytes,
-            "paths": removed,
-        });
-        println!("{}", serde_json::to_string_pretty(&result)?);
-    } else {
-        println!(
-            "{verb} {count} artifacts ({:.1} MB) from {}",
-            bytes as f64 / 1e6,
-            remote.url()
-        );
-    }
-    Ok(ExitCode::SUCCESS)
+    gc_summary(remote.url(), dry_run, count, bytes, &removed, json)
 }
 
 fn gc(
@@ -982,9 +966,28 @@ fn gc(
     if !dry_run {
         store.prune_locks(&exclusive);
     }
+    gc_summary(
+        &root.display().to_string(),
+        dry_run,
+        count,
+        bytes,
+        &removed,
+        json,
+    )
+}
+
+/// `gc`'s last word: the JSON result, or one line of what it removed (or would).
+fn gc_summary(
+    store: &str,
+    dry_run: bool,
+    count: usize,
+    bytes: u64,
+    removed: &[String],
+    json: bool,
+) -> Result<ExitCode> {
     if json {
         let result = serde_json::json!({
-            "store": root.display().to_string(),
+            "store": store,
             "dry_run": dry_run,
             "artifacts": count,
             "bytes": bytes,
@@ -992,10 +995,10 @@ fn gc(
         });
         println!("{}", serde_json::to_string_pretty(&result)?);
     } else {
+        let verb = if dry_run { "would remove" } else { "removed" };
         println!(
-            "{verb} {count} artifacts ({:.1} MB) from {}",
-            bytes as f64 / 1e6,
-            root.display()
+            "{verb} {count} artifacts ({:.1} MB) from {store}",
+            bytes as f64 / 1e6
         );
     }
     Ok(ExitCode::SUCCESS)
