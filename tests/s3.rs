@@ -221,19 +221,16 @@ fn the_smoke_pipeline_through_a_bucket_gives_the_local_artifacts_and_a_fresh_cac
         bucket
     );
 
-    // The bucket holds one manifest per artifact and no lease once the runs are over.
-    let listed = boto(&format!(
-        "import json\nkeys = [o['Key'] for p in s3.get_paginator('list_objects_v2').paginate(Bucket='{BUCKET}', Prefix='smoke/') for o in p.get('Contents', [])]\nprint(json.dumps(keys))"
+    // The bucket holds every artifact's manifest and no lease once the runs are over (asked
+    // object by object: a listing beside the other tests' writes is not what is under test).
+    let keys: Vec<String> = bucket
+        .iter()
+        .map(|(stage, fp, _)| format!("smoke/{stage}/{fp}/"))
+        .collect();
+    let checked = boto(&format!(
+        "import botocore, time\ndef check():\n    for k in {keys:?}:\n        try:\n            s3.head_object(Bucket='{BUCKET}', Key=k + 'manifest.json')\n        except botocore.exceptions.ClientError as e:\n            return 'no manifest: ' + k + ': ' + str(e)\n        try:\n            s3.head_object(Bucket='{BUCKET}', Key=k + 'lease')\n            return 'a lease is left: ' + k\n        except botocore.exceptions.ClientError as e:\n            if e.response['Error']['Code'] not in ('404', 'NoSuchKey'):\n                return str(e)\n# The server's metadata may trail a write or a delete by a moment under the other tests' load.\nfor attempt in range(10):\n    why = check()\n    if why is None:\n        break\n    time.sleep(0.5)\nelse:\n    raise SystemExit(why)\nprint('ok')"
     ));
-    assert!(listed.status.success(), "{}", text(&listed));
-    let keys: Vec<String> = serde_json::from_slice(&listed.stdout).unwrap();
-    assert_eq!(
-        keys.iter()
-            .filter(|k| k.ends_with("/manifest.json"))
-            .count(),
-        16
-    );
-    assert!(!keys.iter().any(|k| k.ends_with("/lease")), "{keys:?}");
+    assert!(checked.status.success(), "{}", text(&checked));
 }
 
 #[test]

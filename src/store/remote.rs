@@ -68,7 +68,8 @@ struct LeaseBody {
 /// What [`Remote::fetch`] found.
 #[derive(Debug, PartialEq)]
 pub enum Fetched {
-    /// Now committed in the local store, every digest checked.
+    /// Committed in the local store, every digest checked against the bucket's manifest
+    /// (the caller looks it up there: another process may be replacing it with the same).
     Valid,
     /// The bucket has no such artifact.
     Missing,
@@ -340,11 +341,11 @@ impl Remote {
                         return Err(e.into());
                     }
                 }
-                match local.lookup(stage, fingerprint) {
-                    Lookup::Valid(_) => Ok(Fetched::Valid),
-                    Lookup::Corrupt(reason) => Ok(Fetched::Corrupt(reason)),
-                    Lookup::Missing => Ok(Fetched::Missing),
-                }
+                // The bucket's copy matched its manifest file by file. What the local store
+                // shows now is the local store's business: another process sharing the
+                // cache may be replacing the same artifact this instant, and reading that as
+                // damage in the bucket once deleted a good manifest there.
+                Ok(Fetched::Valid)
             }
             Ok(Some(reason)) => {
                 local.abort(staging);
