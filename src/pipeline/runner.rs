@@ -853,9 +853,11 @@ pub fn run_stage(
             job.stage, job.fingerprint
         )));
     }
-    if find(store, remote, node, &fingerprint, reporter)
-        .map_err(RunError::Stage)?
-        .is_some()
+    // A forced rerun recomputes what is cached, as it does in the submitting process.
+    if !job.fresh
+        && find(store, remote, node, &fingerprint, reporter)
+            .map_err(RunError::Stage)?
+            .is_some()
     {
         reporter.event(&format!("cached  {}", node.name));
         return Ok(());
@@ -912,7 +914,7 @@ fn execute(
         reporter,
         cluster,
         overrides,
-        remote: opts_remote,
+        remote,
     } = *env;
     let node = &pipeline.nodes[i];
     let fail = |e: &dyn std::fmt::Display| Outcome::Failed(e.to_string());
@@ -925,7 +927,6 @@ fn execute(
         Err(e) => return fail(&e),
     };
     let fingerprint = parts.fingerprint();
-    let remote = opts_remote;
     let cached = || find(store, remote, node, &fingerprint, reporter);
     if mode != Mode::Forced {
         match cached() {
