@@ -209,6 +209,54 @@ fn a_cancelled_job_fails_its_stage_and_the_next_run_resumes_it() {
     );
 }
 
+/// The run id in the manifest of `stage`'s one committed artifact.
+fn committed_by(store: &Path, stage: &str) -> String {
+    let mut ids = Vec::new();
+    for artifact in std::fs::read_dir(store.join(stage)).unwrap().flatten() {
+        if let Ok(bytes) = std::fs::read(artifact.path().join("manifest.json")) {
+            let m: Value = serde_json::from_slice(&bytes).unwrap();
+            ids.push(m["run_id"].as_str().unwrap().to_owned());
+        }
+    }
+    assert_eq!(ids.len(), 1, "{stage}: {ids:?}");
+    ids.remove(0)
+}
+
+#[test]
+fn a_forced_stage_is_recomputed_in_its_job() {
+    slurm();
+    let dir = tempfile::tempdir().unwrap();
+    steps_pipeline(dir.path(), 3, 0);
+    let out = run(dir.path(), &["run", "p.yaml", "--store", "s"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let store = dir.path().join("s");
+    let (first, before) = (committed_by(&store, "train"), support::committed(&store));
+
+    let out = run(
+        dir.path(),
+        &["run", "p.yaml", "--store", "s", "--force", "train"],
+    );
+    let said = text(&out);
+    assert!(out.status.success(), "{said}");
+    let record = status(dir.path(), "s");
+    let train = &record["stages"][0];
+    assert_eq!(train["state"], "done", "{train}");
+    assert_eq!(train["job"]["state"], "COMPLETED", "{train}");
+    // The job computed the artifact again (a job that found the old one cached would leave
+    // the first run's id in its manifest), and the same bytes came out.
+    let again = committed_by(&store, "train");
+    assert_ne!(again, first, "{said}");
+    assert_eq!(again, record["run_id"].as_str().unwrap());
+    assert_eq!(support::committed(&store), before);
+    // What depends on it is cached: its input did not change.
+    assert_eq!(committed_by(&store, "after"), first);
+    assert_eq!(
+        record["stages"][1]["state"], "cached",
+        "{}",
+        record["stages"][1]
+    );
+}
+
 #[test]
 fn sigterm_of_the_run_cancels_its_jobs() {
     slurm();
