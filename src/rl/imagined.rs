@@ -100,6 +100,11 @@ pub struct Models<'a> {
     pub sampler: Sampler,
     pub reward_mode: RewardMode,
     pub threshold: f32,
+    /// Success counts once the judge has seen it in this many consecutive imagined frames
+    /// (at least 1). A judge that misreads one frame in fifty says "success" somewhere in
+    /// most 50-step failures; asking for two readings in a row takes most such calls away
+    /// and costs a policy that really solves the task one more step.
+    pub confirm: usize,
     /// Actions are clipped into these bounds before encoding (the robot's limits).
     pub action_low: Vec<f32>,
     pub action_high: Vec<f32>,
@@ -169,6 +174,8 @@ struct Slot {
     last_prob: f32,
     /// The progress head's potential for the latest frame.
     last_progress: f32,
+    /// Consecutive frames judged solved, up to the latest.
+    streak: usize,
     /// Imagined frames (packed RGB u8), actions and rewards, for the record.
     record: Recording,
 }
@@ -248,6 +255,13 @@ impl Models<'_> {
     }
 }
 
+/// Counts `called` (this frame judged solved) into the run of consecutive calls and says
+/// whether the run has reached `confirm` frames.
+fn confirmed(streak: &mut usize, called: bool, confirm: usize) -> bool {
+    *streak = if called { *streak + 1 } else { 0 };
+    *streak >= confirm.max(1)
+}
+
 impl<'a> ImaginedEnv<'a> {
     pub fn new(models: Models<'a>, starts: Vec<Start>, device: Device) -> Result<Self, RlError> {
         if starts.is_empty() {
@@ -320,6 +334,7 @@ impl VecEnv for ImaginedEnv<'_> {
                     left,
                     last_prob: 0.0,
                     last_progress: 0.0,
+                    streak: 0,
                     record: Recording::starting_at(chw_to_rgb8(&last, s), None),
                 });
             }
@@ -409,8 +424,8 @@ impl VecEnv for ImaginedEnv<'_> {
             for (j, &i) in alive.iter().enumerate() {
                 let frame = next[j * plane..(j + 1) * plane].to_vec();
                 let prob = p.get(j).copied().unwrap_or(0.0);
-                let solved = prob > m.threshold;
                 let slot = &mut self.slots[i];
+                let solved = confirmed(&mut slot.streak, prob > m.threshold, m.confirm);
                 let bonus = f32::from(u8::from(solved));
                 reward[i] = match m.reward_mode {
                     RewardMode::Success => bonus,
@@ -453,5 +468,26 @@ impl VecEnv for ImaginedEnv<'_> {
             truncated,
             success,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::confirmed;
+
+    #[test]
+    fn success_needs_the_confirmed_number_of_calls_in_a_row() {
+        let run = |calls: &[bool], confirm: usize| -> Vec<bool> {
+            let mut streak = 0;
+            calls
+                .iter()
+                .map(|&c| confirmed(&mut streak, c, confirm))
+                .collect()
+        };
+        let calls = [true, false, true, true, true];
+        assert_eq!(run(&calls, 1), calls);
+        assert_eq!(run(&calls, 0), calls, "0 reads as 1");
+        assert_eq!(run(&calls, 2), [false, false, false, true, true]);
+        assert_eq!(run(&calls, 3), [false, false, false, false, true]);
     }
 }

@@ -365,6 +365,7 @@ impl Frozen {
             },
             reward_mode,
             threshold: p.threshold,
+            confirm: 1,
             action_low: self.action_low.clone(),
             action_high: self.action_high.clone(),
             time_limit: Some(p.max_steps.unwrap_or(p.task.default_max_steps()) as usize),

@@ -26,6 +26,14 @@ pub(crate) fn is_default<T: Default + PartialEq>(value: &T) -> bool {
     *value == T::default()
 }
 
+/// `default` and `skip_serializing_if` for a count added later with default 1.
+pub(crate) fn one() -> usize {
+    1
+}
+pub(crate) fn is_one(n: &usize) -> bool {
+    *n == 1
+}
+
 /// A learning rate (or any rate) must be a positive, finite number.
 pub(crate) fn positive(name: &str, value: f64) -> Result<(), String> {
     if value.is_finite() && value > 0.0 {

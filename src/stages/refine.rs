@@ -138,6 +138,12 @@ pub struct RefineParams {
     /// Reward-model probability above which an imagined frame counts as success.
     #[serde(default = "threshold")]
     pub threshold: f32,
+    /// In imagination, success counts once the judge has called this many consecutive
+    /// frames solved (1: the first such frame, as in the simulator). Each frame's misreading
+    /// is a chance to call a failure a success; a second reading in a row removes most
+    /// of those chances (docs/results/no_anchor.md).
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
+    pub confirm_frames: usize,
     /// Start from any step before a recorded episode succeeds (KIR), not only first frames.
     #[serde(default = "yes")]
     pub keyframes: bool,
@@ -429,8 +435,9 @@ impl Stage for RefineStage {
             || p.sampler_steps == 0
             || p.checkpoint_every == 0
             || p.keep_rollouts_every == 0
+            || p.confirm_frames == 0
         {
-            return Err("iterations, starts, horizon, epochs, minibatch, sampler_steps, checkpoint_every and keep_rollouts_every must be at least 1".into());
+            return Err("iterations, starts, horizon, epochs, minibatch, sampler_steps, checkpoint_every, keep_rollouts_every and confirm_frames must be at least 1".into());
         }
         super::positive("lr", p.lr)?;
         if !p.progress_reward.is_finite() {
@@ -542,6 +549,7 @@ impl Stage for RefineStage {
                     },
                     reward_mode: p.reward,
                     threshold: p.threshold,
+                    confirm: p.confirm_frames,
                     action_low: meta.action_low.clone(),
                     action_high: meta.action_high.clone(),
                     time_limit: time_limit(&episodes),

@@ -59,15 +59,8 @@ pub struct TrainRewardParams {
     /// artifact: `refine`'s `judge: state` reads their mean state, and its
     /// `disagreement_penalty` their spread. The first is the one model every other reader
     /// loads.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub members: usize,
-}
-
-fn one() -> usize {
-    1
-}
-fn is_one(n: &usize) -> bool {
-    *n == 1
 }
 
 /// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
