@@ -972,7 +972,7 @@ fn the_smoke_pipeline_runs() {
         );
     }
     // The oracle's rollouts are real: simulator states, started from collected expert episodes.
-    let collected = flywheel::data::ingest::load(&flywheel::data::inspect::table_path(
+    let collected = flywheel::data::ingest::load(&flywheel::data::trajectory::table_path(
         &artifact("collect").join("data"),
     ))
     .unwrap();

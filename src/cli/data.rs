@@ -102,7 +102,7 @@ pub fn ingest(
         let dataset = ingest::read(&source, path, &options).map_err(|e| Usage(e.to_string()))?;
         parts.push((path.display().to_string(), dataset));
     }
-    let merged = ingest::merge(parts).map_err(Usage)?;
+    let merged = ingest::merge(parts).map_err(|e| Usage(e.to_string()))?;
     let (episodes, frames) = counts(&merged);
     let (h, w) = (merged.meta.image_height, merged.meta.image_width);
     let alignment = merged.alignment;

@@ -1005,10 +1005,10 @@ fn gc_summary(
 }
 
 fn inspect(dataset: &Path, json: bool) -> Result<ExitCode> {
-    let summary = crate::data::inspect::summarize(dataset).map_err(Usage)?;
+    let summary = crate::data::inspect::summarize(dataset).map_err(|e| Usage(e.to_string()))?;
     if json {
         let mut value = summary.to_json();
-        value["path"] = crate::data::inspect::table_path(dataset)
+        value["path"] = crate::data::trajectory::table_path(dataset)
             .display()
             .to_string()
             .into();
@@ -1017,7 +1017,7 @@ fn inspect(dataset: &Path, json: bool) -> Result<ExitCode> {
     }
     println!(
         "{}: {} episodes, {} transitions",
-        crate::data::inspect::table_path(dataset).display(),
+        crate::data::trajectory::table_path(dataset).display(),
         summary.episodes,
         summary.transitions
     );

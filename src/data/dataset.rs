@@ -129,19 +129,6 @@ pub fn episode_from_steps(
     }
 }
 
-/// The `[height, width]` every frame shares.
-pub fn common_size(images: &[super::frames::Rgb]) -> Result<[u32; 2], String> {
-    let first = images.first().ok_or("no frames")?;
-    let size = [first.height, first.width];
-    match images.iter().position(|i| [i.height, i.width] != size) {
-        Some(k) => Err(format!(
-            "frame {k} is {}x{}, frame 0 {}x{}: set `image_size` to resize them",
-            images[k].height, images[k].width, size[0], size[1]
-        )),
-        None => Ok(size),
-    }
-}
-
 /// Per-dimension action bounds over every transition (the world model's action encoding
 /// takes its bins from them).
 pub fn action_bounds(episodes: &[Episode], dims: usize) -> (Vec<f32>, Vec<f32>) {

@@ -1,6 +1,37 @@
 //! Camera frames from other formats: encoded images (PNG, JPEG) and raw pixel buffers in the
 //! encodings ROS 2 and Foxglove use, all turned into packed RGB8 at the dataset's frame size.
 
+/// Why a frame could not be decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    #[error("cannot decode image: {0}")]
+    Image(#[from] image::ImageError),
+    #[error("pixel encoding `{0}` is not supported (rgb8, bgr8, rgba8, bgra8, mono8)")]
+    Encoding(String),
+    #[error(
+        "{width}x{height} {encoding} image with step {step} needs {needs} bytes, the message has {has}"
+    )]
+    Short {
+        width: u32,
+        height: u32,
+        encoding: String,
+        step: usize,
+        needs: usize,
+        has: usize,
+    },
+    #[error("no frames")]
+    Empty,
+    #[error(
+        "frame {index} is {}x{}, frame 0 {}x{}: set `image_size` to resize them",
+        size[0], size[1], first[0], first[1]
+    )]
+    Sizes {
+        index: usize,
+        size: [u32; 2],
+        first: [u32; 2],
+    },
+}
+
 /// A decoded RGB8 frame.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rgb {
@@ -36,11 +67,23 @@ impl Rgb {
     }
 }
 
+/// The `[height, width]` every frame shares.
+pub fn common_size(images: &[Rgb]) -> Result<[u32; 2], FrameError> {
+    let first = images.first().ok_or(FrameError::Empty)?;
+    let size = [first.height, first.width];
+    match images.iter().position(|i| [i.height, i.width] != size) {
+        Some(index) => Err(FrameError::Sizes {
+            index,
+            size: [images[index].height, images[index].width],
+            first: size,
+        }),
+        None => Ok(size),
+    }
+}
+
 /// Decodes a PNG or JPEG (the format is sniffed from the bytes).
-pub fn decode(bytes: &[u8]) -> Result<Rgb, String> {
-    let decoded =
-        image::load_from_memory(bytes).map_err(|e| format!("cannot decode image: {e}"))?;
-    let rgb = decoded.into_rgb8();
+pub fn decode(bytes: &[u8]) -> Result<Rgb, FrameError> {
+    let rgb = image::load_from_memory(bytes)?.into_rgb8();
     Ok(Rgb {
         width: rgb.width(),
         height: rgb.height(),
@@ -56,27 +99,27 @@ pub fn from_raw(
     height: u32,
     step: u32,
     data: &[u8],
-) -> Result<Rgb, String> {
+) -> Result<Rgb, FrameError> {
     let (channels, order): (usize, [usize; 3]) = match encoding {
         "rgb8" => (3, [0, 1, 2]),
         "bgr8" => (3, [2, 1, 0]),
         "rgba8" => (4, [0, 1, 2]),
         "bgra8" => (4, [2, 1, 0]),
         "mono8" | "8UC1" => (1, [0, 0, 0]),
-        other => {
-            return Err(format!(
-                "pixel encoding `{other}` is not supported (rgb8, bgr8, rgba8, bgra8, mono8)"
-            ));
-        }
+        other => return Err(FrameError::Encoding(other.to_owned())),
     };
     let (w, h, step) = (width as usize, height as usize, step as usize);
     let row = w * channels;
-    if step < row || data.len() < step * h.saturating_sub(1) + row {
-        return Err(format!(
-            "{width}x{height} {encoding} image with step {step} needs {} bytes, the message has {}",
-            step * h.saturating_sub(1) + row,
-            data.len()
-        ));
+    let needs = step * h.saturating_sub(1) + row;
+    if step < row || data.len() < needs {
+        return Err(FrameError::Short {
+            width,
+            height,
+            encoding: encoding.to_owned(),
+            step,
+            needs,
+            has: data.len(),
+        });
     }
     let mut pixels = Vec::with_capacity(w * h * 3);
     for y in 0..h {

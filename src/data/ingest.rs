@@ -126,7 +126,7 @@ pub fn save(dataset: Dataset, path: &Path) -> Result<u64, DataError> {
 
 /// Reads our trajectory table (a file or a dataset directory).
 pub fn load(path: &Path) -> Result<Dataset, DataError> {
-    let (meta, episodes) = TrajectoryReader::read_all(&super::inspect::table_path(path))?;
+    let (meta, episodes) = TrajectoryReader::read_all(&super::trajectory::table_path(path))?;
     Ok(Dataset {
         meta,
         episodes,
@@ -134,21 +134,42 @@ pub fn load(path: &Path) -> Result<Dataset, DataError> {
     })
 }
 
+/// Why datasets could not be merged.
+#[derive(Debug, thiserror::Error)]
+pub enum MergeError {
+    #[error("no sources to merge")]
+    Empty,
+    #[error(
+        "cannot merge `{name}` into `{first}`: {what} {theirs} vs {ours} (set the same \
+         image_size / mapping for every source)"
+    )]
+    Mismatch {
+        name: String,
+        first: String,
+        what: &'static str,
+        ours: String,
+        theirs: String,
+    },
+}
+
 /// Merges datasets into one: same frame size, fps, state and action names; tasks united,
 /// action bounds widened, episodes renumbered in order. `names` label the datasets in errors.
-pub fn merge(parts: Vec<(String, Dataset)>) -> Result<Dataset, String> {
+pub fn merge(parts: Vec<(String, Dataset)>) -> Result<Dataset, MergeError> {
     let mut parts = parts.into_iter();
     let Some((first_name, first)) = parts.next() else {
-        return Err("no sources to merge".into());
+        return Err(MergeError::Empty);
     };
     let mut merged = first;
     for (name, part) in parts {
         let (a, b) = (&merged.meta, &part.meta);
-        let mismatch = |what: &str, ours: String, theirs: String| {
-            Err(format!(
-                "cannot merge `{name}` into `{first_name}`: {what} {theirs} vs {ours} (set the \
-                 same image_size / mapping for every source)"
-            ))
+        let mismatch = |what: &'static str, ours: String, theirs: String| {
+            Err(MergeError::Mismatch {
+                name: name.clone(),
+                first: first_name.clone(),
+                what,
+                ours,
+                theirs,
+            })
         };
         if (a.image_height, a.image_width) != (b.image_height, b.image_width) {
             return mismatch(
@@ -222,7 +243,9 @@ mod tests {
         assert_eq!(indices, vec![0, 1]);
         let mut wide = one.clone();
         wide.meta.image_width = 2;
-        let err = merge(vec![("one".into(), one), ("wide".into(), wide)]).unwrap_err();
+        let err = merge(vec![("one".into(), one), ("wide".into(), wide)])
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("`wide`") && err.contains("frame size"),
             "{err}"

@@ -6,16 +6,7 @@ use std::path::Path;
 
 use polars::prelude::*;
 
-use super::trajectory::{TrajectoryReader, col};
-
-/// The parquet file of a dataset given as a file or a dataset directory.
-pub fn table_path(path: &Path) -> std::path::PathBuf {
-    if path.is_dir() {
-        path.join(super::trajectory::TRAJECTORIES)
-    } else {
-        path.to_path_buf()
-    }
-}
+use super::trajectory::{DataError, TrajectoryReader, col, table_path};
 
 pub struct Summary {
     pub episodes: u32,
@@ -24,13 +15,16 @@ pub struct Summary {
     pub actions: DataFrame,
 }
 
-pub fn summarize(path: &Path) -> Result<Summary, String> {
+pub fn summarize(path: &Path) -> Result<Summary, DataError> {
     let file = table_path(path);
     // Opening with our reader first gives a clear error for a file that is not a dataset.
-    let reader = TrajectoryReader::open(&file).map_err(|e| e.to_string())?;
+    let reader = TrajectoryReader::open(&file)?;
     let meta = reader.meta().clone();
     drop(reader);
-    let pl_err = |e: PolarsError| format!("{}: {e}", file.display());
+    let pl_err = |e: PolarsError| DataError::Invalid {
+        path: file.clone(),
+        message: e.to_string(),
+    };
     let name = file.to_string_lossy().into_owned();
     let lf = LazyFrame::scan_parquet(PlRefPath::from(name.as_str()), ScanArgsParquet::default())
         .map_err(pl_err)?

@@ -26,9 +26,9 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use super::dataset::{Dataset, Options, Step, common_size, episode_from_steps, ingested_meta};
+use super::dataset::{Dataset, Options, Step, episode_from_steps, ingested_meta};
 use super::feature_stats;
-use super::frames::{self, Rgb};
+use super::frames::{self, Rgb, common_size};
 use super::scalars::{read_batches, write_table, write_table_with};
 use super::trajectory::{DataError, Episode};
 use super::video;

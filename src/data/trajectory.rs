@@ -232,23 +232,43 @@ pub fn schema(meta: &DatasetMeta) -> SchemaRef {
     Arc::new(Schema::new_with_metadata(fields, metadata))
 }
 
-pub fn encode_png(image: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
+/// The parquet file of a dataset given as a file or a dataset directory.
+pub fn table_path(path: &Path) -> std::path::PathBuf {
+    if path.is_dir() {
+        path.join(TRAJECTORIES)
+    } else {
+        path.to_path_buf()
+    }
+}
+
+/// Why a frame could not be written or read as PNG.
+#[derive(Debug, thiserror::Error)]
+pub enum PngError {
+    #[error(transparent)]
+    Encode(#[from] png::EncodingError),
+    #[error(transparent)]
+    Decode(#[from] png::DecodingError),
+    #[error("unsupported PNG colour type {0:?}")]
+    Colour(png::ColorType),
+}
+
+pub fn encode_png(image: &[u8], width: u32, height: u32) -> Result<Vec<u8>, PngError> {
     let mut out = Vec::new();
     let mut encoder = png::Encoder::new(&mut out, width, height);
     encoder.set_color(png::ColorType::Rgb);
     encoder.set_depth(png::BitDepth::Eight);
     encoder.set_compression(png::Compression::Fast);
-    let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
-    writer.write_image_data(image).map_err(|e| e.to_string())?;
-    writer.finish().map_err(|e| e.to_string())?;
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(image)?;
+    writer.finish()?;
     Ok(out)
 }
 
-pub fn decode_png(bytes: &[u8]) -> Result<(Vec<u8>, u32, u32), String> {
+pub fn decode_png(bytes: &[u8]) -> Result<(Vec<u8>, u32, u32), PngError> {
     let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
-    let mut reader = decoder.read_info().map_err(|e| e.to_string())?;
+    let mut reader = decoder.read_info()?;
     let mut buf = vec![0; reader.output_buffer_size().unwrap_or(0)];
-    let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
+    let info = reader.next_frame(&mut buf)?;
     buf.truncate(info.buffer_size());
     let rgb = match info.color_type {
         png::ColorType::Rgb => buf,
@@ -257,7 +277,7 @@ pub fn decode_png(bytes: &[u8]) -> Result<(Vec<u8>, u32, u32), String> {
             .flat_map(|p| [p[0], p[1], p[2]])
             .collect(),
         png::ColorType::Grayscale => buf.iter().flat_map(|&g| [g, g, g]).collect(),
-        other => return Err(format!("unsupported PNG colour type {other:?}")),
+        other => return Err(PngError::Colour(other)),
     };
     Ok((rgb, info.width, info.height))
 }
@@ -416,7 +436,7 @@ impl TrajectoryWriter {
                     ImageEncoding::Raw => images_raw.extend_from_slice(&f.image),
                     ImageEncoding::Png => images_png.push(
                         encode_png(&f.image, m.image_width, m.image_height)
-                            .map_err(|msg| invalid(&self.path, msg))?,
+                            .map_err(|e| invalid(&self.path, e.to_string()))?,
                     ),
                 }
                 state.extend_from_slice(&f.state);

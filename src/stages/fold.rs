@@ -12,8 +12,8 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::failed;
-use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
+use crate::data::trajectory::table_path;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::rollout::{EpisodeJob, run_episodes};
 use crate::sim::{EnvConfig, Split, TaskKind, episode_seed};

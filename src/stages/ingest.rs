@@ -85,7 +85,7 @@ impl Stage for IngestStage {
             parts.push((name.clone(), dataset));
             ctx.progress().inc(1);
         }
-        let merged = ingest::merge(parts).map_err(StageError::Failed)?;
+        let merged = ingest::merge(parts)?;
         let preview = merged
             .episodes
             .iter()

@@ -64,6 +64,7 @@ library_errors!(
     crate::rl::RlError,
     crate::store::StoreError,
     crate::data::trajectory::DataError,
+    crate::data::ingest::MergeError,
     crate::viz::VizError,
     serde_json::Error
 );

@@ -120,7 +120,7 @@ impl Stage for OnlinePpoStage {
                 if input.join(crate::sim::policy::POLICY_FILE).is_file() {
                     policy::read_file(input)?.budget.real_episodes
                 } else {
-                    let table = crate::data::inspect::table_path(input);
+                    let table = crate::data::trajectory::table_path(input);
                     crate::data::trajectory::TrajectoryReader::episode_policies(&table)?
                         .iter()
                         .filter(|policy| !file.budget.demonstrations.contains(policy))

@@ -16,7 +16,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::failed;
-use crate::data::inspect::table_path;
+use crate::data::trajectory::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::world_model::push_frame;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};

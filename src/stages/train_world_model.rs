@@ -11,8 +11,8 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::failed;
-use crate::data::inspect::table_path;
 use crate::data::trajectory::TrajectoryReader;
+use crate::data::trajectory::table_path;
 use crate::model::action_encoding::{ActionEncoder, EncodingKind};
 use crate::model::unet::{Activation, UNetConfig};
 use crate::model::world_model::{

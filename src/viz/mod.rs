@@ -286,8 +286,8 @@ pub fn save_contact_sheet(
         path: path.to_owned(),
         message,
     };
-    let png =
-        crate::data::trajectory::encode_png(&sheet, width as u32, height as u32).map_err(error)?;
+    let png = crate::data::trajectory::encode_png(&sheet, width as u32, height as u32)
+        .map_err(|e| error(e.to_string()))?;
     std::fs::write(path, png).map_err(|e| error(e.to_string()))
 }
 

@@ -78,21 +78,27 @@ pub enum Decoded {
     Compressed(CompressedImage),
 }
 
-pub fn decode(schema: &str, encoding: &str, bytes: &[u8]) -> Result<Decoded, String> {
+/// Why a Foxglove image message could not be decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum FoxgloveError {
+    #[error("protobuf: {0}")]
+    Protobuf(#[from] prost::DecodeError),
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("JSON field `data`: not base64: {0}")]
+    Base64(#[from] base64::DecodeError),
+    #[error("message encoding `{encoding}` is not supported for {schema} (protobuf, json)")]
+    Encoding { schema: String, encoding: String },
+}
+
+pub fn decode(schema: &str, encoding: &str, bytes: &[u8]) -> Result<Decoded, FoxgloveError> {
     let compressed = schema == "foxglove.CompressedImage";
     match encoding {
-        "protobuf" if compressed => CompressedImage::decode(bytes)
-            .map(Decoded::Compressed)
-            .map_err(|e| format!("protobuf: {e}")),
-        "protobuf" => RawImage::decode(bytes)
-            .map(Decoded::Raw)
-            .map_err(|e| format!("protobuf: {e}")),
+        "protobuf" if compressed => Ok(Decoded::Compressed(CompressedImage::decode(bytes)?)),
+        "protobuf" => Ok(Decoded::Raw(RawImage::decode(bytes)?)),
         "json" => {
-            let image: JsonImage =
-                serde_json::from_slice(bytes).map_err(|e| format!("JSON: {e}"))?;
-            let data = base64::engine::general_purpose::STANDARD
-                .decode(image.data.as_bytes())
-                .map_err(|e| format!("JSON field `data`: not base64: {e}"))?;
+            let image: JsonImage = serde_json::from_slice(bytes)?;
+            let data = base64::engine::general_purpose::STANDARD.decode(image.data.as_bytes())?;
             Ok(if compressed {
                 Decoded::Compressed(CompressedImage {
                     timestamp: None,
@@ -112,9 +118,10 @@ pub fn decode(schema: &str, encoding: &str, bytes: &[u8]) -> Result<Decoded, Str
                 })
             })
         }
-        other => Err(format!(
-            "message encoding `{other}` is not supported for {schema} (protobuf, json)"
-        )),
+        other => Err(FoxgloveError::Encoding {
+            schema: schema.to_owned(),
+            encoding: other.to_owned(),
+        }),
     }
 }
 

@@ -19,10 +19,8 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::dataset::{
-    Alignment, Dataset, Options, Step, common_size, episode_from_steps, ingested_meta,
-};
-use super::frames::{self, Rgb};
+use super::dataset::{Alignment, Dataset, Options, Step, episode_from_steps, ingested_meta};
+use super::frames::{self, FrameError, Rgb, common_size};
 use super::trajectory::DataError;
 
 /// Which channels become our columns, and how they are aligned.
@@ -273,12 +271,36 @@ fn read_messages(
     Ok((channels, messages))
 }
 
+/// Why one message could not be decoded (the caller adds the file, topic and message).
+#[derive(Debug, thiserror::Error)]
+enum MessageError {
+    #[error(transparent)]
+    Cdr(#[from] ros2::CdrError),
+    #[error(transparent)]
+    Foxglove(#[from] foxglove::FoxgloveError),
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("JSON message has no `action`, `state` or `data` array")]
+    NoArray,
+    #[error("a non-number in the array")]
+    NotANumber,
+    #[error("schema `{schema}` ({encoding}) is not a supported {kind} message ({supported})")]
+    Schema {
+        schema: String,
+        encoding: String,
+        kind: &'static str,
+        supported: String,
+    },
+}
+
 /// A decoded vector message: its values and, when the message names them, the names.
 fn decode_vector(
     channel: &Channel,
     data: &[u8],
     field: JointField,
-) -> Result<(Vec<f32>, Option<Vec<String>>), String> {
+) -> Result<(Vec<f32>, Option<Vec<String>>), MessageError> {
     let narrow = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     match (channel.schema.as_str(), channel.encoding.as_str()) {
         ("sensor_msgs/msg/JointState", "cdr") => {
@@ -325,21 +347,17 @@ fn decode_vector(
             None,
         )),
         (_, "json") => {
-            let value: serde_json::Value =
-                serde_json::from_slice(data).map_err(|e| format!("JSON: {e}"))?;
+            let value: serde_json::Value = serde_json::from_slice(data)?;
             let values = ["action", "state", "data"]
                 .iter()
                 .find_map(|key| value[key].as_array())
-                .ok_or("JSON message has no `action`, `state` or `data` array")?;
+                .ok_or(MessageError::NoArray)?;
             let values = values
                 .iter()
                 // JSON has no NaN: writers (ours among them) put null for it.
                 .map(|v| match v {
                     serde_json::Value::Null => Ok(f32::NAN),
-                    v => v
-                        .as_f64()
-                        .map(|x| x as f32)
-                        .ok_or("a non-number in the array"),
+                    v => v.as_f64().map(|x| x as f32).ok_or(MessageError::NotANumber),
                 })
                 .collect::<Result<Vec<f32>, _>>()?;
             let names = value["names"].as_array().map(|names| {
@@ -350,35 +368,43 @@ fn decode_vector(
             });
             Ok((values, names))
         }
-        (schema, encoding) => Err(format!(
-            "schema `{schema}` ({encoding}) is not a supported vector message (JointState, Twist, \
-             TwistStamped, Float32MultiArray, Float64MultiArray in CDR, or JSON with `action`)"
-        )),
+        (schema, encoding) => Err(MessageError::Schema {
+            schema: schema.to_owned(),
+            encoding: encoding.to_owned(),
+            kind: "vector",
+            supported: "JointState, Twist, TwistStamped, Float32MultiArray, Float64MultiArray in \
+                        CDR, or JSON with `action`"
+                .to_owned(),
+        }),
     }
 }
 
-fn decode_image(channel: &Channel, data: &[u8]) -> Result<Rgb, String> {
-    match (channel.schema.as_str(), channel.encoding.as_str()) {
+fn decode_image(channel: &Channel, data: &[u8]) -> Result<Rgb, MessageError> {
+    Ok(match (channel.schema.as_str(), channel.encoding.as_str()) {
         ("sensor_msgs/msg/Image", "cdr") => {
             let m: ros2::Image = ros2::decode(data)?;
-            frames::from_raw(&m.encoding, m.width, m.height, m.step, m.data)
+            frames::from_raw(&m.encoding, m.width, m.height, m.step, m.data)?
         }
         ("sensor_msgs/msg/CompressedImage", "cdr") => {
-            frames::decode(ros2::decode::<ros2::CompressedImage>(data)?.data)
+            frames::decode(ros2::decode::<ros2::CompressedImage>(data)?.data)?
         }
         (schema @ ("foxglove.RawImage" | "foxglove.CompressedImage"), encoding) => {
             match foxglove::decode(schema, encoding, data)? {
                 foxglove::Decoded::Raw(m) => {
-                    frames::from_raw(&m.encoding, m.width, m.height, m.step, &m.data)
+                    frames::from_raw(&m.encoding, m.width, m.height, m.step, &m.data)?
                 }
-                foxglove::Decoded::Compressed(m) => frames::decode(&m.data),
+                foxglove::Decoded::Compressed(m) => frames::decode(&m.data)?,
             }
         }
-        (schema, encoding) => Err(format!(
-            "schema `{schema}` ({encoding}) is not a supported image message ({})",
-            IMAGE_SCHEMAS.join(", ")
-        )),
-    }
+        (schema, encoding) => {
+            return Err(MessageError::Schema {
+                schema: schema.to_owned(),
+                encoding: encoding.to_owned(),
+                kind: "image",
+                supported: IMAGE_SCHEMAS.join(", "),
+            });
+        }
+    })
 }
 
 /// One topic's messages decoded, in time order, with the names of a vector's values.

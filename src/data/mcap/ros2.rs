@@ -94,31 +94,34 @@ pub struct MultiArray<T> {
     pub data: Vec<T>,
 }
 
+/// Why a CDR message could not be decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum CdrError {
+    #[error("{0} bytes: too short for a CDR header")]
+    Short(usize),
+    #[error("CDR representation {0:02x} {1:02x} is not plain CDR (00 00 or 00 01)")]
+    Representation(u8, u8),
+    #[error("CDR: {0}")]
+    Payload(#[from] re_cdr::Error),
+}
+
 /// Decodes a CDR message: a 4-byte encapsulation header (`00 00` big-endian, `00 01`
 /// little-endian plain CDR) then the payload, aligned from the payload's start.
-pub fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, String> {
-    if bytes.len() < 4 {
-        return Err(format!("{} bytes: too short for a CDR header", bytes.len()));
-    }
-    let payload = &bytes[4..];
-    let decoded = match bytes[..2] {
-        [0x00, 0x01] => re_cdr::from_bytes::<T, re_cdr::LittleEndian>(payload),
-        [0x00, 0x00] => re_cdr::from_bytes::<T, re_cdr::BigEndian>(payload),
-        [a, b] => {
-            return Err(format!(
-                "CDR representation {a:02x} {b:02x} is not plain CDR (00 00 or 00 01)"
-            ));
-        }
-        _ => unreachable!("the slice has two bytes"),
+pub fn decode<'a, T: Deserialize<'a>>(bytes: &'a [u8]) -> Result<T, CdrError> {
+    let Some(([a, b, _, _], payload)) = bytes.split_first_chunk::<4>() else {
+        return Err(CdrError::Short(bytes.len()));
     };
-    decoded
-        .map(|(value, _)| value)
-        .map_err(|e| format!("CDR: {e}"))
+    let (value, _) = match [*a, *b] {
+        [0x00, 0x01] => re_cdr::from_bytes::<T, re_cdr::LittleEndian>(payload)?,
+        [0x00, 0x00] => re_cdr::from_bytes::<T, re_cdr::BigEndian>(payload)?,
+        _ => return Err(CdrError::Representation(*a, *b)),
+    };
+    Ok(value)
 }
 
 /// Encodes a message as little-endian plain CDR with its header.
-pub fn encode<T: Serialize>(message: &T) -> Result<Vec<u8>, String> {
-    let payload = re_cdr::to_vec::<T, re_cdr::LittleEndian>(message).map_err(|e| e.to_string())?;
+pub fn encode<T: Serialize>(message: &T) -> Result<Vec<u8>, CdrError> {
+    let payload = re_cdr::to_vec::<T, re_cdr::LittleEndian>(message)?;
     let mut out = vec![0x00, 0x01, 0x00, 0x00];
     out.extend(payload);
     Ok(out)
