@@ -9,7 +9,7 @@ use flywheel::rl::env::VecEnv;
 use flywheel::rl::imagined::start_points;
 use flywheel::rl::policy::{GaussianPolicy, PolicySpec};
 use flywheel::rl::ppo::{Learner, UpdateSettings};
-use flywheel::rl::sim_env::SimVecEnv;
+use flywheel::rl::sim_env::{SimVecEnv, replayed_success};
 use flywheel::rl::toy::ToyEnv;
 use flywheel::rl::{Algorithm, IterationSettings, RlError, iterate};
 use flywheel::sim::policy::Scripted;
@@ -339,4 +339,33 @@ fn replaying_refuses_an_episode_its_actions_do_not_reproduce() {
         panic!("an unknown task replayed");
     };
     assert!(error.to_string().contains("cartpole"), "{error}");
+}
+
+#[test]
+fn replayed_actions_earn_what_they_earned_and_a_changed_start_is_refused() {
+    let cfg = EnvConfig {
+        task: TaskKind::Push,
+        image_size: 16,
+        max_steps: 40,
+    };
+    let episodes: Vec<_> = (0..6)
+        .map(|i| run_episode(cfg, &Scripted::Expert, 70 + i, i as i64))
+        .chain((0..6).map(|i| run_episode(cfg, &Scripted::Random, 90 + i, 6 + i as i64)))
+        .collect();
+    let recorded: Vec<bool> = episodes.iter().map(|e| e.success).collect();
+    assert!(recorded.iter().any(|s| *s) && recorded.iter().any(|s| !*s));
+    assert_eq!(replayed_success(16, &episodes, 40).unwrap(), recorded);
+    // Success must come within the limit the caller gives.
+    let early = replayed_success(16, &episodes, 1).unwrap();
+    assert!(early.iter().all(|s| !*s), "{early:?}");
+    // Standing still from an expert's start succeeds nowhere.
+    let mut still = episodes[0].clone();
+    for f in &mut still.frames {
+        f.action.iter_mut().for_each(|a| *a = 0.0);
+    }
+    assert_eq!(replayed_success(16, &[still], 40).unwrap(), [false]);
+    let mut moved = episodes[0].clone();
+    moved.seed += 1000;
+    let err = replayed_success(16, &[moved], 40).unwrap_err().to_string();
+    assert!(err.contains("does not reproduce frame 0"), "{err}");
 }

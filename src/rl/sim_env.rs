@@ -180,6 +180,46 @@ impl SimVecEnv {
 
 /// A replayed episode keeps the recorded episodes' time limit ([`time_limit`]), counted from
 /// its first step, as the real episode had it and as imagination counts it.
+/// Whether each episode's recorded actions, replayed open-loop in the simulator from its
+/// seed (for at most `max_steps`), succeed there: what the world would have made of the
+/// actions an imagined rollout chose. Every episode must start from its seed's first frame
+/// (imagination from first frames of built-in episodes does).
+pub fn replayed_success(
+    image_size: u32,
+    episodes: &[Episode],
+    max_steps: u32,
+) -> Result<Vec<bool>, RlError> {
+    episodes
+        .iter()
+        .map(|e| {
+            let task: TaskKind = serde_json::from_value(serde_json::Value::String(e.task.clone()))
+                .map_err(|_| RlError::UnknownTask {
+                    episode: e.index,
+                    task: e.task.clone(),
+                })?;
+            let mut env = Env::new(replay_config(task, image_size, max_steps));
+            let first = env.reset(e.seed).image;
+            if e.frames.first().is_some_and(|f| f.image != first) {
+                return Err(RlError::NotReproduced {
+                    episode: e.index,
+                    seed: e.seed,
+                    frame: 0,
+                });
+            }
+            for frame in e.transitions() {
+                let step = env.step(&frame.action);
+                if step.success {
+                    return Ok(true);
+                }
+                if step.done {
+                    break;
+                }
+            }
+            Ok(false)
+        })
+        .collect()
+}
+
 fn replay_config(task: TaskKind, image_size: u32, max_steps: u32) -> EnvConfig {
     EnvConfig {
         task,

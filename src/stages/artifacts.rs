@@ -92,6 +92,10 @@ pub struct CurveRow {
     /// Mean KL(policy || starting policy) over the update.
     #[serde(default, with = "crate::store::exact::f64")]
     pub kl: f64,
+    /// `refine`'s `audit`: the share of the iteration's imagined action sequences that
+    /// succeed when replayed in the simulator.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replayed_success_rate: Option<f64>,
 }
 
 /// The learning curve as Parquet columns and Rerun scalars.
@@ -102,7 +106,7 @@ pub fn write_curve(
 ) -> Result<(), StageError> {
     std::fs::create_dir_all(dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
     let col = |f: &dyn Fn(&CurveRow) -> f64| curve.iter().map(f).collect::<Vec<f64>>();
-    let columns = [
+    let mut columns = vec![
         ("iteration", col(&|r| r.iteration as f64)),
         ("success_rate", col(&|r| r.success_rate)),
         ("mean_return", col(&|r| r.mean_return)),
@@ -114,6 +118,12 @@ pub fn write_curve(
         ("clip_fraction", col(&|r| r.clip_fraction)),
         ("kl", col(&|r| r.kl)),
     ];
+    if curve.iter().any(|r| r.replayed_success_rate.is_some()) {
+        columns.push((
+            "replayed_success_rate",
+            col(&|r| r.replayed_success_rate.unwrap_or(f64::NAN)),
+        ));
+    }
     crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns)?;
     let series: Vec<(String, Vec<f64>)> = columns[1..]
         .iter()
@@ -140,6 +150,7 @@ impl CurveRow {
             entropy: report.update.entropy,
             clip_fraction: report.update.clip_fraction,
             kl: report.update.kl,
+            replayed_success_rate: None,
         }
     }
 }

@@ -24,8 +24,7 @@ use super::failed;
 use crate::data::dataset::Dataset;
 use crate::data::ingest;
 use crate::data::mcap;
-use crate::data::trajectory::table_path;
-use crate::data::trajectory::{Episode, TrajectoryReader};
+use crate::data::trajectory::{Episode, TrajectoryReader, table_path};
 use crate::model::edm::Sampler;
 use crate::model::reward::{ProgressScale, RewardModel};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
@@ -35,7 +34,7 @@ use crate::rl::imagined::{
 };
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::rl::ppo::{Learner, UpdateSettings};
-use crate::rl::sim_env::SimVecEnv;
+use crate::rl::sim_env::{SimVecEnv, replayed_success};
 use crate::rl::{Algorithm, IterationSettings, iterate};
 use crate::sim::TaskKind;
 use crate::viz::report::Chart;
@@ -152,6 +151,14 @@ pub struct RefineParams {
     /// WoVR's keyframes come from the base policy's own rollouts: the states it will visit.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub start_policies: Vec<String>,
+    /// In imagination from first frames of built-in simulator episodes: replay each
+    /// iteration's imagined action sequences open-loop in the simulator from the same starts,
+    /// and put the share that succeeds there in the curve (`replayed_success_rate`) beside
+    /// the imagined `success_rate`. The gap is what the world model and judge grant that the
+    /// world would not. A measurement only: nothing of it reaches the learner, and no policy
+    /// acts in the simulator (a real robot has no such replay).
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub audit: bool,
     #[serde(default = "checkpoint_every")]
     pub checkpoint_every: usize,
     /// Keep the imagined rollouts of every this many iterations (and of the last).
@@ -455,6 +462,13 @@ impl Stage for RefineStage {
                 p.critic_warmup, p.iterations
             ));
         }
+        if p.audit && (p.dynamics == Dynamics::Simulator || p.keyframes) {
+            return Err(
+                "audit replays imagined rollouts from first frames in the simulator: it needs \
+                 the world model's dynamics and keyframes: false"
+                    .into(),
+            );
+        }
         if p.dynamics == Dynamics::Simulator && p.judge != JudgeName::Model {
             return Err(
                 "judge: pixels and state score imagined frames; with dynamics: simulator the \
@@ -598,7 +612,15 @@ impl Stage for RefineStage {
                 &autodiff,
                 &mut || progress_bar.inc(1),
             );
-            let row = CurveRow::from_report(it + 1, &report);
+            let mut row = CurveRow::from_report(it + 1, &report);
+            if p.audit {
+                let imagined = env.episodes("audit", 0);
+                let limit = time_limit(&episodes).map_or(u32::MAX, |t| t as u32);
+                let replayed = replayed_success(table_meta.image_width, &imagined, limit)
+                    .map_err(|e| failed(format!("audit: {}: {e}", data.display())))?;
+                let hits = replayed.iter().filter(|s| **s).count();
+                row.replayed_success_rate = Some(hits as f64 / replayed.len().max(1) as f64);
+            }
             ctx.log(format!("{row:?}"));
             if !row.policy_loss.is_finite() {
                 return Err(failed(format!(
