@@ -500,93 +500,14 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         resolved = own_export(path, mapping, &channels)?;
         &resolved
     };
+    let rec = Kept {
+        path,
+        channels: &channels,
+        messages: &messages,
+    };
     let action_topic = mapping.action_topic.as_deref().unwrap_or_default();
-    let topics: Vec<&str> = {
-        let mut t: Vec<&str> = channels.values().map(|c| c.topic.as_str()).collect();
-        t.dedup();
-        t
-    };
-    let find = |topic: &str| -> Result<Vec<u16>, DataError> {
-        let ids: Vec<u16> = channels
-            .iter()
-            .filter(|(_, c)| c.topic == topic)
-            .map(|(id, _)| *id)
-            .collect();
-        if ids.is_empty() {
-            return Err(invalid(
-                path,
-                format!("topic `{topic}` is not in the file (it has {topics:?})"),
-            ));
-        }
-        Ok(ids)
-    };
-    let image_topic = match &mapping.image_topic {
-        Some(topic) => topic.clone(),
-        None => {
-            let mut images: Vec<&str> = channels
-                .values()
-                .filter(|c| IMAGE_SCHEMAS.contains(&c.schema.as_str()))
-                .map(|c| c.topic.as_str())
-                .collect();
-            images.dedup();
-            match images.as_slice() {
-                [one] => (*one).to_owned(),
-                [] => {
-                    return Err(invalid(
-                        path,
-                        format!("no image topic (topics: {topics:?})"),
-                    ));
-                }
-                many => {
-                    return Err(invalid(
-                        path,
-                        format!("several image topics {many:?}: choose one with `image_topic`"),
-                    ));
-                }
-            }
-        }
-    };
-    let image_ids = find(&image_topic)?;
-    let action_ids = find(action_topic)?;
-    let state_ids = mapping.state_topic.as_deref().map(find).transpose()?;
-    let rewards: Option<Stream<(f32, bool)>> = match &mapping.reward_topic {
-        Some(topic) => {
-            let ids = find(topic)?;
-            let mut times = Vec::new();
-            let mut values = Vec::new();
-            for (k, m) in messages
-                .iter()
-                .filter(|m| ids.contains(&m.channel))
-                .enumerate()
-            {
-                let v: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| {
-                    invalid(path, format!("topic `{topic}` message {k}: not JSON: {e}"))
-                })?;
-                times.push(m.time);
-                values.push((
-                    v["reward"].as_f64().unwrap_or(0.0) as f32,
-                    v["success"].as_bool().unwrap_or(false),
-                ));
-            }
-            Some(Stream {
-                times,
-                values,
-                names: vec![],
-            })
-        }
-        None => None,
-    };
-    let marker_ids = match &mapping.episodes {
-        Boundaries::Topic(topic) => Some(find(topic)?),
-        _ => None,
-    };
-    let on = |ids: &[u16]| -> Vec<&Message> {
-        messages
-            .iter()
-            .filter(|m| ids.contains(&m.channel))
-            .collect()
-    };
-    let images = on(&image_ids);
+    let image_topic = rec.image_topic(mapping)?;
+    let images = rec.on(&rec.find(&image_topic)?);
     if images.len() < 2 {
         return Err(invalid(
             path,
@@ -596,14 +517,204 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             ),
         ));
     }
-
     // Decode the vector streams up front (they are small), checking their lengths.
-    let vectors = |ids: &[u16], topic: &str| -> Result<Stream<Vec<f32>>, DataError> {
+    let streams = Streams {
+        image_times: images.iter().map(|m| m.time).collect(),
+        images,
+        actions: rec.vectors(action_topic, mapping.joint_field)?,
+        state: match &mapping.state_topic {
+            Some(topic) => Some(rec.vectors(topic, mapping.joint_field)?),
+            None => None,
+        },
+        rewards: match &mapping.reward_topic {
+            Some(topic) => Some(rec.rewards(topic)?),
+            None => None,
+        },
+    };
+    let (starts, names) = rec.segments(mapping, &streams.image_times)?;
+    let rate = frame_rate(path, mapping, &streams.image_times)?;
+    let period = (1e9 / rate) as u64;
+
+    let task = mapping.task.clone().unwrap_or_else(|| {
+        path.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "mcap".into())
+    });
+    let policy = options.policy_or("mcap");
+    let named = |k: usize| -> (String, String) {
+        let (t, p) = names.get(k).cloned().unwrap_or_default();
+        (
+            mapping.task.clone().or(t).unwrap_or_else(|| task.clone()),
+            options
+                .policy
+                .clone()
+                .or(p)
+                .unwrap_or_else(|| policy.clone()),
+        )
+    };
+    let mut episodes = Vec::new();
+    let mut sizes = Vec::new();
+    let mut alignment = Alignment::default();
+    for (k, &start) in starts.iter().enumerate() {
+        let end = starts.get(k + 1).copied().unwrap_or(u64::MAX);
+        let segment = Segment {
+            index: k,
+            start,
+            end,
+            period,
+        };
+        let Some((steps, size)) = streams.steps(
+            &rec,
+            &image_topic,
+            mapping,
+            options,
+            &segment,
+            &mut alignment,
+        )?
+        else {
+            continue;
+        };
+        sizes.push(size);
+        let (task, policy) = named(k);
+        episodes.push(episode_from_steps(
+            episodes.len() as i64,
+            &task,
+            &policy,
+            rate as f32,
+            steps,
+        ));
+    }
+    let Some(&size) = sizes.first() else {
+        return Err(invalid(
+            path,
+            format!(
+                "no episode with at least 2 steps where `{image_topic}` and `{action_topic}` overlap"
+            ),
+        ));
+    };
+    if let Some(other) = sizes.iter().find(|s| **s != size) {
+        return Err(invalid(
+            path,
+            format!(
+                "frames are {}x{} and {}x{} in different episodes: set `image_size`",
+                size[0], size[1], other[0], other[1]
+            ),
+        ));
+    }
+    let state_names = streams.state.map(|s| s.names).unwrap_or_default();
+    let meta = ingested_meta(
+        &episodes,
+        size,
+        rate as f32,
+        state_names,
+        streams.actions.names,
+    );
+    Ok(Dataset {
+        meta,
+        episodes,
+        alignment: Some(alignment),
+    })
+}
+
+/// The channels and messages [`read`] kept from a recording, with the lookups it makes.
+struct Kept<'a> {
+    path: &'a Path,
+    channels: &'a BTreeMap<u16, Channel>,
+    messages: &'a [Message],
+}
+
+impl<'a> Kept<'a> {
+    fn topics(&self) -> Vec<&str> {
+        let mut t: Vec<&str> = self.channels.values().map(|c| c.topic.as_str()).collect();
+        t.dedup();
+        t
+    }
+
+    /// The channels of `topic`; an error naming the file's topics when it has none.
+    fn find(&self, topic: &str) -> Result<Vec<u16>, DataError> {
+        let ids: Vec<u16> = self
+            .channels
+            .iter()
+            .filter(|(_, c)| c.topic == topic)
+            .map(|(id, _)| *id)
+            .collect();
+        if ids.is_empty() {
+            return Err(invalid(
+                self.path,
+                format!(
+                    "topic `{topic}` is not in the file (it has {:?})",
+                    self.topics()
+                ),
+            ));
+        }
+        Ok(ids)
+    }
+
+    fn on(&self, ids: &[u16]) -> Vec<&'a Message> {
+        self.messages
+            .iter()
+            .filter(|m| ids.contains(&m.channel))
+            .collect()
+    }
+
+    /// The mapping's camera topic, or the file's one image topic.
+    fn image_topic(&self, mapping: &Mapping) -> Result<String, DataError> {
+        if let Some(topic) = &mapping.image_topic {
+            return Ok(topic.clone());
+        }
+        let mut images: Vec<&str> = self
+            .channels
+            .values()
+            .filter(|c| IMAGE_SCHEMAS.contains(&c.schema.as_str()))
+            .map(|c| c.topic.as_str())
+            .collect();
+        images.dedup();
+        match images.as_slice() {
+            [one] => Ok((*one).to_owned()),
+            [] => Err(invalid(
+                self.path,
+                format!("no image topic (topics: {:?})", self.topics()),
+            )),
+            many => Err(invalid(
+                self.path,
+                format!("several image topics {many:?}: choose one with `image_topic`"),
+            )),
+        }
+    }
+
+    /// A JSON reward topic: `reward` and `success` of each message.
+    fn rewards(&self, topic: &str) -> Result<Stream<(f32, bool)>, DataError> {
+        let mut times = Vec::new();
+        let mut values = Vec::new();
+        for (k, m) in self.on(&self.find(topic)?).into_iter().enumerate() {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).map_err(|e| {
+                invalid(
+                    self.path,
+                    format!("topic `{topic}` message {k}: not JSON: {e}"),
+                )
+            })?;
+            times.push(m.time);
+            values.push((
+                v["reward"].as_f64().unwrap_or(0.0) as f32,
+                v["success"].as_bool().unwrap_or(false),
+            ));
+        }
+        Ok(Stream {
+            times,
+            values,
+            names: vec![],
+        })
+    }
+
+    /// A vector topic decoded, every message as long as the first; values are named by the
+    /// messages where they name them, else `topic_i`.
+    fn vectors(&self, topic: &str, field: JointField) -> Result<Stream<Vec<f32>>, DataError> {
+        let path = self.path;
         let mut times = Vec::new();
         let mut values: Vec<Vec<f32>> = Vec::new();
         let mut names = None;
-        for (k, m) in on(ids).into_iter().enumerate() {
-            let (v, n) = decode_vector(&channels[&m.channel], &m.data, mapping.joint_field)
+        for (k, m) in self.on(&self.find(topic)?).into_iter().enumerate() {
+            let (v, n) = decode_vector(&self.channels[&m.channel], &m.data, field)
                 .map_err(|e| invalid(path, format!("topic `{topic}` message {k}: {e}")))?;
             if let Some(first) = values.first()
                 && first.len() != v.len()
@@ -634,86 +745,106 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             values,
             names,
         })
-    };
-    let actions = vectors(&action_ids, action_topic)?;
-    let state = match (&state_ids, &mapping.state_topic) {
-        (Some(ids), Some(topic)) => Some(vectors(ids, topic)?),
-        _ => None,
-    };
+    }
 
-    // Episode segments, as ranges of log time.
-    let image_times: Vec<u64> = images.iter().map(|m| m.time).collect();
-    let mut starts = vec![image_times[0]];
-    let mut names: Vec<(Option<String>, Option<String>)> = Vec::new();
-    match &mapping.episodes {
-        Boundaries::File => {}
-        Boundaries::Gap(seconds) => {
-            let gap = (seconds * 1e9) as u64;
-            starts.extend(
-                image_times
-                    .windows(2)
-                    .filter(|w| w[1] - w[0] > gap)
-                    .map(|w| w[1]),
-            );
-        }
-        Boundaries::Topic(_) => {
-            let markers = on(marker_ids.as_deref().unwrap_or_default());
-            starts = markers.iter().map(|m| m.time).collect();
-            // JSON markers (our export's /episode) name each episode's task and policy.
-            names = markers
-                .iter()
-                .map(|m| {
-                    let body: Option<serde_json::Value> = (channels[&m.channel].encoding == "json")
-                        .then(|| serde_json::from_slice(&m.data).ok())
-                        .flatten();
-                    let text = |key: &str| {
-                        body.as_ref()
-                            .and_then(|b| b.get(key))
-                            .and_then(|v| v.as_str())
-                            .map(str::to_owned)
-                    };
-                    (text("task"), text("policy"))
-                })
-                .collect();
-            if starts.is_empty() {
-                return Err(invalid(path, "the episode topic has no messages"));
+    /// Where each episode starts (log time) and, from JSON markers (our export's
+    /// `/episode`), its task and policy.
+    #[allow(clippy::type_complexity)]
+    fn segments(
+        &self,
+        mapping: &Mapping,
+        image_times: &[u64],
+    ) -> Result<(Vec<u64>, Vec<(Option<String>, Option<String>)>), DataError> {
+        let mut starts = vec![image_times[0]];
+        let mut names = Vec::new();
+        match &mapping.episodes {
+            Boundaries::File => {}
+            Boundaries::Gap(seconds) => {
+                let gap = (seconds * 1e9) as u64;
+                starts.extend(
+                    image_times
+                        .windows(2)
+                        .filter(|w| w[1] - w[0] > gap)
+                        .map(|w| w[1]),
+                );
+            }
+            Boundaries::Topic(topic) => {
+                let markers = self.on(&self.find(topic)?);
+                starts = markers.iter().map(|m| m.time).collect();
+                names = markers
+                    .iter()
+                    .map(|m| {
+                        let body: Option<serde_json::Value> = (self.channels[&m.channel].encoding
+                            == "json")
+                            .then(|| serde_json::from_slice(&m.data).ok())
+                            .flatten();
+                        let text = |key: &str| {
+                            body.as_ref()
+                                .and_then(|b| b.get(key))
+                                .and_then(|v| v.as_str())
+                                .map(str::to_owned)
+                        };
+                        (text("task"), text("policy"))
+                    })
+                    .collect();
+                if starts.is_empty() {
+                    return Err(invalid(self.path, "the episode topic has no messages"));
+                }
             }
         }
+        Ok((starts, names))
     }
-    let rate = match mapping.rate {
-        Some(r) if r > 0.0 && r.is_finite() => f64::from(r),
-        Some(r) => return Err(invalid(path, format!("rate {r} is not a positive number"))),
-        // The median frame interval: gaps between episodes do not slow it down.
+}
+
+/// Frames per second: the mapping's `rate`, or the median camera interval (gaps between
+/// episodes do not slow it down).
+fn frame_rate(path: &Path, mapping: &Mapping, image_times: &[u64]) -> Result<f64, DataError> {
+    match mapping.rate {
+        Some(r) if r > 0.0 && r.is_finite() => Ok(f64::from(r)),
+        Some(r) => Err(invalid(path, format!("rate {r} is not a positive number"))),
         None => {
             let mut intervals: Vec<u64> = image_times.windows(2).map(|w| w[1] - w[0]).collect();
             intervals.sort_unstable();
-            1e9 / (intervals[intervals.len() / 2].max(1) as f64)
+            Ok(1e9 / (intervals[intervals.len() / 2].max(1) as f64))
         }
-    };
-    let period = (1e9 / rate) as u64;
+    }
+}
 
-    let task = mapping.task.clone().unwrap_or_else(|| {
-        path.file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "mcap".into())
-    });
-    let policy = options.policy_or("mcap");
-    let named = |k: usize| -> (String, String) {
-        let (t, p) = names.get(k).cloned().unwrap_or_default();
-        (
-            mapping.task.clone().or(t).unwrap_or_else(|| task.clone()),
-            options
-                .policy
-                .clone()
-                .or(p)
-                .unwrap_or_else(|| policy.clone()),
-        )
-    };
-    let mut episodes = Vec::new();
-    let mut sizes = Vec::new();
-    let mut alignment = Alignment::default();
-    for (k, &start) in starts.iter().enumerate() {
-        let end = starts.get(k + 1).copied().unwrap_or(u64::MAX);
+/// One episode's stretch of log time, `[start, end)`, sampled every `period` ns.
+struct Segment {
+    index: usize,
+    start: u64,
+    end: u64,
+    period: u64,
+}
+
+/// The camera's messages and the decoded streams sampled at its ticks.
+struct Streams<'a> {
+    images: Vec<&'a Message>,
+    image_times: Vec<u64>,
+    actions: Stream<Vec<f32>>,
+    state: Option<Stream<Vec<f32>>>,
+    rewards: Option<Stream<(f32, bool)>>,
+}
+
+impl Streams<'_> {
+    /// The steps of one segment and their frame size; `None` where the streams do not
+    /// overlap for two ticks.
+    fn steps(
+        &self,
+        rec: &Kept<'_>,
+        image_topic: &str,
+        mapping: &Mapping,
+        options: &Options,
+        segment: &Segment,
+        alignment: &mut Alignment,
+    ) -> Result<Option<(Vec<Step>, [u32; 2])>, DataError> {
+        let Segment {
+            index: k,
+            start,
+            end,
+            period,
+        } = *segment;
         // Ticks run where every stream has begun (and, for `hold`, has a message to hold).
         // The first and last time of a (sorted) stream inside [start, end).
         let in_segment = |times: &[u64]| -> Option<(u64, u64)> {
@@ -723,44 +854,49 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             );
             (from < to).then(|| (times[from], times[to - 1]))
         };
-        let mut ranges = vec![in_segment(&image_times), in_segment(&actions.times)];
-        if let Some(state) = &state {
+        let mut ranges = vec![
+            in_segment(&self.image_times),
+            in_segment(&self.actions.times),
+        ];
+        if let Some(state) = &self.state {
             ranges.push(in_segment(&state.times));
         }
         let Some(ranges) = ranges.into_iter().collect::<Option<Vec<_>>>() else {
-            continue;
+            return Ok(None);
         };
-        let Some(ticks) = grid(&image_times, &ranges, period, mapping.align) else {
-            continue;
+        let Some(ticks) = grid(&self.image_times, &ranges, period, mapping.align) else {
+            return Ok(None);
         };
         let picked: Vec<usize> = ticks
             .iter()
-            .map(|&t| pick(&image_times, t, mapping.align).unwrap_or(0))
+            .map(|&t| pick(&self.image_times, t, mapping.align).unwrap_or(0))
             .collect();
         alignment.add(&picked);
+        let path = rec.path;
         let frames: Vec<Rgb> = picked
             .par_iter()
             .map(|&i| {
-                let m = images[i];
-                decode_image(&channels[&m.channel], &m.data)
+                let m = self.images[i];
+                decode_image(&rec.channels[&m.channel], &m.data)
                     .map(|rgb| rgb.fit(options.image_size))
                     .map_err(|e| invalid(path, format!("topic `{image_topic}` message {i}: {e}")))
             })
             .collect::<Result<_, _>>()?;
-        sizes.push(common_size(&frames).map_err(|e| invalid(path, format!("episode {k}: {e}")))?);
+        let size = common_size(&frames).map_err(|e| invalid(path, format!("episode {k}: {e}")))?;
         let last_tick = ticks.len() - 1;
         let steps = ticks
             .iter()
             .zip(frames)
             .enumerate()
             .map(|(i, (&t, image))| {
-                let action = actions.at(t, mapping.align).clone();
-                let state = state
+                let action = self.actions.at(t, mapping.align).clone();
+                let state = self
+                    .state
                     .as_ref()
                     .map(|s| s.at(t, mapping.align).clone())
                     .unwrap_or_default();
                 let at_end = mapping.success_at_end && i == last_tick;
-                let (reward, success) = match &rewards {
+                let (reward, success) = match &self.rewards {
                     Some(stream) => *stream.at(t, mapping.align),
                     None => (f32::from(u8::from(at_end)), at_end),
                 };
@@ -773,39 +909,8 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
                 }
             })
             .collect();
-        let (task, policy) = named(k);
-        episodes.push(episode_from_steps(
-            episodes.len() as i64,
-            &task,
-            &policy,
-            rate as f32,
-            steps,
-        ));
+        Ok(Some((steps, size)))
     }
-    let Some(&size) = sizes.first() else {
-        return Err(invalid(
-            path,
-            format!(
-                "no episode with at least 2 steps where `{image_topic}` and `{action_topic}` overlap"
-            ),
-        ));
-    };
-    if let Some(other) = sizes.iter().find(|s| **s != size) {
-        return Err(invalid(
-            path,
-            format!(
-                "frames are {}x{} and {}x{} in different episodes: set `image_size`",
-                size[0], size[1], other[0], other[1]
-            ),
-        ));
-    }
-    let state_names = state.map(|s| s.names).unwrap_or_default();
-    let meta = ingested_meta(&episodes, size, rate as f32, state_names, actions.names);
-    Ok(Dataset {
-        meta,
-        episodes,
-        alignment: Some(alignment),
-    })
 }
 
 /// The ticks of one episode: every `period` from its first camera frame, while every stream
