@@ -749,12 +749,11 @@ impl<'a> Kept<'a> {
 
     /// Where each episode starts (log time) and, from JSON markers (our export's
     /// `/episode`), its task and policy.
-    #[allow(clippy::type_complexity)]
     fn segments(
         &self,
         mapping: &Mapping,
         image_times: &[u64],
-    ) -> Result<(Vec<u64>, Vec<(Option<String>, Option<String>)>), DataError> {
+    ) -> Result<(Vec<u64>, Vec<Named>), DataError> {
         let mut starts = vec![image_times[0]];
         let mut names = Vec::new();
         match &mapping.episodes {
@@ -810,6 +809,12 @@ fn frame_rate(path: &Path, mapping: &Mapping, image_times: &[u64]) -> Result<f64
     }
 }
 
+/// An episode's task and policy as its marker names them.
+type Named = (Option<String>, Option<String>);
+
+/// One episode's steps and their frame size.
+type SegmentSteps = (Vec<Step>, [u32; 2]);
+
 /// One episode's stretch of log time, `[start, end)`, sampled every `period` ns.
 struct Segment {
     index: usize,
@@ -838,7 +843,7 @@ impl Streams<'_> {
         options: &Options,
         segment: &Segment,
         alignment: &mut Alignment,
-    ) -> Result<Option<(Vec<Step>, [u32; 2])>, DataError> {
+    ) -> Result<Option<SegmentSteps>, DataError> {
         let Segment {
             index: k,
             start,
