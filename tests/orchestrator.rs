@@ -850,6 +850,49 @@ fn file_inputs_are_digested_and_missing_ones_are_usage_errors() {
 }
 
 #[test]
+fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
+    let p = Project::new();
+    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
+    let store = p.path("store");
+    for (set, expected) in [
+        (
+            "refine.params.confirm_frames=0",
+            "confirm_frames must be at least 1",
+        ),
+        // smoke's refine judges with the reward classifier, not the state head.
+        (
+            "refine.params.judge_tolerance=0.5",
+            "judge_tolerance is a positive fraction",
+        ),
+        // smoke's refine starts from keyframes, which the simulator cannot replay to.
+        (
+            "refine.params.audit=true",
+            "audit replays imagined rollouts from first frames",
+        ),
+        (
+            "oracle.params.audit=true",
+            "audit replays imagined rollouts from first frames",
+        ),
+    ] {
+        let out = p.run(&[
+            "run",
+            pipeline.to_str().unwrap(),
+            "--store",
+            store.to_str().unwrap(),
+            "--set",
+            set,
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{set}: {stderr}");
+        assert!(stderr.contains(expected), "{set}: {stderr}");
+    }
+    assert!(
+        !store.join("collect").exists(),
+        "a refused run computed something"
+    );
+}
+
+#[test]
 fn the_smoke_pipeline_runs() {
     let p = Project::new();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));

@@ -141,6 +141,9 @@ pub enum Judge<'a> {
         scales: &'a [ProgressScale],
         task: crate::sim::TaskKind,
         penalty: f32,
+        /// Success needs the read goal distance below this fraction of the task's success
+        /// distance (1: the task's own rule; below 1 a stricter judge).
+        tolerance: f32,
     },
 }
 
@@ -230,13 +233,21 @@ impl Models<'_> {
                 scales,
                 task,
                 penalty,
+                tolerance,
             } => {
                 let (states, spread) =
                     read_state_ensemble(members, scales, frames, &|s| task.goal_distance(s))
                         .unwrap_or_default();
+                let within = task.success_distance().map(|d| tolerance * d);
                 let success = states
                     .iter()
-                    .map(|s| f32::from(u8::from(task.solved(s) == Some(true))))
+                    .map(|s| {
+                        let solved = task
+                            .goal_distance(s)
+                            .zip(within)
+                            .is_some_and(|(g, d)| g < d);
+                        f32::from(u8::from(solved))
+                    })
                     .collect();
                 let progress = self.progress.map(|_| {
                     states

@@ -122,12 +122,17 @@ impl TaskKind {
     /// for a judge that reads the state from a frame; `None` for tasks without such a rule or
     /// a state of another length.
     pub fn solved(self, state: &[f32]) -> Option<bool> {
-        let distance = match self {
-            TaskKind::Push => push::SUCCESS_DISTANCE,
-            TaskKind::PushDisc => push::DISC_SUCCESS_DISTANCE,
-            TaskKind::Reach | TaskKind::Pusht => return None,
-        };
-        Some(self.goal_distance(state)? < distance)
+        Some(self.goal_distance(state)? < self.success_distance()?)
+    }
+
+    /// The [`Self::goal_distance`] below which the task is solved; `None` for tasks whose
+    /// success is not such a rule.
+    pub fn success_distance(self) -> Option<f32> {
+        match self {
+            TaskKind::Push => Some(push::SUCCESS_DISTANCE),
+            TaskKind::PushDisc => Some(push::DISC_SUCCESS_DISTANCE),
+            TaskKind::Reach | TaskKind::Pusht => None,
+        }
     }
 
     /// The distance the success rule ([`Self::solved`]) judges: on the push tasks the block's

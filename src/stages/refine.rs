@@ -127,6 +127,13 @@ pub struct RefineParams {
     /// the models agree on (MOPO; on push it hurt, docs/results/visible_success.md). 0: none.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub disagreement_penalty: f32,
+    /// With `judge: state`: an imagined frame is a success when the goal distance read from
+    /// it is below this fraction of the task's success distance (1: the task's own rule).
+    /// A stricter judge in imagination leaves the policy something to learn where the
+    /// world model makes success easier than the world does; it asks no more than the
+    /// simulator of a real success (docs/results/no_anchor.md).
+    #[serde(default = "one_f32", skip_serializing_if = "is_one_f32")]
+    pub judge_tolerance: f32,
     /// Weight of a dense progress reward added to the success reward: the change of the
     /// task's progress potential each step (potential-based shaping). In imagination the
     /// potential is the reward model's progress head's reading of the imagined frame
@@ -169,6 +176,12 @@ pub struct RefineParams {
     pub preview_rollouts: usize,
 }
 
+fn one_f32() -> f32 {
+    1.0
+}
+fn is_one_f32(x: &f32) -> bool {
+    *x == 1.0
+}
 fn ppo() -> AlgorithmName {
     AlgorithmName::Ppo
 }
@@ -476,6 +489,17 @@ impl Stage for RefineStage {
                     .into(),
             );
         }
+        if p.judge_tolerance != 1.0
+            && (p.judge != JudgeName::State
+                || !p.judge_tolerance.is_finite()
+                || p.judge_tolerance <= 0.0)
+        {
+            return Err(
+                "judge_tolerance is a positive fraction of the task's success distance, \
+                        for judge: state"
+                    .into(),
+            );
+        }
         if p.disagreement_penalty != 0.0
             && (p.judge != JudgeName::State || !p.disagreement_penalty.is_finite())
         {
@@ -550,6 +574,7 @@ impl Stage for RefineStage {
                         scales,
                         task: *task,
                         penalty: p.disagreement_penalty,
+                        tolerance: p.judge_tolerance,
                     },
                     Loaded::Pixels(task) => Judge::Pixels(*task),
                 };
