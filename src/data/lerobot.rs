@@ -432,10 +432,21 @@ struct Row {
     origin: (usize, usize),
 }
 
-/// Reads a LeRobot dataset directory into our table's episodes.
-pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
-    let info = read_info(root)?;
-    let info_path = root.join("meta/info.json");
+/// The camera feature: its key, whether it is a video, and the frame size (`[height,
+/// width]`: `options.image_size`, else a video's shape; `[0, 0]` for images, which carry
+/// their own).
+struct Camera {
+    key: String,
+    is_video: bool,
+    size: [u32; 2],
+}
+
+fn camera(
+    info: &Info,
+    info_path: &Path,
+    mapping: &Mapping,
+    options: &Options,
+) -> Result<Camera, DataError> {
     let image_key = match &mapping.image {
         Some(key) => key.clone(),
         None => {
@@ -447,10 +458,10 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
                 .collect();
             match images.as_slice() {
                 [one] => (*one).clone(),
-                [] => return Err(invalid(&info_path, "no image or video feature")),
+                [] => return Err(invalid(info_path, "no image or video feature")),
                 many => {
                     return Err(invalid(
-                        &info_path,
+                        info_path,
                         format!("several image features {many:?}: choose one with `image`"),
                     ));
                 }
@@ -459,7 +470,7 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     };
     let image_feature = info.features.get(&image_key).ok_or_else(|| {
         invalid(
-            &info_path,
+            info_path,
             format!("image feature `{image_key}` is not in `features`"),
         )
     })?;
@@ -468,14 +479,14 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         Some("video") => true,
         other => {
             return Err(invalid(
-                &info_path,
+                info_path,
                 format!("features.{image_key}.dtype is {other:?}, not image or video"),
             ));
         }
     };
     if is_video && video::ffmpeg().is_none() {
         return Err(invalid(
-            &info_path,
+            info_path,
             format!(
                 "features.{image_key} is a video feature: {}",
                 video::MISSING
@@ -483,7 +494,7 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         ));
     }
     // LeRobot gives a video feature's shape as [height, width, channels].
-    let video_size = match options.image_size {
+    let size = match options.image_size {
         Some(size) => size,
         None => match image_feature["shape"].as_array().map(Vec::as_slice) {
             Some([h, w, _]) => [
@@ -493,33 +504,32 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             _ if !is_video => [0, 0],
             _ => {
                 return Err(invalid(
-                    &info_path,
+                    info_path,
                     format!("features.{image_key}.shape is not [height, width, channels]"),
                 ));
             }
         },
     };
-    let state_key = match mapping.state.as_deref() {
-        Some("") => None,
-        Some(key) => Some(key.to_owned()),
-        None => info
-            .features
-            .contains_key("observation.state")
-            .then(|| "observation.state".to_owned()),
-    };
-    let action_key = mapping.action.clone().unwrap_or_else(|| "action".into());
-    let state_names = match &state_key {
-        Some(key) => feature_names(&info, key, &info_path)?,
-        None => vec![],
-    };
-    let action_names = feature_names(&info, &action_key, &info_path)?;
-    let tasks = read_tasks(root, &info)?;
-    let episode_meta = read_episode_meta(root, &info, is_video.then_some(image_key.as_str()))?;
-    let files = parquet_files(&root.join("data"))?;
-    if files.is_empty() {
-        return Err(invalid(root, "no Parquet files under data/"));
-    }
+    Ok(Camera {
+        key: image_key,
+        is_video,
+        size,
+    })
+}
 
+/// The columns [`read`] takes from each data file.
+struct Columns<'a> {
+    camera: &'a Camera,
+    state: Option<(&'a str, usize)>,
+    action: (&'a str, usize),
+}
+
+/// Every data file's rows, grouped by episode (unsorted within one).
+fn read_rows(
+    files: &[PathBuf],
+    columns: &Columns<'_>,
+) -> Result<BTreeMap<i64, Vec<Row>>, DataError> {
+    let (image_key, is_video) = (&columns.camera.key, columns.camera.is_video);
     let mut rows: BTreeMap<i64, Vec<Row>> = BTreeMap::new();
     for (file_no, path) in files.iter().enumerate() {
         let mut offset = 0;
@@ -534,13 +544,13 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             let images = if is_video {
                 None
             } else {
-                Some(image_column(&batch, &image_key, path)?)
+                Some(image_column(&batch, image_key, path)?)
             };
-            let states = match &state_key {
-                Some(key) => vector_column(&batch, key, state_names.len(), path)?,
+            let states = match columns.state {
+                Some((key, dims)) => vector_column(&batch, key, dims, path)?,
                 None => vec![vec![]; n],
             };
-            let actions = vector_column(&batch, &action_key, action_names.len(), path)?;
+            let actions = vector_column(&batch, columns.action.0, columns.action.1, path)?;
             let optional_float = |name: &str| {
                 batch
                     .column_by_name(name)
@@ -572,91 +582,175 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         }
     }
 
-    let default_task = root
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "lerobot".into());
-    let policy = options.policy_or("lerobot");
+    Ok(rows)
+}
+
+/// What every episode of one dataset is assembled with.
+struct Assembly<'a> {
+    root: &'a Path,
+    files: &'a [PathBuf],
+    camera: &'a Camera,
+    image_size: Option<[u32; 2]>,
+    episode_meta: &'a BTreeMap<i64, EpisodeMeta>,
+    tasks: &'a BTreeMap<i64, String>,
+    default_task: String,
+    policy: String,
+    fps: f32,
+    success_at_end: bool,
+}
+
+/// One episode from its rows: frame indices and length checked, frames decoded (from the
+/// rows' images or the episode's stretch of its video) at one size.
+fn assemble(
+    a: &Assembly<'_>,
+    position: usize,
+    episode_index: i64,
+    mut rows: Vec<Row>,
+) -> Result<(Episode, [u32; 2]), DataError> {
+    rows.sort_by_key(|r| r.frame_index);
+    let origin = |r: &Row| format!("{} row {}", a.files[r.origin.0].display(), r.origin.1);
+    let image_key = &a.camera.key;
+    for (expected, row) in rows.iter().enumerate() {
+        if row.frame_index != expected as i64 {
+            return Err(invalid(
+                a.root,
+                format!(
+                    "episode {episode_index}: frame_index {} where {expected} was expected ({})",
+                    row.frame_index,
+                    origin(row)
+                ),
+            ));
+        }
+    }
+    let meta = a.episode_meta.get(&episode_index);
+    if let Some(length) = meta.and_then(|m| m.length)
+        && length != rows.len() as i64
+    {
+        return Err(invalid(
+            a.root,
+            format!(
+                "episode {episode_index}: the episodes metadata says length {length}, \
+                 data/ has {} rows",
+                rows.len()
+            ),
+        ));
+    }
+    if rows.len() < 2 {
+        return Err(invalid(
+            a.root,
+            format!(
+                "episode {episode_index}: {} frame(s); at least 2 are needed",
+                rows.len()
+            ),
+        ));
+    }
+    let images: Vec<Rgb> = if a.camera.is_video {
+        let Some((file, from)) = meta.and_then(|m| m.video.clone()) else {
+            return Err(invalid(
+                a.root,
+                format!(
+                    "episode {episode_index}: no video file for `{image_key}` (info.json `video_path`, episodes metadata)"
+                ),
+            ));
+        };
+        video::decode_frames(&file, from, rows.len(), a.camera.size)?
+    } else {
+        rows.par_iter_mut()
+            .map(|r| {
+                let bytes = r.image.take().unwrap_or_default();
+                frames::decode(&bytes)
+                    .map(|rgb| rgb.fit(a.image_size))
+                    .map_err(|e| invalid(a.root, format!("{} `{image_key}`: {e}", origin(r))))
+            })
+            .collect::<Result<_, _>>()?
+    };
+    let size = common_size(&images)
+        .map_err(|e| invalid(a.root, format!("episode {episode_index}: {e}")))?;
+    let last = rows.len() - 1;
+    let task_index = rows[0].task_index;
+    let task = a
+        .tasks
+        .get(&task_index)
+        .cloned()
+        .unwrap_or_else(|| a.default_task.clone());
+    let steps = rows
+        .into_iter()
+        .zip(images)
+        .enumerate()
+        .map(|(i, (row, image))| {
+            let success = row.success.unwrap_or(a.success_at_end && i == last);
+            Step {
+                image,
+                state: row.state,
+                action: row.action,
+                reward: row.reward.unwrap_or(f32::from(u8::from(success))),
+                success,
+            }
+        })
+        .collect();
+    Ok((
+        episode_from_steps(position as i64, &task, &a.policy, a.fps, steps),
+        size,
+    ))
+}
+
+/// Reads a LeRobot dataset directory into our table's episodes.
+pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
+    let info = read_info(root)?;
+    let info_path = root.join("meta/info.json");
+    let camera = camera(&info, &info_path, mapping, options)?;
+    let state_key = match mapping.state.as_deref() {
+        Some("") => None,
+        Some(key) => Some(key.to_owned()),
+        None => info
+            .features
+            .contains_key("observation.state")
+            .then(|| "observation.state".to_owned()),
+    };
+    let action_key = mapping.action.clone().unwrap_or_else(|| "action".into());
+    let state_names = match &state_key {
+        Some(key) => feature_names(&info, key, &info_path)?,
+        None => vec![],
+    };
+    let action_names = feature_names(&info, &action_key, &info_path)?;
+    let tasks = read_tasks(root, &info)?;
+    let episode_meta =
+        read_episode_meta(root, &info, camera.is_video.then_some(camera.key.as_str()))?;
+    let files = parquet_files(&root.join("data"))?;
+    if files.is_empty() {
+        return Err(invalid(root, "no Parquet files under data/"));
+    }
+
+    let columns = Columns {
+        camera: &camera,
+        state: state_key.as_deref().map(|key| (key, state_names.len())),
+        action: (&action_key, action_names.len()),
+    };
+    let rows = read_rows(&files, &columns)?;
+    let assembly = Assembly {
+        root,
+        files: &files,
+        camera: &camera,
+        image_size: options.image_size,
+        episode_meta: &episode_meta,
+        tasks: &tasks,
+        default_task: root
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "lerobot".into()),
+        policy: options.policy_or("lerobot"),
+        fps: info.fps,
+        success_at_end: mapping.success_at_end,
+    };
     let episodes: Vec<(Episode, [u32; 2])> = rows
         .into_iter()
         .enumerate()
-        .map(|(position, (episode_index, mut rows))| {
-            rows.sort_by_key(|r| r.frame_index);
-            let origin = |r: &Row| format!("{} row {}", files[r.origin.0].display(), r.origin.1);
-            for (expected, row) in rows.iter().enumerate() {
-                if row.frame_index != expected as i64 {
-                    return Err(invalid(
-                        root,
-                        format!(
-                            "episode {episode_index}: frame_index {} where {expected} was expected ({})",
-                            row.frame_index,
-                            origin(row)
-                        ),
-                    ));
-                }
-            }
-            let meta = episode_meta.get(&episode_index);
-            if let Some(length) = meta.and_then(|m| m.length)
-                && length != rows.len() as i64
-            {
-                return Err(invalid(
-                    root,
-                    format!(
-                        "episode {episode_index}: the episodes metadata says length {length}, \
-                         data/ has {} rows",
-                        rows.len()
-                    ),
-                ));
-            }
-            if rows.len() < 2 {
-                return Err(invalid(
-                    root,
-                    format!("episode {episode_index}: {} frame(s); at least 2 are needed", rows.len()),
-                ));
-            }
-            let images: Vec<Rgb> = if is_video {
-                let Some((file, from)) = meta.and_then(|m| m.video.clone()) else {
-                    return Err(invalid(
-                        root,
-                        format!("episode {episode_index}: no video file for `{image_key}` (info.json `video_path`, episodes metadata)"),
-                    ));
-                };
-                video::decode_frames(&file, from, rows.len(), video_size)?
-            } else {
-                rows.par_iter_mut()
-                    .map(|r| {
-                        let bytes = r.image.take().unwrap_or_default();
-                        frames::decode(&bytes)
-                            .map(|rgb| rgb.fit(options.image_size))
-                            .map_err(|e| invalid(root, format!("{} `{image_key}`: {e}", origin(r))))
-                    })
-                    .collect::<Result<_, _>>()?
-            };
-            let size = common_size(&images)
-                .map_err(|e| invalid(root, format!("episode {episode_index}: {e}")))?;
-            let last = rows.len() - 1;
-            let task_index = rows[0].task_index;
-            let task = tasks.get(&task_index).cloned().unwrap_or_else(|| default_task.clone());
-            let steps = rows
-                .into_iter()
-                .zip(images)
-                .enumerate()
-                .map(|(i, (row, image))| {
-                    let success = row.success.unwrap_or(mapping.success_at_end && i == last);
-                    Step {
-                        image,
-                        state: row.state,
-                        action: row.action,
-                        reward: row.reward.unwrap_or(f32::from(u8::from(success))),
-                        success,
-                    }
-                })
-                .collect();
-            Ok((episode_from_steps(position as i64, &task, &policy, info.fps, steps), size))
-        })
+        .map(|(position, (episode_index, rows))| assemble(&assembly, position, episode_index, rows))
         .collect::<Result<_, DataError>>()?;
     let (episodes, sizes): (Vec<Episode>, Vec<[u32; 2]>) = episodes.into_iter().unzip();
-    let size = sizes[0];
+    let Some(&size) = sizes.first() else {
+        return Err(invalid(root, "the Parquet files under data/ have no rows"));
+    };
     if let Some(other) = sizes.iter().find(|s| **s != size) {
         return Err(invalid(
             root,
