@@ -77,11 +77,7 @@ impl SimVecEnv {
         let max_steps = time_limit(episodes).map_or(u32::MAX, |t| t as u32);
         let mut recorded = Vec::with_capacity(episodes.len());
         for e in episodes {
-            let task: TaskKind = serde_json::from_value(serde_json::Value::String(e.task.clone()))
-                .map_err(|_| RlError::UnknownTask {
-                    episode: e.index,
-                    task: e.task.clone(),
-                })?;
+            let task = task_of(e)?;
             let actions: Vec<Vec<f32>> = e.transitions().map(|f| f.action.clone()).collect();
             let mut env = Env::new(replay_config(task, image_size, max_steps));
             let mut image = env.reset(e.seed).image;
@@ -192,11 +188,7 @@ pub fn replayed_success(
     episodes
         .iter()
         .map(|e| {
-            let task: TaskKind = serde_json::from_value(serde_json::Value::String(e.task.clone()))
-                .map_err(|_| RlError::UnknownTask {
-                    episode: e.index,
-                    task: e.task.clone(),
-                })?;
+            let task = task_of(e)?;
             let mut env = Env::new(replay_config(task, image_size, max_steps));
             let first = env.reset(e.seed).image;
             if e.frames.first().is_some_and(|f| f.image != first) {
@@ -218,6 +210,16 @@ pub fn replayed_success(
             Ok(false)
         })
         .collect()
+}
+
+/// The built-in task a recorded episode names.
+fn task_of(e: &Episode) -> Result<TaskKind, RlError> {
+    serde_json::from_value(serde_json::Value::String(e.task.clone())).map_err(|_| {
+        RlError::UnknownTask {
+            episode: e.index,
+            task: e.task.clone(),
+        }
+    })
 }
 
 fn replay_config(task: TaskKind, image_size: u32, max_steps: u32) -> EnvConfig {
