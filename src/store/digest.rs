@@ -119,19 +119,19 @@ pub fn digest_path(path: &Path) -> Result<String, StoreError> {
 
 /// Checks that every file of a manifest exists with its size and digest, and that the
 /// directory holds no other file (one dropped in later would reach readers unverified).
-pub fn verify(dir: &Path, manifest: &Manifest) -> Result<(), String> {
+pub fn verify(dir: &Path, manifest: &Manifest) -> Result<(), StoreError> {
     let listed: std::collections::HashSet<&str> = manifest
         .outputs
         .values()
         .flat_map(|o| o.files.iter().map(|f| f.path.as_str()))
         .collect();
-    let present = list_files(dir, Path::new("")).map_err(|e| e.to_string())?;
-    for rel in present {
+    let wrong = |path: PathBuf, message: String| StoreError::Invalid { path, message };
+    for rel in list_files(dir, Path::new(""))? {
         let rel = rel.to_string_lossy().replace('\\', "/");
         if rel != super::MANIFEST && !listed.contains(rel.as_str()) {
-            return Err(format!(
-                "{}: a file the manifest does not list",
-                dir.join(&rel).display()
+            return Err(wrong(
+                dir.join(&rel),
+                "a file the manifest does not list".into(),
             ));
         }
     }
@@ -144,21 +144,17 @@ pub fn verify(dir: &Path, manifest: &Manifest) -> Result<(), String> {
         .try_for_each(|f| {
             let full = dir.join(&f.path);
             let size = fs::metadata(&full)
-                .map_err(|e| format!("{}: {e}", full.display()))?
+                .map_err(|e| StoreError::io(&full, e))?
                 .len();
             if size != f.size {
-                return Err(format!(
-                    "{}: size {size} differs from the manifest's {}",
-                    full.display(),
-                    f.size
+                return Err(wrong(
+                    full,
+                    format!("size {size} differs from the manifest's {}", f.size),
                 ));
             }
-            let digest = hash_file(&full).map_err(|e| format!("{}: {e}", full.display()))?;
+            let digest = hash_file(&full).map_err(|e| StoreError::io(&full, e))?;
             if digest != f.digest {
-                return Err(format!(
-                    "{}: content differs from its digest",
-                    full.display()
-                ));
+                return Err(wrong(full, "content differs from its digest".into()));
             }
             Ok(())
         })

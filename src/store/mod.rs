@@ -342,7 +342,7 @@ impl Store {
         }
         match digest::verify(&dir, &manifest) {
             Ok(()) => Lookup::Valid(Box::new(manifest)),
-            Err(reason) => Lookup::Corrupt(reason),
+            Err(reason) => Lookup::Corrupt(reason.to_string()),
         }
     }
 
