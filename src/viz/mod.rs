@@ -19,26 +19,42 @@ pub struct VizError {
 /// Where recordings also stream, live, when `flywheel run --connect` set it.
 static LIVE: std::sync::OnceLock<rerun::external::re_uri::ProxyUri> = std::sync::OnceLock::new();
 
+/// Why `--connect` cannot stream to a viewer.
+#[derive(Debug, thiserror::Error)]
+pub enum ConnectError {
+    #[error("already streaming to a viewer")]
+    Twice,
+    #[error("{0} is not a viewer's proxy address (rerun+http://HOST:PORT/proxy)")]
+    NotAProxy(String),
+    #[error("{url}: {message}")]
+    Address { url: String, message: String },
+    #[error(
+        "{0}: no Rerun viewer is listening there; start one with `rerun` (it listens on 9876) \
+         or run without --connect"
+    )]
+    NoViewer(String),
+}
+
 /// Streams every recording made from now on to a running viewer too, at `url`
 /// (`rerun+http://HOST:PORT/proxy`, what `rerun` prints when it starts), besides saving it.
-pub fn connect(url: &str) -> Result<(), String> {
+pub fn connect(url: &str) -> Result<(), ConnectError> {
     use rerun::external::re_uri::RedapUri;
     match url.parse::<RedapUri>() {
         Ok(RedapUri::Proxy(uri)) => {
             listening(url)?;
-            LIVE.set(uri)
-                .map_err(|_| "already streaming to a viewer".to_owned())
+            LIVE.set(uri).map_err(|_| ConnectError::Twice)
         }
-        Ok(_) => Err(format!(
-            "{url} is not a viewer's proxy address (rerun+http://HOST:PORT/proxy)"
-        )),
-        Err(e) => Err(format!("{url}: {e}")),
+        Ok(_) => Err(ConnectError::NotAProxy(url.to_owned())),
+        Err(e) => Err(ConnectError::Address {
+            url: url.to_owned(),
+            message: e.to_string(),
+        }),
     }
 }
 
 /// Whether something listens at the URL's host and port: without a viewer, a run would
 /// otherwise wait out a connection timeout in every stage.
-fn listening(url: &str) -> Result<(), String> {
+fn listening(url: &str) -> Result<(), ConnectError> {
     use std::net::ToSocketAddrs;
     let authority = url
         .split_once("://")
@@ -48,7 +64,10 @@ fn listening(url: &str) -> Result<(), String> {
         .unwrap_or_default();
     let addresses: Vec<_> = authority
         .to_socket_addrs()
-        .map_err(|e| format!("{url}: {e}"))?
+        .map_err(|e| ConnectError::Address {
+            url: url.to_owned(),
+            message: e.to_string(),
+        })?
         .collect();
     let timeout = std::time::Duration::from_secs(2);
     if addresses
@@ -57,10 +76,7 @@ fn listening(url: &str) -> Result<(), String> {
     {
         Ok(())
     } else {
-        Err(format!(
-            "{url}: no Rerun viewer is listening there; start one with `rerun` (it listens on \
-             9876) or run without --connect"
-        ))
+        Err(ConnectError::NoViewer(url.to_owned()))
     }
 }
 
