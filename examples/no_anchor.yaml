@@ -3,7 +3,9 @@
 # parameters, so one store serves both); every figure is on the validation split.
 #
 #   cargo run --release -- run examples/no_anchor.yaml            (seed 1)
-#   cargo run --release -- run examples/no_anchor.yaml --set seed=2
+#   cargo run --release -- run examples/no_anchor.yaml --set seed=2 \
+#     --only imagined --only oracle --only imagined_tolerance05 --only evaluate_seed2
+#     (seed 2's rows, on a store that holds push.yaml's seed-2 base stages)
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: no_anchor
 seed: 1
@@ -119,6 +121,10 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params: {judge: state, judge_tolerance: 0.5, audit: true}
+  imagined_tolerance04:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {judge: state, judge_tolerance: 0.4, audit: true}
 
   evaluate:
     kind: evaluate
@@ -128,5 +134,15 @@ stages:
       imagined_h50: imagined_h50.policy
       imagined_round_2: imagined_round_2.policy
       imagined_confirm2: imagined_confirm2.policy
+      imagined_tolerance05: imagined_tolerance05.policy
+      imagined_tolerance04: imagined_tolerance04.policy
+      oracle: oracle.policy
+
+  # Seed 2's rows: push.yaml's base stages with `--set seed=2`, then these (see the page).
+  evaluate_seed2:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      imagined: imagined.policy
       imagined_tolerance05: imagined_tolerance05.policy
       oracle: oracle.policy
