@@ -102,7 +102,7 @@ pub struct Models<'a> {
     pub threshold: f32,
     /// Success counts once the judge has seen it in this many consecutive imagined frames
     /// (at least 1). A judge that misreads one frame in fifty says "success" somewhere in
-    /// most 50-step failures; asking for two readings in a row takes most such calls away
+    /// most 50-step failures; asking for two readings in a row takes many such calls away
     /// and costs a policy that really solves the task one more step.
     pub confirm: usize,
     /// Actions are clipped into these bounds before encoding (the robot's limits).

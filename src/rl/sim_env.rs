@@ -174,8 +174,6 @@ impl SimVecEnv {
     }
 }
 
-/// A replayed episode keeps the recorded episodes' time limit ([`time_limit`]), counted from
-/// its first step, as the real episode had it and as imagination counts it.
 /// Whether each episode's recorded actions, replayed open-loop in the simulator from its
 /// seed (for at most `max_steps`), succeed there: what the world would have made of the
 /// actions an imagined rollout chose. Every episode must start from its seed's first frame
@@ -222,6 +220,8 @@ fn task_of(e: &Episode) -> Result<TaskKind, RlError> {
     })
 }
 
+/// A replayed episode keeps the recorded episodes' time limit ([`time_limit`]), counted from
+/// its first step, as the real episode had it and as imagination counts it.
 fn replay_config(task: TaskKind, image_size: u32, max_steps: u32) -> EnvConfig {
     EnvConfig {
         task,

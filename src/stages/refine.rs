@@ -130,8 +130,9 @@ pub struct RefineParams {
     /// With `judge: state`: an imagined frame is a success when the goal distance read from
     /// it is below this fraction of the task's success distance (1: the task's own rule).
     /// A stricter judge in imagination leaves the policy something to learn where the
-    /// world model makes success easier than the world does; it asks no more than the
-    /// simulator of a real success (docs/results/no_anchor.md).
+    /// world model makes success easier than the world does (real success is still the
+    /// simulator's rule); on push it is a sharper target for the same world-model errors
+    /// and fell below BC on one of two seeds (docs/results/no_anchor.md).
     #[serde(default = "one_f32", skip_serializing_if = "is_one_f32")]
     pub judge_tolerance: f32,
     /// Weight of a dense progress reward added to the success reward: the change of the
@@ -146,8 +147,8 @@ pub struct RefineParams {
     pub threshold: f32,
     /// In imagination, success counts once the judge has called this many consecutive
     /// frames solved (1: the first such frame, as in the simulator). Each frame's misreading
-    /// is a chance to call a failure a success; a second reading in a row removes most
-    /// of those chances (docs/results/no_anchor.md).
+    /// is a chance to call a failure a success; a second reading in a row removes many of
+    /// those chances (on push +1.5 points, within noise: docs/results/no_anchor.md).
     #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub confirm_frames: usize,
     /// Start from any step before a recorded episode succeeds (KIR), not only first frames.
