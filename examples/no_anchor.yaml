@@ -126,6 +126,30 @@ stages:
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params: {judge: state, judge_tolerance: 0.4, audit: true}
 
+  # Lever 5, on the world model: twice the training (2,400 more steps from push.yaml's, the
+  # same rate and weight average), its reward model retrained on its imagination, the same
+  # refinement, audited; and its fidelity report beside push.yaml's.
+  world_model_long:
+    kind: train_world_model
+    inputs: {data: collect.data, init: world_model.model}
+    params: {fine_tune: true, steps: 2400, batch_size: 16, lr: 2.0e-3, ema_decay: 0.995}
+  reward_long:
+    kind: train_reward
+    inputs: {data: collect.data, heldout: heldout.data, world_model: world_model_long.model}
+    params: {steps: 2000, progress: true, state: true, members: 3}
+  imagined_long:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model_long.model, reward: reward_long.model, data: collect.data}
+    params: {judge: state, audit: true}
+  fidelity:
+    kind: world_model_eval
+    inputs: {world_model: world_model.model, reward: reward.model, heldout: heldout.data}
+    params: {horizons: [1, 5, 10, 25, 50], sampler_steps: 1}
+  fidelity_long:
+    kind: world_model_eval
+    inputs: {world_model: world_model_long.model, reward: reward_long.model, heldout: heldout.data}
+    params: {horizons: [1, 5, 10, 25, 50], sampler_steps: 1}
+
   evaluate:
     kind: evaluate
     inputs:
@@ -136,6 +160,7 @@ stages:
       imagined_confirm2: imagined_confirm2.policy
       imagined_tolerance05: imagined_tolerance05.policy
       imagined_tolerance04: imagined_tolerance04.policy
+      imagined_long: imagined_long.policy
       oracle: oracle.policy
 
   # Seed 2's rows: push.yaml's base stages with `--set seed=2`, then these (see the page).
