@@ -18,24 +18,17 @@ const MB: f64 = 64.0;
 const PORT: u16 = 19534;
 
 fn flywheel(dir: &Path, cache: &str, args: &[&str]) -> f64 {
-    let start = Instant::now();
-    let out = Command::new(env!("CARGO_BIN_EXE_flywheel"))
-        .args(args)
-        .current_dir(dir)
-        .env("AWS_ACCESS_KEY_ID", "bench")
-        .env("AWS_SECRET_ACCESS_KEY", "bench-secret")
-        .env("AWS_REGION", "us-east-1")
-        .env("AWS_ENDPOINT", format!("http://127.0.0.1:{PORT}"))
-        .env("AWS_ALLOW_HTTP", "true")
-        .env("FLYWHEEL_CACHE", dir.join(cache))
-        .output()
-        .expect("flywheel runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    start.elapsed().as_secs_f64()
+    support::seconds_to_succeed(
+        Command::new(env!("CARGO_BIN_EXE_flywheel"))
+            .args(args)
+            .current_dir(dir)
+            .env("AWS_ACCESS_KEY_ID", "bench")
+            .env("AWS_SECRET_ACCESS_KEY", "bench-secret")
+            .env("AWS_REGION", "us-east-1")
+            .env("AWS_ENDPOINT", format!("http://127.0.0.1:{PORT}"))
+            .env("AWS_ALLOW_HTTP", "true")
+            .env("FLYWHEEL_CACHE", dir.join(cache)),
+    )
 }
 
 fn main() {

@@ -11,7 +11,6 @@ mod support;
 
 use std::path::Path;
 use std::process::Command;
-use std::time::Instant;
 
 const RUNS: usize = 3;
 const STAGES: usize = 6;
@@ -31,26 +30,19 @@ fn pipeline(poll_s: f64) -> String {
 
 fn run(dir: &Path, store: &str, executor: &str) -> f64 {
     let _ = std::fs::remove_dir_all(dir.join(store));
-    let start = Instant::now();
-    let out = Command::new(env!("CARGO_BIN_EXE_flywheel"))
-        .args([
-            "run",
-            "p.yaml",
-            "-q",
-            "--store",
-            store,
-            "--executor",
-            executor,
-        ])
-        .current_dir(dir)
-        .output()
-        .expect("flywheel runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    start.elapsed().as_secs_f64()
+    support::seconds_to_succeed(
+        Command::new(env!("CARGO_BIN_EXE_flywheel"))
+            .args([
+                "run",
+                "p.yaml",
+                "-q",
+                "--store",
+                store,
+                "--executor",
+                executor,
+            ])
+            .current_dir(dir),
+    )
 }
 
 fn main() {

@@ -181,6 +181,18 @@ pub fn committed(store: &Path) -> Vec<Artifact> {
     all
 }
 
+/// Seconds `cmd` took to run to success; panics with its stderr if it failed.
+pub fn seconds_to_succeed(cmd: &mut Command) -> f64 {
+    let start = std::time::Instant::now();
+    let out = cmd.output().expect("the command runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    start.elapsed().as_secs_f64()
+}
+
 /// The middle value (the upper one of an even count).
 pub fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
