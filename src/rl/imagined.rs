@@ -238,16 +238,9 @@ impl Models<'_> {
                 let (states, spread) =
                     read_state_ensemble(members, scales, frames, &|s| task.goal_distance(s))
                         .unwrap_or_default();
-                let within = task.success_distance().map(|d| tolerance * d);
                 let success = states
                     .iter()
-                    .map(|s| {
-                        let solved = task
-                            .goal_distance(s)
-                            .zip(within)
-                            .is_some_and(|(g, d)| g < d);
-                        f32::from(u8::from(solved))
-                    })
+                    .map(|s| f32::from(u8::from(task.solved_within(s, tolerance) == Some(true))))
                     .collect();
                 let progress = self.progress.map(|_| {
                     states

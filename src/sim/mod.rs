@@ -122,7 +122,12 @@ impl TaskKind {
     /// for a judge that reads the state from a frame; `None` for tasks without such a rule or
     /// a state of another length.
     pub fn solved(self, state: &[f32]) -> Option<bool> {
-        Some(self.goal_distance(state)? < self.success_distance()?)
+        self.solved_within(state, 1.0)
+    }
+
+    /// [`Self::solved`] with the success distance scaled by `fraction` (below 1: stricter).
+    pub fn solved_within(self, state: &[f32], fraction: f32) -> Option<bool> {
+        Some(self.goal_distance(state)? < fraction * self.success_distance()?)
     }
 
     /// The [`Self::goal_distance`] below which the task is solved; `None` for tasks whose

@@ -614,6 +614,8 @@ impl Stage for RefineStage {
         }
         let table_meta = meta.clone();
 
+        // The audit replays under the same time limit imagination keeps.
+        let audit_limit = time_limit(&episodes).map_or(u32::MAX, |t| t as u32);
         let steps_per_iteration = p.horizon as u64;
         ctx.progress()
             .set_total(p.iterations as u64 * steps_per_iteration);
@@ -641,8 +643,7 @@ impl Stage for RefineStage {
             let mut row = CurveRow::from_report(it + 1, &report);
             if p.audit {
                 let imagined = env.episodes("audit", 0);
-                let limit = time_limit(&episodes).map_or(u32::MAX, |t| t as u32);
-                let replayed = replayed_success(table_meta.image_width, &imagined, limit)
+                let replayed = replayed_success(table_meta.image_width, &imagined, audit_limit)
                     .map_err(|e| failed(format!("audit: {}: {e}", data.display())))?;
                 let hits = replayed.iter().filter(|s| **s).count();
                 row.replayed_success_rate = Some(hits as f64 / replayed.len().max(1) as f64);
