@@ -20,7 +20,7 @@ use crate::model::world_model::{
 };
 use crate::model::{LrSchedule, WeightAverage};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
-use crate::store::StateWriter;
+use crate::store::{Checkpoints, StateWriter};
 
 use crate::model::world_model::{SPEC, WEIGHTS};
 use crate::viz::report::Chart;
@@ -213,34 +213,8 @@ impl Stage for TrainWorldModelStage {
                 meta.image_width, meta.image_height
             )));
         }
-        let encoder = ActionEncoder::fit(
-            p.action_encoding,
-            p.action_bins,
-            episodes
-                .iter()
-                .flat_map(|e| e.transitions().map(|f| f.action.as_slice())),
-        )
-        .ok_or_else(|| failed("the dataset has no transitions"))?;
         let image_size = meta.image_width as usize;
-        let mut spec = WorldModelSpec {
-            image_size,
-            context_frames: p.context_frames,
-            reference_frame: p.reference_frame,
-            predict_residual: p.predict_residual,
-            unet: UNetConfig {
-                channels: p.channels.clone(),
-                blocks: p.blocks,
-                cond_dim: p.cond_dim,
-                in_channels: 0,
-                out_channels: 3,
-                cond_inputs: encoder.width(),
-                cond_planes: p.action_planes,
-                activation: p.activation,
-            },
-            encoder,
-        };
-        spec.unet.in_channels = spec.in_channels();
-        spec.unet.validate(image_size)?;
+        let mut spec = new_spec(p, image_size, &episodes)?;
         let device = crate::model::default_device().autodiff();
         let init = if p.fine_tune {
             let (init_spec, model) = crate::model::world_model::load(ctx.input("init")?, &device)?;
@@ -275,25 +249,8 @@ impl Stage for TrainWorldModelStage {
             trainer.replace_model(model);
         }
         let ckpt = ctx.checkpoints().clone();
-        let mut progress = Progress::default();
-        if let Some(state) = ckpt.load_state()? {
-            progress = serde_json::from_value(state.progress.clone())?;
-            let model = WorldModel::new(&spec, &device)
-                .try_load_file(state.file("model.bpk")?)
-                .map_err(|e| failed(format!("{e:?}")))?;
-            trainer.replace_model(model);
-            trainer.optim = trainer
-                .optim
-                .clone()
-                .load(state.file("optim.bpk")?)
-                .map_err(|e| failed(format!("{e:?}")))?;
-            if p.ema_decay > 0.0 {
-                let average = WorldModel::new(&spec, &crate::model::default_device())
-                    .try_load_file(state.file(EMA)?)
-                    .map_err(|e| failed(format!("{e:?}")))?;
-                trainer.average = Some(WeightAverage::new(average, p.ema_decay));
-            }
-            trainer.step = progress.step;
+        let mut progress = resume(&mut trainer, &spec, p.ema_decay, &ckpt, &device)?;
+        if progress.step > 0 {
             ctx.log(format!("resuming from step {}", progress.step));
         }
         ctx.log(format!(
@@ -316,58 +273,142 @@ impl Stage for TrainWorldModelStage {
             progress.step = trainer.step;
             ctx.progress().inc(1);
             if trainer.step.is_multiple_of(p.checkpoint_every) && trainer.step < p.steps {
-                let model = trainer.model().clone();
-                let optim = &trainer.optim;
-                let average = trainer.average.as_ref().map(|a| a.average.clone());
-                let mut files: Vec<(&str, StateWriter<'_>)> = vec![
-                    (
-                        "model.bpk",
-                        Box::new(move |path| model.save_file(path).map_err(|e| format!("{e:?}"))),
-                    ),
-                    (
-                        "optim.bpk",
-                        Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
-                    ),
-                ];
-                if let Some(average) = average {
-                    files.push((
-                        EMA,
-                        Box::new(move |path| average.save_file(path).map_err(|e| format!("{e:?}"))),
-                    ));
-                }
-                ckpt.save_state(
-                    trainer.step as u64,
-                    &serde_json::to_value(&progress)?,
-                    files,
-                )?;
+                save_checkpoint(&trainer, &progress, &ckpt)?;
             }
             if trainer.step.is_multiple_of(50) {
                 ctx.log(format!("step {} loss {loss:.4}", trainer.step));
             }
         }
-
-        let model_dir = ctx.output("model");
-        std::fs::create_dir_all(&model_dir)
-            .map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
-        crate::model::save_weights(trainer.final_model(), &model_dir.join(WEIGHTS))?;
-        let spec_json = serde_json::to_vec_pretty(&spec)?;
-        std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
-
-        let curves = ctx.output("curves");
-        std::fs::create_dir_all(&curves)
-            .map_err(|e| StageError::io(curves.display().to_string(), e))?;
-        let steps: Vec<f64> = (1..=progress.losses.len()).map(|s| s as f64).collect();
-        let losses: Vec<f64> = progress.losses.iter().map(|&l| f64::from(l)).collect();
-        crate::data::scalars::write_columns(
-            &curves.join("loss.parquet"),
-            &[("step", steps), ("loss", losses.clone())],
-        )?;
-        crate::viz::save_curve(
-            &curves.join("training.rrd"),
-            ctx.stage(),
-            "world_model/loss",
-            &losses,
-        )?;
-        Ok(())
+        write_outputs(ctx, &spec, &trainer, &progress)
     }
+}
+
+/// A fresh model's spec: the U-Net the parameters describe, with an action encoder fitted to
+/// the dataset's actions.
+fn new_spec(
+    p: &TrainWorldModelParams,
+    image_size: usize,
+    episodes: &[crate::data::trajectory::Episode],
+) -> Result<WorldModelSpec, StageError> {
+    let encoder = ActionEncoder::fit(
+        p.action_encoding,
+        p.action_bins,
+        episodes
+            .iter()
+            .flat_map(|e| e.transitions().map(|f| f.action.as_slice())),
+    )
+    .ok_or_else(|| failed("the dataset has no transitions"))?;
+    let mut spec = WorldModelSpec {
+        image_size,
+        context_frames: p.context_frames,
+        reference_frame: p.reference_frame,
+        predict_residual: p.predict_residual,
+        unet: UNetConfig {
+            channels: p.channels.clone(),
+            blocks: p.blocks,
+            cond_dim: p.cond_dim,
+            in_channels: 0,
+            out_channels: 3,
+            cond_inputs: encoder.width(),
+            cond_planes: p.action_planes,
+            activation: p.activation,
+        },
+        encoder,
+    };
+    spec.unet.in_channels = spec.in_channels();
+    spec.unet.validate(image_size)?;
+    Ok(spec)
+}
+
+/// Loads the checkpoint, if any, into `trainer` (weights, optimiser, weight average, step) and
+/// returns its progress; a fresh start returns step 0.
+fn resume(
+    trainer: &mut Trainer,
+    spec: &WorldModelSpec,
+    ema_decay: f32,
+    ckpt: &Checkpoints,
+    device: &Device,
+) -> Result<Progress, StageError> {
+    let Some(state) = ckpt.load_state()? else {
+        return Ok(Progress::default());
+    };
+    let progress: Progress = serde_json::from_value(state.progress.clone())?;
+    let model = WorldModel::new(spec, device)
+        .try_load_file(state.file("model.bpk")?)
+        .map_err(|e| failed(format!("{e:?}")))?;
+    trainer.replace_model(model);
+    trainer.optim = trainer
+        .optim
+        .clone()
+        .load(state.file("optim.bpk")?)
+        .map_err(|e| failed(format!("{e:?}")))?;
+    if ema_decay > 0.0 {
+        let average = WorldModel::new(spec, &crate::model::default_device())
+            .try_load_file(state.file(EMA)?)
+            .map_err(|e| failed(format!("{e:?}")))?;
+        trainer.average = Some(WeightAverage::new(average, ema_decay));
+    }
+    trainer.step = progress.step;
+    Ok(progress)
+}
+
+/// Saves what `resume` loads.
+fn save_checkpoint(
+    trainer: &Trainer,
+    progress: &Progress,
+    ckpt: &Checkpoints,
+) -> Result<(), StageError> {
+    let model = trainer.model().clone();
+    let optim = &trainer.optim;
+    let average = trainer.average.as_ref().map(|a| a.average.clone());
+    let mut files: Vec<(&str, StateWriter<'_>)> = vec![
+        (
+            "model.bpk",
+            Box::new(move |path| model.save_file(path).map_err(|e| format!("{e:?}"))),
+        ),
+        (
+            "optim.bpk",
+            Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
+        ),
+    ];
+    if let Some(average) = average {
+        files.push((
+            EMA,
+            Box::new(move |path| average.save_file(path).map_err(|e| format!("{e:?}"))),
+        ));
+    }
+    ckpt.save_state(trainer.step as u64, &serde_json::to_value(progress)?, files)?;
+    Ok(())
+}
+
+/// The trained model (`model/`) and its loss curve (`curves/`).
+fn write_outputs(
+    ctx: &StageContext<'_>,
+    spec: &WorldModelSpec,
+    trainer: &Trainer,
+    progress: &Progress,
+) -> Result<(), StageError> {
+    let model_dir = ctx.output("model");
+    std::fs::create_dir_all(&model_dir)
+        .map_err(|e| StageError::io(model_dir.display().to_string(), e))?;
+    crate::model::save_weights(trainer.final_model(), &model_dir.join(WEIGHTS))?;
+    let spec_json = serde_json::to_vec_pretty(spec)?;
+    std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
+
+    let curves = ctx.output("curves");
+    std::fs::create_dir_all(&curves)
+        .map_err(|e| StageError::io(curves.display().to_string(), e))?;
+    let steps: Vec<f64> = (1..=progress.losses.len()).map(|s| s as f64).collect();
+    let losses: Vec<f64> = progress.losses.iter().map(|&l| f64::from(l)).collect();
+    crate::data::scalars::write_columns(
+        &curves.join("loss.parquet"),
+        &[("step", steps), ("loss", losses.clone())],
+    )?;
+    crate::viz::save_curve(
+        &curves.join("training.rrd"),
+        ctx.stage(),
+        "world_model/loss",
+        &losses,
+    )?;
+    Ok(())
 }
