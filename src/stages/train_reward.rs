@@ -23,7 +23,7 @@ use crate::data::trajectory::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::model::metrics::auc;
-use crate::model::reward::{self, Labelled, RewardSpec, score, score_progress};
+use crate::model::reward::{self, Labelled, RewardModel, RewardSpec, score, score_progress};
 use crate::model::world_model::ImaginedFrame;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
@@ -390,53 +390,25 @@ impl Stage for TrainRewardStage {
             .into_iter()
             .map(|m| m.valid())
             .collect();
-        let model = &members[0];
 
-        let classify = |test: &[Labelled<'_>]| -> Classification {
-            let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
-            let labels: Vec<bool> = test.iter().map(|d| d.success).collect();
-            Classification::of(&score(model, &spec, &frames, &device), &labels)
-        };
-        let fit = |test: &[Labelled<'_>]| -> Option<ProgressFit> {
-            spec.progress?;
-            let known: Vec<&Labelled<'_>> = test.iter().filter(|d| d.progress.is_some()).collect();
-            let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
-            let labels: Vec<f32> = known.iter().filter_map(|d| d.progress).collect();
-            Some(ProgressFit::of(
-                &score_progress(model, &spec, &frames, &device),
-                &labels,
-            ))
-        };
-        let task = meta.tasks.first().and_then(|t| TaskKind::named(t));
-        let read = |test: &[Labelled<'_>]| -> Option<StateFit> {
-            let scales = spec.state.as_ref()?;
-            let known: Vec<&Labelled<'_>> = test
-                .iter()
-                .filter(|d| d.state.is_some_and(|s| s.len() == scales.len()))
-                .collect();
-            let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
-            let (mean, spread) =
-                reward::read_state_members(&members, &spec, &frames, &device, &|s| {
-                    task.and_then(|t| t.goal_distance(s))
-                });
-            let mut fit = StateFit::of(&mean, &known, task);
-            if members.len() > 1 {
-                fit.disagreement = task.map(|t| Disagreement::of(t, &spread, &mean, &known));
-            }
-            Some(fit)
+        let judge = Judge {
+            members: &members,
+            spec: &spec,
+            device: &device,
+            task: meta.tasks.first().and_then(|t| TaskKind::named(t)),
         };
         let heldout_real = reward::labelled_frames(&heldout, &label);
-        let real = classify(&heldout_real);
-        let progress_real = fit(&heldout_real);
-        let state_real = read(&heldout_real);
+        let real = judge.classify(&heldout_real);
+        let progress_real = judge.fit(&heldout_real);
+        let state_real = judge.read(&heldout_real);
         let imagined = if world_model.is_some() {
             let test = imagine(&heldout, ctx.seed().wrapping_add(1))?;
             let test = as_labelled(&test, &heldout, &label);
             Some(ImaginedMetrics {
                 training_frames: imagined_train.len(),
-                heldout: classify(&test),
-                progress: fit(&test),
-                state: read(&test),
+                heldout: judge.classify(&test),
+                progress: judge.fit(&test),
+                state: judge.read(&test),
             })
         } else {
             None
@@ -449,16 +421,7 @@ impl Stage for TrainRewardStage {
         };
         ctx.log(format!("held-out: {metrics:?}"));
 
-        let dir = ctx.output("model");
-        std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-        for (k, member) in members.into_iter().enumerate() {
-            crate::model::save_weights(member, &dir.join(reward::member_weights(k)))?;
-        }
-        std::fs::write(dir.join(SPEC), serde_json::to_vec_pretty(&spec)?)
-            .map_err(|e| StageError::io(SPEC, e))?;
-        std::fs::write(dir.join(METRICS), serde_json::to_vec_pretty(&metrics)?)
-            .map_err(|e| StageError::io(METRICS, e))?;
-        Ok(())
+        save(&ctx.output("model"), members, &spec, &metrics)
     }
 }
 
@@ -505,6 +468,74 @@ impl Classification {
             auc: auc(scores, labels),
         }
     }
+}
+
+/// The trained members' scores on a set of labelled frames: the first member's success
+/// classification and progress fit, all members' state reading.
+struct Judge<'a> {
+    members: &'a [RewardModel],
+    spec: &'a RewardSpec,
+    device: &'a Device,
+    task: Option<TaskKind>,
+}
+
+impl Judge<'_> {
+    fn classify(&self, test: &[Labelled<'_>]) -> Classification {
+        let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
+        let labels: Vec<bool> = test.iter().map(|d| d.success).collect();
+        Classification::of(
+            &score(&self.members[0], self.spec, &frames, self.device),
+            &labels,
+        )
+    }
+
+    fn fit(&self, test: &[Labelled<'_>]) -> Option<ProgressFit> {
+        self.spec.progress?;
+        let known: Vec<&Labelled<'_>> = test.iter().filter(|d| d.progress.is_some()).collect();
+        let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
+        let labels: Vec<f32> = known.iter().filter_map(|d| d.progress).collect();
+        Some(ProgressFit::of(
+            &score_progress(&self.members[0], self.spec, &frames, self.device),
+            &labels,
+        ))
+    }
+
+    fn read(&self, test: &[Labelled<'_>]) -> Option<StateFit> {
+        let scales = self.spec.state.as_ref()?;
+        let known: Vec<&Labelled<'_>> = test
+            .iter()
+            .filter(|d| d.state.is_some_and(|s| s.len() == scales.len()))
+            .collect();
+        let frames: Vec<&[u8]> = known.iter().map(|d| d.frame).collect();
+        let task = self.task;
+        let (mean, spread) =
+            reward::read_state_members(self.members, self.spec, &frames, self.device, &|s| {
+                task.and_then(|t| t.goal_distance(s))
+            });
+        let mut fit = StateFit::of(&mean, &known, task);
+        if self.members.len() > 1 {
+            fit.disagreement = task.map(|t| Disagreement::of(t, &spread, &mean, &known));
+        }
+        Some(fit)
+    }
+}
+
+/// The model directory: each member's weights, the spec and the held-out metrics.
+fn save(
+    dir: &std::path::Path,
+    members: Vec<RewardModel>,
+    spec: &RewardSpec,
+    metrics: &RewardMetrics,
+) -> Result<(), StageError> {
+    std::fs::create_dir_all(dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
+    for (k, member) in members.into_iter().enumerate() {
+        crate::model::save_weights(member, &dir.join(reward::member_weights(k)))?;
+    }
+    std::fs::write(dir.join(SPEC), serde_json::to_vec_pretty(spec)?)
+        .map_err(|e| StageError::io(SPEC, e))?;
+    std::fs::write(dir.join(METRICS), serde_json::to_vec_pretty(metrics)?)
+        .map_err(|e| StageError::io(METRICS, e))?;
+    Ok(())
 }
 
 #[cfg(test)]
