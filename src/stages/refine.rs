@@ -24,7 +24,7 @@ use super::failed;
 use crate::data::dataset::Dataset;
 use crate::data::ingest;
 use crate::data::mcap;
-use crate::data::trajectory::{Episode, TrajectoryReader, table_path};
+use crate::data::trajectory::{DatasetMeta, Episode, TrajectoryReader, table_path};
 use crate::model::edm::Sampler;
 use crate::model::reward::{ProgressScale, RewardModel};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
@@ -550,54 +550,11 @@ impl Stage for RefineStage {
             )));
         }
         let frozen = match p.dynamics {
-            Dynamics::WorldModel => {
-                let (wm_spec, world_model) =
-                    crate::model::world_model::load(ctx.input("world_model")?, &base)?;
-                if wm_spec.image_size != size {
-                    return Err(failed(format!(
-                        "image sizes differ: world model {}, data {size}",
-                        wm_spec.image_size
-                    )));
-                }
-                let task = episodes.first().map(|e| e.task.as_str());
-                let judge = load_judge(p, ctx, task, &data, size, &base)?;
-                Some((wm_spec, world_model, judge))
-            }
+            Dynamics::WorldModel => Some(Frozen::load(p, ctx, &episodes, &data, size, &base)?),
             Dynamics::Simulator => None,
         };
         let mut env = match &frozen {
-            Some((spec, world_model, (loaded, progress))) => {
-                let progress = *progress;
-                let judge = match loaded {
-                    Loaded::Model(reward) => Judge::Model(reward),
-                    Loaded::State(members, scales, task) => Judge::State {
-                        members,
-                        scales,
-                        task: *task,
-                        penalty: p.disagreement_penalty,
-                        tolerance: p.judge_tolerance,
-                    },
-                    Loaded::Pixels(task) => Judge::Pixels(*task),
-                };
-                let models = Models {
-                    world_model,
-                    spec,
-                    judge,
-                    sampler: Sampler {
-                        steps: p.sampler_steps,
-                        ..Sampler::default()
-                    },
-                    reward_mode: p.reward,
-                    threshold: p.threshold,
-                    confirm: p.confirm_frames,
-                    action_low: meta.action_low.clone(),
-                    action_high: meta.action_high.clone(),
-                    time_limit: time_limit(&episodes),
-                    progress,
-                };
-                let starts = starts(spec, &episodes, p.keyframes);
-                Rollouts::Imagined(ImaginedEnv::new(models, starts, base.clone())?)
-            }
+            Some(frozen) => frozen.env(p, &meta, &episodes, &base)?,
             None => Rollouts::Simulated(
                 SimVecEnv::replaying(meta.image_width, &episodes, p.keyframes)
                     .and_then(|env| env.with_progress(p.progress_reward))
@@ -661,16 +618,7 @@ impl Stage for RefineStage {
                 .set_position(progress.iteration as u64 * steps_per_iteration);
             let done = progress.iteration;
             if done % p.keep_rollouts_every == 0 || done == p.iterations {
-                let name = format!("iteration_{done:04}");
-                let rollouts = env.episodes(&name, table_meta.state_names.len());
-                let table = Dataset {
-                    meta: table_meta.clone(),
-                    episodes: rollouts,
-                    alignment: None,
-                };
-                ckpt.save_with(&format!("{name}.parquet"), |path| {
-                    ingest::save(table, path).map(drop)
-                })??;
+                keep_rollouts(&env, &ckpt, &table_meta, done)?;
             }
             if done % p.checkpoint_every == 0 && done < p.iterations {
                 save_checkpoint(&ckpt, &progress, &learner)?;
@@ -693,6 +641,104 @@ impl Stage for RefineStage {
 
         write_rollouts(p, ctx, &ckpt, &table_meta)
     }
+}
+
+/// What imagination runs on, loaded once: the world model and the judge of its frames.
+struct Frozen {
+    spec: crate::model::world_model::WorldModelSpec,
+    world_model: crate::model::world_model::WorldModel,
+    judge: Loaded,
+    progress: Option<ProgressReward>,
+}
+
+impl Frozen {
+    fn load(
+        p: &RefineParams,
+        ctx: &StageContext<'_>,
+        episodes: &[Episode],
+        data: &std::path::Path,
+        size: usize,
+        base: &Device,
+    ) -> Result<Frozen, StageError> {
+        let (spec, world_model) = crate::model::world_model::load(ctx.input("world_model")?, base)?;
+        if spec.image_size != size {
+            return Err(failed(format!(
+                "image sizes differ: world model {}, data {size}",
+                spec.image_size
+            )));
+        }
+        let task = episodes.first().map(|e| e.task.as_str());
+        let (judge, progress) = load_judge(p, ctx, task, data, size, base)?;
+        Ok(Frozen {
+            spec,
+            world_model,
+            judge,
+            progress,
+        })
+    }
+
+    /// The imagined environment over the data's starts.
+    fn env<'a>(
+        &'a self,
+        p: &RefineParams,
+        meta: &DatasetMeta,
+        episodes: &[Episode],
+        base: &Device,
+    ) -> Result<Rollouts<'a>, StageError> {
+        let judge = match &self.judge {
+            Loaded::Model(reward) => Judge::Model(reward),
+            Loaded::State(members, scales, task) => Judge::State {
+                members,
+                scales,
+                task: *task,
+                penalty: p.disagreement_penalty,
+                tolerance: p.judge_tolerance,
+            },
+            Loaded::Pixels(task) => Judge::Pixels(*task),
+        };
+        let models = Models {
+            world_model: &self.world_model,
+            spec: &self.spec,
+            judge,
+            sampler: Sampler {
+                steps: p.sampler_steps,
+                ..Sampler::default()
+            },
+            reward_mode: p.reward,
+            threshold: p.threshold,
+            confirm: p.confirm_frames,
+            action_low: meta.action_low.clone(),
+            action_high: meta.action_high.clone(),
+            time_limit: time_limit(episodes),
+            progress: self.progress,
+        };
+        let starts = starts(&self.spec, episodes, p.keyframes);
+        Ok(Rollouts::Imagined(ImaginedEnv::new(
+            models,
+            starts,
+            base.clone(),
+        )?))
+    }
+}
+
+/// Keeps iteration `done`'s rollouts in the checkpoint folder (`iteration_NNNN.parquet`), for
+/// the artifact's `rollouts/`.
+fn keep_rollouts(
+    env: &Rollouts<'_>,
+    ckpt: &crate::store::Checkpoints,
+    meta: &DatasetMeta,
+    done: usize,
+) -> Result<(), StageError> {
+    let name = format!("iteration_{done:04}");
+    let table = Dataset {
+        meta: meta.clone(),
+        episodes: env.episodes(&name, meta.state_names.len()),
+        alignment: None,
+    };
+    ckpt.save_with(&format!("{name}.parquet"), |path| {
+        ingest::save(table, path).map(drop)
+    })??;
+    Ok(())
 }
 
 /// Keeps only the episodes of `names` (all when empty); an unknown name is an error naming
