@@ -20,7 +20,8 @@ use crate::data::trajectory::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::model::metrics::{auc, mse, psnr, ssim};
-use crate::model::world_model::{Window, chw_to_rgb8, chw_to_unit_rgb};
+use crate::model::reward::{RewardModel, RewardSpec};
+use crate::model::world_model::{ImaginedFrame, Window, chw_to_rgb8, chw_to_unit_rgb};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
 use crate::viz::RolloutPair;
@@ -193,19 +194,7 @@ impl Stage for WorldModelEvalStage {
         };
         let imagined = imagine(&episodes)?;
         // The counterfactual: the same first frames, the next episode's actions.
-        let other_actions: Vec<_> = (0..b)
-            .map(|e| {
-                let mut ep = episodes[e].clone();
-                let donor = &episodes[(e + 1) % b].frames;
-                for (t, frame) in ep.frames.iter_mut().enumerate() {
-                    frame
-                        .action
-                        .clone_from(&donor[t.min(donor.len() - 1)].action);
-                }
-                ep
-            })
-            .collect();
-        let imagined_other = imagine(&other_actions)?;
+        let imagined_other = imagine(&with_next_actions(&episodes))?;
 
         let mut fid = Fidelity {
             horizons: p.horizons.clone(),
@@ -227,26 +216,12 @@ impl Stage for WorldModelEvalStage {
         };
         pixel_metrics(&mut fid, &episodes, &imagined, &imagined_other, s);
 
-        // The reward model on real and on imagined frames of the scored steps.
-        let mut real_frames: Vec<&[u8]> = Vec::new();
-        let mut labels = Vec::new();
-        let mut imagined_u8: Vec<Vec<u8>> = Vec::new();
-        for (e, ep) in episodes.iter().enumerate() {
-            for k in 1..ep.frames.len().min(horizon + 1) {
-                real_frames.push(&ep.frames[k].image);
-                labels.push(ep.frames[k - 1].success);
-                imagined_u8.push(chw_to_rgb8(&imagined[e][k - 1], s));
-            }
-        }
-        let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
-        if let Some(task) = episodes.first().and_then(|e| TaskKind::named(&e.task)) {
-            (fid.successes_shown, fid.failures_shown_succeeding) =
-                shown_success(task, &episodes, &imagined_refs, horizon, s);
-        }
-        let p_real = crate::model::reward::score(&reward, &rspec, &real_frames, &device);
-        let p_imagined = crate::model::reward::score(&reward, &rspec, &imagined_refs, &device);
-        fid.reward_auc = auc(&p_real, &labels);
-        fid.reward_auc_imagined = auc(&p_imagined, &labels);
+        let scored = Scored {
+            episodes: &episodes,
+            imagined: &imagined,
+            horizon,
+            size: s,
+        };
         let keyframed = wm.labelled_imagination(
             &spec,
             &episodes,
@@ -255,37 +230,8 @@ impl Stage for WorldModelEvalStage {
             &sampler,
             ctx.seed().wrapping_add(1),
         )?;
-        let keyframe_frames: Vec<&[u8]> = keyframed.iter().map(|f| f.frame.as_slice()).collect();
-        let keyframe_labels: Vec<bool> = keyframed.iter().map(|f| f.success).collect();
-        fid.reward_auc_keyframes = auc(
-            &crate::model::reward::score(&reward, &rspec, &keyframe_frames, &device),
-            &keyframe_labels,
-        );
-        fid.reward_agreement = p_real
-            .iter()
-            .zip(&p_imagined)
-            .filter(|(a, b)| (**a > 0.5) == (**b > 0.5))
-            .count() as f64
-            / p_real.len().max(1) as f64;
-        for (i, &h) in fid.horizons.iter().enumerate() {
-            ctx.log(format!(
-                "h={h:>3}: psnr {:?} (copy-last {:?}, other actions {:?}), ssim {:?} (copy-last {:?}), {} episodes",
-                fid.psnr[i],
-                fid.psnr_copy_last[i],
-                fid.psnr_other_actions[i],
-                fid.ssim[i],
-                fid.ssim_copy_last[i],
-                fid.episodes[i]
-            ));
-        }
-        ctx.log(format!(
-            "reward AUC: real {:.3}, imagined from first frames {:.3}, imagined {}-step keyframe rollouts {:.3}",
-            fid.reward_auc, fid.reward_auc_imagined, fid.keyframe_horizon, fid.reward_auc_keyframes
-        ));
-        ctx.log(format!(
-            "imagination shows success in {:?} of the real successes, {:?} of the failures",
-            fid.successes_shown, fid.failures_shown_succeeding
-        ));
+        scored.reward_metrics(&mut fid, &reward, &rspec, &keyframed);
+        log(ctx, &fid);
 
         let dir = ctx.output("report");
         std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
@@ -441,4 +387,97 @@ impl Previews<'_> {
             SHEET_FRAMES,
         )?)
     }
+}
+/// Each episode with the next one's actions (the last episode takes the first's), past the
+/// donor's end its last action: the counterfactual the other-actions PSNR imagines.
+fn with_next_actions(episodes: &[Episode]) -> Vec<Episode> {
+    let b = episodes.len();
+    (0..b)
+        .map(|e| {
+            let mut ep = episodes[e].clone();
+            let donor = &episodes[(e + 1) % b].frames;
+            for (t, frame) in ep.frames.iter_mut().enumerate() {
+                frame
+                    .action
+                    .clone_from(&donor[t.min(donor.len() - 1)].action);
+            }
+            ep
+        })
+        .collect()
+}
+
+/// The held-out episodes and their open-loop imagination (`imagined[e][k - 1]` is frame k).
+struct Scored<'a> {
+    episodes: &'a [Episode],
+    imagined: &'a [Vec<Vec<f32>>],
+    horizon: usize,
+    size: usize,
+}
+
+impl Scored<'_> {
+    /// The reward model on real and on imagined frames of the scored steps, on keyframe
+    /// rollouts (`keyframed`), and the success the imagination shows.
+    fn reward_metrics(
+        &self,
+        fid: &mut Fidelity,
+        reward: &RewardModel,
+        rspec: &RewardSpec,
+        keyframed: &[ImaginedFrame],
+    ) {
+        let device = crate::model::default_device();
+        let (s, horizon) = (self.size, self.horizon);
+        let mut real_frames: Vec<&[u8]> = Vec::new();
+        let mut labels = Vec::new();
+        let mut imagined_u8: Vec<Vec<u8>> = Vec::new();
+        for (e, ep) in self.episodes.iter().enumerate() {
+            for k in 1..ep.frames.len().min(horizon + 1) {
+                real_frames.push(&ep.frames[k].image);
+                labels.push(ep.frames[k - 1].success);
+                imagined_u8.push(chw_to_rgb8(&self.imagined[e][k - 1], s));
+            }
+        }
+        let imagined_refs: Vec<&[u8]> = imagined_u8.iter().map(Vec::as_slice).collect();
+        if let Some(task) = self.episodes.first().and_then(|e| TaskKind::named(&e.task)) {
+            (fid.successes_shown, fid.failures_shown_succeeding) =
+                shown_success(task, self.episodes, &imagined_refs, horizon, s);
+        }
+        let p_real = crate::model::reward::score(reward, rspec, &real_frames, &device);
+        let p_imagined = crate::model::reward::score(reward, rspec, &imagined_refs, &device);
+        fid.reward_auc = auc(&p_real, &labels);
+        fid.reward_auc_imagined = auc(&p_imagined, &labels);
+        let keyframe_frames: Vec<&[u8]> = keyframed.iter().map(|f| f.frame.as_slice()).collect();
+        let keyframe_labels: Vec<bool> = keyframed.iter().map(|f| f.success).collect();
+        fid.reward_auc_keyframes = auc(
+            &crate::model::reward::score(reward, rspec, &keyframe_frames, &device),
+            &keyframe_labels,
+        );
+        fid.reward_agreement = p_real
+            .iter()
+            .zip(&p_imagined)
+            .filter(|(a, b)| (**a > 0.5) == (**b > 0.5))
+            .count() as f64
+            / p_real.len().max(1) as f64;
+    }
+}
+
+fn log(ctx: &StageContext<'_>, fid: &Fidelity) {
+    for (i, &h) in fid.horizons.iter().enumerate() {
+        ctx.log(format!(
+            "h={h:>3}: psnr {:?} (copy-last {:?}, other actions {:?}), ssim {:?} (copy-last {:?}), {} episodes",
+            fid.psnr[i],
+            fid.psnr_copy_last[i],
+            fid.psnr_other_actions[i],
+            fid.ssim[i],
+            fid.ssim_copy_last[i],
+            fid.episodes[i]
+        ));
+    }
+    ctx.log(format!(
+        "reward AUC: real {:.3}, imagined from first frames {:.3}, imagined {}-step keyframe rollouts {:.3}",
+        fid.reward_auc, fid.reward_auc_imagined, fid.keyframe_horizon, fid.reward_auc_keyframes
+    ));
+    ctx.log(format!(
+        "imagination shows success in {:?} of the real successes, {:?} of the failures",
+        fid.successes_shown, fid.failures_shown_succeeding
+    ));
 }
