@@ -41,45 +41,49 @@ struct PipelineArgs {
     store: Option<PathBuf>,
 }
 
+/// `flywheel run`'s arguments.
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    target: PipelineArgs,
+    /// How many stages may run at once (default: the cores here; with stages on a
+    /// cluster, 32 jobs).
+    #[arg(long, short,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    jobs: Option<usize>,
+    /// Rerun this stage and everything downstream of it.
+    #[arg(long, value_name = "STAGE")]
+    from: Option<String>,
+    /// Run only this stage (repeatable); its upstream must be cached.
+    #[arg(long, value_name = "STAGE")]
+    only: Vec<String>,
+    /// Rerun this stage even if cached (repeatable).
+    #[arg(long, value_name = "STAGE")]
+    force: Vec<String>,
+    /// Print the plan and run nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// Print errors and warnings only.
+    #[arg(long, short)]
+    quiet: bool,
+    /// Also stream the recordings stages write to a running Rerun viewer, live.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+    connect: Option<String>,
+    /// Print the run record as JSON on stdout when the run ends (as `status --json`;
+    /// events and progress go to stderr).
+    #[arg(long)]
+    json: bool,
+    /// Where the stages that the YAML does not place run: `local` (this process) or
+    /// `slurm` (one `sbatch` job each); default: the YAML's `executor.kind`.
+    #[arg(long, value_enum)]
+    executor: Option<ExecutorArg>,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run a pipeline: cached stages are reused, the rest run in parallel.
-    Run {
-        #[command(flatten)]
-        target: PipelineArgs,
-        /// How many stages may run at once (default: the cores here; with stages on a
-        /// cluster, 32 jobs).
-        #[arg(long, short,
-              value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
-        jobs: Option<usize>,
-        /// Rerun this stage and everything downstream of it.
-        #[arg(long, value_name = "STAGE")]
-        from: Option<String>,
-        /// Run only this stage (repeatable); its upstream must be cached.
-        #[arg(long, value_name = "STAGE")]
-        only: Vec<String>,
-        /// Rerun this stage even if cached (repeatable).
-        #[arg(long, value_name = "STAGE")]
-        force: Vec<String>,
-        /// Print the plan and run nothing.
-        #[arg(long)]
-        dry_run: bool,
-        /// Print errors and warnings only.
-        #[arg(long, short)]
-        quiet: bool,
-        /// Also stream the recordings stages write to a running Rerun viewer, live.
-        #[arg(long, value_name = "ADDR", num_args = 0..=1,
-              default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
-        connect: Option<String>,
-        /// Print the run record as JSON on stdout when the run ends (as `status --json`;
-        /// events and progress go to stderr).
-        #[arg(long)]
-        json: bool,
-        /// Where the stages that the YAML does not place run: `local` (this process) or
-        /// `slurm` (one `sbatch` job each); default: the YAML's `executor.kind`.
-        #[arg(long, value_enum)]
-        executor: Option<ExecutorArg>,
-    },
+    Run(RunArgs),
     /// A cluster job's command: computes one stage whose inputs are committed, under the lock
     /// of the `flywheel run` that submitted it.
     #[command(hide = true)]
@@ -409,71 +413,7 @@ fn open_remote(named: &Path) -> Result<(PathBuf, Option<Remote>)> {
 fn dispatch(cli: Cli) -> Result<ExitCode> {
     let registry = stages::builtin();
     match cli.command {
-        Command::Run {
-            target,
-            jobs,
-            from,
-            only,
-            force,
-            dry_run,
-            quiet,
-            connect,
-            json,
-            executor,
-        } => {
-            let access = if dry_run { Access::Read } else { Access::Write };
-            let (mut pipeline, store, remote) = target.load(&registry, access)?;
-            if let Some(executor) = executor {
-                pipeline.set_default_executor(executor.into());
-            }
-            if let Some(url) = &connect {
-                crate::viz::connect(url).map_err(|e| Usage(format!("--connect {e}")))?;
-            }
-            let jobs = jobs.unwrap_or_else(|| {
-                if pipeline.uses_cluster() {
-                    CLUSTER_JOBS
-                } else {
-                    default_jobs()
-                }
-            });
-            let opts = RunOptions {
-                jobs,
-                force,
-                from,
-                only,
-                remote,
-            };
-            if dry_run {
-                print_plan(&pipeline, &store, &opts, false)?;
-                return Ok(ExitCode::SUCCESS);
-            }
-            let reporter = Reporter::new(Mode::detect(quiet));
-            let summary = runner::run(&pipeline, &store, &opts, &target.set, &reporter)?;
-            let counts = |s: StageState| {
-                summary
-                    .record
-                    .stages
-                    .iter()
-                    .filter(|r| r.state == s)
-                    .count()
-            };
-            reporter.event(&format!(
-                "run {}: {} done, {} cached, {} failed, {} skipped",
-                summary.run_id,
-                counts(StageState::Done),
-                counts(StageState::Cached),
-                counts(StageState::Failed),
-                counts(StageState::Skipped),
-            ));
-            if json {
-                println!("{}", serde_json::to_string_pretty(&summary.record)?);
-            }
-            Ok(if summary.failed > 0 {
-                ExitCode::from(1)
-            } else {
-                ExitCode::SUCCESS
-            })
-        }
+        Command::Run(args) => run(&registry, args),
         Command::RunStage {
             target,
             stage,
@@ -545,24 +485,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             window_size,
         } => view(&target, &store, print, screenshot.as_deref(), &window_size),
         Command::Report { run, store, out } => report(run.as_deref(), &store, out),
-        Command::Kinds { json } => {
-            if json {
-                let kinds: Vec<serde_json::Value> = registry
-                    .kinds()
-                    .map(|k| {
-                        serde_json::json!({
-                            "kind": k.kind(), "version": k.version(), "about": k.about()
-                        })
-                    })
-                    .collect();
-                println!("{}", serde_json::to_string_pretty(&kinds)?);
-            } else {
-                for k in registry.kinds() {
-                    println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
-                }
-            }
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Kinds { json } => kinds(&registry, json),
         Command::Schema => {
             print!("{}", crate::pipeline::schema::pipeline_schema(&registry));
             Ok(ExitCode::SUCCESS)
@@ -578,6 +501,94 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `flywheel run`: plans, runs and reports one pipeline.
+fn run(registry: &Registry, args: RunArgs) -> Result<ExitCode> {
+    let RunArgs {
+        target,
+        jobs,
+        from,
+        only,
+        force,
+        dry_run,
+        quiet,
+        connect,
+        json,
+        executor,
+    } = args;
+    let access = if dry_run { Access::Read } else { Access::Write };
+    let (mut pipeline, store, remote) = target.load(registry, access)?;
+    if let Some(executor) = executor {
+        pipeline.set_default_executor(executor.into());
+    }
+    if let Some(url) = &connect {
+        crate::viz::connect(url).map_err(|e| Usage(format!("--connect {e}")))?;
+    }
+    let jobs = jobs.unwrap_or_else(|| {
+        if pipeline.uses_cluster() {
+            CLUSTER_JOBS
+        } else {
+            default_jobs()
+        }
+    });
+    let opts = RunOptions {
+        jobs,
+        force,
+        from,
+        only,
+        remote,
+    };
+    if dry_run {
+        print_plan(&pipeline, &store, &opts, false)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let reporter = Reporter::new(Mode::detect(quiet));
+    let summary = runner::run(&pipeline, &store, &opts, &target.set, &reporter)?;
+    let counts = |s: StageState| {
+        summary
+            .record
+            .stages
+            .iter()
+            .filter(|r| r.state == s)
+            .count()
+    };
+    reporter.event(&format!(
+        "run {}: {} done, {} cached, {} failed, {} skipped",
+        summary.run_id,
+        counts(StageState::Done),
+        counts(StageState::Cached),
+        counts(StageState::Failed),
+        counts(StageState::Skipped),
+    ));
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary.record)?);
+    }
+    Ok(if summary.failed > 0 {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// `flywheel kinds`: the stage kinds this binary knows.
+fn kinds(registry: &Registry, json: bool) -> Result<ExitCode> {
+    if json {
+        let kinds: Vec<serde_json::Value> = registry
+            .kinds()
+            .map(|k| {
+                serde_json::json!({
+                    "kind": k.kind(), "version": k.version(), "about": k.about()
+                })
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&kinds)?);
+    } else {
+        for k in registry.kinds() {
+            println!("{:<10} v{}  {}", k.kind(), k.version(), k.about());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn print_plan(pipeline: &Pipeline, store: &Store, opts: &RunOptions, json: bool) -> Result<()> {
