@@ -666,19 +666,7 @@ pub fn run(
         let mut running = 0;
         loop {
             // Skip what cannot run any more, then start what is ready.
-            for i in 0..n {
-                if state[i] == StageState::Pending
-                    && pipeline.nodes[i]
-                        .parents()
-                        .any(|p| matches!(state[p], StageState::Failed | StageState::Skipped))
-                {
-                    state[i] = StageState::Skipped;
-                    run.update(|r| {
-                        r.stages[i].state = StageState::Skipped;
-                        r.stages[i].error = Some("an upstream stage failed".into());
-                    })?;
-                }
-            }
+            skip_blocked(pipeline, &mut state, &run)?;
             for i in 0..n {
                 if running >= jobs {
                     break;
@@ -710,12 +698,7 @@ pub fn run(
                         execute(env, i, &parents, mode, &log, &on_job)
                     }))
                     .unwrap_or_else(|panic| {
-                        let what = panic
-                            .downcast_ref::<String>()
-                            .cloned()
-                            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                            .unwrap_or_default();
-                        Outcome::Failed(format!("the stage panicked: {what}"))
+                        Outcome::Failed(format!("the stage panicked: {}", panic_message(&*panic)))
                     });
                     let _ = tx.send((i, outcome));
                 });
@@ -725,42 +708,16 @@ pub fn run(
             }
             let Ok((i, outcome)) = rx.recv() else { break };
             running -= 1;
-            let name = &pipeline.nodes[i].name;
-            match outcome {
-                Outcome::Cached(f) => {
-                    reporter.event(&format!("cached  {name}  {}", f.artifact.display()));
-                    state[i] = StageState::Cached;
-                    run.update(|r| {
-                        r.stages[i].state = StageState::Cached;
-                        r.stages[i].fingerprint = Some(f.fingerprint.clone());
-                        r.stages[i].artifact = Some(f.artifact.display().to_string());
-                        r.stages[i].duration_s = Some(0.0);
-                    })?;
-                    finished[i] = Some(f);
-                }
-                Outcome::Done(f, secs) => {
-                    reporter.event(&format!(
-                        "done    {name}  {secs:.1}s  {}",
-                        f.artifact.display()
-                    ));
-                    state[i] = StageState::Done;
-                    run.update(|r| {
-                        r.stages[i].state = StageState::Done;
-                        r.stages[i].fingerprint = Some(f.fingerprint.clone());
-                        r.stages[i].artifact = Some(f.artifact.display().to_string());
-                        r.stages[i].duration_s = Some(secs);
-                    })?;
-                    finished[i] = Some(f);
-                }
-                Outcome::Failed(error) => {
-                    failed += 1;
-                    reporter.warn(&format!("stage `{name}` failed: {error}"));
-                    state[i] = StageState::Failed;
-                    run.update(|r| {
-                        r.stages[i].state = StageState::Failed;
-                        r.stages[i].error = Some(error.clone());
-                    })?;
-                }
+            state[i] = record(
+                &run,
+                reporter,
+                &pipeline.nodes[i].name,
+                i,
+                outcome,
+                &mut finished,
+            )?;
+            if state[i] == StageState::Failed {
+                failed += 1;
             }
         }
         Ok(())
@@ -781,6 +738,78 @@ pub fn run(
         record,
         failed,
     })
+}
+
+/// Marks the pending stages with a failed or skipped parent as skipped.
+fn skip_blocked(
+    pipeline: &Pipeline,
+    state: &mut [StageState],
+    run: &RunDir,
+) -> Result<(), RunError> {
+    for i in 0..state.len() {
+        if state[i] == StageState::Pending
+            && pipeline.nodes[i]
+                .parents()
+                .any(|p| matches!(state[p], StageState::Failed | StageState::Skipped))
+        {
+            state[i] = StageState::Skipped;
+            run.update(|r| {
+                r.stages[i].state = StageState::Skipped;
+                r.stages[i].error = Some("an upstream stage failed".into());
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// Reports stage `i`'s outcome, writes it into the run record and, when it has an artifact,
+/// into `finished`; returns the stage's new state.
+fn record(
+    run: &RunDir,
+    reporter: &Reporter,
+    name: &str,
+    i: usize,
+    outcome: Outcome,
+    finished: &mut [Option<Finished>],
+) -> Result<StageState, RunError> {
+    let (state, f, secs) = match outcome {
+        Outcome::Cached(f) => {
+            reporter.event(&format!("cached  {name}  {}", f.artifact.display()));
+            (StageState::Cached, f, 0.0)
+        }
+        Outcome::Done(f, secs) => {
+            reporter.event(&format!(
+                "done    {name}  {secs:.1}s  {}",
+                f.artifact.display()
+            ));
+            (StageState::Done, f, secs)
+        }
+        Outcome::Failed(error) => {
+            reporter.warn(&format!("stage `{name}` failed: {error}"));
+            run.update(|r| {
+                r.stages[i].state = StageState::Failed;
+                r.stages[i].error = Some(error.clone());
+            })?;
+            return Ok(StageState::Failed);
+        }
+    };
+    run.update(|r| {
+        r.stages[i].state = state;
+        r.stages[i].fingerprint = Some(f.fingerprint.clone());
+        r.stages[i].artifact = Some(f.artifact.display().to_string());
+        r.stages[i].duration_s = Some(secs);
+    })?;
+    finished[i] = Some(f);
+    Ok(state)
+}
+
+/// What a panic carried, when it was a message.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_default()
 }
 
 /// What a cluster job asks `flywheel run-stage` to compute.
