@@ -974,72 +974,9 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
         .create(std::io::BufWriter::new(file))
         .map_err(fail)?;
     let compressed = images == ImageChannel::Compressed;
-    let image_schema = if compressed {
-        "foxglove.CompressedImage"
-    } else {
-        "foxglove.RawImage"
-    };
-    let camera_schema = writer
-        .add_schema(image_schema, "protobuf", &foxglove::schema(compressed))
-        .map_err(fail)?;
-    let no_metadata = BTreeMap::new();
-    let camera = writer
-        .add_channel(camera_schema, CAMERA_TOPIC, "protobuf", &no_metadata)
-        .map_err(fail)?;
-    let json_channel =
-        |writer: &mut ::mcap::Writer<_>, name: &str, topic: &str, schema: serde_json::Value| {
-            let id = writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?;
-            writer.add_channel(id, topic, "json", &no_metadata)
-        };
-    let number = json!({"type": "number"});
-    let integer = json!({"type": "integer"});
-    // `action` or `state` per step, with the names of its values.
-    let vector_schema = |key: &str| {
-        json!({"type": "object", "properties": {
-            "episode": integer, "step": integer,
-            key: {"type": "array", "items": number},
-            "names": {"type": "array", "items": {"type": "string"}}}})
-    };
-    let action = json_channel(
-        &mut writer,
-        ACTION_SCHEMA,
-        ACTION_TOPIC,
-        vector_schema("action"),
-    )
-    .map_err(fail)?;
-    let reward = json_channel(
-        &mut writer,
-        "flywheel.Reward",
-        REWARD_TOPIC,
-        json!({"type": "object", "properties": {
-            "episode": integer, "step": integer, "reward": number,
-            "success": {"type": "boolean"}, "done": {"type": "boolean"}}}),
-    )
-    .map_err(fail)?;
     let meta = &dataset.meta;
-    let state_channel = if meta.state_names.is_empty() {
-        None
-    } else {
-        Some(
-            json_channel(
-                &mut writer,
-                "flywheel.State",
-                STATE_TOPIC,
-                vector_schema("state"),
-            )
-            .map_err(fail)?,
-        )
-    };
-    let episode_channel = json_channel(
-        &mut writer,
-        "flywheel.Episode",
-        EPISODE_TOPIC,
-        json!({"type": "object", "properties": {
-            "episode": integer, "task": {"type": "string"}, "policy": {"type": "string"},
-            "success": {"type": "boolean"}, "steps": integer}}),
-    )
-    .map_err(fail)?;
-
+    let channels =
+        Channels::add(&mut writer, compressed, !meta.state_names.is_empty()).map_err(fail)?;
     let (width, height) = (meta.image_width, meta.image_height);
     let period = (1e9 / f64::from(meta.fps.max(1e-3))) as u64;
     let mut time = 0u64;
@@ -1074,48 +1011,126 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
             "success": episode.success, "steps": episode.transitions().count()});
         put(
             &mut writer,
-            episode_channel,
+            channels.episode,
             time,
             header.to_string().as_bytes(),
         )
         .map_err(fail)?;
         for (step, (frame, data)) in episode.frames.iter().zip(encoded).enumerate() {
             let t = time + step as u64 * period;
-            let stamp = Some(foxglove::Timestamp::from_nanos(t));
-            let image = if compressed {
-                prost::Message::encode_to_vec(&foxglove::CompressedImage {
-                    timestamp: stamp,
-                    frame_id: "camera".into(),
-                    data,
-                    format: "png".into(),
-                })
-            } else {
-                prost::Message::encode_to_vec(&foxglove::RawImage {
-                    timestamp: stamp,
-                    frame_id: "camera".into(),
-                    width,
-                    height,
-                    encoding: "rgb8".into(),
-                    step: width * 3,
-                    data,
-                })
-            };
-            put(&mut writer, camera, t, &image).map_err(fail)?;
+            let image = image_message(compressed, data, width, height, t);
+            put(&mut writer, channels.camera, t, &image).map_err(fail)?;
             let a = json!({"episode": episode.index, "step": step, "action": frame.action, "names": meta.action_names});
-            put(&mut writer, action, t, a.to_string().as_bytes()).map_err(fail)?;
-            if let Some(channel) = state_channel {
+            put(&mut writer, channels.action, t, a.to_string().as_bytes()).map_err(fail)?;
+            if let Some(channel) = channels.state {
                 let body = json!({"episode": episode.index, "step": step, "state": frame.state, "names": meta.state_names});
                 put(&mut writer, channel, t, body.to_string().as_bytes()).map_err(fail)?;
             }
             let r = json!({"episode": episode.index, "step": step, "reward": frame.reward,
                 "success": frame.success, "done": frame.done});
-            put(&mut writer, reward, t, r.to_string().as_bytes()).map_err(fail)?;
+            put(&mut writer, channels.reward, t, r.to_string().as_bytes()).map_err(fail)?;
         }
         time += episode.frames.len() as u64 * period + 1_000_000_000;
     }
     writer.finish().map_err(fail)?;
     drop(writer);
     std::fs::rename(&partial, out).map_err(DataError::io(out))
+}
+
+/// The channels [`write`] writes, with their schemas.
+struct Channels {
+    camera: u16,
+    action: u16,
+    reward: u16,
+    /// Only when the data has state.
+    state: Option<u16>,
+    episode: u16,
+}
+
+impl Channels {
+    fn add<W: std::io::Write + std::io::Seek>(
+        writer: &mut ::mcap::Writer<W>,
+        compressed: bool,
+        with_state: bool,
+    ) -> Result<Channels, ::mcap::McapError> {
+        let image_schema = if compressed {
+            "foxglove.CompressedImage"
+        } else {
+            "foxglove.RawImage"
+        };
+        let camera_schema =
+            writer.add_schema(image_schema, "protobuf", &foxglove::schema(compressed))?;
+        let no_metadata = BTreeMap::new();
+        let camera = writer.add_channel(camera_schema, CAMERA_TOPIC, "protobuf", &no_metadata)?;
+        let mut json_channel = |name: &str, topic: &str, schema: serde_json::Value| {
+            let id = writer.add_schema(name, "jsonschema", schema.to_string().as_bytes())?;
+            writer.add_channel(id, topic, "json", &no_metadata)
+        };
+        let number = json!({"type": "number"});
+        let integer = json!({"type": "integer"});
+        // `action` or `state` per step, with the names of its values.
+        let vector_schema = |key: &str| {
+            json!({"type": "object", "properties": {
+                "episode": integer, "step": integer,
+                key: {"type": "array", "items": number},
+                "names": {"type": "array", "items": {"type": "string"}}}})
+        };
+        let action = json_channel(ACTION_SCHEMA, ACTION_TOPIC, vector_schema("action"))?;
+        let reward = json_channel(
+            "flywheel.Reward",
+            REWARD_TOPIC,
+            json!({"type": "object", "properties": {
+                "episode": integer, "step": integer, "reward": number,
+                "success": {"type": "boolean"}, "done": {"type": "boolean"}}}),
+        )?;
+        let state = if with_state {
+            Some(json_channel(
+                "flywheel.State",
+                STATE_TOPIC,
+                vector_schema("state"),
+            )?)
+        } else {
+            None
+        };
+        let episode = json_channel(
+            "flywheel.Episode",
+            EPISODE_TOPIC,
+            json!({"type": "object", "properties": {
+                "episode": integer, "task": {"type": "string"}, "policy": {"type": "string"},
+                "success": {"type": "boolean"}, "steps": integer}}),
+        )?;
+        Ok(Channels {
+            camera,
+            action,
+            reward,
+            state,
+            episode,
+        })
+    }
+}
+
+/// One `/camera` message: a Foxglove `CompressedImage` of PNG bytes or a `RawImage` of rgb8
+/// pixels, stamped `nanos`.
+fn image_message(compressed: bool, data: Vec<u8>, width: u32, height: u32, nanos: u64) -> Vec<u8> {
+    let stamp = Some(foxglove::Timestamp::from_nanos(nanos));
+    if compressed {
+        prost::Message::encode_to_vec(&foxglove::CompressedImage {
+            timestamp: stamp,
+            frame_id: "camera".into(),
+            data,
+            format: "png".into(),
+        })
+    } else {
+        prost::Message::encode_to_vec(&foxglove::RawImage {
+            timestamp: stamp,
+            frame_id: "camera".into(),
+            width,
+            height,
+            encoding: "rgb8".into(),
+            step: width * 3,
+            data,
+        })
+    }
 }
 
 /// Reads what [`write`] wrote: the mapping for an exported file (`with_state` when it has a
