@@ -353,7 +353,7 @@ fn spec_errors_name_file_line_column_and_exit_2() {
         ("w.params.lr=-1", "lr must be a positive number, not -1"),
         (
             "w.params.micro_batches=0",
-            "micro_batches must be at least 1",
+            "micro_batches must be at least 1, not 0",
         ),
         (
             "d.params.behaviours=[{policy: noisy, std: -1, episodes: 1}]",
@@ -857,8 +857,9 @@ fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
     for (set, expected) in [
         (
             "refine.params.confirm_frames=0",
-            "confirm_frames must be at least 1",
+            "confirm_frames must be at least 1, not 0",
         ),
+        ("refine.params.horizon=0", "horizon must be at least 1, not 0"),
         // smoke's refine judges with the reward classifier, not the state head.
         (
             "refine.params.judge_tolerance=0.5",

@@ -182,9 +182,10 @@ impl Stage for EvaluateStage {
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
-        if p.episodes == 0 || p.sampler_steps == 0 {
-            return Err("episodes and sampler_steps must be at least 1".into());
-        }
+        super::at_least_one(&[
+            ("episodes", p.episodes as usize),
+            ("sampler_steps", p.sampler_steps),
+        ])?;
         if p.split == Split::Train {
             return Err(
                 "split: `train` holds the seeds the data was collected with; evaluate on \
@@ -192,15 +193,13 @@ impl Stage for EvaluateStage {
                     .into(),
             );
         }
-        if let Some(plan) = &p.planning
-            && (plan.candidates == 0
-                || plan.futures == 0
-                || plan.horizon == 0
-                || plan.episodes == 0)
-        {
-            return Err(
-                "planning: candidates, futures, horizon and episodes must be at least 1".into(),
-            );
+        if let Some(plan) = &p.planning {
+            super::at_least_one(&[
+                ("planning.candidates", plan.candidates),
+                ("planning.futures", plan.futures),
+                ("planning.horizon", plan.horizon),
+                ("planning.episodes", plan.episodes as usize),
+            ])?;
         }
         Ok(Ports {
             inputs: vec![],

@@ -59,9 +59,7 @@ impl Stage for FoldStage {
     const ABOUT: &'static str = "collect a policy's real episodes and append them to the dataset";
 
     fn ports(&self, p: &FoldParams) -> Result<Ports, String> {
-        if p.episodes == 0 {
-            return Err("episodes must be at least 1".into());
-        }
+        super::at_least_one(&[("episodes", p.episodes as usize)])?;
         Ok(Ports {
             inputs: vec!["data".into(), "policy".into()],
             optional: vec![],

@@ -43,6 +43,14 @@ pub(crate) fn positive(name: &str, value: f64) -> Result<(), String> {
     }
 }
 
+/// Refuses the first of `fields` (name, value) that is 0, naming it.
+pub(crate) fn at_least_one(fields: &[(&str, usize)]) -> Result<(), String> {
+    match fields.iter().find(|(_, value)| *value == 0) {
+        Some((name, _)) => Err(format!("{name} must be at least 1, not 0")),
+        None => Ok(()),
+    }
+}
+
 /// A stage failure carrying a message (for the kind's own checks).
 pub(crate) fn failed(e: impl std::fmt::Display) -> StageError {
     StageError::Failed(e.to_string())

@@ -92,8 +92,13 @@ impl Stage for OnlinePpoStage {
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 
     fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
-        if p.starts == 0 || p.epochs == 0 || p.minibatch == 0 || p.episodes == Some(0) {
-            return Err("starts, epochs, minibatch and episodes must be at least 1".into());
+        super::at_least_one(&[
+            ("starts", p.starts),
+            ("epochs", p.epochs),
+            ("minibatch", p.minibatch),
+        ])?;
+        if p.episodes == Some(0) {
+            return Err("episodes must be at least 1, not 0".into());
         }
         super::positive("lr", p.lr)?;
         Ok(Ports {

@@ -109,11 +109,13 @@ impl Stage for PretrainPolicyStage {
     const ABOUT: &'static str = "behaviour-clone the Gaussian policy (and its value head)";
 
     fn ports(&self, p: &PretrainPolicyParams) -> Result<Ports, String> {
-        if p.steps == 0 || p.batch_size == 0 || p.hidden == 0 || p.demonstrations.is_empty() {
-            return Err(
-                "steps, batch_size and hidden must be at least 1; name at least one demonstration policy"
-                    .into(),
-            );
+        super::at_least_one(&[
+            ("steps", p.steps),
+            ("batch_size", p.batch_size),
+            ("hidden", p.hidden),
+        ])?;
+        if p.demonstrations.is_empty() {
+            return Err("demonstrations: name at least one demonstration policy".into());
         }
         super::positive("lr", p.lr)?;
         Ok(Ports {

@@ -448,18 +448,17 @@ impl Stage for RefineStage {
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
-        if p.iterations == 0
-            || p.starts == 0
-            || p.horizon == 0
-            || p.epochs == 0
-            || p.minibatch == 0
-            || p.sampler_steps == 0
-            || p.checkpoint_every == 0
-            || p.keep_rollouts_every == 0
-            || p.confirm_frames == 0
-        {
-            return Err("iterations, starts, horizon, epochs, minibatch, sampler_steps, checkpoint_every, keep_rollouts_every and confirm_frames must be at least 1".into());
-        }
+        super::at_least_one(&[
+            ("iterations", p.iterations),
+            ("starts", p.starts),
+            ("horizon", p.horizon),
+            ("epochs", p.epochs),
+            ("minibatch", p.minibatch),
+            ("sampler_steps", p.sampler_steps),
+            ("checkpoint_every", p.checkpoint_every),
+            ("keep_rollouts_every", p.keep_rollouts_every),
+            ("confirm_frames", p.confirm_frames),
+        ])?;
         super::positive("lr", p.lr)?;
         if !p.progress_reward.is_finite() {
             return Err("progress_reward must be a finite number".into());

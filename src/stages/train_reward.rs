@@ -271,15 +271,23 @@ impl Stage for TrainRewardStage {
     const ABOUT: &'static str = "train the frame success classifier (reward model)";
 
     fn ports(&self, p: &TrainRewardParams) -> Result<Ports, String> {
-        if p.channels == 0 || p.steps == 0 || p.batch_size < 2 || p.members == 0 {
-            return Err(
-                "channels, steps and members must be at least 1, batch_size at least 2".into(),
-            );
+        super::at_least_one(&[
+            ("channels", p.channels),
+            ("steps", p.steps),
+            ("members", p.members),
+        ])?;
+        if p.batch_size < 2 {
+            return Err(format!(
+                "batch_size must be at least 2, not {}",
+                p.batch_size
+            ));
         }
         let i = &p.imagined;
-        if i.horizon == 0 || i.every == 0 || i.sampler_steps == 0 {
-            return Err("imagined: horizon, every and sampler_steps must be at least 1".into());
-        }
+        super::at_least_one(&[
+            ("imagined.horizon", i.horizon),
+            ("imagined.every", i.every),
+            ("imagined.sampler_steps", i.sampler_steps),
+        ])?;
         super::positive("lr", p.lr)?;
         Ok(Ports {
             inputs: vec!["data".into(), "heldout".into()],

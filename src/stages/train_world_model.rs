@@ -176,11 +176,12 @@ impl Stage for TrainWorldModelStage {
     const ABOUT: &'static str = "train the EDM diffusion world model on trajectories";
 
     fn ports(&self, p: &TrainWorldModelParams) -> Result<Ports, String> {
-        if p.context_frames == 0 || p.steps == 0 || p.batch_size == 0 || p.checkpoint_every == 0 {
-            return Err(
-                "context_frames, steps, batch_size and checkpoint_every must be at least 1".into(),
-            );
-        }
+        super::at_least_one(&[
+            ("context_frames", p.context_frames),
+            ("steps", p.steps),
+            ("batch_size", p.batch_size),
+            ("checkpoint_every", p.checkpoint_every),
+        ])?;
         if !(0.0..1.0).contains(&p.ema_decay) {
             return Err(format!("ema_decay must be in [0, 1), not {}", p.ema_decay));
         }
@@ -189,9 +190,10 @@ impl Stage for TrainWorldModelStage {
             UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)
                 .map_err(|e| e.to_string())?;
         }
-        if p.action_bins == 0 || p.micro_batches == 0 {
-            return Err("action_bins and micro_batches must be at least 1".into());
-        }
+        super::at_least_one(&[
+            ("action_bins", p.action_bins),
+            ("micro_batches", p.micro_batches),
+        ])?;
         Ok(Ports {
             inputs: if p.fine_tune {
                 vec!["data".into(), "init".into()]
