@@ -1,5 +1,6 @@
 //! What several stage kinds write the same way: a dataset output (`collect`, `fold`, `ingest`)
-//! and a learning curve (`refine`, `online_ppo`). A kind file uses these and the `Stage` trait,
+//! a learning curve (`refine`, `online_ppo`) and a loss curve (`train_world_model`,
+//! `pretrain_policy`). A kind file uses these and the `Stage` trait,
 //! never another kind's file.
 
 use serde::{Deserialize, Serialize};
@@ -96,6 +97,25 @@ pub struct CurveRow {
     /// succeed when replayed in the simulator.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replayed_success_rate: Option<f64>,
+}
+
+/// A training loss per step as `dir/file` (Parquet columns `step`, `loss`) and
+/// `dir/training.rrd` (Rerun scalars at `entity`).
+pub fn write_loss_curve(
+    dir: &std::path::Path,
+    stage: &str,
+    file: &str,
+    entity: &str,
+    losses: &[f64],
+) -> Result<(), StageError> {
+    std::fs::create_dir_all(dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
+    let steps: Vec<f64> = (1..=losses.len()).map(|s| s as f64).collect();
+    crate::data::scalars::write_columns(
+        &dir.join(file),
+        &[("step", steps), ("loss", losses.to_vec())],
+    )?;
+    crate::viz::save_curve(&dir.join("training.rrd"), stage, entity, losses)?;
+    Ok(())
 }
 
 /// The learning curve as Parquet columns and Rerun scalars.

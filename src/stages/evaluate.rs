@@ -257,28 +257,7 @@ impl Stage for EvaluateStage {
         ctx.progress()
             .set_total(u64::from(p.episodes) * names.len() as u64 + u64::from(planned));
         for name in &names {
-            let path = ctx.input(name)?.to_path_buf();
-            let loaded = policy::load_any(&path, !p.explore)?;
-            let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes)
-                .map(|i| EpisodeJob {
-                    policy: loaded.as_ref(),
-                    seed: episode_seed(ctx.seed(), p.split, p.first_episode + u64::from(i)),
-                    index: i64::from(i),
-                })
-                .collect();
-            let progress = ctx.progress();
-            let started = std::time::Instant::now();
-            let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
-            log_cost(ctx, name, started, &episodes);
-            let imagined = match &frozen {
-                Some(frozen) if policy::is_learned(&path) => {
-                    Some(imagined_success(ctx, p, frozen, &path, config)?)
-                }
-                _ => None,
-            };
-            let mut line = summarize(&episodes, imagined, loaded.name());
-            line.real_episodes = real_episodes(&path)?;
-            ctx.log(format!("{name}: {line:?}"));
+            let (line, episodes) = evaluate_policy(ctx, p, config, frozen.as_ref(), name)?;
             summary.policies.insert(name.clone(), line);
             preview.push((
                 format!("policy/{name}"),
@@ -305,25 +284,70 @@ impl Stage for EvaluateStage {
             ));
         }
 
-        let dir = ctx.output("summary");
-        std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
-        std::fs::write(
-            dir.join("summary.json"),
-            serde_json::to_vec_pretty(&summary)?,
-        )
-        .map_err(|e| StageError::io("summary.json", e))?;
-        write_parquet(&dir.join("summary.parquet"), &summary)?;
-        std::fs::write(dir.join("summary.md"), markdown(&summary))
-            .map_err(|e| StageError::io("summary.md", e))?;
-        crate::viz::save_episodes(
-            &dir.join("episodes.rrd"),
-            ctx.stage(),
-            &meta,
-            &preview,
-            crate::viz::Camera::Real,
-        )?;
-        Ok(())
+        write_summary(ctx, &summary, &meta, &preview)
     }
+}
+
+/// One wired policy on the evaluation seeds (and in imagination, when the check is wired and
+/// the policy is learned): its summary line and its episodes.
+fn evaluate_policy(
+    ctx: &StageContext<'_>,
+    p: &EvaluateParams,
+    config: EnvConfig,
+    frozen: Option<&Frozen>,
+    name: &str,
+) -> Result<(PolicySummary, Vec<Episode>), StageError> {
+    let path = ctx.input(name)?.to_path_buf();
+    let loaded = policy::load_any(&path, !p.explore)?;
+    let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes)
+        .map(|i| EpisodeJob {
+            policy: loaded.as_ref(),
+            seed: episode_seed(ctx.seed(), p.split, p.first_episode + u64::from(i)),
+            index: i64::from(i),
+        })
+        .collect();
+    let progress = ctx.progress();
+    let started = std::time::Instant::now();
+    let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
+    log_cost(ctx, name, started, &episodes);
+    let imagined = match frozen {
+        Some(frozen) if policy::is_learned(&path) => {
+            Some(imagined_success(ctx, p, frozen, &path, config)?)
+        }
+        _ => None,
+    };
+    let mut line = summarize(&episodes, imagined, loaded.name());
+    line.real_episodes = real_episodes(&path)?;
+    ctx.log(format!("{name}: {line:?}"));
+    Ok((line, episodes))
+}
+
+/// `summary/`: the summary as JSON, Parquet and Markdown, and the previewed episodes as a
+/// Rerun recording.
+fn write_summary(
+    ctx: &StageContext<'_>,
+    summary: &Summary,
+    meta: &crate::data::trajectory::DatasetMeta,
+    preview: &[(String, Vec<Episode>)],
+) -> Result<(), StageError> {
+    let dir = ctx.output("summary");
+    std::fs::create_dir_all(&dir).map_err(|e| StageError::io(dir.display().to_string(), e))?;
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_vec_pretty(summary)?,
+    )
+    .map_err(|e| StageError::io("summary.json", e))?;
+    write_parquet(&dir.join("summary.parquet"), summary)?;
+    std::fs::write(dir.join("summary.md"), markdown(summary))
+        .map_err(|e| StageError::io("summary.md", e))?;
+    crate::viz::save_episodes(
+        &dir.join("episodes.rrd"),
+        ctx.stage(),
+        meta,
+        preview,
+        crate::viz::Camera::Real,
+    )?;
+    Ok(())
 }
 
 /// The frozen models of the imagination check and the planner, loaded once per stage run.

@@ -129,21 +129,7 @@ impl Stage for PretrainPolicyStage {
     fn run(&self, p: &PretrainPolicyParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
         let _exclusive = crate::model::exclusive();
         let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("data")?))?;
-        let mut demos: Vec<&Episode> = episodes
-            .iter()
-            .filter(|e| p.demonstrations.contains(&e.policy))
-            .collect();
-        if let Some(n) = p.episodes {
-            demos.truncate(n);
-        }
-        if demos.is_empty() {
-            let found: std::collections::BTreeSet<&str> =
-                episodes.iter().map(|e| e.policy.as_str()).collect();
-            return Err(failed(format!(
-                "no episodes of {:?} in the data (it has {found:?})",
-                p.demonstrations
-            )));
-        }
+        let demos = demonstrations(p, &episodes)?;
         if meta.image_height != meta.image_width {
             return Err(failed("the policy needs square frames"));
         }
@@ -213,22 +199,38 @@ impl Stage for PretrainPolicyStage {
             real_episodes: 0,
         };
         policy::save(&ctx.output("policy"), "bc", &spec, &model.valid(), budget)?;
-        let curves = ctx.output("curves");
-        std::fs::create_dir_all(&curves)
-            .map_err(|e| StageError::io(curves.display().to_string(), e))?;
-        let steps: Vec<f64> = (1..=losses.len()).map(|s| s as f64).collect();
-        crate::data::scalars::write_columns(
-            &curves.join("bc.parquet"),
-            &[("step", steps), ("loss", losses.clone())],
-        )?;
-        crate::viz::save_curve(
-            &curves.join("training.rrd"),
+        super::artifacts::write_loss_curve(
+            &ctx.output("curves"),
             ctx.stage(),
+            "bc.parquet",
             "bc/loss",
             &losses,
-        )?;
-        Ok(())
+        )
     }
+}
+
+/// The episodes of `p.demonstrations` (the first `p.episodes` of them, when set); none is an
+/// error naming the policies the data has.
+fn demonstrations<'a>(
+    p: &PretrainPolicyParams,
+    episodes: &'a [Episode],
+) -> Result<Vec<&'a Episode>, StageError> {
+    let mut demos: Vec<&Episode> = episodes
+        .iter()
+        .filter(|e| p.demonstrations.contains(&e.policy))
+        .collect();
+    if let Some(n) = p.episodes {
+        demos.truncate(n);
+    }
+    if demos.is_empty() {
+        let found: std::collections::BTreeSet<&str> =
+            episodes.iter().map(|e| e.policy.as_str()).collect();
+        return Err(failed(format!(
+            "no episodes of {:?} in the data (it has {found:?})",
+            p.demonstrations
+        )));
+    }
+    Ok(demos)
 }
 
 #[cfg(test)]

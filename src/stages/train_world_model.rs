@@ -397,20 +397,12 @@ fn write_outputs(
     let spec_json = serde_json::to_vec_pretty(spec)?;
     std::fs::write(model_dir.join(SPEC), spec_json).map_err(|e| StageError::io(SPEC, e))?;
 
-    let curves = ctx.output("curves");
-    std::fs::create_dir_all(&curves)
-        .map_err(|e| StageError::io(curves.display().to_string(), e))?;
-    let steps: Vec<f64> = (1..=progress.losses.len()).map(|s| s as f64).collect();
     let losses: Vec<f64> = progress.losses.iter().map(|&l| f64::from(l)).collect();
-    crate::data::scalars::write_columns(
-        &curves.join("loss.parquet"),
-        &[("step", steps), ("loss", losses.clone())],
-    )?;
-    crate::viz::save_curve(
-        &curves.join("training.rrd"),
+    super::artifacts::write_loss_curve(
+        &ctx.output("curves"),
         ctx.stage(),
+        "loss.parquet",
         "world_model/loss",
         &losses,
-    )?;
-    Ok(())
+    )
 }
