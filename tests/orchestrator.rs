@@ -318,6 +318,16 @@ fn spec_errors_name_file_line_column_and_exit_2() {
             "name: x\nstages:\n  a: {kind: echo, params: {text: hi}}\nrounds:\n  count: 2\n  stages: [b]\n",
             "rounds.yaml:6:12: rounds.stages names no stage `b`",
         ),
+        (
+            "skip.yaml",
+            "name: x\nstages:\n  a: {kind: echo, params: {text: hi}}\n  b:\n    kind: concat\n    inputs: {i: a.out}\nrounds:\n  count: 2\n  stages: [b]\n  skip_in_last: [a]\n",
+            "skip.yaml:10:18: rounds.skip_in_last: `a` is not one of rounds.stages",
+        ),
+        (
+            "skipped.yaml",
+            "name: x\nstages:\n  a: {kind: echo, params: {text: hi}}\n  b:\n    kind: concat\n    inputs: {i: a.out}\n  c:\n    kind: concat\n    inputs: {i: b.out}\nrounds:\n  count: 2\n  stages: [b]\n  skip_in_last: [b]\n",
+            "skipped.yaml:9:17: stage `c`: `b.out` reads round 2 of `b`, which rounds.skip_in_last does not run",
+        ),
     ];
     for (file, text, expected) in cases {
         p.write(file, text);
@@ -602,6 +612,46 @@ fn rounds_unroll_into_a_plain_dag_with_the_carry_wired() {
 }
 
 #[test]
+fn the_last_round_skips_the_stages_that_only_prepare_a_next_round() {
+    let p = Project::new();
+    p.write(
+        "p.yaml",
+        "name: r\nstages:\n  data: {kind: echo, params: {text: d0}}\n  train:\n    kind: concat\n    inputs: {d: data.out}\n  fold:\n    kind: concat\n    inputs: {d: data.out, m: train.out}\n  report:\n    kind: concat\n    inputs: {last: train.out, second: fold@2.out}\nrounds:\n  count: 3\n  stages: [train, fold]\n  carry: {data.out: fold.out}\n  skip_in_last: [fold]\n",
+    );
+    let plan: Value = serde_json::from_str(&p.ok(&["plan", "p.yaml", "--json"])).unwrap();
+    let entry = |name: &str| -> Option<Value> {
+        plan.as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == name)
+            .cloned()
+    };
+    let names: Vec<&str> = plan
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "data", "train@1", "fold@1", "train@2", "fold@2", "train@3", "report"
+        ]
+    );
+    assert!(entry("fold@3").is_none());
+    assert_eq!(
+        entry("train@3").unwrap()["parents"],
+        serde_json::json!(["fold@2"])
+    );
+    assert_eq!(
+        entry("report").unwrap()["parents"],
+        serde_json::json!(["train@3", "fold@2"])
+    );
+    p.ok(&["run", "p.yaml"]);
+    assert!(p.artifact_of("report").join("out").exists());
+}
+
+#[test]
 fn status_json_lists_every_stage_with_its_artifact() {
     let p = Project::new();
     p.write("p.yaml", CHAIN);
@@ -859,7 +909,10 @@ fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
             "refine.params.confirm_frames=0",
             "confirm_frames must be at least 1, not 0",
         ),
-        ("refine.params.horizon=0", "horizon must be at least 1, not 0"),
+        (
+            "refine.params.horizon=0",
+            "horizon must be at least 1, not 0",
+        ),
         // smoke's refine judges with the reward classifier, not the state head.
         (
             "refine.params.judge_tolerance=0.5",

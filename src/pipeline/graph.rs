@@ -442,6 +442,15 @@ struct Rounds {
     in_group: HashSet<usize>,
     /// (template, output) read by the group -> (group template, output) of the round before.
     carry: HashMap<(usize, String), (usize, String)>,
+    /// Group templates the last round does not run (`rounds.skip_in_last`).
+    skip_last: HashSet<usize>,
+}
+
+impl Rounds {
+    /// Whether template `i` runs in round `k`.
+    fn runs(&self, i: usize, k: u32) -> bool {
+        k >= 1 && k <= self.count && !(k == self.count && self.skip_last.contains(&i))
+    }
 }
 
 impl Rounds {
@@ -456,6 +465,7 @@ impl Rounds {
             count: 0,
             in_group: HashSet::new(),
             carry: HashMap::new(),
+            skip_last: HashSet::new(),
         };
         let Some(r) = spec.rounds.as_ref() else {
             return Ok(rounds);
@@ -514,6 +524,22 @@ impl Rounds {
             carry.insert(parsed(from, false)?, parsed(to, true)?);
         }
         rounds.carry = carry;
+        for s in &r.skip_in_last {
+            match by_name.get(s.value.as_str()) {
+                Some(&i) if rounds.in_group.contains(&i) => {
+                    rounds.skip_last.insert(i);
+                }
+                _ => {
+                    return Err(err(
+                        s.pos,
+                        format!(
+                            "rounds.skip_in_last: `{}` is not one of rounds.stages",
+                            s.value
+                        ),
+                    ));
+                }
+            }
+        }
         Ok(rounds)
     }
 }
@@ -575,6 +601,22 @@ fn check_edges(
                     ),
                 ));
             }
+            // Reading a group stage without a round reads the last round, from outside the
+            // group, or the same round, from inside it.
+            let reads_last = match reference.round {
+                Some(k) => k == rounds.count,
+                None => !rounds.in_group.contains(&i) || rounds.runs(i, rounds.count),
+            };
+            if rounds.skip_last.contains(&j) && reads_last {
+                return Err(err(
+                    source.pos,
+                    format!(
+                        "stage `{}`: `{}` reads round {} of `{}`, which rounds.skip_in_last \
+                         does not run",
+                        t.name.value, source.value, rounds.count, reference.stage
+                    ),
+                ));
+            }
             edges[i].push((j, source.pos));
         }
     }
@@ -608,7 +650,11 @@ fn unroll(
     let mut virtual_nodes: Vec<(usize, Option<u32>)> = Vec::new();
     for i in 0..templates.len() {
         if rounds.in_group.contains(&i) {
-            virtual_nodes.extend((1..=rounds.count).map(|k| (i, Some(k))));
+            virtual_nodes.extend(
+                (1..=rounds.count)
+                    .filter(|&k| rounds.runs(i, k))
+                    .map(|k| (i, Some(k))),
+            );
         } else {
             virtual_nodes.push((i, None));
         }

@@ -438,6 +438,12 @@ pub struct RoundsSpec {
     /// `STAGE.OUTPUT` read in round 1 -> `GROUP_STAGE.OUTPUT` of the previous round read after.
     #[serde(default)]
     pub carry: OrderedMap<Located<String>>,
+    /// Stages of `stages` that only prepare the next round (folding real episodes in,
+    /// fine-tuning the world model on them): the last round does not run them, so it spends no
+    /// real episodes and no compute on a round that never comes. Nothing may read their last
+    /// round.
+    #[serde(default)]
+    pub skip_in_last: Vec<Located<String>>,
 }
 
 /// An error in a pipeline file, with its position when known.
