@@ -1,6 +1,6 @@
 # The default flywheel on the built-in push task (32x32 pixels), posed where a pixel model
 # can see success (`push_disc`: the block's centre on the goal disc; `push_precise.yaml` is
-# the harder `push`, within 1.6 px). World4RL's recipe, two rounds:
+# the harder `push`, within 1.6 px). World4RL's recipe, three rounds:
 #
 #   collect (expert / noisy / random)  ->  world model, reward model (success, progress and
 #                                          the task state read from frames), fidelity report
@@ -9,11 +9,13 @@
 #            judged by the task's own rules applied to the state the reward model reads
 #            -> fold 50 real episodes of the refined policy into the data
 #            -> fine-tune the world model on them (used by round k + 1)
-#   baseline: online PPO in the simulator with as many real episodes as the flywheel used
-#   oracle: round 1's refine protocol with perfect dynamics (the simulator), its ceiling
+#   baseline: online PPO in the simulator with as many real episodes as round 3 used
+#   oracle: the rounds' refine protocol with perfect dynamics (the simulator), chained like
+#           the rounds (each link from the one before): the ceiling of each round
 #   evaluate: every policy on 400 test-split seeds, with success in imagination beside it
 #
-# Every choice was made on the validation split: docs/results/visible_success.md.
+# Every choice was made on the validation split: docs/results/visible_success.md (the judge,
+# the KL term) and docs/results/more_rounds.md (three rounds).
 # Run from the repository root: `cargo run --release -- run pipelines/push.yaml`.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: push
@@ -77,10 +79,19 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
     params: {judge: state}
-  # The same protocol with perfect dynamics and reward: what any world model could reach.
+  # The same protocol with perfect dynamics and reward: what any world model could reach,
+  # chained like the rounds (each link from the previous link's policy).
   oracle:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator}
+  oracle_2:
+    kind: refine
+    inputs: {policy: oracle.policy, data: collect.data}
+    params: {dynamics: simulator}
+  oracle_3:
+    kind: refine
+    inputs: {policy: oracle_2.policy, data: collect.data}
     params: {dynamics: simulator}
   fold:
     kind: fold
@@ -93,23 +104,27 @@ stages:
     params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
   online:
     kind: online_ppo
-    inputs: {policy: bc.policy, budget: refine@2.policy}   # its real episodes beyond the demonstrations
+    inputs: {policy: bc.policy, budget: refine@3.policy}   # its real episodes beyond the demonstrations
   evaluate:
     kind: evaluate
     inputs:
       bc: bc.policy
       refined_round_1: refine@1.policy
       refined_round_2: refine@2.policy
+      refined_round_3: refine@3.policy
       online_ppo: online.policy
       oracle_round_1: oracle.policy
+      oracle_round_2: oracle_2.policy
+      oracle_round_3: oracle_3.policy
       expert: file:pipelines/policies/expert.json
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data
 
 rounds:
-  count: 2
+  count: 3
   stages: [refine, fold, finetune]
+  skip_in_last: [fold, finetune]     # round 3's policy is evaluated, not folded back
   carry:
     bc.policy: refine.policy
     collect.data: fold.data

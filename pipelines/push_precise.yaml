@@ -1,6 +1,6 @@
 # pipelines/push.yaml on the harder `push` task: success is the block's centre within 0.05 of
 # the goal's (1.6 px at 32x32), which the 32x32 world model rarely draws (docs/results/
-# imagination.md). Everything else as push.yaml, two rounds:
+# imagination.md). Everything else as push.yaml, but two rounds (push.yaml now runs three):
 #
 #   collect (expert / noisy / random)  ->  world model, reward model (success, progress and
 #                                          the task state read from frames), fidelity report
