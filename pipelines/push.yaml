@@ -26,7 +26,7 @@ defaults:
   collect: {task: push_disc, image_size: 32}
   fold: {task: push_disc, image_size: 32, episodes: 50}
   online_ppo: {task: push_disc, image_size: 32}
-  evaluate: {task: push_disc, image_size: 32, episodes: 400}
+  evaluate: {task: push_disc, image_size: 32, episodes: 400, judge: state}   # imagination judged as refine judges it
   # Whole episodes from first frames with a dense progress reward (docs/results/progress.md):
   # the protocol that learns with perfect dynamics. KL 0.3 to the starting policy holds a
   # misread judge (validation, two seeds: docs/results/visible_success.md).

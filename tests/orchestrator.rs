@@ -900,6 +900,47 @@ fn file_inputs_are_digested_and_missing_ones_are_usage_errors() {
 }
 
 #[test]
+fn evaluate_judges_imagination_with_the_judge_it_is_given() {
+    let p = Project::new();
+    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
+    let run = |judge: &str| {
+        p.run(&[
+            "run",
+            pipeline.to_str().unwrap(),
+            "--set",
+            &format!("evaluate.params.judge={judge}"),
+        ])
+    };
+    // smoke's reward model has no state head: the state judge is refused, naming it.
+    let out = run("state");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("judge: state needs a reward model with a state head"),
+        "{stderr}"
+    );
+    let imagined = |judge: &str| -> Vec<Option<f64>> {
+        assert!(run(judge).status.success());
+        let summary: Value = serde_json::from_str(
+            &std::fs::read_to_string(p.artifact_of("evaluate").join("summary/summary.json"))
+                .unwrap(),
+        )
+        .unwrap();
+        summary["policies"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|v| v["imagined_success_rate"].as_f64())
+            .collect()
+    };
+    // The classifier of a 4-step reward model grants nothing; the task's rule on the
+    // imagined pixels does.
+    let (model, pixels) = (imagined("model"), imagined("pixels"));
+    assert!(model.iter().flatten().all(|r| *r == 0.0), "{model:?}");
+    assert!(pixels.iter().flatten().any(|r| *r > 0.0), "{pixels:?}");
+}
+
+#[test]
 fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
     let p = Project::new();
     let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");

@@ -16,6 +16,21 @@ use crate::model::edm::Sampler;
 use crate::model::reward::{ProgressScale, RewardModel, read_state_ensemble};
 use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_rgb8, push_frame};
 
+/// Which [`Judge`] a stage asks for, by name.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum JudgeName {
+    /// The reward model's success classifier ([`Judge::Model`]).
+    #[default]
+    Model,
+    /// The task's rule on the state the reward model's state head reads ([`Judge::State`]).
+    State,
+    /// The task's rule read from the pixels ([`Judge::Pixels`]).
+    Pixels,
+}
+
 /// How imagined frames become rewards.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]

@@ -27,7 +27,7 @@ use crate::data::trajectory::{DataError, Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
-use crate::rl::imagined::{ImaginedEnv, Judge, Models, RewardMode, starts};
+use crate::rl::imagined::{ImaginedEnv, Judge, JudgeName, Models, RewardMode, starts};
 use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
 use crate::rl::stats::{Z95, wilson};
@@ -70,6 +70,11 @@ pub struct EvaluateParams {
     /// Scripted policies are unchanged.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub explore: bool,
+    /// What judges success in the imagination check and the planner's scores: the reward
+    /// model's classifier (`model`), the task's rule on the state its state head reads
+    /// (`state`, refine's `judge: state`), or the task's rule read from the pixels (`pixels`).
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub judge: JudgeName,
     /// Also evaluate imaginative planning (MPC in the world model) around one of the learned
     /// policies; needs the world model inputs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -242,7 +247,7 @@ impl Stage for EvaluateStage {
         let frozen = if wired.is_empty() {
             None
         } else {
-            Some(Frozen::load(ctx, &crate::model::default_device())?)
+            Some(Frozen::load(ctx, p, &crate::model::default_device())?)
         };
         let mut summary = Summary {
             task: p.task.name().into(),
@@ -354,24 +359,64 @@ fn write_summary(
 struct Frozen {
     wm_spec: crate::model::world_model::WorldModelSpec,
     world_model: crate::model::world_model::WorldModel,
-    reward: crate::model::reward::RewardModel,
+    judge: FrozenJudge,
     /// Held-out first frames to start imagined episodes from.
     starts: Vec<crate::rl::imagined::Start>,
     action_low: Vec<f32>,
     action_high: Vec<f32>,
 }
 
+/// What [`Judge`] borrows, per `judge`.
+enum FrozenJudge {
+    Model(Box<crate::model::reward::RewardModel>),
+    State(
+        Vec<crate::model::reward::RewardModel>,
+        Vec<crate::model::reward::ProgressScale>,
+        TaskKind,
+    ),
+    Pixels(TaskKind),
+}
+
 impl Frozen {
-    fn load(ctx: &StageContext<'_>, base: &burn::prelude::Device) -> Result<Frozen, StageError> {
+    fn load(
+        ctx: &StageContext<'_>,
+        p: &EvaluateParams,
+        base: &burn::prelude::Device,
+    ) -> Result<Frozen, StageError> {
         let (wm_spec, world_model) =
             crate::model::world_model::load(ctx.input("world_model")?, base)?;
-        let (_, reward) = crate::model::reward::load(ctx.input("reward")?, base)?;
+        let reward_dir = ctx.input("reward")?;
+        let judge = match p.judge {
+            JudgeName::Model => {
+                FrozenJudge::Model(Box::new(crate::model::reward::load(reward_dir, base)?.1))
+            }
+            JudgeName::State => {
+                let (spec, members) = crate::model::reward::load_members(reward_dir, base)?;
+                let scales = spec.state.ok_or_else(|| {
+                    failed(format!(
+                        "judge: state needs a reward model with a state head \
+                         (train_reward's `state: true`); {} has none",
+                        reward_dir.display()
+                    ))
+                })?;
+                if p.task.solved(&vec![0.0; scales.len()]).is_none() {
+                    return Err(failed(format!(
+                        "judge: state needs a task with a success rule on a state as long as \
+                         the head reads ({}); {} has none",
+                        scales.len(),
+                        p.task.name()
+                    )));
+                }
+                FrozenJudge::State(members, scales, p.task)
+            }
+            JudgeName::Pixels => FrozenJudge::Pixels(p.task),
+        };
         let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("starts")?))?;
         Ok(Frozen {
             starts: starts(&wm_spec, &episodes, false),
             wm_spec,
             world_model,
-            reward,
+            judge,
             action_low: meta.action_low,
             action_high: meta.action_high,
         })
@@ -381,7 +426,17 @@ impl Frozen {
         Models {
             world_model: &self.world_model,
             spec: &self.wm_spec,
-            judge: Judge::Model(&self.reward),
+            judge: match &self.judge {
+                FrozenJudge::Model(reward) => Judge::Model(reward),
+                FrozenJudge::State(members, scales, task) => Judge::State {
+                    members,
+                    scales,
+                    task: *task,
+                    penalty: 0.0,
+                    tolerance: 1.0,
+                },
+                FrozenJudge::Pixels(task) => Judge::Pixels(*task),
+            },
             sampler: Sampler {
                 steps: p.sampler_steps,
                 ..Sampler::default()

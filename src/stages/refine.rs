@@ -30,7 +30,7 @@ use crate::model::reward::{ProgressScale, RewardModel};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
 use crate::rl::imagined::{
-    ImaginedEnv, Judge, Models, ProgressReward, RewardMode, starts, time_limit,
+    ImaginedEnv, Judge, JudgeName, Models, ProgressReward, RewardMode, starts, time_limit,
 };
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::rl::ppo::{Learner, UpdateSettings};
@@ -318,15 +318,6 @@ fn raw_units(weight: f32) -> Option<ProgressReward> {
             std: 1.0,
         },
     })
-}
-
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum JudgeName {
-    #[default]
-    Model,
-    State,
-    Pixels,
 }
 
 fn reward_mode() -> RewardMode {
