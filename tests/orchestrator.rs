@@ -565,6 +565,30 @@ fn two_concurrent_runs_on_one_store_stay_correct() {
     assert_states(&p, &[("slow", "cached"), ("a", "cached")]);
 }
 
+/// `flywheel plan --json` of a pipeline: its unrolled stages in order, and each one's parents.
+struct Plan(Vec<Value>);
+
+impl Plan {
+    fn of(p: &Project, file: &str) -> Plan {
+        let plan: Value = serde_json::from_str(&p.ok(&["plan", file, "--json"])).unwrap();
+        Plan(plan.as_array().unwrap().clone())
+    }
+
+    fn names(&self) -> Vec<&str> {
+        self.0.iter().map(|e| e["name"].as_str().unwrap()).collect()
+    }
+
+    fn parents(&self, name: &str) -> Vec<&str> {
+        let entry = self.0.iter().find(|e| e["name"] == name).unwrap();
+        entry["parents"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect()
+    }
+}
+
 #[test]
 fn rounds_unroll_into_a_plain_dag_with_the_carry_wired() {
     let p = Project::new();
@@ -572,38 +596,18 @@ fn rounds_unroll_into_a_plain_dag_with_the_carry_wired() {
         "p.yaml",
         "name: r\nstages:\n  data: {kind: echo, params: {text: d0}}\n  train:\n    kind: concat\n    inputs: {d: data.out}\n  fold:\n    kind: concat\n    inputs: {d: data.out, m: train.out}\n  report:\n    kind: concat\n    inputs: {last: fold.out, first: fold@1.out}\nrounds:\n  count: 3\n  stages: [train, fold]\n  carry: {data.out: fold.out}\n",
     );
-    let plan: Value = serde_json::from_str(&p.ok(&["plan", "p.yaml", "--json"])).unwrap();
-    let parents = |name: &str| -> Vec<String> {
-        let entry = plan
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|e| e["name"] == name)
-            .unwrap();
-        entry["parents"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_str().unwrap().to_owned())
-            .collect()
-    };
-    let names: Vec<&str> = plan
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["name"].as_str().unwrap())
-        .collect();
+    let plan = Plan::of(&p, "p.yaml");
     assert_eq!(
-        names,
+        plan.names(),
         [
             "data", "train@1", "fold@1", "train@2", "fold@2", "train@3", "fold@3", "report"
         ]
     );
-    assert_eq!(parents("train@1"), ["data"]);
-    assert_eq!(parents("fold@1"), ["data", "train@1"]);
-    assert_eq!(parents("train@2"), ["fold@1"]);
-    assert_eq!(parents("fold@3"), ["fold@2", "train@3"]);
-    assert_eq!(parents("report"), ["fold@1", "fold@3"]);
+    assert_eq!(plan.parents("train@1"), ["data"]);
+    assert_eq!(plan.parents("fold@1"), ["data", "train@1"]);
+    assert_eq!(plan.parents("train@2"), ["fold@1"]);
+    assert_eq!(plan.parents("fold@3"), ["fold@2", "train@3"]);
+    assert_eq!(plan.parents("report"), ["fold@1", "fold@3"]);
     p.ok(&["run", "p.yaml"]);
     let report = std::fs::read_to_string(p.artifact_of("report").join("out")).unwrap();
     // first = fold@1 = d0 + train@1(d0); last grows each round.
@@ -618,35 +622,15 @@ fn the_last_round_skips_the_stages_that_only_prepare_a_next_round() {
         "p.yaml",
         "name: r\nstages:\n  data: {kind: echo, params: {text: d0}}\n  train:\n    kind: concat\n    inputs: {d: data.out}\n  fold:\n    kind: concat\n    inputs: {d: data.out, m: train.out}\n  report:\n    kind: concat\n    inputs: {last: train.out, second: fold@2.out}\nrounds:\n  count: 3\n  stages: [train, fold]\n  carry: {data.out: fold.out}\n  skip_in_last: [fold]\n",
     );
-    let plan: Value = serde_json::from_str(&p.ok(&["plan", "p.yaml", "--json"])).unwrap();
-    let entry = |name: &str| -> Option<Value> {
-        plan.as_array()
-            .unwrap()
-            .iter()
-            .find(|e| e["name"] == name)
-            .cloned()
-    };
-    let names: Vec<&str> = plan
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["name"].as_str().unwrap())
-        .collect();
+    let plan = Plan::of(&p, "p.yaml");
     assert_eq!(
-        names,
+        plan.names(),
         [
             "data", "train@1", "fold@1", "train@2", "fold@2", "train@3", "report"
         ]
     );
-    assert!(entry("fold@3").is_none());
-    assert_eq!(
-        entry("train@3").unwrap()["parents"],
-        serde_json::json!(["fold@2"])
-    );
-    assert_eq!(
-        entry("report").unwrap()["parents"],
-        serde_json::json!(["train@3", "fold@2"])
-    );
+    assert_eq!(plan.parents("train@3"), ["fold@2"]);
+    assert_eq!(plan.parents("report"), ["train@3", "fold@2"]);
     p.ok(&["run", "p.yaml"]);
     assert!(p.artifact_of("report").join("out").exists());
 }

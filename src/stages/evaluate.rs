@@ -392,13 +392,7 @@ impl Frozen {
             }
             JudgeName::State => {
                 let (spec, members) = crate::model::reward::load_members(reward_dir, base)?;
-                let scales = spec.state.ok_or_else(|| {
-                    failed(format!(
-                        "judge: state needs a reward model with a state head \
-                         (train_reward's `state: true`); {} has none",
-                        reward_dir.display()
-                    ))
-                })?;
+                let scales = super::state_head(spec.state, reward_dir)?;
                 if p.task.solved(&vec![0.0; scales.len()]).is_none() {
                     return Err(failed(format!(
                         "judge: state needs a task with a success rule on a state as long as \

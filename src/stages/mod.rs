@@ -43,6 +43,21 @@ pub(crate) fn positive(name: &str, value: f64) -> Result<(), String> {
     }
 }
 
+/// The state head's scales of the reward model in `dir` (`state`, its spec's), or the error
+/// a judge that reads the task state gives without one.
+pub(crate) fn state_head(
+    state: Option<Vec<crate::model::reward::ProgressScale>>,
+    dir: &std::path::Path,
+) -> Result<Vec<crate::model::reward::ProgressScale>, StageError> {
+    state.ok_or_else(|| {
+        failed(format!(
+            "judge: state needs a reward model with a state head \
+             (train_reward's `state: true`); {} has none",
+            dir.display()
+        ))
+    })
+}
+
 /// Refuses the first of `fields` (name, value) that is 0, naming it.
 pub(crate) fn at_least_one(fields: &[(&str, usize)]) -> Result<(), String> {
     match fields.iter().find(|(_, value)| *value == 0) {

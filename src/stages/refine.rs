@@ -259,13 +259,7 @@ fn load_judge(
                     reward_dir.display()
                 )));
             }
-            let scales = spec.state.ok_or_else(|| {
-                failed(format!(
-                    "judge: state needs a reward model with a state head \
-                     (train_reward's `state: true`); {} has none",
-                    reward_dir.display()
-                ))
-            })?;
+            let scales = super::state_head(spec.state, &reward_dir)?;
             let task = named
                 .filter(|t| {
                     let state = vec![0.0; scales.len()];
