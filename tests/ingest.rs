@@ -593,6 +593,23 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
         &["already exists"],
         &t.path("never"),
     );
+    // Nor is any other file, in either format (an MCAP export used to replace it).
+    let mcap = t.path("kept.mcap");
+    std::fs::write(&mcap, b"not ours").unwrap();
+    fails(
+        t.dir(),
+        &[
+            "export",
+            table.to_str().unwrap(),
+            "--format",
+            "mcap",
+            "--out",
+            mcap.to_str().unwrap(),
+        ],
+        &["already exists"],
+        &t.path("never"),
+    );
+    assert_eq!(std::fs::read(&mcap).unwrap(), b"not ours");
 }
 
 #[test]

@@ -150,6 +150,14 @@ pub fn export(
     out: &Path,
     json: bool,
 ) -> Result<ExitCode> {
+    // As `ingest`: an existing path is never replaced, in either format.
+    if out.exists() {
+        return Err(Usage(format!(
+            "{}: already exists; choose a new path",
+            out.display()
+        ))
+        .into());
+    }
     let dataset = ingest::load(artifact).map_err(|e| Usage(e.to_string()))?;
     let (episodes, frames) = counts(&dataset);
     match format {
