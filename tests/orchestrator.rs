@@ -1132,6 +1132,23 @@ fn the_smoke_pipeline_runs() {
         "--print",
     ]);
     assert!(view.trim_end().ends_with("report/rollouts.rrd"), "{view}");
+    // After another pipeline's run, `view` finds the stage's newest artifact in the store.
+    p.write("other.yaml", CHAIN);
+    p.ok(&[
+        "run",
+        "other.yaml",
+        "--store",
+        store.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let again = p.ok(&[
+        "view",
+        "fidelity",
+        "--store",
+        store.to_str().unwrap(),
+        "--print",
+    ]);
+    assert_eq!(again, view);
     let inspect = p.ok(&["inspect", data.to_str().unwrap()]);
     assert!(
         inspect.contains("10 episodes") && inspect.contains("expert") && inspect.contains("random"),

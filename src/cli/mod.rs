@@ -198,7 +198,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Open the Rerun recordings of a stage of the last run (or of every stage of a run).
+    /// Open the Rerun recordings of a stage (of the last run, else its newest artifact in the
+    /// store) or of every stage of a run.
     View {
         /// A stage name (`world_model`, `train@2`) or a run id.
         target: String,
@@ -1111,9 +1112,23 @@ fn view(
             recordings_in(Path::new(artifact), &mut files);
         }
     }
+    // A stage another pipeline's run left out: its newest artifact in the store.
+    if files.is_empty()
+        && !is_run
+        && let Some(newest) = store.manifests_of(target).first()
+    {
+        eprintln!(
+            "`{target}` is not in run {}; its newest artifact is {} (run {}, {})",
+            record.run_id,
+            short(&newest.fingerprint),
+            newest.run_id,
+            newest.finished_at
+        );
+        recordings_in(&store.artifact_dir(target, &newest.fingerprint), &mut files);
+    }
     if files.is_empty() {
         return Err(Usage(format!(
-            "no Rerun recordings for `{target}` in run {}",
+            "no Rerun recordings for `{target}` in run {} or among its artifacts in the store",
             record.run_id
         ))
         .into());
