@@ -451,9 +451,7 @@ impl Rounds {
     fn runs(&self, i: usize, k: u32) -> bool {
         k >= 1 && k <= self.count && !(k == self.count && self.skip_last.contains(&i))
     }
-}
 
-impl Rounds {
     fn new(
         file: &Path,
         spec: &SpecFile,
