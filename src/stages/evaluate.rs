@@ -2,7 +2,8 @@
 //! split, never a training seed; every policy sees the same episodes) and compares them:
 //! success rate with its Wilson 95% interval, mean return, mean length. With the frozen world
 //! model and reward model wired in, it also plays each learned policy in imagination from the
-//! same episodes' first frames, so the report shows how much the world model flatters it.
+//! held-out first frames, judged as `judge` says, so the report shows how much the world model
+//! and the judge flatter it.
 //!
 //! Inputs: any number of policy artifacts, named as they should appear in the report; the
 //! names `world_model`, `reward` and `starts` are reserved for the optional imagination check
@@ -148,12 +149,12 @@ pub struct PolicySummary {
     pub successes: usize,
     pub mean_return: f64,
     pub mean_length: f64,
-    /// Success in imagination from the same kind of start; null for scripted policies or
-    /// without a world model.
+    /// Success in imagination from the same kind of start, as `judge` judges it; null for
+    /// scripted policies or without a world model.
     pub imagined_success_rate: Option<f64>,
     /// Share of the same imagined episodes whose frames *show* success by the task's rule, read
     /// from the pixels ([`crate::sim::TaskKind::depicted_success`]; push only): the gap to
-    /// `imagined_success_rate` is success the reward model grants that the pictured outcome
+    /// `imagined_success_rate` is success the judge grants that the pictured outcome
     /// does not have.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imagined_depicted_rate: Option<f64>,
@@ -530,7 +531,7 @@ fn run_planner(
 /// A learned policy's success in imagination.
 #[derive(Clone, Copy)]
 struct Imagined {
-    /// As the reward model judges it.
+    /// As `judge` judges it.
     success_rate: f64,
     /// As the imagined frames show it, where the task can be read from pixels.
     depicted_rate: Option<f64>,
