@@ -20,6 +20,8 @@ fn main() {
             Scripted::Expert,
             Scripted::Noisy { std: 0.3 },
             Scripted::Random,
+            Scripted::Drift { std: 0.5 },
+            Scripted::Drift { std: 0.3 },
         ] {
             let jobs: Vec<EpisodeJob> = (0..episodes)
                 .map(|i| EpisodeJob {

@@ -228,3 +228,31 @@ fn pyarrow_reads_the_documented_columns() {
         );
     }
 }
+
+/// `drift` keeps one offset from the expert for a whole episode (whatever the step's
+/// generator draws) and draws another for the next episode.
+#[test]
+fn a_drift_keeps_its_offset_through_an_episode() {
+    use flywheel::sim::policy::{ActContext, Policy};
+    use rand::SeedableRng;
+    let expert = || vec![0.25, -0.5];
+    let drift = Scripted::Drift { std: 0.5 };
+    let act = |episode: u64, step: u64| {
+        let ctx = ActContext {
+            expert: &expert,
+            low: &[-1.0, -1.0],
+            high: &[1.0, 1.0],
+            episode,
+        };
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(step);
+        let obs = Env::new(config(TaskKind::Push, 16)).reset(episode);
+        drift.act(&obs, &ctx, &mut rng)
+    };
+    let first = act(11, 0);
+    assert_eq!(first, act(11, 1));
+    assert_ne!(first, expert(), "no offset");
+    assert_ne!(first, act(12, 0), "episodes 11 and 12 drift alike");
+    // Its pushes miss more often than the expert's, and some still land.
+    let rate = success_rate(TaskKind::Push, &drift, 60);
+    assert!(rate > 0.0 && rate < 0.9, "drift success {rate}");
+}

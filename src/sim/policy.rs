@@ -3,7 +3,7 @@
 //! policies implement too. A policy artifact is a directory with a `policy.json`; scripted
 //! policies are fully described by it (`rl::policy::load_any` loads scripted and learned ones).
 
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use rand_pcg::Pcg64;
 use schemars::JsonSchema;
@@ -17,6 +17,9 @@ pub struct ActContext<'a> {
     pub expert: &'a dyn Fn() -> Vec<f32>,
     pub low: &'a [f32],
     pub high: &'a [f32],
+    /// The episode's reset seed: what a behaviour that keeps one choice for a whole episode
+    /// draws it from (a stateless policy has nowhere else to keep it).
+    pub episode: u64,
 }
 
 pub trait Policy: Send + Sync {
@@ -35,6 +38,11 @@ pub enum Scripted {
     Noisy { std: f32 },
     /// Uniform over the action bounds.
     Random,
+    /// The expert plus one constant offset per episode, Gaussian of `std` times the half-range
+    /// of each action dimension: a bias its steering cannot take out, so it pushes off the
+    /// block's centre line, turns it, grazes or misses it. Contact the expert and its
+    /// per-step noise rarely show, for a world model to learn.
+    Drift { std: f32 },
 }
 
 impl Policy for Scripted {
@@ -43,23 +51,17 @@ impl Policy for Scripted {
             Scripted::Expert => "expert".into(),
             Scripted::Noisy { std } => format!("noisy_expert_{std}"),
             Scripted::Random => "random".into(),
+            Scripted::Drift { std } => format!("drift_expert_{std}"),
         }
     }
 
     fn act(&self, _: &Observation, ctx: &ActContext<'_>, rng: &mut Pcg64) -> Vec<f32> {
         match self {
             Scripted::Expert => (ctx.expert)(),
-            Scripted::Noisy { std } => (ctx.expert)()
-                .into_iter()
-                .zip(ctx.low.iter().zip(ctx.high))
-                .map(|(a, (&lo, &hi))| {
-                    let half = (hi - lo) / 2.0;
-                    let noise = Normal::new(0.0, (std * half).max(0.0))
-                        .map(|n| n.sample(rng))
-                        .unwrap_or(0.0);
-                    a + noise
-                })
-                .collect(),
+            Scripted::Noisy { std } => {
+                let noise = gaussian(ctx, *std, rng);
+                add((ctx.expert)(), &noise)
+            }
             Scripted::Random => ctx
                 .low
                 .iter()
@@ -72,8 +74,34 @@ impl Policy for Scripted {
                     }
                 })
                 .collect(),
+            Scripted::Drift { std } => {
+                let mut episode = Pcg64::seed_from_u64(ctx.episode ^ DRIFT_STREAM);
+                let offset = gaussian(ctx, *std, &mut episode);
+                add((ctx.expert)(), &offset)
+            }
         }
     }
+}
+
+/// Separates a drift's per-episode draw from the episode's own generator.
+const DRIFT_STREAM: u64 = 0xD81F_7000_0000_0001;
+
+/// One Gaussian draw per action dimension, of `std` times its half-range.
+fn gaussian(ctx: &ActContext<'_>, std: f32, rng: &mut Pcg64) -> Vec<f32> {
+    ctx.low
+        .iter()
+        .zip(ctx.high)
+        .map(|(&lo, &hi)| {
+            let half = (hi - lo) / 2.0;
+            Normal::new(0.0, (std * half).max(0.0))
+                .map(|n| n.sample(rng))
+                .unwrap_or(0.0)
+        })
+        .collect()
+}
+
+fn add(action: Vec<f32>, offset: &[f32]) -> Vec<f32> {
+    action.into_iter().zip(offset).map(|(a, o)| a + o).collect()
 }
 
 pub const POLICY_FILE: &str = "policy.json";

@@ -31,6 +31,7 @@ pub fn run_episode(config: EnvConfig, policy: &dyn Policy, seed: u64, index: i64
                 expert: &expert,
                 low: &spec.action_low,
                 high: &spec.action_high,
+                episode: seed,
             };
             policy.act(obs, &ctx, rng)
         },

@@ -31,6 +31,12 @@ pub enum Behaviour {
     Random {
         episodes: u32,
     },
+    /// Expert plus one constant offset per episode of `std` x the half-range of each action
+    /// dimension: pushes off the block's centre line that turn, graze or miss it.
+    Drift {
+        episodes: u32,
+        std: f32,
+    },
 }
 
 impl Behaviour {
@@ -39,6 +45,7 @@ impl Behaviour {
             Behaviour::Expert { episodes } => (Scripted::Expert, episodes),
             Behaviour::Noisy { episodes, std } => (Scripted::Noisy { std }, episodes),
             Behaviour::Random { episodes } => (Scripted::Random, episodes),
+            Behaviour::Drift { episodes, std } => (Scripted::Drift { std }, episodes),
         }
     }
 }
@@ -123,10 +130,13 @@ impl Stage for CollectStage {
             return Err("no episodes: give `behaviours` or `policy_episodes`".into());
         }
         for b in &p.behaviours {
-            if let Behaviour::Noisy { std, .. } = b
-                && !(std.is_finite() && *std >= 0.0)
-            {
-                return Err(format!("noisy: std must be a number >= 0, not {std}"));
+            let (name, std) = match b {
+                Behaviour::Noisy { std, .. } => ("noisy", std),
+                Behaviour::Drift { std, .. } => ("drift", std),
+                _ => continue,
+            };
+            if !(std.is_finite() && *std >= 0.0) {
+                return Err(format!("{name}: std must be a number >= 0, not {std}"));
             }
         }
         Ok(Ports {
