@@ -307,8 +307,9 @@ impl Stage for TrainRewardStage {
             }
             TaskKind::named(&e.task)?.progress(&e.frames.get(t)?.state)
         };
+        let image_size = meta.image_width as usize;
         let mut spec = RewardSpec {
-            image_size: meta.image_width as usize,
+            image_size,
             channels: p.channels,
             progress: None,
             state: None,
@@ -322,10 +323,10 @@ impl Stage for TrainRewardStage {
         let imagine = |episodes: &[Episode], seed: u64| -> Result<Vec<ImaginedFrame>, StageError> {
             match &world_model {
                 Some((wm_spec, wm)) => {
-                    if wm_spec.image_size != spec.image_size {
+                    if wm_spec.image_size != image_size {
                         return Err(failed(format!(
-                            "the world model imagines {} pixel frames, the data has {}",
-                            wm_spec.image_size, spec.image_size
+                            "the world model imagines {} pixel frames, the data has {image_size}",
+                            wm_spec.image_size
                         )));
                     }
                     wm.labelled_imagination(
@@ -354,26 +355,7 @@ impl Stage for TrainRewardStage {
         let mut data = reward::labelled_frames(&train, &label);
         let real_frames = data.len();
         data.extend(as_labelled(&imagined_train, &train, &label));
-        if p.progress {
-            spec.progress = reward::progress_scale(&data);
-            if spec.progress.is_none() {
-                return Err(failed(format!(
-                    "progress: no frame of {} has a progress label (it needs a built-in \
-                     task's states; the data's tasks are {:?})",
-                    table_path(ctx.input("data")?).display(),
-                    meta.tasks
-                )));
-            }
-        }
-        if p.state {
-            spec.state = reward::state_scale(&data);
-            if spec.state.is_none() {
-                return Err(failed(format!(
-                    "state: no frame of {} has a state to learn",
-                    table_path(ctx.input("data")?).display()
-                )));
-            }
-        }
+        fit_heads(p, &mut spec, &data, &table_path(ctx.input("data")?), &meta.tasks)?;
         ctx.log(format!(
             "{} training frames ({real_frames} real, {} imagined), {} of them successes",
             data.len(),
@@ -406,27 +388,14 @@ impl Stage for TrainRewardStage {
             task: meta.tasks.first().and_then(|t| TaskKind::named(t)),
         };
         let heldout_real = reward::labelled_frames(&heldout, &label);
-        let real = judge.classify(&heldout_real);
-        let progress_real = judge.fit(&heldout_real);
-        let state_real = judge.read(&heldout_real);
-        let imagined = if world_model.is_some() {
-            let test = imagine(&heldout, ctx.seed().wrapping_add(1))?;
-            let test = as_labelled(&test, &heldout, &label);
-            Some(ImaginedMetrics {
-                training_frames: imagined_train.len(),
-                heldout: judge.classify(&test),
-                progress: judge.fit(&test),
-                state: judge.read(&test),
-            })
-        } else {
-            None
+        let imagined_test = match world_model {
+            Some(_) => Some(imagine(&heldout, ctx.seed().wrapping_add(1))?),
+            None => None,
         };
-        let metrics = RewardMetrics {
-            real,
-            progress: progress_real,
-            state: state_real,
-            imagined,
-        };
+        let imagined = imagined_test
+            .as_ref()
+            .map(|test| (imagined_train.len(), as_labelled(test, &heldout, &label)));
+        let metrics = judge.metrics(&heldout_real, imagined);
         ctx.log(format!("held-out: {metrics:?}"));
 
         save(&ctx.output("model"), members, &spec, &metrics)
@@ -480,6 +449,37 @@ impl Classification {
 
 /// The trained members' scores on a set of labelled frames: the first member's success
 /// classification and progress fit, all members' state reading.
+/// The progress and state heads' scales from the training frames' labels, where `p` asks for
+/// the heads (`table` and `tasks` name the data in the error when no frame has a label).
+fn fit_heads(
+    p: &TrainRewardParams,
+    spec: &mut RewardSpec,
+    data: &[Labelled<'_>],
+    table: &std::path::Path,
+    tasks: &[String],
+) -> Result<(), StageError> {
+    if p.progress {
+        spec.progress = reward::progress_scale(data);
+        if spec.progress.is_none() {
+            return Err(failed(format!(
+                "progress: no frame of {} has a progress label (it needs a built-in \
+                 task's states; the data's tasks are {tasks:?})",
+                table.display(),
+            )));
+        }
+    }
+    if p.state {
+        spec.state = reward::state_scale(data);
+        if spec.state.is_none() {
+            return Err(failed(format!(
+                "state: no frame of {} has a state to learn",
+                table.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
 struct Judge<'a> {
     members: &'a [RewardModel],
     spec: &'a RewardSpec,
@@ -488,6 +488,26 @@ struct Judge<'a> {
 }
 
 impl Judge<'_> {
+    /// Every head's metrics on the held-out real frames and, with a world model, on its
+    /// imagination of them (with how many imagined frames the members trained on).
+    fn metrics(
+        &self,
+        heldout: &[Labelled<'_>],
+        imagined: Option<(usize, Vec<Labelled<'_>>)>,
+    ) -> RewardMetrics {
+        RewardMetrics {
+            real: self.classify(heldout),
+            progress: self.fit(heldout),
+            state: self.read(heldout),
+            imagined: imagined.map(|(training_frames, test)| ImaginedMetrics {
+                training_frames,
+                heldout: self.classify(&test),
+                progress: self.fit(&test),
+                state: self.read(&test),
+            }),
+        }
+    }
+
     fn classify(&self, test: &[Labelled<'_>]) -> Classification {
         let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
         let labels: Vec<bool> = test.iter().map(|d| d.success).collect();
