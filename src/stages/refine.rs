@@ -402,6 +402,32 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     y_range: Some((0.0, 1.0)),
 }];
 
+/// The `data` input's table, its episodes that refinement starts from (`start_policies`) and
+/// how many of all its episodes are real ones beyond the demonstrations the starting policy
+/// was cloned from (the world and reward models learned from the same collection, or from
+/// less of it); refused when its frames are not the size the policy sees.
+fn read_starts(
+    p: &RefineParams,
+    ctx: &StageContext<'_>,
+    file: &policy::PolicyFile,
+) -> Result<(std::path::PathBuf, DatasetMeta, Vec<Episode>, u64), StageError> {
+    let data = table_path(ctx.input("data")?);
+    let (meta, mut episodes) = TrajectoryReader::read_all(&data)?;
+    let beyond_demonstrations = episodes
+        .iter()
+        .filter(|e| !file.budget.demonstrations.contains(&e.policy))
+        .count() as u64;
+    keep_start_policies(&p.start_policies, &mut episodes, &data)?;
+    let size = meta.image_width as usize;
+    if file.spec.obs_shape != [3, size, size] {
+        return Err(failed(format!(
+            "image sizes differ: policy {:?}, data {size}",
+            file.spec.obs_shape
+        )));
+    }
+    Ok((data, meta, episodes, beyond_demonstrations))
+}
+
 pub struct RefineStage;
 
 /// Where the rollouts run, with what each keeps for the record.
@@ -411,6 +437,34 @@ enum Rollouts<'a> {
 }
 
 impl Rollouts<'_> {
+    /// The simulator standing in for the world model, from `episodes`' recorded starts.
+    fn simulated(
+        p: &RefineParams,
+        image_width: u32,
+        episodes: &[Episode],
+        data: &std::path::Path,
+    ) -> Result<Self, StageError> {
+        SimVecEnv::replaying(image_width, episodes, p.keyframes)
+            .and_then(|env| env.with_progress(p.progress_reward))
+            .map(Rollouts::Simulated)
+            .map_err(|e| failed(format!("{}: {e}", data.display())))
+    }
+
+    /// The share of the last iteration's imagined action sequences that succeed when replayed
+    /// open loop in the simulator from the same starts (`audit`).
+    fn replayed_rate(
+        &self,
+        image_width: u32,
+        limit: u32,
+        data: &std::path::Path,
+    ) -> Result<f64, StageError> {
+        let imagined = self.episodes("audit", 0);
+        let replayed = replayed_success(image_width, &imagined, limit)
+            .map_err(|e| failed(format!("audit: {}: {e}", data.display())))?;
+        let hits = replayed.iter().filter(|s| **s).count();
+        Ok(hits as f64 / replayed.len().max(1) as f64)
+    }
+
     fn as_vec_env(&mut self) -> &mut dyn VecEnv {
         match self {
             Rollouts::Imagined(env) => env,
@@ -516,34 +570,15 @@ impl Stage for RefineStage {
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
-        let data = table_path(ctx.input("data")?);
-        let (meta, mut episodes) = TrajectoryReader::read_all(&data)?;
-        // The real episodes this round stands on: the data's, beyond the demonstrations the
-        // starting policy was cloned from (the world and reward models learned from the same
-        // collection, or from less of it).
-        let beyond_demonstrations = episodes
-            .iter()
-            .filter(|e| !file.budget.demonstrations.contains(&e.policy))
-            .count() as u64;
-        keep_start_policies(&p.start_policies, &mut episodes, &data)?;
+        let (data, meta, episodes, beyond_demonstrations) = read_starts(p, ctx, &file)?;
         let size = meta.image_width as usize;
-        if file.spec.obs_shape != [3, size, size] {
-            return Err(failed(format!(
-                "image sizes differ: policy {:?}, data {size}",
-                file.spec.obs_shape
-            )));
-        }
         let frozen = match p.dynamics {
             Dynamics::WorldModel => Some(Frozen::load(p, ctx, &episodes, &data, size, &base)?),
             Dynamics::Simulator => None,
         };
         let mut env = match &frozen {
             Some(frozen) => frozen.env(p, &meta, &episodes, &base)?,
-            None => Rollouts::Simulated(
-                SimVecEnv::replaying(meta.image_width, &episodes, p.keyframes)
-                    .and_then(|env| env.with_progress(p.progress_reward))
-                    .map_err(|e| failed(format!("{}: {e}", data.display())))?,
-            ),
+            None => Rollouts::simulated(p, meta.image_width, &episodes, &data)?,
         };
         let settings = p.settings();
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
@@ -583,11 +618,8 @@ impl Stage for RefineStage {
             );
             let mut row = CurveRow::from_report(it + 1, &report);
             if p.audit {
-                let imagined = env.episodes("audit", 0);
-                let replayed = replayed_success(table_meta.image_width, &imagined, audit_limit)
-                    .map_err(|e| failed(format!("audit: {}: {e}", data.display())))?;
-                let hits = replayed.iter().filter(|s| **s).count();
-                row.replayed_success_rate = Some(hits as f64 / replayed.len().max(1) as f64);
+                row.replayed_success_rate =
+                    Some(env.replayed_rate(table_meta.image_width, audit_limit, &data)?);
             }
             ctx.log(format!("{row:?}"));
             if !row.policy_loss.is_finite() {
