@@ -178,15 +178,11 @@ impl Learner {
         if n == 0 {
             return stats;
         }
-        let mut advantages = samples.advantages.clone();
-        if settings.normalize && n > 1 {
-            let mean = advantages.iter().sum::<f32>() / n as f32;
-            let var = advantages.iter().map(|a| (a - mean).powi(2)).sum::<f32>() / n as f32;
-            let std = var.sqrt() + 1e-8;
-            for a in &mut advantages {
-                *a = (*a - mean) / std;
-            }
-        }
+        let advantages = if settings.normalize {
+            normalized(&samples.advantages)
+        } else {
+            samples.advantages.clone()
+        };
         let [c, h, w] = self.spec.obs_shape;
         let obs_len = self.spec.obs_len();
         let ad = self.spec.action_dim();
@@ -196,16 +192,13 @@ impl Learner {
             order.shuffle(rng);
             for chunk in order.chunks(settings.minibatch.max(1)) {
                 let m = chunk.len();
-                let mut obs = Vec::with_capacity(m * obs_len);
-                let mut act = Vec::with_capacity(m * ad);
-                let (mut old, mut adv, mut ret) = (vec![], vec![], vec![]);
-                for &k in chunk {
-                    obs.extend_from_slice(&samples.obs[k * obs_len..(k + 1) * obs_len]);
-                    act.extend_from_slice(&samples.actions[k * ad..(k + 1) * ad]);
-                    old.push(samples.log_probs[k]);
-                    adv.push(advantages[k]);
-                    ret.push(samples.returns[k]);
-                }
+                let Minibatch {
+                    obs,
+                    act,
+                    old,
+                    adv,
+                    ret,
+                } = Minibatch::gather(samples, &advantages, chunk, obs_len, ad);
                 let fixed = self
                     .anchor
                     .as_ref()
@@ -271,13 +264,72 @@ impl Learner {
                 self.model = Some(self.optim.step(settings.lr, model, grads));
             }
         }
-        let b = batches.max(1) as f64;
-        stats.policy_loss /= b;
-        stats.value_loss /= b;
-        stats.entropy /= b;
-        stats.clip_fraction /= b;
-        stats.kl /= b;
-        stats
+        stats.averaged(batches.max(1) as f64)
+    }
+}
+
+/// Advantages shifted and scaled to mean 0 and standard deviation 1 (one alone is kept).
+fn normalized(advantages: &[f32]) -> Vec<f32> {
+    let n = advantages.len();
+    if n < 2 {
+        return advantages.to_vec();
+    }
+    let mean = advantages.iter().sum::<f32>() / n as f32;
+    let var = advantages.iter().map(|a| (a - mean).powi(2)).sum::<f32>() / n as f32;
+    let std = var.sqrt() + 1e-8;
+    advantages.iter().map(|a| (a - mean) / std).collect()
+}
+
+/// One minibatch's samples, gathered in `chunk`'s order.
+struct Minibatch {
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    old: Vec<f32>,
+    adv: Vec<f32>,
+    ret: Vec<f32>,
+}
+
+impl Minibatch {
+    fn gather(
+        samples: &Samples,
+        advantages: &[f32],
+        chunk: &[usize],
+        obs_len: usize,
+        ad: usize,
+    ) -> Minibatch {
+        let m = chunk.len();
+        let mut batch = Minibatch {
+            obs: Vec::with_capacity(m * obs_len),
+            act: Vec::with_capacity(m * ad),
+            old: Vec::with_capacity(m),
+            adv: Vec::with_capacity(m),
+            ret: Vec::with_capacity(m),
+        };
+        for &k in chunk {
+            batch
+                .obs
+                .extend_from_slice(&samples.obs[k * obs_len..(k + 1) * obs_len]);
+            batch
+                .act
+                .extend_from_slice(&samples.actions[k * ad..(k + 1) * ad]);
+            batch.old.push(samples.log_probs[k]);
+            batch.adv.push(advantages[k]);
+            batch.ret.push(samples.returns[k]);
+        }
+        batch
+    }
+}
+
+impl UpdateStats {
+    /// The sums over `batches` minibatches as their means.
+    fn averaged(self, batches: f64) -> UpdateStats {
+        UpdateStats {
+            policy_loss: self.policy_loss / batches,
+            value_loss: self.value_loss / batches,
+            entropy: self.entropy / batches,
+            clip_fraction: self.clip_fraction / batches,
+            kl: self.kl / batches,
+        }
     }
 }
 
