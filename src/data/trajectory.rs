@@ -693,10 +693,14 @@ impl TrajectoryReader {
         let image_col = batch
             .column_by_name(col::IMAGE)
             .ok_or_else(|| invalid(&self.path, format!("column `{}` is missing", col::IMAGE)))?;
-        let n = self.meta.image_len();
-        let raw = image_col.as_any().downcast_ref::<FixedSizeListArray>();
-        let raw_values = raw.and_then(|l| l.values().as_any().downcast_ref::<UInt8Array>());
-        let png = image_col.as_any().downcast_ref::<BinaryArray>();
+        let images = ImageColumn {
+            raw: image_col
+                .as_any()
+                .downcast_ref::<FixedSizeListArray>()
+                .and_then(|l| l.values().as_any().downcast_ref::<UInt8Array>()),
+            png: image_col.as_any().downcast_ref::<BinaryArray>(),
+            meta: &self.meta,
+        };
         let mut finished = Vec::new();
         for row in 0..batch.num_rows() {
             let index = ep.value(row);
@@ -725,36 +729,9 @@ impl TrajectoryReader {
                 success: false,
                 frames: Vec::new(),
             });
-            let image = match (raw_values, png) {
-                (Some(values), _) => values.values()[row * n..(row + 1) * n].to_vec(),
-                (None, Some(bin)) => {
-                    let (rgb, _, _) = decode_png(bin.value(row)).map_err(|m| {
-                        invalid(
-                            &self.path,
-                            format!(
-                                "episode {index}: frame {}: bad PNG: {m}",
-                                episode.frames.len()
-                            ),
-                        )
-                    })?;
-                    if rgb.len() != n {
-                        return Err(invalid(
-                            &self.path,
-                            format!(
-                                "episode {index}: a PNG frame is not {}x{}",
-                                self.meta.image_width, self.meta.image_height
-                            ),
-                        ));
-                    }
-                    rgb
-                }
-                _ => {
-                    return Err(invalid(
-                        &self.path,
-                        format!("column `{}` is neither raw nor PNG", col::IMAGE),
-                    ));
-                }
-            };
+            let image = images
+                .frame(row, index, episode.frames.len())
+                .map_err(|m| invalid(&self.path, m))?;
             let expected = episode.frames.len();
             if frame_index.value(row) != expected as i64 {
                 return Err(invalid(
@@ -790,6 +767,35 @@ impl TrajectoryReader {
         }
         self.rows_before += batch.num_rows();
         Ok(finished)
+    }
+}
+
+/// A trajectory table's image column, raw or PNG.
+struct ImageColumn<'a> {
+    raw: Option<&'a UInt8Array>,
+    png: Option<&'a BinaryArray>,
+    meta: &'a DatasetMeta,
+}
+
+impl ImageColumn<'_> {
+    /// Row `row`'s frame (frame `frame` of episode `index`, for the message) as packed RGB.
+    fn frame(&self, row: usize, index: i64, frame: usize) -> Result<Vec<u8>, String> {
+        let n = self.meta.image_len();
+        match (self.raw, self.png) {
+            (Some(values), _) => Ok(values.values()[row * n..(row + 1) * n].to_vec()),
+            (None, Some(bin)) => {
+                let (rgb, _, _) = decode_png(bin.value(row))
+                    .map_err(|m| format!("episode {index}: frame {frame}: bad PNG: {m}"))?;
+                if rgb.len() != n {
+                    return Err(format!(
+                        "episode {index}: a PNG frame is not {}x{}",
+                        self.meta.image_width, self.meta.image_height
+                    ));
+                }
+                Ok(rgb)
+            }
+            _ => Err(format!("column `{}` is neither raw nor PNG", col::IMAGE)),
+        }
     }
 }
 
