@@ -320,6 +320,48 @@ impl<'a> ImaginedEnv<'a> {
             })
             .collect()
     }
+
+    /// The world model's inputs for the slots `alive`: their context windows (and reference
+    /// frames), their actions clipped to the bounds (NaN to the middle) and encoded, and the
+    /// clipped actions the record keeps.
+    fn inputs(&self, alive: &[usize], actions: &[f32]) -> (Tensor<4>, Tensor<2>, Vec<Vec<f32>>) {
+        let m = &self.models;
+        let spec = m.spec;
+        let s = spec.image_size;
+        let a = m.action_low.len();
+        let b = alive.len();
+        let ctx_ch = spec.in_channels() - 3;
+        let mut context = Vec::with_capacity(b * ctx_ch * s * s);
+        let mut encoded = Vec::with_capacity(b * spec.encoder.width());
+        let mut clipped = Vec::with_capacity(b);
+        for &i in alive {
+            for f in &self.slots[i].window {
+                context.extend_from_slice(f);
+            }
+            if spec.reference_frame {
+                context.extend_from_slice(&self.slots[i].reference);
+            }
+            let action: Vec<f32> = (0..a)
+                .map(|d| {
+                    let x = actions.get(i * a + d).copied().unwrap_or(0.0);
+                    if x.is_nan() {
+                        (m.action_low[d] + m.action_high[d]) / 2.0
+                    } else {
+                        x.clamp(m.action_low[d], m.action_high[d])
+                    }
+                })
+                .collect();
+            spec.encoder.encode_into(&action, &mut encoded);
+            clipped.push(action);
+        }
+        let context =
+            Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &self.device);
+        let encoded = Tensor::<2>::from_data(
+            TensorData::new(encoded, [b, spec.encoder.width()]),
+            &self.device,
+        );
+        (context, encoded, clipped)
+    }
 }
 
 impl VecEnv for ImaginedEnv<'_> {
@@ -383,44 +425,13 @@ impl VecEnv for ImaginedEnv<'_> {
         let m = &self.models;
         let spec = m.spec;
         let s = spec.image_size;
-        let a = m.action_low.len();
         let n = self.slots.len();
         let alive: Vec<usize> = (0..n).filter(|&i| !self.slots[i].done).collect();
         let mut reward = vec![0.0; n];
         let mut success = vec![false; n];
         let mut truncated = vec![false; n];
         if !alive.is_empty() {
-            let b = alive.len();
-            let ctx_ch = spec.in_channels() - 3;
-            let mut context = Vec::with_capacity(b * ctx_ch * s * s);
-            let mut encoded = Vec::with_capacity(b * spec.encoder.width());
-            let mut clipped = Vec::with_capacity(b);
-            for &i in &alive {
-                for f in &self.slots[i].window {
-                    context.extend_from_slice(f);
-                }
-                if spec.reference_frame {
-                    context.extend_from_slice(&self.slots[i].reference);
-                }
-                let action: Vec<f32> = (0..a)
-                    .map(|d| {
-                        let x = actions.get(i * a + d).copied().unwrap_or(0.0);
-                        if x.is_nan() {
-                            (m.action_low[d] + m.action_high[d]) / 2.0
-                        } else {
-                            x.clamp(m.action_low[d], m.action_high[d])
-                        }
-                    })
-                    .collect();
-                spec.encoder.encode_into(&action, &mut encoded);
-                clipped.push(action);
-            }
-            let context =
-                Tensor::<4>::from_data(TensorData::new(context, [b, ctx_ch, s, s]), &self.device);
-            let encoded = Tensor::<2>::from_data(
-                TensorData::new(encoded, [b, spec.encoder.width()]),
-                &self.device,
-            );
+            let (context, encoded, clipped) = self.inputs(&alive, actions);
             let next = m
                 .world_model
                 .predict(spec, context, encoded, &m.sampler, rng);

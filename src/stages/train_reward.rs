@@ -355,7 +355,13 @@ impl Stage for TrainRewardStage {
         let mut data = reward::labelled_frames(&train, &label);
         let real_frames = data.len();
         data.extend(as_labelled(&imagined_train, &train, &label));
-        fit_heads(p, &mut spec, &data, &table_path(ctx.input("data")?), &meta.tasks)?;
+        fit_heads(
+            p,
+            &mut spec,
+            &data,
+            &table_path(ctx.input("data")?),
+            &meta.tasks,
+        )?;
         ctx.log(format!(
             "{} training frames ({real_frames} real, {} imagined), {} of them successes",
             data.len(),
