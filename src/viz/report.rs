@@ -305,13 +305,24 @@ pub fn write_report(
 ) -> Result<PathBuf, VizError> {
     std::fs::create_dir_all(out).map_err(|e| fail(out, e))?;
     let mut md = format!("# {title}\n\n");
-    let charts = || {
-        stages
-            .iter()
-            .flat_map(|s| s.charts.iter().map(move |c| (s, *c)))
-    };
+    success_sections(stages, out, &mut md)?;
+    curve_sections(stages, out, &mut md)?;
+    fidelity_sections(stages, out, &mut md)?;
+    let path = out.join("report.md");
+    std::fs::write(&path, md).map_err(|e| fail(&path, e))?;
+    Ok(path)
+}
 
-    for (stage, chart) in charts() {
+/// Every stage's charts, with the stage that declares each.
+fn charts(stages: &[StageArtifact]) -> impl Iterator<Item = (&StageArtifact, Chart)> {
+    stages
+        .iter()
+        .flat_map(|s| s.charts.iter().map(move |c| (s, *c)))
+}
+
+/// One bar chart of success with its table per evaluation summary.
+fn success_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Result<(), VizError> {
+    for (stage, chart) in charts(stages) {
         let Chart::Success { summary, table } = chart else {
             continue;
         };
@@ -354,9 +365,12 @@ pub fn write_report(
             md.push('\n');
         }
     }
+    Ok(())
+}
 
-    // The curves, one chart per figure in the order the figures first appear; a figure's
-    // title and axes are its first curve's.
+/// The curves, one chart per figure in the order the figures first appear; a figure's
+/// title and axes are its first curve's.
+fn curve_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Result<(), VizError> {
     struct Figure {
         name: &'static str,
         title: &'static str,
@@ -365,7 +379,7 @@ pub fn write_report(
         series: Series,
     }
     let mut figures: Vec<Figure> = Vec::new();
-    for (stage, chart) in charts() {
+    for (stage, chart) in charts(stages) {
         let Chart::Curve {
             figure,
             title,
@@ -407,8 +421,16 @@ pub fn write_report(
         )?;
         let _ = write!(md, "## {}\n\n![{title}]({file})\n\n", upper_first(title));
     }
+    Ok(())
+}
 
-    for (stage, chart) in charts() {
+/// One PSNR chart per fidelity report, with the reward model's AUC.
+fn fidelity_sections(
+    stages: &[StageArtifact],
+    out: &Path,
+    md: &mut String,
+) -> Result<(), VizError> {
+    for (stage, chart) in charts(stages) {
         let Chart::Fidelity { file } = chart else {
             continue;
         };
@@ -449,9 +471,7 @@ pub fn write_report(
             let _ = writeln!(md, "Reward model AUC on held-out frames: {auc:.3}.\n");
         }
     }
-    let path = out.join("report.md");
-    std::fs::write(&path, md).map_err(|e| fail(&path, e))?;
-    Ok(path)
+    Ok(())
 }
 
 fn upper_first(text: &str) -> String {
