@@ -192,12 +192,12 @@ fn recording_files(path: &Path) -> Result<Vec<PathBuf>, DataError> {
     Ok(files)
 }
 
+/// A recording's wanted channels by id, and their messages.
+type Recorded = (BTreeMap<u16, Channel>, Vec<Message>);
+
 /// [`read_messages`] over every file of a recording ([`recording_files`]): a channel is one
 /// topic, schema and encoding wherever it appears, renumbered in the order first seen.
-fn read_recording(
-    path: &Path,
-    wanted: impl Fn(&Channel) -> bool,
-) -> Result<(BTreeMap<u16, Channel>, Vec<Message>), DataError> {
+fn read_recording(path: &Path, wanted: impl Fn(&Channel) -> bool) -> Result<Recorded, DataError> {
     let files = recording_files(path)?;
     let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
     let mut messages = Vec::new();
@@ -236,7 +236,7 @@ fn read_messages(
     path: &Path,
     bytes: &[u8],
     wanted: impl Fn(&Channel) -> bool,
-) -> Result<(BTreeMap<u16, Channel>, Vec<Message>), DataError> {
+) -> Result<Recorded, DataError> {
     let stream = ::mcap::MessageStream::new(bytes)
         .map_err(|e| invalid(path, format!("not a readable MCAP file: {e}")))?;
     let mut channels = BTreeMap::new();
@@ -462,10 +462,10 @@ fn own_export(
     })
 }
 
-/// Reads an MCAP file into episodes.
-pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
-    // Without an action topic the file can only be our export: read its topics in the one pass,
-    // and check from the channels that it is.
+/// The channels and messages of `path` that `mapping` reads, and the mapping as resolved:
+/// without an action topic the file can only be our export, whose topics are read in the
+/// one pass and checked from the channels.
+fn read_mapped(path: &Path, mapping: &Mapping) -> Result<(Recorded, Mapping), DataError> {
     let export = Mapping {
         task: mapping.task.clone(),
         ..export_mapping(true)
@@ -493,13 +493,18 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         named.contains(&c.topic.as_str())
             || (reading.image_topic.is_none() && IMAGE_SCHEMAS.contains(&c.schema.as_str()))
     })?;
-    let resolved;
     let mapping = if mapping.action_topic.is_some() {
-        mapping
+        mapping.clone()
     } else {
-        resolved = own_export(path, mapping, &channels)?;
-        &resolved
+        own_export(path, mapping, &channels)?
     };
+    Ok(((channels, messages), mapping))
+}
+
+/// Reads an MCAP file into episodes.
+pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset, DataError> {
+    let ((channels, messages), mapping) = read_mapped(path, mapping)?;
+    let mapping = &mapping;
     let rec = Kept {
         path,
         channels: &channels,
@@ -584,6 +589,29 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             steps,
         ));
     }
+    let size = one_size(path, &sizes, &image_topic, action_topic)?;
+    let state_names = streams.state.map(|s| s.names).unwrap_or_default();
+    let meta = ingested_meta(
+        &episodes,
+        size,
+        rate as f32,
+        state_names,
+        streams.actions.names,
+    );
+    Ok(Dataset {
+        meta,
+        episodes,
+        alignment: Some(alignment),
+    })
+}
+
+/// The frame size every episode has (refused when none was read or two differ).
+fn one_size(
+    path: &Path,
+    sizes: &[[u32; 2]],
+    image_topic: &str,
+    action_topic: &str,
+) -> Result<[u32; 2], DataError> {
     let Some(&size) = sizes.first() else {
         return Err(invalid(
             path,
@@ -601,19 +629,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
             ),
         ));
     }
-    let state_names = streams.state.map(|s| s.names).unwrap_or_default();
-    let meta = ingested_meta(
-        &episodes,
-        size,
-        rate as f32,
-        state_names,
-        streams.actions.names,
-    );
-    Ok(Dataset {
-        meta,
-        episodes,
-        alignment: Some(alignment),
-    })
+    Ok(size)
 }
 
 /// The channels and messages [`read`] kept from a recording, with the lookups it makes.
