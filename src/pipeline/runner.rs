@@ -607,30 +607,7 @@ pub fn run(
     check_files(pipeline)?;
     // Held until the run ends: `gc` deletes nothing while it is held.
     let _in_use = store.hold(&mut || reporter.warn("waiting for a `flywheel gc` on this store"))?;
-    let run = RunDir::create(store, pipeline, overrides)?;
-    run.update(|r| {
-        for (i, m) in modes.iter().enumerate() {
-            if *m == Mode::Skip {
-                r.stages[i].state = StageState::Skipped;
-                r.stages[i].error = Some("not selected by --only".into());
-            }
-        }
-    })?;
-    let run_id = run
-        .record
-        .lock()
-        .map(|r| r.run_id.clone())
-        .unwrap_or_default();
-    let place = match &opts.remote {
-        Some(r) => format!("{} (cached in {})", r.url(), store.root().display()),
-        None => store.root().display().to_string(),
-    };
-    reporter.event(&format!(
-        "run {run_id}: pipeline `{}`, {} stages, store {place}, backend {}",
-        pipeline.name,
-        pipeline.nodes.len(),
-        crate::build::BACKEND
-    ));
+    let (run, run_id) = open_run(pipeline, store, opts, overrides, &modes, reporter)?;
 
     let n = pipeline.nodes.len();
     let mut finished: Vec<Option<Finished>> = vec![None; n];
@@ -726,17 +703,59 @@ pub fn run(
     if let Some(signals) = signals {
         signals.close();
     }
-    run.update(|r| {
-        r.finished_at = Some(now());
-        r.state = if failed == 0 { "ok" } else { "failed" }.into();
-    })?;
-    let record = run.record.lock().map(|r| r.clone()).map_err(|_| {
-        RunError::Internal("the run record's lock was poisoned (a thread panicked)".into())
-    })?;
+    let record = close_run(&run, failed)?;
     Ok(RunSummary {
         run_id,
         record,
         failed,
+    })
+}
+
+/// Creates the run's record with the stages `--only` leaves out marked skipped, and announces
+/// the run; returns it with its id.
+fn open_run(
+    pipeline: &Pipeline,
+    store: &Store,
+    opts: &RunOptions,
+    overrides: &[String],
+    modes: &[Mode],
+    reporter: &Reporter,
+) -> Result<(RunDir, String), RunError> {
+    let run = RunDir::create(store, pipeline, overrides)?;
+    run.update(|r| {
+        for (i, m) in modes.iter().enumerate() {
+            if *m == Mode::Skip {
+                r.stages[i].state = StageState::Skipped;
+                r.stages[i].error = Some("not selected by --only".into());
+            }
+        }
+    })?;
+    let run_id = run
+        .record
+        .lock()
+        .map(|r| r.run_id.clone())
+        .unwrap_or_default();
+    let place = match &opts.remote {
+        Some(r) => format!("{} (cached in {})", r.url(), store.root().display()),
+        None => store.root().display().to_string(),
+    };
+    reporter.event(&format!(
+        "run {run_id}: pipeline `{}`, {} stages, store {place}, backend {}",
+        pipeline.name,
+        pipeline.nodes.len(),
+        crate::build::BACKEND
+    ));
+    Ok((run, run_id))
+}
+
+/// Marks the run finished (failed if any stage failed) and returns its record.
+fn close_run(run: &RunDir, failed: usize) -> Result<RunRecord, RunError> {
+    run.update(|r| {
+        r.finished_at = Some(now());
+        r.state = if failed == 0 { "ok" } else { "failed" }.into();
+    })?;
+    run.record.lock().map(|r| r.clone()).map_err(|_| {
+        RunError::Internal("the run record's lock was poisoned (a thread panicked)".into())
     })
 }
 
@@ -971,38 +990,9 @@ fn execute(
         }
     }
 
-    let mut on_lock = |event: LockEvent| match event {
-        LockEvent::Waiting { holder } => reporter.event(&format!(
-            "wait    {}  another run ({holder}) is computing it",
-            node.name
-        )),
-        LockEvent::TakenOver { holder } => reporter.warn(&format!(
-            "stage `{}`: taking over the lock left by {holder}, which is no longer running",
-            node.name
-        )),
-    };
-    let lock = match store.lock(&node.name, &fingerprint, &mut on_lock) {
-        Ok(l) => l,
-        Err(e) => return fail(&e),
-    };
-    // Runs on other machines against the same bucket: one computes, the others wait for
-    // its manifest.
-    let _lease = match remote {
-        Some(r) => {
-            let mut on_wait = |holder: &str| {
-                reporter.event(&format!(
-                    "wait    {}  another writer ({holder}) is computing it in {}",
-                    node.name,
-                    r.url()
-                ))
-            };
-            match r.lease(&node.name, &fingerprint, &mut on_wait) {
-                Ok(Leased::Held(lease)) => Some(lease),
-                Ok(Leased::Published) => None,
-                Err(e) => return fail(&e),
-            }
-        }
-        None => None,
+    let (lock, _lease) = match claim(store, remote, node, &fingerprint, reporter) {
+        Ok(claimed) => claimed,
+        Err(e) => return Outcome::Failed(e),
     };
     // Another run may have finished it while we waited.
     if mode != Mode::Forced
@@ -1053,6 +1043,51 @@ fn execute(
         Some(Err(e)) => Outcome::Failed(e),
         _ => outcome,
     }
+}
+
+/// Takes the store's lock on a node's artifact and, with a bucket, its lease: runs on this
+/// machine wait for each other, runs on other machines against the same bucket wait for the
+/// one that computes to publish its manifest (then no lease is held).
+fn claim(
+    store: &Store,
+    remote: Option<&Remote>,
+    node: &StageNode,
+    fingerprint: &str,
+    reporter: &Reporter,
+) -> Result<(store::ArtifactLock, Option<store::remote::Lease>), String> {
+    let mut on_lock = |event: LockEvent| match event {
+        LockEvent::Waiting { holder } => reporter.event(&format!(
+            "wait    {}  another run ({holder}) is computing it",
+            node.name
+        )),
+        LockEvent::TakenOver { holder } => reporter.warn(&format!(
+            "stage `{}`: taking over the lock left by {holder}, which is no longer running",
+            node.name
+        )),
+    };
+    let lock = store
+        .lock(&node.name, fingerprint, &mut on_lock)
+        .map_err(|e| e.to_string())?;
+    let lease = match remote {
+        Some(r) => {
+            let mut on_wait = |holder: &str| {
+                reporter.event(&format!(
+                    "wait    {}  another writer ({holder}) is computing it in {}",
+                    node.name,
+                    r.url()
+                ))
+            };
+            match r
+                .lease(&node.name, fingerprint, &mut on_wait)
+                .map_err(|e| e.to_string())?
+            {
+                Leased::Held(lease) => Some(lease),
+                Leased::Published => None,
+            }
+        }
+        None => None,
+    };
+    Ok((lock, lease))
 }
 
 /// A node's artifact if the store has it: the local one, else (with a bucket) the bucket's,
