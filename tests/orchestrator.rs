@@ -363,7 +363,7 @@ fn spec_errors_name_file_line_column_and_exit_2() {
         ("w.params.lr=-1", "lr must be a positive number, not -1"),
         (
             "w.params.micro_batches=0",
-            "micro_batches must be at least 1, not 0",
+            "bad params at `micro_batches`: invalid value: integer `0`, expected a nonzero",
         ),
         (
             "d.params.behaviours=[{policy: noisy, std: -1, episodes: 1}]",
@@ -932,11 +932,11 @@ fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
     for (set, expected) in [
         (
             "refine.params.confirm_frames=0",
-            "confirm_frames must be at least 1, not 0",
+            "bad params at `confirm_frames`: invalid value: integer `0`, expected a nonzero",
         ),
         (
             "refine.params.horizon=0",
-            "horizon must be at least 1, not 0",
+            "bad params at `horizon`: invalid value: integer `0`, expected a nonzero",
         ),
         // smoke's refine judges with the reward classifier, not the state head.
         (

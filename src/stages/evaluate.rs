@@ -19,6 +19,8 @@ use arrow::datatypes::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
+use std::num::{NonZeroU32, NonZeroUsize};
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -48,7 +50,7 @@ pub struct EvaluateParams {
     pub max_steps: Option<u32>,
     /// Ground-truth episodes per policy.
     #[serde(default = "episodes")]
-    pub episodes: u32,
+    pub episodes: NonZeroU32,
     /// Whose seeds: `test` (the default) for figures to report, `validation` for every choice
     /// made while tuning (ablations), so that no reported figure was looked at.
     #[serde(default = "test_split")]
@@ -60,7 +62,7 @@ pub struct EvaluateParams {
     #[serde(default = "imagined")]
     pub imagined_episodes: usize,
     #[serde(default = "one")]
-    pub sampler_steps: usize,
+    pub sampler_steps: NonZeroUsize,
     #[serde(default = "threshold")]
     pub threshold: f32,
     /// Ground-truth episodes per policy kept in the Rerun recording.
@@ -89,32 +91,32 @@ pub struct PlanningParams {
     /// The input name of the learned policy that proposes actions.
     pub policy: String,
     #[serde(default = "candidates")]
-    pub candidates: usize,
+    pub candidates: NonZeroUsize,
     #[serde(default = "futures")]
-    pub futures: usize,
+    pub futures: NonZeroUsize,
     #[serde(default = "plan_horizon")]
-    pub horizon: usize,
+    pub horizon: NonZeroUsize,
     #[serde(default = "plan_noise")]
     pub noise: f32,
     /// Ground-truth episodes (planning is costly; the first ones of the same held-out seeds).
     #[serde(default = "plan_episodes")]
-    pub episodes: u32,
+    pub episodes: NonZeroU32,
 }
 
-fn candidates() -> usize {
-    8
+fn candidates() -> NonZeroUsize {
+    super::count(8)
 }
-fn futures() -> usize {
-    2
+fn futures() -> NonZeroUsize {
+    super::count(2)
 }
-fn plan_horizon() -> usize {
-    5
+fn plan_horizon() -> NonZeroUsize {
+    super::count(5)
 }
 fn plan_noise() -> f32 {
     0.3
 }
-fn plan_episodes() -> u32 {
-    50
+fn plan_episodes() -> NonZeroU32 {
+    NonZeroU32::new(50).expect("not 0")
 }
 
 fn image_size() -> u32 {
@@ -123,14 +125,14 @@ fn image_size() -> u32 {
 fn test_split() -> Split {
     Split::Test
 }
-fn episodes() -> u32 {
-    200
+fn episodes() -> NonZeroU32 {
+    NonZeroU32::new(200).expect("not 0")
 }
 fn imagined() -> usize {
     64
 }
-fn one() -> usize {
-    1
+fn one() -> NonZeroUsize {
+    super::count(1)
 }
 fn threshold() -> f32 {
     0.5
@@ -188,24 +190,12 @@ impl Stage for EvaluateStage {
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
-        super::at_least_one(&[
-            ("episodes", p.episodes as usize),
-            ("sampler_steps", p.sampler_steps),
-        ])?;
         if p.split == Split::Train {
             return Err(
                 "split: `train` holds the seeds the data was collected with; evaluate on \
                  `validation` (choices) or `test` (reported figures)"
                     .into(),
             );
-        }
-        if let Some(plan) = &p.planning {
-            super::at_least_one(&[
-                ("planning.candidates", plan.candidates),
-                ("planning.futures", plan.futures),
-                ("planning.horizon", plan.horizon),
-                ("planning.episodes", plan.episodes as usize),
-            ])?;
         }
         Ok(Ports {
             inputs: vec![],
@@ -259,9 +249,9 @@ impl Stage for EvaluateStage {
         let planned = p
             .planning
             .as_ref()
-            .map_or(0, |plan| plan.episodes.min(p.episodes));
+            .map_or(0, |plan| plan.episodes.min(p.episodes).get());
         ctx.progress()
-            .set_total(u64::from(p.episodes) * names.len() as u64 + u64::from(planned));
+            .set_total(u64::from(p.episodes.get()) * names.len() as u64 + u64::from(planned));
         for name in &names {
             let (line, episodes) = evaluate_policy(ctx, p, config, frozen.as_ref(), name)?;
             summary.policies.insert(name.clone(), line);
@@ -305,7 +295,7 @@ fn evaluate_policy(
 ) -> Result<(PolicySummary, Vec<Episode>), StageError> {
     let path = ctx.input(name)?.to_path_buf();
     let loaded = policy::load_any(&path, !p.explore)?;
-    let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes)
+    let jobs: Vec<EpisodeJob<'_>> = (0..p.episodes.get())
         .map(|i| EpisodeJob {
             policy: loaded.as_ref(),
             seed: episode_seed(ctx.seed(), p.split, p.first_episode + u64::from(i)),
@@ -433,7 +423,7 @@ impl Frozen {
                 FrozenJudge::Pixels(task) => Judge::Pixels(*task),
             },
             sampler: Sampler {
-                steps: p.sampler_steps,
+                steps: p.sampler_steps.get(),
                 ..Sampler::default()
             },
             reward_mode,
@@ -510,14 +500,14 @@ fn run_planner(
         policy: &model,
         spec: &file.spec,
         settings: PlannerSettings {
-            candidates: plan.candidates,
-            futures: plan.futures,
-            horizon: plan.horizon,
+            candidates: plan.candidates.get(),
+            futures: plan.futures.get(),
+            horizon: plan.horizon.get(),
             noise: plan.noise,
         },
         device: base.clone(),
     };
-    let n = plan.episodes.min(p.episodes);
+    let n = plan.episodes.min(p.episodes).get();
     Ok((0..n)
         .map(|i| {
             let seed = episode_seed(ctx.seed(), p.split, p.first_episode + u64::from(i));

@@ -27,7 +27,7 @@ pub struct FoldParams {
     #[serde(default)]
     pub max_steps: Option<u32>,
     /// New real episodes of the policy.
-    pub episodes: u32,
+    pub episodes: std::num::NonZeroU32,
     /// Sample the policy's actions (diverse data) instead of acting with its mean.
     #[serde(default = "yes")]
     pub explore: bool,
@@ -58,8 +58,7 @@ impl Stage for FoldStage {
     const VERSION: u32 = 2;
     const ABOUT: &'static str = "collect a policy's real episodes and append them to the dataset";
 
-    fn ports(&self, p: &FoldParams) -> Result<Ports, String> {
-        super::at_least_one(&[("episodes", p.episodes as usize)])?;
+    fn ports(&self, _: &FoldParams) -> Result<Ports, String> {
         Ok(Ports {
             inputs: vec!["data".into(), "policy".into()],
             optional: vec![],
@@ -95,7 +94,7 @@ impl Stage for FoldStage {
         let policy = crate::rl::policy::load_any(ctx.input("policy")?, !p.explore)?;
         let first_index = episodes.iter().map(|e| e.index + 1).max().unwrap_or(0);
         let first_seed = p.seed_offset + episodes.len() as u64;
-        let jobs: Vec<EpisodeJob<'_>> = (0..u64::from(p.episodes))
+        let jobs: Vec<EpisodeJob<'_>> = (0..u64::from(p.episodes.get()))
             .map(|i| EpisodeJob {
                 policy: policy.as_ref(),
                 seed: episode_seed(ctx.seed(), Split::Train, first_seed + i),

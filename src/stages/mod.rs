@@ -27,11 +27,21 @@ pub(crate) fn is_default<T: Default + PartialEq>(value: &T) -> bool {
 }
 
 /// `default` and `skip_serializing_if` for a count added later with default 1.
-pub(crate) fn one() -> usize {
-    1
+pub(crate) fn one() -> std::num::NonZeroUsize {
+    count(1)
 }
-pub(crate) fn is_one(n: &usize) -> bool {
-    *n == 1
+pub(crate) fn is_one(n: &std::num::NonZeroUsize) -> bool {
+    n.get() == 1
+}
+
+/// A param's count that must be at least 1, as a default: the field's type
+/// (`NonZeroUsize`) says so, so the schema has `minimum: 1` and a 0 is refused where it is
+/// written, instead of a check in each kind.
+pub(crate) const fn count(n: usize) -> std::num::NonZeroUsize {
+    match std::num::NonZeroUsize::new(n) {
+        Some(c) => c,
+        None => panic!("a default count of 0"),
+    }
 }
 
 /// A learning rate (or any rate) must be a positive, finite number.
@@ -56,14 +66,6 @@ pub(crate) fn state_head(
             dir.display()
         ))
     })
-}
-
-/// Refuses the first of `fields` (name, value) that is 0, naming it.
-pub(crate) fn at_least_one(fields: &[(&str, usize)]) -> Result<(), String> {
-    match fields.iter().find(|(_, value)| *value == 0) {
-        Some((name, _)) => Err(format!("{name} must be at least 1, not 0")),
-        None => Ok(()),
-    }
 }
 
 /// A stage failure carrying a message (for the kind's own checks).

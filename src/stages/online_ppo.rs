@@ -10,6 +10,8 @@
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
+use std::num::NonZeroUsize;
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -33,10 +35,10 @@ pub struct OnlinePpoParams {
     pub max_steps: Option<u32>,
     /// Real episodes allowed; unset: the episode count of input `budget`.
     #[serde(default)]
-    pub episodes: Option<u64>,
+    pub episodes: Option<std::num::NonZeroU64>,
     /// Episodes per PPO iteration.
     #[serde(default = "starts")]
-    pub starts: usize,
+    pub starts: NonZeroUsize,
     #[serde(default = "super::ppo_defaults::gamma")]
     pub gamma: f32,
     #[serde(default = "super::ppo_defaults::lambda")]
@@ -44,9 +46,9 @@ pub struct OnlinePpoParams {
     #[serde(default = "super::ppo_defaults::lr")]
     pub lr: f64,
     #[serde(default = "super::ppo_defaults::epochs")]
-    pub epochs: usize,
+    pub epochs: NonZeroUsize,
     #[serde(default = "super::ppo_defaults::minibatch")]
-    pub minibatch: usize,
+    pub minibatch: NonZeroUsize,
     #[serde(default = "super::ppo_defaults::clip")]
     pub clip: f32,
     #[serde(default = "super::ppo_defaults::value_coef")]
@@ -65,8 +67,8 @@ fn image_size() -> u32 {
     32
 }
 /// Small batches made the update too noisy to improve BC at all (see `ppo_defaults::lr`).
-fn starts() -> usize {
-    64
+fn starts() -> NonZeroUsize {
+    super::count(64)
 }
 fn seed_offset() -> u64 {
     2_000_000
@@ -92,14 +94,6 @@ impl Stage for OnlinePpoStage {
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 
     fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
-        super::at_least_one(&[
-            ("starts", p.starts),
-            ("epochs", p.epochs),
-            ("minibatch", p.minibatch),
-        ])?;
-        if p.episodes == Some(0) {
-            return Err("episodes must be at least 1, not 0".into());
-        }
         super::positive("lr", p.lr)?;
         Ok(Ports {
             inputs: if p.episodes.is_some() {
@@ -119,7 +113,7 @@ impl Stage for OnlinePpoStage {
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
         let budget = match p.episodes {
-            Some(n) => n,
+            Some(n) => n.get(),
             None => {
                 let input = ctx.input("budget")?;
                 if input.join(crate::sim::policy::POLICY_FILE).is_file() {
@@ -149,7 +143,7 @@ impl Stage for OnlinePpoStage {
         ctx.log(format!("budget: {budget} real episodes"));
         ctx.progress().set_total(budget);
         while env.episodes() < budget {
-            let starts = (p.starts as u64).min(budget - env.episodes()) as usize;
+            let starts = (p.starts.get() as u64).min(budget - env.episodes()) as usize;
             let settings = IterationSettings {
                 algorithm: Algorithm::Ppo {
                     gamma: p.gamma,
@@ -159,8 +153,8 @@ impl Stage for OnlinePpoStage {
                 horizon: config.max_steps as usize,
                 update: UpdateSettings {
                     lr: p.lr,
-                    epochs: p.epochs,
-                    minibatch: p.minibatch,
+                    epochs: p.epochs.get(),
+                    minibatch: p.minibatch.get(),
                     clip_low: p.clip,
                     clip_high: p.clip,
                     value_coef: p.value_coef,

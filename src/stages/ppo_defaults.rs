@@ -14,11 +14,11 @@ pub fn lambda() -> f32 {
 pub fn lr() -> f64 {
     1e-4
 }
-pub fn epochs() -> usize {
-    4
+pub fn epochs() -> std::num::NonZeroUsize {
+    super::count(4)
 }
-pub fn minibatch() -> usize {
-    128
+pub fn minibatch() -> std::num::NonZeroUsize {
+    super::count(128)
 }
 pub fn clip() -> f32 {
     0.2

@@ -12,6 +12,8 @@ use burn::prelude::*;
 use rand::Rng;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
+use std::num::NonZeroUsize;
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -37,11 +39,11 @@ pub struct PretrainPolicyParams {
     #[serde(default = "channels")]
     pub channels: usize,
     #[serde(default = "hidden")]
-    pub hidden: usize,
+    pub hidden: NonZeroUsize,
     #[serde(default = "steps")]
-    pub steps: usize,
+    pub steps: NonZeroUsize,
     #[serde(default = "batch")]
-    pub batch_size: usize,
+    pub batch_size: NonZeroUsize,
     #[serde(default = "lr")]
     pub lr: f64,
     /// The policy's log standard deviation after cloning (its exploration noise in RL).
@@ -58,14 +60,14 @@ fn expert() -> Vec<String> {
 fn channels() -> usize {
     16
 }
-fn hidden() -> usize {
-    128
+fn hidden() -> NonZeroUsize {
+    super::count(128)
 }
-fn steps() -> usize {
-    1000
+fn steps() -> NonZeroUsize {
+    super::count(1000)
 }
-fn batch() -> usize {
-    64
+fn batch() -> NonZeroUsize {
+    super::count(64)
 }
 fn lr() -> f64 {
     1e-3
@@ -109,11 +111,6 @@ impl Stage for PretrainPolicyStage {
     const ABOUT: &'static str = "behaviour-clone the Gaussian policy (and its value head)";
 
     fn ports(&self, p: &PretrainPolicyParams) -> Result<Ports, String> {
-        super::at_least_one(&[
-            ("steps", p.steps),
-            ("batch_size", p.batch_size),
-            ("hidden", p.hidden),
-        ])?;
         if p.demonstrations.is_empty() {
             return Err("demonstrations: name at least one demonstration policy".into());
         }
@@ -137,7 +134,7 @@ impl Stage for PretrainPolicyStage {
         let spec = PolicySpec {
             obs_shape: [3, meta.image_height as usize, s],
             channels: p.channels,
-            hidden: p.hidden,
+            hidden: p.hidden.get(),
             action_low: meta.action_low.clone(),
             action_high: meta.action_high.clone(),
             init_log_std: p.init_log_std,
@@ -162,18 +159,18 @@ impl Stage for PretrainPolicyStage {
         let mut model = GaussianPolicy::new(&spec, &device);
         let mut optim = AdamConfig::new().init();
         let a = spec.action_dim();
-        let mut losses = Vec::with_capacity(p.steps);
-        ctx.progress().set_total(p.steps as u64);
-        for step in 0..p.steps {
+        let mut losses = Vec::with_capacity(p.steps.get());
+        ctx.progress().set_total(p.steps.get() as u64);
+        for step in 0..p.steps.get() {
             let (mut obs, mut act, mut val) = (Vec::new(), Vec::new(), Vec::new());
-            for _ in 0..p.batch_size {
+            for _ in 0..p.batch_size.get() {
                 let (e, t, v) = samples[rng.random_range(0..samples.len())];
                 let frame = &demos[e].frames[t];
                 push_frame(&frame.image, s, &mut obs);
                 act.extend_from_slice(&frame.action);
                 val.push(v);
             }
-            let b = p.batch_size;
+            let b = p.batch_size.get();
             let obs = Tensor::<4>::from_data(TensorData::new(obs, [b, 3, s, s]), &device);
             let act = Tensor::<2>::from_data(TensorData::new(act, [b, a]), &device);
             let val = Tensor::<1>::from_data(TensorData::new(val, [b]), &device);

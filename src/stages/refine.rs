@@ -16,6 +16,8 @@
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
+use std::num::NonZeroUsize;
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -69,15 +71,15 @@ pub struct RefineParams {
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub dynamics: Dynamics,
     #[serde(default = "iterations")]
-    pub iterations: usize,
+    pub iterations: NonZeroUsize,
     /// Start states per iteration; GRPO runs `group` rollouts from each.
     #[serde(default = "starts_default")]
-    pub starts: usize,
+    pub starts: NonZeroUsize,
     #[serde(default = "group")]
     pub group: usize,
     /// Imagined steps per rollout.
     #[serde(default = "horizon")]
-    pub horizon: usize,
+    pub horizon: NonZeroUsize,
     #[serde(default = "super::ppo_defaults::gamma")]
     pub gamma: f32,
     #[serde(default = "super::ppo_defaults::lambda")]
@@ -85,9 +87,9 @@ pub struct RefineParams {
     #[serde(default = "super::ppo_defaults::lr")]
     pub lr: f64,
     #[serde(default = "super::ppo_defaults::epochs")]
-    pub epochs: usize,
+    pub epochs: NonZeroUsize,
     #[serde(default = "super::ppo_defaults::minibatch")]
-    pub minibatch: usize,
+    pub minibatch: NonZeroUsize,
     #[serde(default = "super::ppo_defaults::clip")]
     pub clip_low: f32,
     /// Upper ratio clip; unset: 0.2 for PPO, 0.28 for GRPO (World-Gymnast's asymmetric clip).
@@ -109,7 +111,7 @@ pub struct RefineParams {
     pub critic_warmup: usize,
     /// Denoising steps per imagined frame.
     #[serde(default = "one")]
-    pub sampler_steps: usize,
+    pub sampler_steps: NonZeroUsize,
     #[serde(default = "reward_mode")]
     pub reward: RewardMode,
     /// What scores imagined frames: the reward model's classifier and progress head
@@ -150,7 +152,7 @@ pub struct RefineParams {
     /// is a chance to call a failure a success; a second reading in a row removes many of
     /// those chances (on push +1.5 points, within noise: docs/results/no_anchor.md).
     #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
-    pub confirm_frames: usize,
+    pub confirm_frames: NonZeroUsize,
     /// Start from any step before a recorded episode succeeds (KIR), not only first frames.
     #[serde(default = "yes")]
     pub keyframes: bool,
@@ -168,10 +170,10 @@ pub struct RefineParams {
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub audit: bool,
     #[serde(default = "checkpoint_every")]
-    pub checkpoint_every: usize,
+    pub checkpoint_every: NonZeroUsize,
     /// Keep the imagined rollouts of every this many iterations (and of the last).
     #[serde(default = "keep_every")]
-    pub keep_rollouts_every: usize,
+    pub keep_rollouts_every: NonZeroUsize,
     /// Rollouts per kept iteration shown in Rerun.
     #[serde(default = "preview")]
     pub preview_rollouts: usize,
@@ -186,20 +188,20 @@ fn is_one_f32(x: &f32) -> bool {
 fn ppo() -> AlgorithmName {
     AlgorithmName::Ppo
 }
-fn iterations() -> usize {
-    30
+fn iterations() -> NonZeroUsize {
+    super::count(30)
 }
-fn starts_default() -> usize {
-    32
+fn starts_default() -> NonZeroUsize {
+    super::count(32)
 }
 fn group() -> usize {
     8
 }
-fn horizon() -> usize {
-    20
+fn horizon() -> NonZeroUsize {
+    super::count(20)
 }
-fn one() -> usize {
-    1
+fn one() -> NonZeroUsize {
+    super::count(1)
 }
 
 /// The judge of imagined frames `p.judge` names, with its progress reward: the reward model
@@ -323,11 +325,11 @@ fn threshold() -> f32 {
 fn yes() -> bool {
     true
 }
-fn checkpoint_every() -> usize {
-    5
+fn checkpoint_every() -> NonZeroUsize {
+    super::count(5)
 }
-fn keep_every() -> usize {
-    10
+fn keep_every() -> NonZeroUsize {
+    super::count(10)
 }
 fn preview() -> usize {
     4
@@ -343,7 +345,7 @@ impl RefineParams {
                     AlgorithmName::Ppo => 1,
                     AlgorithmName::Grpo => self.group,
                 };
-                (self.iterations * self.starts * group) as u64
+                (self.iterations.get() * self.starts.get() * group) as u64
             }
             Dynamics::WorldModel => 0,
         }
@@ -367,12 +369,12 @@ impl RefineParams {
         };
         IterationSettings {
             algorithm,
-            starts: self.starts,
-            horizon: self.horizon,
+            starts: self.starts.get(),
+            horizon: self.horizon.get(),
             update: UpdateSettings {
                 lr: self.lr,
-                epochs: self.epochs,
-                minibatch: self.minibatch,
+                epochs: self.epochs.get(),
+                minibatch: self.minibatch.get(),
                 clip_low: self.clip_low,
                 clip_high,
                 value_coef,
@@ -487,17 +489,6 @@ impl Stage for RefineStage {
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
-        super::at_least_one(&[
-            ("iterations", p.iterations),
-            ("starts", p.starts),
-            ("horizon", p.horizon),
-            ("epochs", p.epochs),
-            ("minibatch", p.minibatch),
-            ("sampler_steps", p.sampler_steps),
-            ("checkpoint_every", p.checkpoint_every),
-            ("keep_rollouts_every", p.keep_rollouts_every),
-            ("confirm_frames", p.confirm_frames),
-        ])?;
         super::positive("lr", p.lr)?;
         if !p.progress_reward.is_finite() {
             return Err("progress_reward must be a finite number".into());
@@ -508,7 +499,7 @@ impl Stage for RefineStage {
         if p.critic_warmup > 0 && p.algorithm == AlgorithmName::Grpo {
             return Err("critic_warmup fits PPO's critic; GRPO has none".into());
         }
-        if p.critic_warmup >= p.iterations && p.critic_warmup > 0 {
+        if p.critic_warmup >= p.iterations.get() && p.critic_warmup > 0 {
             return Err(format!(
                 "critic_warmup ({}) leaves none of the {} iterations to train the policy",
                 p.critic_warmup, p.iterations
@@ -592,12 +583,12 @@ impl Stage for RefineStage {
 
         // The audit replays under the same time limit imagination keeps.
         let audit_limit = time_limit(&episodes).map_or(u32::MAX, |t| t as u32);
-        let steps_per_iteration = p.horizon as u64;
+        let steps_per_iteration = p.horizon.get() as u64;
         ctx.progress()
-            .set_total(p.iterations as u64 * steps_per_iteration);
+            .set_total(p.iterations.get() as u64 * steps_per_iteration);
         ctx.progress()
             .set_position(progress.iteration as u64 * steps_per_iteration);
-        while progress.iteration < p.iterations {
+        while progress.iteration < p.iterations.get() {
             let it = progress.iteration;
             let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
                 ctx.seed(),
@@ -633,10 +624,10 @@ impl Stage for RefineStage {
             ctx.progress()
                 .set_position(progress.iteration as u64 * steps_per_iteration);
             let done = progress.iteration;
-            if done % p.keep_rollouts_every == 0 || done == p.iterations {
+            if done % p.keep_rollouts_every.get() == 0 || done == p.iterations.get() {
                 keep_rollouts(&env, &ckpt, &table_meta, done)?;
             }
-            if done % p.checkpoint_every == 0 && done < p.iterations {
+            if done % p.checkpoint_every.get() == 0 && done < p.iterations.get() {
                 save_checkpoint(&ckpt, &progress, &learner)?;
             }
         }
@@ -717,12 +708,12 @@ impl Frozen {
             spec: &self.spec,
             judge,
             sampler: Sampler {
-                steps: p.sampler_steps,
+                steps: p.sampler_steps.get(),
                 ..Sampler::default()
             },
             reward_mode: p.reward,
             threshold: p.threshold,
-            confirm: p.confirm_frames,
+            confirm: p.confirm_frames.get(),
             action_low: meta.action_low.clone(),
             action_high: meta.action_high.clone(),
             time_limit: time_limit(episodes),
@@ -840,7 +831,7 @@ fn write_rollouts(
     std::fs::create_dir_all(&rollouts)
         .map_err(|e| StageError::io(rollouts.display().to_string(), e))?;
     let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
-    for done in 1..=p.iterations {
+    for done in 1..=p.iterations.get() {
         let name = format!("iteration_{done:04}");
         let Some(path) = ckpt.path(&format!("{name}.parquet")) else {
             continue;

@@ -15,6 +15,8 @@
 //! cover held-out imagined frames).
 
 use burn::prelude::*;
+use std::num::NonZeroUsize;
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -35,9 +37,9 @@ pub const METRICS: &str = "metrics.json";
 #[serde(deny_unknown_fields)]
 pub struct TrainRewardParams {
     #[serde(default = "channels")]
-    pub channels: usize,
+    pub channels: NonZeroUsize,
     #[serde(default = "steps")]
-    pub steps: usize,
+    pub steps: NonZeroUsize,
     #[serde(default = "batch")]
     pub batch_size: usize,
     #[serde(default = "lr")]
@@ -60,7 +62,7 @@ pub struct TrainRewardParams {
     /// `disagreement_penalty` their spread. The first is the one model every other reader
     /// loads.
     #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
-    pub members: usize,
+    pub members: NonZeroUsize,
 }
 
 /// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
@@ -69,19 +71,19 @@ pub struct TrainRewardParams {
 #[serde(default, deny_unknown_fields)]
 pub struct ImaginedFrames {
     /// Imagined steps per open-loop rollout (refine's horizon is the natural choice).
-    pub horizon: usize,
+    pub horizon: NonZeroUsize,
     /// A rollout starts from the real context at every this many steps of an episode.
-    pub every: usize,
+    pub every: NonZeroUsize,
     /// Denoising steps per imagined frame (refine's `sampler_steps`).
-    pub sampler_steps: usize,
+    pub sampler_steps: NonZeroUsize,
 }
 
 impl Default for ImaginedFrames {
     fn default() -> Self {
         ImaginedFrames {
-            horizon: 10,
-            every: 5,
-            sampler_steps: 1,
+            horizon: super::count(10),
+            every: super::count(5),
+            sampler_steps: super::count(1),
         }
     }
 }
@@ -92,11 +94,11 @@ impl ImaginedFrames {
     }
 }
 
-fn channels() -> usize {
-    16
+fn channels() -> NonZeroUsize {
+    super::count(16)
 }
-fn steps() -> usize {
-    2000
+fn steps() -> NonZeroUsize {
+    super::count(2000)
 }
 fn batch() -> usize {
     32
@@ -271,23 +273,12 @@ impl Stage for TrainRewardStage {
     const ABOUT: &'static str = "train the frame success classifier (reward model)";
 
     fn ports(&self, p: &TrainRewardParams) -> Result<Ports, String> {
-        super::at_least_one(&[
-            ("channels", p.channels),
-            ("steps", p.steps),
-            ("members", p.members),
-        ])?;
         if p.batch_size < 2 {
             return Err(format!(
                 "batch_size must be at least 2, not {}",
                 p.batch_size
             ));
         }
-        let i = &p.imagined;
-        super::at_least_one(&[
-            ("imagined.horizon", i.horizon),
-            ("imagined.every", i.every),
-            ("imagined.sampler_steps", i.sampler_steps),
-        ])?;
         super::positive("lr", p.lr)?;
         Ok(Ports {
             inputs: vec!["data".into(), "heldout".into()],
@@ -310,10 +301,10 @@ impl Stage for TrainRewardStage {
         let image_size = meta.image_width as usize;
         let mut spec = RewardSpec {
             image_size,
-            channels: p.channels,
+            channels: p.channels.get(),
             progress: None,
             state: None,
-            members: p.members,
+            members: p.members.get(),
         };
         let device = crate::model::default_device();
         let world_model = match ctx.optional_input("world_model") {
@@ -332,10 +323,10 @@ impl Stage for TrainRewardStage {
                     wm.labelled_imagination(
                         wm_spec,
                         episodes,
-                        p.imagined.horizon,
-                        p.imagined.every,
+                        p.imagined.horizon.get(),
+                        p.imagined.every.get(),
                         &Sampler {
-                            steps: p.imagined.sampler_steps,
+                            steps: p.imagined.sampler_steps.get(),
                             ..Sampler::default()
                         },
                         seed,
@@ -368,15 +359,16 @@ impl Stage for TrainRewardStage {
             imagined_train.len(),
             data.iter().filter(|d| d.success).count()
         ));
-        ctx.progress().set_total((p.steps * p.members) as u64);
+        ctx.progress()
+            .set_total((p.steps.get() * p.members.get()) as u64);
         let progress = ctx.progress();
         let how = reward::RewardTraining {
-            steps: p.steps,
+            steps: p.steps.get(),
             batch_size: p.batch_size,
             lr: p.lr,
             seed: ctx.seed(),
         };
-        if p.members > 1 {
+        if p.members.get() > 1 {
             ctx.log(format!("{} members, each on its own thread", p.members));
         }
         let members: Vec<_> =
@@ -583,7 +575,7 @@ mod tests {
         assert_eq!(
             p.imagined,
             ImaginedFrames {
-                sampler_steps: 3,
+                sampler_steps: crate::stages::count(3),
                 ..ImaginedFrames::default()
             }
         );

@@ -7,6 +7,8 @@
 //! resumed run continues exactly as an uninterrupted one would.
 
 use burn::prelude::*;
+use std::num::NonZeroUsize;
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -32,7 +34,7 @@ const EMA: &str = "ema.bpk";
 pub struct TrainWorldModelParams {
     /// Past frames the model sees (DIAMOND and World4RL use 4).
     #[serde(default = "four")]
-    pub context_frames: usize,
+    pub context_frames: NonZeroUsize,
     /// Keep the episode's first frame in the context (WoVR).
     #[serde(default = "yes")]
     pub reference_frame: bool,
@@ -51,7 +53,7 @@ pub struct TrainWorldModelParams {
     #[serde(default = "two_hot")]
     pub action_encoding: EncodingKind,
     #[serde(default = "bins")]
-    pub action_bins: usize,
+    pub action_bins: NonZeroUsize,
     /// Also feed the encoded action to the U-Net's first convolution as constant image planes,
     /// besides adaptive group norm. With adaptive group norm alone, 2,400 steps on the push task
     /// hardly used the action (the pusher was imagined as a ring of every way it might move);
@@ -68,9 +70,9 @@ pub struct TrainWorldModelParams {
     /// training step on CPU, see `cargo bench --bench world_model`).
     #[serde(default, skip_serializing_if = "Activation::is_silu")]
     pub activation: Activation,
-    pub steps: usize,
+    pub steps: NonZeroUsize,
     #[serde(default = "batch")]
-    pub batch_size: usize,
+    pub batch_size: NonZeroUsize,
     /// Adam's learning rate. On the push task's small model, 2e-3 with `ema_decay: 0.995`
     /// trained in 1,200 steps a better model than this default did in 3,600 (docs/results/world-model.md).
     #[serde(default = "lr")]
@@ -85,14 +87,14 @@ pub struct TrainWorldModelParams {
     /// weights, so it is a param, not a machine setting.
     #[serde(default = "micro_batches")]
     #[schemars(default = "flex_micro_batches")]
-    pub micro_batches: usize,
+    pub micro_batches: NonZeroUsize,
     /// Save an exponential moving average of the weights with this decay instead of the last
     /// iterate (0: the last iterate): the average of the last ~1 / (1 - decay) iterates is a
     /// calmer model than any one of them, and allows a higher `lr`.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub ema_decay: f32,
     #[serde(default = "checkpoint_every")]
-    pub checkpoint_every: usize,
+    pub checkpoint_every: NonZeroUsize,
     /// Start from the world model wired as input `init` (its architecture and action encoding
     /// win over the ones given here) and train `steps` more: WoVR's fine-tuning on the
     /// refined policy's real rollouts.
@@ -100,8 +102,8 @@ pub struct TrainWorldModelParams {
     pub fine_tune: bool,
 }
 
-fn four() -> usize {
-    4
+fn four() -> NonZeroUsize {
+    super::count(4)
 }
 fn yes() -> bool {
     true
@@ -114,8 +116,8 @@ fn context_noise() -> f32 {
 fn two_hot() -> EncodingKind {
     EncodingKind::TwoHot
 }
-fn bins() -> usize {
-    21
+fn bins() -> NonZeroUsize {
+    super::count(21)
 }
 fn channels() -> Vec<usize> {
     vec![32, 64]
@@ -123,16 +125,16 @@ fn channels() -> Vec<usize> {
 /// 2 on burn's `flex` backend, whose kernels keep only one of two cores busy; 1 on any other,
 /// whose kernels use every core themselves (on LibTorch a split step took 0.115 s against
 /// 0.086 s in one pass, `cargo bench --bench world_model`).
-fn micro_batches() -> usize {
+fn micro_batches() -> NonZeroUsize {
     if crate::build::BACKEND == crate::build::DEFAULT_BACKEND {
         flex_micro_batches()
     } else {
-        1
+        super::count(1)
     }
 }
 /// The schema states the default build's value whatever the build that writes it.
-fn flex_micro_batches() -> usize {
-    2
+fn flex_micro_batches() -> NonZeroUsize {
+    super::count(2)
 }
 fn one() -> usize {
     1
@@ -140,14 +142,14 @@ fn one() -> usize {
 fn cond_dim() -> usize {
     64
 }
-fn batch() -> usize {
-    16
+fn batch() -> NonZeroUsize {
+    super::count(16)
 }
 fn lr() -> f64 {
     3e-4
 }
-fn checkpoint_every() -> usize {
-    100
+fn checkpoint_every() -> NonZeroUsize {
+    super::count(100)
 }
 
 /// What `flywheel report` draws from an artifact of this kind.
@@ -176,12 +178,6 @@ impl Stage for TrainWorldModelStage {
     const ABOUT: &'static str = "train the EDM diffusion world model on trajectories";
 
     fn ports(&self, p: &TrainWorldModelParams) -> Result<Ports, String> {
-        super::at_least_one(&[
-            ("context_frames", p.context_frames),
-            ("steps", p.steps),
-            ("batch_size", p.batch_size),
-            ("checkpoint_every", p.checkpoint_every),
-        ])?;
         if !(0.0..1.0).contains(&p.ema_decay) {
             return Err(format!("ema_decay must be in [0, 1), not {}", p.ema_decay));
         }
@@ -190,10 +186,6 @@ impl Stage for TrainWorldModelStage {
             UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)
                 .map_err(|e| e.to_string())?;
         }
-        super::at_least_one(&[
-            ("action_bins", p.action_bins),
-            ("micro_batches", p.micro_batches),
-        ])?;
         Ok(Ports {
             inputs: if p.fine_tune {
                 vec!["data".into(), "init".into()]
@@ -232,12 +224,12 @@ impl Stage for TrainWorldModelStage {
             None
         };
         let settings = TrainSettings {
-            steps: p.steps,
-            batch_size: p.batch_size,
+            steps: p.steps.get(),
+            batch_size: p.batch_size.get(),
             lr: p.lr,
             lr_schedule: p.lr_schedule,
             context_noise: p.context_noise,
-            micro_batches: p.micro_batches,
+            micro_batches: p.micro_batches.get(),
             ema_decay: p.ema_decay,
             residual_base: p.residual_base,
         };
@@ -261,9 +253,9 @@ impl Stage for TrainWorldModelStage {
             all.len(),
             trainer.model().num_params()
         ));
-        ctx.progress().set_total(p.steps as u64);
+        ctx.progress().set_total(p.steps.get() as u64);
         ctx.progress().set_position(trainer.step as u64);
-        while trainer.step < p.steps {
+        while trainer.step < p.steps.get() {
             let loss = trainer.step(&spec, &settings, &episodes, &all, &device);
             if !loss.is_finite() {
                 return Err(failed(format!(
@@ -274,7 +266,8 @@ impl Stage for TrainWorldModelStage {
             progress.losses.push(loss);
             progress.step = trainer.step;
             ctx.progress().inc(1);
-            if trainer.step.is_multiple_of(p.checkpoint_every) && trainer.step < p.steps {
+            if trainer.step.is_multiple_of(p.checkpoint_every.get()) && trainer.step < p.steps.get()
+            {
                 save_checkpoint(&trainer, &progress, &ckpt)?;
             }
             if trainer.step.is_multiple_of(50) {
@@ -294,7 +287,7 @@ fn new_spec(
 ) -> Result<WorldModelSpec, StageError> {
     let encoder = ActionEncoder::fit(
         p.action_encoding,
-        p.action_bins,
+        p.action_bins.get(),
         episodes
             .iter()
             .flat_map(|e| e.transitions().map(|f| f.action.as_slice())),
@@ -302,7 +295,7 @@ fn new_spec(
     .ok_or_else(|| failed("the dataset has no transitions"))?;
     let mut spec = WorldModelSpec {
         image_size,
-        context_frames: p.context_frames,
+        context_frames: p.context_frames.get(),
         reference_frame: p.reference_frame,
         predict_residual: p.predict_residual,
         unet: UNetConfig {

@@ -12,6 +12,8 @@
 
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
+use std::num::NonZeroUsize;
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -31,41 +33,41 @@ use crate::viz::report::Chart;
 #[serde(deny_unknown_fields)]
 pub struct WorldModelEvalParams {
     #[serde(default = "horizons")]
-    pub horizons: Vec<usize>,
+    pub horizons: Vec<NonZeroUsize>,
     /// Denoising steps per imagined frame.
     #[serde(default = "three")]
-    pub sampler_steps: usize,
+    pub sampler_steps: NonZeroUsize,
     #[serde(default)]
     pub heun: bool,
     /// Held-out episodes to roll out (the first ones of `heldout`).
     #[serde(default = "episodes")]
-    pub episodes: usize,
+    pub episodes: NonZeroUsize,
     /// Episodes shown in the Rerun recording.
     #[serde(default = "preview")]
     pub preview_episodes: usize,
     /// The reward model is also judged the way `refine` uses it: on open-loop rollouts of
     /// this many steps from a real context at every `keyframe_every`-th step.
     #[serde(default = "ten")]
-    pub keyframe_horizon: usize,
+    pub keyframe_horizon: NonZeroUsize,
     #[serde(default = "five")]
-    pub keyframe_every: usize,
+    pub keyframe_every: NonZeroUsize,
 }
 
-fn ten() -> usize {
-    10
+fn ten() -> NonZeroUsize {
+    super::count(10)
 }
-fn five() -> usize {
-    5
+fn five() -> NonZeroUsize {
+    super::count(5)
 }
 
-fn horizons() -> Vec<usize> {
-    vec![1, 5, 10, 25, 50]
+fn horizons() -> Vec<NonZeroUsize> {
+    [1, 5, 10, 25, 50].map(super::count).to_vec()
 }
-fn three() -> usize {
-    3
+fn three() -> NonZeroUsize {
+    super::count(3)
 }
-fn episodes() -> usize {
-    32
+fn episodes() -> NonZeroUsize {
+    super::count(32)
 }
 fn preview() -> usize {
     4
@@ -130,17 +132,8 @@ impl Stage for WorldModelEvalStage {
     const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
 
     fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {
-        if p.horizons.is_empty()
-            || p.horizons.contains(&0)
-            || p.sampler_steps == 0
-            || p.episodes == 0
-            || p.keyframe_horizon == 0
-            || p.keyframe_every == 0
-        {
-            return Err(
-                "horizons must be non-empty and positive; sampler_steps, episodes, keyframe_horizon and keyframe_every at least 1"
-                    .into(),
-            );
+        if p.horizons.is_empty() {
+            return Err("horizons must name at least one horizon".into());
         }
         Ok(Ports {
             inputs: vec!["world_model".into(), "reward".into(), "heldout".into()],
@@ -162,15 +155,15 @@ impl Stage for WorldModelEvalStage {
                 meta.image_width, spec.image_size
             )));
         }
-        episodes.truncate(p.episodes);
+        episodes.truncate(p.episodes.get());
         if episodes.is_empty() {
             return Err(failed("no held-out episodes"));
         }
         let s = spec.image_size;
-        let horizon = p.horizons.iter().copied().max().unwrap_or(1);
+        let horizon = p.horizons.iter().map(|h| h.get()).max().unwrap_or(1);
         let b = episodes.len();
         let sampler = Sampler {
-            steps: p.sampler_steps,
+            steps: p.sampler_steps.get(),
             heun: p.heun,
             ..Sampler::default()
         };
@@ -197,7 +190,7 @@ impl Stage for WorldModelEvalStage {
         let imagined_other = imagine(&with_next_actions(&episodes))?;
 
         let mut fid = Fidelity {
-            horizons: p.horizons.clone(),
+            horizons: p.horizons.iter().map(|h| h.get()).collect(),
             episodes: Vec::new(),
             mse: Vec::new(),
             psnr: Vec::new(),
@@ -209,8 +202,8 @@ impl Stage for WorldModelEvalStage {
             reward_auc_imagined: f64::NAN,
             reward_agreement: f64::NAN,
             reward_auc_keyframes: f64::NAN,
-            keyframe_horizon: p.keyframe_horizon,
-            sampler_steps: p.sampler_steps,
+            keyframe_horizon: p.keyframe_horizon.get(),
+            sampler_steps: p.sampler_steps.get(),
             successes_shown: None,
             failures_shown_succeeding: None,
         };
@@ -225,8 +218,8 @@ impl Stage for WorldModelEvalStage {
         let keyframed = wm.labelled_imagination(
             &spec,
             &episodes,
-            p.keyframe_horizon,
-            p.keyframe_every,
+            p.keyframe_horizon.get(),
+            p.keyframe_every.get(),
             &sampler,
             ctx.seed().wrapping_add(1),
         )?;
