@@ -133,7 +133,7 @@ pub fn chw_to_rgb8(chw: &[f32], size: usize) -> Vec<u8> {
 }
 
 /// A training example: frame `t + 1` of episode `episode` given frames up to `t`.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Window {
     pub episode: usize,
     pub t: usize,

@@ -18,7 +18,7 @@ use crate::data::trajectory::table_path;
 use crate::model::action_encoding::{ActionEncoder, EncodingKind};
 use crate::model::unet::{Activation, UNetConfig};
 use crate::model::world_model::{
-    ResidualBase, TrainSettings, Trainer, WorldModel, WorldModelSpec, windows,
+    ResidualBase, TrainSettings, Trainer, Window, WorldModel, WorldModelSpec, windows,
 };
 use crate::model::{LrSchedule, WeightAverage};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
@@ -100,6 +100,22 @@ pub struct TrainWorldModelParams {
     /// refined policy's real rollouts.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub fine_tune: bool,
+    /// Draw about this share of each batch from the data's last `episodes` episodes (a
+    /// `fold` appends the policy's new episodes last): a fine-tuning that learns most from
+    /// where the refined policy goes (WoVR's PACE trains on its rollouts) without forgetting
+    /// the rest. Unset: every frame pair alike.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub newest: Option<Newest>,
+}
+
+/// `newest`: the data's last `episodes` episodes make `share` of the batches.
+#[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Newest {
+    pub episodes: NonZeroUsize,
+    /// In (0, 1): the windows of the newest episodes are repeated in the pool batches are
+    /// drawn from until they make about this share of it.
+    pub share: f32,
 }
 
 fn four() -> NonZeroUsize {
@@ -152,6 +168,25 @@ fn checkpoint_every() -> NonZeroUsize {
     super::count(100)
 }
 
+/// Repeats the windows of the last `newest.episodes` of `episodes` episodes in `all` until
+/// they make about `newest.share` of it (at least once, as they were); returns how many
+/// times each is there. Deterministic: the pool's order is the windows' order.
+fn weight_newest(all: &mut Vec<Window>, episodes: usize, newest: &Newest) -> usize {
+    let first_new = episodes.saturating_sub(newest.episodes.get());
+    let (new, old): (Vec<Window>, Vec<Window>) = all.iter().partition(|w| w.episode >= first_new);
+    if new.is_empty() || old.is_empty() {
+        return 1;
+    }
+    let share = f64::from(newest.share);
+    let wanted = share / (1.0 - share) * old.len() as f64 / new.len() as f64;
+    let repeats = (wanted.round() as usize).max(1);
+    *all = old;
+    for _ in 0..repeats {
+        all.extend_from_slice(&new);
+    }
+    repeats
+}
+
 /// What `flywheel report` draws from an artifact of this kind.
 pub const CHARTS: &[Chart] = &[Chart::Curve {
     figure: "training_loss",
@@ -182,6 +217,11 @@ impl Stage for TrainWorldModelStage {
             return Err(format!("ema_decay must be in [0, 1), not {}", p.ema_decay));
         }
         super::positive("lr", p.lr)?;
+        if let Some(n) = &p.newest
+            && !(n.share > 0.0 && n.share < 1.0)
+        {
+            return Err(format!("newest.share must be in (0, 1), not {}", n.share));
+        }
         if !p.fine_tune {
             UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)
                 .map_err(|e| e.to_string())?;
@@ -233,9 +273,16 @@ impl Stage for TrainWorldModelStage {
             ema_decay: p.ema_decay,
             residual_base: p.residual_base,
         };
-        let all = windows(&episodes);
+        let mut all = windows(&episodes);
         if all.is_empty() {
             return Err(failed("the dataset has no frame pairs to learn from"));
+        }
+        if let Some(newest) = &p.newest {
+            let repeats = weight_newest(&mut all, episodes.len(), newest);
+            ctx.log(format!(
+                "the last {} episodes' frame pairs are drawn {repeats}x as often",
+                newest.episodes
+            ));
         }
 
         let mut trainer = Trainer::new(&spec, &device, ctx.seed());
@@ -398,4 +445,37 @@ fn write_outputs(
         "world_model/loss",
         &losses,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pool(episodes: usize, steps: usize) -> Vec<Window> {
+        (0..episodes)
+            .flat_map(|episode| (0..steps).map(move |t| Window { episode, t }))
+            .collect()
+    }
+
+    #[test]
+    fn the_newest_episodes_make_the_share_of_the_pool_asked_for() {
+        let mut all = pool(12, 10);
+        let newest = Newest {
+            episodes: super::super::count(2),
+            share: 0.5,
+        };
+        assert_eq!(weight_newest(&mut all, 12, &newest), 5);
+        let new = all.iter().filter(|w| w.episode >= 10).count();
+        assert_eq!((new, all.len()), (100, 200));
+        // The old windows keep their order and appear once; a share below the newest
+        // episodes' own keeps them once too.
+        assert_eq!(all[..100], pool(10, 10)[..]);
+        let mut all = pool(12, 10);
+        let small = Newest {
+            share: 0.05,
+            ..newest
+        };
+        assert_eq!(weight_newest(&mut all, 12, &small), 1);
+        assert_eq!(all, pool(12, 10));
+    }
 }
