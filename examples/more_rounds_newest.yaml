@@ -5,9 +5,9 @@
 # policy now goes lift the rounds (docs/results/more_rounds.md)? Validation split; the base
 # stages are push.yaml's (one store serves both).
 #
-#   cargo run --release -- run examples/pace_newest.yaml    (and --set seed=2)
+#   cargo run --release -- run examples/more_rounds_newest.yaml    (and --set seed=2)
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
-name: pace_newest
+name: more_rounds_newest
 seed: 1
 store: artifacts
 
