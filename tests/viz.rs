@@ -90,6 +90,55 @@ fn episode_recordings_verify_and_hold_every_frame() {
     }
 }
 
+/// The imagined-beside-real recording names itself after its stage and carries its layout:
+/// one row per episode, the real frames' view beside the imagined ones', each titled.
+#[test]
+fn imagined_beside_real_is_laid_out_one_episode_per_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let frame = vec![128u8; 8 * 8 * 3];
+    let pairs: Vec<flywheel::viz::RolloutPair> = [4, 9]
+        .into_iter()
+        .map(|episode| flywheel::viz::RolloutPair {
+            episode,
+            real: vec![frame.clone(); 3],
+            imagined: vec![frame.clone(); 3],
+        })
+        .collect();
+    let path = dir.path().join("rollouts.rrd");
+    flywheel::viz::save_rollouts(&path, "fidelity", 8, &pairs).unwrap();
+    let _ = rerun(&["analytics", "disable"], dir.path());
+    let rows = rows_per_entity(&path, dir.path());
+    assert_eq!(rows.get("/episode/9/imagined/camera"), Some(&3), "{rows:?}");
+    let file = path.to_str().unwrap();
+    let name = rerun(
+        &["rrd", "print", "-vvv", "--entity", "/__properties", file],
+        dir.path(),
+    );
+    assert!(name.contains("[flywheel fidelity]"), "{name}");
+    let layout = rerun(&["rrd", "print", "-vvv", file], dir.path());
+    for episode in [4, 9] {
+        for which in ["real", "imagined"] {
+            // A 2-D view titled and rooted at the episode's stream.
+            let view = format!("[episode {episode}: {which}]");
+            let origin = format!("[/episode/{episode}/{which}]");
+            assert!(
+                layout
+                    .lines()
+                    .any(|l| l.contains("[2D]") && l.contains(&view) && l.contains(&origin)),
+                "no view {view} at {origin}"
+            );
+        }
+        // Their row: a container named after the episode holding two views.
+        assert!(
+            layout
+                .lines()
+                .any(|l| l.contains(&format!("[episode {episode}]"))
+                    && l.matches("/view/").count() == 2),
+            "no row for episode {episode}"
+        );
+    }
+}
+
 /// Verifies a recording and counts the rows logged per entity path.
 fn rows_per_entity(path: &std::path::Path, home: &std::path::Path) -> BTreeMap<String, usize> {
     rerun(&["rrd", "verify", path.to_str().unwrap()], home);

@@ -1,7 +1,8 @@
 //! Rerun recordings (`.rrd`) of what the flywheel produces, saved into artifacts. The entity
 //! layout is stable (see ARCHITECTURE.md): per episode `episode/<index>/real/camera`,
 //! `.../action`, `.../reward`, `.../success`, on the `frame_index` timeline and a global `step`
-//! timeline.
+//! timeline. Each recording is named `flywheel <stage>`; the imagined-beside-real one carries
+//! its layout (a blueprint: one row per episode, real beside imagined).
 
 pub mod report;
 
@@ -126,20 +127,40 @@ impl Recording {
     }
 }
 
-fn recording(path: &Path, name: &str) -> Result<Recording, VizError> {
+/// A recording saved to `path` (and streamed live with `--connect`), named after the stage
+/// `name` that makes it, laid out by `layout` where one is given (the viewer's own heuristic
+/// otherwise).
+fn recording(
+    path: &Path,
+    name: &str,
+    layout: Option<&dyn Fn() -> rerun::blueprint::Blueprint>,
+) -> Result<Recording, VizError> {
     let err = |e: &dyn std::fmt::Display| VizError {
         path: path.to_path_buf(),
         message: e.to_string(),
     };
-    let builder =
-        || rerun::RecordingStreamBuilder::new("flywheel").recording_id(format!("flywheel-{name}"));
+    let builder = || {
+        let builder = rerun::RecordingStreamBuilder::new("flywheel")
+            .recording_id(format!("flywheel-{name}"))
+            .recording_name(format!("flywheel {name}"));
+        match layout {
+            Some(layout) => builder.with_blueprint(layout()),
+            None => builder,
+        }
+    };
     let file = builder().save(path).map_err(|e| err(&e))?;
+    // The builder's name does not reach a file sink in this SDK; sent as a property it does.
+    file.send_recording_name(format!("flywheel {name}"))
+        .map_err(|e| err(&e))?;
     let live = match LIVE.get() {
-        Some(uri) => Some(
-            builder()
+        Some(uri) => {
+            let live = builder()
                 .set_sinks((rerun::sink::GrpcSink::new(uri.clone()),))
-                .map_err(|e| err(&e))?,
-        ),
+                .map_err(|e| err(&e))?;
+            live.send_recording_name(format!("flywheel {name}"))
+                .map_err(|e| err(&e))?;
+            Some(live)
+        }
         None => None,
     };
     // Wall-clock time would make two identical runs give different recordings.
@@ -182,7 +203,7 @@ pub fn save_episodes(
     groups: &[(String, Vec<Episode>)],
     camera: Camera,
 ) -> Result<(), VizError> {
-    let rec = recording(path, name)?;
+    let rec = recording(path, name, None)?;
     let mut step = 0i64;
     for (group, episodes) in groups {
         for e in episodes {
@@ -225,7 +246,7 @@ pub fn save_curve(path: &Path, name: &str, entity: &str, values: &[f64]) -> Resu
 
 /// Several learning curves (entity, values per iteration) in one recording.
 pub fn save_curves(path: &Path, name: &str, series: &[(String, Vec<f64>)]) -> Result<(), VizError> {
-    let rec = recording(path, name)?;
+    let rec = recording(path, name, None)?;
     for (entity, values) in series {
         for (i, v) in values.iter().enumerate() {
             rec.set_time_sequence("iteration", i as i64 + 1);
@@ -244,14 +265,32 @@ pub struct RolloutPair {
 }
 
 /// Imagined vs real frames on one `frame_index` timeline: `episode/<i>/real/camera` and
-/// `episode/<i>/imagined/camera`.
+/// `episode/<i>/imagined/camera`, laid out one row per episode, the real frames beside the
+/// imagined ones ("episode N: real", "episode N: imagined").
 pub fn save_rollouts(
     path: &Path,
     name: &str,
     size: u32,
     pairs: &[RolloutPair],
 ) -> Result<(), VizError> {
-    let rec = recording(path, name)?;
+    let layout = || {
+        use rerun::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial2DView, Vertical};
+        let rows: Vec<ContainerLike> = pairs
+            .iter()
+            .map(|pair| {
+                let view = |which: &str| -> ContainerLike {
+                    Spatial2DView::new(format!("episode {}: {which}", pair.episode))
+                        .with_origin(format!("episode/{}/{which}", pair.episode))
+                        .into()
+                };
+                Horizontal::new([view("real"), view("imagined")])
+                    .with_name(format!("episode {}", pair.episode))
+                    .into()
+            })
+            .collect();
+        Blueprint::new(Vertical::new(rows))
+    };
+    let rec = recording(path, name, Some(&layout))?;
     for pair in pairs {
         let base = format!("episode/{}", pair.episode);
         for (which, frames) in [("real", &pair.real), ("imagined", &pair.imagined)] {
