@@ -4,7 +4,7 @@
 # refined in (round k's: fine-tuned k - 1 times), read for success from the pixels. The
 # fidelity report's `successes_shown` is the share of the real successes the model shows,
 # `failures_shown_succeeding` the share of the real failures it shows succeeding anyway:
-# imagination's optimism on the policy's own actions (docs/results/more_rounds.md).
+# imagination's optimism on the policy's own actions (docs/results/policy_fidelity.md).
 # The base stages are push.yaml's (one store serves both).
 #
 #   cargo run --release -- run examples/policy_fidelity.yaml    (and --set seed=2)
