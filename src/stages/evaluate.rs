@@ -12,6 +12,7 @@
 //! `episodes.rrd` with a few episodes of each policy).
 
 use std::collections::BTreeMap;
+use std::num::{NonZeroU32, NonZeroUsize};
 use std::sync::Arc;
 
 use arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
@@ -19,8 +20,6 @@ use arrow::datatypes::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use std::num::{NonZeroU32, NonZeroUsize};
-
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

@@ -7,11 +7,11 @@
 //! Inputs: `policy` (the starting policy), `budget` (a policy or a trajectory table; unless
 //! `episodes` is set). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`).
 
+use std::num::NonZeroUsize;
+
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use std::num::NonZeroUsize;
-
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

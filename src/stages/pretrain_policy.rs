@@ -7,13 +7,13 @@
 //! Inputs: `data` (a trajectory table). Outputs: `policy/` (`policy.json`, `policy.bpk`),
 //! `curves/` (`bc.parquet`, `training.rrd`).
 
+use std::num::NonZeroUsize;
+
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use rand::Rng;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use std::num::NonZeroUsize;
-
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

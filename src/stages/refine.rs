@@ -13,11 +13,11 @@
 //! tables of the kept iterations' rollouts, the same as `iteration_NNNN.mcap` for Foxglove,
 //! and `rollouts.rrd` with a few of each).
 
+use std::num::NonZeroUsize;
+
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use std::num::NonZeroUsize;
-
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

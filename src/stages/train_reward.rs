@@ -14,9 +14,9 @@
 //! `model/` (`reward.bpk`, `spec.json`, `metrics.json`; with a world model the metrics also
 //! cover held-out imagined frames).
 
-use burn::prelude::*;
 use std::num::NonZeroUsize;
 
+use burn::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

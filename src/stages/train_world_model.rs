@@ -6,9 +6,9 @@
 //! resumes mid-way; each step's batch comes from a generator seeded by (seed, step), so a
 //! resumed run continues exactly as an uninterrupted one would.
 
-use burn::prelude::*;
 use std::num::NonZeroUsize;
 
+use burn::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

@@ -10,10 +10,10 @@
 //! `fidelity.parquet`, `rollouts.rrd` with imagined beside real frames, `rollouts.png`: the
 //! same as a contact sheet, with the other-actions rollout as a third row).
 
-use rand::SeedableRng;
-use rand_pcg::Pcg64;
 use std::num::NonZeroUsize;
 
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
