@@ -156,6 +156,12 @@ pub struct RefineParams {
     /// Start from any step before a recorded episode succeeds (KIR), not only first frames.
     #[serde(default = "yes")]
     pub keyframes: bool,
+    /// Where `data` holds real episodes of the policy being refined (a `fold` of it: their
+    /// `policy` column is its name), its failed ones are repeated in the pool of starts until
+    /// they make about this share of it: refinement practises where the policy fails in the
+    /// world. In [0, 1); 0: every episode alike.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub failed_starts: f32,
     /// Start only from `data`'s episodes of these behaviours (its `policy` column, e.g. a
     /// `fold` of the policy being refined, named after that stage); empty: every episode.
     /// WoVR's keyframes come from the base policy's own rollouts: the states it will visit.
@@ -420,6 +426,13 @@ fn read_starts(
         .filter(|e| !file.budget.demonstrations.contains(&e.policy))
         .count() as u64;
     keep_start_policies(&p.start_policies, &mut episodes, &data)?;
+    if p.failed_starts > 0.0 {
+        let (failed, repeats) = weight_failed(&mut episodes, &file.name, p.failed_starts);
+        ctx.log(format!(
+            "{failed} failed episodes of `{}` start {repeats}x as often",
+            file.name
+        ));
+    }
     let size = meta.image_width as usize;
     if file.spec.obs_shape != [3, size, size] {
         return Err(failed(format!(
@@ -492,6 +505,12 @@ impl Stage for RefineStage {
         super::positive("lr", p.lr)?;
         if !p.progress_reward.is_finite() {
             return Err("progress_reward must be a finite number".into());
+        }
+        if !(0.0..1.0).contains(&p.failed_starts) {
+            return Err(format!(
+                "failed_starts is a share in [0, 1), not {}",
+                p.failed_starts
+            ));
         }
         if p.algorithm == AlgorithmName::Grpo && p.group < 2 {
             return Err("GRPO needs a group of at least 2 rollouts per start".into());
@@ -775,6 +794,28 @@ fn keep_start_policies(
     Ok(())
 }
 
+/// Repeats the failed episodes of `policy` among `episodes` until they make about `share` of
+/// them (each at least once, as it was); returns how many there are and how many times each
+/// is there. The others keep their order, the repeats come after them.
+fn weight_failed(episodes: &mut Vec<Episode>, policy: &str, share: f32) -> (usize, usize) {
+    let (failed, others): (Vec<Episode>, Vec<Episode>) = std::mem::take(episodes)
+        .into_iter()
+        .partition(|e| e.policy == policy && !e.success);
+    let repeats = if failed.is_empty() || others.is_empty() {
+        1
+    } else {
+        let share = f64::from(share);
+        let wanted = share / (1.0 - share) * others.len() as f64 / failed.len() as f64;
+        (wanted.round() as usize).max(1)
+    };
+    let count = failed.len();
+    *episodes = others;
+    for _ in 0..repeats {
+        episodes.extend(failed.iter().cloned());
+    }
+    (count, repeats)
+}
+
 /// The policy, optimiser and curve of a checkpoint: where a killed run goes on from.
 fn resume(
     state: &crate::store::SavedState,
@@ -858,4 +899,40 @@ fn write_rollouts(
         crate::viz::Camera::Imagined,
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(index: i64, policy: &str, success: bool) -> Episode {
+        Episode {
+            index,
+            task: "push_disc".into(),
+            policy: policy.into(),
+            seed: index as u64,
+            fps: 10.0,
+            success,
+            frames: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn failed_episodes_of_the_refined_policy_make_the_share_of_starts_asked_for() {
+        let mut episodes: Vec<Episode> = (0..8)
+            .map(|i| episode(i, "expert", true))
+            .chain([episode(8, "refine@1", false), episode(9, "refine@1", true)])
+            .chain([episode(10, "random", false)])
+            .collect();
+        // 10 others and 1 failure of refine@1: 10 repeats make it half.
+        assert_eq!(weight_failed(&mut episodes, "refine@1", 0.5), (1, 10));
+        assert_eq!(episodes.len(), 20);
+        assert_eq!(episodes.iter().filter(|e| e.index == 8).count(), 10);
+        let others: Vec<i64> = episodes[..10].iter().map(|e| e.index).collect();
+        assert_eq!(others, [0, 1, 2, 3, 4, 5, 6, 7, 9, 10]);
+        // A policy with no episodes in the data leaves them as they were.
+        let before: Vec<i64> = episodes.iter().map(|e| e.index).collect();
+        assert_eq!(weight_failed(&mut episodes, "bc", 0.5), (0, 1));
+        assert_eq!(episodes.iter().map(|e| e.index).collect::<Vec<_>>(), before);
+    }
 }
