@@ -44,6 +44,18 @@ pub(crate) const fn count(n: usize) -> std::num::NonZeroUsize {
     }
 }
 
+/// How many times each of `chosen` items must appear beside `others` (once each) for them to
+/// make about `share` of the whole; at least once. A pool weighted this way keeps every draw
+/// from it uniform and deterministic.
+pub(crate) fn repeats_for_share(share: f32, chosen: usize, others: usize) -> usize {
+    if chosen == 0 || others == 0 {
+        return 1;
+    }
+    let share = f64::from(share);
+    let wanted = share / (1.0 - share) * others as f64 / chosen as f64;
+    (wanted.round() as usize).max(1)
+}
+
 /// A learning rate (or any rate) must be a positive, finite number.
 pub(crate) fn positive(name: &str, value: f64) -> Result<(), String> {
     if value.is_finite() && value > 0.0 {

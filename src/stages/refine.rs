@@ -801,13 +801,7 @@ fn weight_failed(episodes: &mut Vec<Episode>, policy: &str, share: f32) -> (usiz
     let (failed, others): (Vec<Episode>, Vec<Episode>) = std::mem::take(episodes)
         .into_iter()
         .partition(|e| e.policy == policy && !e.success);
-    let repeats = if failed.is_empty() || others.is_empty() {
-        1
-    } else {
-        let share = f64::from(share);
-        let wanted = share / (1.0 - share) * others.len() as f64 / failed.len() as f64;
-        (wanted.round() as usize).max(1)
-    };
+    let repeats = super::repeats_for_share(share, failed.len(), others.len());
     let count = failed.len();
     *episodes = others;
     for _ in 0..repeats {

@@ -174,12 +174,7 @@ fn checkpoint_every() -> NonZeroUsize {
 fn weight_newest(all: &mut Vec<Window>, episodes: usize, newest: &Newest) -> usize {
     let first_new = episodes.saturating_sub(newest.episodes.get());
     let (new, old): (Vec<Window>, Vec<Window>) = all.iter().partition(|w| w.episode >= first_new);
-    if new.is_empty() || old.is_empty() {
-        return 1;
-    }
-    let share = f64::from(newest.share);
-    let wanted = share / (1.0 - share) * old.len() as f64 / new.len() as f64;
-    let repeats = (wanted.round() as usize).max(1);
+    let repeats = super::repeats_for_share(newest.share, new.len(), old.len());
     *all = old;
     for _ in 0..repeats {
         all.extend_from_slice(&new);
