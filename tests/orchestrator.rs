@@ -952,6 +952,15 @@ fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
             "oracle.params.audit=true",
             "audit replays imagined rollouts from first frames",
         ),
+        (
+            "oracle.params.real_rollouts=true",
+            "real_rollouts mixes real episodes into PPO in imagination",
+        ),
+        // smoke's refine scores progress with the reward model's head, in its own units.
+        (
+            "refine.params.real_rollouts=true",
+            "judge: model scores imagined ones in its progress head's units",
+        ),
     ] {
         let out = p.run(&[
             "run",
@@ -968,6 +977,39 @@ fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
     assert!(
         !store.join("collect").exists(),
         "a refused run computed something"
+    );
+}
+
+#[test]
+fn real_rollouts_join_refinement_once_the_data_holds_the_policys_own_episodes() {
+    let p = Project::new();
+    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
+    p.ok(&[
+        "run",
+        pipeline.to_str().unwrap(),
+        "--set",
+        "refine.params.real_rollouts=true",
+        "--set",
+        "refine.params.judge=pixels",
+    ]);
+    let status: Value = serde_json::from_str(&p.ok(&["status", "--json"])).unwrap();
+    let log = |stage: &str| -> String {
+        let s = status["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == stage)
+            .unwrap();
+        std::fs::read_to_string(p.dir.path().join(s["log"].as_str().unwrap())).unwrap()
+    };
+    // Round 1 refines BC, of which the data holds no episode; round 2 refines round 1's
+    // policy, whose fold (2 episodes) is in its data.
+    let first = log("refine@1");
+    assert!(first.contains("no real episodes of `bc`"), "{first}");
+    let second = log("refine@2");
+    assert!(
+        second.contains("2 real episodes of `refine@1`") && second.contains("join every update"),
+        "{second}"
     );
 }
 

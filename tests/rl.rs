@@ -107,6 +107,7 @@ fn train_with(
             &mut learner,
             &mut env,
             &settings,
+            None,
             &mut rng,
             &base,
             &autodiff,

@@ -9,6 +9,7 @@ pub mod imagined;
 pub mod planner;
 pub mod policy;
 pub mod ppo;
+pub mod recorded;
 pub mod sim_env;
 pub mod stats;
 pub mod toy;
@@ -35,6 +36,12 @@ pub enum RlError {
     },
     #[error("task `{0}` has no progress potential for a dense reward")]
     NoProgress(&'static str),
+    #[error("episode {episode}: actions of width {found}, the policy acts in {expected}")]
+    ActionWidth {
+        episode: i64,
+        found: usize,
+        expected: usize,
+    },
 }
 use ppo::{Learner, Samples, UpdateSettings, UpdateStats};
 
@@ -71,11 +78,14 @@ pub struct IterationReport {
     pub update: UpdateStats,
 }
 
-/// Runs one iteration. `base` runs the rollouts without gradients; `autodiff` trains.
+/// Runs one iteration. `base` runs the rollouts without gradients; `autodiff` trains. With
+/// `real` (PPO only), its recorded steps join the update beside the rollouts' (Dyna).
+#[allow(clippy::too_many_arguments)]
 pub fn iterate(
     learner: &mut Learner,
     env: &mut dyn VecEnv,
     settings: &IterationSettings,
+    real: Option<&recorded::Recorded>,
     rng: &mut Pcg64,
     base: &Device,
     autodiff: &Device,
@@ -107,7 +117,10 @@ pub fn iterate(
             (adv, ret)
         }
     };
-    let samples = Samples::from_rollout(&rollout, &advantages, &returns);
+    let mut samples = Samples::from_rollout(&rollout, &advantages, &returns);
+    if let (Some(real), Algorithm::Ppo { gamma, lambda }) = (real, settings.algorithm) {
+        samples.extend(real.samples(&acting, &learner.spec, (gamma, lambda), base));
+    }
     let update = learner.update(&samples, &settings.update, rng, autodiff);
     let report = IterationReport {
         success_rate: rollout.success_rate(),

@@ -82,6 +82,15 @@ impl Samples {
         self.log_probs.len()
     }
 
+    /// Appends `other`'s steps.
+    pub fn extend(&mut self, other: Samples) {
+        self.obs.extend(other.obs);
+        self.actions.extend(other.actions);
+        self.log_probs.extend(other.log_probs);
+        self.advantages.extend(other.advantages);
+        self.returns.extend(other.returns);
+    }
+
     pub fn is_empty(&self) -> bool {
         self.log_probs.is_empty()
     }

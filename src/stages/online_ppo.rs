@@ -174,6 +174,7 @@ impl Stage for OnlinePpoStage {
                 &mut learner,
                 &mut env,
                 &settings,
+                None,
                 &mut rng,
                 &base,
                 &autodiff,

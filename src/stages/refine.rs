@@ -36,6 +36,7 @@ use crate::rl::imagined::{
 };
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::rl::ppo::{Learner, UpdateSettings};
+use crate::rl::recorded::Recorded;
 use crate::rl::sim_env::{SimVecEnv, replayed_success};
 use crate::rl::{Algorithm, IterationSettings, iterate};
 use crate::sim::TaskKind;
@@ -162,6 +163,16 @@ pub struct RefineParams {
     /// world. In [0, 1); 0: every episode alike.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub failed_starts: f32,
+    /// Dyna (PPO, in imagination): where `data` holds real episodes of the policy being
+    /// refined (a `fold` of it, which samples its actions), they join every iteration's update
+    /// beside the imagined rollouts, scored as the simulator scores a step (the task's success
+    /// and `progress_reward` on their recorded state), with the starting policy's probability
+    /// of each action as PPO's old one: the update also learns from what the policy did in the
+    /// world, and those steps fade out as it moves away from the policy that took them. No new
+    /// real episode is spent (the fold's are counted already). Without such episodes (round 1)
+    /// refinement runs on imagination alone.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub real_rollouts: bool,
     /// Start only from `data`'s episodes of these behaviours (its `policy` column, e.g. a
     /// `fold` of the policy being refined, named after that stage); empty: every episode.
     /// WoVR's keyframes come from the base policy's own rollouts: the states it will visit.
@@ -410,21 +421,42 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     y_range: Some((0.0, 1.0)),
 }];
 
-/// The `data` input's table, its episodes that refinement starts from (`start_policies`) and
-/// how many of all its episodes are real ones beyond the demonstrations the starting policy
-/// was cloned from (the world and reward models learned from the same collection, or from
-/// less of it); refused when its frames are not the size the policy sees.
+/// What refinement reads from the `data` input.
+struct Starts {
+    data: std::path::PathBuf,
+    meta: DatasetMeta,
+    /// The episodes refinement starts from (`start_policies`, `failed_starts`).
+    episodes: Vec<Episode>,
+    /// How many of all its episodes are real ones beyond the demonstrations the starting
+    /// policy was cloned from (the world and reward models learned from the same
+    /// collection, or from less of it).
+    beyond_demonstrations: u64,
+    /// With `real_rollouts`: the starting policy's own episodes, once each.
+    own: Vec<Episode>,
+}
+
+/// The `data` input's table and what refinement takes from it; refused when its frames are
+/// not the size the policy sees.
 fn read_starts(
     p: &RefineParams,
     ctx: &StageContext<'_>,
     file: &policy::PolicyFile,
-) -> Result<(std::path::PathBuf, DatasetMeta, Vec<Episode>, u64), StageError> {
+) -> Result<Starts, StageError> {
     let data = table_path(ctx.input("data")?);
     let (meta, mut episodes) = TrajectoryReader::read_all(&data)?;
     let beyond_demonstrations = episodes
         .iter()
         .filter(|e| !file.budget.demonstrations.contains(&e.policy))
         .count() as u64;
+    let own = if p.real_rollouts {
+        episodes
+            .iter()
+            .filter(|e| e.policy == file.name)
+            .cloned()
+            .collect()
+    } else {
+        Vec::new()
+    };
     keep_start_policies(&p.start_policies, &mut episodes, &data)?;
     if p.failed_starts > 0.0 {
         let (failed, repeats) = weight_failed(&mut episodes, &file.name, p.failed_starts);
@@ -440,7 +472,13 @@ fn read_starts(
             file.spec.obs_shape
         )));
     }
-    Ok((data, meta, episodes, beyond_demonstrations))
+    Ok(Starts {
+        data,
+        meta,
+        episodes,
+        beyond_demonstrations,
+        own,
+    })
 }
 
 pub struct RefineStage;
@@ -512,6 +550,22 @@ impl Stage for RefineStage {
                 p.failed_starts
             ));
         }
+        if p.real_rollouts
+            && (p.algorithm != AlgorithmName::Ppo || p.dynamics != Dynamics::WorldModel)
+        {
+            return Err(
+                "real_rollouts mixes real episodes into PPO in imagination: it needs \
+                 algorithm: ppo and the world model's dynamics"
+                    .into(),
+            );
+        }
+        if p.real_rollouts && p.judge == JudgeName::Model && p.progress_reward != 0.0 {
+            return Err(
+                "real_rollouts scores real steps by the task's own progress rule; judge: model \
+                 scores imagined ones in its progress head's units: use judge: state or pixels"
+                    .into(),
+            );
+        }
         if p.algorithm == AlgorithmName::Grpo && p.group < 2 {
             return Err("GRPO needs a group of at least 2 rollouts per start".into());
         }
@@ -580,7 +634,13 @@ impl Stage for RefineStage {
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
-        let (data, meta, episodes, beyond_demonstrations) = read_starts(p, ctx, &file)?;
+        let Starts {
+            data,
+            meta,
+            episodes,
+            beyond_demonstrations,
+            own,
+        } = read_starts(p, ctx, &file)?;
         let size = meta.image_width as usize;
         let frozen = match p.dynamics {
             Dynamics::WorldModel => Some(Frozen::load(p, ctx, &episodes, &data, size, &base)?),
@@ -591,6 +651,7 @@ impl Stage for RefineStage {
             None => Rollouts::simulated(p, meta.image_width, &episodes, &data)?,
         };
         let settings = p.settings();
+        let real = recorded(p, ctx, &own, &file, &model, &base, &data)?;
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
@@ -621,6 +682,7 @@ impl Stage for RefineStage {
                 &mut learner,
                 env.as_vec_env(),
                 &settings,
+                real.as_ref(),
                 &mut rng,
                 &base,
                 &autodiff,
@@ -667,6 +729,45 @@ impl Stage for RefineStage {
 
         write_rollouts(p, ctx, &ckpt, &table_meta)
     }
+}
+
+/// The starting policy's real episodes (`real_rollouts`) as steps for its updates, scored by
+/// their task's rules; `None` when there are none.
+fn recorded(
+    p: &RefineParams,
+    ctx: &StageContext<'_>,
+    own: &[Episode],
+    file: &policy::PolicyFile,
+    model: &GaussianPolicy,
+    base: &Device,
+    data: &std::path::Path,
+) -> Result<Option<Recorded>, StageError> {
+    let Some(first) = own.first() else {
+        if p.real_rollouts {
+            ctx.log(format!(
+                "no real episodes of `{}` in the data: imagined rollouts only",
+                file.name
+            ));
+        }
+        return Ok(None);
+    };
+    let task = TaskKind::named(&first.task).ok_or_else(|| {
+        failed(format!(
+            "{}: real_rollouts scores episodes by a built-in task's rules; `{}` is not one",
+            data.display(),
+            first.task
+        ))
+    })?;
+    let behaviour = model.clone().valid();
+    let real = Recorded::new(own, task, p.progress_reward, &behaviour, &file.spec, base)
+        .map_err(|e| failed(format!("{}: {e}", data.display())))?;
+    ctx.log(format!(
+        "{} real episodes of `{}` ({:.1}% succeeded) join every update",
+        real.episodes(),
+        file.name,
+        100.0 * real.success_rate()
+    ));
+    Ok(Some(real))
 }
 
 /// What imagination runs on, loaded once: the world model and the judge of its frames.

@@ -1,0 +1,78 @@
+# pipelines/push.yaml's three rounds with real rollouts mixed into refinement (Dyna; MBPO
+# mixes real steps into every update): in rounds 2 and 3 the 50 real episodes the fold
+# recorded of the policy being refined (its sampled actions, the world's outcomes) join
+# every PPO update beside the imagined rollouts (refine's `real_rollouts`; in round 1 the
+# data holds no episodes of BC, and it is push.yaml's round). They are the episodes the
+# rounds already count, so the real budget is push.yaml's. Does the world's verdict on the
+# policy's own failures lift the rounds where imagination calls 90% of them successes
+# (docs/results/more_rounds.md)? Validation split; the base stages are push.yaml's.
+#
+#   cargo run --release -- run examples/more_rounds_dyna.yaml    (and --set seed=2)
+# yaml-language-server: $schema=../schemas/pipeline.schema.json
+name: more_rounds_dyna
+seed: 1
+store: artifacts
+
+defaults:
+  collect: {task: push_disc, image_size: 32}
+  fold: {task: push_disc, image_size: 32, episodes: 50}
+  online_ppo: {task: push_disc, image_size: 32}
+  evaluate: {task: push_disc, image_size: 32, episodes: 200, split: validation}
+  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, kl_coef: 0.3}
+
+stages:
+  collect:
+    kind: collect
+    params:
+      behaviours:
+        - {policy: expert, episodes: 50}
+        - {policy: noisy, std: 0.3, episodes: 150}
+        - {policy: random, episodes: 30}
+  heldout:
+    kind: collect
+    params:
+      split: validation
+      behaviours:
+        - {policy: expert, episodes: 8}
+        - {policy: noisy, std: 0.3, episodes: 16}
+        - {policy: random, episodes: 8}
+  world_model:
+    kind: train_world_model
+    inputs: {data: collect.data}
+    params: {steps: 2400, batch_size: 16, lr: 2.0e-3, ema_decay: 0.995, channels: [16, 32], cond_dim: 32, context_frames: 4}
+  reward:
+    kind: train_reward
+    inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
+    params: {steps: 2000, progress: true, state: true, members: 3}
+  bc:
+    kind: pretrain_policy
+    inputs: {data: collect.data}
+    params: {demonstrations: [expert, noisy_expert_0.3], steps: 2000}
+  refine:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+    params: {judge: state, real_rollouts: true}
+  fold:
+    kind: fold
+    inputs: {data: collect.data, policy: refine.policy}
+  finetune:
+    kind: train_world_model
+    inputs: {data: fold.data, init: world_model.model}
+    params: {fine_tune: true, steps: 300, batch_size: 16, ema_decay: 0.995}
+
+  evaluate_dyna:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      refined_round_1: refine@1.policy
+      refined_round_2: refine@2.policy
+      refined_round_3: refine@3.policy
+
+rounds:
+  count: 3
+  stages: [refine, fold, finetune]
+  skip_in_last: [fold, finetune]
+  carry:
+    bc.policy: refine.policy
+    collect.data: fold.data
+    world_model.model: finetune.model

@@ -1,0 +1,282 @@
+//! Real episodes beside imagined ones in a policy update (Dyna; MBPO mixes real steps into
+//! every update). A recorded episode of the policy being refined (a `fold` of it, its actions
+//! sampled from its Gaussian) is turned into the steps PPO learns from: each step's frame,
+//! the recorded action, the world's reward (the task's success and the change of its
+//! progress potential on the recorded state, as the simulator scores a step), and the
+//! behaviour policy's log-probability of that action as PPO's old one, so the clipped ratio
+//! is a true importance ratio and the steps fade out of the update as the policy leaves the
+//! one that recorded them. Values are the learner's at each iteration, so advantages follow
+//! its critic.
+
+use burn::prelude::*;
+
+use super::RlError;
+use super::env::Rollout;
+use super::policy::{GaussianPolicy, PolicySpec, log_prob};
+use super::ppo::{Samples, gae};
+use crate::data::trajectory::Episode;
+use crate::model::world_model::push_frame;
+use crate::sim::TaskKind;
+
+/// Recorded episodes, time-major like a [`Rollout`] (index `t * n + i`: step `t` of episode
+/// `i`), with what does not change while the policy learns.
+pub struct Recorded {
+    n: usize,
+    horizon: usize,
+    obs_len: usize,
+    action_dim: usize,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    behaviour_log_probs: Vec<f32>,
+    rewards: Vec<f32>,
+    alive: Vec<bool>,
+    done: Vec<bool>,
+    truncated: Vec<bool>,
+    /// Each episode's last observation (what a step cut by the time limit bootstraps from).
+    last_obs: Vec<f32>,
+    success: Vec<bool>,
+}
+
+impl Recorded {
+    /// `episodes` as learning steps: rewards as the simulator gives them (1 on the step that
+    /// succeeds, which ends the episode, plus `progress` times the change of `task`'s
+    /// potential on the recorded states), the actions' log-probabilities under `behaviour`
+    /// (the policy that recorded them). An episode that ends without success hit its time
+    /// limit: truncated, not terminated.
+    pub fn new(
+        episodes: &[Episode],
+        task: TaskKind,
+        progress: f32,
+        behaviour: &GaussianPolicy,
+        spec: &PolicySpec,
+        device: &Device,
+    ) -> Result<Recorded, RlError> {
+        let [_, s, _] = spec.obs_shape;
+        let obs_len = spec.obs_len();
+        let a = spec.action_dim();
+        let n = episodes.len();
+        let horizon = episodes
+            .iter()
+            .map(|e| e.transitions().count())
+            .max()
+            .unwrap_or(0);
+        if n == 0 || horizon == 0 {
+            return Err(RlError::NoStarts("learn from as real rollouts"));
+        }
+        let mut r = Recorded {
+            n,
+            horizon,
+            obs_len,
+            action_dim: a,
+            obs: vec![0.0; horizon * n * obs_len],
+            actions: vec![0.0; horizon * n * a],
+            behaviour_log_probs: vec![0.0; horizon * n],
+            rewards: vec![0.0; horizon * n],
+            alive: vec![false; horizon * n],
+            done: vec![true; horizon * n],
+            truncated: vec![false; horizon * n],
+            last_obs: Vec::with_capacity(n * obs_len),
+            success: vec![false; n],
+        };
+        for (i, e) in episodes.iter().enumerate() {
+            let steps: Vec<_> = e.transitions().collect();
+            let Some(last) = e.frames.get(steps.len()).or(e.frames.last()) else {
+                // No frame at all: never alive, nothing to bootstrap from.
+                r.last_obs.extend(std::iter::repeat_n(0.0, obs_len));
+                continue;
+            };
+            push_frame(&last.image, s, &mut r.last_obs);
+            for (t, f) in steps.iter().enumerate() {
+                let idx = t * n + i;
+                let mut frame = Vec::with_capacity(obs_len);
+                push_frame(&f.image, s, &mut frame);
+                r.obs[idx * obs_len..(idx + 1) * obs_len].copy_from_slice(&frame);
+                if f.action.len() != a {
+                    return Err(RlError::ActionWidth {
+                        episode: e.index,
+                        found: f.action.len(),
+                        expected: a,
+                    });
+                }
+                r.actions[idx * a..(idx + 1) * a].copy_from_slice(&f.action);
+                let next_state = &e.frames.get(t + 1).unwrap_or(last).state;
+                let shaped = match (task.progress(&f.state), task.progress(next_state)) {
+                    (Some(before), Some(after)) if before.is_finite() && after.is_finite() => {
+                        progress * (after - before)
+                    }
+                    _ if progress == 0.0 => 0.0,
+                    _ => return Err(RlError::NoProgress(task.name())),
+                };
+                r.rewards[idx] = f32::from(u8::from(f.success)) + shaped;
+                r.alive[idx] = true;
+                let end = f.success || t + 1 == steps.len();
+                r.done[idx] = end;
+                r.truncated[idx] = end && !f.success;
+                r.success[i] |= f.success;
+                if f.success {
+                    break;
+                }
+            }
+        }
+        // The behaviour policy's log-probabilities, in one batch.
+        let alive: Vec<usize> = (0..horizon * n).filter(|&k| r.alive[k]).collect();
+        let out = behaviour.act_batch(spec, &r.gather_obs(&alive), device);
+        for (j, &k) in alive.iter().enumerate() {
+            r.behaviour_log_probs[k] = log_prob(
+                &r.actions[k * a..(k + 1) * a],
+                &out.mean[j * a..(j + 1) * a],
+                &out.log_std,
+            );
+        }
+        Ok(r)
+    }
+
+    /// Episodes held.
+    pub fn episodes(&self) -> usize {
+        self.n
+    }
+
+    /// The share of the episodes that succeeded.
+    pub fn success_rate(&self) -> f64 {
+        self.success.iter().filter(|s| **s).count() as f64 / self.n.max(1) as f64
+    }
+
+    fn gather_obs(&self, steps: &[usize]) -> Vec<f32> {
+        let l = self.obs_len;
+        steps
+            .iter()
+            .flat_map(|&k| self.obs[k * l..(k + 1) * l].iter().copied())
+            .collect()
+    }
+
+    /// The steps an update learns from, with advantages and value targets from `policy`'s
+    /// critic as it is now (generalised advantage estimation, as for imagined rollouts).
+    pub fn samples(
+        &self,
+        policy: &GaussianPolicy,
+        spec: &PolicySpec,
+        (gamma, lambda): (f32, f32),
+        device: &Device,
+    ) -> Samples {
+        let total = self.horizon * self.n;
+        let alive: Vec<usize> = (0..total).filter(|&k| self.alive[k]).collect();
+        let mut values = vec![0.0; total];
+        let out = policy.act_batch(spec, &self.gather_obs(&alive), device);
+        for (j, &k) in alive.iter().enumerate() {
+            values[k] = out.value[j];
+        }
+        let last_values = policy.act_batch(spec, &self.last_obs, device).value;
+        let truncated_values = (0..total)
+            .map(|k| {
+                if self.truncated[k] {
+                    last_values[k % self.n]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let rollout = Rollout {
+            n: self.n,
+            horizon: self.horizon,
+            obs_len: self.obs_len,
+            action_dim: self.action_dim,
+            obs: self.obs.clone(),
+            actions: self.actions.clone(),
+            log_probs: self.behaviour_log_probs.clone(),
+            values,
+            rewards: self.rewards.clone(),
+            alive: self.alive.clone(),
+            done: self.done.clone(),
+            truncated_values,
+            truncated: self.truncated.clone(),
+            last_values: vec![0.0; self.n],
+            success: self.success.clone(),
+            returns: vec![0.0; self.n],
+            lengths: vec![0; self.n],
+        };
+        let (advantages, returns) = gae(&rollout, gamma, lambda);
+        Samples::from_rollout(&rollout, &advantages, &returns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::trajectory::Frame;
+
+    fn frame(state: Vec<f32>, success: bool) -> Frame {
+        Frame {
+            image: vec![128; 3 * 8 * 8],
+            state,
+            action: vec![0.1, -0.2],
+            reward: 0.0,
+            done: false,
+            success,
+            terminal: false,
+        }
+    }
+
+    fn episode(index: i64, steps: usize, success_at: Option<usize>) -> Episode {
+        // Block moving toward the goal by 1 each step: potential rises.
+        let state = |t: usize| vec![0.0, 0.0, 10.0 - t as f32, 0.0, 1.0, 0.0, 0.0];
+        let mut frames: Vec<Frame> = (0..steps)
+            .map(|t| frame(state(t), success_at == Some(t)))
+            .collect();
+        let mut last = frame(state(steps), false);
+        last.terminal = true;
+        frames.push(last);
+        Episode {
+            index,
+            task: "push_disc".into(),
+            policy: "refine@1".into(),
+            seed: 0,
+            fps: 10.0,
+            success: success_at.is_some(),
+            frames,
+        }
+    }
+
+    #[test]
+    fn recorded_episodes_end_as_the_world_ended_them_and_score_as_it_scores() {
+        let device = crate::model::default_device();
+        let spec = PolicySpec {
+            obs_shape: [3, 8, 8],
+            channels: 4,
+            hidden: 8,
+            action_low: vec![-1.0; 2],
+            action_high: vec![1.0; 2],
+            init_log_std: -0.5,
+        };
+        let policy = GaussianPolicy::new(&spec, &device);
+        // Episode 0 succeeds at step 2 (its later rows are not learned from); episode 1 runs
+        // out of time after 4 steps.
+        let episodes = [episode(0, 4, Some(2)), episode(1, 4, None)];
+        let r = Recorded::new(&episodes, TaskKind::PushDisc, 5.0, &policy, &spec, &device)
+            .expect("built");
+        assert_eq!(r.episodes(), 2);
+        assert_eq!(r.success_rate(), 0.5);
+        let alive: Vec<bool> = (0..4).flat_map(|t| [t <= 2, true]).collect();
+        assert_eq!(r.alive, alive);
+        // Success terminates; the time limit truncates.
+        assert!(r.done[2 * 2] && !r.truncated[2 * 2]);
+        assert!(r.done[3 * 2 + 1] && r.truncated[3 * 2 + 1]);
+        assert!(!r.done[2 + 1]);
+        // Every step's shaping is the potential's change; the success step adds 1.
+        let step = TaskKind::PushDisc
+            .progress(&episodes[0].frames[1].state)
+            .unwrap()
+            - TaskKind::PushDisc
+                .progress(&episodes[0].frames[0].state)
+                .unwrap();
+        assert!(step > 0.0);
+        assert!((r.rewards[0] - 5.0 * step).abs() < 1e-5, "{:?}", r.rewards);
+        assert!((r.rewards[2 * 2] - (1.0 + 5.0 * step)).abs() < 1e-5);
+        // The behaviour policy's own log-probabilities: the first ratio is 1.
+        let out = policy.act_batch(&spec, &r.obs[..r.obs_len], &device);
+        let expected = log_prob(&[0.1, -0.2], &out.mean, &out.log_std);
+        assert!((r.behaviour_log_probs[0] - expected).abs() < 1e-5);
+        let samples = r.samples(&policy, &spec, (0.99, 0.95), &device);
+        assert_eq!(samples.len(), 3 + 4);
+        assert!(samples.advantages.iter().all(|a| a.is_finite()));
+    }
+}
