@@ -82,7 +82,8 @@ impl Project {
             .unwrap_or_else(|| panic!("no stage {stage}"))
     }
 
-    fn artifact_of(&self, stage: &str) -> PathBuf {
+    /// A path field (`artifact`, `log`) of `stage` in the last run's `status --json`.
+    fn status_path(&self, stage: &str, field: &str) -> PathBuf {
         let json: Value = serde_json::from_str(&self.ok(&["status", "--json"])).unwrap();
         let s = json["stages"]
             .as_array()
@@ -90,7 +91,11 @@ impl Project {
             .iter()
             .find(|s| s["name"] == stage)
             .unwrap();
-        self.dir.path().join(s["artifact"].as_str().unwrap())
+        self.dir.path().join(s[field].as_str().unwrap())
+    }
+
+    fn artifact_of(&self, stage: &str) -> PathBuf {
+        self.status_path(stage, "artifact")
     }
 }
 
@@ -992,16 +997,7 @@ fn real_rollouts_join_refinement_once_the_data_holds_the_policys_own_episodes() 
         "--set",
         "refine.params.judge=pixels",
     ]);
-    let status: Value = serde_json::from_str(&p.ok(&["status", "--json"])).unwrap();
-    let log = |stage: &str| -> String {
-        let s = status["stages"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|s| s["name"] == stage)
-            .unwrap();
-        std::fs::read_to_string(p.dir.path().join(s["log"].as_str().unwrap())).unwrap()
-    };
+    let log = |stage: &str| std::fs::read_to_string(p.status_path(stage, "log")).unwrap();
     // Round 1 refines BC, of which the data holds no episode; round 2 refines round 1's
     // policy, whose fold (2 episodes) is in its data.
     let first = log("refine@1");
