@@ -4,8 +4,9 @@
 //! the recorded action, the world's reward (the task's success and the change of its
 //! progress potential on the recorded state, as the simulator scores a step), and the
 //! behaviour policy's log-probability of that action as PPO's old one, so the clipped ratio
-//! is a true importance ratio and the steps fade out of the update as the policy leaves the
-//! one that recorded them. Values are the learner's at each iteration, so advantages follow
+//! is an importance ratio (exact where the sampled action was inside the bounds: the
+//! simulator records the clipped one) and the steps fade out of the update as the policy
+//! leaves the one that recorded them. Values are the learner's at each iteration, so advantages follow
 //! its critic.
 
 use burn::prelude::*;
