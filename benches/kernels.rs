@@ -1,7 +1,8 @@
 //! Each of `model::kernels`' ops alone, forward and backward of a random linear function of the
 //! output, on the U-Net's widest activations (batch 16, 32 channels, 32x32): burn's ops and the
 //! kernels alternated (best of three rounds of 20 calls), with PyTorch's same op
-//! (`benches/torch_kernels.py`) beside them when `python3 -c "import torch"` works.
+//! (`benches/torch_kernels.py`) beside them when `python3 -c "import torch"` works; then the
+//! convolution's forward pass with its column matrix in bands of rows against one piece.
 //! `cargo bench --bench kernels`.
 
 use std::collections::HashMap;
@@ -101,6 +102,45 @@ fn main() {
                 ", kernels / torch {:.2}x",
                 ours / t
             )),
+        );
+    }
+    bands(&device);
+}
+
+/// The kernels' convolution forward alone (imagination's case) with its column matrix in
+/// bands of output rows against one piece, alternated, best of five rounds of 20 calls, on
+/// the U-Net's 3x3 shapes (batch 16, 32 channels out).
+fn bands(device: &Device) {
+    println!("conv3x3 forward, ms per call: one column matrix | bands of rows");
+    for (cin, size, stride) in [
+        (16, 32, 1),
+        (32, 32, 1),
+        (32, 32, 2),
+        (32, 16, 1),
+        (64, 16, 1),
+    ] {
+        let conv = Conv2dConfig::new([cin, C], [3, 3])
+            .with_stride([stride, stride])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(device);
+        let x = Tensor::<4>::random([B, cin, size, size], Distribution::Normal(0.0, 1.0), device);
+        let mut best = [f64::MAX; 2];
+        for _ in 0..5 {
+            for (one, best) in best.iter_mut().enumerate().map(|(i, b)| (i == 0, b)) {
+                kernels::conv_in_one_band(one);
+                let start = Instant::now();
+                for _ in 0..20 {
+                    std::hint::black_box(kernels::conv2d(&conv, x.clone()));
+                }
+                *best = best.min(start.elapsed().as_secs_f64() / 20.0);
+            }
+        }
+        kernels::conv_in_one_band(false);
+        println!(
+            "  {cin:>2} -> {C} channels, {size}x{size}, stride {stride}: {:>6.2} | {:>6.2}   bands / one {:.2}x",
+            best[0] * 1e3,
+            best[1] * 1e3,
+            best[1] / best[0]
         );
     }
 }

@@ -1,10 +1,17 @@
 //! 2-D convolution on `flex` tensors (f32, NCHW, one group, no dilation): per image, a column
 //! matrix `[Cin * KH * KW, OH * OW]` built by contiguous row copies of the input planes (a
 //! stride-1 kernel row is the input row shifted, its edges zero), then one matrix product.
-//! The backward pass rebuilds the same column matrix per image for the weight gradient and
-//! scatters `Wᵀ · grad` back by the same row mapping for the input gradient. Images run in
-//! parallel; per-image weight gradients are summed in image order, so results do not depend on
-//! how rayon splits the work.
+//! The forward pass builds it a band of output rows at a time, small enough to stay in a
+//! core's L2 cache while the product reads it (each sum over `K` is split by `K` alone, so
+//! the result does not depend on the band). The backward pass builds the whole
+//! column matrix per image for the weight gradient and scatters `Wᵀ · grad` back by the same
+//! row mapping for the input gradient. Column matrices live in one buffer per thread, reused
+//! across calls and never cleared (every element read was written first). Images run in
+//! parallel; per-image weight gradients are summed in image order, so results do not depend
+//! on how rayon splits the work.
+
+use std::cell::RefCell;
+use std::ops::Range;
 
 use burn::tensor::DType;
 use burn::tensor::ops::ConvOptions;
@@ -82,6 +89,17 @@ impl Geometry {
         self.cin * self.h * self.w
     }
 
+    /// Output rows per band of [`forward`]'s column matrix: at most [`BAND_FLOATS`] values
+    /// but at least [`BAND_PIXELS`] output pixels (a narrower product runs slower than the
+    /// cache saves), the rows shared out evenly so the last band is not a sliver.
+    fn band_rows(&self) -> usize {
+        let oh = self.oh.max(1);
+        let most = (BAND_FLOATS / (self.k() * self.ow).max(1))
+            .max(BAND_PIXELS.div_ceil(self.ow.max(1)))
+            .clamp(1, oh);
+        oh.div_ceil(oh.div_ceil(most))
+    }
+
     /// The output indices `lo..hi` along one axis whose input index `o * stride + tap - pad`
     /// falls inside `0..size`.
     fn valid(out: usize, size: usize, stride: usize, tap: usize, pad: usize) -> (usize, usize) {
@@ -99,21 +117,70 @@ impl Geometry {
     }
 }
 
-/// Fills `col` (`[K, N]`) from one image `x` (`[Cin, H, W]`); every element is written.
-fn im2col(g: &Geometry, x: &[f32], col: &mut [f32]) {
-    let n = g.n();
+/// A band of [`forward`]'s column matrix: 64K values (256 KiB), half of a 512 KiB L2 cache.
+/// Measured on the U-Net's shapes (forward alone, batch 16, 32 channels out): at 32x32 a
+/// band of 8 output rows took 0.79x (32 channels in) and 0.81x (16 in) the time of one
+/// band; at 16x16 (256 pixels) bands of fewer rows were slower.
+const BAND_FLOATS: usize = 64 * 1024;
+
+/// The fewest output pixels in a band of [`forward`]'s column matrix.
+const BAND_PIXELS: usize = 256;
+
+/// The longest sum over `K` that [`forward`] leaves to one matrix product: longer ones it
+/// splits into equal chunks itself, so that how a sum is split depends on `K` alone. (The gemm
+/// crate splits a longer sum at 512 for products of at most 64 x 64 and by the cache sizes
+/// above, so a narrow band would otherwise round differently from a wide one.)
+const K_CHUNK: usize = 512;
+
+/// `0..k` in equal chunks of at most [`K_CHUNK`].
+fn k_chunks(k: usize) -> impl Iterator<Item = Range<usize>> {
+    let size = k.div_ceil(k.div_ceil(K_CHUNK).max(1)).max(1);
+    (0..k)
+        .step_by(size)
+        .map(move |start| start..(start + size).min(k))
+}
+
+thread_local! {
+    /// This thread's column matrix, grown as needed and reused across calls.
+    static COLUMNS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `body` on this thread's column buffer, `len` values long. Its contents are whatever
+/// the last call left: `body` writes before it reads.
+fn with_columns<R>(len: usize, body: impl FnOnce(&mut [f32]) -> R) -> R {
+    COLUMNS.with(|cell| {
+        let mut col = cell.borrow_mut();
+        if col.len() < len {
+            col.resize(len, 0.0);
+        }
+        body(&mut col[..len])
+    })
+}
+
+/// Fills `col` (`[K, rows.len() * OW]`) with the columns of the output rows `rows` of one
+/// image `x` (`[Cin, H, W]`); every element is written.
+fn im2col(g: &Geometry, x: &[f32], rows: Range<usize>, col: &mut [f32]) {
+    let t = rows.len() * g.ow;
     for c in 0..g.cin {
         let plane = &x[c * g.h * g.w..][..g.h * g.w];
         for i in 0..g.kh {
             let (ylo, yhi) = Geometry::valid(g.oh, g.h, g.sh, i, g.pt);
+            let (ylo, yhi) = (
+                ylo.clamp(rows.start, rows.end),
+                yhi.clamp(rows.start, rows.end),
+            );
             for j in 0..g.kw {
                 let (xlo, xhi) = Geometry::valid(g.ow, g.w, g.sw, j, g.pl);
-                let row = &mut col[((c * g.kh + i) * g.kw + j) * n..][..n];
-                row[..ylo * g.ow].fill(0.0);
-                row[yhi * g.ow..].fill(0.0);
+                let row = &mut col[((c * g.kh + i) * g.kw + j) * t..][..t];
+                row[..(ylo - rows.start) * g.ow].fill(0.0);
+                row[(yhi - rows.start) * g.ow..].fill(0.0);
+                if g.sh == 1 && g.sw == 1 && g.ow == g.w {
+                    shifted_rows(g, plane, (i, j), (ylo, yhi), rows.start, row, (xlo, xhi));
+                    continue;
+                }
                 for oy in ylo..yhi {
                     let src = &plane[(oy * g.sh + i - g.pt) * g.w..][..g.w];
-                    let dst = &mut row[oy * g.ow..][..g.ow];
+                    let dst = &mut row[(oy - rows.start) * g.ow..][..g.ow];
                     dst[..xlo].fill(0.0);
                     dst[xhi..].fill(0.0);
                     if g.sw == 1 {
@@ -126,6 +193,41 @@ fn im2col(g: &Geometry, x: &[f32], col: &mut [f32]) {
                     }
                 }
             }
+        }
+    }
+}
+
+/// [`im2col`]'s rows `ylo..yhi` of tap `(i, j)` where output and input rows are equally long
+/// at stride 1: those rows are one contiguous run of the plane, shifted by the tap; copied
+/// whole, then the columns outside `xlo..xhi`, which the shift carried across a row's edge
+/// (or left uncopied at the run's ends), are zeroed. `row` starts at output row `first`.
+fn shifted_rows(
+    g: &Geometry,
+    plane: &[f32],
+    (i, j): (usize, usize),
+    (ylo, yhi): (usize, usize),
+    first: usize,
+    row: &mut [f32],
+    (xlo, xhi): (usize, usize),
+) {
+    if ylo >= yhi {
+        return;
+    }
+    // Output pixel p (over the whole image) reads input pixel p + offset.
+    let offset = (i * g.w + j) as isize - (g.pt * g.w + g.pl) as isize;
+    let lo = (ylo * g.w).max((-offset).max(0) as usize);
+    let hi = (yhi * g.w).min(((g.h * g.w) as isize - offset).max(0) as usize);
+    if lo < hi {
+        let src = (lo as isize + offset) as usize;
+        row[lo - first * g.w..hi - first * g.w].copy_from_slice(&plane[src..src + (hi - lo)]);
+    }
+    for oy in ylo..yhi {
+        let dst = &mut row[(oy - first) * g.w..][..g.w];
+        for v in &mut dst[..xlo] {
+            *v = 0.0;
+        }
+        for v in &mut dst[xhi..] {
+            *v = 0.0;
         }
     }
 }
@@ -187,17 +289,18 @@ fn tr(ptr: *const f32, cols: usize) -> Mat<*const f32> {
     }
 }
 
-/// `dst (m x n, row-major) = [dst +] lhs (m x k) · rhs (k x n)`, on the calling thread.
+/// `dst (m x n, row-major, rows `dst_rs` apart) = [dst +] lhs (m x k) · rhs (k x n)`, on the
+/// calling thread.
 fn gemm(
-    dst: &mut [f32],
+    (dst, dst_rs): (&mut [f32], usize),
     (m, n, k): (usize, usize, usize),
     accumulate: bool,
     lhs: Mat<*const f32>,
     rhs: Mat<*const f32>,
 ) {
-    assert!(dst.len() >= m * n);
-    // SAFETY: `dst` holds m * n values; the callers build `lhs` and `rhs` from slices that
-    // hold the m x k and k x n values their strides address.
+    assert!(dst_rs >= n && (m == 0 || dst.len() >= (m - 1) * dst_rs + n));
+    // SAFETY: `dst` holds the m rows of n values `dst_rs` apart; the callers build `lhs` and
+    // `rhs` from slices that hold the m x k and k x n values their strides address.
     unsafe {
         gemm::gemm(
             m,
@@ -205,7 +308,7 @@ fn gemm(
             k,
             dst.as_mut_ptr(),
             1,
-            n as isize,
+            dst_rs as isize,
             accumulate,
             lhs.ptr,
             lhs.cs,
@@ -230,29 +333,53 @@ pub(super) fn forward(
     bias: &FlexTensor,
     options: &ConvOptions<2>,
 ) -> FlexTensor {
+    let one = super::ONE_BAND.load(std::sync::atomic::Ordering::Relaxed);
+    forward_in_bands(x, weight, bias, options, one.then_some(usize::MAX))
+}
+
+/// [`forward`] with its column matrix built `band` output rows at a time (default: as many
+/// as fit [`BAND_FLOATS`]).
+pub(super) fn forward_in_bands(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    bias: &FlexTensor,
+    options: &ConvOptions<2>,
+    band: Option<usize>,
+) -> FlexTensor {
     let g = Geometry::new(x, weight, options);
     let (x, weight) = (values(x), values(weight));
     let (xv, wv) = (contiguous(&x), contiguous(&weight));
     let bias = values(bias);
     let bv = contiguous(&bias);
     let (k, n) = (g.k(), g.n());
+    let band = band.unwrap_or(g.band_rows()).clamp(1, g.oh.max(1));
     let mut out = vec![0f32; g.batch * g.cout * n];
-    out.par_chunks_mut(g.cout * n).enumerate().for_each_init(
-        || vec![0f32; k * n],
-        |col, (b, out)| {
-            im2col(&g, &xv[b * g.image()..][..g.image()], col);
+    out.par_chunks_mut(g.cout * n)
+        .enumerate()
+        .for_each(|(b, out)| {
+            let image = &xv[b * g.image()..][..g.image()];
             for (row, value) in out.chunks_mut(n).zip(bv) {
                 row.fill(*value);
             }
-            gemm(
-                out,
-                (g.cout, n, k),
-                true,
-                rm(wv.as_ptr(), k),
-                rm(col.as_ptr(), n),
-            );
-        },
-    );
+            with_columns(k * band * g.ow, |col| {
+                for start in (0..g.oh).step_by(band) {
+                    let rows = start..(start + band).min(g.oh);
+                    let t = rows.len() * g.ow;
+                    let col = &mut col[..k * t];
+                    im2col(&g, image, rows, col);
+                    // out += W[:, ks] · col[ks, :], chunk by chunk of K.
+                    for ks in k_chunks(k) {
+                        gemm(
+                            (&mut out[start * g.ow..], n),
+                            (g.cout, t, ks.len()),
+                            true,
+                            rm(wv[ks.start..].as_ptr(), k),
+                            rm(col[ks.start * t..].as_ptr(), t),
+                        );
+                    }
+                }
+            });
+        });
     tensor(out, vec![g.batch, g.cout, g.oh, g.ow])
 }
 
@@ -276,14 +403,13 @@ pub(super) fn backward(
         .zip(dws.par_chunks_mut(g.cout * k))
         .zip(dbs.par_chunks_mut(g.cout))
         .enumerate()
-        .for_each_init(
-            || vec![0f32; k * n],
-            |col, (b, ((dx, dw), db))| {
-                let gb = &gv[b * g.cout * n..][..g.cout * n];
-                im2col(&g, &xv[b * g.image()..][..g.image()], col);
+        .for_each(|(b, ((dx, dw), db))| {
+            let gb = &gv[b * g.cout * n..][..g.cout * n];
+            with_columns(k * n, |col| {
+                im2col(&g, &xv[b * g.image()..][..g.image()], 0..g.oh, col);
                 // dW_b = grad_b · colᵀ
                 gemm(
-                    dw,
+                    (dw, k),
                     (g.cout, k, n),
                     false,
                     rm(gb.as_ptr(), n),
@@ -294,15 +420,15 @@ pub(super) fn backward(
                 }
                 // dcol = Wᵀ · grad_b, into the column buffer, then back onto the image.
                 gemm(
-                    col,
+                    (col, n),
                     (k, n, g.cout),
                     false,
                     tr(wv.as_ptr(), k),
                     rm(gb.as_ptr(), n),
                 );
                 col2im(&g, col, dx);
-            },
-        );
+            });
+        });
     let mut dw = vec![0f32; g.cout * k];
     for image in dws.chunks(g.cout * k) {
         for (d, s) in dw.iter_mut().zip(image) {

@@ -306,6 +306,15 @@ const ON_FLEX: bool = matches!(crate::build::BACKEND.as_bytes(), b"flex");
 
 static BURN_OPS: AtomicBool = AtomicBool::new(false);
 
+static ONE_BAND: AtomicBool = AtomicBool::new(false);
+
+/// Builds each convolution's column matrix in one piece instead of in bands of output rows
+/// (`conv.rs`), process-wide, so that a benchmark can time both; the results are the same
+/// bits either way (tested).
+pub fn conv_in_one_band(on: bool) {
+    ONE_BAND.store(on, Ordering::Relaxed);
+}
+
 /// Runs burn's own ops instead of this module's, process-wide, so that a benchmark can time
 /// both side by side in one run. Nothing else calls it: the stages' fingerprints assume this
 /// module's kernels.

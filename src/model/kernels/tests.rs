@@ -138,6 +138,21 @@ fn a_wide_padding_larger_than_the_kernel_reach_matches_burns() {
     });
 }
 
+#[test]
+fn a_same_size_5x5_convolution_on_a_small_image_matches_burns() {
+    // Output rows as long as input rows, taps reaching past both edges of a 3-row image.
+    check(Case {
+        batch: 2,
+        cin: 2,
+        cout: 3,
+        size: [3, 4],
+        kernel: 5,
+        stride: 1,
+        padding: 2,
+        bias: true,
+    });
+}
+
 fn check_norm(activation: super::Activation, adaptive: bool) {
     // The device's generator is shared: hold the model lock, so that a test that seeds it
     // (`equal_weights_save_to_equal_bytes`) sees no draw of ours in between.
@@ -272,4 +287,54 @@ fn silu_matches_burns() {
         x_ref.grad(&g_ref).expect("grad"),
     );
     assert!(dx < 1e-5, "gradient differs by {dx}");
+}
+
+/// Pseudo-random values in [-1, 1) from a fixed seed (no draw from the device's generator).
+fn values(len: usize, seed: u64) -> Vec<f32> {
+    let mut state = seed;
+    (0..len)
+        .map(|_| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 40) as f32 / (1u64 << 23) as f32) - 1.0
+        })
+        .collect()
+}
+
+#[test]
+fn the_convolution_gives_the_same_bits_whatever_its_band_of_rows() {
+    use burn::tensor::ops::ConvOptions;
+    // The U-Net's shapes: 3x3 convolutions at stride 1 and 2 over 16, 32 and 64 channels
+    // (64 * 9 = 576 values per column: the matrix product splits its sum in two), and a 1x1.
+    for (cin, cout, size, kernel, stride, padding) in [
+        (16, 32, 32, 3, 1, 1),
+        (32, 32, 16, 3, 2, 1),
+        (64, 32, 16, 3, 1, 1),
+        (16, 32, 32, 1, 1, 0),
+    ] {
+        let x =
+            super::pointwise::tensor(values(2 * cin * size * size, 1), vec![2, cin, size, size]);
+        let w = super::pointwise::tensor(
+            values(cout * cin * kernel * kernel, 2),
+            vec![cout, cin, kernel, kernel],
+        );
+        let b = super::pointwise::tensor(values(cout, 3), vec![cout]);
+        let options = ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1);
+        let whole = super::conv::forward_in_bands(&x, &w, &b, &options, Some(usize::MAX));
+        let whole = super::pointwise::contiguous(&whole).to_vec();
+        for band in [1, 3, 7] {
+            let banded =
+                super::conv::forward_in_bands(&x, &w, &b, &options, (band > 0).then_some(band));
+            let banded = super::pointwise::contiguous(&banded);
+            assert!(
+                whole
+                    .iter()
+                    .zip(banded)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{cin} -> {cout} channels, {size}x{size}, kernel {kernel}, stride {stride}: \
+                 bands of {band} rows differ from one band"
+            );
+        }
+    }
 }
