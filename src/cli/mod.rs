@@ -819,15 +819,8 @@ fn gc_bucket(
             (open_store(&root, Access::Read)?, remote)
         }
     };
-    if let Some(last) = runner::last_run(&local) {
-        for s in last.stages {
-            if let Some(fp) = s.fingerprint {
-                keep.insert((s.name, fp));
-            }
-        }
-    }
-    let verb = if dry_run { "would remove" } else { "removed" };
-    let (mut count, mut bytes, mut removed) = (0usize, 0u64, Vec::<String>::new());
+    keep_last_run(&local, &mut keep);
+    let mut removals = Removals::new(dry_run, json);
     for artifact in remote.artifacts()? {
         if artifact.leased {
             continue;
@@ -850,24 +843,21 @@ fn gc_bucket(
             continue;
         }
         if !kept {
-            count += 1;
+            removals.count += 1;
         }
-        bytes += doomed.iter().map(|(_, size)| size).sum::<u64>();
+        removals.bytes += doomed.iter().map(|(_, size)| size).sum::<u64>();
         let keys: Vec<String> = doomed.iter().map(|(k, _)| k.clone()).collect();
         let place = format!(
             "{}{}",
             remote.artifact_url(&artifact.stage, &artifact.fingerprint),
             if kept { " (a lost writer's files)" } else { "" }
         );
-        if !json {
-            println!("{verb} {place}");
-        }
-        removed.push(place);
+        removals.say(place);
         if !dry_run {
             remote.delete(&keys)?;
         }
     }
-    gc_summary(remote.url(), dry_run, count, bytes, &removed, json)
+    removals.summary(remote.url())
 }
 
 fn gc(
@@ -879,36 +869,59 @@ fn gc(
     json: bool,
 ) -> Result<ExitCode> {
     let pipelines = if pipelines.is_empty() {
-        let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
-            .map_err(|e| {
-                Usage(format!(
-                    "no pipelines given and no pipelines/ directory: {e}"
-                ))
-            })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
-            .collect();
-        found.sort();
-        found
+        default_pipelines()?
     } else {
         pipelines
     };
-    let mut keep: HashSet<(String, String)> = HashSet::new();
     if let Some(s) = &store
         && remote::is_remote(&s.to_string_lossy())
     {
         return gc_bucket(registry, &pipelines, s, dry_run, json);
     }
-    let mut store_root: Option<PathBuf> = store.clone();
-    for path in &pipelines {
+    let (root, mut keep) = kept_by_pipelines(registry, &pipelines, store)?;
+    let store = Store::open_marked(&root).map_err(|e| Usage(e.to_string()))?;
+    // No run may be live while gc deletes: every run holds the store shared.
+    let exclusive = store.hold_exclusive()?;
+    keep_last_run(&store, &mut keep);
+    let mut removals = Removals::new(dry_run, json);
+    remove_unused(&store, &keep, keep_runs, &mut removals);
+    if !dry_run {
+        store.prune_locks(&exclusive);
+    }
+    removals.summary(&root.display().to_string())
+}
+
+/// `gc`'s pipelines when none are given: `pipelines/*.yaml` (and `.yml`), sorted.
+fn default_pipelines() -> Result<Vec<PathBuf>> {
+    let mut found: Vec<PathBuf> = std::fs::read_dir("pipelines")
+        .map_err(|e| {
+            Usage(format!(
+                "no pipelines given and no pipelines/ directory: {e}"
+            ))
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
+        .collect();
+    found.sort();
+    Ok(found)
+}
+
+/// The store gc sweeps (`store`, else the first pipeline's) and the `(stage, fingerprint)`
+/// pairs that the pipelines on that store would use; pipelines on other stores are not
+/// about it.
+fn kept_by_pipelines(
+    registry: &Registry,
+    pipelines: &[PathBuf],
+    store: Option<PathBuf>,
+) -> Result<(PathBuf, HashSet<(String, String)>)> {
+    let mut keep = HashSet::new();
+    let mut store_root = store.clone();
+    for path in pipelines {
         let (pipeline, s) = load(registry, path, &[], store.as_deref(), Access::Read)?;
-        if let Some(root) = &store_root {
-            if root != s.root() {
-                // Pipelines with other stores are not about this store.
-                continue;
-            }
-        } else {
-            store_root = Some(s.root().to_path_buf());
+        match &store_root {
+            Some(root) if root != s.root() => continue,
+            Some(_) => {}
+            None => store_root = Some(s.root().to_path_buf()),
         }
         for e in runner::plan(&pipeline, &s, &RunOptions::default())? {
             if let Some(fp) = e.fingerprint {
@@ -917,25 +930,30 @@ fn gc(
         }
     }
     let root = store_root.ok_or_else(|| anyhow!("no pipeline and no --store"))?;
-    let store = Store::open_marked(&root).map_err(|e| Usage(e.to_string()))?;
-    // No run may be live while gc deletes: every run holds the store shared.
-    let exclusive = store.hold_exclusive()?;
-    if let Some(last) = runner::last_run(&store) {
+    Ok((root, keep))
+}
+
+/// Adds the artifacts of the store's last run to `keep`: `status` reads them.
+fn keep_last_run(store: &Store, keep: &mut HashSet<(String, String)>) {
+    if let Some(last) = runner::last_run(store) {
         for s in last.stages {
             if let Some(fp) = s.fingerprint {
                 keep.insert((s.name, fp));
             }
         }
     }
-    let verb = if dry_run { "would remove" } else { "removed" };
-    let mut removed: Vec<String> = Vec::new();
-    let mut say = |path: &Path| {
-        if !json {
-            println!("{verb} {}", path.display());
-        }
-        removed.push(path.display().to_string());
-    };
-    let (mut count, mut bytes) = (0, 0);
+}
+
+/// Removes (or, dry, lists) the local store's artifacts outside `keep`, checkpoints no kept
+/// artifact is still being computed from, leftovers of interrupted writes and all but the
+/// newest `keep_runs` run records (at least the newest: `status` and gc itself read it).
+fn remove_unused(
+    store: &Store,
+    keep: &HashSet<(String, String)>,
+    keep_runs: usize,
+    removals: &mut Removals,
+) {
+    let dry_run = removals.dry_run;
     for (stage, fp) in store.all_artifacts() {
         if keep.contains(&(stage.clone(), fp.clone())) {
             continue;
@@ -943,77 +961,91 @@ fn gc(
         let dir = store.artifact_dir(&stage, &fp);
         if !dry_run {
             match store.remove(&stage, &fp) {
-                Ok(b) => bytes += b,
+                Ok(b) => removals.bytes += b,
                 Err(e) => {
                     eprintln!("warning: {e}");
                     continue;
                 }
             }
         }
-        say(&dir);
-        count += 1;
+        removals.say(dir.display().to_string());
+        removals.count += 1;
     }
     // A checkpoint only matters while its artifact is still to be computed by some pipeline.
-    for (stage, fp, dir) in store.checkpoint_dirs() {
-        if !keep.contains(&(stage.clone(), fp.clone())) && !store.is_being_written(&stage, &fp) {
-            say(&dir);
-            if !dry_run {
-                let _ = std::fs::remove_dir_all(&dir);
-            }
-        }
-    }
-    for leftover in store.leftovers() {
-        say(&leftover);
+    let checkpoints = store
+        .checkpoint_dirs()
+        .into_iter()
+        .filter(|(stage, fp, _)| {
+            !keep.contains(&(stage.clone(), fp.clone())) && !store.is_being_written(stage, fp)
+        })
+        .map(|(_, _, dir)| dir);
+    let runs = runner::stale_runs(store, keep_runs.max(1));
+    for dir in checkpoints.chain(store.leftovers()).chain(runs) {
+        removals.say(dir.display().to_string());
         if !dry_run {
-            let _ = std::fs::remove_dir_all(&leftover);
+            let _ = std::fs::remove_dir_all(&dir);
         }
     }
-    // The newest record stays whatever `keep_runs` says: `status` and gc itself read it.
-    for run in runner::stale_runs(&store, keep_runs.max(1)) {
-        say(&run);
-        if !dry_run {
-            let _ = std::fs::remove_dir_all(&run);
-        }
-    }
-    if !dry_run {
-        store.prune_locks(&exclusive);
-    }
-    gc_summary(
-        &root.display().to_string(),
-        dry_run,
-        count,
-        bytes,
-        &removed,
-        json,
-    )
 }
 
-/// `gc`'s last word: the JSON result, or one line of what it removed (or would).
-fn gc_summary(
-    store: &str,
+/// What gc removed (or, with `--dry-run`, would): each place printed as it goes unless
+/// `json`, then [`Removals::summary`].
+struct Removals {
     dry_run: bool,
+    json: bool,
+    /// Artifacts removed.
     count: usize,
     bytes: u64,
-    removed: &[String],
-    json: bool,
-) -> Result<ExitCode> {
-    if json {
-        let result = serde_json::json!({
-            "store": store,
-            "dry_run": dry_run,
-            "artifacts": count,
-            "bytes": bytes,
-            "paths": removed,
-        });
-        println!("{}", serde_json::to_string_pretty(&result)?);
-    } else {
-        let verb = if dry_run { "would remove" } else { "removed" };
-        println!(
-            "{verb} {count} artifacts ({:.1} MB) from {store}",
-            bytes as f64 / 1e6
-        );
+    places: Vec<String>,
+}
+
+impl Removals {
+    fn new(dry_run: bool, json: bool) -> Removals {
+        Removals {
+            dry_run,
+            json,
+            count: 0,
+            bytes: 0,
+            places: Vec::new(),
+        }
     }
-    Ok(ExitCode::SUCCESS)
+
+    fn verb(&self) -> &'static str {
+        if self.dry_run {
+            "would remove"
+        } else {
+            "removed"
+        }
+    }
+
+    fn say(&mut self, place: String) {
+        if !self.json {
+            println!("{} {place}", self.verb());
+        }
+        self.places.push(place);
+    }
+
+    /// `gc`'s last word: the JSON result, or one line of what it removed (or would).
+    fn summary(self, store: &str) -> Result<ExitCode> {
+        if self.json {
+            let result = serde_json::json!({
+                "store": store,
+                "dry_run": self.dry_run,
+                "artifacts": self.count,
+                "bytes": self.bytes,
+                "paths": self.places,
+            });
+            println!("{}", serde_json::to_string_pretty(&result)?);
+        } else {
+            println!(
+                "{} {} artifacts ({:.1} MB) from {store}",
+                self.verb(),
+                self.count,
+                self.bytes as f64 / 1e6
+            );
+        }
+        Ok(ExitCode::SUCCESS)
+    }
 }
 
 fn inspect(dataset: &Path, json: bool) -> Result<ExitCode> {
