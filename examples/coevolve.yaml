@@ -77,7 +77,7 @@ stages:
       keyframes: false
       horizon: 50
       iterations: 15
-      kl_coef: 0.0
+      ppo: {kl_coef: 0.0}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}

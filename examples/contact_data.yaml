@@ -17,7 +17,7 @@ defaults:
   fold: {task: push_disc, image_size: 32, episodes: 50}
   online_ppo: {task: push_disc, image_size: 32}
   evaluate: {task: push_disc, image_size: 32, episodes: 200, split: validation}
-  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, kl_coef: 0.3}
+  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.3}}
 
 stages:
   collect:

@@ -11,7 +11,7 @@ store: artifacts
 defaults:
   collect: {task: push, image_size: 32}
   evaluate: {task: push, image_size: 32, episodes: 200, split: validation}
-  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, kl_coef: 0.0}
+  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.0}}
 
 stages:
   collect:
@@ -70,22 +70,22 @@ stages:
   oracle_kl1:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, kl_coef: 1.0}
+    params: {dynamics: simulator, ppo: {kl_coef: 1.0}}
   imagined_kl1:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_progress.model, data: collect.data}
-    params: {kl_coef: 1.0}
+    params: {ppo: {kl_coef: 1.0}}
   imagined_seen:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model_seen.model, reward: reward_progress_seen.model, data: collect.data}
   oracle_kl03:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, kl_coef: 0.3}
+    params: {dynamics: simulator, ppo: {kl_coef: 0.3}}
   imagined_seen_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model_seen.model, reward: reward_progress_seen.model, data: collect.data}
-    params: {kl_coef: 0.3}
+    params: {ppo: {kl_coef: 0.3}}
   # The control: imagined frames judged by the task's own rules read from their pixels, so the
   # policy can fool no learned reward, only the world model.
   pixels_seen:
@@ -99,7 +99,7 @@ stages:
   pixels_seen_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model_seen.model, data: collect.data}
-    params: {judge: pixels, kl_coef: 0.3}
+    params: {judge: pixels, ppo: {kl_coef: 0.3}}
 
   evaluate:
     kind: evaluate

@@ -15,7 +15,7 @@ defaults:
   collect: {task: push_disc, image_size: 32}
   fold: {task: push_disc, image_size: 32, episodes: 50}
   evaluate: {task: push_disc, image_size: 32, episodes: 200, split: validation}
-  refine: {iterations: 60, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, kl_coef: 0.0}
+  refine: {iterations: 60, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.0}}
 
 stages:
   collect:

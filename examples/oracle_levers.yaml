@@ -19,7 +19,7 @@ defaults:
   # Whole episodes from first frames with a dense progress reward (docs/results/progress.md):
   # the protocol that learns with perfect dynamics. KL 0.3 to the starting policy holds a
   # misread judge (validation, two seeds: docs/results/visible_success.md).
-  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, kl_coef: 0.3}
+  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.3}}
 
 stages:
   collect:
@@ -45,7 +45,7 @@ stages:
   oracle_lr3:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, lr: 3.0e-4}
+    params: {dynamics: simulator, ppo: {lr: 3.0e-4}}
   oracle_s128:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
@@ -53,19 +53,19 @@ stages:
   oracle_ep8:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, epochs: 8}
+    params: {dynamics: simulator, ppo: {epochs: 8}}
   oracle_vc01:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, value_coef: 0.1}
+    params: {dynamics: simulator, ppo: {value_coef: 0.1}}
   oracle_vc01_ep8_lr3:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, value_coef: 0.1, epochs: 8, lr: 3.0e-4}
+    params: {dynamics: simulator, ppo: {value_coef: 0.1, epochs: 8, lr: 3.0e-4}}
   oracle_ent:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, entropy_coef: 0.01}
+    params: {dynamics: simulator, ppo: {entropy_coef: 0.01}}
   oracle_warm:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
@@ -86,15 +86,15 @@ stages:
   oracle_kl01_it60:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, iterations: 60, kl_coef: 0.1}
+    params: {dynamics: simulator, iterations: 60, ppo: {kl_coef: 0.1}}
   oracle_kl0_it60:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, iterations: 60, kl_coef: 0.0}
+    params: {dynamics: simulator, iterations: 60, ppo: {kl_coef: 0.0}}
   oracle_kl0_it120:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, iterations: 120, kl_coef: 0.0}
+    params: {dynamics: simulator, iterations: 120, ppo: {kl_coef: 0.0}}
   oracle_big:
     kind: refine
     inputs: {policy: bc_big.policy, data: collect.data}

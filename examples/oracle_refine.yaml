@@ -36,68 +36,68 @@ stages:
   ppo_kl1:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 1.0}
+    params: {ppo: {kl_coef: 1.0}}
   ppo_kl03:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.3}
+    params: {ppo: {kl_coef: 0.3}}
   ppo_kl0:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0}
+    params: {ppo: {kl_coef: 0.0}}
   ppo_kl03_h20:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.3, horizon: 20}
+    params: {horizon: 20, ppo: {kl_coef: 0.3}}
   # GRPO (16 starts x 8 rollouts).
   grpo_kl03:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {algorithm: grpo, starts: 16, kl_coef: 0.3}
+    params: {algorithm: grpo, starts: 16, ppo: {kl_coef: 0.3}}
   grpo_kl0:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {algorithm: grpo, starts: 16, kl_coef: 0.0}
+    params: {algorithm: grpo, starts: 16, ppo: {kl_coef: 0.0}}
   # Longer rollouts from the same keyframes.
   ppo_kl0_h20:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0, horizon: 20}
+    params: {horizon: 20, ppo: {kl_coef: 0.0}}
   ppo_kl0_h30:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0, horizon: 30}
+    params: {horizon: 30, ppo: {kl_coef: 0.0}}
   ppo_kl03_h30:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.3, horizon: 30}
+    params: {horizon: 30, ppo: {kl_coef: 0.3}}
   # Whole episodes from first frames: online PPO on the data's seeds.
   ppo_kl0_first_h50:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0, horizon: 50, keyframes: false}
+    params: {horizon: 50, keyframes: false, ppo: {kl_coef: 0.0}}
   ppo_kl0_first_h50_it60:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0, horizon: 50, keyframes: false, iterations: 60}
+    params: {horizon: 50, keyframes: false, iterations: 60, ppo: {kl_coef: 0.0}}
   ppo_kl0_first_h50_it120:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0, horizon: 50, keyframes: false, iterations: 120}
+    params: {horizon: 50, keyframes: false, iterations: 120, ppo: {kl_coef: 0.0}}
   # First frames, but only the first 25 steps (the horizon up to which the world model beats
   # copy-last), bootstrapped on the critic after that.
   ppo_kl0_first_h25:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0, horizon: 25, keyframes: false}
+    params: {horizon: 25, keyframes: false, ppo: {kl_coef: 0.0}}
   ppo_kl03_first_h25:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.3, horizon: 25, keyframes: false}
+    params: {horizon: 25, keyframes: false, ppo: {kl_coef: 0.3}}
   ppo_kl0_h50:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {kl_coef: 0.0, horizon: 50}
+    params: {horizon: 50, ppo: {kl_coef: 0.0}}
   # Real episodes of BC itself (sampling its actions), for starts on the states it visits.
   bc_rollouts:
     kind: fold
@@ -106,28 +106,28 @@ stages:
   ppo_kl03_bcstarts:
     kind: refine
     inputs: {policy: bc.policy, data: bc_rollouts.data}
-    params: {kl_coef: 0.3, start_policies: [bc]}
+    params: {start_policies: [bc], ppo: {kl_coef: 0.3}}
   ppo_kl0_bcstarts:
     kind: refine
     inputs: {policy: bc.policy, data: bc_rollouts.data}
-    params: {kl_coef: 0.0, start_policies: [bc]}
+    params: {start_policies: [bc], ppo: {kl_coef: 0.0}}
   ppo_kl1_bcstarts:
     kind: refine
     inputs: {policy: bc.policy, data: bc_rollouts.data}
-    params: {kl_coef: 1.0, start_policies: [bc]}
+    params: {start_policies: [bc], ppo: {kl_coef: 1.0}}
   ppo_kl03_bcstarts_h20:
     kind: refine
     inputs: {policy: bc.policy, data: bc_rollouts.data}
-    params: {kl_coef: 0.3, horizon: 20, start_policies: [bc]}
+    params: {horizon: 20, start_policies: [bc], ppo: {kl_coef: 0.3}}
   # The same, after critic-only iterations (the critic bootstraps every rollout at its horizon).
   ppo_kl03_bcstarts_warm10:
     kind: refine
     inputs: {policy: bc.policy, data: bc_rollouts.data}
-    params: {kl_coef: 0.3, start_policies: [bc], iterations: 40, critic_warmup: 10}
+    params: {start_policies: [bc], iterations: 40, critic_warmup: 10, ppo: {kl_coef: 0.3}}
   ppo_kl03_bcstarts_warm30:
     kind: refine
     inputs: {policy: bc.policy, data: bc_rollouts.data}
-    params: {kl_coef: 0.3, start_policies: [bc], iterations: 60, critic_warmup: 30}
+    params: {start_policies: [bc], iterations: 60, critic_warmup: 30, ppo: {kl_coef: 0.3}}
   evaluate:
     kind: evaluate
     inputs:

@@ -19,7 +19,7 @@ defaults:
   # Whole episodes from first frames with a dense progress reward (docs/results/progress.md):
   # the protocol that learns with perfect dynamics. KL 0.3 to the starting policy holds a
   # misread judge (validation, two seeds: docs/results/visible_success.md).
-  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, kl_coef: 0.3}
+  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.3}}
 
 stages:
   collect:

@@ -19,7 +19,7 @@ store: artifacts
 defaults:
   collect: {task: push, image_size: 32}
   evaluate: {task: push, image_size: 32, episodes: 200, split: validation}
-  refine: {iterations: 30, starts: 64, kl_coef: 0.0}
+  refine: {iterations: 30, starts: 64, ppo: {kl_coef: 0.0}}
 
 stages:
   collect:
@@ -80,15 +80,15 @@ stages:
   oracle_first_h50_lr3e4:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, horizon: 50, keyframes: false, lr: 3.0e-4}
+    params: {dynamics: simulator, horizon: 50, keyframes: false, ppo: {lr: 3.0e-4}}
   oracle_first_h50_ep10:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, horizon: 50, keyframes: false, epochs: 10}
+    params: {dynamics: simulator, horizon: 50, keyframes: false, ppo: {epochs: 10}}
   oracle_first_h50_g99:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, horizon: 50, keyframes: false, gamma: 0.99}
+    params: {dynamics: simulator, horizon: 50, keyframes: false, ppo: {gamma: 0.99}}
   oracle_first_h50_it60:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}

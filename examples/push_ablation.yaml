@@ -63,11 +63,11 @@ stages:
   ppo:
     kind: refine
     inputs: {policy: bc50.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {iterations: 30, starts: 64, horizon: 10, lr: 1.0e-3, reward: probability}
+    params: {iterations: 30, starts: 64, horizon: 10, reward: probability, ppo: {lr: 1.0e-3}}
   grpo:
     kind: refine
     inputs: {policy: bc50.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: grpo, iterations: 30, starts: 8, group: 8, horizon: 10, lr: 1.0e-3}
+    params: {algorithm: grpo, iterations: 30, starts: 8, group: 8, horizon: 10, ppo: {lr: 1.0e-3}}
   evaluate:
     kind: evaluate
     inputs:

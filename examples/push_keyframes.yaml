@@ -79,12 +79,12 @@ stages:
       starts: 64
       horizon: 10
       sampler_steps: 1
-      kl_coef: 1.0             # stay near BC, where the world model is right
+      ppo: {kl_coef: 1.0}
   # The same protocol with perfect dynamics and reward: what any world model could reach.
   oracle:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, algorithm: ppo, iterations: 30, starts: 64, horizon: 10, kl_coef: 1.0}
+    params: {dynamics: simulator, algorithm: ppo, iterations: 30, starts: 64, horizon: 10, ppo: {kl_coef: 1.0}}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}

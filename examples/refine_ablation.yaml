@@ -63,57 +63,57 @@ stages:
   ppo_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, ppo: {kl_coef: 0.3}}
   ppo_kl01:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.1}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, ppo: {kl_coef: 0.1}}
   ppo_kl03_h20:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 20, sampler_steps: 1, kl_coef: 0.3}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 20, sampler_steps: 1, ppo: {kl_coef: 0.3}}
   ppo_kl03_s256:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 256, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
+    params: {algorithm: ppo, iterations: 30, starts: 256, horizon: 10, sampler_steps: 1, ppo: {kl_coef: 0.3}}
   grpo_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
+    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, ppo: {kl_coef: 0.3}}
   grpo_kl0:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, kl_coef: 0.0}
+    params: {algorithm: grpo, iterations: 30, starts: 16, horizon: 10, sampler_steps: 1, ppo: {kl_coef: 0.0}}
   ppo_kl1_warmup:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 40, critic_warmup: 10, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0}
+    params: {algorithm: ppo, iterations: 40, critic_warmup: 10, starts: 64, horizon: 10, sampler_steps: 1, ppo: {kl_coef: 1.0}}
   ppo_kl03_warmup:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 40, critic_warmup: 10, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 0.3}
+    params: {algorithm: ppo, iterations: 40, critic_warmup: 10, starts: 64, horizon: 10, sampler_steps: 1, ppo: {kl_coef: 0.3}}
   ppo_kl1_prob:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, kl_coef: 1.0, reward: probability}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 10, sampler_steps: 1, reward: probability, ppo: {kl_coef: 1.0}}
   # Whole episodes from the first frames: what works with perfect dynamics
   # (examples/oracle_refine.yaml), here in imagination.
   ppo_first_h50_kl0:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 50, keyframes: false, sampler_steps: 1, kl_coef: 0.0}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 50, keyframes: false, sampler_steps: 1, ppo: {kl_coef: 0.0}}
   ppo_first_h50_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 50, keyframes: false, sampler_steps: 1, kl_coef: 0.3}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 50, keyframes: false, sampler_steps: 1, ppo: {kl_coef: 0.3}}
   ppo_first_h25_kl0:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 25, keyframes: false, sampler_steps: 1, kl_coef: 0.0}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 25, keyframes: false, sampler_steps: 1, ppo: {kl_coef: 0.0}}
   ppo_first_h25_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 25, keyframes: false, sampler_steps: 1, kl_coef: 0.3}
+    params: {algorithm: ppo, iterations: 30, starts: 64, horizon: 25, keyframes: false, sampler_steps: 1, ppo: {kl_coef: 0.3}}
   evaluate:
     kind: evaluate
     inputs:

@@ -73,7 +73,7 @@ stages:
       keyframes: false
       horizon: 50
       iterations: 60
-      kl_coef: 0.3
+      ppo: {kl_coef: 0.3}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}

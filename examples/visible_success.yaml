@@ -12,7 +12,7 @@ store: artifacts
 defaults:
   collect: {task: push_disc, image_size: 32}
   evaluate: {task: push_disc, image_size: 32, episodes: 200, split: validation}
-  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, kl_coef: 0.0}
+  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.0}}
 
 stages:
   collect:
@@ -105,7 +105,7 @@ stages:
   state_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_state.model, data: collect.data}
-    params: {judge: state, kl_coef: 0.3}
+    params: {judge: state, ppo: {kl_coef: 0.3}}
   evaluate_kl03:
     kind: evaluate
     inputs:
@@ -133,7 +133,7 @@ stages:
   members_kl03:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
-    params: {judge: state, kl_coef: 0.3}
+    params: {judge: state, ppo: {kl_coef: 0.3}}
   evaluate_members:
     kind: evaluate
     inputs:
@@ -149,15 +149,15 @@ stages:
   members_kl03_it60:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
-    params: {judge: state, kl_coef: 0.3, iterations: 60}
+    params: {judge: state, iterations: 60, ppo: {kl_coef: 0.3}}
   oracle_kl03:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, kl_coef: 0.3}
+    params: {dynamics: simulator, ppo: {kl_coef: 0.3}}
   oracle_kl03_it60:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, kl_coef: 0.3, iterations: 60}
+    params: {dynamics: simulator, iterations: 60, ppo: {kl_coef: 0.3}}
   evaluate_iterations:
     kind: evaluate
     inputs:
@@ -171,11 +171,11 @@ stages:
   members_kl01:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
-    params: {judge: state, kl_coef: 0.1}
+    params: {judge: state, ppo: {kl_coef: 0.1}}
   oracle_kl01:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, kl_coef: 0.1}
+    params: {dynamics: simulator, ppo: {kl_coef: 0.1}}
   evaluate_kl01:
     kind: evaluate
     inputs:
@@ -190,7 +190,7 @@ stages:
   members_kl0_it60:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward_members.model, data: collect.data}
-    params: {judge: state, kl_coef: 0.0, iterations: 60}
+    params: {judge: state, iterations: 60, ppo: {kl_coef: 0.0}}
   evaluate_kl0_it60:
     kind: evaluate
     inputs:

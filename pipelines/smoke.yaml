@@ -49,13 +49,13 @@ stages:
   refine:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {iterations: 2, starts: 4, horizon: 3, minibatch: 8, checkpoint_every: 1, keep_rollouts_every: 1, progress_reward: 1.0}
+    params: {iterations: 2, starts: 4, horizon: 3, checkpoint_every: 1, keep_rollouts_every: 1, progress_reward: 1.0, ppo: {minibatch: 8}}
   # The same protocol in the ground-truth simulator, replaying collect's expert episodes to
   # their keyframes (an oracle).
   oracle:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
-    params: {dynamics: simulator, start_policies: [expert], iterations: 2, starts: 4, horizon: 3, minibatch: 8, keep_rollouts_every: 1, progress_reward: 1.0}
+    params: {dynamics: simulator, start_policies: [expert], iterations: 2, starts: 4, horizon: 3, keep_rollouts_every: 1, progress_reward: 1.0, ppo: {minibatch: 8}}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}

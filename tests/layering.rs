@@ -1,6 +1,6 @@
 //! The dependency rules ARCHITECTURE.md states, checked on the source: a stage kind's file
 //! uses libraries, the `Stage` trait and the shared `stages` helpers (`mod.rs`, `artifacts`,
-//! `ppo_defaults`), never another kind's file; the orchestrator and the store know nothing of
+//! `ppo_params`), never another kind's file; the orchestrator and the store know nothing of
 //! models, learners, the simulator, the stage kinds or the viewer.
 
 use std::path::{Path, PathBuf};
@@ -60,7 +60,7 @@ fn stage_modules_used(text: &str) -> Vec<String> {
 #[test]
 fn no_stage_kind_file_uses_another() {
     let dir = src().join("stages");
-    let shared = ["artifacts", "ppo_defaults"];
+    let shared = ["artifacts", "ppo_params"];
     let kinds: Vec<String> = sources(&dir)
         .iter()
         .filter_map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))

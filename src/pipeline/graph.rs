@@ -188,24 +188,31 @@ fn merge_defaults(
     defaults: Option<&Located<Node>>,
     params: Option<&Located<Node>>,
 ) -> Located<Node> {
-    let mut merged = defaults
+    let merged = defaults
         .cloned()
         .unwrap_or_else(|| Located::new(Node::Map(Default::default()), Pos::UNKNOWN));
     let Some(params) = params else {
         return merged;
     };
-    match (&mut merged.value, &params.value) {
-        (Node::Map(base), Node::Map(own)) => {
-            for (k, v) in own.iter() {
-                match base.0.iter_mut().find(|(bk, _)| bk.value == k.value) {
-                    Some(slot) => *slot = (k.clone(), v.clone()),
-                    None => base.0.push((k.clone(), v.clone())),
+    merge_maps(merged, params)
+}
+
+/// `own` over `base`: keys of both maps merge (maps within maps too, so a stage's
+/// `ppo: {kl_coef: 0}` keeps the defaults' other `ppo` keys); any other value of `own`
+/// replaces `base`'s. The result is placed where `own` is.
+fn merge_maps(mut base: Located<Node>, own: &Located<Node>) -> Located<Node> {
+    match (&mut base.value, &own.value) {
+        (Node::Map(base_map), Node::Map(own_map)) => {
+            for (k, v) in own_map.iter() {
+                match base_map.0.iter_mut().find(|(bk, _)| bk.value == k.value) {
+                    Some(slot) => *slot = (k.clone(), merge_maps(slot.1.clone(), v)),
+                    None => base_map.0.push((k.clone(), v.clone())),
                 }
             }
-            merged.pos = params.pos;
-            merged
+            base.pos = own.pos;
+            base
         }
-        _ => params.clone(),
+        _ => own.clone(),
     }
 }
 
@@ -840,4 +847,29 @@ fn topo_order(edges: &[Vec<(usize, Pos)>]) -> Vec<usize> {
         visit(n, edges, &mut done, &mut order);
     }
     order
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::merge_defaults;
+    use crate::pipeline::spec::parse;
+
+    #[test]
+    fn a_stages_params_merge_into_its_kinds_defaults_map_by_map() {
+        let spec = parse(
+            Path::new("t.yaml"),
+            "name: t\ndefaults:\n  echo: {text: a, ppo: {lr: 1, kl_coef: 2}, list: [1, 2]}\nstages:\n  s:\n    kind: echo\n    params: {ppo: {kl_coef: 0}, list: [3]}\n",
+        )
+        .unwrap();
+        let (_, stage) = &spec.stages.0[0];
+        let merged = merge_defaults(spec.defaults.get("echo"), stage.params.as_ref());
+        assert_eq!(
+            merged.value.to_json(),
+            serde_json::json!({"text": "a", "ppo": {"lr": 1, "kl_coef": 0}, "list": [3]})
+        );
+        // The merged params are placed at the stage's, where an error in them is reported.
+        assert_eq!(merged.pos.line, 7);
+    }
 }

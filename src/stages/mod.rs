@@ -10,7 +10,7 @@ pub mod evaluate;
 pub mod fold;
 pub mod ingest;
 pub mod online_ppo;
-mod ppo_defaults;
+pub mod ppo_params;
 pub mod pretrain_policy;
 pub mod refine;
 pub mod steps;

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::artifacts::{CurveRow, write_curve};
 use super::failed;
+use super::ppo_params::PpoParams;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::policy;
 use crate::rl::ppo::{Learner, UpdateSettings};
@@ -39,25 +40,9 @@ pub struct OnlinePpoParams {
     /// Episodes per PPO iteration.
     #[serde(default = "starts")]
     pub starts: NonZeroUsize,
-    #[serde(default = "super::ppo_defaults::gamma")]
-    pub gamma: f32,
-    #[serde(default = "super::ppo_defaults::lambda")]
-    pub lambda: f32,
-    #[serde(default = "super::ppo_defaults::lr")]
-    pub lr: f64,
-    #[serde(default = "super::ppo_defaults::epochs")]
-    pub epochs: NonZeroUsize,
-    #[serde(default = "super::ppo_defaults::minibatch")]
-    pub minibatch: NonZeroUsize,
-    #[serde(default = "super::ppo_defaults::clip")]
-    pub clip: f32,
-    #[serde(default = "super::ppo_defaults::value_coef")]
-    pub value_coef: f32,
+    /// PPO's update, as `refine`'s (an unset `clip_high` is `clip_low` here).
     #[serde(default)]
-    pub entropy_coef: f32,
-    /// Weight of the KL penalty to the starting policy (as `refine`'s).
-    #[serde(default = "super::ppo_defaults::kl_coef")]
-    pub kl_coef: f32,
+    pub ppo: PpoParams,
     /// Training-split seeds start here (past the data's and fold's).
     #[serde(default = "seed_offset")]
     pub seed_offset: u64,
@@ -66,7 +51,7 @@ pub struct OnlinePpoParams {
 fn image_size() -> u32 {
     32
 }
-/// Small batches made the update too noisy to improve BC at all (see `ppo_defaults::lr`).
+/// Small batches made the update too noisy to improve BC at all (see `ppo_params::lr`).
 fn starts() -> NonZeroUsize {
     super::count(64)
 }
@@ -94,7 +79,7 @@ impl Stage for OnlinePpoStage {
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 
     fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
-        super::positive("lr", p.lr)?;
+        p.ppo.check()?;
         Ok(Ports {
             inputs: if p.episodes.is_some() {
                 vec!["policy".into()]
@@ -146,21 +131,21 @@ impl Stage for OnlinePpoStage {
             let starts = (p.starts.get() as u64).min(budget - env.episodes()) as usize;
             let settings = IterationSettings {
                 algorithm: Algorithm::Ppo {
-                    gamma: p.gamma,
-                    lambda: p.lambda,
+                    gamma: p.ppo.gamma,
+                    lambda: p.ppo.lambda,
                 },
                 starts,
                 horizon: config.max_steps as usize,
                 update: UpdateSettings {
-                    lr: p.lr,
-                    epochs: p.epochs.get(),
-                    minibatch: p.minibatch.get(),
-                    clip_low: p.clip,
-                    clip_high: p.clip,
-                    value_coef: p.value_coef,
-                    entropy_coef: p.entropy_coef,
+                    lr: p.ppo.lr,
+                    epochs: p.ppo.epochs.get(),
+                    minibatch: p.ppo.minibatch.get(),
+                    clip_low: p.ppo.clip_low,
+                    clip_high: p.ppo.clip_high.unwrap_or(p.ppo.clip_low),
+                    value_coef: p.ppo.value_coef,
+                    entropy_coef: p.ppo.entropy_coef,
                     normalize: true,
-                    kl_coef: p.kl_coef,
+                    kl_coef: p.ppo.kl_coef,
                     train_policy: true,
                 },
             };

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use super::artifacts::{CurveRow, write_curve};
 use super::failed;
+use super::ppo_params::PpoParams;
 use crate::data::dataset::Dataset;
 use crate::data::ingest;
 use crate::data::mcap;
@@ -81,29 +82,9 @@ pub struct RefineParams {
     /// Imagined steps per rollout.
     #[serde(default = "horizon")]
     pub horizon: NonZeroUsize,
-    #[serde(default = "super::ppo_defaults::gamma")]
-    pub gamma: f32,
-    #[serde(default = "super::ppo_defaults::lambda")]
-    pub lambda: f32,
-    #[serde(default = "super::ppo_defaults::lr")]
-    pub lr: f64,
-    #[serde(default = "super::ppo_defaults::epochs")]
-    pub epochs: NonZeroUsize,
-    #[serde(default = "super::ppo_defaults::minibatch")]
-    pub minibatch: NonZeroUsize,
-    #[serde(default = "super::ppo_defaults::clip")]
-    pub clip_low: f32,
-    /// Upper ratio clip; unset: 0.2 for PPO, 0.28 for GRPO (World-Gymnast's asymmetric clip).
+    /// PPO's update (GRPO uses its clip, learning rate, epochs, entropy and KL weights).
     #[serde(default)]
-    pub clip_high: Option<f32>,
-    #[serde(default = "super::ppo_defaults::value_coef")]
-    pub value_coef: f32,
-    #[serde(default)]
-    pub entropy_coef: f32,
-    /// Weight of KL(policy || starting policy) in the loss: keeps the refined policy's actions
-    /// where the world model was trained.
-    #[serde(default = "super::ppo_defaults::kl_coef")]
-    pub kl_coef: f32,
+    pub ppo: PpoParams,
     /// The first this many iterations (PPO only) fit the value head to imagined returns and
     /// leave the policy's surrogate out: BC's value head was fitted to real episodes, and it
     /// bootstraps every rollout still running at the horizon. On push it changed nothing
@@ -372,15 +353,15 @@ impl RefineParams {
         let (algorithm, clip_high, value_coef) = match self.algorithm {
             AlgorithmName::Ppo => (
                 Algorithm::Ppo {
-                    gamma: self.gamma,
-                    lambda: self.lambda,
+                    gamma: self.ppo.gamma,
+                    lambda: self.ppo.lambda,
                 },
-                self.clip_high.unwrap_or(0.2),
-                self.value_coef,
+                self.ppo.clip_high.unwrap_or(0.2),
+                self.ppo.value_coef,
             ),
             AlgorithmName::Grpo => (
                 Algorithm::Grpo { group: self.group },
-                self.clip_high.unwrap_or(0.28),
+                self.ppo.clip_high.unwrap_or(0.28),
                 0.0,
             ),
         };
@@ -389,16 +370,16 @@ impl RefineParams {
             starts: self.starts.get(),
             horizon: self.horizon.get(),
             update: UpdateSettings {
-                lr: self.lr,
-                epochs: self.epochs.get(),
-                minibatch: self.minibatch.get(),
-                clip_low: self.clip_low,
+                lr: self.ppo.lr,
+                epochs: self.ppo.epochs.get(),
+                minibatch: self.ppo.minibatch.get(),
+                clip_low: self.ppo.clip_low,
                 clip_high,
                 value_coef,
-                entropy_coef: self.entropy_coef,
+                entropy_coef: self.ppo.entropy_coef,
                 // GRPO's advantages are already normalised within each group.
                 normalize: self.algorithm == AlgorithmName::Ppo,
-                kl_coef: self.kl_coef,
+                kl_coef: self.ppo.kl_coef,
                 train_policy: true,
             },
         }
@@ -540,7 +521,7 @@ impl Stage for RefineStage {
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
-        super::positive("lr", p.lr)?;
+        p.ppo.check()?;
         if !p.progress_reward.is_finite() {
             return Err("progress_reward must be a finite number".into());
         }
