@@ -210,6 +210,56 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
         vec!["gripper_0", "gripper_1", "gripper_2"]
     );
     assert_eq!(episodes[1].frames[4].action, vec![4.0, 8.0, 0.5]);
+    // A message type no library knows, read through the definition the bag carries: its
+    // numbers in definition order, named by path; the header's stamp and the string left out.
+    let out = t.path("arm.parquet");
+    ok(
+        t.dir(),
+        &ingest(
+            "mcap",
+            &["action_topic=/arm_command", "episodes.gap=1.0"],
+            &[],
+            bag.to_str().unwrap(),
+            out.to_str().unwrap(),
+        ),
+    );
+    let (meta, episodes) = read(&out);
+    assert_eq!(
+        meta.action_names,
+        [
+            "target[0]",
+            "target[1]",
+            "target[2]",
+            "gripper",
+            "closed",
+            "offset.x",
+            "offset.y",
+            "offset.z",
+            "extra[0]",
+            "extra[1]"
+        ]
+    );
+    for k in [0, 5, 18] {
+        let kf = k as f32;
+        let closed = (k % 2) as f32;
+        let want = [
+            kf / 10.0,
+            -kf / 10.0,
+            0.5,
+            kf / 4.0,
+            closed,
+            1.0,
+            2.0,
+            3.0,
+            kf,
+            -kf,
+        ];
+        let got = &episodes[1].frames[k].action;
+        assert!(
+            got.len() == want.len() && got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6),
+            "frame {k}: {got:?}"
+        );
+    }
     // Nearest alignment at a lower rate picks every other frame.
     let out = t.path("5hz.parquet");
     let bag = t.path("raw.mcap");

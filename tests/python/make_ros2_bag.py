@@ -8,7 +8,10 @@ to (a camera frame is the first message of the bag).
 Two episodes of 2 s each, 3 s apart: a camera at 10 Hz (12x16; frame k has red = 10 k, green
 = 100 + episode, blue 200) and /joint_states at 50 Hz with position = [t, -t] (t in seconds
 since the bag started) and names j0, j1. Also /cmd_vel (Twist) and /gripper
-(Float32MultiArray, data [k, 2 k, 0.5]) at 10 Hz."""
+(Float32MultiArray, data [k, 2 k, 0.5]) at 10 Hz, and /arm_command at 10 Hz, a message type
+no library knows (`my_robot_msgs/msg/ArmCommand`, its definition in the bag only): header,
+target [k / 10, -k / 10, 0.5], gripper k / 4, closed (k odd), label "go", offset (1, 2, 3),
+extra [k, -k]."""
 import io
 import os
 import sys
@@ -36,6 +39,11 @@ MULTI = (
     f"MultiArrayDimension[] dim\nuint32 data_offset\n{SEP}\nMSG: std_msgs/MultiArrayDimension\n"
     "string label\nuint32 size\nuint32 stride"
 )
+ARM = (
+    "# A robot's own command.\nint8 MODE_POSITION=1\nstd_msgs/Header header\nfloat64[3] target\n"
+    "float32 gripper\nbool closed\nstring label\ngeometry_msgs/Vector3 offset\nint16[] extra\n"
+    f"{SEP}\n{HEADER}\n{SEP}\n{TIME}\n{SEP}\nMSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z"
+)
 H, W = 12, 16
 
 out, kind = sys.argv[1], sys.argv[2]
@@ -55,6 +63,7 @@ def write(f, kind, episodes):
     joints = writer.register_msgdef("sensor_msgs/msg/JointState", JOINTS)
     twist = writer.register_msgdef("geometry_msgs/msg/Twist", TWIST)
     multi = writer.register_msgdef("std_msgs/msg/Float32MultiArray", MULTI)
+    arm = writer.register_msgdef("my_robot_msgs/msg/ArmCommand", ARM)
     for episode in episodes:
         start = episode * 5 * 10**9
         for k in range(20):
@@ -77,6 +86,11 @@ def write(f, kind, episodes):
             writer.write_message("/gripper", multi,
                                  {"layout": {"dim": [{"label": "g", "size": 3, "stride": 3}], "data_offset": 0},
                                   "data": [float(k), 2.0 * k, 0.5]},
+                                 log_time=ns, publish_time=ns)
+            writer.write_message("/arm_command", arm,
+                                 {"header": header(ns), "target": [k / 10, -k / 10, 0.5],
+                                  "gripper": k / 4, "closed": k % 2 == 1, "label": "go",
+                                  "offset": {"x": 1.0, "y": 2.0, "z": 3.0}, "extra": [k, -k]},
                                  log_time=ns, publish_time=ns)
         for k in range(100):
             ns = start + k * 20_000_000 + late

@@ -31,8 +31,10 @@ pub struct Mapping {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub image_topic: Option<String>,
     /// The action topic: `sensor_msgs/msg/JointState`, `geometry_msgs/msg/Twist` or
-    /// `TwistStamped`, `std_msgs/msg/Float32MultiArray` or `Float64MultiArray`, or a JSON
-    /// channel with an `action` array. Required, except for a file `flywheel export --format
+    /// `TwistStamped`, `std_msgs/msg/Float32MultiArray` or `Float64MultiArray`, any other CDR
+    /// message whose channel carries its `ros2msg` definition (as `ros2 bag record` writes:
+    /// its numbers in definition order, named by path, stamps and strings left out), or a
+    /// JSON channel with an `action` array. Required, except for a file `flywheel export --format
     /// mcap` wrote: without it that file is read as it was written ([`export_mapping`]:
     /// its camera, action, state, reward and episode channels, each episode's task and policy).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -117,6 +119,25 @@ struct Channel {
     topic: String,
     schema: String,
     encoding: String,
+    /// The `ros2msg` definition the channel's schema carries, if it does.
+    definition: Option<String>,
+    /// [`Self::definition`], parsed when a message of a type we have no struct for is read.
+    reflected: std::sync::OnceLock<Result<ros2::Reflected, String>>,
+}
+
+impl Channel {
+    /// The channel's message type read through its own definition.
+    fn reflected(&self) -> Option<Result<&ros2::Reflected, MessageError>> {
+        let definition = self.definition.as_ref()?;
+        let parsed = self.reflected.get_or_init(|| {
+            ros2::Reflected::parse(&self.schema, definition).map_err(|e| e.to_string())
+        });
+        Some(
+            parsed
+                .as_ref()
+                .map_err(|e| MessageError::Definition(e.clone())),
+        )
+    }
 }
 
 struct Message {
@@ -257,6 +278,13 @@ fn read_messages(
                 .map(|s| s.name.clone())
                 .unwrap_or_default(),
             encoding: channel.message_encoding.clone(),
+            definition: channel
+                .schema
+                .as_ref()
+                .filter(|s| s.encoding == "ros2msg")
+                .and_then(|s| std::str::from_utf8(&s.data).ok())
+                .map(str::to_owned),
+            reflected: std::sync::OnceLock::new(),
         });
         if !wanted(known) {
             continue;
@@ -282,6 +310,8 @@ enum MessageError {
     Frame(#[from] FrameError),
     #[error("JSON: {0}")]
     Json(#[from] serde_json::Error),
+    #[error("{0}")]
+    Definition(String),
     #[error("JSON message has no `action`, `state` or `data` array")]
     NoArray,
     #[error("a non-number in the array")]
@@ -368,12 +398,21 @@ fn decode_vector(
             });
             Ok((values, names))
         }
+        // A camera is not a vector, though its definition would read as numbers.
+        (_, "cdr")
+            if !IMAGE_SCHEMAS.contains(&channel.schema.as_str())
+                && let Some(reflected) = channel.reflected() =>
+        {
+            let (values, names) = reflected?.numbers(data)?;
+            Ok((narrow(&values), Some(names)))
+        }
         (schema, encoding) => Err(MessageError::Schema {
             schema: schema.to_owned(),
             encoding: encoding.to_owned(),
             kind: "vector",
-            supported: "JointState, Twist, TwistStamped, Float32MultiArray, Float64MultiArray in \
-                        CDR, or JSON with `action`"
+            supported: "JointState, Twist, TwistStamped, Float32MultiArray, Float64MultiArray or \
+                        any message whose channel carries its ros2msg definition, in CDR; or \
+                        JSON with `action`"
                 .to_owned(),
         }),
     }
