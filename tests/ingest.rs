@@ -192,19 +192,24 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
         "without metadata.yaml: every *.mcap by name"
     );
     // A Float32MultiArray action topic.
-    let out = t.path("multi.parquet");
     let bag = t.path("raw.mcap");
-    ok(
-        t.dir(),
-        &ingest(
-            "mcap",
-            &["action_topic=/gripper", "episodes.gap=1.0"],
-            &[],
-            bag.to_str().unwrap(),
-            out.to_str().unwrap(),
-        ),
-    );
-    let (meta, episodes) = read(&out);
+    // The raw bag with `topic` as the action, its episodes split at the gap.
+    let action_from = |topic: &str| {
+        let out = t.path(&format!("{}.parquet", topic.trim_start_matches('/')));
+        let action = format!("action_topic={topic}");
+        ok(
+            t.dir(),
+            &ingest(
+                "mcap",
+                &[action.as_str(), "episodes.gap=1.0"],
+                &[],
+                bag.to_str().unwrap(),
+                out.to_str().unwrap(),
+            ),
+        );
+        read(&out)
+    };
+    let (meta, episodes) = action_from("/gripper");
     assert_eq!(
         meta.action_names,
         vec!["gripper_0", "gripper_1", "gripper_2"]
@@ -212,18 +217,7 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
     assert_eq!(episodes[1].frames[4].action, vec![4.0, 8.0, 0.5]);
     // A message type no library knows, read through the definition the bag carries: its
     // numbers in definition order, named by path; the header's stamp and the string left out.
-    let out = t.path("arm.parquet");
-    ok(
-        t.dir(),
-        &ingest(
-            "mcap",
-            &["action_topic=/arm_command", "episodes.gap=1.0"],
-            &[],
-            bag.to_str().unwrap(),
-            out.to_str().unwrap(),
-        ),
-    );
-    let (meta, episodes) = read(&out);
+    let (meta, episodes) = action_from("/arm_command");
     assert_eq!(
         meta.action_names,
         [
@@ -262,7 +256,6 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
     }
     // Nearest alignment at a lower rate picks every other frame.
     let out = t.path("5hz.parquet");
-    let bag = t.path("raw.mcap");
     ok(
         t.dir(),
         &ingest(

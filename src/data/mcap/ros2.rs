@@ -344,18 +344,23 @@ pub fn joint_state_msgdef() -> String {
 mod tests {
     use super::*;
 
-    #[test]
-    fn cdr_round_trip_with_header_and_alignment() {
-        let state = JointState {
+    /// A joint state with a header, names and `velocity`.
+    fn joint_state(velocity: Vec<f64>) -> JointState {
+        JointState {
             header: Header {
                 stamp: Time { sec: 3, nanosec: 7 },
                 frame_id: "base".into(),
             },
             name: vec!["j0".into(), "j1".into()],
             position: vec![0.5, -1.25],
-            velocity: vec![],
+            velocity,
             effort: vec![],
-        };
+        }
+    }
+
+    #[test]
+    fn cdr_round_trip_with_header_and_alignment() {
+        let state = joint_state(vec![]);
         let bytes = encode(&state).unwrap();
         assert_eq!(&bytes[..4], &[0, 1, 0, 0]);
         let back: JointState = decode(&bytes).unwrap();
@@ -368,17 +373,7 @@ mod tests {
 
     #[test]
     fn a_message_read_through_its_definition_gives_its_numbers_in_order() {
-        let state = JointState {
-            header: Header {
-                stamp: Time { sec: 3, nanosec: 7 },
-                frame_id: "base".into(),
-            },
-            name: vec!["j0".into(), "j1".into()],
-            position: vec![0.5, -1.25],
-            velocity: vec![2.0],
-            effort: vec![],
-        };
-        let bytes = encode(&state).unwrap();
+        let bytes = encode(&joint_state(vec![2.0])).unwrap();
         let reflected =
             Reflected::parse("sensor_msgs/msg/JointState", &joint_state_msgdef()).unwrap();
         let (values, names) = reflected.numbers(&bytes).unwrap();
