@@ -489,6 +489,67 @@ fn lerobot_video_features_decode_through_ffmpeg() {
     assert!(!out.exists());
 }
 
+/// The real `lerobot` package (0.4.x; with torch, too heavy for the tests' own environment)
+/// loads our LeRobot export offline, as it loads a dataset it wrote: the task string, a frame's
+/// pixels and action, the normaliser's statistics. `FLYWHEEL_LEROBOT_PYTHON=VENV/bin/python3
+/// cargo test --release --test ingest -- --ignored lerobot_itself` with a venv that has
+/// `pip install lerobot`.
+#[test]
+#[ignore = "needs the lerobot package (and torch): FLYWHEEL_LEROBOT_PYTHON=VENV/bin/python3"]
+fn lerobot_itself_loads_an_export() {
+    let interpreter = std::env::var_os("FLYWHEEL_LEROBOT_PYTHON")
+        .expect("FLYWHEEL_LEROBOT_PYTHON names a python3 with the lerobot package");
+    let t = Temp::new();
+    let source = t.path("source");
+    python("make_lerobot.py", &[source.to_str().unwrap(), "v3.0"]);
+    let table = t.path("data.parquet");
+    let table_arg = table.to_str().unwrap();
+    ok(
+        t.dir(),
+        &ingest("lerobot", &[], &[], source.to_str().unwrap(), table_arg),
+    );
+    let (_, episodes) = read(&table);
+    let exported = t.path("exported");
+    ok(
+        t.dir(),
+        &[
+            "export",
+            table_arg,
+            "--format",
+            "lerobot",
+            "--out",
+            exported.to_str().unwrap(),
+        ],
+    );
+    // Episode 1's third frame, by its index over the whole dataset.
+    let (episode, frame) = (&episodes[1], 2);
+    let index = episodes[0].frames.len() + frame;
+    let (red, green) = red_green(episode, frame);
+    let mut args = vec![
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/python/check_lerobot_load.py")
+            .display()
+            .to_string(),
+        exported.display().to_string(),
+        episodes.len().to_string(),
+        index.to_string(),
+        episode.task.clone(),
+        red.to_string(),
+        green.to_string(),
+    ];
+    args.extend(episode.frames[frame].action.iter().map(|a| a.to_string()));
+    let out = Command::new(interpreter)
+        .args(&args)
+        .output()
+        .expect("the lerobot python runs");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 #[test]
 fn exports_open_in_independent_readers_and_read_back_unchanged() {
     let t = Temp::new();
