@@ -217,6 +217,26 @@ fn ros2_bags_are_aligned_to_a_fixed_rate_and_split_into_episodes() {
     assert_eq!(episodes[1].frames[4].action, vec![4.0, 8.0, 0.5]);
     // A message type no library knows, read through the definition the bag carries: its
     // numbers in definition order, named by path; the header's stamp and the string left out.
+    // Without `episodes.gap` the two episodes read as one, across the 3 s pause: a warning
+    // says so; split at the gap, none.
+    let warned = |maps: &[&str]| {
+        let out = t.path(&format!("maps_{}.parquet", maps.len()));
+        let result = flywheel(
+            t.dir(),
+            &ingest(
+                "mcap",
+                maps,
+                &[],
+                bag.to_str().unwrap(),
+                out.to_str().unwrap(),
+            ),
+        );
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert!(result.status.success(), "{stderr}");
+        stderr.contains("3.1 s pause in the camera stream")
+    };
+    assert!(warned(&["action_topic=/joint_states"]));
+    assert!(!warned(&["action_topic=/joint_states", "episodes.gap=1.0"]));
     let (meta, episodes) = action_from("/arm_command");
     assert_eq!(
         meta.action_names,

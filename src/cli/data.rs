@@ -100,6 +100,9 @@ pub fn ingest(
     let mut parts = Vec::new();
     for path in sources {
         let dataset = ingest::read(&source, path, &options).map_err(|e| Usage(e.to_string()))?;
+        if let Some(warning) = dataset.alignment.and_then(|a| a.gap_warning()) {
+            eprintln!("warning: {}: {warning}", path.display());
+        }
         parts.push((path.display().to_string(), dataset));
     }
     let merged = ingest::merge(parts).map_err(|e| Usage(e.to_string()))?;

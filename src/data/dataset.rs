@@ -25,6 +25,10 @@ pub struct Alignment {
     pub frames: usize,
     pub dropped: usize,
     pub duplicated: usize,
+    /// The longest time between two camera frames inside one episode, in ns.
+    pub widest_gap_ns: u64,
+    /// The grid's period, in ns (the longest, over merged sources).
+    pub period_ns: u64,
 }
 
 impl Alignment {
@@ -47,7 +51,24 @@ impl Alignment {
             frames: self.frames + other.frames,
             dropped: self.dropped + other.dropped,
             duplicated: self.duplicated + other.duplicated,
+            widest_gap_ns: self.widest_gap_ns.max(other.widest_gap_ns),
+            period_ns: self.period_ns.max(other.period_ns),
         }
+    }
+
+    /// A warning when an episode spans a pause in the camera stream longer than a second and
+    /// ten of the grid's periods: likely two episodes read as one (`episodes.gap` splits them),
+    /// their ticks across the pause holding or repeating one frame.
+    pub fn gap_warning(&self) -> Option<String> {
+        let limit = (10 * self.period_ns).max(1_000_000_000);
+        (self.widest_gap_ns > limit).then(|| {
+            format!(
+                "an episode spans a {:.1} s pause in the camera stream (the grid ticks every \
+                 {:.3} s): if it holds two episodes, `--map episodes.gap=SECONDS` splits them",
+                self.widest_gap_ns as f64 / 1e9,
+                self.period_ns as f64 / 1e9
+            )
+        })
     }
 }
 

@@ -82,6 +82,9 @@ impl Stage for IngestStage {
                 dataset.meta.image_width,
                 dataset.meta.action_names.len()
             ));
+            if let Some(warning) = dataset.alignment.and_then(|a| a.gap_warning()) {
+                ctx.log(format!("warning: {name}: {warning}"));
+            }
             parts.push((name.clone(), dataset));
             ctx.progress().inc(1);
         }

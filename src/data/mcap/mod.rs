@@ -598,9 +598,17 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     };
     let mut episodes = Vec::new();
     let mut sizes = Vec::new();
-    let mut alignment = Alignment::default();
+    let mut alignment = Alignment {
+        period_ns: period,
+        ..Alignment::default()
+    };
     for (k, &start) in starts.iter().enumerate() {
         let end = starts.get(k + 1).copied().unwrap_or(u64::MAX);
+        let times = &streams.image_times;
+        let inside =
+            &times[times.partition_point(|&t| t < start)..times.partition_point(|&t| t < end)];
+        let widest = inside.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0);
+        alignment.widest_gap_ns = alignment.widest_gap_ns.max(widest);
         let segment = Segment {
             index: k,
             start,
