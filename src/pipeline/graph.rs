@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use super::spec::{
     self, ExecutorKind, Located, Node, Override, Pos, Resources, SpecError, SpecFile, StageSpec,
 };
-use super::stage::{Prepared, Registry};
+use super::stage::{Prepared, Registry, StageKind};
 use crate::store::RESERVED;
 
 /// Where an input comes from.
@@ -175,6 +175,8 @@ struct Template<'a> {
     kind_version: u32,
     kind: String,
     prepared: Prepared,
+    /// Rounds whose copy has params of its own (`rounds.params`), prepared with them.
+    round_prepared: HashMap<u32, Prepared>,
     placement: Placement,
 }
 
@@ -234,18 +236,21 @@ fn resolve(file: &Path, spec: &SpecFile, registry: &Registry) -> Result<Pipeline
         ));
     }
     // 1. Each stage on its own: name, kind, typed parameters, wired inputs.
-    let templates = spec
+    let mut templates = spec
         .stages
         .iter()
         .map(|(name, stage)| template(file, spec, registry, name, stage))
         .collect::<Result<Vec<_>, _>>()?;
-    let by_name: HashMap<&str, usize> = templates
+    // Templates are in the file's order.
+    let by_name: HashMap<&str, usize> = spec
+        .stages
         .iter()
         .enumerate()
-        .map(|(i, t)| (t.name.value.as_str(), i))
+        .map(|(i, (name, _))| (name.value.as_str(), i))
         .collect();
     // 2. Rounds.
     let rounds = Rounds::new(file, spec, &templates, &by_name)?;
+    prepare_rounds(file, spec, registry, &mut templates, &by_name, &rounds)?;
     // 3. Template-level edges, checked for dangling references and cycles.
     check_edges(file, &templates, &by_name, &rounds)?;
     // 4. Unroll.
@@ -320,22 +325,7 @@ fn template<'a>(
         ));
     };
     let params = merge_defaults(spec.defaults.get(&stage.kind.value), stage.params.as_ref());
-    let prepared = kind.prepare(params.value.to_json()).map_err(|e| {
-        let (pos, at) = match &e.path {
-            Some(path) if path.iter().next().is_some() => (
-                Node::locate(&params, path).max_known(stage.kind.pos),
-                format!(" at `{path}`"),
-            ),
-            _ => (params.pos.max_known(stage.kind.pos), String::new()),
-        };
-        err(
-            pos,
-            format!(
-                "stage `{}` (kind `{}`): bad params{at}: {}",
-                name.value, stage.kind.value, e.message
-            ),
-        )
-    })?;
+    let prepared = prepare(file, kind, &name.value, stage, &params)?;
     let ports = &prepared.ports;
     for required in &ports.inputs {
         if stage.inputs.get(required).is_none() {
@@ -376,8 +366,92 @@ fn template<'a>(
         kind_version: kind.version(),
         kind: stage.kind.value.clone(),
         prepared,
+        round_prepared: HashMap::new(),
         placement: placement(file, spec, stage)?,
     })
+}
+
+/// A stage's params typed by its kind; an error names the stage and points at the value.
+fn prepare(
+    file: &Path,
+    kind: &dyn StageKind,
+    name: &str,
+    stage: &StageSpec,
+    params: &Located<Node>,
+) -> Result<Prepared, SpecError> {
+    kind.prepare(params.value.to_json()).map_err(|e| {
+        let (pos, at) = match &e.path {
+            Some(path) if path.iter().next().is_some() => (
+                Node::locate(params, path).max_known(stage.kind.pos),
+                format!(" at `{path}`"),
+            ),
+            _ => (params.pos.max_known(stage.kind.pos), String::new()),
+        };
+        SpecError::new(
+            file,
+            pos,
+            format!(
+                "stage `{name}` (kind `{}`): bad params{at}: {}",
+                stage.kind.value, e.message
+            ),
+        )
+    })
+}
+
+/// `rounds.params`: each `STAGE@K` of a repeated stage's round that runs, prepared with its
+/// own params over the stage's; the ports must be the stage's (a round is the same stage).
+fn prepare_rounds(
+    file: &Path,
+    spec: &SpecFile,
+    registry: &Registry,
+    templates: &mut [Template],
+    by_name: &HashMap<&str, usize>,
+    rounds: &Rounds,
+) -> Result<(), SpecError> {
+    let Some(r) = spec.rounds.as_ref() else {
+        return Ok(());
+    };
+    for (key, own) in r.params.iter() {
+        let err = |msg: String| SpecError::new(file, key.pos, format!("rounds.params: {msg}"));
+        let parsed = key
+            .value
+            .split_once('@')
+            .and_then(|(stage, k)| Some((by_name.get(stage).copied()?, k.parse::<u32>().ok()?)));
+        let Some((i, k)) = parsed else {
+            return Err(err(format!(
+                "`{}` is not STAGE@K with STAGE a stage of this file",
+                key.value
+            )));
+        };
+        if !rounds.in_group.contains(&i) || !rounds.runs(i, k) {
+            return Err(err(format!(
+                "`{}`: no such round of a repeated stage (rounds 1 to {}{})",
+                key.value,
+                rounds.count,
+                if rounds.skip_last.contains(&i) {
+                    ", the last one skipped"
+                } else {
+                    ""
+                }
+            )));
+        }
+        let t = &templates[i];
+        let kind = registry
+            .get(&t.kind)
+            .expect("a template's kind is registered");
+        let base = merge_defaults(spec.defaults.get(&t.kind), t.spec.params.as_ref());
+        let params = merge_maps(base, own);
+        let prepared = prepare(file, kind, &key.value, t.spec, &params)?;
+        let (a, b) = (&prepared.ports, &t.prepared.ports);
+        if a.inputs != b.inputs || a.optional != b.optional || a.outputs != b.outputs {
+            return Err(err(format!(
+                "`{}`: these params change the stage's inputs or outputs",
+                key.value
+            )));
+        }
+        templates[i].round_prepared.insert(k, prepared);
+    }
+    Ok(())
 }
 
 /// A stage's executor and resources: its own, over its kind's in `executor.resources`, over
@@ -748,7 +822,10 @@ fn unroll(
                 kind_version: t.kind_version,
                 seed: t.spec.seed.unwrap_or(spec.seed),
                 inputs,
-                prepared: t.prepared.clone(),
+                prepared: round
+                    .and_then(|k| t.round_prepared.get(&k))
+                    .unwrap_or(&t.prepared)
+                    .clone(),
                 placement: t.placement.clone(),
             }
         })
@@ -871,5 +948,46 @@ mod tests {
         );
         // The merged params are placed at the stage's, where an error in them is reported.
         assert_eq!(merged.pos.line, 7);
+    }
+
+    const ROUNDS: &str = "name: t\ndefaults:\n  echo: {repeat: 2}\nstages:\n  s:\n    kind: echo\n    params: {text: base}\n  u:\n    kind: echo\n    params: {text: once}\nrounds:\n  count: 3\n  stages: [s]\n  params:\n";
+
+    /// The unrolled params of each node of `ROUNDS` with `params` under `rounds.params`.
+    fn rounds_with(
+        params: &str,
+        overrides: &[&str],
+    ) -> Result<Vec<(String, serde_json::Value)>, String> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.yaml");
+        std::fs::write(&path, format!("{ROUNDS}{params}")).unwrap();
+        let overrides: Vec<_> = overrides.iter().map(|o| o.parse().unwrap()).collect();
+        let pipeline = super::Pipeline::load(&path, &overrides, &crate::stages::builtin())
+            .map_err(|e| e.to_string())?;
+        Ok(pipeline
+            .nodes
+            .into_iter()
+            .map(|n| (n.name, n.prepared.params))
+            .collect())
+    }
+
+    #[test]
+    fn one_rounds_copy_of_a_stage_takes_params_of_its_own() {
+        let nodes = rounds_with("    s@1: {text: loose}\n", &["s@3.params.repeat=5"]).unwrap();
+        let of = |name: &str| nodes.iter().find(|(n, _)| n == name).unwrap().1.clone();
+        assert_eq!(of("s@1"), serde_json::json!({"text": "loose", "repeat": 2}));
+        assert_eq!(of("s@2"), serde_json::json!({"text": "base", "repeat": 2}));
+        assert_eq!(of("s@3"), serde_json::json!({"text": "base", "repeat": 5}));
+        for (params, wanted) in [
+            ("    x@1: {text: x}\n", "`x@1` is not STAGE@K"),
+            ("    u@1: {text: x}\n", "`u@1`: no such round"),
+            ("    s@4: {text: x}\n", "`s@4`: no such round"),
+            (
+                "    s@2: {text: 3.5}\n",
+                "stage `s@2` (kind `echo`): bad params at `text`",
+            ),
+        ] {
+            let e = rounds_with(params, &[]).unwrap_err();
+            assert!(e.contains(wanted) && e.contains("t.yaml:"), "{e}");
+        }
     }
 }

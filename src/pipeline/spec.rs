@@ -444,6 +444,11 @@ pub struct RoundsSpec {
     /// round.
     #[serde(default)]
     pub skip_in_last: Vec<Located<String>>,
+    /// Params of one round's copy of a stage, over the stage's own (`refine@1: {ppo:
+    /// {kl_coef: 0.1}}`: round 1 anchors more loosely than the rounds after it); maps merge
+    /// key by key, as a stage's params merge into its kind's defaults.
+    #[serde(default)]
+    pub params: OrderedMap<Located<Node>>,
 }
 
 /// An error in a pipeline file, with its position when known.
@@ -575,6 +580,28 @@ pub fn apply_overrides(
                 Node::UInt(n) => spec.seed = n,
                 _ => return Err(bad("seed must be a non-negative integer".into())),
             },
+            [stage, "params", path @ ..] if !path.is_empty() && stage.contains('@') => {
+                // One round's copy: its params in `rounds.params`, checked with the rounds.
+                let Some(rounds) = spec.rounds.as_mut() else {
+                    return Err(bad(format!(
+                        "`{stage}` names a round, and there are no rounds"
+                    )));
+                };
+                let slot = match rounds.params.0.iter().position(|(k, _)| k.value == *stage) {
+                    Some(i) => i,
+                    None => {
+                        let name = Located::new((*stage).to_owned(), Pos::UNKNOWN);
+                        let empty = Located::new(Node::Null, Pos::UNKNOWN);
+                        rounds.params.0.push((name, empty));
+                        rounds.params.0.len() - 1
+                    }
+                };
+                rounds.params.0[slot]
+                    .1
+                    .value
+                    .set_path(path, value)
+                    .map_err(bad)?;
+            }
             [stage, "params", path @ ..] if !path.is_empty() => {
                 let Some((_, s)) = spec.stages.0.iter_mut().find(|(k, _)| k.value == *stage) else {
                     return Err(bad(format!("no stage named `{stage}`")));
