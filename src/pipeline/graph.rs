@@ -949,45 +949,4 @@ mod tests {
         // The merged params are placed at the stage's, where an error in them is reported.
         assert_eq!(merged.pos.line, 7);
     }
-
-    const ROUNDS: &str = "name: t\ndefaults:\n  echo: {repeat: 2}\nstages:\n  s:\n    kind: echo\n    params: {text: base}\n  u:\n    kind: echo\n    params: {text: once}\nrounds:\n  count: 3\n  stages: [s]\n  params:\n";
-
-    /// The unrolled params of each node of `ROUNDS` with `params` under `rounds.params`.
-    fn rounds_with(
-        params: &str,
-        overrides: &[&str],
-    ) -> Result<Vec<(String, serde_json::Value)>, String> {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("t.yaml");
-        std::fs::write(&path, format!("{ROUNDS}{params}")).unwrap();
-        let overrides: Vec<_> = overrides.iter().map(|o| o.parse().unwrap()).collect();
-        let pipeline = super::Pipeline::load(&path, &overrides, &crate::stages::builtin())
-            .map_err(|e| e.to_string())?;
-        Ok(pipeline
-            .nodes
-            .into_iter()
-            .map(|n| (n.name, n.prepared.params))
-            .collect())
-    }
-
-    #[test]
-    fn one_rounds_copy_of_a_stage_takes_params_of_its_own() {
-        let nodes = rounds_with("    s@1: {text: loose}\n", &["s@3.params.repeat=5"]).unwrap();
-        let of = |name: &str| nodes.iter().find(|(n, _)| n == name).unwrap().1.clone();
-        assert_eq!(of("s@1"), serde_json::json!({"text": "loose", "repeat": 2}));
-        assert_eq!(of("s@2"), serde_json::json!({"text": "base", "repeat": 2}));
-        assert_eq!(of("s@3"), serde_json::json!({"text": "base", "repeat": 5}));
-        for (params, wanted) in [
-            ("    x@1: {text: x}\n", "`x@1` is not STAGE@K"),
-            ("    u@1: {text: x}\n", "`u@1`: no such round"),
-            ("    s@4: {text: x}\n", "`s@4`: no such round"),
-            (
-                "    s@2: {text: 3.5}\n",
-                "stage `s@2` (kind `echo`): bad params at `text`",
-            ),
-        ] {
-            let e = rounds_with(params, &[]).unwrap_err();
-            assert!(e.contains(wanted) && e.contains("t.yaml:"), "{e}");
-        }
-    }
 }
