@@ -7,8 +7,8 @@ use std::collections::{BTreeMap, HashMap};
 
 use re_ros_msg::MessageSchema;
 use re_ros_msg::deserialize::primitive_array::PrimitiveArray;
-use re_ros_msg::deserialize::{MapResolver, TypeResolver, Value, decode_message};
-use re_ros_msg::message_spec::{MessageSpecification, Type};
+use re_ros_msg::deserialize::{TypeResolver, Value, decode_message};
+use re_ros_msg::message_spec::{ComplexType, MessageSpecification, Type, message_package};
 use serde::{Deserialize, Serialize};
 
 /// `builtin_interfaces/msg/Time`.
@@ -161,14 +161,6 @@ impl Reflected {
         Ok(Reflected { schema, types })
     }
 
-    fn resolver(&self) -> MapResolver<'_> {
-        MapResolver::new(
-            self.types
-                .iter()
-                .map(|(name, &i)| (name.clone(), &self.schema.dependencies[i])),
-        )
-    }
-
     /// The message's numbers in definition order, each with its path (`gripper`,
     /// `target[2]`, `offset.x`): booleans as 0 or 1; strings, and stamps (fields of type
     /// `std_msgs/Header` or `builtin_interfaces/*`, which say when, not what) left out.
@@ -176,32 +168,50 @@ impl Reflected {
         let Some(([a, b, _, _], payload)) = bytes.split_first_chunk::<4>() else {
             return Err(CdrError::Short(bytes.len()));
         };
-        let resolver = self.resolver();
         let spec = &self.schema.spec;
         let value = match [*a, *b] {
             [0x00, 0x01] => decode_message(
                 &mut re_cdr::CdrReader::<re_cdr::LittleEndian>::new(payload),
                 spec,
-                &resolver,
+                self,
             )?,
             [0x00, 0x00] => decode_message(
                 &mut re_cdr::CdrReader::<re_cdr::BigEndian>::new(payload),
                 spec,
-                &resolver,
+                self,
             )?,
             _ => return Err(CdrError::Representation(*a, *b)),
         };
         let mut out = (Vec::new(), Vec::new());
         if let Value::Message(fields) = &value {
-            flatten(&resolver, spec, fields, "", &mut out)?;
+            flatten(self, spec, fields, "", &mut out)?;
         }
         Ok(out)
     }
 }
 
+/// The used types by name, looked up as `re_ros_msg`'s `MapResolver` does (a relative name in
+/// its scope's package), without building that map again for every message.
+impl TypeResolver for Reflected {
+    fn resolve(
+        &self,
+        scope: &MessageSpecification,
+        ty: &ComplexType,
+    ) -> Option<&MessageSpecification> {
+        let name = match ty {
+            ComplexType::Absolute { package, name } => format!("{package}/{name}"),
+            ComplexType::Relative { name } => match message_package(&scope.name) {
+                Some(package) => format!("{package}/{name}"),
+                None => name.clone(),
+            },
+        };
+        self.types.get(&name).map(|&i| &self.schema.dependencies[i])
+    }
+}
+
 /// Appends the numbers of a decoded message of type `spec` to `out`, fields in `spec`'s order.
 fn flatten(
-    resolver: &MapResolver<'_>,
+    resolver: &Reflected,
     spec: &MessageSpecification,
     fields: &BTreeMap<String, Value>,
     prefix: &str,
@@ -218,7 +228,7 @@ fn flatten(
 }
 
 fn flatten_value(
-    resolver: &MapResolver<'_>,
+    resolver: &Reflected,
     scope: &MessageSpecification,
     ty: &Type,
     value: &Value,
