@@ -966,6 +966,14 @@ fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
             "refine.params.real_rollouts=true",
             "judge: model scores imagined ones in its progress head's units",
         ),
+        (
+            "refine.params.halt={members: 2, disagreement: 0.5}",
+            "halt compares the goal distance the state judge reads",
+        ),
+        (
+            "refine.params.halt={members: 1, disagreement: 0.5}",
+            "halt.members counts the world models",
+        ),
     ] {
         let out = p.run(&[
             "run",
@@ -983,6 +991,65 @@ fn refine_settings_that_cannot_apply_are_refused_before_anything_runs() {
         !store.join("collect").exists(),
         "a refused run computed something"
     );
+}
+
+/// A toy ensemble (two world models trained apart) and a state judge, with refine halting at
+/// the members' disagreement `{disagreement}`.
+const HALT_PIPELINE: &str = r#"
+name: halt
+seed: 3
+defaults:
+  collect: {task: push_disc, image_size: 16}
+  train_world_model: {steps: 6, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2}
+stages:
+  collect:
+    kind: collect
+    params: {behaviours: [{policy: expert, episodes: 4}, {policy: random, episodes: 2}]}
+  heldout:
+    kind: collect
+    params: {split: validation, behaviours: [{policy: expert, episodes: 2}]}
+  world_model:
+    kind: train_world_model
+    inputs: {data: collect.data}
+  world_model_b:
+    kind: train_world_model
+    seed: 4
+    inputs: {data: collect.data}
+  reward:
+    kind: train_reward
+    inputs: {data: collect.data, heldout: heldout.data, world_model: world_model.model}
+    params: {steps: 6, channels: 8, batch_size: 8, progress: true, state: true}
+  bc:
+    kind: pretrain_policy
+    inputs: {data: collect.data}
+    params: {steps: 4, batch_size: 8, channels: 4, hidden: 16}
+  refine:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_b.model, reward: reward.model, data: collect.data}
+    params: {judge: state, iterations: 1, starts: 4, horizon: 4, keyframes: false, ppo: {minibatch: 8}, halt: {members: 2, disagreement: DISAGREEMENT}}
+"#;
+
+#[test]
+fn the_ensembles_disagreement_halts_imagined_rollouts() {
+    let p = Project::new();
+    let halted = |disagreement: &str| -> (f64, f64) {
+        let file = p.write(
+            "halt.yaml",
+            &HALT_PIPELINE.replace("DISAGREEMENT", disagreement),
+        );
+        p.ok(&["run", file.to_str().unwrap()]);
+        let curve = p.artifact_of("refine").join("curves/learning.parquet");
+        let rows = flywheel::data::scalars::read_columns(&curve).unwrap();
+        let column = |name: &str| rows.iter().find(|(n, _)| n == name).unwrap().1[0];
+        (column("halted_rate"), column("mean_length"))
+    };
+    // Two toy models trained apart soon disagree by more than a millionth of the success
+    // distance: every rollout halts, early. Asked to disagree by a million times it, none does.
+    let (rate, halted_length) = halted("1.0e-6");
+    assert_eq!(rate, 1.0);
+    let (rate, length) = halted("1.0e6");
+    assert_eq!(rate, 0.0);
+    assert!(halted_length < length, "{halted_length} against {length}");
 }
 
 #[test]

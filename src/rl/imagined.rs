@@ -129,6 +129,24 @@ pub struct Models<'a> {
     /// A dense progress reward from the reward model's progress head: `weight` times the
     /// change of the predicted potential each step, added to the reward mode's.
     pub progress: Option<ProgressReward>,
+    /// MOReL's halt on a world-model ensemble's disagreement ([`Halt`]); needs
+    /// [`Judge::State`].
+    pub halt: Option<Halt<'a>>,
+}
+
+/// MOReL's halt: every imagined step is imagined again by the other members of a world-model
+/// ensemble (trained apart, from the same context and action), the state judge reads the
+/// goal distance from each member's frame, and where their spread is above `disagreement`
+/// the step leads to a state the models do not know: the episode ends there, unsolved, with
+/// `-penalty` as that step's reward (no success and no progress for the unknown frame).
+#[derive(Clone, Copy)]
+pub struct Halt<'a> {
+    /// The other members, each with its own spec (their inputs match the driver's).
+    pub members: &'a [(WorldModelSpec, WorldModel)],
+    /// The standard deviation over all members' read goal distances above which a step halts
+    /// (in the task's state units).
+    pub disagreement: f32,
+    pub penalty: f32,
 }
 
 /// What scores imagined frames.
@@ -170,6 +188,8 @@ struct Verdict {
     progress: Option<Vec<f32>>,
     /// Reward to take away per frame (the state judge's disagreement penalty).
     penalty: Option<Vec<f32>>,
+    /// The goal distance read per frame (the state judge); NaN where unreadable.
+    distance: Option<Vec<f32>>,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -194,6 +214,8 @@ struct Slot {
     last_progress: f32,
     /// Consecutive frames judged solved, up to the latest.
     streak: usize,
+    /// The ensemble halted this rollout ([`Halt`]).
+    halted: bool,
     /// Imagined frames (packed RGB u8), actions and rewards, for the record.
     record: Recording,
 }
@@ -218,6 +240,7 @@ impl Models<'_> {
                     success,
                     progress,
                     penalty: None,
+                    distance: None,
                 }
             }
             Judge::Pixels(task) => {
@@ -241,6 +264,7 @@ impl Models<'_> {
                     success,
                     progress,
                     penalty: None,
+                    distance: None,
                 }
             }
             Judge::State {
@@ -263,11 +287,16 @@ impl Models<'_> {
                         .map(|s| task.progress(s).unwrap_or(f32::NAN))
                         .collect()
                 });
+                let distance = states
+                    .iter()
+                    .map(|s| task.goal_distance(s).unwrap_or(f32::NAN))
+                    .collect();
                 Verdict {
                     success,
                     progress,
                     penalty: (penalty != 0.0)
                         .then(|| spread.into_iter().map(|u| penalty * u).collect()),
+                    distance: Some(distance),
                 }
             }
         }
@@ -281,6 +310,18 @@ fn confirmed(streak: &mut usize, called: bool, confirm: usize) -> bool {
     *streak >= confirm.max(1)
 }
 
+/// The standard deviation of the finite values among `values` (0 with fewer than two: one
+/// reading has nothing to disagree with).
+fn spread(values: &[f32]) -> f32 {
+    let finite: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.len() < 2 {
+        return 0.0;
+    }
+    let n = finite.len() as f32;
+    let mean = finite.iter().sum::<f32>() / n;
+    (finite.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n).sqrt()
+}
+
 impl<'a> ImaginedEnv<'a> {
     pub fn new(models: Models<'a>, starts: Vec<Start>, device: Device) -> Result<Self, RlError> {
         if starts.is_empty() {
@@ -292,6 +333,53 @@ impl<'a> ImaginedEnv<'a> {
             slots: Vec::new(),
             device,
         })
+    }
+
+    /// The share of the current batch's rollouts that the ensemble halted; `None` without a
+    /// halt.
+    pub fn halted_share(&self) -> Option<f64> {
+        self.models.halt.as_ref()?;
+        let halted = self.slots.iter().filter(|s| s.halted).count();
+        Some(halted as f64 / self.slots.len().max(1) as f64)
+    }
+
+    /// Per alive slot, the spread of the goal distance read from the driver's frame
+    /// (`driver`) and from each ensemble member's imagination of the same step.
+    fn disagreement(
+        &self,
+        halt: &Halt<'_>,
+        (context, encoded): (&Tensor<4>, &Tensor<2>),
+        firsts: &[&[u8]],
+        driver: &[f32],
+        rng: &mut Pcg64,
+    ) -> Vec<f32> {
+        let m = &self.models;
+        let readings: Vec<Vec<f32>> = halt
+            .members
+            .iter()
+            .map(|(spec, model)| {
+                let frames = model.predict(spec, context.clone(), encoded.clone(), &m.sampler, rng);
+                let host = frames
+                    .clone()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap_or_default();
+                m.judge(frames, &host, firsts)
+                    .distance
+                    .unwrap_or_else(|| vec![f32::NAN; driver.len()])
+            })
+            .collect();
+        (0..driver.len())
+            .map(|j| {
+                let mut values = vec![driver[j]];
+                values.extend(
+                    readings
+                        .iter()
+                        .map(|r| r.get(j).copied().unwrap_or(f32::NAN)),
+                );
+                spread(&values)
+            })
+            .collect()
     }
 
     fn latest(&self) -> Vec<f32> {
@@ -396,6 +484,7 @@ impl VecEnv for ImaginedEnv<'_> {
                     last_prob: 0.0,
                     last_progress: 0.0,
                     streak: 0,
+                    halted: false,
                     record: Recording::starting_at(chw_to_rgb8(&last, s), None),
                 });
             }
@@ -432,9 +521,9 @@ impl VecEnv for ImaginedEnv<'_> {
         let mut truncated = vec![false; n];
         if !alive.is_empty() {
             let (context, encoded, clipped) = self.inputs(&alive, actions);
-            let next = m
-                .world_model
-                .predict(spec, context, encoded, &m.sampler, rng);
+            let next =
+                m.world_model
+                    .predict(spec, context.clone(), encoded.clone(), &m.sampler, rng);
             let firsts: Vec<&[u8]> = alive
                 .iter()
                 .map(|&i| self.slots[i].first.as_slice())
@@ -448,7 +537,16 @@ impl VecEnv for ImaginedEnv<'_> {
                 success: p,
                 progress,
                 penalty,
+                distance,
             } = m.judge(next, &host, &firsts);
+            let halts: Vec<bool> = match (&m.halt, &distance) {
+                (Some(halt), Some(driver)) => self
+                    .disagreement(halt, (&context, &encoded), &firsts, driver, rng)
+                    .into_iter()
+                    .map(|u| u > halt.disagreement)
+                    .collect(),
+                _ => vec![false; alive.len()],
+            };
             let next = host;
             let plane = 3 * s * s;
             for (j, &i) in alive.iter().enumerate() {
@@ -478,8 +576,14 @@ impl VecEnv for ImaginedEnv<'_> {
                     reward[i] -= u;
                 }
                 slot.left = slot.left.saturating_sub(1);
+                let halted = halts.get(j).copied().unwrap_or(false);
+                let solved = solved && !halted;
+                if let (true, Some(halt)) = (halted, &m.halt) {
+                    reward[i] = -halt.penalty;
+                    slot.halted = true;
+                }
                 success[i] = solved;
-                truncated[i] = !solved && slot.left == 0;
+                truncated[i] = !solved && !halted && slot.left == 0;
                 slot.record.push(
                     clipped[j].clone(),
                     reward[i],
@@ -488,7 +592,7 @@ impl VecEnv for ImaginedEnv<'_> {
                 );
                 slot.window.remove(0);
                 slot.window.push(frame);
-                slot.done = solved || truncated[i];
+                slot.done = solved || halted || truncated[i];
             }
         }
         Step {
@@ -503,7 +607,20 @@ impl VecEnv for ImaginedEnv<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::confirmed;
+    use super::{confirmed, spread};
+
+    #[test]
+    fn the_spread_of_readings_ignores_what_could_not_be_read() {
+        assert_eq!(
+            spread(&[0.3]),
+            0.0,
+            "one reading has nothing to disagree with"
+        );
+        assert_eq!(spread(&[0.3, f32::NAN]), 0.0);
+        assert!((spread(&[0.1, 0.3]) - 0.1).abs() < 1e-6);
+        assert!((spread(&[0.1, f32::NAN, 0.3]) - 0.1).abs() < 1e-6);
+        assert_eq!(spread(&[0.2, 0.2, 0.2]), 0.0);
+    }
 
     #[test]
     fn success_needs_the_confirmed_number_of_calls_in_a_row() {

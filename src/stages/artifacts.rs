@@ -97,6 +97,10 @@ pub struct CurveRow {
     /// succeed when replayed in the simulator.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replayed_success_rate: Option<f64>,
+    /// `refine`'s `halt`: the share of the iteration's imagined rollouts the world-model
+    /// ensemble halted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub halted_rate: Option<f64>,
 }
 
 /// A training loss per step as `dir/file` (Parquet columns `step`, `loss`) and
@@ -144,6 +148,9 @@ pub fn write_curve(
             col(&|r| r.replayed_success_rate.unwrap_or(f64::NAN)),
         ));
     }
+    if curve.iter().any(|r| r.halted_rate.is_some()) {
+        columns.push(("halted_rate", col(&|r| r.halted_rate.unwrap_or(f64::NAN))));
+    }
     crate::data::scalars::write_columns(&dir.join("learning.parquet"), &columns)?;
     let series: Vec<(String, Vec<f64>)> = columns[1..]
         .iter()
@@ -171,6 +178,7 @@ impl CurveRow {
             clip_fraction: report.update.clip_fraction,
             kl: report.update.kl,
             replayed_success_rate: None,
+            halted_rate: None,
         }
     }
 }

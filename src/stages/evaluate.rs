@@ -433,6 +433,7 @@ impl Frozen {
             time_limit: Some(p.max_steps.unwrap_or(p.task.default_max_steps()) as usize),
             // Success is what evaluation counts; shaping would not change it.
             progress: None,
+            halt: None,
         }
     }
 }

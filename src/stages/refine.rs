@@ -30,10 +30,11 @@ use crate::data::mcap;
 use crate::data::trajectory::{DatasetMeta, Episode, TrajectoryReader, table_path};
 use crate::model::edm::Sampler;
 use crate::model::reward::{ProgressScale, RewardModel};
+use crate::model::world_model::{WorldModel, WorldModelSpec};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
 use crate::rl::imagined::{
-    ImaginedEnv, Judge, JudgeName, Models, ProgressReward, RewardMode, starts, time_limit,
+    Halt, ImaginedEnv, Judge, JudgeName, Models, ProgressReward, RewardMode, starts, time_limit,
 };
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::rl::ppo::{Learner, UpdateSettings};
@@ -167,6 +168,15 @@ pub struct RefineParams {
     /// acts in the simulator (a real robot has no such replay).
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub audit: bool,
+    /// MOReL's halt on a world-model ensemble (`judge: state`): every imagined step is
+    /// imagined again by the ensemble's other members, inputs `world_model_2` to
+    /// `world_model_N` (world models trained apart on the same data), and an episode whose
+    /// step the members read too differently ends there, unsolved, with a penalty: the policy
+    /// cannot collect success the models do not agree on. The curve's `halted_rate` is the
+    /// share of each iteration's rollouts halted. Measured on push:
+    /// docs/results/ensemble_halt.md.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub halt: Option<HaltParams>,
     #[serde(default = "checkpoint_every")]
     pub checkpoint_every: NonZeroUsize,
     /// Keep the imagined rollouts of every this many iterations (and of the last).
@@ -175,6 +185,58 @@ pub struct RefineParams {
     /// Rollouts per kept iteration shown in Rerun.
     #[serde(default = "preview")]
     pub preview_rollouts: usize,
+}
+
+/// refine's `halt`.
+#[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HaltParams {
+    /// World models in the ensemble, `world_model` included (at least 2).
+    pub members: usize,
+    /// A step halts where the standard deviation of the goal distance read from the
+    /// members' frames exceeds this fraction of the task's success distance.
+    pub disagreement: f32,
+    /// Taken as the halting step's reward (MOReL's kappa).
+    #[serde(default = "one_f32")]
+    pub penalty: f32,
+}
+
+impl HaltParams {
+    /// The extra input ports, `world_model_2` to `world_model_N`.
+    fn inputs(&self) -> Vec<String> {
+        (2..=self.members)
+            .map(|k| format!("world_model_{k}"))
+            .collect()
+    }
+
+    fn check(&self, p: &RefineParams) -> Result<(), String> {
+        if self.members < 2 {
+            return Err(format!(
+                "halt.members counts the world models, `world_model` included: at least 2, not {}",
+                self.members
+            ));
+        }
+        if !(self.disagreement.is_finite() && self.disagreement > 0.0) {
+            return Err(format!(
+                "halt.disagreement is a positive fraction of the task's success distance, not {}",
+                self.disagreement
+            ));
+        }
+        if !(self.penalty.is_finite() && self.penalty >= 0.0) {
+            return Err(format!(
+                "halt.penalty is a finite reward taken away, at least 0, not {}",
+                self.penalty
+            ));
+        }
+        if p.judge != JudgeName::State || p.dynamics != Dynamics::WorldModel {
+            return Err(
+                "halt compares the goal distance the state judge reads from each world model's \
+                 frame: it needs judge: state and the world model's dynamics"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
 }
 
 fn one_f32() -> f32 {
@@ -484,6 +546,14 @@ impl Rollouts<'_> {
             .map_err(|e| failed(format!("{}: {e}", data.display())))
     }
 
+    /// The share of the last iteration's imagined rollouts the ensemble halted (`halt`).
+    fn halted_share(&self) -> Option<f64> {
+        match self {
+            Rollouts::Imagined(env) => env.halted_share(),
+            Rollouts::Simulated(_) => None,
+        }
+    }
+
     /// The share of the last iteration's imagined action sequences that succeed when replayed
     /// open loop in the simulator from the same starts (`audit`).
     fn replayed_rate(
@@ -593,6 +663,9 @@ impl Stage for RefineStage {
                     .into(),
             );
         }
+        if let Some(halt) = &p.halt {
+            halt.check(p)?;
+        }
         let models: Vec<String> = vec!["world_model".into(), "reward".into()];
         let (mut inputs, optional) = match (p.dynamics, p.judge) {
             (Dynamics::WorldModel, JudgeName::Model | JudgeName::State) => (models, vec![]),
@@ -602,6 +675,7 @@ impl Stage for RefineStage {
             (Dynamics::Simulator, _) => (vec![], models),
         };
         inputs.extend(["policy".into(), "data".into()]);
+        inputs.extend(p.halt.iter().flat_map(HaltParams::inputs));
         Ok(Ports {
             inputs,
             optional,
@@ -670,6 +744,7 @@ impl Stage for RefineStage {
                 &mut || progress_bar.inc(1),
             );
             let mut row = CurveRow::from_report(it + 1, &report);
+            row.halted_rate = env.halted_share();
             if p.audit {
                 row.replayed_success_rate =
                     Some(env.replayed_rate(table_meta.image_width, audit_limit, &data)?);
@@ -753,10 +828,12 @@ fn recorded(
 
 /// What imagination runs on, loaded once: the world model and the judge of its frames.
 struct Frozen {
-    spec: crate::model::world_model::WorldModelSpec,
-    world_model: crate::model::world_model::WorldModel,
+    spec: WorldModelSpec,
+    world_model: WorldModel,
     judge: Loaded,
     progress: Option<ProgressReward>,
+    /// The halt's other ensemble members and its threshold in the task's units.
+    halt: Option<(Vec<(WorldModelSpec, WorldModel)>, f32)>,
 }
 
 impl Frozen {
@@ -777,11 +854,18 @@ impl Frozen {
         }
         let task = episodes.first().map(|e| e.task.as_str());
         let (judge, progress) = load_judge(p, ctx, task, data, size, base)?;
+        let halt = match (&p.halt, &judge) {
+            (Some(halt), Loaded::State(_, _, task)) => {
+                Some(load_halt(halt, ctx, &spec, *task, base)?)
+            }
+            _ => None,
+        };
         Ok(Frozen {
             spec,
             world_model,
             judge,
             progress,
+            halt,
         })
     }
 
@@ -819,6 +903,11 @@ impl Frozen {
             action_high: meta.action_high.clone(),
             time_limit: time_limit(episodes),
             progress: self.progress,
+            halt: self.halt.as_ref().map(|(members, disagreement)| Halt {
+                members,
+                disagreement: *disagreement,
+                penalty: p.halt.as_ref().map_or(0.0, |h| h.penalty),
+            }),
         };
         let starts = starts(&self.spec, episodes, p.keyframes);
         Ok(Rollouts::Imagined(ImaginedEnv::new(
@@ -827,6 +916,43 @@ impl Frozen {
             base.clone(),
         )?))
     }
+}
+
+/// The halt's ensemble members (inputs `world_model_2`...), which must read the same inputs
+/// as `driver`, and its threshold in the task's distance units.
+fn load_halt(
+    halt: &HaltParams,
+    ctx: &StageContext<'_>,
+    driver: &WorldModelSpec,
+    task: TaskKind,
+    base: &Device,
+) -> Result<(Vec<(WorldModelSpec, WorldModel)>, f32), StageError> {
+    let Some(success) = task.success_distance() else {
+        return Err(failed(format!(
+            "halt reads a goal distance; the task `{task:?}` has no such success rule"
+        )));
+    };
+    let members = halt
+        .inputs()
+        .iter()
+        .map(|port| {
+            let dir = ctx.input(port)?;
+            let (spec, model) = crate::model::world_model::load(dir, base)?;
+            let same = spec.image_size == driver.image_size
+                && spec.context_frames == driver.context_frames
+                && spec.reference_frame == driver.reference_frame
+                && spec.encoder == driver.encoder;
+            if !same {
+                return Err(failed(format!(
+                    "{}: `{port}` reads other inputs than `world_model` (image size, context \
+                     frames, reference frame or action encoding differ)",
+                    dir.display()
+                )));
+            }
+            Ok((spec, model))
+        })
+        .collect::<Result<Vec<_>, StageError>>()?;
+    Ok((members, halt.disagreement * success))
 }
 
 /// Keeps iteration `done`'s rollouts in the checkpoint folder (`iteration_NNNN.parquet`), for
