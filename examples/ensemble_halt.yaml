@@ -66,6 +66,18 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}
     params: {judge: state, audit: true, iterations: 2, halt: {members: 3, disagreement: 0.25}}
+  cal_03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}
+    params: {judge: state, audit: true, iterations: 2, halt: {members: 3, disagreement: 0.3}}
+  cal_035:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}
+    params: {judge: state, audit: true, iterations: 2, halt: {members: 3, disagreement: 0.35}}
+  cal_04:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}
+    params: {judge: state, audit: true, iterations: 2, halt: {members: 3, disagreement: 0.4}}
   cal_05:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}

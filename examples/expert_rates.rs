@@ -1,5 +1,5 @@
 //! Success rates of the scripted behaviour policies on held-out seeds, per task:
-//! `cargo run --release --example expert_rates [EPISODES]`.
+//! `cargo run --release --example expert_rates [EPISODES] [TASK]`, with the time per step.
 
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::{EpisodeJob, run_episodes};
@@ -10,7 +10,11 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(200);
+    let only = std::env::args().nth(2);
     for task in TaskKind::ALL {
+        if only.as_deref().is_some_and(|name| name != task.name()) {
+            continue;
+        }
         let cfg = EnvConfig {
             task,
             image_size: 32,
@@ -30,7 +34,9 @@ fn main() {
                     index: i as i64,
                 })
                 .collect();
+            let clock = std::time::Instant::now();
             let eps = run_episodes(cfg, &jobs, &|| {});
+            let seconds = clock.elapsed().as_secs_f64();
             let ok = eps.iter().filter(|e| e.success).count();
             let steps: usize = eps.iter().map(|e| e.frames.len() - 1).sum();
             let best: f32 = eps
@@ -39,11 +45,12 @@ fn main() {
                 .sum::<f32>()
                 / episodes as f32;
             println!(
-                "{:<6} {:<18} {ok:>4}/{episodes} = {:>5.1}%  mean length {:.1}  best reward {best:.2}",
+                "{:<6} {:<18} {ok:>4}/{episodes} = {:>5.1}%  mean length {:.1}  best reward {best:.2}  {:.2} ms per step",
                 task.name(),
                 format!("{policy:?}"),
                 100.0 * ok as f64 / episodes as f64,
-                steps as f64 / episodes as f64
+                steps as f64 / episodes as f64,
+                1000.0 * seconds / steps.max(1) as f64
             );
         }
     }

@@ -63,6 +63,17 @@ fn success_rate(task: TaskKind, policy: &Scripted, episodes: u64) -> f64 {
     eps.iter().filter(|e| e.success).count() as f64 / episodes as f64
 }
 
+/// The PushT expert plans its pushes in copies of the world (docs/results/pusht.md has its
+/// rate on 200 episodes); here 10, and that it plays the same episode twice alike.
+#[test]
+fn the_pusht_expert_solves_most_episodes_and_plays_them_the_same_twice() {
+    let expert = success_rate(TaskKind::Pusht, &Scripted::Expert, 10);
+    assert!(expert >= 0.8, "pusht expert: {expert}");
+    let cfg = config(TaskKind::Pusht, 16);
+    let once = run_episode(cfg, &Scripted::Expert, 5, 0);
+    assert_eq!(once, run_episode(cfg, &Scripted::Expert, 5, 0));
+}
+
 #[test]
 fn the_push_expert_succeeds_at_least_90_percent_and_random_rarely() {
     let expert = success_rate(TaskKind::Push, &Scripted::Expert, 200);

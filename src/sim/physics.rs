@@ -17,6 +17,25 @@ pub struct World {
     pub params: IntegrationParameters,
 }
 
+impl Clone for World {
+    /// The same state; the pipeline (scratch buffers only) starts afresh.
+    fn clone(&self) -> World {
+        World {
+            bodies: self.bodies.clone(),
+            colliders: self.colliders.clone(),
+            impulse_joints: self.impulse_joints.clone(),
+            multibody_joints: self.multibody_joints.clone(),
+            soft_bodies: self.soft_bodies.clone(),
+            pipeline: PhysicsPipeline::new(),
+            broad_phase: self.broad_phase.clone(),
+            narrow_phase: self.narrow_phase.clone(),
+            islands: self.islands.clone(),
+            ccd: self.ccd.clone(),
+            params: self.params,
+        }
+    }
+}
+
 impl World {
     /// An empty world stepping `dt` seconds at a time; `length_unit` is the typical object size
     /// in world units (rapier scales its tolerances by it).

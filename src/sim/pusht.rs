@@ -67,14 +67,46 @@ pub struct PushT {
     plan: std::cell::RefCell<Option<Plan>>,
 }
 
-/// A chosen push: a point on the T's outline and its outward normal, in the block's frame.
+/// A push the expert chose: from `from` (world) towards `target` (world) for [`PUSH_STEPS`]
+/// control steps, once the agent has reached `from`.
 #[derive(Clone, Copy)]
 struct Plan {
-    point: [f32; 2],
-    normal: [f32; 2],
-    translating: bool,
+    from: [f32; 2],
+    target: [f32; 2],
     pushing_steps: u32,
     moving_steps: u32,
+    /// Which way the agent goes round the block to `from` (+1 anticlockwise), chosen the
+    /// first time the straight way is blocked and kept, so it does not dither.
+    orbit: Option<f32>,
+}
+
+/// Control steps one push lasts (the PD-driven agent covers about 80% of the way to a held
+/// target in three).
+const PUSH_STEPS: u32 = 3;
+/// Control steps after a push in which the agent backs off to where the push started: leaving
+/// the block sideways while pressed against it would drag it.
+const RETREAT_STEPS: u32 = 2;
+/// How near the push's start the agent must be to begin it.
+const ARRIVED: f32 = 4.0;
+/// Candidate pushes simulated whole (walk, push, back-off from the current state) after the
+/// quick ranking from rest.
+const FINALISTS: usize = 12;
+/// The T's radius of gyration about its centre of gravity (moment 3000, mass 1): the pose
+/// cost weighs a radian of turn as this many units of travel.
+const GYRATION: f64 = 54.8;
+
+/// The block's pose error as the expert weighs it: the distance of its centre of gravity to
+/// the goal's plus its turn to the goal's angle, in length units.
+fn pose_cost(pose: [f64; 3]) -> f64 {
+    let cog = |p: [f64; 3]| {
+        let (s, c) = p[2].sin_cos();
+        let g = [f64::from(COG[0]), f64::from(COG[1])];
+        [c * g[0] - s * g[1] + p[0], s * g[0] + c * g[1] + p[1]]
+    };
+    let (a, b) = (cog(pose), cog(GOAL_POSE));
+    let turn = (pose[2] - GOAL_POSE[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+        - std::f64::consts::PI;
+    (a[0] - b[0]).hypot(a[1] - b[1]) + GYRATION * turn.abs()
 }
 
 impl PushT {
@@ -253,28 +285,56 @@ impl Task for PushT {
         canvas.circle(self.agent(), AGENT_RADIUS, [65, 105, 225]);
     }
 
-    /// A geometric pusher in two phases: translate the block until its centre of gravity is
-    /// near the goal's, then turn it. It picks the outline point whose inward push best serves
-    /// the phase, orbits the block to reach it, and pushes through it. PD control covers only
-    /// about a quarter of the way to a commanded point per step, so targets are set ahead.
+    /// A push planner that tries its pushes in a copy of the world first. When it has no
+    /// push under way it simulates candidate pushes (from just outside the T's outline, at
+    /// five points of each of its eight edges, along the edge's inward normal and 0.4 rad to
+    /// either side, 3, 10 or 30 units deep, each for [`PUSH_STEPS`] steps) and keeps the one
+    /// that leaves the block's pose nearest the goal ([`pose_cost`], plus a little for the
+    /// way to its start); it then walks the agent around the block to the push's start and
+    /// pushes. Deterministic: the copy starts from the same state each time.
     fn expert(&self) -> Vec<f32> {
         let agent = self.agent();
-        let b = self.block_pose();
-        let (pos, angle) = ([b[0] as f32, b[1] as f32], b[2] as f32);
+        let mut plan = self.plan.borrow_mut();
+        let mut target = plan.as_mut().and_then(|p| self.follow(p));
+        if target.is_none() {
+            *plan = self.best_push(agent);
+            target = plan.as_mut().and_then(|p| self.follow(p));
+        }
+        let target = target.unwrap_or(agent);
+        vec![target[0].clamp(0.0, 512.0), target[1].clamp(0.0, 512.0)]
+    }
+}
+
+impl PushT {
+    /// This step's commanded point under `plan` (walk to its start, push, back off), `None`
+    /// once it is over (or its walk took too long).
+    fn follow(&self, plan: &mut Plan) -> Option<[f32; 2]> {
+        if plan.pushing_steps >= PUSH_STEPS + RETREAT_STEPS || plan.moving_steps >= 40 {
+            return None;
+        }
+        let agent = self.agent();
+        Some(
+            if plan.pushing_steps > 0 || v2::dist(agent, plan.from) < ARRIVED {
+                plan.pushing_steps += 1;
+                if plan.pushing_steps > PUSH_STEPS {
+                    plan.from
+                } else {
+                    plan.target
+                }
+            } else {
+                plan.moving_steps += 1;
+                self.approach(agent, plan.from, &mut plan.orbit)
+            },
+        )
+    }
+
+    /// The simulated best push from the current state, `None` if no candidate can start.
+    fn best_push(&self, agent: [f32; 2]) -> Option<Plan> {
+        let (pos, angle) = self.world.pose(self.block);
         let (s, c) = angle.sin_cos();
         let to_world = |p: [f32; 2]| [c * p[0] - s * p[1] + pos[0], s * p[0] + c * p[1] + pos[1]];
         let rotate = |v: [f32; 2]| [c * v[0] - s * v[1], s * v[0] + c * v[1]];
-        let cog = to_world(COG);
-        let (gs, gc) = (GOAL_POSE[2] as f32).sin_cos();
-        let goal_cog = [
-            gc * COG[0] - gs * COG[1] + GOAL_POSE[0] as f32,
-            gs * COG[0] + gc * COG[1] + GOAL_POSE[1] as f32,
-        ];
-        let err = v2::sub(goal_cog, cog);
-        let dir = v2::unit(err);
-        let turn = v2::wrap_angle(GOAL_POSE[2] as f32 - angle);
-        let translating = v2::norm(err) > 12.0;
-        // Outline edges of the T (local frame) with outward normals.
+        // Outline edges of the T (block frame) with outward normals.
         let edges: [([f32; 2], [f32; 2], [f32; 2]); 8] = [
             ([-60.0, 0.0], [60.0, 0.0], [0.0, -1.0]),
             ([60.0, 0.0], [60.0, 30.0], [1.0, 0.0]),
@@ -285,84 +345,124 @@ impl Task for PushT {
             ([-15.0, 30.0], [-60.0, 30.0], [0.0, 1.0]),
             ([-60.0, 30.0], [-60.0, 0.0], [-1.0, 0.0]),
         ];
-        let mut plan = self.plan.borrow_mut();
-        let stale = plan.is_none_or(|p| {
-            p.translating != translating || p.pushing_steps >= 6 || p.moving_steps >= 30
-        });
-        if stale {
-            *plan = None;
-        }
-        let mut best: Option<(f32, [f32; 2], [f32; 2])> = None;
+        let mut scratch = PushT::new();
+        let mut ranked: Vec<(f64, Plan)> = Vec::new();
         for (a, e, n) in edges {
-            if plan.is_some() {
-                break;
-            }
-            for k in 1..6 {
-                let t = k as f32 / 6.0;
-                let local = [a[0] + (e[0] - a[0]) * t, a[1] + (e[1] - a[1]) * t];
-                let q = to_world(local);
-                let normal = rotate(n);
-                let push = v2::scale(normal, -1.0);
-                let torque = v2::cross(v2::sub(q, cog), push) / 75.0;
-                let along = v2::dot(push, dir);
-                let score = if translating {
-                    along - 0.6 * torque.abs()
-                } else {
-                    torque * turn.signum() - 0.3 * along.abs()
-                } - 0.0005 * v2::dist(agent, q);
-                if best.is_none_or(|(s0, _, _)| score > s0) {
-                    best = Some((score, local, n));
+            for t in [0.1, 0.3, 0.5, 0.7, 0.9] {
+                let q = to_world([a[0] + (e[0] - a[0]) * t, a[1] + (e[1] - a[1]) * t]);
+                let inward = rotate([-n[0], -n[1]]);
+                for off in [0.0f32, 0.4, -0.4] {
+                    let (so, co) = off.sin_cos();
+                    let dir = [
+                        co * inward[0] - so * inward[1],
+                        so * inward[0] + co * inward[1],
+                    ];
+                    let from = v2::sub(q, v2::scale(dir, AGENT_RADIUS + 1.0));
+                    let inside = (5.0 + AGENT_RADIUS..506.0 - AGENT_RADIUS).contains(&from[0])
+                        && (5.0 + AGENT_RADIUS..506.0 - AGENT_RADIUS).contains(&from[1]);
+                    if !inside || self.near_block(from, AGENT_RADIUS - 1.0) {
+                        continue;
+                    }
+                    for depth in [1.5, 4.0, 10.0, 30.0] {
+                        let target = v2::add(q, v2::scale(dir, depth));
+                        let after = scratch.pushed((pos, angle), from, target);
+                        let cost = pose_cost(after) + 0.01 * f64::from(v2::dist(agent, from));
+                        let plan = Plan {
+                            from,
+                            target,
+                            pushing_steps: 0,
+                            moving_steps: 0,
+                            orbit: None,
+                        };
+                        ranked.push((cost, plan));
+                    }
                 }
             }
         }
-        if let Some((_, point, normal)) = best {
-            *plan = Some(Plan {
-                point,
-                normal,
-                translating,
-                pushing_steps: 0,
-                moving_steps: 0,
-            });
-        }
-        let Some(current) = plan.as_mut() else {
-            return vec![agent[0], agent[1]];
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        ranked.truncate(FINALISTS);
+        // The finalists as they would go from here: the walk to a push's start can nudge the
+        // block, and the agent arrives with some speed and a few units off.
+        ranked
+            .into_iter()
+            .map(|(_, plan)| (self.played(plan), plan))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, plan)| plan)
+    }
+
+    /// What `plan` is worth run to its end in a copy of this world: the pose cost it leaves
+    /// less 20 per unit of coverage, plus 0.1 per step it takes; a success on the way is
+    /// worth more than any pose (and sooner more than later).
+    fn played(&self, mut plan: Plan) -> f64 {
+        let mut copy = PushT {
+            world: self.world.clone(),
+            agent: self.agent,
+            block: self.block,
+            plan: std::cell::RefCell::new(None),
         };
-        let (q, normal) = (to_world(current.point), rotate(current.normal));
-        let approach = v2::add(q, v2::scale(normal, AGENT_RADIUS + 6.0));
-        let depth = if translating {
-            (0.5 * v2::norm(err)).min(30.0)
-        } else {
-            10.0 + 25.0 * turn.abs().min(1.0)
-        };
-        let target = if v2::dist(agent, approach) < 14.0 {
-            current.pushing_steps += 1;
-            v2::sub(q, v2::scale(normal, depth))
-        } else {
-            current.moving_steps += 1;
-            let blocked = (1..=10).any(|k| {
-                let p = v2::add(agent, v2::scale(v2::sub(approach, agent), k as f32 / 10.0));
-                self.near_block(p, AGENT_RADIUS + 2.0)
-            });
-            if blocked {
-                // Orbit the centre of gravity towards the approach point.
-                let from = v2::sub(agent, cog);
-                let to = v2::sub(approach, cog);
-                let sign = if v2::cross(from, to) >= 0.0 {
-                    1.0
-                } else {
-                    -1.0
-                };
-                let step = 0.7 * sign;
-                let (ss, cs) = (step as f32).sin_cos();
-                let u = v2::unit(from);
-                let rotated = [cs * u[0] - ss * u[1], ss * u[0] + cs * u[1]];
-                v2::add(cog, v2::scale(rotated, 115.0))
-            } else {
-                // Overshoot so the PD-driven agent covers the distance in a few steps.
-                v2::add(agent, v2::scale(v2::sub(approach, agent), 1.8))
+        let mut steps = 0.0;
+        while let Some(target) = copy.follow(&mut plan) {
+            copy.apply(&target);
+            steps += 1.0;
+            if copy.success() {
+                return -1000.0 + steps;
             }
-        };
-        vec![target[0].clamp(0.0, 512.0), target[1].clamp(0.0, 512.0)]
+        }
+        let pose = copy.block_pose();
+        pose_cost(pose) - 20.0 * coverage(pose) + 0.1 * steps
+    }
+
+    /// The block's pose after the agent, at rest at `from`, pushes towards `target` for
+    /// [`PUSH_STEPS`] steps with the block at `block` and backs off to `from` again.
+    fn pushed(&mut self, block: ([f32; 2], f32), from: [f32; 2], target: [f32; 2]) -> [f64; 3] {
+        self.world.set_pose(self.agent, from, 0.0);
+        self.world.set_velocity(self.agent, [0.0, 0.0]);
+        self.world.set_pose(self.block, block.0, block.1);
+        self.world.halt(self.block);
+        for _ in 0..PUSH_STEPS {
+            self.apply(&target);
+        }
+        for _ in 0..RETREAT_STEPS {
+            self.apply(&from);
+        }
+        self.block_pose()
+    }
+
+    /// Where to send the agent this step on its way to `to` without touching the block:
+    /// around the block's centre of gravity while the straight way is blocked, else straight
+    /// to the point (PD control is critically damped: it covers 96% of the way in five steps
+    /// without overshooting).
+    fn approach(&self, agent: [f32; 2], to: [f32; 2], orbit: &mut Option<f32>) -> [f32; 2] {
+        let (pos, angle) = self.world.pose(self.block);
+        let (s, c) = angle.sin_cos();
+        let cog = [
+            c * COG[0] - s * COG[1] + pos[0],
+            s * COG[0] + c * COG[1] + pos[1],
+        ];
+        // The last stretch ends next to the outline: only the way there must keep clear.
+        let clear = v2::dist(agent, to).max(1.0);
+        let blocked = (1..=10).any(|k| {
+            let along = (k as f32 / 10.0) * (clear - 8.0).max(0.0) / clear;
+            let p = v2::add(agent, v2::scale(v2::sub(to, agent), along));
+            self.near_block(p, AGENT_RADIUS + 2.0)
+        });
+        if blocked {
+            // Orbit the centre of gravity towards the approach point.
+            let from = v2::sub(agent, cog);
+            let towards = v2::sub(to, cog);
+            let sign = *orbit.get_or_insert(if v2::cross(from, towards) >= 0.0 {
+                1.0
+            } else {
+                -1.0
+            });
+            let step = 0.7 * sign;
+            let (ss, cs) = step.sin_cos();
+            let u = v2::unit(from);
+            let rotated = [cs * u[0] - ss * u[1], ss * u[0] + cs * u[1]];
+            v2::add(cog, v2::scale(rotated, 115.0))
+        } else {
+            to
+        }
     }
 }
 
