@@ -90,3 +90,36 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}
     params: {judge: state, audit: true, iterations: 2, halt: {members: 3, disagreement: 2.0}}
+
+  # Refinement with the halt at 0.3, where BC's first iteration is judged as successful in
+  # imagination as it is in the simulator (76.6%). KL 0 and 60 iterations: the protocol that
+  # lifts the oracle most and that imagination without the halt does not hold
+  # (docs/results/no_anchor.md: 74.0% / 69.0% on seeds 1 / 2).
+  halted:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}
+    params: {judge: state, halt: {members: 3, disagreement: 0.3}}
+  # push.yaml's round 1 (KL 0.3, 30 iterations: 68.0% / 72.0%) with the same halt.
+  halted_kl03:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model.model, world_model_2: world_model_2.model, world_model_3: world_model_3.model, reward: reward.model, data: collect.data}
+    params: {judge: state, iterations: 30, ppo: {kl_coef: 0.3}, halt: {members: 3, disagreement: 0.3}}
+  # The oracle of `halted`'s protocol (KL 0, 60 iterations, perfect dynamics).
+  oracle:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator}
+  evaluate:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      halted: halted.policy
+      halted_kl03: halted_kl03.policy
+      oracle: oracle.policy
+  # Seed 2's rows (`--set seed=2 --only halted --only oracle --only evaluate_seed2`).
+  evaluate_seed2:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      halted: halted.policy
+      oracle: oracle.policy

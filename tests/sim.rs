@@ -240,6 +240,55 @@ fn pyarrow_reads_the_documented_columns() {
     }
 }
 
+/// The re-implemented PushT against the original: gym-pusht (pymunk) from PyPI, reset to
+/// each of our expert episodes' first state, steps through its recorded actions open loop.
+/// Before the first contact the two worlds agree to rounding; after it rapier's and
+/// Chipmunk's contacts part a little (docs/results/pusht.md has 50 steps of it).
+#[test]
+fn gym_pusht_replays_our_expert_episodes_as_they_went_here() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(TaskKind::Pusht, 16);
+    let jobs: Vec<EpisodeJob> = (0..8)
+        .map(|i| EpisodeJob {
+            policy: &Scripted::Expert,
+            seed: episode_seed(2, Split::Validation, i),
+            index: i as i64,
+        })
+        .collect();
+    let episodes = run_episodes(cfg, &jobs, &|| {});
+    let path = dir.path().join("pusht.parquet");
+    let mut w = TrajectoryWriter::create(&path, dataset_meta(cfg, ImageEncoding::Png)).unwrap();
+    for e in episodes {
+        w.write(e).unwrap();
+    }
+    w.finish().unwrap();
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/python/pusht_against_gym.py"
+    );
+    let out = support::python()
+        .args([script, path.to_str().unwrap(), "10"])
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let value = |key: &str| report[key].as_f64().unwrap();
+    // A start where the agent overlaps the block is pushed apart differently by the two
+    // engines; the others land alike.
+    assert!(value("exact_after_first_step") >= 6.0, "{stdout}");
+    assert!(
+        report["position_mean"][9].as_f64().unwrap() < 1.0,
+        "{stdout}"
+    );
+    assert!(value("succeeded_here") >= 6.0, "{stdout}");
+    assert!(value("best_coverage_in_gym_pusht") >= 0.8, "{stdout}");
+}
+
 /// `drift` keeps one offset from the expert for a whole episode (whatever the step's
 /// generator draws) and draws another for the next episode.
 #[test]
