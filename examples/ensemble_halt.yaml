@@ -116,8 +116,8 @@ stages:
       halted: halted.policy
       halted_kl03: halted_kl03.policy
       oracle: oracle.policy
-  # Seed 2's rows (`--set seed=2 --only halted --only oracle --only evaluate_seed2`).
-  evaluate_seed2:
+  # `halted` and its oracle alone (`--only evaluate_halted`; seed 2's rows with `--set seed=2`).
+  evaluate_halted:
     kind: evaluate
     inputs:
       bc: bc.policy
