@@ -67,8 +67,8 @@ pub struct PushT {
     plan: std::cell::RefCell<Option<Plan>>,
 }
 
-/// A push the expert chose: from `from` (world) towards `target` (world) for [`PUSH_STEPS`]
-/// control steps, once the agent has reached `from`.
+/// A push the expert chose: once the agent has reached `from` (world), towards `target`
+/// (world) for [`PUSH_STEPS`] control steps, then back to `from` for [`RETREAT_STEPS`].
 #[derive(Clone, Copy)]
 struct Plan {
     from: [f32; 2],
