@@ -45,6 +45,14 @@ pub trait Stage: Send + Sync + 'static {
 
     fn ports(&self, params: &Self::Params) -> Result<Ports, String>;
     fn run(&self, params: &Self::Params, ctx: &mut StageContext<'_>) -> Result<(), StageError>;
+
+    /// What else the artifact depends on for these parameters, beyond [`Self::VERSION`]: a
+    /// revision of code only some parameters reach (one task's scripted expert). It joins
+    /// the canonical parameters as `revision`, so it changes the fingerprint of those
+    /// stages alone and `explain` names it. Default: none.
+    fn revision(&self, _params: &Self::Params) -> Option<u32> {
+        None
+    }
 }
 
 /// Why a stage run failed.
@@ -128,10 +136,15 @@ impl<S: Stage> StageKind for Erased<S> {
                 path: Some(e.path().clone()),
                 message: e.inner().to_string(),
             })?;
-        let canonical = serde_json::to_value(&typed).map_err(|e| ParamError {
+        let mut canonical = serde_json::to_value(&typed).map_err(|e| ParamError {
             path: None,
             message: e.to_string(),
         })?;
+        if let (Some(revision), serde_json::Value::Object(map)) =
+            (self.0.revision(&typed), &mut canonical)
+        {
+            map.insert("revision".into(), revision.into());
+        }
         let ports = self.0.ports(&typed).map_err(|message| ParamError {
             path: None,
             message,

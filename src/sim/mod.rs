@@ -160,6 +160,15 @@ impl TaskKind {
         }
     }
 
+    /// The revision of the task's scripted expert where it has changed since the first (the
+    /// stages that run it put it into their fingerprints): PushT's push planner is 2.
+    pub fn expert_revision(self) -> Option<u32> {
+        match self {
+            TaskKind::Pusht => Some(2),
+            TaskKind::Reach | TaskKind::Push | TaskKind::PushDisc => None,
+        }
+    }
+
     /// The episode length used when a pipeline does not set one.
     pub fn default_max_steps(self) -> u32 {
         match self {

@@ -116,6 +116,11 @@ impl Stage for CollectStage {
     const VERSION: u32 = 2;
     const ABOUT: &'static str = "run behaviour policies in the simulator; write a trajectory table";
 
+    /// The scripted expert of `task` can be a behaviour here.
+    fn revision(&self, p: &CollectParams) -> Option<u32> {
+        p.task.expert_revision()
+    }
+
     fn ports(&self, p: &CollectParams) -> Result<Ports, String> {
         if !(8..=256).contains(&p.image_size) {
             return Err(format!("image_size {} is outside 8..=256", p.image_size));
@@ -186,5 +191,27 @@ impl Stage for CollectStage {
         let meta = dataset_meta(config, p.image_encoding);
         let preview = episodes.iter().take(p.preview_episodes).cloned().collect();
         write_dataset(ctx, &meta, episodes, preview)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// PushT's expert changed (the push planner): its collections' fingerprints say so, and
+    /// no other task's move.
+    #[test]
+    fn a_revised_expert_joins_the_fingerprint_of_its_task_only() {
+        let registry = super::super::builtin();
+        let collect = registry.get("collect").unwrap();
+        let params = |task: &str| {
+            collect
+                .prepare(serde_json::json!({"task": task, "behaviours": [{"policy": "expert", "episodes": 1}]}))
+                .unwrap()
+                .params
+        };
+        assert_eq!(params("pusht")["revision"], 2);
+        assert!(params("push_disc").get("revision").is_none());
+        // Not a parameter a pipeline may set.
+        let set = collect.prepare(serde_json::json!({"task": "push", "revision": 2}));
+        assert!(set.is_err());
     }
 }

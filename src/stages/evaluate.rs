@@ -188,6 +188,11 @@ impl Stage for EvaluateStage {
     const ABOUT: &'static str =
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
+    /// The scripted expert of `task` can be a behaviour here.
+    fn revision(&self, p: &EvaluateParams) -> Option<u32> {
+        p.task.expert_revision()
+    }
+
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
         if p.split == Split::Train {
             return Err(

@@ -58,6 +58,11 @@ impl Stage for FoldStage {
     const VERSION: u32 = 2;
     const ABOUT: &'static str = "collect a policy's real episodes and append them to the dataset";
 
+    /// The scripted expert of `task` can be a behaviour here.
+    fn revision(&self, p: &FoldParams) -> Option<u32> {
+        p.task.expert_revision()
+    }
+
     fn ports(&self, _: &FoldParams) -> Result<Ports, String> {
         Ok(Ports {
             inputs: vec!["data".into(), "policy".into()],
