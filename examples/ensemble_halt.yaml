@@ -6,8 +6,7 @@
 #
 #   cargo run --release -- run examples/ensemble_halt.yaml               (seed 1)
 #   cargo run --release -- run examples/ensemble_halt.yaml --set seed=2  (seed 2)
-# The page's rows are `cal_*` and `evaluate_halted`; once world_model_2 and _3 are trained,
-# `--only halted --only oracle --only evaluate_halted` runs just those.
+# The page's rows are `cal_*`, `evaluate` and `evaluate_halted`.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: ensemble_halt
 seed: 1
