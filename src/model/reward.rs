@@ -510,12 +510,22 @@ pub fn read_state_ensemble(
     let spread = (0..first.len())
         .map(|i| {
             let values: Vec<f32> = readings.iter().filter_map(|r| of(&r[i])).collect();
-            let n = values.len().max(1) as f32;
-            let m = values.iter().sum::<f32>() / n;
-            (values.iter().map(|v| (v - m).powi(2)).sum::<f32>() / n).sqrt()
+            spread(&values)
         })
         .collect();
     Some((mean, spread))
+}
+
+/// The standard deviation of the finite values among `values` (0 with fewer than two: one
+/// reading has nothing to disagree with).
+pub fn spread(values: &[f32]) -> f32 {
+    let finite: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.len() < 2 {
+        return 0.0;
+    }
+    let n = finite.len() as f32;
+    let mean = finite.iter().sum::<f32>() / n;
+    (finite.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n).sqrt()
 }
 
 /// Loads a trained reward model from its artifact directory ([`SPEC`] and [`WEIGHTS`]; the

@@ -13,7 +13,7 @@ use super::RlError;
 use super::env::{Recording, Step, VecEnv};
 use crate::data::trajectory::Episode;
 use crate::model::edm::Sampler;
-use crate::model::reward::{ProgressScale, RewardModel, read_state_ensemble};
+use crate::model::reward::{ProgressScale, RewardModel, read_state_ensemble, spread};
 use crate::model::world_model::{WorldModel, WorldModelSpec, chw_to_rgb8, push_frame};
 
 /// Which [`Judge`] a stage asks for, by name.
@@ -308,18 +308,6 @@ impl Models<'_> {
 fn confirmed(streak: &mut usize, called: bool, confirm: usize) -> bool {
     *streak = if called { *streak + 1 } else { 0 };
     *streak >= confirm.max(1)
-}
-
-/// The standard deviation of the finite values among `values` (0 with fewer than two: one
-/// reading has nothing to disagree with).
-fn spread(values: &[f32]) -> f32 {
-    let finite: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
-    if finite.len() < 2 {
-        return 0.0;
-    }
-    let n = finite.len() as f32;
-    let mean = finite.iter().sum::<f32>() / n;
-    (finite.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n).sqrt()
 }
 
 impl<'a> ImaginedEnv<'a> {
