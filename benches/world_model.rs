@@ -15,13 +15,23 @@ use flywheel::model::LrSchedule;
 use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
 use flywheel::model::edm::Sampler;
 use flywheel::model::unet::{Activation, UNetConfig};
-use flywheel::model::world_model::{ResidualBase, TrainSettings, Trainer, WorldModelSpec, windows};
+use flywheel::model::world_model::{
+    Network, ResidualBase, TrainSettings, Trainer, WorldModelSpec, windows,
+};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
 
 const CHANNELS: [usize; 2] = [16, 32];
 const COND: usize = 32;
+
+/// The diffusion spec's U-Net.
+fn unet(spec: &mut WorldModelSpec) -> &mut UNetConfig {
+    match &mut spec.network {
+        Network::Unet(unet) => unet,
+        Network::Latent(_) => unreachable!("a diffusion spec"),
+    }
+}
 
 fn main() {
     for activation in [Activation::Silu, Activation::HardSwish] {
@@ -41,7 +51,7 @@ fn bench(activation: Activation) {
         context_frames: 4,
         reference_frame: true,
         predict_residual: true,
-        unet: UNetConfig {
+        network: Network::Unet(UNetConfig {
             channels: CHANNELS.to_vec(),
             blocks: 1,
             cond_dim: COND,
@@ -50,10 +60,11 @@ fn bench(activation: Activation) {
             cond_inputs: encoder.width(),
             cond_planes: true,
             activation,
-        },
+        }),
         encoder,
     };
-    spec.unet.in_channels = spec.in_channels();
+    let in_channels = spec.in_channels();
+    unet(&mut spec).in_channels = in_channels;
     let cfg = EnvConfig {
         task: TaskKind::Push,
         image_size: size as u32,

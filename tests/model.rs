@@ -8,13 +8,31 @@ use rand_pcg::Pcg64;
 use flywheel::model::LrSchedule;
 use flywheel::model::action_encoding::{ActionEncoder, EncodingKind};
 use flywheel::model::edm::Sampler;
+use flywheel::model::latent::{LatentConfig, LatentNet};
 use flywheel::model::unet::UNetConfig;
 use flywheel::model::world_model::{
-    ResidualBase, TrainSettings, Trainer, WorldModel, WorldModelSpec, windows,
+    DiffusionNet, Network, ResidualBase, TrainSettings, Trainer, WorldModel, WorldModelSpec,
+    windows,
 };
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
+
+/// A fresh diffusion network of the spec.
+fn net(spec: &WorldModelSpec, device: &Device) -> DiffusionNet {
+    match &spec.network {
+        Network::Unet(unet) => DiffusionNet::new(unet, device),
+        Network::Latent(_) => unreachable!("a diffusion spec"),
+    }
+}
+
+/// The diffusion spec's U-Net.
+fn unet(spec: &mut WorldModelSpec) -> &mut UNetConfig {
+    match &mut spec.network {
+        Network::Unet(unet) => unet,
+        Network::Latent(_) => unreachable!("a diffusion spec"),
+    }
+}
 
 fn spec(size: usize) -> WorldModelSpec {
     let encoder = ActionEncoder::new(EncodingKind::TwoHot, 11, vec![-1.0, -1.0], vec![1.0, 1.0]);
@@ -23,7 +41,7 @@ fn spec(size: usize) -> WorldModelSpec {
         context_frames: 2,
         reference_frame: true,
         predict_residual: true,
-        unet: UNetConfig {
+        network: Network::Unet(UNetConfig {
             channels: vec![8, 16],
             blocks: 1,
             cond_dim: 16,
@@ -32,10 +50,11 @@ fn spec(size: usize) -> WorldModelSpec {
             cond_inputs: encoder.width(),
             cond_planes: false,
             activation: Default::default(),
-        },
+        }),
         encoder,
     };
-    spec.unet.in_channels = spec.in_channels();
+    let in_channels = spec.in_channels();
+    unet(&mut spec).in_channels = in_channels;
     spec
 }
 
@@ -151,7 +170,7 @@ fn training_resumed_from_a_checkpoint_continues_exactly() {
     first.optim.save(dir.path().join("o.bpk")).unwrap();
     let mut second = Trainer::new(&spec, &device, 4);
     second.replace_model(
-        WorldModel::new(&spec, &device)
+        net(&spec, &device)
             .try_load_file(dir.path().join("m.bpk"))
             .unwrap(),
     );
@@ -204,8 +223,13 @@ fn own_and_reversed_action_error(
             0..s,
         ]);
         let next = model.predict(spec, context, actions, &Sampler::default(), &mut rng);
-        // The batch's target is the change from the last frame (predict_residual).
-        (next - last - target).powi_scalar(2).mean().into_scalar()
+        // With predict_residual the batch's target is the change from the last frame.
+        let real = if spec.predict_residual {
+            target + last
+        } else {
+            target
+        };
+        (next - real).powi_scalar(2).mean().into_scalar()
     };
     (error(&own), error(&reversed))
 }
@@ -232,7 +256,7 @@ fn the_world_model_learns_what_actions_do() {
         .map(|i| run_episode(cfg, &Scripted::Random, 900 + i, i as i64))
         .collect();
     let mut spec = spec(SIZE);
-    spec.unet.cond_planes = true;
+    unet(&mut spec).cond_planes = true;
     let device = Device::flex().autodiff();
     let settings = TrainSettings {
         steps: 0,
@@ -249,10 +273,90 @@ fn the_world_model_learns_what_actions_do() {
     for _ in 0..STEPS {
         trainer.step(&spec, &settings, &episodes, &all, &device);
     }
-    let model = trainer.model().valid();
+    let model = WorldModel::Diffusion(trainer.model().valid());
     let (own, reversed) = own_and_reversed_action_error(&model, &spec, &heldout);
     eprintln!("one-step MSE: own actions {own}, reversed actions {reversed}");
     assert!(own < 0.5 * reversed, "own {own} vs reversed {reversed}");
+}
+
+/// The same for the latent world model, on the same data: its one-step prediction with the
+/// recorded actions is closer to the real frame than with reversed ones, and rolling its own
+/// frames forward keeps them frames (finite, in range).
+#[test]
+fn the_latent_world_model_learns_what_actions_do() {
+    const SIZE: usize = 32;
+    const STEPS: usize = 400;
+    let cfg = EnvConfig {
+        task: TaskKind::Reach,
+        image_size: SIZE as u32,
+        max_steps: 12,
+    };
+    let episodes: Vec<_> = (0..24)
+        .map(|i| run_episode(cfg, &Scripted::Random, 100 + i, i as i64))
+        .collect();
+    let heldout: Vec<_> = (0..6)
+        .map(|i| run_episode(cfg, &Scripted::Random, 900 + i, i as i64))
+        .collect();
+    let mut spec = spec(SIZE);
+    let latent = LatentConfig {
+        channels: 16,
+        latent_channels: 8,
+        hidden: 32,
+        blocks: 2,
+        unroll: 3,
+        motion_weight: 10.0,
+    };
+    spec.network = Network::Latent(latent.clone());
+    spec.predict_residual = false;
+    let device = Device::flex().autodiff();
+    let settings = TrainSettings {
+        steps: 0,
+        batch_size: 16,
+        lr: 2e-3,
+        lr_schedule: LrSchedule::Constant,
+        context_noise: 0.0,
+        micro_batches: 2,
+        ema_decay: 0.0,
+        residual_base: ResidualBase::Clean,
+    };
+    let all = windows(&episodes);
+    let mut trainer = Trainer::start(&device, 3, |d| LatentNet::new(&spec, &latent, d));
+    let losses: Vec<f32> = (0..STEPS)
+        .map(|_| trainer.step(&spec, &settings, &episodes, &all, &device))
+        .collect();
+    let (first, last) = (
+        losses[..20].iter().sum::<f32>(),
+        losses[STEPS - 20..].iter().sum::<f32>(),
+    );
+    assert!(
+        last < 0.2 * first,
+        "loss {first} -> {last} (sums of 20 steps)"
+    );
+    let model = WorldModel::Latent(trainer.model().valid());
+    let (own, reversed) = own_and_reversed_action_error(&model, &spec, &heldout);
+    eprintln!("latent one-step MSE: own actions {own}, reversed actions {reversed}");
+    assert!(own < 0.5 * reversed, "own {own} vs reversed {reversed}");
+    let starts: Vec<_> = windows(&heldout).into_iter().step_by(7).collect();
+    let mut rng = Pcg64::seed_from_u64(2);
+    let rollouts = model
+        .open_loop(
+            &spec,
+            &heldout,
+            &starts,
+            10,
+            &Sampler::default(),
+            8,
+            &mut rng,
+            &mut || {},
+        )
+        .unwrap();
+    assert!(
+        rollouts
+            .iter()
+            .flatten()
+            .flatten()
+            .all(|v| v.is_finite() && (-1.0..=1.0).contains(v))
+    );
 }
 
 /// Compares the gradients two passes left for every float parameter of a module.
@@ -284,10 +388,10 @@ fn a_batch_split_over_threads_has_the_gradients_of_one_pass() {
     use flywheel::model::edm::TrainingNoise;
     use flywheel::model::world_model::gradients;
     let mut spec = spec(16);
-    spec.unet.cond_planes = true;
+    unet(&mut spec).cond_planes = true;
     let device = Device::flex().autodiff();
     device.seed(3);
-    let model = WorldModel::new(&spec, &device);
+    let model = net(&spec, &device);
     let mut rng = Pcg64::seed_from_u64(9);
     let mut tensor = |dims: [usize; 4]| {
         let values = flywheel::model::edm::normal(&mut rng, dims.iter().product());

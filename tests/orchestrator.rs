@@ -1052,6 +1052,42 @@ fn the_ensembles_disagreement_halts_imagined_rollouts() {
     assert!(halted_length < length, "{halted_length} against {length}");
 }
 
+/// The whole smoke flywheel on a latent world model: trained, imagined by the reward model's
+/// training and the fidelity report, refined in, fine-tuned on the fold (the init's network
+/// wins) and evaluated, with each artifact's spec naming the latent network.
+#[test]
+fn a_latent_world_model_runs_the_smoke_flywheel() {
+    let p = Project::new();
+    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
+    p.ok(&[
+        "run",
+        pipeline.to_str().unwrap(),
+        "--set",
+        "world_model.params.latent={channels: 8, latent_channels: 4, hidden: 16, blocks: 1, unroll: 2}",
+    ]);
+    for stage in ["world_model", "finetune@1"] {
+        let spec: Value = serde_json::from_str(
+            &std::fs::read_to_string(p.artifact_of(stage).join("model/spec.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(spec["latent"]["unroll"], 2, "{stage}: {spec}");
+        assert!(spec.get("unet").is_none(), "{stage}: {spec}");
+    }
+    let fidelity: Value = serde_json::from_str(
+        &std::fs::read_to_string(p.artifact_of("fidelity").join("report/fidelity.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(fidelity.is_object(), "{fidelity}");
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(p.artifact_of("evaluate").join("summary/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        summary["policies"]["refined_2"]["imagined_success_rate"].is_number(),
+        "{summary}"
+    );
+}
+
 #[test]
 fn real_rollouts_join_refinement_once_the_data_holds_the_policys_own_episodes() {
     let p = Project::new();

@@ -1,10 +1,12 @@
-//! Learned models, in burn: the diffusion world model (EDM-preconditioned U-Net), its action
-//! encodings, the reward classifier, and the fidelity metrics. Nothing here knows about YAML or
-//! the orchestrator; stages translate parameters into these types.
+//! Learned models, in burn: the world models (an EDM-preconditioned diffusion U-Net, or a
+//! deterministic latent model), their action encodings, the reward classifier, and the
+//! fidelity metrics. Nothing here knows about YAML or the orchestrator; stages translate
+//! parameters into these types.
 
 pub mod action_encoding;
 pub mod edm;
 pub mod kernels;
+pub mod latent;
 pub mod metrics;
 pub mod reward;
 pub mod unet;

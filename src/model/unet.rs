@@ -122,9 +122,20 @@ pub struct ResBlock {
 
 impl ResBlock {
     fn new(cin: usize, cout: usize, config: &UNetConfig, device: &Device) -> ResBlock {
-        let cond_dim = config.cond_dim;
+        Self::with(cin, cout, config.cond_dim, config.activation, device)
+    }
+
+    /// A block from `cin` to `cout` channels whose second norm is scaled and shifted by a
+    /// `cond_dim`-wide conditioning vector.
+    pub(crate) fn with(
+        cin: usize,
+        cout: usize,
+        cond_dim: usize,
+        activation: Activation,
+        device: &Device,
+    ) -> ResBlock {
         ResBlock {
-            activation: config.activation,
+            activation,
             norm1: norm(cin, device),
             conv1: conv3(cin, cout, 1, device),
             ada: LinearConfig::new(cond_dim, 2 * cout).init(device),
@@ -134,7 +145,7 @@ impl ResBlock {
         }
     }
 
-    fn forward(&self, x: Tensor<4>, cond: Tensor<2>) -> Tensor<4> {
+    pub(crate) fn forward(&self, x: Tensor<4>, cond: Tensor<2>) -> Tensor<4> {
         let [b, _, _, _] = x.dims();
         let act = self.activation;
         let h = conv(&self.conv1, norm_act(&self.norm1, x.clone(), None, act));

@@ -1,6 +1,8 @@
-//! The learned simulator: a conditional diffusion model of the next frame given the last
-//! `context_frames` frames (optionally with the episode's first frame as a fixed reference,
-//! WoVR's stabiliser) and the encoded action. Knows nothing about pipelines or YAML.
+//! The learned simulator: a model of the next frame given the last `context_frames` frames
+//! (optionally with the episode's first frame as a fixed reference, WoVR's stabiliser) and the
+//! encoded action. Two networks: a conditional diffusion model (DIAMOND's, [`DiffusionNet`])
+//! and a deterministic latent model ([`super::latent::LatentNet`]); [`WorldModel`] is either,
+//! and everything that imagines goes through it. Knows nothing about pipelines or YAML.
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -12,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::action_encoding::ActionEncoder;
 use super::edm::{self, Sampler, TrainingNoise};
+use super::latent::{LatentConfig, LatentNet};
 use super::unet::{UNet, UNetConfig};
 use crate::data::trajectory::Episode;
 
@@ -25,7 +28,20 @@ pub fn load(
     device: &Device,
 ) -> Result<(WorldModelSpec, WorldModel), super::ModelError> {
     let spec: WorldModelSpec = crate::data::read_json(&dir.join(SPEC))?;
-    let model = super::load_weights(WorldModel::new(&spec, device), &dir.join(WEIGHTS))?;
+    let path = dir.join(WEIGHTS);
+    let model = match &spec.network {
+        Network::Unet(config) => WorldModel::Diffusion(super::load_weights(
+            DiffusionNet::new(config, device),
+            &path,
+        )?),
+        Network::Latent(config) => {
+            config.validate(spec.image_size)?;
+            WorldModel::Latent(super::load_weights(
+                LatentNet::new(&spec, config, device),
+                &path,
+            )?)
+        }
+    };
     Ok((spec, model))
 }
 
@@ -40,7 +56,20 @@ pub struct WorldModelSpec {
     #[serde(default)]
     pub predict_residual: bool,
     pub encoder: ActionEncoder,
-    pub unet: UNetConfig,
+    /// Written as its one key (`unet` or `latent`), so a diffusion model's spec reads as it
+    /// did before there were two networks.
+    #[serde(flatten)]
+    pub network: Network,
+}
+
+/// The network a world model predicts with.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Network {
+    /// The EDM diffusion U-Net (DIAMOND's).
+    Unet(UNetConfig),
+    /// A deterministic encoder / latent dynamics / decoder.
+    Latent(LatentConfig),
 }
 
 /// Training settings.
@@ -87,15 +116,59 @@ impl WorldModelSpec {
     }
 }
 
+/// The diffusion world model's network.
 #[derive(Module, Debug)]
-pub struct WorldModel {
+pub struct DiffusionNet {
     pub unet: UNet,
 }
 
+impl DiffusionNet {
+    pub fn new(config: &UNetConfig, device: &Device) -> DiffusionNet {
+        DiffusionNet {
+            unet: UNet::new(config, device),
+        }
+    }
+}
+
+/// A trained world model, whichever its network.
+// Held one at a time by the stage that uses it: boxing the larger network would buy nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug)]
+pub enum WorldModel {
+    Diffusion(DiffusionNet),
+    Latent(LatentNet),
+}
+
 impl WorldModel {
+    /// A fresh model of the spec's network (weights from the device's generator).
     pub fn new(spec: &WorldModelSpec, device: &Device) -> WorldModel {
-        WorldModel {
-            unet: UNet::new(&spec.unet, device),
+        match &spec.network {
+            Network::Unet(config) => WorldModel::Diffusion(DiffusionNet::new(config, device)),
+            Network::Latent(config) => WorldModel::Latent(LatentNet::new(spec, config, device)),
+        }
+    }
+
+    pub fn num_params(&self) -> usize {
+        match self {
+            WorldModel::Diffusion(net) => net.num_params(),
+            WorldModel::Latent(net) => net.num_params(),
+        }
+    }
+
+    /// Predicts the next frames of a batch of rollouts: `context` [B, ctx, H, W] in [-1, 1],
+    /// `actions` already encoded [B, width]. Returns [B, 3, H, W] clamped to [-1, 1]. The
+    /// diffusion model draws its noise from `rng` with `sampler`; the latent model uses neither.
+    pub fn predict(
+        &self,
+        spec: &WorldModelSpec,
+        context: Tensor<4>,
+        actions: Tensor<2>,
+        sampler: &Sampler,
+        rng: &mut Pcg64,
+    ) -> Tensor<4> {
+        match self {
+            WorldModel::Diffusion(net) => net.predict(spec, context, actions, sampler, rng),
+            WorldModel::Latent(net) => net.predict(spec, context, actions),
         }
     }
 }
@@ -241,22 +314,94 @@ impl Batch {
     }
 }
 
+/// A network [`Trainer`] can train: the mean loss of a batch of training windows and its
+/// gradients, every random number (noise, augmentation) drawn from `rng`.
+pub trait Trainable: Module + Sync + 'static {
+    fn batch_gradients(
+        &self,
+        spec: &WorldModelSpec,
+        settings: &TrainSettings,
+        episodes: &[Episode],
+        picks: &[Window],
+        rng: &mut Pcg64,
+        device: &Device,
+    ) -> (f32, GradientsParams);
+}
+
+impl Trainable for DiffusionNet {
+    fn batch_gradients(
+        &self,
+        spec: &WorldModelSpec,
+        settings: &TrainSettings,
+        episodes: &[Episode],
+        picks: &[Window],
+        rng: &mut Pcg64,
+        device: &Device,
+    ) -> (f32, GradientsParams) {
+        let b = batch(
+            spec,
+            episodes,
+            picks,
+            settings.context_noise,
+            settings.residual_base,
+            rng,
+        );
+        let (target, context, action) = b.tensors(spec, device);
+        let noise = TrainingNoise::draw(rng, target.dims());
+        let parts = settings.micro_batches.clamp(1, settings.batch_size);
+        gradients(self, parts, [target, context], action, &noise)
+    }
+}
+
+impl Trainable for LatentNet {
+    fn batch_gradients(
+        &self,
+        spec: &WorldModelSpec,
+        settings: &TrainSettings,
+        episodes: &[Episode],
+        picks: &[Window],
+        rng: &mut Pcg64,
+        device: &Device,
+    ) -> (f32, GradientsParams) {
+        let Network::Latent(config) = &spec.network else {
+            unreachable!("a latent network is trained with a latent spec");
+        };
+        let sequences =
+            super::latent::sequences(spec, episodes, picks, config, settings.context_noise, rng);
+        let parts = settings.micro_batches.clamp(1, settings.batch_size);
+        split_gradients(self, picks.len(), parts, device, |net, lo, hi| {
+            net.loss(spec, &sequences.slice(lo, hi), device)
+        })
+    }
+}
+
 /// The state of a training run that a checkpoint must keep.
-pub struct Trainer {
+pub struct Trainer<M = DiffusionNet> {
     /// `None` only while the optimiser owns the model inside `step`.
-    model: Option<WorldModel>,
+    model: Option<M>,
     pub optim: burn::optim::ModuleOptimizer,
     pub step: usize,
     seed: u64,
     /// The moving average of the weights (plain device), when `ema_decay` > 0.
-    pub average: Option<super::WeightAverage<WorldModel>>,
+    pub average: Option<super::WeightAverage<M>>,
 }
 
-impl Trainer {
-    pub fn new(spec: &WorldModelSpec, device: &Device, seed: u64) -> Trainer {
+impl Trainer<DiffusionNet> {
+    /// A fresh diffusion model of the spec's U-Net.
+    pub fn new(spec: &WorldModelSpec, device: &Device, seed: u64) -> Trainer<DiffusionNet> {
+        Trainer::start(device, seed, |device| match &spec.network {
+            Network::Unet(config) => DiffusionNet::new(config, device),
+            Network::Latent(_) => panic!("Trainer::new builds a diffusion model"),
+        })
+    }
+}
+
+impl<M: Trainable> Trainer<M> {
+    /// A fresh model from `build`, after seeding the device with `seed` (its initial weights).
+    pub fn start(device: &Device, seed: u64, build: impl FnOnce(&Device) -> M) -> Trainer<M> {
         device.seed(seed);
         Trainer {
-            model: Some(WorldModel::new(spec, device)),
+            model: Some(build(device)),
             optim: AdamConfig::new().init(),
             step: 0,
             seed,
@@ -283,22 +428,12 @@ impl Trainer {
         let picks: Vec<Window> = (0..settings.batch_size)
             .map(|_| all[rng.random_range(0..all.len())])
             .collect();
-        let b = batch(
-            spec,
-            episodes,
-            &picks,
-            settings.context_noise,
-            settings.residual_base,
-            &mut rng,
-        );
-        let (target, context, action) = b.tensors(spec, device);
         let model = self
             .model
             .take()
             .expect("the model is back after every step");
-        let noise = TrainingNoise::draw(&mut rng, target.dims());
-        let parts = settings.micro_batches.clamp(1, settings.batch_size);
-        let (value, grads) = gradients(&model, parts, [target, context], action, &noise);
+        let (value, grads) =
+            model.batch_gradients(spec, settings, episodes, &picks, &mut rng, device);
         let lr = settings
             .lr_schedule
             .at(settings.lr, self.step, settings.steps);
@@ -315,7 +450,7 @@ impl Trainer {
         value
     }
 
-    pub fn model(&self) -> &WorldModel {
+    pub fn model(&self) -> &M {
         self.model
             .as_ref()
             .expect("the model is back after every step")
@@ -323,14 +458,14 @@ impl Trainer {
 
     /// The weights to keep: the moving average when there is one, else the last iterate (on
     /// the plain device either way).
-    pub fn final_model(&self) -> WorldModel {
+    pub fn final_model(&self) -> M {
         match &self.average {
             Some(average) => average.average.clone(),
             None => self.model().clone().valid(),
         }
     }
 
-    pub fn replace_model(&mut self, model: WorldModel) {
+    pub fn replace_model(&mut self, model: M) {
         self.model = Some(model);
     }
 }
@@ -339,7 +474,7 @@ impl Trainer {
 /// its first axis whose gradients are computed on parallel threads and summed (each slice's
 /// loss weighted by its share): the same gradients as one pass, up to float rounding.
 pub fn gradients(
-    model: &WorldModel,
+    model: &DiffusionNet,
     parts: usize,
     [target, context]: [Tensor<4>; 2],
     action: Tensor<2>,
@@ -347,18 +482,34 @@ pub fn gradients(
 ) -> (f32, GradientsParams) {
     let n = target.dims()[0];
     let device = target.device();
-    let part = |k: usize| {
-        let (lo, hi) = (k * n / parts, (k + 1) * n / parts);
-        // Its own leaves, so its own autodiff graph (same parameter ids, so the gradients add
-        // up): parts sharing the model's leaves share one graph, and deadlocked on its lock.
-        let replica = model.clone().fork(&device);
-        let loss = edm::loss(
+    split_gradients(model, n, parts, &device, |replica, lo, hi| {
+        edm::loss(
             &replica.unet,
             target.clone().narrow(0, lo, hi - lo),
             context.clone().narrow(0, lo, hi - lo),
             action.clone().narrow(0, lo, hi - lo),
             noise.slice(lo, hi),
-        ) * ((hi - lo) as f32 / n as f32);
+        )
+    })
+}
+
+/// The mean of `loss` over a batch of `n` and its gradients, the batch split into `parts`
+/// slices (`loss(replica, lo, hi)`: the mean loss of items `lo..hi`) whose gradients are
+/// computed on parallel threads and summed, each weighted by its share.
+fn split_gradients<M: Module + Sync>(
+    model: &M,
+    n: usize,
+    parts: usize,
+    device: &Device,
+    loss: impl Fn(&M, usize, usize) -> Tensor<1> + Sync,
+) -> (f32, GradientsParams) {
+    let parts = parts.clamp(1, n.max(1));
+    let part = |k: usize| {
+        let (lo, hi) = (k * n / parts, (k + 1) * n / parts);
+        // Its own leaves, so its own autodiff graph (same parameter ids, so the gradients add
+        // up): parts sharing the model's leaves share one graph, and deadlocked on its lock.
+        let replica = model.clone().fork(device);
+        let loss = loss(&replica, lo, hi) * ((hi - lo) as f32 / n as f32);
         let value = loss.clone().into_scalar::<f32>();
         (
             value,
@@ -385,9 +536,8 @@ pub fn gradients(
     (total, sum.grads())
 }
 
-impl WorldModel {
-    /// Predicts the next frames of a batch of rollouts: `context` [B, ctx, H, W] in [-1, 1],
-    /// `actions` already encoded [B, width]. Returns [B, 3, H, W] clamped to [-1, 1].
+impl DiffusionNet {
+    /// [`WorldModel::predict`] by sampling the diffusion model.
     pub fn predict(
         &self,
         spec: &WorldModelSpec,
@@ -598,7 +748,7 @@ mod tests {
             context_frames: 2,
             reference_frame: true,
             predict_residual: true,
-            unet: UNetConfig {
+            network: Network::Unet(UNetConfig {
                 channels: vec![8],
                 blocks: 1,
                 cond_dim: 8,
@@ -607,7 +757,7 @@ mod tests {
                 cond_inputs: encoder.width(),
                 cond_planes: false,
                 activation: Activation::default(),
-            },
+            }),
             encoder,
         };
         let episodes = [e];
@@ -636,5 +786,61 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A diffusion model's spec is written as it was before there were two networks (its
+    /// U-Net under `unet`, nothing else new), so its artifacts keep their bytes; a latent
+    /// model's under `latent`; both read back equal.
+    #[test]
+    fn a_spec_names_its_network_by_one_key() {
+        let encoder = ActionEncoder::new(EncodingKind::TwoHot, 5, vec![-1.0], vec![1.0]);
+        let unet = UNetConfig {
+            channels: vec![8],
+            blocks: 1,
+            cond_dim: 8,
+            in_channels: 9,
+            out_channels: 3,
+            cond_inputs: encoder.width(),
+            cond_planes: false,
+            activation: Activation::default(),
+        };
+        let mut spec = WorldModelSpec {
+            image_size: 8,
+            context_frames: 1,
+            reference_frame: true,
+            predict_residual: true,
+            encoder,
+            network: Network::Unet(unet.clone()),
+        };
+        // The spec as it was written before.
+        #[derive(Serialize)]
+        struct Before<'a> {
+            image_size: usize,
+            context_frames: usize,
+            reference_frame: bool,
+            predict_residual: bool,
+            encoder: &'a ActionEncoder,
+            unet: &'a UNetConfig,
+        }
+        let before = Before {
+            image_size: 8,
+            context_frames: 1,
+            reference_frame: true,
+            predict_residual: true,
+            encoder: &spec.encoder,
+            unet: &unet,
+        };
+        assert_eq!(
+            serde_json::to_string_pretty(&spec).unwrap(),
+            serde_json::to_string_pretty(&before).unwrap()
+        );
+        let json = serde_json::to_value(&spec).unwrap();
+        let back: WorldModelSpec = serde_json::from_value(json).unwrap();
+        assert_eq!(back, spec);
+        spec.network = Network::Latent(LatentConfig::default());
+        let json = serde_json::to_value(&spec).unwrap();
+        assert!(json.get("unet").is_none() && json["latent"]["unroll"] == 8);
+        let back: WorldModelSpec = serde_json::from_value(json).unwrap();
+        assert_eq!(back, spec);
     }
 }

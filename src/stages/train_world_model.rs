@@ -1,4 +1,5 @@
-//! `train_world_model`: trains the diffusion world model on a trajectory table.
+//! `train_world_model`: trains a world model on a trajectory table: the diffusion U-Net, or
+//! with `latent` a deterministic latent model.
 //!
 //! Inputs: `data` (a dataset directory or trajectory file). Outputs: `model/`
 //! (`world_model.bpk` weights, `spec.json`), `curves/` (`loss.parquet`, `training.rrd`).
@@ -16,9 +17,11 @@ use super::failed;
 use crate::data::trajectory::TrajectoryReader;
 use crate::data::trajectory::table_path;
 use crate::model::action_encoding::{ActionEncoder, EncodingKind};
+use crate::model::latent::{LatentConfig, LatentNet};
 use crate::model::unet::{Activation, UNetConfig};
 use crate::model::world_model::{
-    ResidualBase, TrainSettings, Trainer, Window, WorldModel, WorldModelSpec, windows,
+    DiffusionNet, Network, ResidualBase, TrainSettings, Trainable, Trainer, Window, WorldModel,
+    WorldModelSpec, windows,
 };
 use crate::model::{LrSchedule, WeightAverage};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
@@ -106,6 +109,13 @@ pub struct TrainWorldModelParams {
     /// the rest. Unset: every frame pair alike.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub newest: Option<Newest>,
+    /// Train a deterministic latent world model instead of the diffusion U-Net (`{}` takes
+    /// every default): frames encoded to a grid a quarter of their side, the next grid
+    /// predicted from the context's grids and the action, decoded back; trained on rollouts
+    /// of `unroll` steps through its own frames (`model::latent`). The U-Net's `channels`,
+    /// `blocks`, `cond_dim`, `activation`, `action_planes` and `predict_residual` do not apply.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latent: Option<LatentConfig>,
 }
 
 /// `newest`: the data's last `episodes` episodes make `share` of the batches.
@@ -217,9 +227,11 @@ impl Stage for TrainWorldModelStage {
         {
             return Err(format!("newest.share must be in (0, 1), not {}", n.share));
         }
-        if !p.fine_tune {
-            UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)
-                .map_err(|e| e.to_string())?;
+        match &p.latent {
+            _ if p.fine_tune => {}
+            Some(latent) => latent.validate_shape().map_err(|e| e.to_string())?,
+            None => UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)
+                .map_err(|e| e.to_string())?,
         }
         Ok(Ports {
             inputs: if p.fine_tune {
@@ -280,44 +292,97 @@ impl Stage for TrainWorldModelStage {
             ));
         }
 
-        let mut trainer = Trainer::new(&spec, &device, ctx.seed());
-        if let Some(model) = init {
-            trainer.replace_model(model);
-        }
-        let ckpt = ctx.checkpoints().clone();
-        let mut progress = resume(&mut trainer, &spec, p.ema_decay, &ckpt, &device)?;
-        if progress.step > 0 {
-            ctx.log(format!("resuming from step {}", progress.step));
-        }
-        ctx.log(format!(
-            "{} episodes, {} frame pairs, {} parameters",
-            episodes.len(),
-            all.len(),
-            trainer.model().num_params()
-        ));
-        ctx.progress().set_total(p.steps.get() as u64);
-        ctx.progress().set_position(trainer.step as u64);
-        while trainer.step < p.steps.get() {
-            let loss = trainer.step(&spec, &settings, &episodes, &all, &device);
-            if !loss.is_finite() {
-                return Err(failed(format!(
-                    "the loss diverged at step {}",
-                    trainer.step
-                )));
+        let data = Data {
+            episodes: &episodes,
+            all: &all,
+            settings: &settings,
+        };
+        let network = spec.network.clone();
+        match (network, init) {
+            (Network::Unet(config), None) => {
+                train(p, ctx, &spec, data, None, |d| DiffusionNet::new(&config, d))
             }
-            progress.losses.push(loss);
-            progress.step = trainer.step;
-            ctx.progress().inc(1);
-            if trainer.step.is_multiple_of(p.checkpoint_every.get()) && trainer.step < p.steps.get()
-            {
-                save_checkpoint(&trainer, &progress, &ckpt)?;
+            (Network::Unet(config), Some(WorldModel::Diffusion(init))) => {
+                train(p, ctx, &spec, data, Some(init), |d| {
+                    DiffusionNet::new(&config, d)
+                })
             }
-            if trainer.step.is_multiple_of(50) {
-                ctx.log(format!("step {} loss {loss:.4}", trainer.step));
+            (Network::Latent(config), None) => train(p, ctx, &spec, data, None, |d| {
+                LatentNet::new(&spec, &config, d)
+            }),
+            (Network::Latent(config), Some(WorldModel::Latent(init))) => {
+                train(p, ctx, &spec, data, Some(init), |d| {
+                    LatentNet::new(&spec, &config, d)
+                })
             }
+            _ => Err(failed(
+                "the init world model's weights are not of the network its spec names",
+            )),
         }
-        write_outputs(ctx, &spec, &trainer, &progress)
     }
+}
+
+/// What training draws its batches from.
+#[derive(Clone, Copy)]
+struct Data<'a> {
+    episodes: &'a [crate::data::trajectory::Episode],
+    all: &'a [Window],
+    settings: &'a TrainSettings,
+}
+
+/// Trains a model that `build` makes fresh (from `init` when fine-tuning), checkpointing as it
+/// goes, and writes the outputs.
+fn train<M: Trainable>(
+    p: &TrainWorldModelParams,
+    ctx: &mut StageContext<'_>,
+    spec: &WorldModelSpec,
+    data: Data<'_>,
+    init: Option<M>,
+    build: impl Fn(&Device) -> M,
+) -> Result<(), StageError> {
+    let Data {
+        episodes,
+        all,
+        settings,
+    } = data;
+    let device = crate::model::default_device().autodiff();
+    let mut trainer = Trainer::start(&device, ctx.seed(), &build);
+    if let Some(model) = init {
+        trainer.replace_model(model);
+    }
+    let ckpt = ctx.checkpoints().clone();
+    let mut progress = resume(&mut trainer, &build, p.ema_decay, &ckpt, &device)?;
+    if progress.step > 0 {
+        ctx.log(format!("resuming from step {}", progress.step));
+    }
+    ctx.log(format!(
+        "{} episodes, {} frame pairs, {} parameters",
+        episodes.len(),
+        all.len(),
+        trainer.model().num_params()
+    ));
+    let spec = spec.clone();
+    ctx.progress().set_total(p.steps.get() as u64);
+    ctx.progress().set_position(trainer.step as u64);
+    while trainer.step < p.steps.get() {
+        let loss = trainer.step(&spec, settings, episodes, all, &device);
+        if !loss.is_finite() {
+            return Err(failed(format!(
+                "the loss diverged at step {}",
+                trainer.step
+            )));
+        }
+        progress.losses.push(loss);
+        progress.step = trainer.step;
+        ctx.progress().inc(1);
+        if trainer.step.is_multiple_of(p.checkpoint_every.get()) && trainer.step < p.steps.get() {
+            save_checkpoint(&trainer, &progress, &ckpt)?;
+        }
+        if trainer.step.is_multiple_of(50) {
+            ctx.log(format!("step {} loss {loss:.4}", trainer.step));
+        }
+    }
+    write_outputs(ctx, &spec, &trainer, &progress)
 }
 
 /// A fresh model's spec: the U-Net the parameters describe, with an action encoder fitted to
@@ -339,8 +404,8 @@ fn new_spec(
         image_size,
         context_frames: p.context_frames.get(),
         reference_frame: p.reference_frame,
-        predict_residual: p.predict_residual,
-        unet: UNetConfig {
+        predict_residual: p.predict_residual && p.latent.is_none(),
+        network: Network::Unet(UNetConfig {
             channels: p.channels.clone(),
             blocks: p.blocks,
             cond_dim: p.cond_dim,
@@ -349,19 +414,29 @@ fn new_spec(
             cond_inputs: encoder.width(),
             cond_planes: p.action_planes,
             activation: p.activation,
-        },
+        }),
         encoder,
     };
-    spec.unet.in_channels = spec.in_channels();
-    spec.unet.validate(image_size)?;
+    let in_channels = spec.in_channels();
+    match (&mut spec.network, &p.latent) {
+        (network, Some(latent)) => {
+            latent.validate(image_size)?;
+            *network = Network::Latent(latent.clone());
+        }
+        (Network::Unet(unet), None) => {
+            unet.in_channels = in_channels;
+            unet.validate(image_size)?;
+        }
+        (Network::Latent(_), None) => unreachable!("built as a U-Net above"),
+    }
     Ok(spec)
 }
 
 /// Loads the checkpoint, if any, into `trainer` (weights, optimiser, weight average, step) and
 /// returns its progress; a fresh start returns step 0.
-fn resume(
-    trainer: &mut Trainer,
-    spec: &WorldModelSpec,
+fn resume<M: Trainable>(
+    trainer: &mut Trainer<M>,
+    build: impl Fn(&Device) -> M,
     ema_decay: f32,
     ckpt: &Checkpoints,
     device: &Device,
@@ -370,7 +445,7 @@ fn resume(
         return Ok(Progress::default());
     };
     let progress: Progress = serde_json::from_value(state.progress.clone())?;
-    let model = WorldModel::new(spec, device)
+    let model = build(device)
         .try_load_file(state.file("model.bpk")?)
         .map_err(|e| failed(format!("{e:?}")))?;
     trainer.replace_model(model);
@@ -380,7 +455,7 @@ fn resume(
         .load(state.file("optim.bpk")?)
         .map_err(|e| failed(format!("{e:?}")))?;
     if ema_decay > 0.0 {
-        let average = WorldModel::new(spec, &crate::model::default_device())
+        let average = build(&crate::model::default_device())
             .try_load_file(state.file(EMA)?)
             .map_err(|e| failed(format!("{e:?}")))?;
         trainer.average = Some(WeightAverage::new(average, ema_decay));
@@ -390,8 +465,8 @@ fn resume(
 }
 
 /// Saves what `resume` loads.
-fn save_checkpoint(
-    trainer: &Trainer,
+fn save_checkpoint<M: Trainable>(
+    trainer: &Trainer<M>,
     progress: &Progress,
     ckpt: &Checkpoints,
 ) -> Result<(), StageError> {
@@ -419,10 +494,10 @@ fn save_checkpoint(
 }
 
 /// The trained model (`model/`) and its loss curve (`curves/`).
-fn write_outputs(
+fn write_outputs<M: Trainable>(
     ctx: &StageContext<'_>,
     spec: &WorldModelSpec,
-    trainer: &Trainer,
+    trainer: &Trainer<M>,
     progress: &Progress,
 ) -> Result<(), StageError> {
     let model_dir = ctx.output("model");
