@@ -73,6 +73,16 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: latent_model.model, reward: latent_reward.model, data: collect.data}
     params: {judge: state}
+  # Without the anchor and twice the iterations: the protocol that lifts the oracle most and
+  # that the diffusion model's judge does not hold on every seed (docs/results/no_anchor.md).
+  latent_refine_kl0:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: latent_model.model, reward: latent_reward.model, data: collect.data}
+    params: {judge: state, iterations: 60, ppo: {kl_coef: 0.0}}
+  oracle_kl0:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, iterations: 60, ppo: {kl_coef: 0.0}}
   evaluate:
     kind: evaluate
     inputs:
@@ -80,6 +90,8 @@ stages:
       refined: refine.policy
       latent_refined: latent_refine.policy
       oracle: oracle.policy
+      latent_refined_kl0: latent_refine_kl0.policy
+      oracle_kl0: oracle_kl0.policy
       world_model: latent_model.model
       reward: latent_reward.model
       starts: heldout.data

@@ -361,11 +361,10 @@ fn train<M: Trainable>(
         all.len(),
         trainer.model().num_params()
     ));
-    let spec = spec.clone();
     ctx.progress().set_total(p.steps.get() as u64);
     ctx.progress().set_position(trainer.step as u64);
     while trainer.step < p.steps.get() {
-        let loss = trainer.step(&spec, settings, episodes, all, &device);
+        let loss = trainer.step(spec, settings, episodes, all, &device);
         if !loss.is_finite() {
             return Err(failed(format!(
                 "the loss diverged at step {}",
@@ -382,11 +381,11 @@ fn train<M: Trainable>(
             ctx.log(format!("step {} loss {loss:.4}", trainer.step));
         }
     }
-    write_outputs(ctx, &spec, &trainer, &progress)
+    write_outputs(ctx, spec, &trainer, &progress)
 }
 
-/// A fresh model's spec: the U-Net the parameters describe, with an action encoder fitted to
-/// the dataset's actions.
+/// A fresh model's spec: the network the parameters describe (the U-Net, or the latent model
+/// with `latent`), with an action encoder fitted to the dataset's actions.
 fn new_spec(
     p: &TrainWorldModelParams,
     image_size: usize,
