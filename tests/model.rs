@@ -234,6 +234,27 @@ fn own_and_reversed_action_error(
     (error(&own), error(&reversed))
 }
 
+/// 24 training and 6 held-out episodes of random actions on the reach task at `size` px.
+fn random_reach(
+    size: usize,
+) -> (
+    Vec<flywheel::data::trajectory::Episode>,
+    Vec<flywheel::data::trajectory::Episode>,
+) {
+    let cfg = EnvConfig {
+        task: TaskKind::Reach,
+        image_size: size as u32,
+        max_steps: 12,
+    };
+    let episodes = (0..24)
+        .map(|i| run_episode(cfg, &Scripted::Random, 100 + i, i as i64))
+        .collect();
+    let heldout = (0..6)
+        .map(|i| run_episode(cfg, &Scripted::Random, 900 + i, i as i64))
+        .collect();
+    (episodes, heldout)
+}
+
 /// The world model must learn what actions do: on the reach task with random actions (the
 /// pusher alone, moved by the action), its one-step prediction with the recorded action must be
 /// far closer to what happened than with the reverse action. A model that ignores actions
@@ -244,17 +265,7 @@ fn own_and_reversed_action_error(
 fn the_world_model_learns_what_actions_do() {
     const SIZE: usize = 32;
     const STEPS: usize = 800;
-    let cfg = EnvConfig {
-        task: TaskKind::Reach,
-        image_size: SIZE as u32,
-        max_steps: 12,
-    };
-    let episodes: Vec<_> = (0..24)
-        .map(|i| run_episode(cfg, &Scripted::Random, 100 + i, i as i64))
-        .collect();
-    let heldout: Vec<_> = (0..6)
-        .map(|i| run_episode(cfg, &Scripted::Random, 900 + i, i as i64))
-        .collect();
+    let (episodes, heldout) = random_reach(SIZE);
     let mut spec = spec(SIZE);
     unet(&mut spec).cond_planes = true;
     let device = Device::flex().autodiff();
@@ -285,18 +296,8 @@ fn the_world_model_learns_what_actions_do() {
 #[test]
 fn the_latent_world_model_learns_what_actions_do() {
     const SIZE: usize = 32;
-    const STEPS: usize = 400;
-    let cfg = EnvConfig {
-        task: TaskKind::Reach,
-        image_size: SIZE as u32,
-        max_steps: 12,
-    };
-    let episodes: Vec<_> = (0..24)
-        .map(|i| run_episode(cfg, &Scripted::Random, 100 + i, i as i64))
-        .collect();
-    let heldout: Vec<_> = (0..6)
-        .map(|i| run_episode(cfg, &Scripted::Random, 900 + i, i as i64))
-        .collect();
+    const STEPS: usize = 600;
+    let (episodes, heldout) = random_reach(SIZE);
     let mut spec = spec(SIZE);
     let latent = LatentConfig {
         channels: 16,

@@ -7,9 +7,9 @@
 //! (DreamerV3 and IRIS roll a latent forward; here every step passes through the frame, which
 //! is what the policy and the judges read). Knows nothing about pipelines or YAML.
 
-use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::conv::Conv2d;
 use burn::nn::interpolate::{Interpolate2dConfig, InterpolateMode};
-use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
+use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use rand::Rng;
 use rand_pcg::Pcg64;
@@ -17,7 +17,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::kernels::{conv2d as conv, norm_act, silu};
-use super::unet::{Activation, ResBlock};
+use super::unet::{Activation, ResBlock, conv3};
 use super::world_model::{Window, WorldModelSpec, context_of, push_frame};
 use crate::data::trajectory::Episode;
 
@@ -111,13 +111,6 @@ impl LatentConfig {
         }
         Ok(())
     }
-}
-
-fn conv3(cin: usize, cout: usize, stride: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [3, 3])
-        .with_stride([stride, stride])
-        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-        .init(device)
 }
 
 fn up2(x: Tensor<4>) -> Tensor<4> {
@@ -247,10 +240,11 @@ impl LatentNet {
             .clamp(-1.0, 1.0)
     }
 
-    /// The training loss of a batch of [`Sequences`]: the mean squared error of every frame of
-    /// each rollout (imagined from the real context, each step's frame re-encoded into the
-    /// context of the next, as [`Self::predict`] does) against the real one, where the episode
-    /// has one, plus the error of decoding the real last context frame.
+    /// The training loss of a batch of [`Sequences`]: the squared error of every frame of each
+    /// rollout (imagined from the real context, each step's frame re-encoded into the context
+    /// of the next, as [`Self::predict`] does) against the real one where the episode has one,
+    /// each pixel weighted by [`Sequences::weight`], averaged over those frames; plus the plain
+    /// mean squared error of decoding the real last context frame.
     pub fn loss(&self, spec: &WorldModelSpec, batch: &Sequences, device: &Device) -> Tensor<1> {
         let n = batch.size;
         let size = spec.image_size;

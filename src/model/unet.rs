@@ -96,7 +96,8 @@ impl UNetConfig {
     }
 }
 
-fn conv3(cin: usize, cout: usize, stride: usize, device: &Device) -> Conv2d {
+/// A 3x3 convolution padded to keep the size (halving it at stride 2).
+pub(crate) fn conv3(cin: usize, cout: usize, stride: usize, device: &Device) -> Conv2d {
     Conv2dConfig::new([cin, cout], [3, 3])
         .with_stride([stride, stride])
         .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
