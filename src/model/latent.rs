@@ -11,14 +11,13 @@ use burn::nn::conv::Conv2d;
 use burn::nn::interpolate::{Interpolate2dConfig, InterpolateMode};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
-use rand::Rng;
 use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::kernels::{conv2d as conv, norm_act, silu};
 use super::unet::{Activation, ResBlock, conv3};
-use super::world_model::{Window, WorldModelSpec, context_of, push_frame};
+use super::world_model::{Window, WorldModelSpec, noised_context_of, push_frame};
 use crate::data::trajectory::Episode;
 
 /// Shape of a latent world model.
@@ -367,7 +366,8 @@ impl Sequences {
 }
 
 /// The rollouts that start at `picks`: `unroll` steps of recorded actions from each window's
-/// real context; past the episode's end the last action repeats and the mask is 0.
+/// real context (noised as the diffusion model's is, [`noised_context_of`]); past the
+/// episode's end the last action repeats and the mask is 0.
 pub fn sequences(
     spec: &WorldModelSpec,
     episodes: &[Episode],
@@ -388,14 +388,14 @@ pub fn sequences(
         size: n,
     };
     for w in picks {
-        let start = out.context.len();
-        context_of(spec, &episodes[w.episode], w.t, &mut out.context);
-        if context_noise > 0.0 {
-            let level = rng.random_range(0.0..context_noise);
-            for v in &mut out.context[start..] {
-                *v += level * rng.sample::<f32, _>(rand_distr::StandardNormal);
-            }
-        }
+        noised_context_of(
+            spec,
+            &episodes[w.episode],
+            w.t,
+            context_noise,
+            rng,
+            &mut out.context,
+        );
     }
     let mut frame = Vec::with_capacity(plane);
     let mut before = Vec::with_capacity(plane);

@@ -235,6 +235,26 @@ pub fn context_of(spec: &WorldModelSpec, episode: &Episode, t: usize, out: &mut 
     }
 }
 
+/// [`context_of`], with Gaussian noise of a standard deviation drawn from [0, `context_noise`)
+/// added to every value (none at 0): WoVR's augmentation of the context in training.
+pub fn noised_context_of(
+    spec: &WorldModelSpec,
+    episode: &Episode,
+    t: usize,
+    context_noise: f32,
+    rng: &mut Pcg64,
+    out: &mut Vec<f32>,
+) {
+    let start = out.len();
+    context_of(spec, episode, t, out);
+    if context_noise > 0.0 {
+        let level = rng.random_range(0.0..context_noise);
+        for v in &mut out[start..] {
+            *v += level * rng.sample::<f32, _>(rand_distr::StandardNormal);
+        }
+    }
+}
+
 /// A batch as host vectors.
 pub struct Batch {
     pub target: Vec<f32>,
@@ -261,13 +281,7 @@ pub fn batch(
     for w in picks {
         let ep = &episodes[w.episode];
         let context_start = b.context.len();
-        context_of(spec, ep, w.t, &mut b.context);
-        if context_noise > 0.0 {
-            let level = rng.random_range(0.0..context_noise);
-            for v in &mut b.context[context_start..] {
-                *v += level * rng.sample::<f32, _>(rand_distr::StandardNormal);
-            }
-        }
+        noised_context_of(spec, ep, w.t, context_noise, rng, &mut b.context);
         let start = b.target.len();
         push_frame(&ep.frames[w.t + 1].image, spec.image_size, &mut b.target);
         if spec.predict_residual {
@@ -368,10 +382,13 @@ impl Trainable for LatentNet {
         };
         let sequences =
             super::latent::sequences(spec, episodes, picks, config, settings.context_noise, rng);
-        let parts = settings.micro_batches.clamp(1, settings.batch_size);
-        split_gradients(self, picks.len(), parts, device, |net, lo, hi| {
-            net.loss(spec, &sequences.slice(lo, hi), device)
-        })
+        split_gradients(
+            self,
+            picks.len(),
+            settings.micro_batches,
+            device,
+            |net, lo, hi| net.loss(spec, &sequences.slice(lo, hi), device),
+        )
     }
 }
 
