@@ -3,7 +3,9 @@
 
 mod support;
 
-use flywheel::data::trajectory::{ImageEncoding, TrajectoryReader, TrajectoryWriter};
+use flywheel::data::trajectory::{
+    Episode, Frame, ImageEncoding, TrajectoryReader, TrajectoryWriter,
+};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::{EpisodeJob, run_episode, run_episodes};
 use flywheel::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
@@ -50,8 +52,7 @@ fn frames_have_the_configured_size_and_show_the_scene() {
     }
 }
 
-fn success_rate(task: TaskKind, policy: &Scripted, episodes: u64) -> f64 {
-    let cfg = config(task, 32);
+fn validation_episodes(task: TaskKind, policy: &Scripted, episodes: u64) -> Vec<Episode> {
     let jobs: Vec<EpisodeJob> = (0..episodes)
         .map(|i| EpisodeJob {
             policy,
@@ -59,16 +60,40 @@ fn success_rate(task: TaskKind, policy: &Scripted, episodes: u64) -> f64 {
             index: i as i64,
         })
         .collect();
-    let eps = run_episodes(cfg, &jobs, &|| {});
+    run_episodes(config(task, 32), &jobs, &|| {})
+}
+
+fn success_rate(task: TaskKind, policy: &Scripted, episodes: u64) -> f64 {
+    let eps = validation_episodes(task, policy, episodes);
     eps.iter().filter(|e| e.success).count() as f64 / episodes as f64
 }
 
 /// The PushT expert plans its pushes in copies of the world (docs/results/pusht.md has its
-/// rate on 200 episodes); here 10, and that it plays the same episode twice alike.
+/// rate on 200 episodes); here 10, and that it plays the same episode twice alike. The task's
+/// rules on the state vector (what refine's state judge applies to the state read from a
+/// frame) agree with the simulator, and the progress potential rises over a solved episode.
 #[test]
 fn the_pusht_expert_solves_most_episodes_and_plays_them_the_same_twice() {
-    let expert = success_rate(TaskKind::Pusht, &Scripted::Expert, 10);
+    let task = TaskKind::Pusht;
+    let eps = validation_episodes(task, &Scripted::Expert, 10);
+    let expert = eps.iter().filter(|e| e.success).count() as f64 / 10.0;
     assert!(expert >= 0.8, "pusht expert: {expert}");
+    for e in &eps {
+        // Frame t + 1 is what transition t's `success` judged.
+        for pair in e.frames.windows(2) {
+            assert_eq!(task.solved(&pair[1].state), Some(pair[0].success));
+            // Stricter than the rule, never solved where the rule is not.
+            if task.solved_within(&pair[1].state, 0.5) == Some(true) {
+                assert!(pair[0].success);
+            }
+        }
+        let potential = |f: &Frame| task.progress(&f.state).expect("a PushT state");
+        let (first, last) = (&e.frames[0], e.frames.last().expect("frames"));
+        if e.success {
+            assert!(potential(last) > potential(first), "episode {}", e.index);
+            assert!(task.goal_distance(&last.state) < task.goal_distance(&first.state));
+        }
+    }
     let cfg = config(TaskKind::Pusht, 16);
     let once = run_episode(cfg, &Scripted::Expert, 5, 0);
     assert_eq!(once, run_episode(cfg, &Scripted::Expert, 5, 0));

@@ -106,7 +106,8 @@ impl TaskKind {
     /// `state_names` order): higher is closer to success. `r = phi(s') - phi(s)` shapes the
     /// sparse success reward without changing which policies are optimal (Ng et al., 1999).
     /// Push: minus the block's distance to the goal and half the agent's distance to the
-    /// block; `None` for tasks without one or a state of another length.
+    /// block; PushT: the same of its pose error ([`pusht::progress_of`]); `None` for tasks
+    /// without one or a state of another length.
     pub fn progress(self, state: &[f32]) -> Option<f32> {
         match (self, state) {
             (TaskKind::Push | TaskKind::PushDisc, [ax, ay, bx, by, _, gx, gy]) => {
@@ -114,6 +115,7 @@ impl TaskKind {
                 let agent_block = ((ax - bx).powi(2) + (ay - by).powi(2)).sqrt();
                 Some(-(block_goal + 0.5 * agent_block))
             }
+            (TaskKind::Pusht, _) => pusht::progress_of(state),
             _ => None,
         }
     }
@@ -125,9 +127,13 @@ impl TaskKind {
         self.solved_within(state, 1.0)
     }
 
-    /// [`Self::solved`] with the success distance scaled by `fraction` (below 1: stricter).
+    /// [`Self::solved`] with the success distance scaled by `fraction` (below 1: stricter;
+    /// PushT: the coverage short of full scaled so, [`pusht::solved_within`]).
     pub fn solved_within(self, state: &[f32], fraction: f32) -> Option<bool> {
-        Some(self.goal_distance(state)? < fraction * self.success_distance()?)
+        match self {
+            TaskKind::Pusht => pusht::solved_within(state, fraction),
+            _ => Some(self.goal_distance(state)? < fraction * self.success_distance()?),
+        }
     }
 
     /// The [`Self::goal_distance`] below which the task is solved; `None` for tasks whose
@@ -140,13 +146,16 @@ impl TaskKind {
         }
     }
 
-    /// The distance the success rule ([`Self::solved`]) judges: on the push tasks the block's
-    /// centre to the goal's; `None` where [`Self::solved`] is.
+    /// How far the state is from the goal: on the push tasks the block's centre to the goal's,
+    /// the distance their success rule ([`Self::solved`]) judges; on PushT, whose rule is a
+    /// coverage, the block's pose error in world units ([`pusht::pose_cost`]); `None` for
+    /// tasks without one or a state of another length.
     pub fn goal_distance(self, state: &[f32]) -> Option<f32> {
         match (self, state) {
             (TaskKind::Push | TaskKind::PushDisc, [_, _, bx, by, _, gx, gy]) => {
                 Some(v2::dist([*bx, *by], [*gx, *gy]))
             }
+            (TaskKind::Pusht, _) => pusht::block_pose_of(state).map(|p| pusht::pose_cost(p) as f32),
             _ => None,
         }
     }

@@ -95,18 +95,46 @@ const FINALISTS: usize = 12;
 /// cost weighs a radian of turn as this many units of travel.
 const GYRATION: f64 = 54.8;
 
+/// Where the centre of gravity of a T at `pose` (x, y, angle of the block's frame) lies.
+fn centre_of_gravity(pose: [f64; 3]) -> [f64; 2] {
+    let (s, c) = pose[2].sin_cos();
+    let g = [f64::from(COG[0]), f64::from(COG[1])];
+    [c * g[0] - s * g[1] + pose[0], s * g[0] + c * g[1] + pose[1]]
+}
+
 /// The block's pose error as the expert weighs it: the distance of its centre of gravity to
 /// the goal's plus its turn to the goal's angle, in length units.
-fn pose_cost(pose: [f64; 3]) -> f64 {
-    let cog = |p: [f64; 3]| {
-        let (s, c) = p[2].sin_cos();
-        let g = [f64::from(COG[0]), f64::from(COG[1])];
-        [c * g[0] - s * g[1] + p[0], s * g[0] + c * g[1] + p[1]]
-    };
-    let (a, b) = (cog(pose), cog(GOAL_POSE));
+pub fn pose_cost(pose: [f64; 3]) -> f64 {
+    let (a, b) = (centre_of_gravity(pose), centre_of_gravity(GOAL_POSE));
     let turn = (pose[2] - GOAL_POSE[2] + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
         - std::f64::consts::PI;
     (a[0] - b[0]).hypot(a[1] - b[1]) + GYRATION * turn.abs()
+}
+
+/// The block's pose in a state vector (`state_names` order: agent x, y, block x, y, angle);
+/// `None` for a vector of another length.
+pub fn block_pose_of(state: &[f32]) -> Option<[f64; 3]> {
+    match state {
+        [_, _, bx, by, angle] => Some([f64::from(*bx), f64::from(*by), f64::from(*angle)]),
+        _ => None,
+    }
+}
+
+/// A potential for dense progress rewards from a state vector, in table widths (as push's,
+/// whose table is 1 wide): minus the block's [`pose_cost`] and half the agent's distance to
+/// the block's centre of gravity, over the 512-unit world.
+pub fn progress_of(state: &[f32]) -> Option<f32> {
+    let pose = block_pose_of(state)?;
+    let cog = centre_of_gravity(pose);
+    let agent = (f64::from(state[0]) - cog[0]).hypot(f64::from(state[1]) - cog[1]);
+    Some((-(pose_cost(pose) + 0.5 * agent) / 512.0) as f32)
+}
+
+/// Whether a state vector is solved by PushT's rule, coverage above `1 - fraction * (1 -`
+/// [`SUCCESS_COVERAGE`]`)`: at `fraction` 1 the task's own 0.95, below 1 stricter.
+pub fn solved_within(state: &[f32], fraction: f32) -> Option<bool> {
+    let pose = block_pose_of(state)?;
+    Some(coverage(pose) > 1.0 - f64::from(fraction) * (1.0 - SUCCESS_COVERAGE))
 }
 
 impl PushT {

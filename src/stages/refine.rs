@@ -330,7 +330,7 @@ fn load_judge(
                 .ok_or_else(|| {
                     failed(format!(
                         "judge: state needs a built-in task with a success rule on \
-                         its state (push, push_disc) and a state head as long as \
+                         its state (push, push_disc, pusht) and a state head as long as \
                          its state; {} holds {:?} and the head reads {} values",
                         data.display(),
                         task,
