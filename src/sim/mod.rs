@@ -169,11 +169,14 @@ impl TaskKind {
         }
     }
 
-    /// The revision of the task's scripted expert where it has changed since the first (the
-    /// stages that run it put it into their fingerprints): PushT's push planner is 2.
-    pub fn expert_revision(self) -> Option<u32> {
+    /// The revision of the task where what it computes has changed since the first: its
+    /// scripted expert or its rules on the state. The stages that make a task's episodes put it
+    /// into their fingerprints, so everything computed from them (the reward model's progress
+    /// target and state metrics too) follows. PushT: 2, the push planner; 3, its rules on the
+    /// state vector ([`pusht::solved_within`], [`pusht::progress_of`]).
+    pub fn revision(self) -> Option<u32> {
         match self {
-            TaskKind::Pusht => Some(2),
+            TaskKind::Pusht => Some(3),
             TaskKind::Reach | TaskKind::Push | TaskKind::PushDisc => None,
         }
     }

@@ -116,9 +116,9 @@ impl Stage for CollectStage {
     const VERSION: u32 = 2;
     const ABOUT: &'static str = "run behaviour policies in the simulator; write a trajectory table";
 
-    /// The scripted expert of `task` can be a behaviour here.
+    /// `task`'s revision: its scripted expert can be a behaviour here, and its rules judge.
     fn revision(&self, p: &CollectParams) -> Option<u32> {
-        p.task.expert_revision()
+        p.task.revision()
     }
 
     fn ports(&self, p: &CollectParams) -> Result<Ports, String> {

@@ -188,9 +188,9 @@ impl Stage for EvaluateStage {
     const ABOUT: &'static str =
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
-    /// The scripted expert of `task` can be a behaviour here.
+    /// `task`'s revision: its scripted expert can be a behaviour here, and its rules judge.
     fn revision(&self, p: &EvaluateParams) -> Option<u32> {
-        p.task.expert_revision()
+        p.task.revision()
     }
 
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {

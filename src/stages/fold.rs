@@ -58,9 +58,9 @@ impl Stage for FoldStage {
     const VERSION: u32 = 2;
     const ABOUT: &'static str = "collect a policy's real episodes and append them to the dataset";
 
-    /// The scripted expert of `task` can be a behaviour here.
+    /// `task`'s revision: its scripted expert can be a behaviour here, and its rules judge.
     fn revision(&self, p: &FoldParams) -> Option<u32> {
-        p.task.expert_revision()
+        p.task.revision()
     }
 
     fn ports(&self, _: &FoldParams) -> Result<Ports, String> {
