@@ -691,6 +691,50 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
     );
     let (_, episodes) = read(&back);
     assert_eq!(episodes, original);
+    // `--state` keeps the fields it names, in its order (LeRobot's PushT layout keeps the
+    // agent's position); a field the table lacks is refused by name and writes nothing.
+    let picked = t.path("picked");
+    let picked_arg = picked.to_str().unwrap();
+    ok(
+        t.dir(),
+        &[
+            "export",
+            table_arg,
+            "--format",
+            "lerobot",
+            "--state",
+            "frame,episode",
+            "--out",
+            picked_arg,
+        ],
+    );
+    let back = t.path("picked.parquet");
+    ok(
+        t.dir(),
+        &ingest("lerobot", &[], &[], picked_arg, back.to_str().unwrap()),
+    );
+    let (meta, episodes) = read(&back);
+    assert_eq!(meta.state_names, ["frame", "episode"]);
+    for (a, b) in original.iter().zip(&episodes) {
+        for (fa, fb) in a.frames.iter().zip(&b.frames) {
+            assert_eq!(fb.state, [fa.state[1], fa.state[0]]);
+        }
+    }
+    fails(
+        t.dir(),
+        &[
+            "export",
+            table_arg,
+            "--format",
+            "lerobot",
+            "--state",
+            "agent_x",
+            "--out",
+            t.path("refused").to_str().unwrap(),
+        ],
+        &["no state field `agent_x`", "\"episode\", \"frame\""],
+        &t.path("refused"),
+    );
     // An existing ingest or export is never overwritten.
     fails(
         t.dir(),

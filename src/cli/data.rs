@@ -150,6 +150,7 @@ pub fn export(
     artifact: &Path,
     format: OutFormat,
     compressed: bool,
+    state: &[String],
     out: &Path,
     json: bool,
 ) -> Result<ExitCode> {
@@ -161,7 +162,12 @@ pub fn export(
         ))
         .into());
     }
-    let dataset = ingest::load(artifact).map_err(|e| Usage(e.to_string()))?;
+    let mut dataset = ingest::load(artifact).map_err(|e| Usage(e.to_string()))?;
+    if !state.is_empty() {
+        dataset
+            .keep_state(state, artifact)
+            .map_err(|e| Usage(e.to_string()))?;
+    }
     let (episodes, frames) = counts(&dataset);
     match format {
         OutFormat::Lerobot => crate::data::lerobot::write(&dataset, out),

@@ -191,6 +191,10 @@ enum Command {
         /// MCAP: PNG `foxglove.CompressedImage` frames instead of `RawImage`.
         #[arg(long)]
         compressed: bool,
+        /// Keep only these state fields, in this order (e.g. `agent_x,agent_y`: LeRobot's
+        /// PushT layout, whose `observation.state` is the agent's position).
+        #[arg(long, value_delimiter = ',', value_name = "NAMES")]
+        state: Vec<String>,
         /// The LeRobot directory or MCAP file to create.
         #[arg(long)]
         out: PathBuf,
@@ -475,9 +479,10 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             artifact,
             format,
             compressed,
+            state,
             out,
             json,
-        } => data::export(&artifact, format, compressed, &out, json),
+        } => data::export(&artifact, format, compressed, &state, &out, json),
         Command::View {
             target,
             store,

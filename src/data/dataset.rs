@@ -6,7 +6,9 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::trajectory::{DatasetMeta, Episode, Frame, ImageEncoding};
+use std::path::Path;
+
+use super::trajectory::{DataError, DatasetMeta, Episode, Frame, ImageEncoding};
 
 /// A dataset in memory: what every reader returns and every writer takes.
 #[derive(Clone, Debug, PartialEq)]
@@ -15,6 +17,34 @@ pub struct Dataset {
     pub episodes: Vec<Episode>,
     /// For sources resampled to a fixed rate (MCAP): how the grid met the camera's frames.
     pub alignment: Option<Alignment>,
+}
+
+impl Dataset {
+    /// Keeps only the state fields `names`, in that order, e.g. `agent_x, agent_y` for
+    /// LeRobot's PushT layout (its `observation.state` is the agent's position). A name the
+    /// dataset lacks is refused, naming the ones it has (`source` names the dataset).
+    pub fn keep_state(&mut self, names: &[String], source: &Path) -> Result<(), DataError> {
+        let have = &self.meta.state_names;
+        let picks = names
+            .iter()
+            .map(|name| {
+                have.iter()
+                    .position(|h| h == name)
+                    .ok_or_else(|| DataError::Invalid {
+                        path: source.to_path_buf(),
+                        message: format!("no state field `{name}`; its state is {have:?}"),
+                    })
+            })
+            .collect::<Result<Vec<usize>, DataError>>()?;
+        for frame in self.episodes.iter_mut().flat_map(|e| e.frames.iter_mut()) {
+            frame.state = picks
+                .iter()
+                .map(|&i| frame.state.get(i).copied().unwrap_or(f32::NAN))
+                .collect();
+        }
+        self.meta.state_names = names.to_vec();
+        Ok(())
+    }
 }
 
 /// How the fixed-rate grid met the camera's frames, over every episode: how many frames it
