@@ -371,3 +371,89 @@ fn gc_of_a_bucket_keeps_what_a_pipeline_uses_and_deletes_the_rest() {
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(counts(&text(&out)), (0, 2));
 }
+
+/// Sources in the bucket: `flywheel ingest` and a pipeline's `file:` input read a LeRobot
+/// dataset directory (the objects under a prefix) and a single object, each fetched once into
+/// the local cache; a changed object is fetched again and recomputes the stage that reads it.
+#[test]
+fn ingest_and_file_inputs_read_sources_from_the_bucket() {
+    let dir = tempfile::tempdir().unwrap();
+    let demos = dir.path().join("demos");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python/make_lerobot.py");
+    let made = support::python()
+        .args([script, demos.to_str().unwrap(), "v3.0"])
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{}", text(&made));
+    let upload = |root: &Path, prefix: &str| {
+        let out = boto(&format!(
+            "import os\nfor d, _, fs in os.walk('{root}'):\n    for f in fs:\n        p = os.path.join(d, f)\n        s3.upload_file(p, '{BUCKET}', '{prefix}/' + os.path.relpath(p, '{root}'))",
+            root = root.display()
+        ));
+        assert!(out.status.success(), "{}", text(&out));
+    };
+    upload(&demos, "sources/demos");
+    let url = format!("s3://{BUCKET}/sources/demos");
+
+    // The CLI: a prefix read as the dataset directory it holds.
+    let table = dir.path().join("demos.parquet");
+    let out = run(
+        dir.path(),
+        "cache",
+        &[
+            "ingest",
+            "--format",
+            "lerobot",
+            &url,
+            "--out",
+            table.to_str().unwrap(),
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("3 episodes"), "{}", text(&out));
+
+    // A single object: the table just written, as a pipeline's `file:` input.
+    let out = boto(&format!(
+        "s3.upload_file('{}', '{BUCKET}', 'sources/demos.parquet')",
+        table.display()
+    ));
+    assert!(out.status.success(), "{}", text(&out));
+    std::fs::write(
+        dir.path().join("p.yaml"),
+        format!(
+            "name: sources\nstore: artifacts\nstages:\n  ingest:\n    kind: ingest\n    \
+             inputs: {{demos: \"file:{url}\", table: \"file:s3://{BUCKET}/sources/demos.parquet\"}}\n    \
+             params:\n      sources:\n        demos: {{format: lerobot}}\n        table: {{format: parquet}}\n"
+        ),
+    )
+    .unwrap();
+    let out = run(dir.path(), "cache", &["run", "p.yaml"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(counts(&text(&out)), (1, 0), "{}", text(&out));
+    let out = run(dir.path(), "cache", &["run", "p.yaml"]);
+    assert_eq!(counts(&text(&out)), (0, 1), "{}", text(&out));
+    // The dataset changes in the bucket (an object more): its copy is fetched again and the
+    // stage that reads it recomputes.
+    std::fs::write(demos.join("README.md"), "a card").unwrap();
+    upload(&demos, "sources/demos");
+    let out = run(dir.path(), "cache", &["run", "p.yaml"]);
+    assert_eq!(counts(&text(&out)), (1, 0), "{}", text(&out));
+    // A key with nothing at it or under it is refused by its URL (exit 2), nothing runs.
+    let missing = format!("s3://{BUCKET}/sources/nothing");
+    let out = run(
+        dir.path(),
+        "cache",
+        &[
+            "ingest",
+            "--format",
+            "lerobot",
+            &missing,
+            "--out",
+            "never.parquet",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains(&missing), "{}", text(&out));
+    assert!(text(&out).contains("no such object"), "{}", text(&out));
+    assert!(!dir.path().join("never.parquet").exists());
+}

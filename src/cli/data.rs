@@ -1,5 +1,6 @@
 //! `flywheel ingest` and `flywheel export`: the data readers and writers without a pipeline.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -9,6 +10,7 @@ use clap::ValueEnum;
 use super::Usage;
 use crate::data::dataset::{Dataset, Options};
 use crate::data::ingest::{self, Source};
+use crate::store::remote::{self, RemoteError};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum InFormat {
@@ -99,7 +101,17 @@ pub fn ingest(
     let started = std::time::Instant::now();
     let mut parts = Vec::new();
     for path in sources {
-        let dataset = ingest::read(&source, path, &options).map_err(|e| Usage(e.to_string()))?;
+        // A source in object storage is read from its copy in the local cache.
+        let text = path.to_string_lossy();
+        let local = if remote::is_remote(&text) {
+            Cow::Owned(remote::fetch_source(&text).map_err(|e| match e {
+                RemoteError::Url { .. } => anyhow::Error::from(Usage(e.to_string())),
+                e => e.into(),
+            })?)
+        } else {
+            Cow::Borrowed(path.as_path())
+        };
+        let dataset = ingest::read(&source, &local, &options).map_err(|e| Usage(e.to_string()))?;
         if let Some(warning) = dataset.alignment.and_then(|a| a.gap_warning()) {
             eprintln!("warning: {}: {warning}", path.display());
         }

@@ -171,7 +171,8 @@ enum Command {
         /// The `policy` column of the episodes (default: the format's name).
         #[arg(long)]
         policy: Option<String>,
-        /// Dataset directories or files; several are merged.
+        /// Dataset directories or files, local or `s3://BUCKET/KEY` (an object, or the
+        /// objects under KEY as a directory); several are merged.
         #[arg(required = true)]
         sources: Vec<PathBuf>,
         /// The trajectory table to write.

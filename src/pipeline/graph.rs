@@ -78,6 +78,7 @@ impl StageNode {
 }
 
 /// A resolved pipeline: nodes in a topological order (parents before children).
+#[derive(Clone)]
 pub struct Pipeline {
     pub name: String,
     pub source: PathBuf,

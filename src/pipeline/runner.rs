@@ -1,6 +1,7 @@
 //! Runs a resolved pipeline against a store: plans what is cached, runs the rest in parallel
 //! (parents first), and keeps a run record under `STORE/runs/<id>/`.
 
+use std::borrow::Cow;
 use std::collections::{BTreeMap, HashSet};
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
@@ -15,7 +16,7 @@ use super::graph::{InputRef, Pipeline, StageNode};
 use super::progress::Reporter;
 use super::spec::ExecutorKind;
 use super::stage::StageContext;
-use crate::store::remote::{Fetched, Leased, Remote};
+use crate::store::remote::{self, Fetched, Leased, Remote, RemoteError};
 use crate::store::{self, LockEvent, Lookup, Manifest, Parent, Store, StoreError};
 
 /// Which stages to (re)compute.
@@ -47,6 +48,9 @@ pub enum RunError {
     /// The stage `run-stage` computes failed (exit code 1).
     #[error("{0}")]
     Stage(String),
+    /// Object storage failed to serve an `s3://` input (exit code 1).
+    #[error(transparent)]
+    Remote(#[from] RemoteError),
 }
 
 /// What the selection options make of each node.
@@ -115,23 +119,43 @@ fn modes(pipeline: &Pipeline, opts: &RunOptions) -> Result<Vec<Mode>, RunError> 
     Ok(modes)
 }
 
-/// Checks that every `file:` input exists, before anything runs.
-fn check_files(pipeline: &Pipeline) -> Result<(), RunError> {
-    for node in &pipeline.nodes {
+/// Makes every `file:` input concrete before anything runs: a local path must exist; an
+/// `s3://BUCKET/KEY` one (an object, or the objects under it as a directory) is fetched into
+/// the local cache ([`remote::fetch_source`]) and read from there. Its fingerprint is the
+/// digest of what was fetched, as for a local file.
+fn with_files(pipeline: &Pipeline) -> Result<Cow<'_, Pipeline>, RunError> {
+    let mut fetched: Option<Pipeline> = None;
+    for (i, node) in pipeline.nodes.iter().enumerate() {
         for (name, input) in &node.inputs {
-            if let InputRef::File(path) = input
-                && !path.exists()
-            {
-                return Err(RunError::Usage(format!(
-                    "{}: stage `{}` input `{name}`: file:{} does not exist",
+            let InputRef::File(path) = input else {
+                continue;
+            };
+            let at = || {
+                format!(
+                    "{}: stage `{}` input `{name}`",
                     pipeline.source.display(),
-                    node.name,
+                    node.name
+                )
+            };
+            let text = path.to_string_lossy();
+            if remote::is_remote(&text) {
+                let local = remote::fetch_source(&text).map_err(|e| match e {
+                    RemoteError::Url { .. } => RunError::Usage(format!("{}: {e}", at())),
+                    e => RunError::Remote(e),
+                })?;
+                fetched.get_or_insert_with(|| pipeline.clone()).nodes[i]
+                    .inputs
+                    .insert(name.clone(), InputRef::File(local));
+            } else if !path.exists() {
+                return Err(RunError::Usage(format!(
+                    "{}: file:{} does not exist",
+                    at(),
                     path.display()
                 )));
             }
         }
     }
-    Ok(())
+    Ok(fetched.map_or(Cow::Borrowed(pipeline), Cow::Owned))
 }
 
 /// A node whose artifact is known (cached or just computed).
@@ -267,7 +291,7 @@ pub fn plan(
     store: &Store,
     opts: &RunOptions,
 ) -> Result<Vec<PlanEntry>, RunError> {
-    check_files(pipeline)?;
+    let pipeline = &*with_files(pipeline)?;
     let modes = modes(pipeline, opts)?;
     let mut finished: Vec<Option<Finished>> = vec![None; pipeline.nodes.len()];
     let mut entries: Vec<PlanEntry> = Vec::new();
@@ -604,7 +628,7 @@ pub fn run(
     reporter: &Reporter,
 ) -> Result<RunSummary, RunError> {
     let modes = modes(pipeline, opts)?;
-    check_files(pipeline)?;
+    let pipeline = &*with_files(pipeline)?;
     // Held until the run ends: `gc` deletes nothing while it is held.
     let _in_use = store.hold(&mut || reporter.warn("waiting for a `flywheel gc` on this store"))?;
     let (run, run_id) = open_run(pipeline, store, opts, overrides, &modes, reporter)?;
@@ -855,6 +879,7 @@ pub fn run_stage(
     reporter: &Reporter,
 ) -> Result<(), RunError> {
     let _in_use = store.hold(&mut || reporter.warn("waiting for a `flywheel gc` on this store"))?;
+    let pipeline = &*with_files(pipeline)?;
     let nodes = &pipeline.nodes;
     let target = nodes
         .iter()

@@ -163,6 +163,16 @@ impl std::fmt::Debug for Remote {
     }
 }
 
+/// The root of flywheel's local caches: `$FLYWHEEL_CACHE`, else `$XDG_CACHE_HOME/flywheel`,
+/// else `~/.cache/flywheel`.
+fn cache_base() -> PathBuf {
+    std::env::var_os("FLYWHEEL_CACHE")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("flywheel")))
+        .or_else(|| std::env::var_os("HOME").map(|d| PathBuf::from(d).join(".cache/flywheel")))
+        .unwrap_or_else(|| PathBuf::from(".flywheel-cache"))
+}
+
 /// Whether a store argument names object storage rather than a directory.
 pub fn is_remote(store: &str) -> bool {
     store.starts_with("s3://")
@@ -226,15 +236,9 @@ impl Remote {
     /// The local read-through cache for this bucket and prefix: `$FLYWHEEL_CACHE/s3/...`, or
     /// the user's cache directory (`$XDG_CACHE_HOME` or `~/.cache`) under `flywheel/s3/...`.
     pub fn cache_dir(&self) -> PathBuf {
-        let base = std::env::var_os("FLYWHEEL_CACHE")
-            .map(PathBuf::from)
-            .or_else(|| {
-                std::env::var_os("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("flywheel"))
-            })
-            .or_else(|| std::env::var_os("HOME").map(|d| PathBuf::from(d).join(".cache/flywheel")))
-            .unwrap_or_else(|| PathBuf::from(".flywheel-cache"));
-        let path = self.inner.url.trim_start_matches("s3://");
-        base.join("s3").join(path)
+        cache_base()
+            .join("s3")
+            .join(self.inner.url.trim_start_matches("s3://"))
     }
 
     fn manifest_key(stage: &str, fingerprint: &str) -> String {
@@ -582,4 +586,150 @@ pub fn local_root(store: &str) -> Result<(PathBuf, Option<Remote>)> {
     } else {
         Ok((Path::new(store).to_path_buf(), None))
     }
+}
+
+/// What a fetched source's copy was made from: every object's key (below the source), size
+/// and ETag. A copy whose listing matches the bucket's is reused.
+#[derive(Debug, PartialEq, Serialize, Deserialize)]
+struct Listing {
+    objects: Vec<(String, u64, Option<String>)>,
+}
+
+/// Brings a source in object storage to this machine and returns its local path: the object
+/// `s3://BUCKET/KEY` as a file, or, where objects lie under `KEY/`, that prefix as a
+/// directory (a LeRobot dataset, a rosbag2 directory). The copy lives in the local cache
+/// (`$FLYWHEEL_CACHE/s3-sources/BUCKET/KEY`); while the bucket lists the same keys, sizes and
+/// ETags it is reused, else it is downloaded again beside it and renamed into place, so a
+/// reader never sees half a copy. Credentials and endpoint as for stores ([`Remote::open`]).
+pub fn fetch_source(url: &str) -> Result<PathBuf> {
+    use futures::TryStreamExt;
+    let remote = Remote::open(url)?;
+    let inner = &remote.inner;
+    let key = inner.prefix.trim_end_matches('/').to_owned();
+    if key.is_empty() {
+        return Err(RemoteError::Url {
+            url: url.to_owned(),
+            message: "names a bucket, not an object or a prefix (s3://BUCKET/KEY)".into(),
+        });
+    }
+    let object_err = |e| inner.object_err("", e);
+    let under: Vec<object_store::ObjectMeta> = inner
+        .runtime
+        .block_on(
+            inner
+                .objects
+                .list(Some(&Key::from(key.clone())))
+                .try_collect(),
+        )
+        .map_err(object_err)?;
+    let (directory, objects) = if under.is_empty() {
+        match inner
+            .runtime
+            .block_on(inner.objects.head(&Key::from(key.clone())))
+        {
+            Ok(meta) => (false, vec![(String::new(), meta.size, meta.e_tag)]),
+            Err(object_store::Error::NotFound { .. }) => {
+                return Err(RemoteError::Url {
+                    url: url.to_owned(),
+                    message: "no such object, and no objects under it".into(),
+                });
+            }
+            Err(e) => return Err(object_err(e)),
+        }
+    } else {
+        let mut objects: Vec<(String, u64, Option<String>)> = under
+            .into_iter()
+            .map(|m| {
+                let full = m.location.to_string();
+                let rel = full
+                    .strip_prefix(&format!("{key}/"))
+                    .unwrap_or(&full)
+                    .to_owned();
+                (rel, m.size, m.e_tag)
+            })
+            .collect();
+        objects.sort();
+        (true, objects)
+    };
+    let listing = Listing { objects };
+    let local = cache_base()
+        .join("s3-sources")
+        .join(url.trim_start_matches("s3://").trim_end_matches('/'));
+    let listing_path = local.with_file_name(format!(
+        ".{}.listing.json",
+        local
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("source")
+    ));
+    let kept: Option<Listing> = std::fs::read(&listing_path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    if kept.as_ref() == Some(&listing) && local.exists() {
+        return Ok(local);
+    }
+    let parent = local.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| StoreError::io(parent, e))?;
+    let staging = local.with_file_name(format!(
+        ".{}.fetch-{}",
+        local
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("source"),
+        super::unique_suffix()
+    ));
+    let download = || -> Result<()> {
+        for (rel, _, _) in &listing.objects {
+            if rel.split('/').any(|p| p == "..") {
+                return Err(RemoteError::Invalid {
+                    url: url.to_owned(),
+                    key: rel.clone(),
+                    message: "a key that climbs out of its prefix".into(),
+                });
+            }
+            let (object, path) = if directory {
+                (format!("{key}/{rel}"), staging.join(rel))
+            } else {
+                (key.clone(), staging.clone())
+            };
+            let bytes = inner.runtime.block_on(async {
+                inner
+                    .objects
+                    .get(&Key::from(object.clone()))
+                    .await?
+                    .bytes()
+                    .await
+            });
+            let bytes = bytes.map_err(|e| inner.object_err(&object, e))?;
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir).map_err(|e| StoreError::io(dir, e))?;
+            }
+            std::fs::write(&path, &bytes).map_err(|e| StoreError::io(&path, e))?;
+        }
+        Ok(())
+    };
+    if let Err(e) = download() {
+        let _ = std::fs::remove_dir_all(&staging);
+        let _ = std::fs::remove_file(&staging);
+        return Err(e);
+    }
+    // The old copy goes aside first (a directory cannot be renamed over a full one).
+    let _ = std::fs::remove_file(&listing_path);
+    if local.exists() {
+        let old = local.with_file_name(format!(
+            ".{}.old-{}",
+            local
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or("source"),
+            super::unique_suffix()
+        ));
+        std::fs::rename(&local, &old).map_err(|e| StoreError::io(&local, e))?;
+        let _ = std::fs::remove_dir_all(&old);
+        let _ = std::fs::remove_file(&old);
+    }
+    std::fs::rename(&staging, &local).map_err(|e| StoreError::io(&local, e))?;
+    let listed = serde_json::to_vec(&listing).expect("a listing serialises");
+    super::write_atomic(&listing_path, &listed)?;
+    Ok(local)
 }
