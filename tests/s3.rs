@@ -457,3 +457,66 @@ fn ingest_and_file_inputs_read_sources_from_the_bucket() {
     assert!(text(&out).contains("no such object"), "{}", text(&out));
     assert!(!dir.path().join("never.parquet").exists());
 }
+
+/// With a bucket, checkpoints live there too: a stage killed on one machine resumes on
+/// another (its own cache) from the step it reached, and ends with the bytes of a run that
+/// was never interrupted; the checkpoint objects go once the artifact is committed.
+#[test]
+fn a_stage_killed_on_one_machine_resumes_on_another_from_its_checkpoint_in_the_bucket() {
+    let dir = tempfile::tempdir().unwrap();
+    let yaml = "name: s\nseed: 11\nstages:\n  train:\n    kind: steps\n    params: {steps: 60, sleep_ms: 100, checkpoint_every: 5}\n";
+    std::fs::write(dir.path().join("p.yaml"), yaml).unwrap();
+    let store = format!("s3://{BUCKET}/resume");
+    let mut first = flywheel(
+        dir.path(),
+        "first",
+        &["run", "p.yaml", "--store", &store, "-q"],
+    )
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let checkpoint_keys = format!(
+        "print(sorted(o['Key'] for o in s3.list_objects_v2(Bucket='{BUCKET}', Prefix='resume/train/').get('Contents', []) if '/checkpoint/' in o['Key']))"
+    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !text(&boto(&checkpoint_keys)).contains("checkpoint/state.json") {
+        assert!(
+            Instant::now() < deadline,
+            "no checkpoint reached the bucket"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    first.kill().unwrap(); // SIGKILL: its lease is left to expire
+    first.wait().unwrap();
+
+    let out = run(dir.path(), "second", &["run", "p.yaml", "--store", &store]);
+    let said = text(&out);
+    assert!(out.status.success(), "{said}");
+    assert!(said.contains("resume  train  from its"), "{said}");
+    let status = run(
+        dir.path(),
+        "second",
+        &["status", "--store", &store, "--json"],
+    );
+    let status: serde_json::Value = serde_json::from_slice(&status.stdout).expect("status JSON");
+    let log = std::fs::read_to_string(
+        dir.path()
+            .join(status["stages"][0]["log"].as_str().unwrap()),
+    )
+    .unwrap();
+    assert!(log.contains("resuming from step"), "log: {log}");
+    assert_eq!(text(&boto(&checkpoint_keys)).trim(), "[]");
+
+    let local = dir.path().join("local");
+    let out = run(
+        dir.path(),
+        "third",
+        &["run", "p.yaml", "--store", local.to_str().unwrap()],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(
+        support::committed(&cache_of(dir.path(), "second", "resume")),
+        support::committed(&local)
+    );
+}

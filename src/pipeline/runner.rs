@@ -940,6 +940,7 @@ pub fn run_stage(
     let here = Here {
         node,
         store,
+        remote,
         fingerprint: &fingerprint,
         fresh: job.fresh,
         run_id: job.run_id,
@@ -1052,6 +1053,7 @@ fn execute(
             let here = Here {
                 node,
                 store,
+                remote,
                 fingerprint: &fingerprint,
                 fresh: mode == Mode::Forced,
                 run_id,
@@ -1190,6 +1192,8 @@ fn publish(
 struct Here<'a> {
     node: &'a StageNode,
     store: &'a Store,
+    /// With a bucket, checkpoints are kept there too (an attempt elsewhere resumes them).
+    remote: Option<&'a Remote>,
     fingerprint: &'a str,
     /// Start from scratch, whatever checkpoint an earlier attempt left (`--force`).
     fresh: bool,
@@ -1232,6 +1236,26 @@ impl Here<'_> {
         if self.fresh {
             checkpoints.clear();
         }
+        let checkpoints = match self.remote {
+            None => checkpoints,
+            Some(remote) => {
+                let mirror = remote.checkpoint_mirror(&node.name, fingerprint);
+                if self.fresh {
+                    store::Mirror::clear(&mirror).map_err(|e| e.to_string())?;
+                }
+                let (checkpoints, restored) = checkpoints
+                    .mirrored(std::sync::Arc::new(mirror))
+                    .map_err(|e| e.to_string())?;
+                if restored > 0 {
+                    reporter.event(&format!(
+                        "resume  {}  from its {restored} checkpoint files in {}",
+                        node.name,
+                        remote.url()
+                    ));
+                }
+                checkpoints
+            }
+        };
         let started_at = now();
         let started = Instant::now();
         let mut ctx = StageContext {

@@ -71,11 +71,27 @@ impl SavedState {
     }
 }
 
+/// A second copy of a stage's checkpoints elsewhere (a bucket: `remote::CheckpointMirror`),
+/// so that an attempt on another machine resumes where this one stopped. Every file the
+/// checkpoint API writes is put there after it is whole locally, and deleted there when it is
+/// deleted here; a saved state's files go before its `state.json`, as locally.
+pub trait Mirror: Send + Sync + std::fmt::Debug {
+    /// Puts checkpoint file `name`, whole at `path`.
+    fn put(&self, name: &str, path: &Path) -> Result<(), StoreError>;
+    /// Deletes checkpoint file `name` (none there: fine).
+    fn delete(&self, name: &str) -> Result<(), StoreError>;
+    /// Deletes every checkpoint file.
+    fn clear(&self) -> Result<(), StoreError>;
+    /// Writes every checkpoint file into `dir`; how many there were.
+    fn restore(&self, dir: &Path) -> Result<usize, StoreError>;
+}
+
 #[derive(Clone, Debug)]
 pub struct Checkpoints {
     dir: PathBuf,
     /// Why a damaged saved state was thrown away, for the runner to tell the user.
     discarded: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+    mirror: Option<std::sync::Arc<dyn Mirror>>,
 }
 
 fn file_digest(path: &Path) -> Result<String, StoreError> {
@@ -88,7 +104,29 @@ impl Checkpoints {
         Checkpoints {
             dir,
             discarded: Default::default(),
+            mirror: None,
         }
+    }
+
+    /// These checkpoints, also kept in `mirror`. Where this machine has none and the mirror
+    /// has some (an attempt elsewhere saved them), they are brought here first; how many.
+    pub fn mirrored(
+        mut self,
+        mirror: std::sync::Arc<dyn Mirror>,
+    ) -> Result<(Self, usize), StoreError> {
+        let empty = fs::read_dir(&self.dir).map_or(true, |mut d| d.next().is_none());
+        let restored = if empty {
+            let dir = self.dir()?.to_path_buf();
+            mirror.restore(&dir)?
+        } else {
+            0
+        };
+        self.mirror = Some(mirror);
+        Ok((self, restored))
+    }
+
+    fn mirror_put(&self, name: &str, path: &Path) -> Result<(), StoreError> {
+        self.mirror.as_ref().map_or(Ok(()), |m| m.put(name, path))
     }
 
     /// Why [`Checkpoints::load_state`] threw a damaged state away, if it did.
@@ -105,7 +143,9 @@ impl Checkpoints {
 
     /// Replaces checkpoint `name` atomically.
     pub fn save(&self, name: &str, bytes: &[u8]) -> Result<(), StoreError> {
-        write_atomic(&self.dir()?.join(name), bytes)
+        let path = self.dir()?.join(name);
+        write_atomic(&path, bytes)?;
+        self.mirror_put(name, &path)
     }
 
     /// Lets `write` produce checkpoint `name` at a temporary path, then moves it into place.
@@ -121,6 +161,7 @@ impl Checkpoints {
             return Ok(Err(e));
         }
         fs::rename(&tmp, &target).map_err(|e| StoreError::io(&target, e))?;
+        self.mirror_put(name, &target)?;
         Ok(Ok(()))
     }
 
@@ -164,6 +205,11 @@ impl Checkpoints {
                     .any(|n| n.as_str() == old.file_name().and_then(|f| f.to_str()))
                 {
                     let _ = fs::remove_file(old);
+                    if let (Some(m), Some(name)) =
+                        (&self.mirror, old.file_name().and_then(|f| f.to_str()))
+                    {
+                        m.delete(name)?;
+                    }
                 }
             }
         }
@@ -235,8 +281,12 @@ impl Checkpoints {
         path.exists().then_some(path)
     }
 
+    /// Deletes every checkpoint, here and in the mirror.
     pub(crate) fn clear(&self) {
         let _ = fs::remove_dir_all(&self.dir);
+        if let Some(m) = &self.mirror {
+            let _ = m.clear();
+        }
     }
 }
 

@@ -31,7 +31,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-pub use checkpoint::{Checkpoints, SavedState, StateWriter, exact};
+pub use checkpoint::{Checkpoints, Mirror, SavedState, StateWriter, exact};
 pub use digest::{FileEntry, digest_output, digest_path};
 pub use lock::{ArtifactLock, LockEvent, StoreUse, WRITER_ENV, kill_writers};
 

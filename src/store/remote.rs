@@ -733,3 +733,88 @@ pub fn fetch_source(url: &str) -> Result<PathBuf> {
     super::write_atomic(&listing_path, &listed)?;
     Ok(local)
 }
+
+/// A stage's checkpoints kept in the bucket too, under `STAGE/FINGERPRINT/checkpoint/`, so a
+/// stage that fails or is preempted on one machine resumes on another
+/// ([`super::checkpoint::Mirror`]).
+#[derive(Debug)]
+pub struct CheckpointMirror {
+    remote: Remote,
+    rel: String,
+}
+
+impl Remote {
+    /// The bucket's copy of a stage's checkpoints.
+    pub fn checkpoint_mirror(&self, stage: &str, fingerprint: &str) -> CheckpointMirror {
+        CheckpointMirror {
+            remote: self.clone(),
+            rel: format!("{stage}/{fingerprint}/checkpoint/"),
+        }
+    }
+}
+
+impl CheckpointMirror {
+    fn io(&self, e: RemoteError) -> StoreError {
+        StoreError::Invalid {
+            path: PathBuf::from(format!("{}/{}", self.remote.url(), self.rel)),
+            message: e.to_string(),
+        }
+    }
+
+    fn names(&self) -> Result<Vec<String>> {
+        use futures::TryStreamExt;
+        let inner = &self.remote.inner;
+        let root = inner.key(self.rel.trim_end_matches('/'));
+        let listed: Vec<object_store::ObjectMeta> = inner
+            .runtime
+            .block_on(inner.objects.list(Some(&root)).try_collect())
+            .map_err(|e| inner.object_err(&self.rel, e))?;
+        let full = format!("{}{}", inner.prefix, self.rel);
+        Ok(listed
+            .into_iter()
+            .filter_map(|m| {
+                m.location
+                    .to_string()
+                    .strip_prefix(&full)
+                    .filter(|n| !n.contains('/') && !n.is_empty())
+                    .map(str::to_owned)
+            })
+            .collect())
+    }
+}
+
+impl super::checkpoint::Mirror for CheckpointMirror {
+    fn put(&self, name: &str, path: &Path) -> Result<(), StoreError> {
+        let bytes = std::fs::read(path).map_err(|e| StoreError::io(path, e))?;
+        self.remote
+            .inner
+            .put(&format!("{}{name}", self.rel), bytes, PutMode::Overwrite)
+            .map(|_| ())
+            .map_err(|e| self.io(e))
+    }
+
+    fn delete(&self, name: &str) -> Result<(), StoreError> {
+        self.remote
+            .inner
+            .delete(&format!("{}{name}", self.rel))
+            .map_err(|e| self.io(e))
+    }
+
+    fn clear(&self) -> Result<(), StoreError> {
+        for name in self.names().map_err(|e| self.io(e))? {
+            self.delete(&name)?;
+        }
+        Ok(())
+    }
+
+    fn restore(&self, dir: &Path) -> Result<usize, StoreError> {
+        let names = self.names().map_err(|e| self.io(e))?;
+        for name in &names {
+            let rel = format!("{}{name}", self.rel);
+            if let Some((bytes, _)) = self.remote.inner.get(&rel).map_err(|e| self.io(e))? {
+                super::write_atomic(&dir.join(name), &bytes)?;
+            }
+        }
+        Ok(names.len())
+    }
+}
