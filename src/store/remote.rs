@@ -639,13 +639,11 @@ pub fn fetch_source(url: &str) -> Result<PathBuf> {
     } else {
         let mut objects: Vec<(String, u64, Option<String>)> = under
             .into_iter()
-            .map(|m| {
+            .filter_map(|m| {
                 let full = m.location.to_string();
-                let rel = full
-                    .strip_prefix(&format!("{key}/"))
-                    .unwrap_or(&full)
-                    .to_owned();
-                (rel, m.size, m.e_tag)
+                let rel = full.strip_prefix(&format!("{key}/"))?.to_owned();
+                // Folder markers (empty keys ending in `/`) hold no file.
+                (!rel.is_empty() && !rel.ends_with('/')).then_some((rel, m.size, m.e_tag))
             })
             .collect();
         objects.sort();
@@ -655,13 +653,14 @@ pub fn fetch_source(url: &str) -> Result<PathBuf> {
     let local = cache_base()
         .join("s3-sources")
         .join(url.trim_start_matches("s3://").trim_end_matches('/'));
-    let listing_path = local.with_file_name(format!(
-        ".{}.listing.json",
-        local
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("source")
-    ));
+    // Its listing, the next copy and the old one lie beside it, under dot names.
+    let name = local
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("source")
+        .to_owned();
+    let beside = |what: &str| local.with_file_name(format!(".{name}.{what}"));
+    let listing_path = beside("listing.json");
     let kept: Option<Listing> = std::fs::read(&listing_path)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
@@ -670,14 +669,7 @@ pub fn fetch_source(url: &str) -> Result<PathBuf> {
     }
     let parent = local.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).map_err(|e| StoreError::io(parent, e))?;
-    let staging = local.with_file_name(format!(
-        ".{}.fetch-{}",
-        local
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("source"),
-        super::unique_suffix()
-    ));
+    let staging = beside(&format!("fetch-{}", super::unique_suffix()));
     let download = || -> Result<()> {
         for (rel, _, _) in &listing.objects {
             if rel.split('/').any(|p| p == "..") {
@@ -715,20 +707,19 @@ pub fn fetch_source(url: &str) -> Result<PathBuf> {
     }
     // The old copy goes aside first (a directory cannot be renamed over a full one).
     let _ = std::fs::remove_file(&listing_path);
-    if local.exists() {
-        let old = local.with_file_name(format!(
-            ".{}.old-{}",
-            local
-                .file_name()
-                .and_then(|n| n.to_str())
-                .unwrap_or("source"),
-            super::unique_suffix()
-        ));
-        std::fs::rename(&local, &old).map_err(|e| StoreError::io(&local, e))?;
+    // Another process may be replacing it at the same time: whichever copy lands is whole.
+    let old = beside(&format!("old-{}", super::unique_suffix()));
+    if std::fs::rename(&local, &old).is_ok() {
         let _ = std::fs::remove_dir_all(&old);
         let _ = std::fs::remove_file(&old);
     }
-    std::fs::rename(&staging, &local).map_err(|e| StoreError::io(&local, e))?;
+    if let Err(e) = std::fs::rename(&staging, &local) {
+        let _ = std::fs::remove_dir_all(&staging);
+        let _ = std::fs::remove_file(&staging);
+        if !local.exists() {
+            return Err(StoreError::io(&local, e).into());
+        }
+    }
     let listed = serde_json::to_vec(&listing).expect("a listing serialises");
     super::write_atomic(&listing_path, &listed)?;
     Ok(local)
