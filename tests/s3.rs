@@ -377,6 +377,7 @@ fn gc_of_a_bucket_keeps_what_a_pipeline_uses_and_deletes_the_rest() {
 /// the local cache; a changed object is fetched again and recomputes the stage that reads it.
 #[test]
 fn ingest_and_file_inputs_read_sources_from_the_bucket() {
+    server(); // boto uploads before flywheel first runs
     let dir = tempfile::tempdir().unwrap();
     let demos = dir.path().join("demos");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python/make_lerobot.py");
