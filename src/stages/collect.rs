@@ -196,10 +196,10 @@ impl Stage for CollectStage {
 
 #[cfg(test)]
 mod tests {
-    /// PushT's expert changed (the push planner): its collections' fingerprints say so, and
-    /// no other task's move.
+    /// PushT changed (the push planner, then its rules on the state): its collections'
+    /// fingerprints say so, and no other task's move.
     #[test]
-    fn a_revised_expert_joins_the_fingerprint_of_its_task_only() {
+    fn a_revised_task_joins_the_fingerprint_of_its_task_only() {
         let registry = super::super::builtin();
         let collect = registry.get("collect").unwrap();
         let params = |task: &str| {
@@ -208,7 +208,7 @@ mod tests {
                 .unwrap()
                 .params
         };
-        assert_eq!(params("pusht")["revision"], 2);
+        assert_eq!(params("pusht")["revision"], 3);
         assert!(params("push_disc").get("revision").is_none());
         // Not a parameter a pipeline may set.
         let set = collect.prepare(serde_json::json!({"task": "push", "revision": 2}));
