@@ -1221,17 +1221,7 @@ impl Here<'_> {
             paths: inputs,
             parents,
         } = resolved;
-        let staging = store
-            .begin(&node.name, fingerprint)
-            .map_err(|e| e.to_string())?;
-        let log_file = match File::create(log_path) {
-            Ok(f) => f,
-            Err(e) => {
-                store.abort(staging);
-                return Err(StoreError::io(log_path, e).to_string());
-            }
-        };
-        let progress = reporter.stage(&node.name);
+        // The checkpoints first: an error here leaves no staging directory behind.
         let checkpoints = store.checkpoints(&node.name, fingerprint);
         if self.fresh {
             checkpoints.clear();
@@ -1256,6 +1246,17 @@ impl Here<'_> {
                 checkpoints
             }
         };
+        let staging = store
+            .begin(&node.name, fingerprint)
+            .map_err(|e| e.to_string())?;
+        let log_file = match File::create(log_path) {
+            Ok(f) => f,
+            Err(e) => {
+                store.abort(staging);
+                return Err(StoreError::io(log_path, e).to_string());
+            }
+        };
+        let progress = reporter.stage(&node.name);
         let started_at = now();
         let started = Instant::now();
         let mut ctx = StageContext {
