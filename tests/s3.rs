@@ -521,3 +521,87 @@ fn a_stage_killed_on_one_machine_resumes_on_another_from_its_checkpoint_in_the_b
         support::committed(&local)
     );
 }
+
+/// A run's record lives in the bucket too: `status` on another machine (a fresh cache) shows
+/// the bucket's newest run, its artifacts there and the stages' logs beside it; `gc
+/// --keep-runs` prunes the bucket's older records and nothing a run needs.
+#[test]
+fn status_on_another_machine_shows_the_buckets_newest_run_and_gc_prunes_old_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = format!("s3://{BUCKET}/records");
+    let yaml = "name: r\nstages:\n  a: {kind: echo, params: {text: hi}}\n  b:\n    kind: concat\n    inputs: {m: a.out}\n";
+    std::fs::write(dir.path().join("r.yaml"), yaml).unwrap();
+    let run_id = |cache: &str| {
+        let out = run(
+            dir.path(),
+            cache,
+            &["run", "r.yaml", "--store", &store, "-q", "--json"],
+        );
+        assert!(out.status.success(), "{}", text(&out));
+        let record: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        record["run_id"].as_str().unwrap().to_owned()
+    };
+    let status = |cache: &str| {
+        let out = run(dir.path(), cache, &["status", "--store", &store, "--json"]);
+        assert!(out.status.success(), "{}", text(&out));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let keys = |id: &str| {
+        let out = boto(&format!(
+            "print(sorted(o['Key'].split('/', 3)[3] for o in s3.list_objects_v2(Bucket='{BUCKET}', Prefix='records/runs/{id}/').get('Contents', [])))"
+        ));
+        assert!(out.status.success(), "{}", text(&out));
+        String::from_utf8_lossy(&out.stdout).trim().to_owned()
+    };
+
+    let first = run_id("a");
+    let seen = status("b");
+    assert_eq!(seen["run_id"], first.as_str(), "{seen}");
+    assert_eq!(seen["state"], "ok", "{seen}");
+    for stage in seen["stages"].as_array().unwrap() {
+        assert_eq!(stage["state"], "done", "{stage}");
+        let artifact = stage["artifact"].as_str().unwrap();
+        assert!(artifact.starts_with(&store), "{stage}");
+        let log = stage["log"].as_str().unwrap();
+        assert!(
+            log.starts_with(&format!("{store}/runs/{first}/logs/")),
+            "{stage}"
+        );
+    }
+    assert_eq!(
+        keys(&first),
+        "['logs/a.log', 'logs/b.log', 'spec.json', 'state.json']"
+    );
+
+    // A second run elsewhere finds both stages in the bucket; it is the newest everywhere.
+    let second = run_id("c");
+    assert!(second > first);
+    let seen = status("b");
+    assert_eq!(seen["run_id"], second.as_str(), "{seen}");
+    assert!(
+        seen["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s["state"] == "cached"),
+        "{seen}"
+    );
+
+    // gc on yet another machine keeps the newest record only, and every artifact.
+    let out = run(
+        dir.path(),
+        "d",
+        &["gc", "r.yaml", "--store", &store, "--keep-runs", "1"],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains(&format!("removed {store}/runs/{first}")),
+        "{}",
+        text(&out)
+    );
+    assert_eq!(keys(&first), "[]");
+    assert_eq!(status("b")["run_id"], second.as_str());
+    let out = run(dir.path(), "e", &["run", "r.yaml", "--store", &store]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(counts(&text(&out)), (0, 2));
+}

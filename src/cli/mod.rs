@@ -645,11 +645,12 @@ fn explain(
         }
         [stage] => {
             let named = store.map_or_else(|| PathBuf::from("artifacts"), Path::to_path_buf);
-            let root = open_remote(&named)?.0;
-            let last = runner::last_run(&open_store(&root, Access::Read)?).ok_or_else(|| {
+            let (root, bucket) = open_remote(&named)?;
+            let last = runner::last_run_with(&open_store(&root, Access::Read)?, bucket.as_ref())?
+                .ok_or_else(|| {
                 Usage(format!(
                     "no run recorded in {}; name the pipeline: flywheel explain PIPELINE STAGE",
-                    root.display()
+                    named.display()
                 ))
             })?;
             let mut all = last.overrides.clone();
@@ -707,15 +708,21 @@ fn explain(
 }
 
 fn status(store: &Path, json: bool) -> Result<ExitCode> {
-    // A bucket's runs are recorded in its local cache, by the runs of this machine.
-    let (root, _) = open_remote(store)?;
+    // A bucket's runs are recorded in it and in the local cache of the machine that ran them:
+    // the newest of either is shown.
+    let (root, remote) = open_remote(store)?;
     let store = open_store(&root, Access::Read)?;
-    let Some(mut record) = runner::last_run(&store) else {
-        return Err(Usage(format!("no run recorded in {}", store.root().display())).into());
+    let Some(mut record) = runner::last_run_with(&store, remote.as_ref())? else {
+        let place = remote.as_ref().map_or_else(
+            || store.root().display().to_string(),
+            |r| r.url().to_owned(),
+        );
+        return Err(Usage(format!("no run recorded in {place}")).into());
     };
     // The record is what the run saw; the store is what is there now. Paths are this store's
     // (a copied or moved store has its own), and every artifact is checked against its
-    // manifest, as a run would before reusing it.
+    // manifest, as a run would before reusing it; an artifact only the bucket holds is one
+    // whose manifest the bucket has (its digests are checked when a run fetches it).
     for s in &mut record.stages {
         let Some(fp) = s.fingerprint.clone() else {
             continue;
@@ -727,12 +734,21 @@ fn status(store: &Path, json: bool) -> Result<ExitCode> {
             continue;
         }
         s.artifact = Some(store.artifact_dir(&s.name, &fp).display().to_string());
-        s.problem = match store.lookup(&s.name, &fp) {
-            crate::store::Lookup::Valid(_) => None,
-            crate::store::Lookup::Missing => {
+        s.problem = match (store.lookup(&s.name, &fp), &remote) {
+            (crate::store::Lookup::Valid(_), _) => None,
+            (crate::store::Lookup::Missing, Some(remote)) if remote.has(&s.name, &fp)? => {
+                s.artifact = Some(remote.artifact_url(&s.name, &fp));
+                None
+            }
+            (crate::store::Lookup::Missing, Some(_)) => {
+                Some("artifact missing here and in the bucket (removed since the run)".into())
+            }
+            (crate::store::Lookup::Missing, None) => {
                 Some("artifact missing (removed since the run)".into())
             }
-            crate::store::Lookup::Corrupt(reason) => Some(format!("artifact damaged: {reason}")),
+            (crate::store::Lookup::Corrupt(reason), _) => {
+                Some(format!("artifact damaged: {reason}"))
+            }
         };
     }
     let problems = record.stages.iter().filter(|s| s.problem.is_some()).count();
@@ -798,6 +814,7 @@ fn gc_bucket(
     pipelines: &[PathBuf],
     store: &Path,
     dry_run: bool,
+    keep_runs: usize,
     json: bool,
 ) -> Result<ExitCode> {
     let mut keep: HashSet<(String, String)> = HashSet::new();
@@ -825,8 +842,30 @@ fn gc_bucket(
             (open_store(&root, Access::Read)?, remote)
         }
     };
-    keep_last_run(&local, &mut keep);
+    if let Some(last) = runner::last_run_with(&local, Some(&remote))? {
+        keep.extend(
+            last.stages
+                .into_iter()
+                .filter_map(|s| Some((s.name, s.fingerprint?))),
+        );
+    }
     let mut removals = Removals::new(dry_run, json);
+    // Run records beyond the newest `keep_runs` that have ended (a running one's state is
+    // left alone: no lock in a bucket says whether it is still alive).
+    let ids = remote.run_ids()?;
+    for id in &ids[..ids.len().saturating_sub(keep_runs.max(1))] {
+        let ended = match remote.run_file(id, "state.json")? {
+            Some(bytes) => serde_json::from_slice::<crate::pipeline::RunRecord>(&bytes)
+                .map_or(true, |r| r.state != "running"),
+            None => true,
+        };
+        if ended {
+            removals.say(format!("{}/runs/{id}", remote.url()));
+            if !dry_run {
+                remote.delete_run(id)?;
+            }
+        }
+    }
     for artifact in remote.artifacts()? {
         if artifact.leased {
             continue;
@@ -882,7 +921,7 @@ fn gc(
     if let Some(s) = &store
         && remote::is_remote(&s.to_string_lossy())
     {
-        return gc_bucket(registry, &pipelines, s, dry_run, json);
+        return gc_bucket(registry, &pipelines, s, dry_run, keep_runs, json);
     }
     let (root, mut keep) = kept_by_pipelines(registry, &pipelines, store)?;
     let store = Store::open_marked(&root).map_err(|e| Usage(e.to_string()))?;

@@ -31,6 +31,7 @@ impl Mode {
 }
 
 /// Run-level reporter: hands out per-stage progress handles and prints run events.
+#[derive(Clone)]
 pub struct Reporter {
     mode: Mode,
     multi: MultiProgress,

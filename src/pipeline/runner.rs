@@ -465,11 +465,35 @@ fn new_run_id() -> String {
 }
 
 /// The run record's directory, open for the run's duration. The held lock file tells `status`
-/// that the run is alive.
+/// that the run is alive. With a bucket, the record is copied there too.
 struct RunDir {
     dir: PathBuf,
     record: Mutex<RunRecord>,
+    bucket: Option<RunBucket>,
     _alive: File,
+}
+
+/// The bucket's copy of a run's record: `state.json` whenever it changes, each stage's log
+/// once the stage has ended. A copy that fails is warned about once and does not fail the
+/// run (the local record and the artifacts are what the run is for).
+struct RunBucket {
+    remote: Remote,
+    reporter: Reporter,
+    logs_sent: Mutex<HashSet<String>>,
+    warned: std::sync::atomic::AtomicBool,
+}
+
+impl RunBucket {
+    fn send(&self, run_id: &str, name: &str, bytes: Vec<u8>) {
+        if let Err(e) = self.remote.put_run_file(run_id, name, bytes)
+            && !self.warned.swap(true, std::sync::atomic::Ordering::Relaxed)
+        {
+            self.reporter.warn(&format!(
+                "the run's record is not copied to {}: {e}",
+                self.remote.url()
+            ));
+        }
+    }
 }
 
 impl RunDir {
@@ -477,6 +501,7 @@ impl RunDir {
         store: &Store,
         pipeline: &Pipeline,
         overrides: &[String],
+        bucket: Option<(Remote, Reporter)>,
     ) -> Result<RunDir, StoreError> {
         let run_id = new_run_id();
         let dir = store.runs_dir().join(&run_id);
@@ -514,9 +539,19 @@ impl RunDir {
                 })
                 .collect(),
         };
+        let bucket = bucket.map(|(remote, reporter)| RunBucket {
+            remote,
+            reporter,
+            logs_sent: Mutex::new(HashSet::new()),
+            warned: Default::default(),
+        });
+        if let Some(b) = &bucket {
+            b.send(&record.run_id, "spec.json", spec);
+        }
         let run = RunDir {
             dir,
             record: Mutex::new(record),
+            bucket,
             _alive: alive,
         };
         run.save()?;
@@ -531,11 +566,33 @@ impl RunDir {
     }
 
     fn save(&self) -> Result<(), StoreError> {
-        let json = match self.record.lock() {
-            Ok(r) => serde_json::to_vec_pretty(&*r).unwrap_or_default(),
+        let (json, run_id, ended) = match self.record.lock() {
+            Ok(r) => {
+                let ended: Vec<(String, String)> = r
+                    .stages
+                    .iter()
+                    .filter(|s| matches!(s.state, StageState::Done | StageState::Failed))
+                    .filter_map(|s| Some((s.name.clone(), s.log.clone()?)))
+                    .collect();
+                let json = serde_json::to_vec_pretty(&*r).unwrap_or_default();
+                (json, r.run_id.clone(), ended)
+            }
             Err(_) => return Ok(()),
         };
-        store::write_atomic(&self.dir.join("state.json"), &json)
+        store::write_atomic(&self.dir.join("state.json"), &json)?;
+        if let Some(bucket) = &self.bucket {
+            bucket.send(&run_id, "state.json", json);
+            for (stage, log) in ended {
+                let new = bucket
+                    .logs_sent
+                    .lock()
+                    .is_ok_and(|mut sent| sent.insert(stage.clone()));
+                if let (true, Ok(bytes)) = (new, fs::read(&log)) {
+                    bucket.send(&run_id, &format!("logs/{stage}.log"), bytes);
+                }
+            }
+        }
+        Ok(())
     }
 }
 
@@ -569,6 +626,38 @@ pub fn last_run(store: &Store) -> Option<RunRecord> {
         return Some(record);
     }
     None
+}
+
+/// The newest run record of a store or of its bucket: the bucket's when it is newer than any
+/// in this machine's cache (a run from another machine; its state is what that run last
+/// recorded there, as no lock here can tell whether it is still alive; its stages' logs are
+/// named by their URLs in the bucket).
+pub fn last_run_with(
+    store: &Store,
+    remote: Option<&Remote>,
+) -> Result<Option<RunRecord>, RemoteError> {
+    let local = last_run(store);
+    let Some(remote) = remote else {
+        return Ok(local);
+    };
+    for id in remote.run_ids()?.iter().rev() {
+        if local.as_ref().is_some_and(|l| l.run_id >= *id) {
+            break;
+        }
+        let Some(bytes) = remote.run_file(id, "state.json")? else {
+            continue;
+        };
+        if let Ok(mut record) = serde_json::from_slice::<RunRecord>(&bytes) {
+            // Its logs, where this machine can read them: the bucket's copies.
+            for s in &mut record.stages {
+                if matches!(s.state, StageState::Done | StageState::Failed) && s.log.is_some() {
+                    s.log = Some(remote.run_url(id, &format!("logs/{}.log", s.name)));
+                }
+            }
+            return Ok(Some(record));
+        }
+    }
+    Ok(local)
 }
 
 /// The run records beyond the newest `keep`, oldest first, that no live run holds: what
@@ -745,7 +834,8 @@ fn open_run(
     modes: &[Mode],
     reporter: &Reporter,
 ) -> Result<(RunDir, String), RunError> {
-    let run = RunDir::create(store, pipeline, overrides)?;
+    let bucket = opts.remote.clone().map(|r| (r, reporter.clone()));
+    let run = RunDir::create(store, pipeline, overrides, bucket)?;
     run.update(|r| {
         for (i, m) in modes.iter().enumerate() {
             if *m == Mode::Skip {

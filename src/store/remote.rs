@@ -12,6 +12,11 @@
 //!   manifest finds every file it lists;
 //! - `lease`: who computes it now, until when: create-only to take, compare-and-swap on its
 //!   ETag to renew or to take over once expired, so runs on any machines compute each stage once.
+//!
+//! And `runs/RUN_ID/`: each run's record (`state.json`, put again whenever a stage changes
+//! state, and `logs/STAGE.log` once a stage has ended), so `status` on any machine shows the
+//! bucket's newest run. An artifact's files move [`TRANSFERS`] at a time
+//! (`FLYWHEEL_S3_TRANSFERS=N` for another count).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -27,6 +32,10 @@ use super::{Lookup, Manifest, Store, StoreError};
 
 /// How long a lease lasts without renewal; its holder renews it every third of that.
 const LEASE: Duration = Duration::from_secs(30);
+
+/// How many objects an artifact's upload or download moves at once, unless
+/// `FLYWHEEL_S3_TRANSFERS` says otherwise.
+const TRANSFERS: usize = 8;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RemoteError {
@@ -90,6 +99,8 @@ struct Inner {
     runtime: tokio::runtime::Runtime,
     url: String,
     prefix: String,
+    /// Objects moved at once ([`TRANSFERS`]).
+    transfers: usize,
 }
 
 impl Inner {
@@ -107,13 +118,18 @@ impl Inner {
 
     /// An object's bytes and ETag; None when there is none.
     fn get(&self, rel: &str) -> Result<Option<(Vec<u8>, Option<String>)>> {
+        self.runtime.block_on(self.get_async(rel))
+    }
+
+    async fn get_async(&self, rel: &str) -> Result<Option<(Vec<u8>, Option<String>)>> {
         let key = self.key(rel);
-        let got = self.runtime.block_on(async {
+        let got = async {
             let result = self.objects.get(&key).await?;
             let e_tag = result.meta.e_tag.clone();
             let bytes = result.bytes().await?;
             Ok::<_, object_store::Error>((bytes.to_vec(), e_tag))
-        });
+        }
+        .await;
         match got {
             Ok(x) => Ok(Some(x)),
             Err(object_store::Error::NotFound { .. }) => Ok(None),
@@ -123,15 +139,21 @@ impl Inner {
 
     /// Puts an object; `Ok(None)` when `mode`'s precondition failed (it exists, or changed).
     fn put(&self, rel: &str, bytes: Vec<u8>, mode: PutMode) -> Result<Option<Option<String>>> {
+        self.runtime.block_on(self.put_async(rel, bytes, mode))
+    }
+
+    async fn put_async(
+        &self,
+        rel: &str,
+        bytes: Vec<u8>,
+        mode: PutMode,
+    ) -> Result<Option<Option<String>>> {
         let key = self.key(rel);
         let opts = PutOptions {
             mode,
             ..PutOptions::default()
         };
-        match self
-            .runtime
-            .block_on(self.objects.put_opts(&key, bytes.into(), opts))
-        {
+        match self.objects.put_opts(&key, bytes.into(), opts).await {
             Ok(r) => Ok(Some(r.e_tag)),
             Err(
                 object_store::Error::AlreadyExists { .. }
@@ -139,6 +161,34 @@ impl Inner {
             ) => Ok(None),
             Err(e) => Err(self.object_err(rel, e)),
         }
+    }
+
+    /// The objects under `rel` (a directory-like key), their keys relative to the prefix.
+    fn list(&self, rel: &str) -> Result<Vec<object_store::ObjectMeta>> {
+        use futures::TryStreamExt;
+        let root = self.key(rel.trim_end_matches('/'));
+        self.runtime
+            .block_on(self.objects.list(Some(&root)).try_collect())
+            .map_err(|e| self.object_err(rel, e))
+    }
+
+    /// Runs transfers `self.transfers` at a time; the first error, else the first reason one
+    /// gave to stop (a missing object), else None.
+    fn each_at_once<F>(&self, transfers: impl Iterator<Item = F>) -> Result<Option<String>>
+    where
+        F: std::future::Future<Output = Result<Option<String>>>,
+    {
+        use futures::StreamExt;
+        self.runtime.block_on(async {
+            let mut done = futures::stream::iter(transfers).buffer_unordered(self.transfers);
+            let mut stop = None;
+            while let Some(result) = done.next().await {
+                if let Some(reason) = result? {
+                    stop.get_or_insert(reason);
+                }
+            }
+            Ok(stop)
+        })
     }
 
     fn delete(&self, rel: &str) -> Result<()> {
@@ -203,6 +253,14 @@ impl Remote {
             .with_bucket_name(bucket)
             .build()
             .map_err(|e| bad(e.to_string()))?;
+        let transfers = match std::env::var("FLYWHEEL_S3_TRANSFERS") {
+            Err(_) => TRANSFERS,
+            Ok(n) => n.parse().ok().filter(|&n| n > 0).ok_or_else(|| {
+                bad(format!(
+                    "FLYWHEEL_S3_TRANSFERS is `{n}`, not a count of at least 1"
+                ))
+            })?,
+        };
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -219,6 +277,7 @@ impl Remote {
                 } else {
                     format!("{prefix}/")
                 },
+                transfers,
             }),
             // Host, pid and a per-process counter.
             writer: format!(
@@ -299,21 +358,33 @@ impl Remote {
         }
         let staging = local.begin_fetch(stage, fingerprint)?;
         let result = (|| -> Result<Option<String>> {
-            for entry in manifest.outputs.values() {
-                for file in &entry.files {
-                    if file.path.split('/').any(|p| p == ".." || p.is_empty()) {
-                        return Ok(Some(format!("{key} lists the path `{}`", file.path)));
-                    }
-                    let rel = format!("{stage}/{fingerprint}/{}/{}", published.data, file.path);
-                    let Some((bytes, _)) = self.inner.get(&rel)? else {
+            let files: Vec<&str> = manifest
+                .outputs
+                .values()
+                .flat_map(|entry| entry.files.iter().map(|f| f.path.as_str()))
+                .collect();
+            if let Some(bad) = files
+                .iter()
+                .find(|path| path.split('/').any(|p| p == ".." || p.is_empty()))
+            {
+                return Ok(Some(format!("{key} lists the path `{bad}`")));
+            }
+            let download = |file: &str| {
+                let rel = format!("{stage}/{fingerprint}/{}/{file}", published.data);
+                let path = staging.dir.join(file);
+                async move {
+                    let Some((bytes, _)) = self.inner.get_async(&rel).await? else {
                         return Ok(Some(format!("{rel} is missing")));
                     };
-                    let path = staging.dir.join(&file.path);
                     if let Some(parent) = path.parent() {
                         std::fs::create_dir_all(parent).map_err(|e| StoreError::io(parent, e))?;
                     }
                     std::fs::write(&path, &bytes).map_err(|e| StoreError::io(&path, e))?;
+                    Ok(None)
                 }
+            };
+            if let Some(reason) = self.inner.each_at_once(files.into_iter().map(download))? {
+                return Ok(Some(reason));
             }
             let names: Vec<String> = manifest.outputs.keys().cloned().collect();
             let found = local.digest_staged(&staging, &names)?;
@@ -374,14 +445,23 @@ impl Remote {
             });
         };
         let dir = local.artifact_dir(stage, fingerprint);
-        for entry in manifest.outputs.values() {
-            for file in &entry.files {
-                let path = dir.join(&file.path);
+        let upload = |file: &str| {
+            let path = dir.join(file);
+            let rel = format!("{stage}/{fingerprint}/{}/{file}", self.writer);
+            async move {
                 let bytes = std::fs::read(&path).map_err(|e| StoreError::io(&path, e))?;
-                let rel = format!("{stage}/{fingerprint}/{}/{}", self.writer, file.path);
-                self.inner.put(&rel, bytes, PutMode::Overwrite)?;
+                self.inner
+                    .put_async(&rel, bytes, PutMode::Overwrite)
+                    .await
+                    .map(|_| None::<String>)
             }
-        }
+        };
+        self.inner.each_at_once(
+            manifest
+                .outputs
+                .values()
+                .flat_map(|entry| entry.files.iter().map(|f| upload(&f.path))),
+        )?;
         let body = serde_json::to_vec_pretty(&Published {
             data: self.writer.clone(),
             manifest: *manifest,
@@ -487,6 +567,9 @@ impl Remote {
             else {
                 continue;
             };
+            if stage == RUNS {
+                continue;
+            }
             let entry = found
                 .entry((stage.to_owned(), fp.to_owned()))
                 .or_insert_with(|| BucketArtifact {
@@ -514,6 +597,65 @@ impl Remote {
     /// Deletes objects by their keys under the prefix.
     pub fn delete(&self, keys: &[String]) -> Result<()> {
         keys.iter().try_for_each(|k| self.inner.delete(k))
+    }
+}
+
+/// Where a bucket keeps its run records: `runs/RUN_ID/` under the prefix (`state.json`,
+/// `spec.json` and `logs/STAGE.log`), the local store's layout (`runs` is no stage's name).
+const RUNS: &str = "runs";
+
+impl Remote {
+    /// Puts one file of a run's record (`state.json`, `logs/STAGE.log`), replacing it.
+    pub fn put_run_file(&self, run_id: &str, name: &str, bytes: Vec<u8>) -> Result<()> {
+        self.inner
+            .put(
+                &format!("{RUNS}/{run_id}/{name}"),
+                bytes,
+                PutMode::Overwrite,
+            )
+            .map(|_| ())
+    }
+
+    /// Where the bucket keeps a file of a run's record, for display.
+    pub fn run_url(&self, run_id: &str, name: &str) -> String {
+        format!("{}/{RUNS}/{run_id}/{name}", self.inner.url)
+    }
+
+    /// A file of a run's record, if the bucket has it.
+    pub fn run_file(&self, run_id: &str, name: &str) -> Result<Option<Vec<u8>>> {
+        Ok(self
+            .inner
+            .get(&format!("{RUNS}/{run_id}/{name}"))?
+            .map(|(bytes, _)| bytes))
+    }
+
+    /// The ids of the runs recorded in the bucket, sorted (by start time: ids begin with it).
+    pub fn run_ids(&self) -> Result<Vec<String>> {
+        let inner = &self.inner;
+        let full = format!("{}{RUNS}/", inner.prefix);
+        let mut ids: Vec<String> = inner
+            .list(RUNS)?
+            .into_iter()
+            .filter_map(|m| {
+                let key = m.location.to_string();
+                let rest = key.strip_prefix(&full)?;
+                rest.split_once('/').map(|(id, _)| id.to_owned())
+            })
+            .collect();
+        ids.sort();
+        ids.dedup();
+        Ok(ids)
+    }
+
+    /// Deletes a run's record from the bucket.
+    pub fn delete_run(&self, run_id: &str) -> Result<()> {
+        let prefix = &self.inner.prefix;
+        for meta in self.inner.list(&format!("{RUNS}/{run_id}/"))? {
+            let key = meta.location.to_string();
+            self.inner
+                .delete(key.strip_prefix(prefix.as_str()).unwrap_or(&key))?;
+        }
+        Ok(())
     }
 }
 
@@ -753,13 +895,8 @@ impl CheckpointMirror {
     }
 
     fn names(&self) -> Result<Vec<String>> {
-        use futures::TryStreamExt;
         let inner = &self.remote.inner;
-        let root = inner.key(self.rel.trim_end_matches('/'));
-        let listed: Vec<object_store::ObjectMeta> = inner
-            .runtime
-            .block_on(inner.objects.list(Some(&root)).try_collect())
-            .map_err(|e| inner.object_err(&self.rel, e))?;
+        let listed = inner.list(&self.rel)?;
         let full = format!("{}{}", inner.prefix, self.rel);
         Ok(listed
             .into_iter()
