@@ -325,6 +325,20 @@ fn a_bucket_that_cannot_be_reached_fails_the_stage_naming_it_and_a_bad_url_is_re
     let out = run(dir.path(), "a", &["run", "p.yaml", "--store", "s3:///x"]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(text(&out).contains("names no bucket"), "{}", text(&out));
+    let out = flywheel(
+        dir.path(),
+        "a",
+        &["run", "p.yaml", "--store", "s3://flywheel-tests/x"],
+    )
+    .env("FLYWHEEL_S3_TRANSFERS", "0")
+    .output()
+    .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(
+        text(&out).contains("FLYWHEEL_S3_TRANSFERS is `0`"),
+        "{}",
+        text(&out)
+    );
 }
 
 #[test]
