@@ -468,6 +468,7 @@ fn the_progress_head_reads_the_task_state_from_frames() {
         progress: reward::progress_scale(&data),
         state: reward::state_scale(&data),
         members: 2,
+        keypoints: None,
     };
     let device = flywheel::model::default_device();
     let how = RewardTraining {
@@ -538,6 +539,77 @@ fn the_progress_head_reads_the_task_state_from_frames() {
         assert!(
             both < 1.1 * one,
             "dimension {d}: mean of two {both}, one {one}"
+        );
+    }
+}
+
+/// Keypoints (spatial softmaxes over the encoder's second feature map) let the state head read
+/// the agent (a 3 px disc beside the block) off frames of layouts it never saw more closely than
+/// the coarse last grid alone, and the block no worse.
+#[test]
+fn keypoints_read_positions_more_closely_than_the_last_grid() {
+    use flywheel::model::reward::{self, RewardSpec, RewardTraining};
+    let _exclusive = flywheel::model::exclusive();
+    let cfg = EnvConfig {
+        task: TaskKind::Push,
+        image_size: 32,
+        max_steps: 8,
+    };
+    let episodes: Vec<_> = (0..240)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, 500 + i, i as i64))
+        .collect();
+    let (train, heldout) = episodes.split_at(200);
+    let none = |_: &flywheel::data::trajectory::Episode, _: usize| None;
+    let data = reward::labelled_frames(train, &none);
+    let test = reward::labelled_frames(heldout, &none);
+    let frames: Vec<&[u8]> = test.iter().map(|d| d.frame).collect();
+    let device = flywheel::model::default_device();
+    let rmse = |keypoints: Option<usize>| -> Vec<f32> {
+        let spec = RewardSpec {
+            image_size: 32,
+            channels: 16,
+            progress: None,
+            state: reward::state_scale(&data),
+            members: 1,
+            keypoints,
+        };
+        let how = RewardTraining {
+            steps: 600,
+            batch_size: 32,
+            lr: 1e-3,
+            seed: 3,
+        };
+        let model = reward::train(
+            &spec,
+            &data,
+            how,
+            &device.clone().autodiff(),
+            &mut |_, _| {},
+        )
+        .unwrap()
+        .valid();
+        let read = reward::read_state(&model, &spec, &frames, &device);
+        (0..4)
+            .map(|d| {
+                let sse: f32 = read
+                    .iter()
+                    .zip(&test)
+                    .map(|(p, l)| (p[d] - l.state.unwrap()[d]).powi(2))
+                    .sum();
+                (sse / read.len() as f32).sqrt()
+            })
+            .collect()
+    };
+    let (grid, keypoints) = (rmse(None), rmse(Some(16)));
+    eprintln!("RMSE agent x, y, block x, y: grid {grid:?}, keypoints {keypoints:?}");
+    // Measured (600 steps): the agent 0.187 / 0.184 with the grid alone, 0.127 / 0.075 with
+    // keypoints; the block 0.042 / 0.042 and 0.033 / 0.042.
+    for (d, bound) in [(0, 0.8), (1, 0.8), (2, 1.1), (3, 1.1)] {
+        assert!(
+            keypoints[d] < bound * grid[d],
+            "dimension {d}: keypoints {} against the grid's {}",
+            keypoints[d],
+            grid[d]
         );
     }
 }

@@ -35,6 +35,13 @@ pub struct RewardSpec {
     /// MOPO/MOReL-style ensemble). 1: one model.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub members: usize,
+    /// The state head also reads this many keypoints: a 1x1 convolution of the encoder's
+    /// second feature map (a quarter of the frame's side) to as many maps, each turned into
+    /// the expected position of its spatial softmax (a deep spatial autoencoder's keypoints,
+    /// Finn et al. 2016), so that positions are read to a fraction of a feature cell rather
+    /// than through the coarse grid the last convolution leaves. `None`: no keypoints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keypoints: Option<usize>,
 }
 
 fn one() -> usize {
@@ -83,6 +90,24 @@ pub struct RewardModel {
     progress_head: Option<ProgressHead>,
     /// Regresses the standardised task state (with `RewardSpec::state`).
     state_head: Option<ProgressHead>,
+    /// Maps the second feature map to keypoint maps for the state head (with
+    /// `RewardSpec::keypoints`).
+    keypoints: Option<Conv2d>,
+}
+
+/// The expected position of each map's spatial softmax, in [-1, 1] of the map's width and
+/// height (cell centres): `[B, K, H, W]` to `[B, 2K]`, every x before every y.
+pub fn soft_argmax(maps: Tensor<4>) -> Tensor<2> {
+    let [b, k, h, w] = maps.dims();
+    let device = maps.device();
+    let p = burn::tensor::activation::softmax(maps.reshape([b, k, h * w]), 2);
+    let centre = |i: usize, n: usize| (2 * i + 1) as f32 / n as f32 - 1.0;
+    let xs: Vec<f32> = (0..h * w).map(|i| centre(i % w, w)).collect();
+    let ys: Vec<f32> = (0..h * w).map(|i| centre(i / w, h)).collect();
+    let grid = |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [1, 1, h * w]), &device);
+    let x = (p.clone() * grid(xs)).sum_dim(2).reshape([b, k]);
+    let y = (p * grid(ys)).sum_dim(2).reshape([b, k]);
+    Tensor::cat(vec![x, y], 1)
 }
 
 /// A small MLP over the spatial features: a distance between things is not linear in them.
@@ -114,18 +139,39 @@ impl RewardModel {
                 out: LinearConfig::new(64, 1).init(device),
             }),
             state_head: spec.state.as_ref().map(|dims| ProgressHead {
-                hidden: LinearConfig::new(2 * c * side * side, 64).init(device),
+                hidden: LinearConfig::new(
+                    2 * c * side * side + 2 * spec.keypoints.unwrap_or(0),
+                    64,
+                )
+                .init(device),
                 out: LinearConfig::new(64, dims.len()).init(device),
             }),
+            keypoints: spec
+                .keypoints
+                .filter(|_| spec.state.is_some())
+                .map(|k| Conv2dConfig::new([2 * c, k], [1, 1]).init(device)),
         }
     }
 
-    fn features(&self, frames: Tensor<4>) -> Tensor<4> {
+    /// The encoder's last feature map and, when asked for and the model has them, the
+    /// keypoints of its second (`[B, 2K]`).
+    fn encode(&self, frames: Tensor<4>, keypoints: bool) -> (Tensor<4>, Option<Tensor<2>>) {
         let mut h = frames;
-        for conv in &self.convs {
+        let mut read = None;
+        for (i, conv) in self.convs.iter().enumerate() {
             h = kernels::silu(kernels::conv2d(conv, h));
+            if i == 1
+                && keypoints
+                && let Some(k) = &self.keypoints
+            {
+                read = Some(soft_argmax(kernels::conv2d(k, h.clone())));
+            }
         }
-        h
+        (h, read)
+    }
+
+    fn features(&self, frames: Tensor<4>) -> Tensor<4> {
+        self.encode(frames, false).0
     }
 
     fn classify(&self, h: Tensor<4>) -> Tensor<1> {
@@ -153,9 +199,13 @@ impl RewardModel {
     /// The standardised task state [B, D] (`None` without its head).
     fn state_standardised(&self, frames: Tensor<4>) -> Option<Tensor<2>> {
         let head = self.state_head.as_ref()?;
-        let h = self.features(frames);
+        let (h, keypoints) = self.encode(frames, true);
         let [b, c, hh, ww] = h.dims();
-        Some(head.forward(h.reshape([b, c * hh * ww])))
+        let flat = h.reshape([b, c * hh * ww]);
+        Some(head.forward(match keypoints {
+            Some(k) => Tensor::cat(vec![flat, k], 1),
+            None => flat,
+        }))
     }
 
     /// The task state each frame shows, in the state's own units (`scales` is the spec's
@@ -634,6 +684,7 @@ mod tests {
                 2
             ]),
             members,
+            keypoints: None,
         };
         let frames = (0..8u8).map(|i| vec![i * 30; 8 * 8 * 3]).collect();
         (spec, frames)

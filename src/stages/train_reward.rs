@@ -63,6 +63,11 @@ pub struct TrainRewardParams {
     /// loads.
     #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub members: NonZeroUsize,
+    /// With `state`: the state head also reads this many keypoints (the expected positions of
+    /// spatial softmaxes over the encoder's second feature map), for positions finer than
+    /// the encoder's last grid (docs/results/judge_bound.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keypoints: Option<NonZeroUsize>,
 }
 
 /// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
@@ -280,6 +285,9 @@ impl Stage for TrainRewardStage {
             ));
         }
         super::positive("lr", p.lr)?;
+        if p.keypoints.is_some() && !p.state {
+            return Err("keypoints are read by the state head: set `state: true`".into());
+        }
         Ok(Ports {
             inputs: vec!["data".into(), "heldout".into()],
             optional: vec!["world_model".into()],
@@ -305,6 +313,7 @@ impl Stage for TrainRewardStage {
             progress: None,
             state: None,
             members: p.members.get(),
+            keypoints: p.keypoints.map(NonZeroUsize::get),
         };
         let device = crate::model::default_device();
         let world_model = match ctx.optional_input("world_model") {
