@@ -53,6 +53,16 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, data: collect.data}
     params: {judge: pixels, iterations: 120, ppo: {kl_coef: 0.0}}
+  # Is seed 2's collapse under the control the world model's training? The same, with a
+  # world model trained twice as long.
+  world_model_long:
+    kind: train_world_model
+    inputs: {data: collect.data}
+    params: {steps: 4800, batch_size: 16, lr: 2.0e-3, ema_decay: 0.995, channels: [16, 32], cond_dim: 32, context_frames: 4}
+  refine_free_long:
+    kind: refine
+    inputs: {policy: bc.policy, world_model: world_model_long.model, data: collect.data}
+    params: {judge: pixels, iterations: 120, ppo: {kl_coef: 0.0}}
 
   evaluate_pixels:
     kind: evaluate
@@ -62,6 +72,7 @@ stages:
       refined_round_2: refine@2.policy
       refined_round_3: refine@3.policy
       refined_kl0_120_iterations: refine_free.policy
+      refined_kl0_120_iterations_long_world_model: refine_free_long.policy
 
 rounds:
   count: 3

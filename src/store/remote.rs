@@ -163,7 +163,7 @@ impl Inner {
         }
     }
 
-    /// The objects under `rel` (a directory-like key), their keys relative to the prefix.
+    /// The objects under `rel` (a directory-like key below the prefix), with their full keys.
     fn list(&self, rel: &str) -> Result<Vec<object_store::ObjectMeta>> {
         use futures::TryStreamExt;
         let root = self.key(rel.trim_end_matches('/'));
