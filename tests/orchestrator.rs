@@ -1620,3 +1620,33 @@ fn one_rounds_copy_of_a_stage_takes_params_of_its_own() {
         assert!(e.contains(wanted) && e.contains("t.yaml:"), "{e}");
     }
 }
+
+/// A state angle the data does not have fails the reward stage naming the field and the
+/// data's fields, and leaves no artifact; `angles` without the state head is refused at its
+/// line before anything runs.
+#[test]
+fn a_state_angle_the_data_lacks_is_named() {
+    let p = Project::new();
+    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
+    let pipeline = pipeline.to_str().unwrap();
+    let out = p.run(&[
+        "run",
+        pipeline,
+        "--set",
+        "reward.params.state=true",
+        "--set",
+        "reward.params.angles=[heading]",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("angles: `heading` is not a state field of")
+            && stderr.contains("(its fields: agent_x"),
+        "{stderr}"
+    );
+    assert_eq!(p.state_of("reward"), "failed");
+    let out = p.run(&["run", pipeline, "--set", "reward.params.angles=[heading]"]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("set `state: true`"), "{stderr}");
+}

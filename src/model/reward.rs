@@ -55,6 +55,79 @@ fn is_one(n: &usize) -> bool {
 pub struct ProgressScale {
     pub mean: f32,
     pub std: f32,
+    /// A state dimension that is an angle in radians (PushT's block angle): the state head
+    /// reads its cosine and sine, whose atan2 in [0, 2π) is the reading (a regression of
+    /// the angle itself jumps where it wraps); `mean` and `std` are then unused.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub circular: bool,
+}
+
+impl ProgressScale {
+    /// A spread of 1 about 0: values in their own units.
+    pub const UNIT: ProgressScale = ProgressScale {
+        mean: 0.0,
+        std: 1.0,
+        circular: false,
+    };
+}
+
+/// The state head's outputs for `scales`: one per dimension, and a second (the sine) for
+/// each circular one, after all the others.
+fn state_outputs(scales: &[ProgressScale]) -> usize {
+    scales.len() + scales.iter().filter(|s| s.circular).count()
+}
+
+/// The standardised targets of a state for the head (see [`state_outputs`]).
+fn state_targets(state: &[f32], scales: &[ProgressScale]) -> Vec<f32> {
+    let mut out: Vec<f32> = state
+        .iter()
+        .zip(scales)
+        .map(|(v, s)| {
+            if s.circular {
+                v.cos()
+            } else {
+                (v - s.mean) / s.std
+            }
+        })
+        .collect();
+    out.extend(
+        state
+            .iter()
+            .zip(scales)
+            .filter(|(_, s)| s.circular)
+            .map(|(v, _)| v.sin()),
+    );
+    out
+}
+
+/// A state in its own units from the head's outputs for it (the inverse of [`state_targets`]).
+fn state_of_outputs(row: &[f32], scales: &[ProgressScale]) -> Vec<f32> {
+    let mut sines = row[scales.len().min(row.len())..].iter();
+    row.iter()
+        .zip(scales)
+        .map(|(v, s)| {
+            if s.circular {
+                let sin = sines.next().copied().unwrap_or(0.0);
+                sin.atan2(*v).rem_euclid(std::f32::consts::TAU)
+            } else {
+                v * s.std + s.mean
+            }
+        })
+        .collect()
+}
+
+/// The difference `a - b` of two readings of a dimension: on a circle, the shorter way.
+pub fn state_difference(a: f32, b: f32, scale: &ProgressScale) -> f32 {
+    if scale.circular {
+        let d = (a - b).rem_euclid(std::f32::consts::TAU);
+        if d > std::f32::consts::PI {
+            d - std::f32::consts::TAU
+        } else {
+            d
+        }
+    } else {
+        a - b
+    }
 }
 
 /// A frame with its labels: does it show success, and (where known) the task's progress
@@ -144,7 +217,7 @@ impl RewardModel {
                     64,
                 )
                 .init(device),
-                out: LinearConfig::new(64, dims.len()).init(device),
+                out: LinearConfig::new(64, state_outputs(dims)).init(device),
             }),
             keypoints: spec
                 .keypoints
@@ -215,13 +288,8 @@ impl RewardModel {
         let values = out.into_data().try_to_vec::<f32>().ok()?;
         Some(
             values
-                .chunks(scales.len().max(1))
-                .map(|row| {
-                    row.iter()
-                        .zip(scales)
-                        .map(|(v, s)| v * s.std + s.mean)
-                        .collect()
-                })
+                .chunks(state_outputs(scales).max(1))
+                .map(|row| state_of_outputs(row, scales))
                 .collect(),
         )
     }
@@ -339,6 +407,7 @@ fn scale_of(values: impl Iterator<Item = f32>) -> Option<ProgressScale> {
     Some(ProgressScale {
         mean: mean as f32,
         std: (var.sqrt() as f32).max(1e-6),
+        circular: false,
     })
 }
 
@@ -430,10 +499,7 @@ fn fit(
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut optim = AdamConfig::new().init();
     let half = (batch_size / 2).max(1);
-    let scale = spec.progress.unwrap_or(ProgressScale {
-        mean: 0.0,
-        std: 1.0,
-    });
+    let scale = spec.progress.unwrap_or(ProgressScale::UNIT);
     // The progress head learns from frames drawn uniformly from those with a label (success
     // is rare; the classifier's balanced batches would skew it towards the goal).
     let with_progress: Vec<&Labelled<'_>> = data.iter().filter(|d| d.progress.is_some()).collect();
@@ -476,17 +542,11 @@ fn fit(
         if let Some(scales) = &spec.state
             && !with_state.is_empty()
         {
-            let d = scales.len();
+            let d = state_outputs(scales);
             let (frames, targets): (Vec<&[u8]>, Vec<Vec<f32>>) = (0..b)
                 .map(|_| {
                     let l = with_state[rng.random_range(0..with_state.len())];
-                    let state = l.state.unwrap_or_default();
-                    let z = state
-                        .iter()
-                        .zip(scales)
-                        .map(|(v, s)| (v - s.mean) / s.std)
-                        .collect();
-                    (l.frame, z)
+                    (l.frame, state_targets(l.state.unwrap_or_default(), scales))
                 })
                 .unzip();
             if let Some(pred) =
@@ -550,10 +610,22 @@ pub fn read_state_ensemble(
         .collect::<Option<_>>()?;
     let first = readings.first()?;
     let k = readings.len() as f32;
+    // An angle's mean is the direction of its members' mean unit vector.
     let mean = (0..first.len())
         .map(|i| {
-            (0..scales.len())
-                .map(|d| readings.iter().map(|r| r[i][d]).sum::<f32>() / k)
+            scales
+                .iter()
+                .enumerate()
+                .map(|(d, scale)| {
+                    let values = readings.iter().map(|r| r[i][d]);
+                    if scale.circular {
+                        let (s, c) =
+                            values.fold((0.0, 0.0), |(s, c), v| (s + v.sin(), c + v.cos()));
+                        s.atan2(c).rem_euclid(std::f32::consts::TAU)
+                    } else {
+                        values.sum::<f32>() / k
+                    }
+                })
                 .collect()
         })
         .collect();
@@ -676,18 +748,49 @@ mod tests {
             image_size: 8,
             channels: 4,
             progress: None,
-            state: Some(vec![
-                ProgressScale {
-                    mean: 0.0,
-                    std: 1.0
-                };
-                2
-            ]),
+            state: Some(vec![ProgressScale::UNIT; 2]),
             members,
             keypoints: None,
         };
         let frames = (0..8u8).map(|i| vec![i * 30; 8 * 8 * 3]).collect();
         (spec, frames)
+    }
+
+    #[test]
+    fn an_angle_is_read_as_a_point_on_a_circle() {
+        let angle = ProgressScale {
+            circular: true,
+            ..ProgressScale::UNIT
+        };
+        let scales = [
+            ProgressScale {
+                mean: 2.0,
+                std: 4.0,
+                circular: false,
+            },
+            angle,
+        ];
+        // Targets: the standardised position, the angle's cosine, then its sine.
+        let targets = state_targets(&[6.0, 0.1], &scales);
+        assert_eq!(targets.len(), state_outputs(&scales));
+        assert!((targets[0] - 1.0).abs() < 1e-6);
+        assert!(
+            (targets[1] - 0.1f32.cos()).abs() < 1e-6 && (targets[2] - 0.1f32.sin()).abs() < 1e-6
+        );
+        let back = state_of_outputs(&targets, &scales);
+        assert!(
+            (back[0] - 6.0).abs() < 1e-5 && (back[1] - 0.1).abs() < 1e-5,
+            "{back:?}"
+        );
+        // Just below 2π reads as such, not as a negative angle; and it is 0.2 from 0.1.
+        let wrapped = state_of_outputs(&state_targets(&[6.0, -0.1], &scales), &scales);
+        let tau = std::f32::consts::TAU;
+        assert!((wrapped[1] - (tau - 0.1)).abs() < 1e-5, "{wrapped:?}");
+        assert!((state_difference(wrapped[1], 0.1, &angle) + 0.2).abs() < 1e-5);
+        assert_eq!(state_difference(3.0, 1.0, &scales[0]), 2.0);
+        // A spec without angles keeps its bytes.
+        let json = serde_json::to_string(&scales[0]).unwrap();
+        assert_eq!(json, r#"{"mean":2.0,"std":4.0}"#);
     }
 
     #[test]

@@ -369,10 +369,7 @@ enum Loaded {
 fn raw_units(weight: f32) -> Option<ProgressReward> {
     (weight != 0.0).then_some(ProgressReward {
         weight,
-        scale: ProgressScale {
-            mean: 0.0,
-            std: 1.0,
-        },
+        scale: ProgressScale::UNIT,
     })
 }
 

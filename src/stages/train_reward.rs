@@ -68,6 +68,12 @@ pub struct TrainRewardParams {
     /// the encoder's last grid (docs/results/judge_bound.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub keypoints: Option<NonZeroUsize>,
+    /// With `state`: the state fields (the data's `observation.state` names) that are angles
+    /// in radians, e.g. PushT's `block_angle`: the head reads each as its cosine and sine and
+    /// the reading is their atan2 in [0, 2π), where a regression of the angle itself jumps at
+    /// the wrap; its held-out error is measured the shorter way round.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub angles: Vec<String>,
 }
 
 /// Each field defaults on its own, so `--set reward.params.imagined.sampler_steps=3` changes
@@ -140,7 +146,7 @@ pub struct ImaginedMetrics {
 }
 
 /// How well the state head reads held-out frames: root mean squared error per state
-/// dimension, and how often the task's rule on the state it reads agrees with the frame's
+/// dimension (an angle's the shorter way round), and how often the task's rule on the state it reads agrees with the frame's
 /// success label (overall, and on the successes), for tasks with such a rule.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct StateFit {
@@ -165,17 +171,23 @@ pub struct Disagreement {
 }
 
 impl StateFit {
-    fn of(predicted: &[Vec<f32>], known: &[&Labelled<'_>], task: Option<TaskKind>) -> StateFit {
-        let dims = predicted.first().map_or(0, Vec::len);
+    fn of(
+        predicted: &[Vec<f32>],
+        known: &[&Labelled<'_>],
+        scales: &[reward::ProgressScale],
+        task: Option<TaskKind>,
+    ) -> StateFit {
         let n = predicted.len().max(1) as f64;
-        let rmse = (0..dims)
-            .map(|d| {
+        let rmse = scales
+            .iter()
+            .enumerate()
+            .map(|(d, scale)| {
                 let sse: f64 = predicted
                     .iter()
                     .zip(known)
                     .map(|(p, l)| {
                         let truth = l.state.and_then(|s| s.get(d)).copied().unwrap_or(0.0);
-                        (f64::from(p[d]) - f64::from(truth)).powi(2)
+                        f64::from(reward::state_difference(p[d], truth, scale)).powi(2)
                     })
                     .sum();
                 (sse / n).sqrt()
@@ -285,8 +297,8 @@ impl Stage for TrainRewardStage {
             ));
         }
         super::positive("lr", p.lr)?;
-        if p.keypoints.is_some() && !p.state {
-            return Err("keypoints are read by the state head: set `state: true`".into());
+        if (p.keypoints.is_some() || !p.angles.is_empty()) && !p.state {
+            return Err("keypoints and angles are the state head's: set `state: true`".into());
         }
         Ok(Ports {
             inputs: vec!["data".into(), "heldout".into()],
@@ -355,13 +367,7 @@ impl Stage for TrainRewardStage {
         let mut data = reward::labelled_frames(&train, &label);
         let real_frames = data.len();
         data.extend(as_labelled(&imagined_train, &train, &label));
-        fit_heads(
-            p,
-            &mut spec,
-            &data,
-            &table_path(ctx.input("data")?),
-            &meta.tasks,
-        )?;
+        fit_heads(p, &mut spec, &data, &table_path(ctx.input("data")?), &meta)?;
         ctx.log(format!(
             "{} training frames ({real_frames} real, {} imagined), {} of them successes",
             data.len(),
@@ -454,17 +460,17 @@ impl Classification {
     }
 }
 
-/// The trained members' scores on a set of labelled frames: the first member's success
-/// classification and progress fit, all members' state reading.
 /// The progress and state heads' scales from the training frames' labels, where `p` asks for
-/// the heads (`table` and `tasks` name the data in the error when no frame has a label).
+/// the heads, and the state's angles by name (`table` and `meta` name the data in the error
+/// when no frame has a label or a named angle is not one of its state fields).
 fn fit_heads(
     p: &TrainRewardParams,
     spec: &mut RewardSpec,
     data: &[Labelled<'_>],
     table: &std::path::Path,
-    tasks: &[String],
+    meta: &crate::data::trajectory::DatasetMeta,
 ) -> Result<(), StageError> {
+    let tasks = &meta.tasks;
     if p.progress {
         spec.progress = reward::progress_scale(data);
         if spec.progress.is_none() {
@@ -477,11 +483,24 @@ fn fit_heads(
     }
     if p.state {
         spec.state = reward::state_scale(data);
-        if spec.state.is_none() {
+        let Some(scales) = &mut spec.state else {
             return Err(failed(format!(
                 "state: no frame of {} has a state to learn",
                 table.display()
             )));
+        };
+        for name in &p.angles {
+            let field = meta.state_names.iter().position(|n| n == name);
+            match field.and_then(|i| scales.get_mut(i)) {
+                Some(scale) => scale.circular = true,
+                None => {
+                    return Err(failed(format!(
+                        "angles: `{name}` is not a state field of {} (its fields: {})",
+                        table.display(),
+                        meta.state_names.join(", ")
+                    )));
+                }
+            }
         }
     }
     Ok(())
@@ -547,7 +566,7 @@ impl Judge<'_> {
             reward::read_state_members(self.members, self.spec, &frames, self.device, &|s| {
                 task.and_then(|t| t.goal_distance(s))
             });
-        let mut fit = StateFit::of(&mean, &known, task);
+        let mut fit = StateFit::of(&mean, &known, scales, task);
         if self.members.len() > 1 {
             fit.disagreement = task.map(|t| Disagreement::of(t, &spread, &mean, &known));
         }
