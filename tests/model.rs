@@ -440,6 +440,20 @@ fn a_batch_split_over_threads_has_the_gradients_of_one_pass() {
     }
 }
 
+/// 240 noisy push episodes of 8 steps at 32x32, the first 200 to train on. Many short
+/// episodes: what varies is where the block, the goal and the agent start, and a few dozen
+/// layouts are learnt by heart rather than read.
+fn short_push_episodes() -> Vec<flywheel::data::trajectory::Episode> {
+    let cfg = EnvConfig {
+        task: TaskKind::Push,
+        image_size: 32,
+        max_steps: 8,
+    };
+    (0..240)
+        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, 500 + i, i as i64))
+        .collect()
+}
+
 /// The reward model's progress head reads the task's progress potential (block to goal, agent
 /// to block) off frames of layouts it never saw, better than their mean does; its state head
 /// reads where the block is.
@@ -447,16 +461,7 @@ fn a_batch_split_over_threads_has_the_gradients_of_one_pass() {
 fn the_progress_head_reads_the_task_state_from_frames() {
     use flywheel::model::reward::{self, RewardSpec, RewardTraining};
     let _exclusive = flywheel::model::exclusive();
-    let cfg = EnvConfig {
-        task: TaskKind::Push,
-        image_size: 32,
-        max_steps: 8,
-    };
-    // Many short episodes: what varies is where the block, the goal and the agent start, and
-    // a few dozen layouts are learnt by heart rather than read.
-    let episodes: Vec<_> = (0..240)
-        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, 500 + i, i as i64))
-        .collect();
+    let episodes = short_push_episodes();
     let (train, heldout) = episodes.split_at(200);
     let label = |e: &flywheel::data::trajectory::Episode, t: usize| {
         TaskKind::Push.progress(&e.frames[t].state)
@@ -550,14 +555,7 @@ fn the_progress_head_reads_the_task_state_from_frames() {
 fn keypoints_read_positions_more_closely_than_the_last_grid() {
     use flywheel::model::reward::{self, RewardSpec, RewardTraining};
     let _exclusive = flywheel::model::exclusive();
-    let cfg = EnvConfig {
-        task: TaskKind::Push,
-        image_size: 32,
-        max_steps: 8,
-    };
-    let episodes: Vec<_> = (0..240)
-        .map(|i| run_episode(cfg, &Scripted::Noisy { std: 0.5 }, 500 + i, i as i64))
-        .collect();
+    let episodes = short_push_episodes();
     let (train, heldout) = episodes.split_at(200);
     let none = |_: &flywheel::data::trajectory::Episode, _: usize| None;
     let data = reward::labelled_frames(train, &none);
