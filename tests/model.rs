@@ -454,6 +454,16 @@ fn short_push_episodes() -> Vec<flywheel::data::trajectory::Episode> {
         .collect()
 }
 
+/// The root mean squared error of dimension `d` of states read from the `truth` frames.
+fn state_rmse(read: &[Vec<f32>], truth: &[flywheel::model::reward::Labelled<'_>], d: usize) -> f32 {
+    let sse: f32 = read
+        .iter()
+        .zip(truth)
+        .map(|(p, l)| (p[d] - l.state.unwrap()[d]).powi(2))
+        .sum();
+    (sse / read.len() as f32).sqrt()
+}
+
 /// The reward model's progress head reads the task's progress potential (block to goal, agent
 /// to block) off frames of layouts it never saw, better than their mean does; its state head
 /// reads where the block is.
@@ -531,14 +541,7 @@ fn the_progress_head_reads_the_task_state_from_frames() {
     let (mean, spread) = reward::read_state_members(&members, &spec, &frames, &device, &distance);
     let average = spread.iter().sum::<f32>() / spread.len() as f32;
     assert!(average > 1e-3, "members that read alike: spread {average}");
-    let rmse = |read: &[Vec<f32>], d: usize| {
-        let sse: f32 = read
-            .iter()
-            .zip(&test)
-            .map(|(p, l)| (p[d] - l.state.unwrap()[d]).powi(2))
-            .sum();
-        (sse / read.len() as f32).sqrt()
-    };
+    let rmse = |read: &[Vec<f32>], d: usize| state_rmse(read, &test, d);
     for d in [2, 3] {
         let (one, both) = (rmse(&read, d), rmse(&mean, d));
         assert!(
@@ -587,16 +590,7 @@ fn keypoints_read_positions_more_closely_than_the_last_grid() {
         .unwrap()
         .valid();
         let read = reward::read_state(&model, &spec, &frames, &device);
-        (0..4)
-            .map(|d| {
-                let sse: f32 = read
-                    .iter()
-                    .zip(&test)
-                    .map(|(p, l)| (p[d] - l.state.unwrap()[d]).powi(2))
-                    .sum();
-                (sse / read.len() as f32).sqrt()
-            })
-            .collect()
+        (0..4).map(|d| state_rmse(&read, &test, d)).collect()
     };
     let (grid, keypoints) = (rmse(None), rmse(Some(16)));
     eprintln!("RMSE agent x, y, block x, y: grid {grid:?}, keypoints {keypoints:?}");
