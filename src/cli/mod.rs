@@ -842,13 +842,7 @@ fn gc_bucket(
             (open_store(&root, Access::Read)?, remote)
         }
     };
-    if let Some(last) = runner::last_run_with(&local, Some(&remote))? {
-        keep.extend(
-            last.stages
-                .into_iter()
-                .filter_map(|s| Some((s.name, s.fingerprint?))),
-        );
-    }
+    keep_last_run(&local, Some(&remote), &mut keep)?;
     let mut removals = Removals::new(dry_run, json);
     // Run records beyond the newest `keep_runs` that have ended (a running one's state is
     // left alone: no lock in a bucket says whether it is still alive).
@@ -927,7 +921,7 @@ fn gc(
     let store = Store::open_marked(&root).map_err(|e| Usage(e.to_string()))?;
     // No run may be live while gc deletes: every run holds the store shared.
     let exclusive = store.hold_exclusive()?;
-    keep_last_run(&store, &mut keep);
+    keep_last_run(&store, None, &mut keep)?;
     let mut removals = Removals::new(dry_run, json);
     remove_unused(&store, &keep, keep_runs, &mut removals);
     if !dry_run {
@@ -978,15 +972,21 @@ fn kept_by_pipelines(
     Ok((root, keep))
 }
 
-/// Adds the artifacts of the store's last run to `keep`: `status` reads them.
-fn keep_last_run(store: &Store, keep: &mut HashSet<(String, String)>) {
-    if let Some(last) = runner::last_run(store) {
-        for s in last.stages {
-            if let Some(fp) = s.fingerprint {
-                keep.insert((s.name, fp));
-            }
-        }
+/// Adds the artifacts of the last run recorded in the store (or its bucket) to `keep`:
+/// `status` reads them.
+fn keep_last_run(
+    store: &Store,
+    remote: Option<&Remote>,
+    keep: &mut HashSet<(String, String)>,
+) -> Result<()> {
+    if let Some(last) = runner::last_run_with(store, remote)? {
+        keep.extend(
+            last.stages
+                .into_iter()
+                .filter_map(|s| Some((s.name, s.fingerprint?))),
+        );
     }
+    Ok(())
 }
 
 /// Removes (or, dry, lists) the local store's artifacts outside `keep`, checkpoints no kept

@@ -146,8 +146,9 @@ pub struct ImaginedMetrics {
 }
 
 /// How well the state head reads held-out frames: root mean squared error per state
-/// dimension (an angle's the shorter way round), and how often the task's rule on the state it reads agrees with the frame's
-/// success label (overall, and on the successes), for tasks with such a rule.
+/// dimension (an angle's the shorter way round), and how often the task's rule on the state
+/// it reads agrees with the frame's success label (overall, and on the successes), for tasks
+/// with such a rule.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct StateFit {
     pub rmse: Vec<f64>,
