@@ -104,14 +104,21 @@ fn main() {
             )),
         );
     }
-    bands(&device);
+    paths(&device);
 }
 
-/// The kernels' convolution forward alone (imagination's case) with its column matrix in
-/// bands of output rows against one piece, alternated, best of five rounds of 20 calls, on
-/// the U-Net's 3x3 shapes (batch 16, 32 channels out).
-fn bands(device: &Device) {
-    println!("conv3x3 forward, ms per call: one column matrix | bands of rows");
+/// The kernels' convolution forward alone (imagination's case) by each path: its column
+/// matrix in one piece, in bands of output rows, and the direct kernel (the default),
+/// alternated, best of five rounds of 20 calls, on the U-Net's 3x3 shapes (batch 16, 32
+/// channels out).
+fn paths(device: &Device) {
+    use kernels::ConvForward;
+    let order = [
+        ConvForward::OnePiece,
+        ConvForward::Bands,
+        ConvForward::Direct,
+    ];
+    println!("conv3x3 forward, ms per call: one column matrix | bands of rows | direct");
     for (cin, size, stride) in [
         (16, 32, 1),
         (32, 32, 1),
@@ -124,10 +131,10 @@ fn bands(device: &Device) {
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(device);
         let x = Tensor::<4>::random([B, cin, size, size], Distribution::Normal(0.0, 1.0), device);
-        let mut best = [f64::MAX; 2];
+        let mut best = [f64::MAX; 3];
         for _ in 0..5 {
-            for (one, best) in best.iter_mut().enumerate().map(|(i, b)| (i == 0, b)) {
-                kernels::conv_in_one_band(one);
+            for (path, best) in order.iter().zip(best.iter_mut()) {
+                kernels::conv_forward(*path);
                 let start = Instant::now();
                 for _ in 0..20 {
                     std::hint::black_box(kernels::conv2d(&conv, x.clone()));
@@ -135,12 +142,14 @@ fn bands(device: &Device) {
                 *best = best.min(start.elapsed().as_secs_f64() / 20.0);
             }
         }
-        kernels::conv_in_one_band(false);
+        kernels::conv_forward(ConvForward::Direct);
         println!(
-            "  {cin:>2} -> {C} channels, {size}x{size}, stride {stride}: {:>6.2} | {:>6.2}   bands / one {:.2}x",
+            "  {cin:>2} -> {C} channels, {size}x{size}, stride {stride}: {:>6.2} | {:>6.2} | {:>6.2}   bands / one {:.2}x, direct / one {:.2}x",
             best[0] * 1e3,
             best[1] * 1e3,
-            best[1] / best[0]
+            best[2] * 1e3,
+            best[1] / best[0],
+            best[2] / best[0]
         );
     }
 }

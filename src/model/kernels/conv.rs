@@ -1,14 +1,17 @@
-//! 2-D convolution on `flex` tensors (f32, NCHW, one group, no dilation): per image, a column
-//! matrix `[Cin * KH * KW, OH * OW]` built by contiguous row copies of the input planes (a
-//! stride-1 kernel row is the input row shifted, its edges zero), then one matrix product.
-//! The forward pass builds it a band of output rows at a time, small enough to stay in a
-//! core's L2 cache while the product reads it (each sum over `K` is split by `K` alone, so
-//! the result does not depend on the band). The backward pass builds the whole
-//! column matrix per image for the weight gradient and scatters `Wᵀ · grad` back by the same
-//! row mapping for the input gradient. Column matrices live in one buffer per thread, reused
-//! across calls and never cleared (every element read was written first). Images run in
-//! parallel; per-image weight gradients are summed in image order, so results do not depend
-//! on how rayon splits the work.
+//! 2-D convolution on `flex` tensors (f32, NCHW, one group, no dilation). The forward pass
+//! runs [`super::direct`]'s kernel where it applies (output rows a whole number of 8-wide
+//! vectors, AVX2 + FMA); elsewhere, and when a benchmark asks, per image a column matrix
+//! `[Cin * KH * KW, OH * OW]` built by contiguous row copies of the input planes (a stride-1
+//! kernel row is the input row shifted, its edges zero), then one matrix product, a band of
+//! output rows at a time, small enough to stay in a core's L2 cache while the product reads
+//! it (each sum over `K` is split by `K` alone, so the result does not depend on the band,
+//! and the direct kernel sums the same terms in the same order: every path gives the same
+//! bits). The backward pass builds the whole column matrix per image from the padded,
+//! phase-split image of [`super::direct`] for the weight gradient, and adds `Wᵀ · grad` back
+//! through the same buffer for the input gradient. Scratch lives in one buffer per thread,
+//! reused across calls and never cleared (every element read was written first). Images run
+//! in parallel; per-image weight gradients are summed in image order, so results do not
+//! depend on how rayon splits the work.
 
 use std::cell::RefCell;
 use std::ops::Range;
@@ -36,20 +39,20 @@ pub(super) fn handles(x: &FlexTensor, weight: &FlexTensor, options: &ConvOptions
 
 /// The sizes of one convolution.
 #[derive(Clone, Copy, Debug)]
-struct Geometry {
-    batch: usize,
-    cin: usize,
-    h: usize,
-    w: usize,
-    cout: usize,
-    kh: usize,
-    kw: usize,
-    sh: usize,
-    sw: usize,
-    pt: usize,
-    pl: usize,
-    oh: usize,
-    ow: usize,
+pub(super) struct Geometry {
+    pub(super) batch: usize,
+    pub(super) cin: usize,
+    pub(super) h: usize,
+    pub(super) w: usize,
+    pub(super) cout: usize,
+    pub(super) kh: usize,
+    pub(super) kw: usize,
+    pub(super) sh: usize,
+    pub(super) sw: usize,
+    pub(super) pt: usize,
+    pub(super) pl: usize,
+    pub(super) oh: usize,
+    pub(super) ow: usize,
 }
 
 impl Geometry {
@@ -76,7 +79,7 @@ impl Geometry {
     }
 
     /// Rows of the column matrix.
-    fn k(&self) -> usize {
+    pub(super) fn k(&self) -> usize {
         self.cin * self.kh * self.kw
     }
 
@@ -133,7 +136,7 @@ const BAND_PIXELS: usize = 256;
 const K_CHUNK: usize = 512;
 
 /// `0..k` in equal chunks of at most [`K_CHUNK`].
-fn k_chunks(k: usize) -> impl Iterator<Item = Range<usize>> {
+pub(super) fn k_chunks(k: usize) -> impl Iterator<Item = Range<usize>> {
     let size = k.div_ceil(k.div_ceil(K_CHUNK).max(1)).max(1);
     (0..k)
         .step_by(size)
@@ -232,39 +235,6 @@ fn shifted_rows(
     }
 }
 
-/// Adds `col` (`[K, N]`) back into one image's gradient `dx` (`[Cin, H, W]`): the transpose
-/// of [`im2col`].
-fn col2im(g: &Geometry, col: &[f32], dx: &mut [f32]) {
-    let n = g.n();
-    for c in 0..g.cin {
-        let plane = &mut dx[c * g.h * g.w..][..g.h * g.w];
-        for i in 0..g.kh {
-            let (ylo, yhi) = Geometry::valid(g.oh, g.h, g.sh, i, g.pt);
-            for j in 0..g.kw {
-                let (xlo, xhi) = Geometry::valid(g.ow, g.w, g.sw, j, g.pl);
-                let row = &col[((c * g.kh + i) * g.kw + j) * n..][..n];
-                for oy in ylo..yhi {
-                    let dst = &mut plane[(oy * g.sh + i - g.pt) * g.w..][..g.w];
-                    let src = &row[oy * g.ow..][..g.ow];
-                    if g.sw == 1 {
-                        let start = xlo + j - g.pl;
-                        for (d, s) in dst[start..start + (xhi - xlo)]
-                            .iter_mut()
-                            .zip(&src[xlo..xhi])
-                        {
-                            *d += s;
-                        }
-                    } else {
-                        for ox in xlo..xhi {
-                            dst[ox * g.sw + j - g.pl] += src[ox];
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// Row-major matrices as (pointer, column stride, row stride) for [`gemm`].
 struct Mat<T> {
     ptr: T,
@@ -326,15 +296,61 @@ fn gemm(
     }
 }
 
-/// The convolution: `[B, Cout, OH, OW]`.
+/// The convolution: `[B, Cout, OH, OW]`, by the path [`super::conv_forward`] chose (the
+/// direct kernel where it applies, by default).
 pub(super) fn forward(
     x: &FlexTensor,
     weight: &FlexTensor,
     bias: &FlexTensor,
     options: &ConvOptions<2>,
 ) -> FlexTensor {
-    let one = super::ONE_BAND.load(std::sync::atomic::Ordering::Relaxed);
-    forward_in_bands(x, weight, bias, options, one.then_some(usize::MAX))
+    match super::conv_forward_path() {
+        super::ConvForward::Direct => forward_direct(x, weight, bias, options)
+            .unwrap_or_else(|| forward_in_bands(x, weight, bias, options, None)),
+        super::ConvForward::Bands => forward_in_bands(x, weight, bias, options, None),
+        super::ConvForward::OnePiece => {
+            forward_in_bands(x, weight, bias, options, Some(usize::MAX))
+        }
+    }
+}
+
+/// The output, starting as the bias: `[B, Cout, N]` values.
+fn bias_rows(g: &Geometry, bias: &[f32]) -> Vec<f32> {
+    let n = g.n();
+    let mut out = Vec::with_capacity(g.batch * g.cout * n);
+    for _ in 0..g.batch {
+        for value in bias {
+            out.extend(std::iter::repeat_n(*value, n));
+        }
+    }
+    out
+}
+
+/// [`forward`] by [`super::direct`]'s kernel, where it applies (else `None`): the same bits
+/// as [`forward_in_bands`].
+pub(super) fn forward_direct(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    bias: &FlexTensor,
+    options: &ConvOptions<2>,
+) -> Option<FlexTensor> {
+    let g = Geometry::new(x, weight, options);
+    if !super::direct::handles(&g) {
+        return None;
+    }
+    let (x, weight, bias) = (values(x), values(weight), values(bias));
+    let (xv, bv) = (contiguous(&x), contiguous(&bias));
+    let wt = super::direct::weights(&g, contiguous(&weight));
+    let mut out = bias_rows(&g, bv);
+    out.par_chunks_mut(g.cout * g.n())
+        .enumerate()
+        .for_each(|(b, out)| {
+            let image = &xv[b * g.image()..][..g.image()];
+            with_columns(super::direct::scratch(&g), |pad| {
+                super::direct::image(&g, image, &wt, pad, out)
+            });
+        });
+    Some(tensor(out, vec![g.batch, g.cout, g.oh, g.ow]))
 }
 
 /// [`forward`] with its column matrix built `band` output rows at a time (default: as many
@@ -353,14 +369,11 @@ pub(super) fn forward_in_bands(
     let bv = contiguous(&bias);
     let (k, n) = (g.k(), g.n());
     let band = band.unwrap_or(g.band_rows()).clamp(1, g.oh.max(1));
-    let mut out = vec![0f32; g.batch * g.cout * n];
+    let mut out = bias_rows(&g, bv);
     out.par_chunks_mut(g.cout * n)
         .enumerate()
         .for_each(|(b, out)| {
             let image = &xv[b * g.image()..][..g.image()];
-            for (row, value) in out.chunks_mut(n).zip(bv) {
-                row.fill(*value);
-            }
             with_columns(k * band * g.ow, |col| {
                 for start in (0..g.oh).step_by(band) {
                     let rows = start..(start + band).min(g.oh);
@@ -405,8 +418,9 @@ pub(super) fn backward(
         .enumerate()
         .for_each(|(b, ((dx, dw), db))| {
             let gb = &gv[b * g.cout * n..][..g.cout * n];
-            with_columns(k * n, |col| {
-                im2col(&g, &xv[b * g.image()..][..g.image()], 0..g.oh, col);
+            with_columns(k * n + super::direct::scratch(&g), |buffer| {
+                let (col, pad) = buffer.split_at_mut(k * n);
+                super::direct::im2col(&g, &xv[b * g.image()..][..g.image()], pad, col);
                 // dW_b = grad_b · colᵀ
                 gemm(
                     (dw, k),
@@ -426,7 +440,7 @@ pub(super) fn backward(
                     tr(wv.as_ptr(), k),
                     rm(gb.as_ptr(), n),
                 );
-                col2im(&g, col, dx);
+                super::direct::col2im(&g, col, pad, dx);
             });
         });
     let mut dw = vec![0f32; g.cout * k];

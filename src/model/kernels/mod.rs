@@ -7,15 +7,17 @@
 //! Why: on `flex` a training step of the push world model spent more time around its
 //! convolutions (a scalar im2col gather into an NHWC copy, a col2im scatter through a
 //! transposed convolution, fresh zeroed buffers) than in their matrix products
-//! (`benches/README.md` has the profile). Here a convolution is one matrix product per image
-//! over a column matrix built by contiguous row copies, and its backward pass makes all three
-//! gradients from one column matrix per image.
+//! (`benches/README.md` has the profile). Here a convolution's forward pass is a direct
+//! register-tiled kernel over a padded copy of each image (or one matrix product per image
+//! over a column matrix built by contiguous row copies), and its backward pass makes all
+//! three gradients from one column matrix per image.
 //!
 //! Each op is checked against burn's reference op on random inputs, values and gradients
 //! (`tests` below), and timed beside burn's and PyTorch's by `cargo bench --bench kernels`
 //! (each op alone) and `cargo bench --bench world_model` (a training step, imagination).
 
 mod conv;
+mod direct;
 mod norm;
 mod pointwise;
 
@@ -32,7 +34,7 @@ use burn::nn::{GroupNorm, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::DType;
 use burn::tensor::ops::ConvOptions;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 
 use super::unet::Activation;
 
@@ -306,13 +308,33 @@ const ON_FLEX: bool = matches!(crate::build::BACKEND.as_bytes(), b"flex");
 
 static BURN_OPS: AtomicBool = AtomicBool::new(false);
 
-static ONE_BAND: AtomicBool = AtomicBool::new(false);
+/// How a convolution's forward pass is computed on `flex`; every path gives the same bits
+/// (tested), so only a benchmark chooses ([`conv_forward`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvForward {
+    /// The direct kernel (`direct.rs`) at stride 1 on AVX2 + FMA, else [`ConvForward::Bands`]:
+    /// the default.
+    Direct,
+    /// A column matrix built in bands of output rows, then a matrix product per band.
+    Bands,
+    /// The column matrix in one piece per image.
+    OnePiece,
+}
 
-/// Builds each convolution's column matrix in one piece instead of in bands of output rows
-/// (`conv.rs`), process-wide, so that a benchmark can time both; the results are the same
-/// bits either way (tested).
-pub fn conv_in_one_band(on: bool) {
-    ONE_BAND.store(on, Ordering::Relaxed);
+static CONV_FORWARD: AtomicU8 = AtomicU8::new(0);
+
+/// Computes every convolution's forward pass by `path` from now on, process-wide, so that a
+/// benchmark can time the paths side by side.
+pub fn conv_forward(path: ConvForward) {
+    CONV_FORWARD.store(path as u8, Ordering::Relaxed);
+}
+
+fn conv_forward_path() -> ConvForward {
+    match CONV_FORWARD.load(Ordering::Relaxed) {
+        1 => ConvForward::Bands,
+        2 => ConvForward::OnePiece,
+        _ => ConvForward::Direct,
+    }
 }
 
 /// Runs burn's own ops instead of this module's, process-wide, so that a benchmark can time

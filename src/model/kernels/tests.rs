@@ -139,6 +139,27 @@ fn a_wide_padding_larger_than_the_kernel_reach_matches_burns() {
 }
 
 #[test]
+fn convolutions_the_direct_kernel_takes_match_burns() {
+    // Output rows of 16 and 8 (the direct forward pass, `direct.rs`) at strides 1, 2 and 3,
+    // an odd input width at stride 2 (the last column in the even phase), 7 channels out
+    // (no tile divides them).
+    for (size, kernel, stride, padding) in
+        [([6, 16], 3, 1, 1), ([10, 15], 3, 2, 1), ([7, 46], 5, 3, 2)]
+    {
+        check(Case {
+            batch: 2,
+            cin: 3,
+            cout: 7,
+            size,
+            kernel,
+            stride,
+            padding,
+            bias: true,
+        });
+    }
+}
+
+#[test]
 fn a_same_size_5x5_convolution_on_a_small_image_matches_burns() {
     // Output rows as long as input rows, taps reaching past both edges of a 3-row image.
     check(Case {
@@ -303,38 +324,67 @@ fn values(len: usize, seed: u64) -> Vec<f32> {
 }
 
 #[test]
-fn the_convolution_gives_the_same_bits_whatever_its_band_of_rows() {
+fn the_convolution_gives_the_same_bits_whatever_its_path() {
     use burn::tensor::ops::ConvOptions;
     // The U-Net's shapes: 3x3 convolutions at stride 1 and 2 over 16, 32 and 64 channels
-    // (64 * 9 = 576 values per column: the matrix product splits its sum in two), and a 1x1.
-    for (cin, cout, size, kernel, stride, padding) in [
-        (16, 32, 32, 3, 1, 1),
-        (32, 32, 16, 3, 2, 1),
-        (64, 32, 16, 3, 1, 1),
-        (16, 32, 32, 1, 1, 0),
+    // (64 * 9 = 576 values per column: the matrix product splits its sum in two), a 1x1,
+    // the policy's strided encoder, and odd ones: a channel count no tile divides, rows of 8
+    // and 24, a 5x5 kernel, stride 3, padding on one side only or wider than the kernel.
+    for (cin, cout, (h, w), kernel, stride, [top, left, bottom, right]) in [
+        (16, 32, (32, 32), 3, 1, [1; 4]),
+        (32, 32, (16, 16), 3, 2, [1; 4]),
+        (64, 32, (16, 16), 3, 1, [1; 4]),
+        (16, 32, (32, 32), 1, 1, [0; 4]),
+        (17, 13, (8, 8), 3, 1, [1; 4]),
+        (5, 7, (6, 24), 5, 1, [2; 4]),
+        (3, 11, (10, 9), 3, 1, [0, 0, 1, 1]),
+        (70, 5, (4, 16), 3, 1, [1; 4]),
+        (3, 16, (32, 32), 3, 2, [1; 4]),
+        (16, 32, (16, 16), 3, 2, [1; 4]),
+        (4, 6, (20, 46), 5, 3, [2; 4]),
+        (2, 3, (9, 16), 3, 1, [4, 4, 4, 4]),
     ] {
-        let x =
-            super::pointwise::tensor(values(2 * cin * size * size, 1), vec![2, cin, size, size]);
-        let w = super::pointwise::tensor(
+        let x = super::pointwise::tensor(values(2 * cin * h * w, 1), vec![2, cin, h, w]);
+        let weights = super::pointwise::tensor(
             values(cout * cin * kernel * kernel, 2),
             vec![cout, cin, kernel, kernel],
         );
         let b = super::pointwise::tensor(values(cout, 3), vec![cout]);
-        let options = ConvOptions::new([stride, stride], [padding, padding], [1, 1], 1);
-        let whole = super::conv::forward_in_bands(&x, &w, &b, &options, Some(usize::MAX));
+        let mut options = ConvOptions::new([stride, stride], [top, left], [1, 1], 1);
+        options.padding = [(top, bottom), (left, right)];
+        let whole = super::conv::forward_in_bands(&x, &weights, &b, &options, Some(usize::MAX));
         let whole = super::pointwise::contiguous(&whole).to_vec();
-        for band in [1, 3, 7] {
-            let banded =
-                super::conv::forward_in_bands(&x, &w, &b, &options, (band > 0).then_some(band));
-            let banded = super::pointwise::contiguous(&banded);
-            assert!(
-                whole
+        let same = |other: &[f32]| {
+            whole.len() == other.len()
+                && whole
                     .iter()
-                    .zip(banded)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-                "{cin} -> {cout} channels, {size}x{size}, kernel {kernel}, stride {stride}: \
-                 bands of {band} rows differ from one band"
+                    .zip(other)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+        };
+        let case = format!(
+            "{cin} -> {cout} channels, {h}x{w}, kernel {kernel}, stride {stride}, \
+             padding {top} {left} {bottom} {right}"
+        );
+        for band in [1, 3, 7] {
+            let banded = super::conv::forward_in_bands(&x, &weights, &b, &options, Some(band));
+            assert!(
+                same(super::pointwise::contiguous(&banded)),
+                "{case}: bands of {band} rows differ from one band"
             );
+        }
+        if let Some(direct) = super::conv::forward_direct(&x, &weights, &b, &options) {
+            assert!(
+                same(super::pointwise::contiguous(&direct)),
+                "{case}: the direct kernel differs from the column matrix's product"
+            );
+        } else {
+            let ow = (w + left + right - kernel) / stride + 1;
+            #[cfg(target_arch = "x86_64")]
+            assert!(
+                ow % 8 != 0 || !std::arch::is_x86_feature_detected!("fma"),
+                "{case}: the direct kernel should take this convolution"
+            );
+            let _ = ow;
         }
     }
 }

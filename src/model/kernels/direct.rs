@@ -1,0 +1,401 @@
+//! A convolution's forward pass computed directly (AVX2 + FMA): no column matrix and no
+//! packing of it for a matrix product. Each image is copied once into a zero-padded buffer
+//! whose rows are split into `stride` phases (every `stride`-th column; at stride 1 the row
+//! itself), so that a kernel tap's inputs for consecutive output pixels lie side by side. An
+//! output tile of up to 6 channels by 16 pixels of one row (or 12 by 8) is then twelve
+//! accumulator registers, and for every term `k = (c, i, j)` of the sum its input vectors are
+//! loaded straight from the padded buffer and multiplied into them by the tile's weights
+//! broadcast.
+//!
+//! The sums are those of [`super::conv`]'s matrix product term for term: the bias first, then
+//! each chunk of `K` ([`super::conv::k_chunks`]) summed from zero in `k` order with one fused
+//! multiply-add per term and added on, so the results are the same bits (tested against it).
+//! The column matrix is rebuilt for each band of rows and read again by the matrix product's
+//! packing; here the input is read from L1 where it lies.
+
+use super::conv::{Geometry, k_chunks};
+
+/// Whether [`image`] takes this convolution: output rows a whole number of 8-wide vectors,
+/// and a CPU with AVX2 and FMA.
+pub(super) fn handles(g: &Geometry) -> bool {
+    g.ow > 0 && g.ow.is_multiple_of(8) && g.oh > 0 && has_fma()
+}
+
+fn has_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// The padded buffer's shape: its rows (the padded input rows the output reads), each row's
+/// length in one phase, and a row's pitch (all its phases).
+struct Padded {
+    rows: usize,
+    phase: usize,
+    pitch: usize,
+}
+
+impl Padded {
+    fn of(g: &Geometry) -> Padded {
+        let phase = g.ow + (g.kw - 1) / g.sw;
+        Padded {
+            rows: (g.oh - 1) * g.sh + g.kh,
+            phase,
+            pitch: phase * g.sw,
+        }
+    }
+
+    /// Where padded column `q` of a row lies within it.
+    fn column(&self, g: &Geometry, q: usize) -> usize {
+        (q % g.sw) * self.phase + q / g.sw
+    }
+}
+
+/// Per phase of a padded row, the first input column `x < cols` in it and where that lies
+/// in the row: the input columns `first, first + stride, ...` lie side by side from there.
+fn phases(g: &Geometry, p: &Padded, cols: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..g.sw)
+        .map(move |phase| (phase + g.sw - g.pl % g.sw) % g.sw)
+        .filter(move |first| *first < cols)
+        .map(move |first| (first, p.column(g, first + g.pl)))
+}
+
+/// At stride 2, a padded row's two phases as (even input columns, odd ones), each from the
+/// place its first column lies.
+fn halves<'a>(g: &Geometry, p: &Padded, row: &'a mut [f32]) -> (&'a mut [f32], &'a mut [f32]) {
+    let (a, b) = row.split_at_mut(p.phase);
+    let (even, odd) = if g.pl.is_multiple_of(2) {
+        (a, b)
+    } else {
+        (b, a)
+    };
+    (&mut even[g.pl / 2..], &mut odd[g.pl.div_ceil(2)..])
+}
+
+/// Writes one whole padded row: the input row `src` (its first `cols` columns) where its
+/// columns go, zeros everywhere else.
+fn pad_row(g: &Geometry, p: &Padded, src: &[f32], row: &mut [f32]) {
+    if src.is_empty() {
+        row.fill(0.0);
+        return;
+    }
+    match g.sw {
+        1 => {
+            row[..g.pl].fill(0.0);
+            row[g.pl..][..src.len()].copy_from_slice(src);
+            row[g.pl + src.len()..].fill(0.0);
+        }
+        2 => {
+            row.fill(0.0);
+            let (even, odd) = halves(g, p, row);
+            for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(src.chunks_exact(2)) {
+                (*e, *o) = (pair[0], pair[1]);
+            }
+            if src.len() % 2 == 1 {
+                even[src.len() / 2] = src[src.len() - 1];
+            }
+        }
+        _ => {
+            row.fill(0.0);
+            for (first, to) in phases(g, p, src.len()) {
+                for (d, v) in row[to..].iter_mut().zip(src[first..].iter().step_by(g.sw)) {
+                    *d = *v;
+                }
+            }
+        }
+    }
+}
+
+/// The transpose of [`pad_row`]: the input row's first `dst.len()` columns (at least one)
+/// out of a padded row.
+fn unpad_row(g: &Geometry, p: &Padded, row: &mut [f32], dst: &mut [f32]) {
+    match g.sw {
+        1 => dst.copy_from_slice(&row[g.pl..][..dst.len()]),
+        2 => {
+            let last = dst.len() - 1;
+            let (even, odd) = halves(g, p, row);
+            for ((e, o), pair) in even.iter().zip(odd.iter()).zip(dst.chunks_exact_mut(2)) {
+                (pair[0], pair[1]) = (*e, *o);
+            }
+            if last.is_multiple_of(2) {
+                dst[last] = even[last / 2];
+            }
+        }
+        _ => {
+            for (first, from) in phases(g, p, dst.len()) {
+                for (d, v) in dst[first..].iter_mut().step_by(g.sw).zip(&row[from..]) {
+                    *d = *v;
+                }
+            }
+        }
+    }
+}
+
+/// The input rows and columns a padded buffer holds: all of them, but where the output size
+/// rounds down the last ones no output reads.
+fn inside(g: &Geometry, p: &Padded) -> (usize, usize) {
+    let width = (g.ow - 1) * g.sw + g.kw;
+    (
+        g.h.min(p.rows.saturating_sub(g.pt)),
+        g.w.min(width.saturating_sub(g.pl)),
+    )
+}
+
+/// Copies image `x` (`[Cin, H, W]`) into `pad` ([`Padded`], per channel), every value
+/// written: the padding zeroed.
+fn pad_image(g: &Geometry, x: &[f32], pad: &mut [f32]) {
+    let p = Padded::of(g);
+    let (rows, cols) = inside(g, &p);
+    for c in 0..g.cin {
+        let plane = &x[c * g.h * g.w..][..g.h * g.w];
+        let dst = &mut pad[c * p.rows * p.pitch..][..p.rows * p.pitch];
+        for (r, row) in dst.chunks_exact_mut(p.pitch).enumerate() {
+            match r.checked_sub(g.pt).filter(|y| *y < rows) {
+                Some(y) => pad_row(g, &p, &plane[y * g.w..][..cols], row),
+                None => row.fill(0.0),
+            }
+        }
+    }
+}
+
+/// 8-wide vectors per tile row for output rows `ow` long: two where they divide the row
+/// (six channels by two vectors, twelve accumulator registers, measured fastest on the
+/// U-Net's 16x16 and 32x32 rows beside four channels by four vectors and twelve by one).
+fn vectors(ow: usize) -> usize {
+    if (ow / 8).is_multiple_of(2) { 2 } else { 1 }
+}
+
+/// The output channels in blocks of at most `12 / vectors`, as even as they come (32
+/// channels in six blocks by two vectors are 6, 6, 5, 5, 5, 5, not five of 6 and one of 2).
+fn blocks(g: &Geometry) -> impl Iterator<Item = std::ops::Range<usize>> {
+    let most = 12 / vectors(g.ow);
+    let count = g.cout.div_ceil(most).max(1);
+    let (size, extra) = (g.cout / count, g.cout % count);
+    (0..count).scan(0, move |start, b| {
+        let range = *start..*start + size + usize::from(b < extra);
+        *start = range.end;
+        Some(range)
+    })
+}
+
+/// The weights `[Cout, K]` rearranged for [`image`]: per block of output channels
+/// ([`blocks`]), `[K, channels]` from `block.start * K`, so that a tile reads its weights in
+/// order.
+pub(super) fn weights(g: &Geometry, w: &[f32]) -> Vec<f32> {
+    let k = g.k();
+    let mut out = Vec::with_capacity(g.cout * k);
+    for block in blocks(g) {
+        for t in 0..k {
+            out.extend(block.clone().map(|c| w[c * k + t]));
+        }
+    }
+    out
+}
+
+/// One image's output `out` (`[Cout, OH * OW]`, already holding the bias) plus the
+/// convolution of `x` (`[Cin, H, W]`) with `wt` ([`weights`]). `pad` is scratch of
+/// [`scratch`] values.
+pub(super) fn image(g: &Geometry, x: &[f32], wt: &[f32], pad: &mut [f32], out: &mut [f32]) {
+    let p = Padded::of(g);
+    pad_image(g, x, pad);
+    // Where term k's input lies, from an output pixel's own corner of the padded image.
+    let mut offsets = Vec::with_capacity(g.k());
+    for c in 0..g.cin {
+        for i in 0..g.kh {
+            for j in 0..g.kw {
+                offsets.push((c * p.rows + i) * p.pitch + p.column(g, j));
+            }
+        }
+    }
+    let k = offsets.len();
+    let vectors = vectors(g.ow);
+    let n = g.oh * g.ow;
+    // Row by row, so that the rows of input a row of output reads stay in L1 across the
+    // blocks of channels.
+    for y in 0..g.oh {
+        for x0 in (0..g.ow).step_by(8 * vectors) {
+            let at = y * g.sh * p.pitch + x0;
+            for block in blocks(g) {
+                let (co, channels) = (block.start, block.len());
+                for ks in k_chunks(k) {
+                    // SAFETY: `handles` checked AVX2 and FMA; every offset plus `at` plus the
+                    // tile's 8 * vectors values stays inside one padded plane (x0 + 8 * vectors
+                    // <= OW and j / stride <= (KW - 1) / stride, so within a phase; y * stride
+                    // + i < the padded rows); the block's weights are
+                    // `K` rows of `channels` from `co * K`; the output tile's rows lie
+                    // inside `out`.
+                    unsafe {
+                        tile(
+                            (channels, vectors),
+                            pad[at..].as_ptr(),
+                            &offsets[ks.clone()],
+                            wt[co * k + ks.start * channels..].as_ptr(),
+                            out[co * n + y * g.ow + x0..].as_mut_ptr(),
+                            n,
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The scratch [`image`] needs: one padded image.
+pub(super) fn scratch(g: &Geometry) -> usize {
+    let p = Padded::of(g);
+    g.cin * p.rows * p.pitch
+}
+
+/// Dispatches to [`avx::tile`] for a block of `channels` (1 to 12 / `vectors`) by `vectors`
+/// (1 or 2).
+///
+/// # Safety
+/// As [`avx::tile`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile(
+    (channels, vectors): (usize, usize),
+    pad: *const f32,
+    offsets: &[usize],
+    wt: *const f32,
+    out: *mut f32,
+    n: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        macro_rules! dispatch {
+            ($($v:literal => [$($c:literal),*]),*) => {
+                match (vectors, channels) {
+                    $($(($v, $c) => unsafe {
+                        avx::tile::<$c, $v>(pad, offsets, wt, out, n)
+                    },)*)*
+                    _ => unreachable!("a tile of {channels} channels by {vectors} vectors"),
+                }
+            };
+        }
+        dispatch!(
+            2 => [1, 2, 3, 4, 5, 6],
+            1 => [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
+        )
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (channels, vectors, pad, offsets, wt, out, n);
+        unreachable!("the direct convolution runs on x86-64 only")
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use std::arch::x86_64::{
+        __m256, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps,
+        _mm256_setzero_ps, _mm256_storeu_ps,
+    };
+
+    /// `out[c][8 v..8 v + 8] += Σ_k wt[k][c] · pad[offsets[k] + 8 v..]` for `c < CO`, `v < NV`,
+    /// the output's channels `n` values apart, the weights `[K, CO]`. The sum starts from
+    /// zero and takes the terms in order, one fused multiply-add each.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA; `pad + offsets[k]` holds `8 NV` values for every k, `wt`
+    /// holds `offsets.len() * CO` values, and `out + c n` holds `8 NV` values for every
+    /// `c < CO`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn tile<const CO: usize, const NV: usize>(
+        pad: *const f32,
+        offsets: &[usize],
+        wt: *const f32,
+        out: *mut f32,
+        n: usize,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); NV]; CO];
+        for (k, &offset) in offsets.iter().enumerate() {
+            // SAFETY: the caller's bounds.
+            unsafe {
+                let p = pad.add(offset);
+                let mut xs: [__m256; NV] = [_mm256_setzero_ps(); NV];
+                for (v, x) in xs.iter_mut().enumerate() {
+                    *x = _mm256_loadu_ps(p.add(8 * v));
+                }
+                let w = wt.add(k * CO);
+                for (c, acc) in acc.iter_mut().enumerate() {
+                    let wc = _mm256_broadcast_ss(&*w.add(c));
+                    for (a, x) in acc.iter_mut().zip(&xs) {
+                        *a = _mm256_fmadd_ps(wc, *x, *a);
+                    }
+                }
+            }
+        }
+        for (c, acc) in acc.iter().enumerate() {
+            for (v, a) in acc.iter().enumerate() {
+                // SAFETY: the caller's bounds.
+                unsafe {
+                    let o = out.add(c * n + 8 * v);
+                    _mm256_storeu_ps(o, _mm256_add_ps(_mm256_loadu_ps(o), *a));
+                }
+            }
+        }
+    }
+}
+
+/// The column matrix `[K, OH * OW]` of image `x` (as [`super::conv`]'s `im2col` builds it,
+/// the same values), copied from its padded buffer `pad` ([`scratch`] values) a row of
+/// output at a time: at any stride each tap's inputs for one output row lie side by side in
+/// one phase.
+pub(super) fn im2col(g: &Geometry, x: &[f32], pad: &mut [f32], col: &mut [f32]) {
+    let p = Padded::of(g);
+    pad_image(g, x, pad);
+    let n = g.oh * g.ow;
+    for c in 0..g.cin {
+        for i in 0..g.kh {
+            for j in 0..g.kw {
+                let row = &mut col[((c * g.kh + i) * g.kw + j) * n..][..n];
+                let from = (c * p.rows + i) * p.pitch + p.column(g, j);
+                for (oy, dst) in row.chunks_exact_mut(g.ow).enumerate() {
+                    dst.copy_from_slice(&pad[from + oy * g.sh * p.pitch..][..g.ow]);
+                }
+            }
+        }
+    }
+}
+
+/// Adds the column matrix `col` (`[K, OH * OW]`) back onto one image's gradient `dx`
+/// (`[Cin, H, W]`, zero): the transpose of [`im2col`], summed in a padded buffer `pad`
+/// ([`scratch`] values) by contiguous runs and then copied out of it. Every input element
+/// receives its terms in the order [`super::conv`]'s `col2im` adds them (channel, tap row,
+/// tap column, output row), so the same bits.
+pub(super) fn col2im(g: &Geometry, col: &[f32], pad: &mut [f32], dx: &mut [f32]) {
+    let p = Padded::of(g);
+    pad.fill(0.0);
+    let n = g.oh * g.ow;
+    for c in 0..g.cin {
+        for i in 0..g.kh {
+            for j in 0..g.kw {
+                let row = &col[((c * g.kh + i) * g.kw + j) * n..][..n];
+                let to = (c * p.rows + i) * p.pitch + p.column(g, j);
+                for (oy, src) in row.chunks_exact(g.ow).enumerate() {
+                    let dst = &mut pad[to + oy * g.sh * p.pitch..][..g.ow];
+                    for (d, s) in dst.iter_mut().zip(src) {
+                        *d += s;
+                    }
+                }
+            }
+        }
+    }
+    let (rows, cols) = inside(g, &p);
+    if cols == 0 {
+        return;
+    }
+    for c in 0..g.cin {
+        let plane = &mut dx[c * g.h * g.w..][..g.h * g.w];
+        let src = &mut pad[c * p.rows * p.pitch..][..p.rows * p.pitch];
+        for y in 0..rows {
+            let row = &mut src[(y + g.pt) * p.pitch..][..p.pitch];
+            unpad_row(g, &p, row, &mut plane[y * g.w..][..cols]);
+        }
+    }
+}
