@@ -2,7 +2,7 @@
 //! output, on the U-Net's widest activations (batch 16, 32 channels, 32x32): burn's ops and the
 //! kernels alternated (best of three rounds of 20 calls), with PyTorch's same op
 //! (`benches/torch_kernels.py`) beside them when `python3 -c "import torch"` works; then the
-//! convolution's forward pass with its column matrix in bands of rows against one piece.
+//! convolution's forward pass by each path (one column matrix, bands of rows, the direct kernel).
 //! `cargo bench --bench kernels`.
 
 use std::collections::HashMap;
@@ -16,6 +16,10 @@ use burn::tensor::Distribution;
 
 use flywheel::model::kernels;
 use flywheel::model::unet::Activation;
+
+/// The allocator the `flywheel` binary runs with (src/main.rs).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// A named call to time.
 type Op<'a> = Box<dyn Fn() + 'a>;

@@ -22,6 +22,10 @@ use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
 use flywheel::sim::{EnvConfig, TaskKind};
 
+/// The allocator the `flywheel` binary runs with (src/main.rs).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const CHANNELS: [usize; 2] = [16, 32];
 const COND: usize = 32;
 

@@ -169,6 +169,43 @@ fn backward_image(
     }
 }
 
+/// [`backward_image`] compiled for AVX2 where the CPU has it (the same operations, so the
+/// same results). Not through [`wide`]: its closure was too large for LLVM to inline into the
+/// AVX2 wrapper, so the loops ran at baseline width (the profile in `benches/README.md`).
+#[allow(clippy::too_many_arguments)]
+fn backward_image_wide(
+    g: &Geometry,
+    x: &[f32],
+    (gamma, beta): (&[f32], &[f32]),
+    st: (&[f32], &[f32]),
+    dy: &[f32],
+    dx: &mut [f32],
+    grads: (&mut [f32], &mut [f32], &mut [f32], &mut [f32]),
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        #[allow(clippy::too_many_arguments)]
+        fn avx2(
+            g: &Geometry,
+            x: &[f32],
+            gamma: &[f32],
+            beta: &[f32],
+            st: (&[f32], &[f32]),
+            dy: &[f32],
+            dx: &mut [f32],
+            grads: (&mut [f32], &mut [f32], &mut [f32], &mut [f32]),
+        ) {
+            backward_image(g, x, gamma, beta, st, dy, dx, grads)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { avx2(g, x, gamma, beta, st, dy, dx, grads) };
+        }
+    }
+    backward_image(g, x, gamma, beta, st, dy, dx, grads)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn geometry(x: &FlexTensor, groups: usize, epsilon: f64, activation: Activation) -> Geometry {
     let shape = x.layout().shape();
@@ -263,7 +300,7 @@ pub(super) fn backward(
             let st = (&sv[b * c..][..c], &tv[b * c..][..c]);
             let x = &xv[b * g.image()..][..g.image()];
             let dy = &dyv[b * g.image()..][..g.image()];
-            wide(|| backward_image(&g, x, gv, bv, st, dy, dx, (dgamma, dbeta, ds, dt)));
+            backward_image_wide(&g, x, (gv, bv), st, dy, dx, (dgamma, dbeta, ds, dt));
         });
     let sum_rows = |rows: &[f32]| {
         let mut total = vec![0f32; c];
