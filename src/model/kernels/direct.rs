@@ -2,8 +2,8 @@
 //! packing of it for a matrix product. Each image is copied once into a zero-padded buffer
 //! whose rows are split into `stride` phases (every `stride`-th column; at stride 1 the row
 //! itself), so that a kernel tap's inputs for consecutive output pixels lie side by side. An
-//! output tile of up to 6 channels by 16 pixels of one row (or 12 by 8) is then twelve
-//! accumulator registers, and for every term `k = (c, i, j)` of the sum its input vectors are
+//! output tile of up to 6 channels by 16 pixels of one row (or 12 by 8, or 12 by 4 in
+//! 4-wide vectors) is then twelve accumulator registers, and for every term `k = (c, i, j)` of the sum its input vectors are
 //! loaded straight from the padded buffer and multiplied into them by the tile's weights
 //! broadcast.
 //!
@@ -15,10 +15,10 @@
 
 use super::conv::{Geometry, k_chunks};
 
-/// Whether [`image`] takes this convolution: output rows a whole number of 8-wide vectors,
+/// Whether [`image`] takes this convolution: output rows a whole number of 4-wide vectors,
 /// and a CPU with AVX2 and FMA.
 pub(super) fn handles(g: &Geometry) -> bool {
-    g.ow > 0 && g.ow.is_multiple_of(8) && g.oh > 0 && has_fma()
+    g.ow > 0 && g.ow.is_multiple_of(4) && g.oh > 0 && has_fma()
 }
 
 fn has_fma() -> bool {
@@ -163,17 +163,22 @@ fn pad_image(g: &Geometry, x: &[f32], pad: &mut [f32]) {
     }
 }
 
-/// 8-wide vectors per tile row for output rows `ow` long: two where they divide the row
-/// (six channels by two vectors, twelve accumulator registers, measured fastest on the
-/// U-Net's 16x16 and 32x32 rows beside four channels by four vectors and twelve by one).
-fn vectors(ow: usize) -> usize {
-    if (ow / 8).is_multiple_of(2) { 2 } else { 1 }
+/// A tile row's vectors for output rows `ow` long, as (lanes per vector, vectors): two 8-wide
+/// ones where they divide the row (six channels by two vectors, twelve accumulator
+/// registers, measured fastest on the U-Net's 16x16 and 32x32 rows beside four channels by
+/// four vectors and twelve by one), else one, else one 4-wide (the policy's last 4x4 rows).
+fn vectors(ow: usize) -> (usize, usize) {
+    match (ow % 16, ow % 8) {
+        (0, _) => (8, 2),
+        (_, 0) => (8, 1),
+        _ => (4, 1),
+    }
 }
 
 /// The output channels in blocks of at most `12 / vectors`, as even as they come (32
 /// channels in six blocks by two vectors are 6, 6, 5, 5, 5, 5, not five of 6 and one of 2).
 fn blocks(g: &Geometry) -> impl Iterator<Item = std::ops::Range<usize>> {
-    let most = 12 / vectors(g.ow);
+    let most = 12 / vectors(g.ow).1;
     let count = g.cout.div_ceil(most).max(1);
     let (size, extra) = (g.cout / count, g.cout % count);
     (0..count).scan(0, move |start, b| {
@@ -213,25 +218,25 @@ pub(super) fn image(g: &Geometry, x: &[f32], wt: &[f32], pad: &mut [f32], out: &
         }
     }
     let k = offsets.len();
-    let vectors = vectors(g.ow);
+    let (lanes, vectors) = vectors(g.ow);
     let n = g.oh * g.ow;
     // Row by row, so that the rows of input a row of output reads stay in L1 across the
     // blocks of channels.
     for y in 0..g.oh {
-        for x0 in (0..g.ow).step_by(8 * vectors) {
+        for x0 in (0..g.ow).step_by(lanes * vectors) {
             let at = y * g.sh * p.pitch + x0;
             for block in blocks(g) {
                 let (co, channels) = (block.start, block.len());
                 for ks in k_chunks(k) {
                     // SAFETY: `handles` checked AVX2 and FMA; every offset plus `at` plus the
-                    // tile's 8 * vectors values stays inside one padded plane (x0 + 8 * vectors
-                    // <= OW and j / stride <= (KW - 1) / stride, so within a phase; y * stride
+                    // tile's lanes * vectors values stays inside one padded plane (x0 + lanes *
+                    // vectors <= OW and j / stride <= (KW - 1) / stride, so within a phase; y * stride
                     // + i < the padded rows); the block's weights are
                     // `K` rows of `channels` from `co * K`; the output tile's rows lie
                     // inside `out`.
                     unsafe {
                         tile(
-                            (channels, vectors),
+                            (channels, lanes, vectors),
                             pad[at..].as_ptr(),
                             &offsets[ks.clone()],
                             wt[co * k + ks.start * channels..].as_ptr(),
@@ -252,13 +257,12 @@ pub(super) fn scratch(g: &Geometry) -> usize {
 }
 
 /// Dispatches to [`avx::tile`] for a block of `channels` (1 to 12 / `vectors`) by `vectors`
-/// (1 or 2).
+/// (1 or 2) of 8 `lanes`, or to [`avx::narrow`] for one vector of 4.
 ///
 /// # Safety
 /// As [`avx::tile`].
-#[allow(clippy::too_many_arguments)]
 unsafe fn tile(
-    (channels, vectors): (usize, usize),
+    (channels, lanes, vectors): (usize, usize, usize),
     pad: *const f32,
     offsets: &[usize],
     wt: *const f32,
@@ -268,23 +272,26 @@ unsafe fn tile(
     #[cfg(target_arch = "x86_64")]
     {
         macro_rules! dispatch {
-            ($($v:literal => [$($c:literal),*]),*) => {
-                match (vectors, channels) {
-                    $($(($v, $c) => unsafe {
-                        avx::tile::<$c, $v>(pad, offsets, wt, out, n)
+            ($($l:literal, $v:literal => $f:ident [$($c:literal),*]),*) => {
+                match (lanes, vectors, channels) {
+                    $($(($l, $v, $c) => unsafe {
+                        avx::$f::<$c, $v>(pad, offsets, wt, out, n)
                     },)*)*
-                    _ => unreachable!("a tile of {channels} channels by {vectors} vectors"),
+                    _ => unreachable!(
+                        "a tile of {channels} channels by {vectors} vectors of {lanes}"
+                    ),
                 }
             };
         }
         dispatch!(
-            2 => [1, 2, 3, 4, 5, 6],
-            1 => [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
+            8, 2 => tile [1, 2, 3, 4, 5, 6],
+            8, 1 => tile [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12],
+            4, 1 => narrow [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
         )
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = (channels, vectors, pad, offsets, wt, out, n);
+        let _ = (channels, lanes, vectors, pad, offsets, wt, out, n);
         unreachable!("the direct convolution runs on x86-64 only")
     }
 }
@@ -292,7 +299,8 @@ unsafe fn tile(
 #[cfg(target_arch = "x86_64")]
 mod avx {
     use std::arch::x86_64::{
-        __m256, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps,
+        __m128, __m256, _mm_add_ps, _mm_broadcast_ss, _mm_fmadd_ps, _mm_loadu_ps, _mm_setzero_ps,
+        _mm_storeu_ps, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps,
         _mm256_setzero_ps, _mm256_storeu_ps,
     };
 
@@ -336,6 +344,47 @@ mod avx {
                 unsafe {
                     let o = out.add(c * n + 8 * v);
                     _mm256_storeu_ps(o, _mm256_add_ps(_mm256_loadu_ps(o), *a));
+                }
+            }
+        }
+    }
+
+    /// [`tile`] in 4-wide vectors: `NV` of them per channel (the dispatch takes one).
+    ///
+    /// # Safety
+    /// As [`tile`], with `4 NV` values where it has `8 NV`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn narrow<const CO: usize, const NV: usize>(
+        pad: *const f32,
+        offsets: &[usize],
+        wt: *const f32,
+        out: *mut f32,
+        n: usize,
+    ) {
+        let mut acc = [[_mm_setzero_ps(); NV]; CO];
+        for (k, &offset) in offsets.iter().enumerate() {
+            // SAFETY: the caller's bounds.
+            unsafe {
+                let p = pad.add(offset);
+                let mut xs: [__m128; NV] = [_mm_setzero_ps(); NV];
+                for (v, x) in xs.iter_mut().enumerate() {
+                    *x = _mm_loadu_ps(p.add(4 * v));
+                }
+                let w = wt.add(k * CO);
+                for (c, acc) in acc.iter_mut().enumerate() {
+                    let wc = _mm_broadcast_ss(&*w.add(c));
+                    for (a, x) in acc.iter_mut().zip(&xs) {
+                        *a = _mm_fmadd_ps(wc, *x, *a);
+                    }
+                }
+            }
+        }
+        for (c, acc) in acc.iter().enumerate() {
+            for (v, a) in acc.iter().enumerate() {
+                // SAFETY: the caller's bounds.
+                unsafe {
+                    let o = out.add(c * n + 4 * v);
+                    _mm_storeu_ps(o, _mm_add_ps(_mm_loadu_ps(o), *a));
                 }
             }
         }

@@ -312,8 +312,8 @@ static BURN_OPS: AtomicBool = AtomicBool::new(false);
 /// (tested), so only a benchmark chooses ([`conv_forward`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvForward {
-    /// The direct kernel (`direct.rs`) at stride 1 on AVX2 + FMA, else [`ConvForward::Bands`]:
-    /// the default.
+    /// The direct kernel (`direct.rs`) where output rows are whole 4-wide vectors, on AVX2 +
+    /// FMA, else [`ConvForward::Bands`]: the default.
     Direct,
     /// A column matrix built in bands of output rows, then a matrix product per band.
     Bands,

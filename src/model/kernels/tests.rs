@@ -140,12 +140,15 @@ fn a_wide_padding_larger_than_the_kernel_reach_matches_burns() {
 
 #[test]
 fn convolutions_the_direct_kernel_takes_match_burns() {
-    // Output rows of 16 and 8 (the direct forward pass, `direct.rs`) at strides 1, 2 and 3,
-    // an odd input width at stride 2 (the last column in the even phase), 7 channels out
-    // (no tile divides them).
-    for (size, kernel, stride, padding) in
-        [([6, 16], 3, 1, 1), ([10, 15], 3, 2, 1), ([7, 46], 5, 3, 2)]
-    {
+    // Output rows of 16, 8 and 4 (the direct forward pass, `direct.rs`, in 8- and 4-wide
+    // vectors) at strides 1, 2 and 3, an odd input width at stride 2 (the last column in the
+    // even phase), 7 channels out (no tile divides them).
+    for (size, kernel, stride, padding) in [
+        ([6, 16], 3, 1, 1),
+        ([10, 15], 3, 2, 1),
+        ([7, 46], 5, 3, 2),
+        ([8, 8], 3, 2, 1),
+    ] {
         check(Case {
             batch: 2,
             cin: 3,
@@ -343,6 +346,8 @@ fn the_convolution_gives_the_same_bits_whatever_its_path() {
         (16, 32, (16, 16), 3, 2, [1; 4]),
         (4, 6, (20, 46), 5, 3, [2; 4]),
         (2, 3, (9, 16), 3, 1, [4, 4, 4, 4]),
+        (32, 32, (8, 8), 3, 2, [1; 4]),
+        (7, 9, (12, 12), 3, 1, [1; 4]),
     ] {
         let x = super::pointwise::tensor(values(2 * cin * h * w, 1), vec![2, cin, h, w]);
         let weights = super::pointwise::tensor(
@@ -381,7 +386,7 @@ fn the_convolution_gives_the_same_bits_whatever_its_path() {
             let ow = (w + left + right - kernel) / stride + 1;
             #[cfg(target_arch = "x86_64")]
             assert!(
-                ow % 8 != 0 || !std::arch::is_x86_feature_detected!("fma"),
+                ow % 4 != 0 || !std::arch::is_x86_feature_detected!("fma"),
                 "{case}: the direct kernel should take this convolution"
             );
             let _ = ow;
