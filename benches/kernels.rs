@@ -2,7 +2,8 @@
 //! output, on the U-Net's widest activations (batch 16, 32 channels, 32x32): burn's ops and the
 //! kernels alternated (best of three rounds of 20 calls), with PyTorch's same op
 //! (`benches/torch_kernels.py`) beside them when `python3 -c "import torch"` works; then the
-//! convolution's forward pass by each path (one column matrix, bands of rows, the direct kernel).
+//! convolution's forward pass by each path (one column matrix, bands of rows, the direct kernel)
+//! and its forward and backward passes by each path of the input gradient.
 //! `cargo bench --bench kernels`.
 
 use std::collections::HashMap;
@@ -109,6 +110,43 @@ fn main() {
         );
     }
     paths(&device);
+    input_gradients(&device);
+}
+
+/// The kernels' convolution forward and backward by the input gradient's two paths (the
+/// column matrix's product, the default; a direct convolution of the padded gradient),
+/// alternated, best of five rounds of 20 calls, on the U-Net's stride-1 3x3 shapes.
+fn input_gradients(device: &Device) {
+    use kernels::ConvBackward;
+    println!("conv3x3 forward + backward, ms per call: input gradient by columns | direct");
+    for (cin, size) in [(16, 32), (32, 32), (32, 16), (64, 16)] {
+        let conv = Conv2dConfig::new([cin, C], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(device);
+        let x = Tensor::<4>::random([B, cin, size, size], Distribution::Normal(0.0, 1.0), device);
+        let mut best = [f64::MAX; 2];
+        for _ in 0..5 {
+            for (path, best) in [ConvBackward::Columns, ConvBackward::Direct]
+                .iter()
+                .zip(best.iter_mut())
+            {
+                kernels::conv_backward(*path);
+                let start = Instant::now();
+                for _ in 0..20 {
+                    let out = kernels::conv2d(&conv, x.clone().require_grad());
+                    let _ = (out * 0.5).sum().backward();
+                }
+                *best = best.min(start.elapsed().as_secs_f64() / 20.0);
+            }
+        }
+        kernels::conv_backward(ConvBackward::Columns);
+        println!(
+            "  {cin:>2} -> {C} channels, {size}x{size}: {:>6.2} | {:>6.2}   direct / columns {:.2}x",
+            best[0] * 1e3,
+            best[1] * 1e3,
+            best[1] / best[0]
+        );
+    }
 }
 
 /// The kernels' convolution forward alone (imagination's case) by each path: its column

@@ -1,5 +1,5 @@
 //! 2-D convolution on `flex` tensors (f32, NCHW, one group, no dilation). The forward pass
-//! runs [`super::direct`]'s kernel where it applies (output rows a whole number of 8-wide
+//! runs [`super::direct`]'s kernel where it applies (output rows a whole number of 4-wide
 //! vectors, AVX2 + FMA); elsewhere, and when a benchmark asks, per image a column matrix
 //! `[Cin * KH * KW, OH * OW]` built by contiguous row copies of the input planes (a stride-1
 //! kernel row is the input row shifted, its edges zero), then one matrix product, a band of
@@ -8,7 +8,9 @@
 //! and the direct kernel sums the same terms in the same order: every path gives the same
 //! bits). The backward pass builds the whole column matrix per image from the padded,
 //! phase-split image of [`super::direct`] for the weight gradient, and adds `Wᵀ · grad` back
-//! through the same buffer for the input gradient. Scratch lives in one buffer per thread,
+//! through the same buffer for the input gradient (or, where a benchmark asks for
+//! [`super::ConvBackward::Direct`], computes it as the direct kernel's convolution of the
+//! padded output gradient with the flipped weights). Scratch lives in one buffer per thread,
 //! reused across calls and never cleared (every element read was written first). Images run
 //! in parallel; per-image weight gradients are summed in image order, so results do not
 //! depend on how rayon splits the work.
@@ -396,18 +398,95 @@ pub(super) fn forward_in_bands(
     tensor(out, vec![g.batch, g.cout, g.oh, g.ow])
 }
 
+/// For a stride-1 convolution, the convolution whose output is its input gradient: over the
+/// output's gradient `[Cout, OH, OW]`, padded by the kernel's reach less the padding, to
+/// `Cin` channels with the weights [`flipped`]. `None` at other strides, where the padding
+/// reaches past the kernel, or where [`super::direct`]'s kernel does not take it.
+fn transposed(g: &Geometry) -> Option<Geometry> {
+    if (g.sh, g.sw) != (1, 1) {
+        return None;
+    }
+    // At stride 1, OH = H + top + bottom - KH + 1.
+    let bottom = (g.oh + g.kh - 1).checked_sub(g.h + g.pt)?;
+    let right = (g.ow + g.kw - 1).checked_sub(g.w + g.pl)?;
+    (g.kh - 1).checked_sub(bottom)?;
+    (g.kw - 1).checked_sub(right)?;
+    let t = Geometry {
+        batch: g.batch,
+        cin: g.cout,
+        h: g.oh,
+        w: g.ow,
+        cout: g.cin,
+        kh: g.kh,
+        kw: g.kw,
+        sh: 1,
+        sw: 1,
+        pt: (g.kh - 1).checked_sub(g.pt)?,
+        pl: (g.kw - 1).checked_sub(g.pl)?,
+        oh: g.h,
+        ow: g.w,
+    };
+    super::direct::handles(&t).then_some(t)
+}
+
+/// Whether [`ConvBackward::Direct`](super::ConvBackward::Direct) computes this
+/// convolution's input gradient directly.
+#[cfg(test)]
+pub(super) fn direct_input_gradient(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    options: &ConvOptions<2>,
+) -> bool {
+    transposed(&Geometry::new(x, weight, options)).is_some()
+}
+
+/// The weights `[Cout, Cin, KH, KW]` as the [`transposed`] convolution's: `[Cin, Cout, KH,
+/// KW]`, each kernel turned half way round.
+fn flipped(g: &Geometry, w: &[f32]) -> Vec<f32> {
+    let mut out = vec![0f32; w.len()];
+    for (at, value) in w.iter().enumerate() {
+        let (j, rest) = (at % g.kw, at / g.kw);
+        let (i, rest) = (rest % g.kh, rest / g.kh);
+        let (c, o) = (rest % g.cin, rest / g.cin);
+        out[((c * g.cout + o) * g.kh + g.kh - 1 - i) * g.kw + g.kw - 1 - j] = *value;
+    }
+    out
+}
+
 /// The gradients of [`forward`] with respect to `x`, `weight` and the bias, given the
-/// output's gradient `grad`.
+/// output's gradient `grad`, the input's by the path [`super::conv_backward`] chose.
 pub(super) fn backward(
     x: &FlexTensor,
     weight: &FlexTensor,
     grad: &FlexTensor,
     options: &ConvOptions<2>,
 ) -> (FlexTensor, FlexTensor, FlexTensor) {
+    backward_by(x, weight, grad, options, super::conv_backward_path())
+}
+
+/// [`backward`] with the input gradient by `path`.
+pub(super) fn backward_by(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    grad: &FlexTensor,
+    options: &ConvOptions<2>,
+    path: super::ConvBackward,
+) -> (FlexTensor, FlexTensor, FlexTensor) {
     let g = Geometry::new(x, weight, options);
     let (x, weight, grad) = (values(x), values(weight), values(grad));
     let (xv, wv, gv) = (contiguous(&x), contiguous(&weight), contiguous(&grad));
     let (k, n) = (g.k(), g.n());
+    // The input gradient as a direct convolution, where the path asks and it applies.
+    let direct = match path {
+        super::ConvBackward::Direct => transposed(&g),
+        super::ConvBackward::Columns => None,
+    }
+    .map(|t| (t, super::direct::weights(&t, &flipped(&g, wv))));
+    let pad = super::direct::scratch(&g).max(
+        direct
+            .as_ref()
+            .map_or(0, |(t, _)| super::direct::scratch(t)),
+    );
     let mut dx = vec![0f32; g.batch * g.image()];
     // Each image's weight and bias gradient in its own row, summed in image order below.
     let mut dws = vec![0f32; g.batch * g.cout * k];
@@ -418,7 +497,7 @@ pub(super) fn backward(
         .enumerate()
         .for_each(|(b, ((dx, dw), db))| {
             let gb = &gv[b * g.cout * n..][..g.cout * n];
-            with_columns(k * n + super::direct::scratch(&g), |buffer| {
+            with_columns(k * n + pad, |buffer| {
                 let (col, pad) = buffer.split_at_mut(k * n);
                 super::direct::im2col(&g, &xv[b * g.image()..][..g.image()], pad, col);
                 // dW_b = grad_b · colᵀ
@@ -431,6 +510,10 @@ pub(super) fn backward(
                 );
                 for (d, row) in db.iter_mut().zip(gb.chunks(n)) {
                     *d = row.iter().sum();
+                }
+                if let Some((t, wt)) = &direct {
+                    super::direct::image(t, gb, wt, pad, dx);
+                    return;
                 }
                 // dcol = Wᵀ · grad_b, into the column buffer, then back onto the image.
                 gemm(

@@ -337,6 +337,35 @@ fn conv_forward_path() -> ConvForward {
     }
 }
 
+/// How a convolution's input gradient is computed on `flex` ([`conv_backward`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvBackward {
+    /// `Wᵀ · grad` as a column matrix by a matrix product, added back onto the image: the
+    /// default.
+    Columns,
+    /// At stride 1, where the direct kernel takes it, a direct convolution of the padded
+    /// output gradient with the weights flipped (`direct.rs`), else [`ConvBackward::Columns`].
+    /// It sums the terms in another order, so its bits differ from the default's (by
+    /// rounding: tested).
+    Direct,
+}
+
+static CONV_BACKWARD: AtomicU8 = AtomicU8::new(0);
+
+/// Computes every convolution's input gradient by `path` from now on, process-wide, so that
+/// a benchmark can time the paths side by side. Nothing else calls it: the stages'
+/// fingerprints assume the default.
+pub fn conv_backward(path: ConvBackward) {
+    CONV_BACKWARD.store(path as u8, Ordering::Relaxed);
+}
+
+fn conv_backward_path() -> ConvBackward {
+    match CONV_BACKWARD.load(Ordering::Relaxed) {
+        1 => ConvBackward::Direct,
+        _ => ConvBackward::Columns,
+    }
+}
+
 /// Runs burn's own ops instead of this module's, process-wide, so that a benchmark can time
 /// both side by side in one run. Nothing else calls it: the stages' fingerprints assume this
 /// module's kernels.

@@ -393,3 +393,70 @@ fn the_convolution_gives_the_same_bits_whatever_its_path() {
         }
     }
 }
+
+#[test]
+fn the_input_gradient_as_a_direct_convolution_is_the_column_matrixs_within_rounding() {
+    use super::ConvBackward;
+    use burn::tensor::ops::ConvOptions;
+    // The U-Net's stride-1 shapes, a 1x1, a 5x5, padding on one side only; then shapes the
+    // direct input gradient leaves to the column matrix: an input width no 4-wide vector
+    // divides, padding wider than the kernel reaches, stride 2.
+    for (cin, cout, (h, w), kernel, stride, [top, left, bottom, right], direct) in [
+        (16, 32, (32, 32), 3, 1, [1; 4], true),
+        (64, 32, (16, 16), 3, 1, [1; 4], true),
+        (32, 16, (32, 32), 1, 1, [0; 4], true),
+        (5, 7, (6, 24), 5, 1, [2; 4], true),
+        (3, 8, (8, 12), 3, 1, [0, 1, 2, 1], true),
+        (3, 11, (10, 9), 3, 1, [0, 0, 1, 1], false),
+        (2, 3, (9, 16), 3, 1, [4; 4], false),
+        (16, 32, (16, 16), 3, 2, [1; 4], false),
+    ] {
+        let x = super::pointwise::tensor(values(2 * cin * h * w, 1), vec![2, cin, h, w]);
+        let weights = super::pointwise::tensor(
+            values(cout * cin * kernel * kernel, 2),
+            vec![cout, cin, kernel, kernel],
+        );
+        let mut options = ConvOptions::new([stride, stride], [top, left], [1, 1], 1);
+        options.padding = [(top, bottom), (left, right)];
+        let oh = (h + top + bottom - kernel) / stride + 1;
+        let ow = (w + left + right - kernel) / stride + 1;
+        let grad = super::pointwise::tensor(values(2 * cout * oh * ow, 3), vec![2, cout, oh, ow]);
+        let case = format!(
+            "{cin} -> {cout} channels, {h}x{w}, kernel {kernel}, stride {stride}, \
+             padding {top} {left} {bottom} {right}"
+        );
+        let by = |path| {
+            let (dx, dw, db) = super::conv::backward_by(&x, &weights, &grad, &options, path);
+            [dx, dw, db].map(|t| super::pointwise::contiguous(&t).to_vec())
+        };
+        let [dx_columns, dw_columns, db_columns] = by(ConvBackward::Columns);
+        let [dx_direct, dw_direct, db_direct] = by(ConvBackward::Direct);
+        let bits = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .map(|v| v.to_bits())
+                .eq(b.iter().map(|v| v.to_bits()))
+        };
+        assert!(
+            bits(&dw_columns, &dw_direct) && bits(&db_columns, &db_direct),
+            "{case}: the weight and bias gradients do not depend on the input gradient's path"
+        );
+        let error = dx_columns
+            .iter()
+            .zip(&dx_direct)
+            .map(|(a, b)| (a - b).abs() / a.abs().max(1.0))
+            .fold(0.0, f32::max);
+        assert!(
+            error < 1e-5,
+            "{case}: the input gradients differ by {error}"
+        );
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("fma") {
+            assert_eq!(
+                super::conv::direct_input_gradient(&x, &weights, &options),
+                direct,
+                "{case}: the direct input gradient should {}take this convolution",
+                if direct { "" } else { "not " }
+            );
+        }
+    }
+}
