@@ -3,9 +3,9 @@
 //! whose rows are split into `stride` phases (every `stride`-th column; at stride 1 the row
 //! itself), so that a kernel tap's inputs for consecutive output pixels lie side by side. An
 //! output tile of up to 6 channels by 16 pixels of one row (or 12 by 8, or 12 by 4 in
-//! 4-wide vectors) is then twelve accumulator registers, and for every term `k = (c, i, j)` of the sum its input vectors are
-//! loaded straight from the padded buffer and multiplied into them by the tile's weights
-//! broadcast.
+//! 4-wide vectors) is then twelve accumulator registers, and for every term `k = (c, i, j)`
+//! of the sum its input vectors are loaded straight from the padded buffer and multiplied
+//! into them by the tile's weights broadcast.
 //!
 //! The sums are those of [`super::conv`]'s matrix product term for term: the bias first, then
 //! each chunk of `K` ([`super::conv::k_chunks`]) summed from zero in `k` order with one fused
@@ -229,11 +229,10 @@ pub(super) fn image(g: &Geometry, x: &[f32], wt: &[f32], pad: &mut [f32], out: &
                 let (co, channels) = (block.start, block.len());
                 for ks in k_chunks(k) {
                     // SAFETY: `handles` checked AVX2 and FMA; every offset plus `at` plus the
-                    // tile's lanes * vectors values stays inside one padded plane (x0 + lanes *
-                    // vectors <= OW and j / stride <= (KW - 1) / stride, so within a phase; y * stride
-                    // + i < the padded rows); the block's weights are
-                    // `K` rows of `channels` from `co * K`; the output tile's rows lie
-                    // inside `out`.
+                    // tile's lanes * vectors values stays inside one padded plane (x0 + lanes
+                    // * vectors <= OW and j / stride <= (KW - 1) / stride, so within a phase;
+                    // y * stride + i < the padded rows); the block's weights are `K` rows of
+                    // `channels` from `co * K`; the output tile's rows lie inside `out`.
                     unsafe {
                         tile(
                             (channels, lanes, vectors),

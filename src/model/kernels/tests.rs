@@ -326,6 +326,13 @@ fn values(len: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
+/// Whether two runs of values are the same bits, as many and in order.
+fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.iter()
+        .map(|v| v.to_bits())
+        .eq(b.iter().map(|v| v.to_bits()))
+}
+
 #[test]
 fn the_convolution_gives_the_same_bits_whatever_its_path() {
     use burn::tensor::ops::ConvOptions;
@@ -359,13 +366,7 @@ fn the_convolution_gives_the_same_bits_whatever_its_path() {
         options.padding = [(top, bottom), (left, right)];
         let whole = super::conv::forward_in_bands(&x, &weights, &b, &options, Some(usize::MAX));
         let whole = super::pointwise::contiguous(&whole).to_vec();
-        let same = |other: &[f32]| {
-            whole.len() == other.len()
-                && whole
-                    .iter()
-                    .zip(other)
-                    .all(|(a, b)| a.to_bits() == b.to_bits())
-        };
+        let same = |other: &[f32]| same_bits(&whole, other);
         let case = format!(
             "{cin} -> {cout} channels, {h}x{w}, kernel {kernel}, stride {stride}, \
              padding {top} {left} {bottom} {right}"
@@ -431,13 +432,8 @@ fn the_input_gradient_as_a_direct_convolution_is_the_column_matrixs_within_round
         };
         let [dx_columns, dw_columns, db_columns] = by(ConvBackward::Columns);
         let [dx_direct, dw_direct, db_direct] = by(ConvBackward::Direct);
-        let bits = |a: &[f32], b: &[f32]| {
-            a.iter()
-                .map(|v| v.to_bits())
-                .eq(b.iter().map(|v| v.to_bits()))
-        };
         assert!(
-            bits(&dw_columns, &dw_direct) && bits(&db_columns, &db_direct),
+            same_bits(&dw_columns, &dw_direct) && same_bits(&db_columns, &db_direct),
             "{case}: the weight and bias gradients do not depend on the input gradient's path"
         );
         let error = dx_columns
