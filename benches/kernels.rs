@@ -3,7 +3,7 @@
 //! kernels alternated (best of three rounds of 20 calls), with PyTorch's same op
 //! (`benches/torch_kernels.py`) beside them when `python3 -c "import torch"` works; then the
 //! convolution's forward pass by each path (one column matrix, bands of rows, the direct kernel)
-//! and its forward and backward passes by each path of the input gradient.
+//! and its forward and backward passes by each path of the backward pass.
 //! `cargo bench --bench kernels`.
 
 use std::collections::HashMap;
@@ -113,12 +113,12 @@ fn main() {
     input_gradients(&device);
 }
 
-/// The kernels' convolution forward and backward by the input gradient's two paths (the
-/// column matrix's product, the default; a direct convolution of the padded gradient),
+/// The kernels' convolution forward and backward by the backward pass's two paths (the
+/// column matrix's products; the direct kernels, the default),
 /// alternated, best of five rounds of 20 calls, on the U-Net's stride-1 3x3 shapes.
 fn input_gradients(device: &Device) {
     use kernels::ConvBackward;
-    println!("conv3x3 forward + backward, ms per call: input gradient by columns | direct");
+    println!("conv3x3 forward + backward, ms per call: backward by columns | direct");
     for (cin, size) in [(16, 32), (32, 32), (32, 16), (64, 16)] {
         let conv = Conv2dConfig::new([cin, C], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
@@ -139,7 +139,7 @@ fn input_gradients(device: &Device) {
                 *best = best.min(start.elapsed().as_secs_f64() / 20.0);
             }
         }
-        kernels::conv_backward(ConvBackward::Columns);
+        kernels::conv_backward(ConvBackward::Direct);
         println!(
             "  {cin:>2} -> {C} channels, {size}x{size}: {:>6.2} | {:>6.2}   direct / columns {:.2}x",
             best[0] * 1e3,

@@ -97,25 +97,25 @@ fn bench(activation: Activation) {
     for _ in 0..3 {
         trainer.step(&spec, &settings, &episodes, &all, &device);
     }
-    // burn's own ops, flywheel's kernels (`model::kernels`) and the kernels with the direct
-    // input gradient (`ConvBackward::Direct`, not the default), each in one pass and with the
-    // batch split over two threads, alternated (best of three rounds of ten steps each) so that
-    // load on the machine hits all six alike.
+    // burn's own ops, flywheel's kernels (`model::kernels`) and the kernels with the column
+    // matrix's backward pass (`ConvBackward::Columns`, not the default), each in one pass and
+    // with the batch split over two threads, alternated (best of three rounds of ten steps
+    // each) so that load on the machine hits all six alike.
     let halves = TrainSettings {
         micro_batches: 2,
         ema_decay: 0.0,
         ..settings.clone()
     };
-    // [burn ops, kernels, kernels with the direct input gradient] x [one pass, split]
+    // [burn ops, kernels, kernels with the column matrix's backward] x [one pass, split]
     use flywheel::model::kernels::ConvBackward;
     let mut best = [[f64::MAX; 2]; 3];
     for _ in 0..3 {
         for (ops, row) in best.iter_mut().enumerate() {
             flywheel::model::kernels::use_burn_ops(ops == 0);
             flywheel::model::kernels::conv_backward(if ops == 2 {
-                ConvBackward::Direct
-            } else {
                 ConvBackward::Columns
+            } else {
+                ConvBackward::Direct
             });
             for (settings, best) in [&settings, &halves].into_iter().zip(row.iter_mut()) {
                 let n = 10;
@@ -127,9 +127,9 @@ fn bench(activation: Activation) {
             }
         }
     }
-    flywheel::model::kernels::conv_backward(ConvBackward::Columns);
+    flywheel::model::kernels::conv_backward(ConvBackward::Direct);
     let backend = flywheel::build::BACKEND;
-    for (ops, [one, split]) in ["burn ops", "kernels", "kernels, direct dx"]
+    for (ops, [one, split]) in ["burn ops", "kernels", "kernels, columns bwd"]
         .iter()
         .zip(best)
     {
@@ -143,7 +143,7 @@ fn bench(activation: Activation) {
         best[0][1] / best[1][1]
     );
     let [train, split] = best[1];
-    let [direct, direct_split] = best[2];
+    let [columns, columns_split] = best[2];
 
     let base = flywheel::model::default_device();
     let model = trainer.model().valid();
@@ -206,11 +206,11 @@ fn bench(activation: Activation) {
             {
                 println!(
                     "  ratio burn / torch, train step: {:.2}x (split over 2 threads: {:.2}x); \
-                     with the direct input gradient {:.2}x ({:.2}x)",
+                     with the column matrix's backward {:.2}x ({:.2}x)",
                     train / torch,
                     split / torch,
-                    direct / torch,
-                    direct_split / torch
+                    columns / torch,
+                    columns_split / torch
                 );
             }
         }

@@ -74,7 +74,7 @@ pub struct OnlinePpoStage;
 impl Stage for OnlinePpoStage {
     type Params = OnlinePpoParams;
     const KIND: &'static str = "online_ppo";
-    const VERSION: u32 = 4;
+    const VERSION: u32 = 5;
     const ABOUT: &'static str =
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 

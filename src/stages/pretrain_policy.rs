@@ -107,7 +107,7 @@ pub fn value_targets(episode: &Episode, gamma: f32) -> Vec<f32> {
 impl Stage for PretrainPolicyStage {
     type Params = PretrainPolicyParams;
     const KIND: &'static str = "pretrain_policy";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     const ABOUT: &'static str = "behaviour-clone the Gaussian policy (and its value head)";
 
     fn ports(&self, p: &PretrainPolicyParams) -> Result<Ports, String> {

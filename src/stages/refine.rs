@@ -584,7 +584,7 @@ impl Rollouts<'_> {
 impl Stage for RefineStage {
     type Params = RefineParams;
     const KIND: &'static str = "refine";
-    const VERSION: u32 = 5;
+    const VERSION: u32 = 6;
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {

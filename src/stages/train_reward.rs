@@ -287,7 +287,7 @@ pub struct TrainRewardStage;
 impl Stage for TrainRewardStage {
     type Params = TrainRewardParams;
     const KIND: &'static str = "train_reward";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     const ABOUT: &'static str = "train the frame success classifier (reward model)";
 
     fn ports(&self, p: &TrainRewardParams) -> Result<Ports, String> {

@@ -214,7 +214,7 @@ struct Progress {
 impl Stage for TrainWorldModelStage {
     type Params = TrainWorldModelParams;
     const KIND: &'static str = "train_world_model";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     const ABOUT: &'static str = "train the EDM diffusion world model on trajectories";
 
     fn ports(&self, p: &TrainWorldModelParams) -> Result<Ports, String> {

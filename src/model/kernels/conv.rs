@@ -429,17 +429,6 @@ fn transposed(g: &Geometry) -> Option<Geometry> {
     super::direct::handles(&t).then_some(t)
 }
 
-/// Whether [`ConvBackward::Direct`](super::ConvBackward::Direct) computes this
-/// convolution's input gradient directly.
-#[cfg(test)]
-pub(super) fn direct_input_gradient(
-    x: &FlexTensor,
-    weight: &FlexTensor,
-    options: &ConvOptions<2>,
-) -> bool {
-    transposed(&Geometry::new(x, weight, options)).is_some()
-}
-
 /// The weights `[Cout, Cin, KH, KW]` as the [`transposed`] convolution's: `[Cin, Cout, KH,
 /// KW]`, each kernel turned half way round.
 fn flipped(g: &Geometry, w: &[f32]) -> Vec<f32> {
@@ -454,7 +443,7 @@ fn flipped(g: &Geometry, w: &[f32]) -> Vec<f32> {
 }
 
 /// The gradients of [`forward`] with respect to `x`, `weight` and the bias, given the
-/// output's gradient `grad`, the input's by the path [`super::conv_backward`] chose.
+/// output's gradient `grad`, by the path [`super::conv_backward`] chose.
 pub(super) fn backward(
     x: &FlexTensor,
     weight: &FlexTensor,
@@ -464,7 +453,29 @@ pub(super) fn backward(
     backward_by(x, weight, grad, options, super::conv_backward_path())
 }
 
-/// [`backward`] with the input gradient by `path`.
+/// Which of the backward pass's two products [`ConvBackward::Direct`](super::ConvBackward)
+/// computes directly here: (weight gradient, input gradient).
+fn direct_backward(g: &Geometry, path: super::ConvBackward) -> (bool, Option<Geometry>) {
+    match path {
+        super::ConvBackward::Direct => (super::direct::handles_weight_gradient(g), transposed(g)),
+        super::ConvBackward::Columns => (false, None),
+    }
+}
+
+/// Whether [`ConvBackward::Direct`](super::ConvBackward::Direct) computes this
+/// convolution's (weight gradient, input gradient) directly.
+#[cfg(test)]
+pub(super) fn direct_gradients(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    options: &ConvOptions<2>,
+) -> (bool, bool) {
+    let g = Geometry::new(x, weight, options);
+    let (dw, dx) = direct_backward(&g, super::ConvBackward::Direct);
+    (dw, dx.is_some())
+}
+
+/// [`backward`] by `path`.
 pub(super) fn backward_by(
     x: &FlexTensor,
     weight: &FlexTensor,
@@ -476,17 +487,19 @@ pub(super) fn backward_by(
     let (x, weight, grad) = (values(x), values(weight), values(grad));
     let (xv, wv, gv) = (contiguous(&x), contiguous(&weight), contiguous(&grad));
     let (k, n) = (g.k(), g.n());
-    // The input gradient as a direct convolution, where the path asks and it applies.
-    let direct = match path {
-        super::ConvBackward::Direct => transposed(&g),
-        super::ConvBackward::Columns => None,
-    }
-    .map(|t| (t, super::direct::weights(&t, &flipped(&g, wv))));
+    let (direct_dw, direct_dx) = direct_backward(&g, path);
+    let direct_dx = direct_dx.map(|t| (t, super::direct::weights(&t, &flipped(&g, wv))));
     let pad = super::direct::scratch(&g).max(
-        direct
+        direct_dx
             .as_ref()
             .map_or(0, |(t, _)| super::direct::scratch(t)),
     );
+    // The column matrix, where either product goes through it.
+    let columns = if direct_dw && direct_dx.is_some() {
+        0
+    } else {
+        k * n
+    };
     let mut dx = vec![0f32; g.batch * g.image()];
     // Each image's weight and bias gradient in its own row, summed in image order below.
     let mut dws = vec![0f32; g.batch * g.cout * k];
@@ -497,21 +510,26 @@ pub(super) fn backward_by(
         .enumerate()
         .for_each(|(b, ((dx, dw), db))| {
             let gb = &gv[b * g.cout * n..][..g.cout * n];
-            with_columns(k * n + pad, |buffer| {
-                let (col, pad) = buffer.split_at_mut(k * n);
-                super::direct::im2col(&g, &xv[b * g.image()..][..g.image()], pad, col);
-                // dW_b = grad_b · colᵀ
-                gemm(
-                    (dw, k),
-                    (g.cout, k, n),
-                    false,
-                    rm(gb.as_ptr(), n),
-                    tr(col.as_ptr(), n),
-                );
+            let image = &xv[b * g.image()..][..g.image()];
+            with_columns(columns + pad, |buffer| {
+                let (col, pad) = buffer.split_at_mut(columns);
+                if direct_dw {
+                    super::direct::weight_gradient(&g, image, gb, pad, dw);
+                } else {
+                    super::direct::im2col(&g, image, pad, col);
+                    // dW_b = grad_b · colᵀ
+                    gemm(
+                        (dw, k),
+                        (g.cout, k, n),
+                        false,
+                        rm(gb.as_ptr(), n),
+                        tr(col.as_ptr(), n),
+                    );
+                }
                 for (d, row) in db.iter_mut().zip(gb.chunks(n)) {
                     *d = row.iter().sum();
                 }
-                if let Some((t, wt)) = &direct {
+                if let Some((t, wt)) = &direct_dx {
                     super::direct::image(t, gb, wt, pad, dx);
                     return;
                 }

@@ -208,15 +208,7 @@ pub(super) fn weights(g: &Geometry, w: &[f32]) -> Vec<f32> {
 pub(super) fn image(g: &Geometry, x: &[f32], wt: &[f32], pad: &mut [f32], out: &mut [f32]) {
     let p = Padded::of(g);
     pad_image(g, x, pad);
-    // Where term k's input lies, from an output pixel's own corner of the padded image.
-    let mut offsets = Vec::with_capacity(g.k());
-    for c in 0..g.cin {
-        for i in 0..g.kh {
-            for j in 0..g.kw {
-                offsets.push((c * p.rows + i) * p.pitch + p.column(g, j));
-            }
-        }
-    }
+    let offsets = offsets(g, &p);
     let k = offsets.len();
     let (lanes, vectors) = vectors(g.ow);
     let n = g.oh * g.ow;
@@ -246,6 +238,106 @@ pub(super) fn image(g: &Geometry, x: &[f32], wt: &[f32], pad: &mut [f32], out: &
                 }
             }
         }
+    }
+}
+
+/// Where each term `k = (c, i, j)`'s input lies in the padded image, from an output pixel's
+/// own corner of it.
+fn offsets(g: &Geometry, p: &Padded) -> Vec<usize> {
+    let mut offsets = Vec::with_capacity(g.k());
+    for c in 0..g.cin {
+        for i in 0..g.kh {
+            for j in 0..g.kw {
+                offsets.push((c * p.rows + i) * p.pitch + p.column(g, j));
+            }
+        }
+    }
+    offsets
+}
+
+/// Whether [`weight_gradient`] takes this convolution: output rows a whole number of 8-wide
+/// vectors, and a CPU with AVX2 and FMA.
+pub(super) fn handles_weight_gradient(g: &Geometry) -> bool {
+    g.ow > 0 && g.ow.is_multiple_of(8) && g.oh > 0 && has_fma()
+}
+
+/// The output channels per tile of [`weight_gradient`], and its terms.
+const DW_CHANNELS: usize = 3;
+const DW_TERMS: usize = 4;
+
+/// One image's weight gradient `dw` (`[Cout, K]`, every value written): for output channel
+/// `o` and term `k = (c, i, j)`, the sum over output pixels of `grad[o]` (`[Cout, OH * OW]`)
+/// times term k's input there, read straight from the padded image of `x` (`[Cin, H, W]`)
+/// that this builds in `pad` ([`scratch`] values). No column matrix, nor its packing for a
+/// matrix product: a tile of up to 3 channels by 4 terms keeps twelve accumulator vectors
+/// over 8 pixels at a time, whole rows of output after one another, then sums each across.
+/// The terms are summed in another order than the column matrix's product sums them, so the
+/// result differs from it by rounding (tested).
+pub(super) fn weight_gradient(
+    g: &Geometry,
+    x: &[f32],
+    grad: &[f32],
+    pad: &mut [f32],
+    dw: &mut [f32],
+) {
+    let p = Padded::of(g);
+    pad_image(g, x, pad);
+    let offsets = offsets(g, &p);
+    let (k, n) = (offsets.len(), g.oh * g.ow);
+    assert!(grad.len() >= g.cout * n && dw.len() >= g.cout * k);
+    let count = g.cout.div_ceil(DW_CHANNELS);
+    for co in (0..g.cout).step_by(g.cout.div_ceil(count)) {
+        let channels = (g.cout - co).min(g.cout.div_ceil(count));
+        for t in (0..k).step_by(DW_TERMS) {
+            let terms = (k - t).min(DW_TERMS);
+            // SAFETY: `handles_weight_gradient` checked AVX2 and FMA and that OW is whole
+            // 8-wide vectors; every offset plus a row's start `y * stride * pitch` plus OW
+            // stays inside one padded plane (as in `image`); the channels' gradient rows are
+            // `n` values from `co * n` inside `grad`; `dw` holds their `K` terms from `co * K`.
+            unsafe {
+                weight_tile(
+                    (channels, terms),
+                    (pad.as_ptr(), &offsets[t..t + terms], g.sh * p.pitch),
+                    grad[co * n..].as_ptr(),
+                    (g.oh, g.ow, n),
+                    dw[co * k + t..].as_mut_ptr(),
+                    k,
+                );
+            }
+        }
+    }
+}
+
+/// Dispatches to [`avx::weight_tile`] for `channels` (1 to 3) by `terms` (1 to 4).
+///
+/// # Safety
+/// As [`avx::weight_tile`].
+unsafe fn weight_tile(
+    (channels, terms): (usize, usize),
+    pad: (*const f32, &[usize], usize),
+    grad: *const f32,
+    size: (usize, usize, usize),
+    dw: *mut f32,
+    k: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        macro_rules! dispatch {
+            ($($c:literal => [$($t:literal),*]),*) => {
+                match (channels, terms) {
+                    $($(($c, $t) => unsafe {
+                        avx::weight_tile::<$c, $t>(pad, grad, size, dw, k)
+                    },)*)*
+                    _ => unreachable!("a weight tile of {channels} channels by {terms} terms"),
+                }
+            };
+        }
+        dispatch!(1 => [1, 2, 3, 4], 2 => [1, 2, 3, 4], 3 => [1, 2, 3, 4])
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (channels, terms, pad, grad, size, dw, k);
+        unreachable!("the direct weight gradient runs on x86-64 only")
     }
 }
 
@@ -298,10 +390,57 @@ unsafe fn tile(
 #[cfg(target_arch = "x86_64")]
 mod avx {
     use std::arch::x86_64::{
-        __m128, __m256, _mm_add_ps, _mm_broadcast_ss, _mm_fmadd_ps, _mm_loadu_ps, _mm_setzero_ps,
-        _mm_storeu_ps, _mm256_add_ps, _mm256_broadcast_ss, _mm256_fmadd_ps, _mm256_loadu_ps,
+        __m128, __m256, _mm_add_ps, _mm_broadcast_ss, _mm_cvtss_f32, _mm_fmadd_ps, _mm_hadd_ps,
+        _mm_loadu_ps, _mm_setzero_ps, _mm_storeu_ps, _mm256_add_ps, _mm256_broadcast_ss,
+        _mm256_castps256_ps128, _mm256_extractf128_ps, _mm256_fmadd_ps, _mm256_loadu_ps,
         _mm256_setzero_ps, _mm256_storeu_ps,
     };
+
+    /// `dw[c K + t] = Σ_y Σ_x grad[c n + y OW + x] · pad[offsets[t] + y row + x]` for
+    /// `c < CO`, `t < KT`, over `OH` rows of `OW` pixels: each lane sums its pixels in
+    /// row order, then the eight lanes are summed across.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA; OW is a multiple of 8; `pad + offsets[t] + y row` holds OW
+    /// values for every `t < KT` and `y < OH`, `grad + c n` holds `OH * OW` values and
+    /// `dw + c k` holds `KT` for every `c < CO`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn weight_tile<const CO: usize, const KT: usize>(
+        (pad, offsets, row): (*const f32, &[usize], usize),
+        grad: *const f32,
+        (oh, ow, n): (usize, usize, usize),
+        dw: *mut f32,
+        k: usize,
+    ) {
+        let offsets: &[usize; KT] = offsets.try_into().expect("KT offsets");
+        let mut acc = [[_mm256_setzero_ps(); KT]; CO];
+        for y in 0..oh {
+            for x in (0..ow).step_by(8) {
+                // SAFETY: the caller's bounds.
+                unsafe {
+                    let mut gs = [_mm256_setzero_ps(); CO];
+                    for (c, g) in gs.iter_mut().enumerate() {
+                        *g = _mm256_loadu_ps(grad.add(c * n + y * ow + x));
+                    }
+                    let p = pad.add(y * row + x);
+                    for (t, offset) in offsets.iter().enumerate() {
+                        let v = _mm256_loadu_ps(p.add(*offset));
+                        for (acc, g) in acc.iter_mut().zip(&gs) {
+                            acc[t] = _mm256_fmadd_ps(*g, v, acc[t]);
+                        }
+                    }
+                }
+            }
+        }
+        for (c, acc) in acc.iter().enumerate() {
+            for (t, a) in acc.iter().enumerate() {
+                let half = _mm_add_ps(_mm256_castps256_ps128(*a), _mm256_extractf128_ps(*a, 1));
+                let pairs = _mm_hadd_ps(half, half);
+                // SAFETY: the caller's bounds.
+                unsafe { *dw.add(c * k + t) = _mm_cvtss_f32(_mm_hadd_ps(pairs, pairs)) };
+            }
+        }
+    }
 
     /// `out[c][8 v..8 v + 8] += Σ_k wt[k][c] · pad[offsets[k] + 8 v..]` for `c < CO`, `v < NV`,
     /// the output's channels `n` values apart, the weights `[K, CO]`. The sum starts from

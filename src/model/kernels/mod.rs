@@ -337,22 +337,24 @@ fn conv_forward_path() -> ConvForward {
     }
 }
 
-/// How a convolution's input gradient is computed on `flex` ([`conv_backward`]).
+/// How a convolution's backward pass is computed on `flex` ([`conv_backward`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvBackward {
-    /// `Wᵀ · grad` as a column matrix by a matrix product, added back onto the image: the
-    /// default.
-    Columns,
-    /// At stride 1, where the direct kernel takes it, a direct convolution of the padded
-    /// output gradient with the weights flipped (`direct.rs`), else [`ConvBackward::Columns`].
-    /// It sums the terms in another order, so its bits differ from the default's (by
-    /// rounding: tested).
+    /// Without the column matrix where the direct kernels take it (`direct.rs`, AVX2 + FMA):
+    /// the weight gradient as a direct reduction over the padded input (output rows whole
+    /// 8-wide vectors), and at stride 1 the input gradient as a direct convolution of the
+    /// padded output gradient with the weights flipped; the rest as
+    /// [`ConvBackward::Columns`]. The default.
     Direct,
+    /// Both by the column matrix: the weight gradient `grad · colᵀ`, the input gradient
+    /// `Wᵀ · grad` added back onto the image, each a matrix product. It sums the terms in
+    /// another order, so its bits differ from the default's (by rounding: tested).
+    Columns,
 }
 
 static CONV_BACKWARD: AtomicU8 = AtomicU8::new(0);
 
-/// Computes every convolution's input gradient by `path` from now on, process-wide, so that
+/// Computes every convolution's backward pass by `path` from now on, process-wide, so that
 /// a benchmark can time the paths side by side. Nothing else calls it: the stages'
 /// fingerprints assume the default.
 pub fn conv_backward(path: ConvBackward) {
@@ -361,8 +363,8 @@ pub fn conv_backward(path: ConvBackward) {
 
 fn conv_backward_path() -> ConvBackward {
     match CONV_BACKWARD.load(Ordering::Relaxed) {
-        1 => ConvBackward::Direct,
-        _ => ConvBackward::Columns,
+        1 => ConvBackward::Columns,
+        _ => ConvBackward::Direct,
     }
 }
 

@@ -396,21 +396,24 @@ fn the_convolution_gives_the_same_bits_whatever_its_path() {
 }
 
 #[test]
-fn the_input_gradient_as_a_direct_convolution_is_the_column_matrixs_within_rounding() {
+fn the_direct_gradients_are_the_column_matrixs_within_rounding() {
     use super::ConvBackward;
     use burn::tensor::ops::ConvOptions;
     // The U-Net's stride-1 shapes, a 1x1, a 5x5, padding on one side only; then shapes the
-    // direct input gradient leaves to the column matrix: an input width no 4-wide vector
-    // divides, padding wider than the kernel reaches, stride 2.
+    // direct input gradient leaves to the column matrix (an input width no 4-wide vector
+    // divides, padding wider than the kernel reaches, stride 2) and ones the direct weight
+    // gradient leaves to it (output rows no 8-wide vector divides).
     for (cin, cout, (h, w), kernel, stride, [top, left, bottom, right], direct) in [
-        (16, 32, (32, 32), 3, 1, [1; 4], true),
-        (64, 32, (16, 16), 3, 1, [1; 4], true),
-        (32, 16, (32, 32), 1, 1, [0; 4], true),
-        (5, 7, (6, 24), 5, 1, [2; 4], true),
-        (3, 8, (8, 12), 3, 1, [0, 1, 2, 1], true),
-        (3, 11, (10, 9), 3, 1, [0, 0, 1, 1], false),
-        (2, 3, (9, 16), 3, 1, [4; 4], false),
-        (16, 32, (16, 16), 3, 2, [1; 4], false),
+        (16, 32, (32, 32), 3, 1, [1; 4], (true, true)),
+        (64, 32, (16, 16), 3, 1, [1; 4], (true, true)),
+        (32, 16, (32, 32), 1, 1, [0; 4], (true, true)),
+        (5, 7, (6, 24), 5, 1, [2; 4], (true, true)),
+        (3, 8, (8, 12), 3, 1, [0, 1, 2, 1], (false, true)),
+        (3, 11, (10, 9), 3, 1, [0, 0, 1, 1], (true, false)),
+        (2, 3, (9, 16), 3, 1, [4; 4], (false, false)),
+        (16, 32, (16, 16), 3, 2, [1; 4], (true, false)),
+        (6, 5, (17, 33), 3, 2, [1; 4], (false, false)),
+        (8, 13, (16, 32), 4, 2, [1; 4], (true, false)),
     ] {
         let x = super::pointwise::tensor(values(2 * cin * h * w, 1), vec![2, cin, h, w]);
         let weights = super::pointwise::tensor(
@@ -433,25 +436,33 @@ fn the_input_gradient_as_a_direct_convolution_is_the_column_matrixs_within_round
         let [dx_columns, dw_columns, db_columns] = by(ConvBackward::Columns);
         let [dx_direct, dw_direct, db_direct] = by(ConvBackward::Direct);
         assert!(
-            same_bits(&dw_columns, &dw_direct) && same_bits(&db_columns, &db_direct),
-            "{case}: the weight and bias gradients do not depend on the input gradient's path"
+            same_bits(&db_columns, &db_direct),
+            "{case}: the bias gradient does not depend on the path"
         );
-        let error = dx_columns
-            .iter()
-            .zip(&dx_direct)
-            .map(|(a, b)| (a - b).abs() / a.abs().max(1.0))
-            .fold(0.0, f32::max);
-        assert!(
-            error < 1e-5,
-            "{case}: the input gradients differ by {error}"
-        );
+        // Relative to the sum's scale: a weight gradient sums 2 * OH * OW products.
+        let error = |a: &[f32], b: &[f32]| {
+            let scale = a.iter().map(|v| v.abs()).fold(1.0, f32::max);
+            a.iter()
+                .zip(b)
+                .map(|(a, b)| (a - b).abs() / scale)
+                .fold(0.0, f32::max)
+        };
+        for (what, a, b) in [
+            ("input", &dx_columns, &dx_direct),
+            ("weight", &dw_columns, &dw_direct),
+        ] {
+            let error = error(a, b);
+            assert!(
+                error < 1e-5,
+                "{case}: the {what} gradients differ by {error}"
+            );
+        }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("fma") {
             assert_eq!(
-                super::conv::direct_input_gradient(&x, &weights, &options),
+                super::conv::direct_gradients(&x, &weights, &options),
                 direct,
-                "{case}: the direct input gradient should {}take this convolution",
-                if direct { "" } else { "not " }
+                "{case}: which gradients the direct kernels take (weight, input)"
             );
         }
     }
