@@ -95,6 +95,14 @@ stages:
     kind: refine
     inputs: {policy: bc.policy, data: collect.data}
     params: {dynamics: simulator, iterations: 120, ppo: {kl_coef: 0.0}}
+  oracle_kl0_it240:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, iterations: 240, ppo: {kl_coef: 0.0}}
+  oracle_kl0_it120_lr3:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, iterations: 120, ppo: {kl_coef: 0.0, lr: 3.0e-4}}
   oracle_big:
     kind: refine
     inputs: {policy: bc_big.policy, data: collect.data}
@@ -124,3 +132,13 @@ stages:
     kind: evaluate
     inputs: {bc: bc.policy, oracle: oracle.policy, oracle_lr3: oracle_lr3.policy, oracle_s128: oracle_s128.policy}
     params: {explore: true}
+  # The anchor-free oracle for longer, or faster (run alone with `--only oracle_kl0_it120
+  # --only oracle_kl0_it240 --only oracle_kl0_it120_lr3 --only evaluate_kl0` on a store
+  # where push.yaml ran; `--set seed=2` for seed 2).
+  evaluate_kl0:
+    kind: evaluate
+    inputs:
+      bc: bc.policy
+      oracle_kl0_it120: oracle_kl0_it120.policy
+      oracle_kl0_it240: oracle_kl0_it240.policy
+      oracle_kl0_it120_lr3: oracle_kl0_it120_lr3.policy

@@ -1,19 +1,20 @@
-//! 2-D convolution on `flex` tensors (f32, NCHW, one group, no dilation). The forward pass
-//! runs [`super::direct`]'s kernel where it applies (output rows a whole number of 4-wide
-//! vectors, AVX2 + FMA); elsewhere, and when a benchmark asks, per image a column matrix
-//! `[Cin * KH * KW, OH * OW]` built by contiguous row copies of the input planes (a stride-1
-//! kernel row is the input row shifted, its edges zero), then one matrix product, a band of
-//! output rows at a time, small enough to stay in a core's L2 cache while the product reads
-//! it (each sum over `K` is split by `K` alone, so the result does not depend on the band,
-//! and the direct kernel sums the same terms in the same order: every path gives the same
-//! bits). The backward pass builds the whole column matrix per image from the padded,
-//! phase-split image of [`super::direct`] for the weight gradient, and adds `Wᵀ · grad` back
-//! through the same buffer for the input gradient (or, where a benchmark asks for
-//! [`super::ConvBackward::Direct`], computes it as the direct kernel's convolution of the
-//! padded output gradient with the flipped weights). Scratch lives in one buffer per thread,
-//! reused across calls and never cleared (every element read was written first). Images run
-//! in parallel; per-image weight gradients are summed in image order, so results do not
-//! depend on how rayon splits the work.
+//! 2-D convolution on `flex` tensors (f32, NCHW, one group, no dilation). The forward pass runs
+//! [`super::direct`]'s kernel where it applies (output rows a whole number of 4-wide vectors,
+//! AVX2 and FMA); elsewhere, and when a benchmark asks, per image a column matrix `[Cin * KH *
+//! KW, OH * OW]` built by contiguous row copies of the input planes (a stride-1 kernel row is
+//! the input row shifted, its edges zero), then one matrix product, a band of output rows at a
+//! time, small enough to stay in a core's L2 cache while the product reads it (each sum over
+//! `K` is split by `K` alone, so the result does not depend on the band, and the direct kernel
+//! sums the same terms in the same order: every path gives the same bits). The backward pass
+//! ([`super::ConvBackward::Direct`], the default) computes the weight gradient by
+//! [`super::direct`]'s reduction over the padded, phase-split image and, at stride 1, the input
+//! gradient as the direct kernel's convolution of the padded output gradient with the flipped
+//! weights; where those do not apply (or a benchmark asks for [`super::ConvBackward::Columns`])
+//! it builds the whole column matrix per image from the padded image for `grad · colᵀ`, and
+//! adds `Wᵀ · grad` back through the same buffer. Scratch lives in one buffer per thread,
+//! reused across calls and never cleared (every element read was written first). Images run in
+//! parallel; per-image weight gradients are summed in image order, so results do not depend on
+//! how rayon splits the work.
 
 use std::cell::RefCell;
 use std::ops::Range;

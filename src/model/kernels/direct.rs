@@ -1,10 +1,10 @@
-//! A convolution's forward pass computed directly (AVX2 + FMA): no column matrix and no
-//! packing of it for a matrix product. Each image is copied once into a zero-padded buffer
-//! whose rows are split into `stride` phases (every `stride`-th column; at stride 1 the row
-//! itself), so that a kernel tap's inputs for consecutive output pixels lie side by side. An
-//! output tile of up to 6 channels by 16 pixels of one row (or 12 by 8, or 12 by 4 in
-//! 4-wide vectors) is then twelve accumulator registers, and for every term `k = (c, i, j)`
-//! of the sum its input vectors are loaded straight from the padded buffer and multiplied
+//! A convolution's forward pass and weight gradient computed directly (AVX2 and FMA): no column
+//! matrix and no packing of it for a matrix product. Each image is copied once into a
+//! zero-padded buffer whose rows are split into `stride` phases (every `stride`-th column; at
+//! stride 1 the row itself), so that a kernel tap's inputs for consecutive output pixels lie
+//! side by side. An output tile of up to 6 channels by 16 pixels of one row (or 12 by 8, or 12
+//! by 4 in 4-wide vectors) is then twelve accumulator registers, and for every term `k = (c, i,
+//! j)` of the sum its input vectors are loaded straight from the padded buffer and multiplied
 //! into them by the tile's weights broadcast.
 //!
 //! The sums are those of [`super::conv`]'s matrix product term for term: the bias first, then
@@ -12,6 +12,11 @@
 //! multiply-add per term and added on, so the results are the same bits (tested against it).
 //! The column matrix is rebuilt for each band of rows and read again by the matrix product's
 //! packing; here the input is read from L1 where it lies.
+//!
+//! The weight gradient ([`weight_gradient`]) reads the same padded buffer: for a tile of
+//! output channels by terms, the output gradient's rows times each term's input rows, summed
+//! along the rows into accumulator vectors, then across them. Its sums run in another order
+//! than the column matrix's product `grad · colᵀ`, so it differs from that by rounding.
 
 use super::conv::{Geometry, k_chunks};
 
