@@ -266,8 +266,13 @@ pub(super) fn handles_weight_gradient(g: &Geometry) -> bool {
     g.ow > 0 && g.ow.is_multiple_of(8) && g.oh > 0 && has_fma()
 }
 
-/// The output channels per tile of [`weight_gradient`], and its terms.
+/// The most output channels in a tile of [`weight_gradient`]: with [`DW_TERMS`], twelve
+/// accumulators, three gradient vectors and one input vector fill AVX2's sixteen registers
+/// (4 x 3 needs seventeen, and ran the backward pass 0.89-0.96x the column matrix's against
+/// 0.68-0.83x: `cargo bench --bench kernels`).
 const DW_CHANNELS: usize = 3;
+
+/// The most terms `k` in a tile of [`weight_gradient`].
 const DW_TERMS: usize = 4;
 
 /// One image's weight gradient `dw` (`[Cout, K]`, every value written): for output channel
