@@ -6,7 +6,8 @@
 #                                          the task state read from frames), fidelity report
 #   expert + noisy-expert episodes     ->  BC policy
 #   round k: PPO in imagination over whole episodes from first frames, each imagined frame
-#            judged by the task's own rules applied to the state the reward model reads
+#            judged by the task's own rules applied to the state the reward model reads,
+#            with the folded real episodes of the policy being refined in every update
 #            -> fold 50 real episodes of the refined policy into the data
 #            -> fine-tune the world model on them (used by round k + 1)
 #   baseline: online PPO in the simulator with as many real episodes as round 3 used
@@ -14,8 +15,9 @@
 #           the rounds (each link from the one before): the ceiling of each round
 #   evaluate: every policy on 400 test-split seeds, with success in imagination beside it
 #
-# Every choice was made on the validation split: docs/results/visible_success.md (the judge,
-# the KL term) and docs/results/more_rounds.md (three rounds).
+# Every choice was made on the validation split: docs/results/visible_success.md (the judge),
+# docs/results/more_rounds.md (three rounds; KL 0.1, 60 iterations and the real episodes in
+# the update: #kl-01-60-iterations-and-the-real-episodes-in-the-update).
 # Run from the repository root: `cargo run --release -- run pipelines/push.yaml`.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: push
@@ -28,9 +30,10 @@ defaults:
   online_ppo: {task: push_disc, image_size: 32}
   evaluate: {task: push_disc, image_size: 32, episodes: 400, judge: state}   # imagination judged as refine judges it
   # Whole episodes from first frames with a dense progress reward (docs/results/progress.md):
-  # the protocol that learns with perfect dynamics. KL 0.3 to the starting policy holds a
-  # misread judge (validation, two seeds: docs/results/visible_success.md).
-  refine: {iterations: 30, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.3}}
+  # the protocol that learns with perfect dynamics. KL 0.1 to the round's starting policy
+  # and 60 iterations; the real episodes in the update are what keep the weaker anchor from
+  # following a misread judge (validation, two seeds: docs/results/more_rounds.md).
+  refine: {iterations: 60, starts: 64, horizon: 50, keyframes: false, progress_reward: 5.0, ppo: {kl_coef: 0.1}}
 
 stages:
   collect:
@@ -78,7 +81,7 @@ stages:
   refine:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
-    params: {judge: state}
+    params: {judge: state, real_rollouts: true}   # the fold's real episodes of this policy in every update (Dyna)
   # The same protocol with perfect dynamics and reward: what any world model could reach,
   # chained like the rounds (each link from the previous link's policy).
   oracle:
