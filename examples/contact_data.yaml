@@ -7,6 +7,8 @@
 # round k here is push.yaml's round k + 1 (50 more real episodes each). Validation split.
 #
 #   cargo run --release -- run examples/contact_data.yaml    (and --set seed=2)
+# "push.yaml's rounds" here are its rounds until 2026-12-22 (KL 0.3, 30 iterations, imagination
+# alone), which the defaults below pin; push.yaml itself now runs 60 at KL 0.1 with real episodes.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: contact_data
 seed: 1

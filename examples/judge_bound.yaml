@@ -8,6 +8,8 @@
 # Beside the rounds, one round with the oracle's best protocol (KL 0, 120 iterations).
 #
 #   cargo run --release -- run examples/judge_bound.yaml    (and --set seed=2)
+# "push.yaml's rounds" here are its rounds until 2026-12-22 (KL 0.3, 30 iterations, imagination
+# alone), which the defaults below pin; push.yaml itself now runs 60 at KL 0.1 with real episodes.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: judge_bound
 seed: 1

@@ -6,6 +6,8 @@
 # stages are push.yaml's (one store serves both).
 #
 #   cargo run --release -- run examples/more_rounds_newest.yaml    (and --set seed=2)
+# "push.yaml's rounds" here are its rounds until 2026-12-22 (KL 0.3, 30 iterations, imagination
+# alone), which the defaults below pin; push.yaml itself now runs 60 at KL 0.1 with real episodes.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: more_rounds_newest
 seed: 1
