@@ -110,13 +110,13 @@ fn main() {
         );
     }
     paths(&device);
-    input_gradients(&device);
+    backward_paths(&device);
 }
 
 /// The kernels' convolution forward and backward by the backward pass's two paths (the
 /// column matrix's products; the direct kernels, the default),
 /// alternated, best of five rounds of 20 calls, on the U-Net's stride-1 3x3 shapes.
-fn input_gradients(device: &Device) {
+fn backward_paths(device: &Device) {
     use kernels::ConvBackward;
     println!("conv3x3 forward + backward, ms per call: backward by columns | direct");
     for (cin, size) in [(16, 32), (32, 32), (32, 16), (64, 16)] {
