@@ -341,3 +341,34 @@ fn a_drift_keeps_its_offset_through_an_episode() {
     let rate = success_rate(TaskKind::Push, &drift, 60);
     assert!(rate > 0.0 && rate < 0.9, "drift success {rate}");
 }
+
+#[test]
+fn the_pusher_stays_inside_the_walls_and_in_the_picture() {
+    // Full speed into each corner for a whole episode: a kinematic pusher is not stopped by
+    // static walls, so without its own limit it would leave the arena (and every frame).
+    for task in [TaskKind::Reach, TaskKind::Push, TaskKind::PushDisc] {
+        for action in [[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]] {
+            let mut env = Env::new(config(task, 32));
+            let first = env.reset(3).image;
+            let mut last = first.clone();
+            for _ in 0..50 {
+                let step = env.step(&action);
+                let (x, y) = (step.observation.state[0], step.observation.state[1]);
+                assert!(
+                    (0.04..=0.96).contains(&x) && (0.04..=0.96).contains(&y),
+                    "{task:?} under {action:?}: the pusher is at ({x}, {y})"
+                );
+                last = step.observation.image;
+            }
+            // The pusher's blue is still drawn in the last frame.
+            let blue = last
+                .chunks(3)
+                .filter(|p| p[2] > 180 && p[0] < 100 && p[1] < 130)
+                .count();
+            assert!(
+                blue > 0,
+                "{task:?} under {action:?}: no pusher in the last frame"
+            );
+        }
+    }
+}

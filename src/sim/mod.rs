@@ -173,11 +173,13 @@ impl TaskKind {
     /// scripted expert or its rules on the state. The stages that make a task's episodes put it
     /// into their fingerprints, so everything computed from them (the reward model's progress
     /// target and state metrics too) follows. PushT: 2, the push planner; 3, its rules on the
-    /// state vector ([`pusht::solved_within`], [`pusht::progress_of`]).
+    /// state vector ([`pusht::solved_within`], [`pusht::progress_of`]). Reach and push: 2, the
+    /// pusher kept inside the walls (before, a kinematic pusher passed through them and could
+    /// leave the arena).
     pub fn revision(self) -> Option<u32> {
         match self {
             TaskKind::Pusht => Some(3),
-            TaskKind::Reach | TaskKind::Push | TaskKind::PushDisc => None,
+            TaskKind::Reach | TaskKind::Push | TaskKind::PushDisc => Some(2),
         }
     }
 

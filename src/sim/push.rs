@@ -1,7 +1,7 @@
 //! `push`: push a square block onto a goal disc. The default flywheel task.
 //!
 //! World: the unit square with walls. The pusher is a kinematic disc driven by a velocity
-//! command in [-1, 1]^2 (0.06 units per 10 Hz step at full speed); the block is a dynamic
+//! command in [-1, 1]^2 (0.06 units per 10 Hz step at full speed), stopped at the walls; the block is a dynamic
 //! square that moves only while pushed (velocities are zeroed each substep, the quasi-static
 //! table top that PushT's pymunk space models with damping 0). Success: block centre within
 //! 0.05 of the goal centre ([`SUCCESS_DISTANCE`], 1.6 px at 32x32); the `push_disc` variant
@@ -15,7 +15,7 @@ use rapier2d::prelude::*;
 use super::Task;
 use super::geometry;
 use super::physics::World;
-use super::reach::{FPS, SUBSTEPS, add_pusher, steer};
+use super::reach::{FPS, SUBSTEP, add_pusher, drive, steer};
 use super::render::Canvas;
 use super::v2;
 
@@ -47,7 +47,7 @@ impl Push {
     /// The same world, solved when the block's centre is within `success_distance` of the
     /// goal's.
     pub fn with_success_distance(success_distance: f32) -> Push {
-        let mut world = World::new(1.0 / (FPS * SUBSTEPS as f32), 0.1);
+        let mut world = World::new(SUBSTEP, 0.1);
         world.add_walls(0.0, 1.0, 0.1);
         let agent = add_pusher(&mut world, AGENT_RADIUS);
         let block = world.bodies.insert(
@@ -166,12 +166,11 @@ impl Task for Push {
         self.goal = goal;
     }
     fn apply(&mut self, action: &[f32]) {
-        self.world
-            .set_velocity(self.agent, [action[0] * MAX_SPEED, action[1] * MAX_SPEED]);
-        for _ in 0..SUBSTEPS {
-            self.world.halt(self.block);
-            self.world.step();
-        }
+        let (v, block) = ([action[0] * MAX_SPEED, action[1] * MAX_SPEED], self.block);
+        drive(&mut self.world, self.agent, AGENT_RADIUS, v, |world| {
+            world.halt(block);
+            world.step();
+        });
         self.world.halt(self.block);
     }
     fn state(&self) -> Vec<f32> {

@@ -40,6 +40,28 @@ pub(crate) fn add_pusher(world: &mut World, radius: f32) -> RigidBodyHandle {
     agent
 }
 
+/// One physics substep: the control step's [`SUBSTEPS`]th part.
+pub(crate) const SUBSTEP: f32 = 1.0 / (FPS * SUBSTEPS as f32);
+
+/// Drives the pusher at `v` for [`SUBSTEPS`] substeps, each component cut where the disc of
+/// `radius` would cross a wall of the unit square: a kinematic body is not stopped by static
+/// walls, and a pusher let through them leaves the arena and the picture (a policy that
+/// steered it out could no longer see where it was).
+pub(crate) fn drive(
+    world: &mut World,
+    pusher: RigidBodyHandle,
+    radius: f32,
+    v: [f32; 2],
+    mut substep: impl FnMut(&mut World),
+) {
+    for _ in 0..SUBSTEPS {
+        let at = world.pose(pusher).0;
+        let cut = |p: f32, v: f32| ((p + v * SUBSTEP).clamp(radius, 1.0 - radius) - p) / SUBSTEP;
+        world.set_velocity(pusher, [cut(at[0], v[0]), cut(at[1], v[1])]);
+        substep(world);
+    }
+}
+
 /// The velocity command of a bounded-speed point controller towards `target`.
 pub(crate) fn steer(from: [f32; 2], target: [f32; 2]) -> Vec<f32> {
     let step = MAX_SPEED / FPS;
@@ -51,7 +73,7 @@ pub(crate) fn steer(from: [f32; 2], target: [f32; 2]) -> Vec<f32> {
 
 impl Reach {
     pub fn new() -> Reach {
-        let mut world = World::new(1.0 / (FPS * SUBSTEPS as f32), 0.1);
+        let mut world = World::new(SUBSTEP, 0.1);
         world.add_walls(0.0, 1.0, 0.1);
         let agent = add_pusher(&mut world, AGENT_RADIUS);
         Reach {
@@ -92,11 +114,8 @@ impl Task for Reach {
         self.target = target;
     }
     fn apply(&mut self, action: &[f32]) {
-        self.world
-            .set_velocity(self.agent, [action[0] * MAX_SPEED, action[1] * MAX_SPEED]);
-        for _ in 0..SUBSTEPS {
-            self.world.step();
-        }
+        let v = [action[0] * MAX_SPEED, action[1] * MAX_SPEED];
+        drive(&mut self.world, self.agent, AGENT_RADIUS, v, World::step);
     }
     fn state(&self) -> Vec<f32> {
         let a = self.agent();

@@ -78,6 +78,11 @@ impl Stage for OnlinePpoStage {
     const ABOUT: &'static str =
         "baseline: PPO in the ground-truth simulator on the flywheel's real-episode budget";
 
+    /// `task`'s revision: its episodes are played here.
+    fn revision(&self, p: &OnlinePpoParams) -> Option<u32> {
+        p.task.revision()
+    }
+
     fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
         p.ppo.check()?;
         Ok(Ports {
