@@ -45,7 +45,7 @@ stages:
   bc:
     kind: pretrain_policy
     inputs: {data: collect.data}
-    params: {steps: 10, batch_size: 8, channels: 4, hidden: 16}
+    params: {steps: 10, batch_size: 8, channels: 4, hidden: 16, frames: 2}   # the frame before too
   refine:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}

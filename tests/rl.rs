@@ -70,6 +70,7 @@ fn train_with(
     autodiff.seed(3);
     let spec = PolicySpec {
         obs_shape: [1, 1, 1],
+        frames: 1,
         channels: 0,
         hidden: 32,
         action_low: vec![-1.0],

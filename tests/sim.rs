@@ -328,6 +328,7 @@ fn a_drift_keeps_its_offset_through_an_episode() {
             low: &[-1.0, -1.0],
             high: &[1.0, 1.0],
             episode,
+            history: &[],
         };
         let mut rng = rand_pcg::Pcg64::seed_from_u64(step);
         let obs = Env::new(config(TaskKind::Push, 16)).reset(episode);

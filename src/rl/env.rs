@@ -104,10 +104,12 @@ pub fn collect(
         group,
         horizon,
     } = shape;
-    let mut obs = env.reset(starts, group, rng);
-    let obs_len = spec.obs_len();
+    let first = env.reset(starts, group, rng);
+    let (obs_len, frame_len) = (spec.obs_len(), spec.frame_len());
     let a = spec.action_dim();
-    let n = obs.len() / obs_len;
+    let n = first.len() / frame_len;
+    // The policy's input: each environment's latest `spec.frames` observations.
+    let mut obs = repeat_frames(&first, spec.frames.max(1), frame_len);
     let mut r = Rollout {
         n,
         horizon,
@@ -145,11 +147,12 @@ pub fn collect(
         let out = policy.act_batch(spec, &obs, device);
         let (actions, log_probs) = sample(&out, rng);
         let step = env.step(&actions, rng);
+        let next = push_frames(&obs, &step.obs, frame_len);
         let cut: Vec<bool> = (0..n)
             .map(|i| running[i] && step.done[i] && step.truncated[i])
             .collect();
         let cut_values = if cut.iter().any(|c| *c) {
-            policy.act_batch(spec, &step.obs, device).value
+            policy.act_batch(spec, &next, device).value
         } else {
             vec![0.0; n]
         };
@@ -173,7 +176,7 @@ pub fn collect(
                 *run = !step.done[i];
             }
         }
-        obs = step.obs;
+        obs = next;
         on_step();
     }
     if running.iter().any(|x| *x) {
@@ -185,6 +188,34 @@ pub fn collect(
         }
     }
     r
+}
+
+/// Each of a batch's first observations (`len` each) repeated `frames` times: the input of a
+/// policy that sees `frames` observations, at the start (nothing came before the first).
+pub fn repeat_frames(first: &[f32], frames: usize, len: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(first.len() * frames);
+    for obs in first.chunks_exact(len) {
+        for _ in 0..frames {
+            out.extend_from_slice(obs);
+        }
+    }
+    out
+}
+
+/// `stacked` (each environment's latest observations of `len`, oldest first) with each one's
+/// observation in `latest` pushed in and its oldest dropped.
+pub fn push_frames(stacked: &[f32], latest: &[f32], len: usize) -> Vec<f32> {
+    let n = latest.len() / len;
+    let per = stacked.len().checked_div(n).unwrap_or(0);
+    let mut out = Vec::with_capacity(stacked.len());
+    for (old, new) in stacked
+        .chunks_exact(per.max(1))
+        .zip(latest.chunks_exact(len))
+    {
+        out.extend_from_slice(&old[len..]);
+        out.extend_from_slice(new);
+    }
+    out
 }
 
 /// What one environment of a batch did since its reset, kept so a stage can write the

@@ -66,7 +66,17 @@ impl Planner<'_> {
             return vec![0.0; a];
         };
         let n = candidates * futures;
-        let mut obs = env.reset(1, n, rng);
+        env.reset(1, n, rng);
+        // The policy's input: its latest frames from the real window (the last is the start).
+        let len = self.spec.frame_len();
+        let latest: Vec<f32> = (0..self.spec.frames.max(1))
+            .rev()
+            .flat_map(|back| {
+                let k = context.len().saturating_sub(1 + back);
+                context.get(k).into_iter().flatten().copied()
+            })
+            .collect();
+        let mut obs: Vec<f32> = std::iter::repeat_n(latest, n).flatten().collect();
         let mut scores = vec![0.0f32; candidates];
         let mut first: Vec<Vec<f32>> = Vec::new();
         for k in 0..horizon {
@@ -94,7 +104,7 @@ impl Planner<'_> {
             if step.done.iter().all(|d| *d) {
                 break;
             }
-            obs = step.obs;
+            obs = super::env::push_frames(&obs, &step.obs, len);
         }
         let best = scores
             .iter()

@@ -1,7 +1,9 @@
 //! The learned policy: a Gaussian over actions whose mean comes from a small CNN over the
-//! latest frame (World4RL's stage-1 policy), with a learned state-independent log-std and a
-//! value head sharing the encoder. Observations are planes `[C, H, W]` in [-1, 1]; a vector
-//! observation is `C x 1 x 1`, and then the encoder has no convolutions.
+//! latest frames (World4RL's stage-1 policy; the last two, as Diffusion Policy's
+//! `n_obs_steps: 2`, show it which way things move), with a learned state-independent log-std
+//! and a value head sharing the encoder. Observations are planes `[C, H, W]` in [-1, 1], a
+//! policy's input its last `frames` of them side by side, oldest first; a vector observation
+//! is `C x 1 x 1`, and then the encoder has no convolutions.
 
 use std::path::Path;
 use std::sync::Mutex;
@@ -25,6 +27,9 @@ use crate::sim::policy::{ActContext, Policy, Scripted};
 pub struct PolicySpec {
     /// `[channels, height, width]` of an observation.
     pub obs_shape: [usize; 3],
+    /// How many of the latest observations the network sees (1 for policies saved before).
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub frames: usize,
     /// Width of the first convolution (doubled once); 0 for vector observations.
     pub channels: usize,
     pub hidden: usize,
@@ -33,13 +38,41 @@ pub struct PolicySpec {
     pub init_log_std: f32,
 }
 
+fn one_frame() -> usize {
+    1
+}
+fn is_one_frame(frames: &usize) -> bool {
+    *frames == 1
+}
+
 impl PolicySpec {
     pub fn action_dim(&self) -> usize {
         self.action_low.len()
     }
 
-    pub fn obs_len(&self) -> usize {
+    /// The length of one observation.
+    pub fn frame_len(&self) -> usize {
         self.obs_shape.iter().product()
+    }
+
+    /// The length of the network's input: [`Self::frames`] observations.
+    pub fn obs_len(&self) -> usize {
+        self.frames.max(1) * self.frame_len()
+    }
+
+    /// `[C x frames, H, W]`: the network's input.
+    pub fn input_shape(&self) -> [usize; 3] {
+        let [c, h, w] = self.obs_shape;
+        [c * self.frames.max(1), h, w]
+    }
+
+    /// Appends the network's input at step `t` of an episode whose frames (packed RGB) `frame`
+    /// gives: frames `t + 1 - frames ..= t`, oldest first, the first repeated for the steps
+    /// before the episode began.
+    pub fn push_input<'a>(&self, t: usize, frame: impl Fn(usize) -> &'a [u8], out: &mut Vec<f32>) {
+        for back in (0..self.frames.max(1)).rev() {
+            push_frame(frame(t.saturating_sub(back)), self.obs_shape[1], out);
+        }
     }
 
     /// Strided convolutions halve the frame down to 4x4 (positions matter to a pusher, so the
@@ -48,7 +81,7 @@ impl PolicySpec {
         if self.channels == 0 {
             return Vec::new();
         }
-        let mut widths = vec![self.obs_shape[0]];
+        let mut widths = vec![self.input_shape()[0]];
         let mut size = self.obs_shape[1];
         while size > 4 && size.is_multiple_of(2) {
             let w = if widths.len() == 1 {
@@ -65,7 +98,7 @@ impl PolicySpec {
     fn feature_len(&self) -> usize {
         let widths = self.conv_widths();
         let halvings = widths.len().saturating_sub(1);
-        let c = *widths.last().unwrap_or(&self.obs_shape[0]);
+        let c = *widths.last().unwrap_or(&self.input_shape()[0]);
         c * (self.obs_shape[1] >> halvings) * (self.obs_shape[2] >> halvings)
     }
 }
@@ -135,7 +168,7 @@ impl GaussianPolicy {
     /// Means, log-stds and values of a batch as host vectors (no gradient).
     pub fn act_batch(&self, spec: &PolicySpec, obs: &[f32], device: &Device) -> HostOutput {
         let b = obs.len() / spec.obs_len();
-        let [c, hh, ww] = spec.obs_shape;
+        let [c, hh, ww] = spec.input_shape();
         let x = Tensor::<4>::from_data(TensorData::new(obs.to_vec(), [b, c, hh, ww]), device);
         let out = self.forward(spec, x);
         let host = |t: TensorData| t.try_to_vec::<f32>().unwrap_or_default();
@@ -299,9 +332,15 @@ impl Policy for NeuralPolicy {
         self.name.clone()
     }
 
-    fn act(&self, obs: &Observation, _: &ActContext<'_>, rng: &mut Pcg64) -> Vec<f32> {
+    fn act(&self, obs: &Observation, ctx: &ActContext<'_>, rng: &mut Pcg64) -> Vec<f32> {
         let mut x = Vec::with_capacity(self.spec.obs_len());
-        push_frame(&obs.image, self.spec.obs_shape[1], &mut x);
+        let seen = ctx.history.len();
+        let frame = |t: usize| {
+            ctx.history
+                .get(t)
+                .map_or(obs.image.as_slice(), |f| f.as_slice())
+        };
+        self.spec.push_input(seen, frame, &mut x);
         let out = {
             let model = self
                 .model
@@ -361,5 +400,84 @@ fn policy_paths(path: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
     } else {
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         (dir, path.to_path_buf())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rl::env::{push_frames, repeat_frames};
+
+    fn spec(frames: usize) -> PolicySpec {
+        PolicySpec {
+            obs_shape: [3, 8, 8],
+            frames,
+            channels: 4,
+            hidden: 8,
+            action_low: vec![-1.0; 2],
+            action_high: vec![1.0; 2],
+            init_log_std: -1.0,
+        }
+    }
+
+    #[test]
+    fn a_two_frame_policy_sees_the_frame_before_and_a_one_frame_policy_does_not() {
+        let device = crate::model::default_device();
+        let frame = |v: u8| vec![v; 8 * 8 * 3];
+        let obs = Observation {
+            image: frame(200),
+            state: vec![],
+        };
+        let expert = Vec::new;
+        let models = [1, 2].map(|frames| GaussianPolicy::new(&spec(frames), &device));
+        let act = |frames: usize, history: &[Vec<u8>]| {
+            let s = spec(frames);
+            let file = PolicyFile {
+                kind: POLICY_TYPE.into(),
+                name: "p".into(),
+                spec: s.clone(),
+                budget: Budget::default(),
+            };
+            let model = models[frames - 1].clone();
+            let policy = NeuralPolicy::new(file, model, device.clone(), true);
+            let ctx = ActContext {
+                expert: &expert,
+                low: &[-1.0, -1.0],
+                high: &[1.0, 1.0],
+                episode: 0,
+                history,
+            };
+            policy.act(&obs, &ctx, &mut rand::SeedableRng::seed_from_u64(0))
+        };
+        let (dark, light) = ([frame(0)], [frame(255)]);
+        assert_ne!(act(2, &dark), act(2, &light));
+        assert_eq!(act(1, &dark), act(1, &light));
+        // At the first step the latest frame stands in for the one before.
+        assert_eq!(act(2, &[]), act(2, &[frame(9), frame(200)]));
+    }
+
+    #[test]
+    fn frame_stacks_shift_oldest_first() {
+        let s = spec(2);
+        let episode = [vec![10u8; 192], vec![20u8; 192], vec![30u8; 192]];
+        let input = |t: usize| {
+            let mut out = Vec::new();
+            s.push_input(t, |k| episode[k].as_slice(), &mut out);
+            out
+        };
+        let one = |v: u8| {
+            let mut out = Vec::new();
+            push_frame(&[v; 192], 8, &mut out);
+            out
+        };
+        assert_eq!(input(0), [one(10), one(10)].concat());
+        assert_eq!(input(2), [one(20), one(30)].concat());
+        // The batch forms give the same inputs as the episode form.
+        let len = s.frame_len();
+        let start = repeat_frames(&[one(10), one(11)].concat(), 2, len);
+        assert_eq!(start, [one(10), one(10), one(11), one(11)].concat());
+        let next = push_frames(&start, &[one(20), one(21)].concat(), len);
+        assert_eq!(next, [one(10), one(20), one(11), one(21)].concat());
+        assert_eq!(next[..2 * len], input(1)[..]);
     }
 }

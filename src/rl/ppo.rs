@@ -192,7 +192,7 @@ impl Learner {
         } else {
             samples.advantages.clone()
         };
-        let [c, h, w] = self.spec.obs_shape;
+        let [c, h, w] = self.spec.input_shape();
         let obs_len = self.spec.obs_len();
         let ad = self.spec.action_dim();
         let mut batches = 0usize;

@@ -16,7 +16,6 @@ use super::env::Rollout;
 use super::policy::{GaussianPolicy, PolicySpec, log_prob};
 use super::ppo::{Samples, gae};
 use crate::data::trajectory::Episode;
-use crate::model::world_model::push_frame;
 use crate::sim::TaskKind;
 
 /// Recorded episodes, time-major like a [`Rollout`] (index `t * n + i`: step `t` of episode
@@ -52,7 +51,6 @@ impl Recorded {
         spec: &PolicySpec,
         device: &Device,
     ) -> Result<Recorded, RlError> {
-        let [_, s, _] = spec.obs_shape;
         let obs_len = spec.obs_len();
         let a = spec.action_dim();
         let n = episodes.len();
@@ -86,11 +84,12 @@ impl Recorded {
                 r.last_obs.extend(std::iter::repeat_n(0.0, obs_len));
                 continue;
             };
-            push_frame(&last.image, s, &mut r.last_obs);
+            let image = |t: usize| e.frames.get(t).unwrap_or(last).image.as_slice();
+            spec.push_input(steps.len(), image, &mut r.last_obs);
             for (t, f) in steps.iter().enumerate() {
                 let idx = t * n + i;
                 let mut frame = Vec::with_capacity(obs_len);
-                push_frame(&f.image, s, &mut frame);
+                spec.push_input(t, image, &mut frame);
                 r.obs[idx * obs_len..(idx + 1) * obs_len].copy_from_slice(&frame);
                 if f.action.len() != a {
                     return Err(RlError::ActionWidth {
@@ -242,6 +241,7 @@ mod tests {
         let device = crate::model::default_device();
         let spec = PolicySpec {
             obs_shape: [3, 8, 8],
+            frames: 1,
             channels: 4,
             hidden: 8,
             action_low: vec![-1.0; 2],

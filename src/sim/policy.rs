@@ -20,6 +20,9 @@ pub struct ActContext<'a> {
     /// The episode's reset seed: what a behaviour that keeps one choice for a whole episode
     /// draws it from (a stateless policy has nowhere else to keep it).
     pub episode: u64,
+    /// The episode's earlier observations' frames (packed RGB), oldest first: what a policy
+    /// that sees more than the latest frame reads.
+    pub history: &'a [Vec<u8>],
 }
 
 pub trait Policy: Send + Sync {

@@ -20,6 +20,7 @@ pub struct EpisodeJob<'a> {
 /// Runs one episode to success or the step limit. The table gets one row per observation: the
 /// transitions, then a terminal row holding the last observation (see `schemas/trajectory.md`).
 pub fn run_episode(config: EnvConfig, policy: &dyn Policy, seed: u64, index: i64) -> Episode {
+    let mut history: Vec<Vec<u8>> = Vec::new();
     run_episode_with(
         config,
         seed,
@@ -32,8 +33,11 @@ pub fn run_episode(config: EnvConfig, policy: &dyn Policy, seed: u64, index: i64
                 low: &spec.action_low,
                 high: &spec.action_high,
                 episode: seed,
+                history: &history,
             };
-            policy.act(obs, &ctx, rng)
+            let action = policy.act(obs, &ctx, rng);
+            history.push(obs.image.clone());
+            action
         },
     )
 }

@@ -196,8 +196,8 @@ impl Stage for CollectStage {
 
 #[cfg(test)]
 mod tests {
-    /// PushT changed (the push planner, then its rules on the state): its collections'
-    /// fingerprints say so, and no other task's move.
+    /// A task's revision is in its collections' fingerprints: PushT's (the push planner, then
+    /// its rules on the state) and push's (the pusher kept inside the walls) apart.
     #[test]
     fn a_revised_task_joins_the_fingerprint_of_its_task_only() {
         let registry = super::super::builtin();
@@ -209,7 +209,8 @@ mod tests {
                 .params
         };
         assert_eq!(params("pusht")["revision"], 3);
-        assert!(params("push_disc").get("revision").is_none());
+        assert_eq!(params("push_disc")["revision"], 2);
+        assert_eq!(params("reach")["revision"], 2);
         // Not a parameter a pipeline may set.
         let set = collect.prepare(serde_json::json!({"task": "push", "revision": 2}));
         assert!(set.is_err());

@@ -28,7 +28,7 @@ use crate::data::trajectory::table_path;
 use crate::data::trajectory::{DataError, Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
-use crate::rl::env::VecEnv;
+use crate::rl::env::{VecEnv, push_frames, repeat_frames};
 use crate::rl::imagined::{ImaginedEnv, Judge, JudgeName, Models, RewardMode, starts};
 use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
@@ -553,7 +553,9 @@ fn imagined_success(
         crate::seed::VALIDATION,
         0x494D,
     ));
-    let mut obs = env.reset(p.imagined_episodes, 1, &mut rng);
+    let first = env.reset(p.imagined_episodes, 1, &mut rng);
+    let len = file.spec.frame_len();
+    let mut obs = repeat_frames(&first, file.spec.frames.max(1), len);
     let mut solved = vec![false; p.imagined_episodes];
     for _ in 0..config.max_steps {
         let out = model.act_batch(&file.spec, &obs, &base);
@@ -564,7 +566,7 @@ fn imagined_success(
         if step.done.iter().all(|d| *d) {
             break;
         }
-        obs = step.obs;
+        obs = push_frames(&obs, &step.obs, len);
     }
     let share = |n: usize| n as f64 / solved.len().max(1) as f64;
     let size = config.image_size as usize;

@@ -20,7 +20,6 @@ use serde::{Deserialize, Serialize};
 use super::failed;
 use crate::data::trajectory::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
-use crate::model::world_model::push_frame;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::viz::report::Chart;
@@ -52,6 +51,11 @@ pub struct PretrainPolicyParams {
     /// Discount of the value head's targets.
     #[serde(default = "gamma")]
     pub gamma: f32,
+    /// How many of the latest frames the policy sees, side by side (1: the latest alone; 2:
+    /// the one before too, as Diffusion Policy's `n_obs_steps: 2`, so that it sees which way
+    /// things move). Every stage that runs the policy gives it as many.
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub frames: NonZeroUsize,
 }
 
 fn expert() -> Vec<String> {
@@ -77,6 +81,12 @@ fn init_log_std() -> f32 {
 }
 fn gamma() -> f32 {
     0.97
+}
+fn one_frame() -> NonZeroUsize {
+    NonZeroUsize::MIN
+}
+fn is_one_frame(frames: &NonZeroUsize) -> bool {
+    frames.get() == 1
 }
 
 /// What `flywheel report` draws from an artifact of this kind.
@@ -133,6 +143,7 @@ impl Stage for PretrainPolicyStage {
         let s = meta.image_width as usize;
         let spec = PolicySpec {
             obs_shape: [3, meta.image_height as usize, s],
+            frames: p.frames.get(),
             channels: p.channels,
             hidden: p.hidden.get(),
             action_low: meta.action_low.clone(),
@@ -165,13 +176,14 @@ impl Stage for PretrainPolicyStage {
             let (mut obs, mut act, mut val) = (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..p.batch_size.get() {
                 let (e, t, v) = samples[rng.random_range(0..samples.len())];
-                let frame = &demos[e].frames[t];
-                push_frame(&frame.image, s, &mut obs);
-                act.extend_from_slice(&frame.action);
+                let frames = &demos[e].frames;
+                spec.push_input(t, |k| frames[k].image.as_slice(), &mut obs);
+                act.extend_from_slice(&frames[t].action);
                 val.push(v);
             }
             let b = p.batch_size.get();
-            let obs = Tensor::<4>::from_data(TensorData::new(obs, [b, 3, s, s]), &device);
+            let [c, h, w] = spec.input_shape();
+            let obs = Tensor::<4>::from_data(TensorData::new(obs, [b, c, h, w]), &device);
             let act = Tensor::<2>::from_data(TensorData::new(act, [b, a]), &device);
             let val = Tensor::<1>::from_data(TensorData::new(val, [b]), &device);
             let out = model.forward(&spec, obs);
