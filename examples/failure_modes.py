@@ -1,0 +1,82 @@
+"""How each policy's failed episodes fail (examples/failure_modes.yaml; needs pyarrow).
+
+    flywheel status --json | python3 examples/failure_modes.py
+
+Reads the run record on stdin, takes its `episodes_*` stages (collect artifacts of one policy
+each) and sorts every episode that did not succeed into one of four kinds, from the state the
+simulator recorded (push's state: agent x, y, block x, y, angle, goal x, y):
+
+- escaped: the pusher ended outside the unit square (possible before task revision 2);
+- dithering: an action component flipped sign at least 10 times in the last 20 steps;
+- stalled: the pusher moved under 0.05 in the last 20 steps;
+- other.
+"""
+
+import collections
+import json
+import math
+import sys
+
+import pyarrow.parquet as pq
+
+
+def episodes(path):
+    table = pq.read_table(
+        path, columns=["episode_index", "frame_index", "observation.state", "action", "next.success"]
+    ).to_pydict()
+    by = collections.defaultdict(list)
+    for e, f, s, a, ok in zip(*table.values()):
+        by[e].append((f, s, a, ok))
+    return [sorted(v) for v in by.values()]
+
+
+def kind(steps):
+    states = [s for _, s, _, _ in steps]
+    actions = [a for _, _, a, _ in steps[:-1]]  # the last frame's action is never taken
+    x, y = states[-1][0], states[-1][1]
+    if not (-0.01 <= x <= 1.01 and -0.01 <= y <= 1.01):
+        return "escaped"
+    last = actions[-20:]
+    flips = max(
+        sum((p[k] > 0) != (q[k] > 0) for p, q in zip(last, last[1:])) for k in range(2)
+    )
+    if flips >= 10:
+        return "dithering"
+    back = states[-21] if len(states) > 20 else states[0]
+    if math.dist(states[-1][:2], back[:2]) < 0.05:
+        return "stalled"
+    return "other"
+
+
+def wilson(k, n, z=1.96):
+    """The 95% Wilson score interval of k successes in n, in percent."""
+    if n == 0:
+        return 0.0, 100.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return 100 * max(0.0, centre - half), 100 * min(1.0, centre + half)
+
+
+def main():
+    run = json.load(sys.stdin)
+    kinds = ["escaped", "dithering", "stalled", "other"]
+    print("| policy | episodes | succeeded | 95% CI (Wilson) | failed | " + " | ".join(kinds) + " |")
+    print("|---" * (5 + len(kinds)) + "|")
+    for stage in run["stages"]:
+        if not stage["name"].startswith("episodes_") or not stage["artifact"]:
+            continue
+        eps = episodes(stage["artifact"] + "/data/trajectories.parquet")
+        failed = [e for e in eps if not any(ok for *_, ok in e)]
+        count = collections.Counter(kind(e) for e in failed)
+        cells = " | ".join(str(count[k]) for k in kinds)
+        name = stage["name"][len("episodes_"):]
+        won = len(eps) - len(failed)
+        low, high = wilson(won, len(eps))
+        print(
+            f"| {name} | {len(eps)} | {won} | {low:.1f}-{high:.1f}% | {len(failed)} | {cells} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
