@@ -7,9 +7,15 @@ each) and sorts every episode that did not succeed into one of four kinds, from 
 simulator recorded (push's state: agent x, y, block x, y, angle, goal x, y):
 
 - escaped: the pusher ended outside the unit square (possible before task revision 2);
-- dithering: an action component flipped sign at least 10 times in the last 20 steps;
-- stalled: the pusher moved under 0.05 in the last 20 steps;
+- dithering: an action component flipped sign at least 10 times in the last 20 steps, at a
+  mean speed command of at least 0.2 (of 1): the policy alternates between two actions;
+- stalled: the pusher moved under 0.05 in the last 20 steps (hovering where the policy's
+  action is about zero, its sign flipping or not);
 - other.
+
+A second table gives, for each policy's stalled episodes, the medians of where they come to
+rest: the step from which the pusher stays put, its distance to the block's centre and the
+block's distance to the goal.
 """
 
 import collections
@@ -40,12 +46,29 @@ def kind(steps):
     flips = max(
         sum((p[k] > 0) != (q[k] > 0) for p, q in zip(last, last[1:])) for k in range(2)
     )
-    if flips >= 10:
+    speed = sum(math.hypot(*a[:2]) for a in last) / len(last)
+    if flips >= 10 and speed >= 0.2:
         return "dithering"
     back = states[-21] if len(states) > 20 else states[0]
     if math.dist(states[-1][:2], back[:2]) < 0.05:
         return "stalled"
     return "other"
+
+
+def where_it_stops(steps):
+    """A stalled episode's last arrival step (after it the pusher moves under 0.01 a step), the
+    pusher's distance to the block's centre and the block's to the goal at the end."""
+    states = [s for _, s, _, _ in steps]
+    t = len(states) - 1
+    while t > 0 and math.dist(states[t][:2], states[t - 1][:2]) < 0.01:
+        t -= 1
+    last = states[-1]
+    return t, math.dist(last[:2], last[2:4]), math.dist(last[2:4], last[5:7])
+
+
+def median(values):
+    values = sorted(values)
+    return values[len(values) // 2] if values else float("nan")
 
 
 def wilson(k, n, z=1.96):
@@ -63,6 +86,7 @@ def main():
     kinds = ["escaped", "dithering", "stalled", "other"]
     print("| policy | episodes | succeeded | 95% CI (Wilson) | failed | " + " | ".join(kinds) + " |")
     print("|---" * (5 + len(kinds)) + "|")
+    stops = []
     for stage in run["stages"]:
         if not stage["name"].startswith("episodes_") or not stage["artifact"]:
             continue
@@ -76,7 +100,14 @@ def main():
         print(
             f"| {name} | {len(eps)} | {won} | {low:.1f}-{high:.1f}% | {len(failed)} | {cells} |"
         )
-
+        stops.append((name, [where_it_stops(e) for e in failed if kind(e) == "stalled"]))
+    print()
+    print("| stalled episodes of | count | at rest from step (median) | pusher to block | block to goal |")
+    print("|---|---|---|---|---|")
+    for name, where in stops:
+        if where:
+            t, ab, bg = (median(w[k] for w in where) for k in range(3))
+            print(f"| {name} | {len(where)} | {t} | {ab:.3f} | {bg:.3f} |")
 
 if __name__ == "__main__":
     main()

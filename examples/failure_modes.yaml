@@ -4,8 +4,9 @@
 #   cargo run --release -- status --json | python3 examples/failure_modes.py
 # (and again with `--set bc.params.frames=2`: every later policy inherits BC's frames)
 # sorts every failed episode into escaped (the pusher outside the arena at the end), dithering
-# (an action component flips sign at least 10 times in the last 20 steps), stalled (the pusher
-# moved under 0.05 in the last 20 steps) or other. The figures: docs/results/failure_modes.md.
+# (in the last 20 steps an action component flips sign at least 10 times, at a mean speed
+# command of at least 0.2), stalled (the pusher moved under 0.05 in the last 20 steps) or other,
+# and says where the stalled ones stop. The figures: docs/results/failure_modes.md.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: failure_modes
 seed: 1
