@@ -15,7 +15,8 @@ simulator recorded (push's state: agent x, y, block x, y, angle, goal x, y):
 
 A second table gives, for each policy's stalled episodes, the medians of where they come to
 rest: the step from which the pusher stays put, its distance to the block's centre and the
-block's distance to the goal.
+block's distance to the goal. A third gives the demonstrations' (the `collect` stage's) speed
+commands near the block (the pusher within 0.2 of its centre) and away from it.
 """
 
 import collections
@@ -71,6 +72,24 @@ def median(values):
     return values[len(values) // 2] if values else float("nan")
 
 
+def demonstration_speeds(path):
+    """Per behaviour and place (near the block or not): steps, median speed command, and the
+    share of steps below 0.2."""
+    table = pq.read_table(
+        path, columns=["observation.state", "action", "policy", "is_terminal"]
+    ).to_pydict()
+    speeds = collections.defaultdict(list)
+    for s, a, behaviour, terminal in zip(*table.values()):
+        if terminal:
+            continue
+        place = "near the block" if math.dist(s[:2], s[2:4]) < 0.2 else "away from it"
+        speeds[(behaviour, place)].append(math.hypot(*a[:2]))
+    return {
+        key: (len(v), median(v), sum(x < 0.2 for x in v) / len(v))
+        for key, v in sorted(speeds.items())
+    }
+
+
 def wilson(k, n, z=1.96):
     """The 95% Wilson score interval of k successes in n, in percent."""
     if n == 0:
@@ -108,6 +127,14 @@ def main():
         if where:
             t, ab, bg = (median(w[k] for w in where) for k in range(3))
             print(f"| {name} | {len(where)} | {t} | {ab:.3f} | {bg:.3f} |")
+    collect = [s for s in run["stages"] if s["name"] == "collect" and s["artifact"]]
+    if collect:
+        print()
+        print("| demonstrations | where | steps | median speed command | share below 0.2 |")
+        print("|---|---|---|---|---|")
+        path = collect[0]["artifact"] + "/data/trajectories.parquet"
+        for (behaviour, place), (n, mid, low) in demonstration_speeds(path).items():
+            print(f"| {behaviour} | {place} | {n} | {mid:.2f} | {low:.2f} |")
 
 if __name__ == "__main__":
     main()

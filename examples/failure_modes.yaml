@@ -6,7 +6,8 @@
 # sorts every failed episode into escaped (the pusher outside the arena at the end), dithering
 # (in the last 20 steps an action component flips sign at least 10 times, at a mean speed
 # command of at least 0.2), stalled (the pusher moved under 0.05 in the last 20 steps) or other,
-# and says where the stalled ones stop. The figures: docs/results/failure_modes.md.
+# and says where the stalled ones stop and how fast the demonstrations move.
+# The figures: docs/results/failure_modes.md.
 # yaml-language-server: $schema=../schemas/pipeline.schema.json
 name: failure_modes
 seed: 1
