@@ -15,7 +15,11 @@ simulator recorded (push's state: agent x, y, block x, y, angle, goal x, y):
 
 A second table gives, for each policy's stalled episodes, the medians of where they come to
 rest: the step from which the pusher stays put, its distance to the block's centre and the
-block's distance to the goal. A third gives the demonstrations' (the `collect` stage's) speed
+block's distance to the goal; and where the pusher rests in the block's frame (`along` the
+line from the block to the goal, positive on the goal's side; `across` it, unsigned): the
+share of stalls on the goal's side of the block and the share of those within 0.03 of the
+line, where the expert's way round the block (src/sim/push.rs: to the side the pusher is on)
+changes sides. A third gives the demonstrations' (the `collect` stage's) speed
 commands near the block (the pusher within 0.2 of its centre) and away from it.
 """
 
@@ -64,7 +68,19 @@ def where_it_stops(steps):
     while t > 0 and math.dist(states[t][:2], states[t - 1][:2]) < 0.01:
         t -= 1
     last = states[-1]
-    return t, math.dist(last[:2], last[2:4]), math.dist(last[2:4], last[5:7])
+    along, across = block_frame(last)
+    return t, math.dist(last[:2], last[2:4]), math.dist(last[2:4], last[5:7]), along, across
+
+
+def block_frame(state):
+    """The pusher's position relative to the block, along the unit vector from the block to
+    the goal (positive: on the goal's side) and across it (unsigned)."""
+    agent, block, goal = state[0:2], state[2:4], state[5:7]
+    u = (goal[0] - block[0], goal[1] - block[1])
+    norm = math.hypot(*u) or 1.0
+    u = (u[0] / norm, u[1] / norm)
+    rel = (agent[0] - block[0], agent[1] - block[1])
+    return rel[0] * u[0] + rel[1] * u[1], abs(u[0] * rel[1] - u[1] * rel[0])
 
 
 def median(values):
@@ -121,12 +137,20 @@ def main():
         )
         stops.append((name, [where_it_stops(e) for e in failed if kind(e) == "stalled"]))
     print()
-    print("| stalled episodes of | count | at rest from step (median) | pusher to block | block to goal |")
-    print("|---|---|---|---|---|")
+    print(
+        "| stalled episodes of | count | at rest from step (median) | pusher to block "
+        "| block to goal | along | across | on the goal's side | of those, across < 0.03 |"
+    )
+    print("|---" * 9 + "|")
     for name, where in stops:
         if where:
-            t, ab, bg = (median(w[k] for w in where) for k in range(3))
-            print(f"| {name} | {len(where)} | {t} | {ab:.3f} | {bg:.3f} |")
+            t, ab, bg, along, across = (median(w[k] for w in where) for k in range(5))
+            front = [w for w in where if w[3] > 0]
+            line = sum(w[4] < 0.03 for w in front)
+            print(
+                f"| {name} | {len(where)} | {t} | {ab:.3f} | {bg:.3f} | {along:+.3f} "
+                f"| {across:.3f} | {len(front)} | {line} |"
+            )
     collect = [s for s in run["stages"] if s["name"] == "collect" and s["artifact"]]
     if collect:
         print()

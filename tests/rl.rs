@@ -52,7 +52,7 @@ struct Trained {
 }
 
 fn train(algorithm: Algorithm, starts: usize, iterations: usize, kl_coef: f32) -> Trained {
-    train_with(algorithm, starts, iterations, kl_coef, true)
+    train_with(algorithm, starts, iterations, kl_coef, true, 1)
 }
 
 fn train_with(
@@ -61,6 +61,7 @@ fn train_with(
     iterations: usize,
     kl_coef: f32,
     train_policy: bool,
+    components: usize,
 ) -> Trained {
     // burn's device generator is process-wide: the two tests, run in parallel, would otherwise
     // interleave their draws and initialise differently from run to run.
@@ -71,6 +72,7 @@ fn train_with(
     let spec = PolicySpec {
         obs_shape: [1, 1, 1],
         frames: 1,
+        components,
         channels: 0,
         hidden: 32,
         action_low: vec![-1.0],
@@ -159,6 +161,29 @@ fn grpo_solves_the_toy_task() {
 }
 
 #[test]
+fn ppo_solves_the_toy_task_with_a_mixture_policy() {
+    let Trained { before, after, .. } = train_with(PPO, 64, 40, 0.0, true, 2);
+    eprintln!("PPO, two components: greedy success {before:.3} -> {after:.3}");
+    assert!(after >= 0.9, "PPO with a mixture reached only {after}");
+}
+
+#[test]
+fn the_kl_estimate_holds_a_mixture_policy_near_where_it_started() {
+    let free = train_with(PPO, 64, 10, 0.0, true, 2);
+    let held = train_with(PPO, 64, 10, 20.0, true, 2);
+    eprintln!(
+        "two components, KL to the start after 10 iterations: free {:.4}, held {:.4}",
+        free.kl, held.kl
+    );
+    assert!(
+        free.kl > 0.0 && held.kl < free.kl / 4.0,
+        "free {}, held {}",
+        free.kl,
+        held.kl
+    );
+}
+
+#[test]
 fn the_kl_penalty_holds_the_policy_near_where_it_started() {
     let free = train(PPO, 64, 10, 0.0);
     let held = train(PPO, 64, 10, 20.0);
@@ -176,7 +201,7 @@ fn the_kl_penalty_holds_the_policy_near_where_it_started() {
 
 #[test]
 fn a_critic_warmup_fits_the_value_head_and_leaves_the_exploration_alone() {
-    let warmup = train_with(PPO, 64, 10, 0.0, false);
+    let warmup = train_with(PPO, 64, 10, 0.0, false, 1);
     let start = train(PPO, 64, 0, 0.0);
     let (first, last) = (warmup.value_losses[0], warmup.value_losses[9]);
     eprintln!("critic-only updates: value loss {first:.4} -> {last:.4}");

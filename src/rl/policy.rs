@@ -1,7 +1,10 @@
 //! The learned policy: a Gaussian over actions whose mean comes from a small CNN over the
 //! latest frames (World4RL's stage-1 policy; the last two, as Diffusion Policy's
 //! `n_obs_steps: 2`, show it which way things move), with a learned state-independent log-std
-//! and a value head sharing the encoder. Observations are planes `[C, H, W]` in [-1, 1], a
+//! and a value head sharing the encoder. With `components` > 1 it is a mixture of that many
+//! Gaussians (one log-std, a mean and a weight each, as a mixture density network), so that
+//! where the demonstrations go two ways from nearly the same frame the policy takes one of
+//! them instead of their average; it then acts with the likeliest component's mean. Observations are planes `[C, H, W]` in [-1, 1], a
 //! policy's input its last `frames` of them side by side, oldest first; a vector observation
 //! is `C x 1 x 1`, and then the encoder has no convolutions.
 
@@ -12,7 +15,8 @@ use burn::module::Param;
 use burn::nn::conv::Conv2d;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{silu, tanh};
+use burn::tensor::activation::{log_softmax, silu, tanh};
+use rand::Rng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
@@ -30,6 +34,9 @@ pub struct PolicySpec {
     /// How many of the latest observations the network sees (1 for policies saved before).
     #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
     pub frames: usize,
+    /// Gaussian components of the action distribution (1 for policies saved before).
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub components: usize,
     /// Width of the first convolution (doubled once); 0 for vector observations.
     pub channels: usize,
     pub hidden: usize,
@@ -48,6 +55,17 @@ fn is_one_frame(frames: &usize) -> bool {
 impl PolicySpec {
     pub fn action_dim(&self) -> usize {
         self.action_low.len()
+    }
+
+    /// Mixture components (at least one).
+    pub fn components(&self) -> usize {
+        self.components.max(1)
+    }
+
+    /// The head's outputs: every component's mean, then (for a mixture) their logits.
+    fn head_len(&self) -> usize {
+        let k = self.components();
+        self.action_dim() * k + if k > 1 { k } else { 0 }
     }
 
     /// The length of one observation.
@@ -115,12 +133,56 @@ pub struct GaussianPolicy {
 
 /// What the network says about a batch of observations.
 pub struct PolicyOutput {
-    /// [B, A], inside the action bounds.
+    /// [B, A], inside the action bounds: the action the policy acts with when it does not
+    /// sample (a mixture's likeliest component's mean).
     pub mean: Tensor<2>,
     /// [A], clamped to [-5, 1].
     pub log_std: Tensor<1>,
     /// [B].
     pub value: Tensor<1>,
+    /// A mixture's components; `None` for one Gaussian.
+    pub mixture: Option<Mixture>,
+}
+
+/// The components of a mixture policy's output.
+pub struct Mixture {
+    /// [B, K, A], inside the action bounds.
+    pub means: Tensor<3>,
+    /// [B, K]: log-softmax of the components' logits.
+    pub log_weights: Tensor<2>,
+}
+
+impl PolicyOutput {
+    /// Log-density of each row of `action` [B, A]: [B].
+    pub fn log_prob(&self, action: Tensor<2>) -> Tensor<1> {
+        self.log_prob_at(action, self.log_std.clone())
+    }
+
+    /// Log-density of each row of `action` [B, A] with the components' log-std `log_std` [A]
+    /// in place of the policy's own (behaviour cloning fits the means at a fixed one).
+    pub fn log_prob_at(&self, action: Tensor<2>, log_std: Tensor<1>) -> Tensor<1> {
+        let [b, a] = action.dims();
+        match &self.mixture {
+            None => {
+                let log_std = log_std.reshape([1, a]);
+                let z = (action - self.mean.clone()) / log_std.clone().exp();
+                (z.powi_scalar(2) * -0.5 - log_std - 0.5 * LN_2PI)
+                    .sum_dim(1)
+                    .reshape([b])
+            }
+            Some(m) => {
+                let k = m.log_weights.dims()[1];
+                let log_std = log_std.reshape([1, 1, a]);
+                let z = (action.reshape([b, 1, a]) - m.means.clone()) / log_std.clone().exp();
+                let per = (z.powi_scalar(2) * -0.5 - log_std - 0.5 * LN_2PI)
+                    .sum_dim(2)
+                    .reshape([b, k])
+                    + m.log_weights.clone();
+                let max = per.clone().max_dim(1).detach();
+                ((per - max.clone()).exp().sum_dim(1).log() + max).reshape([b])
+            }
+        }
+    }
 }
 
 pub const LOG_STD_RANGE: (f32, f32) = (-5.0, 1.0);
@@ -134,7 +196,7 @@ impl GaussianPolicy {
             convs,
             trunk: LinearConfig::new(spec.feature_len(), spec.hidden).init(device),
             trunk2: LinearConfig::new(spec.hidden, spec.hidden).init(device),
-            mean: LinearConfig::new(spec.hidden, a).init(device),
+            mean: LinearConfig::new(spec.hidden, spec.head_len()).init(device),
             value: LinearConfig::new(spec.hidden, 1).init(device),
             log_std: Param::from_tensor(Tensor::full([a], spec.init_log_std, device)),
         }
@@ -154,14 +216,35 @@ impl GaussianPolicy {
         let a = spec.action_dim();
         let low = Tensor::<1>::from_data(TensorData::new(spec.action_low.clone(), [a]), &device);
         let high = Tensor::<1>::from_data(TensorData::new(spec.action_high.clone(), [a]), &device);
-        let mid = ((low.clone() + high.clone()) / 2.0).reshape([1, a]);
-        let half = ((high - low) / 2.0).reshape([1, a]);
-        let mean = mid + half * tanh(self.mean.forward(z.clone()));
+        let mid = (low.clone() + high.clone()) / 2.0;
+        let half = (high - low) / 2.0;
+        let head = self.mean.forward(z.clone());
         let value = self.value.forward(z).reshape([b]);
+        let log_std = self.log_std.val().clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1);
+        let k = spec.components();
+        if k == 1 {
+            let mean = mid.reshape([1, a]) + half.reshape([1, a]) * tanh(head);
+            return PolicyOutput {
+                mean,
+                log_std,
+                value,
+                mixture: None,
+            };
+        }
+        let means = head.clone().slice([0..b, 0..a * k]).reshape([b, k, a]);
+        let means = mid.reshape([1, 1, a]) + half.reshape([1, 1, a]) * tanh(means);
+        let log_weights = log_softmax(head.slice([0..b, a * k..a * k + k]), 1);
+        let likeliest = log_weights
+            .clone()
+            .argmax(1)
+            .reshape([b, 1, 1])
+            .expand([b, 1, a]);
+        let mean = means.clone().gather(1, likeliest).reshape([b, a]);
         PolicyOutput {
             mean,
-            log_std: self.log_std.val().clamp(LOG_STD_RANGE.0, LOG_STD_RANGE.1),
+            log_std,
             value,
+            mixture: Some(Mixture { means, log_weights }),
         }
     }
 
@@ -176,6 +259,10 @@ impl GaussianPolicy {
             mean: host(out.mean.into_data()),
             log_std: host(out.log_std.into_data()),
             value: host(out.value.into_data()),
+            mixture: out.mixture.map(|m| HostMixture {
+                means: host(m.means.into_data()),
+                log_weights: host(m.log_weights.into_data()),
+            }),
         }
     }
 }
@@ -185,6 +272,35 @@ pub struct HostOutput {
     pub mean: Vec<f32>,
     pub log_std: Vec<f32>,
     pub value: Vec<f32>,
+    pub mixture: Option<HostMixture>,
+}
+
+/// [`Mixture`] on the host: `means` [B * K * A], `log_weights` [B * K].
+pub struct HostMixture {
+    pub means: Vec<f32>,
+    pub log_weights: Vec<f32>,
+}
+
+impl HostOutput {
+    /// Log-density of `action` under row `row`'s distribution.
+    pub fn log_prob(&self, row: usize, action: &[f32]) -> f32 {
+        let a = self.log_std.len();
+        match &self.mixture {
+            None => log_prob(action, &self.mean[row * a..(row + 1) * a], &self.log_std),
+            Some(m) => {
+                let k = m.log_weights.len() / (self.mean.len() / a).max(1);
+                let per: Vec<f32> = (0..k)
+                    .map(|j| {
+                        let c = (row * k + j) * a;
+                        m.log_weights[row * k + j]
+                            + log_prob(action, &m.means[c..c + a], &self.log_std)
+                    })
+                    .collect();
+                let max = per.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                max + per.iter().map(|p| (p - max).exp()).sum::<f32>().ln()
+            }
+        }
+    }
 }
 
 const LN_2PI: f32 = 1.837_877_1;
@@ -202,12 +318,34 @@ pub fn log_prob(action: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
         .sum()
 }
 
-/// Samples a = mean + std * noise for a batch; returns actions and their log-densities.
+/// Samples a = mean + std * noise for a batch (a mixture's mean that of a component drawn by
+/// its weight); returns actions and their log-densities.
 pub fn sample(out: &HostOutput, rng: &mut Pcg64) -> (Vec<f32>, Vec<f32>) {
     let a = out.log_std.len();
     let noise = normal(rng, out.mean.len());
-    let actions: Vec<f32> = out
-        .mean
+    let means = match &out.mixture {
+        None => std::borrow::Cow::Borrowed(&out.mean),
+        Some(m) => {
+            let rows = out.mean.len() / a.max(1);
+            let k = m.log_weights.len() / rows.max(1);
+            let mut means = Vec::with_capacity(out.mean.len());
+            for row in 0..rows {
+                let mut u: f32 = rng.random();
+                let mut pick = k - 1;
+                for j in 0..k {
+                    u -= m.log_weights[row * k + j].exp();
+                    if u < 0.0 {
+                        pick = j;
+                        break;
+                    }
+                }
+                let c = (row * k + pick) * a;
+                means.extend_from_slice(&m.means[c..c + a]);
+            }
+            std::borrow::Cow::Owned(means)
+        }
+    };
+    let actions: Vec<f32> = means
         .iter()
         .zip(&noise)
         .enumerate()
@@ -215,8 +353,8 @@ pub fn sample(out: &HostOutput, rng: &mut Pcg64) -> (Vec<f32>, Vec<f32>) {
         .collect();
     let logp = actions
         .chunks(a)
-        .zip(out.mean.chunks(a))
-        .map(|(act, m)| log_prob(act, m, &out.log_std))
+        .enumerate()
+        .map(|(row, act)| out.log_prob(row, act))
         .collect();
     (actions, logp)
 }
@@ -412,6 +550,7 @@ mod tests {
         PolicySpec {
             obs_shape: [3, 8, 8],
             frames,
+            components: 1,
             channels: 4,
             hidden: 8,
             action_low: vec![-1.0; 2],
@@ -454,6 +593,94 @@ mod tests {
         assert_eq!(act(1, &dark), act(1, &light));
         // At the first step the latest frame stands in for the one before.
         assert_eq!(act(2, &[]), act(2, &[frame(9), frame(200)]));
+    }
+
+    fn vector_spec(components: usize) -> PolicySpec {
+        PolicySpec {
+            obs_shape: [1, 1, 1],
+            frames: 1,
+            components,
+            channels: 0,
+            hidden: 16,
+            action_low: vec![-1.0; 2],
+            action_high: vec![1.0; 2],
+            init_log_std: -1.0,
+        }
+    }
+
+    #[test]
+    fn a_mixture_s_log_density_is_the_same_on_the_host_and_in_the_graph() {
+        let device = crate::model::default_device();
+        for components in [1, 3] {
+            let spec = vector_spec(components);
+            let model = GaussianPolicy::new(&spec, &device);
+            let obs = [0.3, -0.7];
+            let actions = [0.2, -0.5, -0.9, 0.4];
+            let host = model.act_batch(&spec, &obs, &device);
+            let x = Tensor::<4>::from_data(TensorData::new(obs.to_vec(), [2, 1, 1, 1]), &device);
+            let a = Tensor::<2>::from_data(TensorData::new(actions.to_vec(), [2, 2]), &device);
+            let graph = model.forward(&spec, x).log_prob(a).into_data();
+            let graph = graph.try_to_vec::<f32>().expect("floats");
+            for row in 0..2 {
+                let on_host = host.log_prob(row, &actions[row * 2..row * 2 + 2]);
+                assert!(
+                    (on_host - graph[row]).abs() < 1e-4,
+                    "{on_host} vs {}",
+                    graph[row]
+                );
+            }
+            // A mixture's density is its weights' average of its components' densities.
+            if let Some(m) = &host.mixture {
+                let density: f32 = (0..components)
+                    .map(|j| {
+                        let c = j * 2;
+                        m.log_weights[j].exp()
+                            * log_prob(&actions[..2], &m.means[c..c + 2], &host.log_std).exp()
+                    })
+                    .sum();
+                assert!((density.ln() - host.log_prob(0, &actions[..2])).abs() < 1e-4);
+                let weights: f32 = m.log_weights[..components].iter().map(|w| w.exp()).sum();
+                assert!((weights - 1.0).abs() < 1e-5);
+            }
+        }
+    }
+
+    /// Where the demonstrator goes right or left from the same observation, MSE clones the
+    /// average (a stop) and a two-component mixture clones one of the two ways.
+    #[test]
+    fn a_mixture_clones_one_of_two_ways_where_mse_clones_a_stop() {
+        use burn::optim::{AdamConfig, GradientsParams};
+        let _exclusive = crate::model::exclusive();
+        let device = crate::model::default_device().autodiff();
+        device.seed(5);
+        let acted = |components: usize| {
+            let spec = vector_spec(components);
+            let mut model = GaussianPolicy::new(&spec, &device);
+            let mut optim = AdamConfig::new().init();
+            let obs = Tensor::<4>::full([64, 1, 1, 1], 0.5, &device);
+            let ways: Vec<f32> = (0..64)
+                .flat_map(|i| [if i % 2 == 0 { 0.8 } else { -0.8 }, 0.0])
+                .collect();
+            let act = Tensor::<2>::from_data(TensorData::new(ways, [64, 2]), &device);
+            for _ in 0..400 {
+                let out = model.forward(&spec, obs.clone());
+                let loss = if out.mixture.is_some() {
+                    let log_std = Tensor::<1>::full([2], spec.init_log_std, &device);
+                    -out.log_prob_at(act.clone(), log_std).mean()
+                } else {
+                    (out.mean - act.clone()).powi_scalar(2).mean()
+                };
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                model = optim.step(1e-2, model, grads);
+            }
+            let host = model
+                .valid()
+                .act_batch(&spec, &[0.5], &crate::model::default_device());
+            host.mean[0]
+        };
+        let (one, two) = (acted(1), acted(2));
+        assert!(one.abs() < 0.1, "MSE's action {one}");
+        assert!((two.abs() - 0.8).abs() < 0.1, "the mixture's action {two}");
     }
 
     #[test]

@@ -213,6 +213,11 @@ impl Learner {
                     .as_ref()
                     .map(|(anchor, base)| anchor.act_batch(&self.spec, &obs, base));
                 let obs = Tensor::<4>::from_data(TensorData::new(obs, [m, c, h, w]), device);
+                let act_host = if self.spec.components() > 1 {
+                    act.clone()
+                } else {
+                    Vec::new()
+                };
                 let act = Tensor::<2>::from_data(TensorData::new(act, [m, ad]), device);
                 let old = Tensor::<1>::from_data(TensorData::new(old, [m]), device);
                 let adv = Tensor::<1>::from_data(TensorData::new(adv, [m]), device);
@@ -223,29 +228,40 @@ impl Learner {
                     .take()
                     .expect("the model is back after every update");
                 let out = model.forward(&self.spec, obs);
-                let log_std = out.log_std.clone().reshape([1, ad]);
-                let z = (act - out.mean.clone()) / log_std.clone().exp();
-                let log_prob = (z.powi_scalar(2) * -0.5 - log_std.clone() - 0.5 * LN_2PI)
-                    .sum_dim(1)
-                    .reshape([m]);
-                let ratio = (log_prob - old).exp();
+                let log_prob = out.log_prob(act.clone());
+                let ratio = (log_prob.clone() - old).exp();
                 let clipped = ratio
                     .clone()
                     .clamp(1.0 - settings.clip_low, 1.0 + settings.clip_high);
                 let surrogate = (ratio.clone() * adv.clone()).min_pair(clipped * adv);
                 let policy_loss = -surrogate.mean();
                 let value_loss = (out.value - ret).powi_scalar(2).mean();
-                let kl = fixed.map(|fixed| {
-                    let mean = TensorData::new(fixed.mean, [m, ad]);
-                    let log_std = TensorData::new(fixed.log_std, [1, ad]);
-                    gaussian_kl(
-                        out.mean.clone(),
-                        out.log_std.clone().reshape([1, ad]),
-                        Tensor::<2>::from_data(mean, device),
-                        Tensor::<2>::from_data(log_std, device),
-                    )
-                    .mean()
+                let kl = fixed.map(|fixed| match &out.mixture {
+                    None => {
+                        let mean = TensorData::new(fixed.mean, [m, ad]);
+                        let log_std = TensorData::new(fixed.log_std, [1, ad]);
+                        gaussian_kl(
+                            out.mean.clone(),
+                            out.log_std.clone().reshape([1, ad]),
+                            Tensor::<2>::from_data(mean, device),
+                            Tensor::<2>::from_data(log_std, device),
+                        )
+                        .mean()
+                    }
+                    // A mixture's KL has no closed form: Schulman's k3 estimate at the
+                    // minibatch's actions (drawn from a policy near this one), as GRPO does.
+                    Some(_) => {
+                        let anchor: Vec<f32> = act_host
+                            .chunks(ad)
+                            .enumerate()
+                            .map(|(row, a)| fixed.log_prob(row, a))
+                            .collect();
+                        let anchor = Tensor::<1>::from_data(TensorData::new(anchor, [m]), device);
+                        let log_ratio = anchor - log_prob;
+                        (log_ratio.clone().exp() - log_ratio - 1.0).mean()
+                    }
                 });
+                // (A mixture's: its components', a lower bound of the mixture's own.)
                 let entropy = (out.log_std + 0.5 * (1.0 + LN_2PI)).sum();
                 let mut loss = value_loss.clone() * settings.value_coef;
                 if settings.train_policy {

@@ -13,7 +13,7 @@ use burn::prelude::*;
 
 use super::RlError;
 use super::env::Rollout;
-use super::policy::{GaussianPolicy, PolicySpec, log_prob};
+use super::policy::{GaussianPolicy, PolicySpec};
 use super::ppo::{Samples, gae};
 use crate::data::trajectory::Episode;
 use crate::sim::TaskKind;
@@ -122,11 +122,7 @@ impl Recorded {
         let alive: Vec<usize> = (0..horizon * n).filter(|&k| r.alive[k]).collect();
         let out = behaviour.act_batch(spec, &r.gather_obs(&alive), device);
         for (j, &k) in alive.iter().enumerate() {
-            r.behaviour_log_probs[k] = log_prob(
-                &r.actions[k * a..(k + 1) * a],
-                &out.mean[j * a..(j + 1) * a],
-                &out.log_std,
-            );
+            r.behaviour_log_probs[k] = out.log_prob(j, &r.actions[k * a..(k + 1) * a]);
         }
         Ok(r)
     }
@@ -242,6 +238,7 @@ mod tests {
         let spec = PolicySpec {
             obs_shape: [3, 8, 8],
             frames: 1,
+            components: 1,
             channels: 4,
             hidden: 8,
             action_low: vec![-1.0; 2],
@@ -274,7 +271,7 @@ mod tests {
         assert!((r.rewards[2 * 2] - (1.0 + 5.0 * step)).abs() < 1e-5);
         // The behaviour policy's own log-probabilities: the first ratio is 1.
         let out = policy.act_batch(&spec, &r.obs[..r.obs_len], &device);
-        let expected = log_prob(&[0.1, -0.2], &out.mean, &out.log_std);
+        let expected = crate::rl::policy::log_prob(&[0.1, -0.2], &out.mean, &out.log_std);
         assert!((r.behaviour_log_probs[0] - expected).abs() < 1e-5);
         let samples = r.samples(&policy, &spec, (0.99, 0.95), &device);
         assert_eq!(samples.len(), 3 + 4);

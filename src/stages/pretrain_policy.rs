@@ -1,6 +1,9 @@
 //! `pretrain_policy`: behaviour cloning of the Gaussian policy on demonstrations (World4RL's
-//! stage 1). The mean regresses onto the demonstrated actions (MSE); the log-std stays at
-//! `init_log_std`, the exploration RL starts from; the value head regresses onto the
+//! stage 1). The mean regresses onto the demonstrated actions (MSE); with `components` > 1
+//! the mixture's means and weights maximise the demonstrations' likelihood at the log-std
+//! `init_log_std` instead (a mixture density network: where the demonstrator goes two ways
+//! from nearly the same frame, a component takes each way, where MSE averages them to a
+//! stop). The log-std stays at `init_log_std`, the exploration RL starts from; the value head regresses onto the
 //! discounted success return of each step (gamma^(steps to success), 0 on failed episodes), so
 //! PPO starts with a critic that already knows what success looks like.
 //!
@@ -56,6 +59,11 @@ pub struct PretrainPolicyParams {
     /// things move). Every stage that runs the policy gives it as many.
     #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
     pub frames: NonZeroUsize,
+    /// Gaussian components of the policy's action distribution (1: one Gaussian, its mean
+    /// fitted by MSE; more: a mixture fitted by likelihood, which acts with its likeliest
+    /// component's mean). Refinement keeps the mixture.
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub components: NonZeroUsize,
 }
 
 fn expert() -> Vec<String> {
@@ -144,6 +152,7 @@ impl Stage for PretrainPolicyStage {
         let spec = PolicySpec {
             obs_shape: [3, meta.image_height as usize, s],
             frames: p.frames.get(),
+            components: p.components.get(),
             channels: p.channels,
             hidden: p.hidden.get(),
             action_low: meta.action_low.clone(),
@@ -187,8 +196,13 @@ impl Stage for PretrainPolicyStage {
             let act = Tensor::<2>::from_data(TensorData::new(act, [b, a]), &device);
             let val = Tensor::<1>::from_data(TensorData::new(val, [b]), &device);
             let out = model.forward(&spec, obs);
-            let loss =
-                (out.mean - act).powi_scalar(2).mean() + (out.value - val).powi_scalar(2).mean();
+            let value_loss = (out.value.clone() - val).powi_scalar(2).mean();
+            let loss = if out.mixture.is_some() {
+                let log_std = Tensor::<1>::full([a], p.init_log_std, &device);
+                value_loss - out.log_prob_at(act, log_std).mean()
+            } else {
+                (out.mean - act).powi_scalar(2).mean() + value_loss
+            };
             let value = loss.clone().into_scalar::<f32>();
             if !value.is_finite() {
                 return Err(failed(format!("the loss diverged at step {step}")));
