@@ -167,12 +167,13 @@ fn ppo_solves_the_toy_task_with_a_mixture_policy() {
     assert!(after >= 0.9, "PPO with a mixture reached only {after}");
 }
 
-#[test]
-fn the_kl_estimate_holds_a_mixture_policy_near_where_it_started() {
-    let free = train_with(PPO, 64, 10, 0.0, true, 2);
-    let held = train_with(PPO, 64, 10, 20.0, true, 2);
+/// After 10 iterations the KL penalty (closed form for one Gaussian, an estimate for a
+/// mixture) keeps the policy within a quarter of the free run's KL to where it started.
+fn assert_the_kl_penalty_holds(components: usize) {
+    let free = train_with(PPO, 64, 10, 0.0, true, components);
+    let held = train_with(PPO, 64, 10, 20.0, true, components);
     eprintln!(
-        "two components, KL to the start after 10 iterations: free {:.4}, held {:.4}",
+        "{components} component(s), KL to the start after 10 iterations: free {:.4}, held {:.4}",
         free.kl, held.kl
     );
     assert!(
@@ -184,19 +185,13 @@ fn the_kl_estimate_holds_a_mixture_policy_near_where_it_started() {
 }
 
 #[test]
+fn the_kl_estimate_holds_a_mixture_policy_near_where_it_started() {
+    assert_the_kl_penalty_holds(2);
+}
+
+#[test]
 fn the_kl_penalty_holds_the_policy_near_where_it_started() {
-    let free = train(PPO, 64, 10, 0.0);
-    let held = train(PPO, 64, 10, 20.0);
-    eprintln!(
-        "KL to the start after 10 iterations: free {:.4}, held {:.4}",
-        free.kl, held.kl
-    );
-    assert!(
-        free.kl > 0.0 && held.kl < free.kl / 4.0,
-        "free {}, held {}",
-        free.kl,
-        held.kl
-    );
+    assert_the_kl_penalty_holds(1);
 }
 
 #[test]
