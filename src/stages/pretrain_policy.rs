@@ -3,9 +3,9 @@
 //! the mixture's means and weights maximise the demonstrations' likelihood at the log-std
 //! `init_log_std` instead (a mixture density network: where the demonstrator goes two ways
 //! from nearly the same frame, a component takes each way, where MSE averages them to a
-//! stop). The log-std stays at `init_log_std`, the exploration RL starts from; the value head regresses onto the
-//! discounted success return of each step (gamma^(steps to success), 0 on failed episodes), so
-//! PPO starts with a critic that already knows what success looks like.
+//! stop). The log-std stays at `init_log_std`, the exploration RL starts from; the value head
+//! regresses onto the discounted success return of each step (gamma^(steps to success), 0 on
+//! failed episodes), so PPO starts with a critic that already knows what success looks like.
 //!
 //! Inputs: `data` (a trajectory table). Outputs: `policy/` (`policy.json`, `policy.bpk`),
 //! `curves/` (`bc.parquet`, `training.rrd`).
