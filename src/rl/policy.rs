@@ -4,9 +4,10 @@
 //! and a value head sharing the encoder. With `components` > 1 it is a mixture of that many
 //! Gaussians (one log-std, a mean and a weight each, as a mixture density network), so that
 //! where the demonstrations go two ways from nearly the same frame the policy takes one of
-//! them instead of their average; it then acts with the likeliest component's mean. Observations are planes `[C, H, W]` in [-1, 1], a
-//! policy's input its last `frames` of them side by side, oldest first; a vector observation
-//! is `C x 1 x 1`, and then the encoder has no convolutions.
+//! them instead of their average; it then acts with the likeliest component's mean.
+//! Observations are planes `[C, H, W]` in [-1, 1], a policy's input its last `frames` of them
+//! side by side, oldest first; a vector observation is `C x 1 x 1`, and then the encoder has
+//! no convolutions.
 
 use std::path::Path;
 use std::sync::Mutex;
@@ -260,6 +261,7 @@ impl GaussianPolicy {
             log_std: host(out.log_std.into_data()),
             value: host(out.value.into_data()),
             mixture: out.mixture.map(|m| HostMixture {
+                components: spec.components(),
                 means: host(m.means.into_data()),
                 log_weights: host(m.log_weights.into_data()),
             }),
@@ -277,6 +279,8 @@ pub struct HostOutput {
 
 /// [`Mixture`] on the host: `means` [B * K * A], `log_weights` [B * K].
 pub struct HostMixture {
+    /// K.
+    pub components: usize,
     pub means: Vec<f32>,
     pub log_weights: Vec<f32>,
 }
@@ -288,7 +292,7 @@ impl HostOutput {
         match &self.mixture {
             None => log_prob(action, &self.mean[row * a..(row + 1) * a], &self.log_std),
             Some(m) => {
-                let k = m.log_weights.len() / (self.mean.len() / a).max(1);
+                let k = m.components;
                 let per: Vec<f32> = (0..k)
                     .map(|j| {
                         let c = (row * k + j) * a;
@@ -327,7 +331,7 @@ pub fn sample(out: &HostOutput, rng: &mut Pcg64) -> (Vec<f32>, Vec<f32>) {
         None => std::borrow::Cow::Borrowed(&out.mean),
         Some(m) => {
             let rows = out.mean.len() / a.max(1);
-            let k = m.log_weights.len() / rows.max(1);
+            let k = m.components;
             let mut means = Vec::with_capacity(out.mean.len());
             for row in 0..rows {
                 let mut u: f32 = rng.random();
