@@ -1088,6 +1088,44 @@ fn a_latent_world_model_runs_the_smoke_flywheel() {
     );
 }
 
+/// The smoke flywheel with a policy that plays chunks of three actions: cloned, refined in
+/// imagination (with its fold's real episodes in round 2's update) and in the simulator,
+/// folded, trained online, planned with and evaluated for real and in imagination, every
+/// later policy keeping the chunk.
+#[test]
+fn a_policy_with_action_chunks_runs_the_smoke_flywheel() {
+    let p = Project::new();
+    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
+    p.ok(&[
+        "run",
+        pipeline.to_str().unwrap(),
+        "--set",
+        "bc.params.chunk=3",
+        "--set",
+        "refine.params.real_rollouts=true",
+        "--set",
+        "refine.params.judge=pixels",
+    ]);
+    for stage in ["bc", "refine@1", "refine@2", "oracle", "online"] {
+        let file: Value = serde_json::from_str(
+            &std::fs::read_to_string(p.artifact_of(stage).join("policy/policy.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(file["spec"]["chunk"], 3, "{stage}: {file}");
+    }
+    let second = std::fs::read_to_string(p.status_path("refine@2", "log")).unwrap();
+    assert!(second.contains("join every update"), "{second}");
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(p.artifact_of("evaluate").join("summary/summary.json")).unwrap(),
+    )
+    .unwrap();
+    for policy in ["bc", "refined_2", "online_ppo"] {
+        let rate = &summary["policies"][policy];
+        assert!(rate["success_rate"].is_number(), "{policy}: {summary}");
+        assert!(rate["imagined_success_rate"].is_number(), "{policy}: {summary}");
+    }
+}
+
 #[test]
 fn real_rollouts_join_refinement_once_the_data_holds_the_policys_own_episodes() {
     let p = Project::new();

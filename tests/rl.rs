@@ -5,7 +5,7 @@
 
 use burn::prelude::*;
 use flywheel::model::world_model::push_frame;
-use flywheel::rl::env::VecEnv;
+use flywheel::rl::env::{VecEnv, step_chunk};
 use flywheel::rl::imagined::start_points;
 use flywheel::rl::policy::{GaussianPolicy, PolicySpec};
 use flywheel::rl::ppo::{Learner, UpdateSettings};
@@ -30,13 +30,13 @@ fn greedy_success(learner: &Learner, device: &Device, rng: &mut Pcg64) -> f64 {
     let mut env = ToyEnv::default();
     let mut obs = env.reset(256, 1, rng);
     let mut solved = [false; 256];
-    for _ in 0..HORIZON {
+    let chunk = learner.spec.chunk();
+    for _ in 0..HORIZON.div_ceil(chunk) {
         let out = model.act_batch(&learner.spec, &obs, device);
-        let step = env.step(&out.mean, rng);
+        let (step, _) = step_chunk(&mut env, &out.mean, chunk, &mut obs, 1, rng);
         for (s, hit) in solved.iter_mut().zip(&step.success) {
             *s |= *hit;
         }
-        obs = step.obs;
     }
     solved.iter().filter(|s| **s).count() as f64 / 256.0
 }
@@ -52,7 +52,7 @@ struct Trained {
 }
 
 fn train(algorithm: Algorithm, starts: usize, iterations: usize, kl_coef: f32) -> Trained {
-    train_with(algorithm, starts, iterations, kl_coef, true, 1)
+    train_with(algorithm, starts, iterations, kl_coef, true, 1, 1)
 }
 
 fn train_with(
@@ -62,6 +62,7 @@ fn train_with(
     kl_coef: f32,
     train_policy: bool,
     components: usize,
+    chunk: usize,
 ) -> Trained {
     // burn's device generator is process-wide: the two tests, run in parallel, would otherwise
     // interleave their draws and initialise differently from run to run.
@@ -73,6 +74,7 @@ fn train_with(
         obs_shape: [1, 1, 1],
         frames: 1,
         components,
+        chunk,
         channels: 0,
         hidden: 32,
         action_low: vec![-1.0],
@@ -161,8 +163,16 @@ fn grpo_solves_the_toy_task() {
 }
 
 #[test]
+fn ppo_solves_the_toy_task_with_action_chunks() {
+    // Three steps per decision: the policy commits to a chunk before it sees where it led.
+    let Trained { before, after, .. } = train_with(PPO, 64, 40, 0.0, true, 1, 3);
+    eprintln!("PPO, chunks of three: greedy success {before:.3} -> {after:.3}");
+    assert!(after >= 0.9, "PPO with chunks reached only {after}");
+}
+
+#[test]
 fn ppo_solves_the_toy_task_with_a_mixture_policy() {
-    let Trained { before, after, .. } = train_with(PPO, 64, 40, 0.0, true, 2);
+    let Trained { before, after, .. } = train_with(PPO, 64, 40, 0.0, true, 2, 1);
     eprintln!("PPO, two components: greedy success {before:.3} -> {after:.3}");
     assert!(after >= 0.9, "PPO with a mixture reached only {after}");
 }
@@ -170,8 +180,8 @@ fn ppo_solves_the_toy_task_with_a_mixture_policy() {
 /// After 10 iterations the KL penalty (closed form for one Gaussian, an estimate for a
 /// mixture) keeps the policy within a quarter of the free run's KL to where it started.
 fn assert_the_kl_penalty_holds(components: usize) {
-    let free = train_with(PPO, 64, 10, 0.0, true, components);
-    let held = train_with(PPO, 64, 10, 20.0, true, components);
+    let free = train_with(PPO, 64, 10, 0.0, true, components, 1);
+    let held = train_with(PPO, 64, 10, 20.0, true, components, 1);
     eprintln!(
         "{components} component(s), KL to the start after 10 iterations: free {:.4}, held {:.4}",
         free.kl, held.kl
@@ -196,7 +206,7 @@ fn the_kl_penalty_holds_the_policy_near_where_it_started() {
 
 #[test]
 fn a_critic_warmup_fits_the_value_head_and_leaves_the_exploration_alone() {
-    let warmup = train_with(PPO, 64, 10, 0.0, false, 1);
+    let warmup = train_with(PPO, 64, 10, 0.0, false, 1, 1);
     let start = train(PPO, 64, 0, 0.0);
     let (first, last) = (warmup.value_losses[0], warmup.value_losses[9]);
     eprintln!("critic-only updates: value loss {first:.4} -> {last:.4}");

@@ -88,8 +88,9 @@ pub struct RolloutShape {
     pub horizon: usize,
 }
 
-/// Runs the policy (sampling its Gaussian) for up to `horizon` steps from a fresh reset.
-/// `on_step` is called after every lockstep step (for progress).
+/// Runs the policy (sampling its Gaussian) for up to `horizon` steps of the environment from
+/// a fresh reset: `horizon / chunk` decisions (rounded up) of a policy with chunks, each a
+/// step of the rollout. `on_step` is called after every decision (for progress).
 pub fn collect(
     env: &mut dyn VecEnv,
     policy: &GaussianPolicy,
@@ -108,29 +109,30 @@ pub fn collect(
     let (obs_len, frame_len) = (spec.obs_len(), spec.frame_len());
     let a = spec.action_dim();
     let n = first.len() / frame_len;
+    let decisions = horizon.div_ceil(spec.chunk());
     // The policy's input: each environment's latest `spec.frames` observations.
     let mut obs = repeat_frames(&first, spec.frames.max(1), frame_len);
     let mut r = Rollout {
         n,
-        horizon,
+        horizon: decisions,
         obs_len,
         action_dim: a,
-        obs: Vec::with_capacity(horizon * n * obs_len),
-        actions: Vec::with_capacity(horizon * n * a),
-        log_probs: Vec::with_capacity(horizon * n),
-        values: Vec::with_capacity(horizon * n),
-        rewards: Vec::with_capacity(horizon * n),
-        alive: Vec::with_capacity(horizon * n),
-        done: Vec::with_capacity(horizon * n),
-        truncated_values: Vec::with_capacity(horizon * n),
-        truncated: Vec::with_capacity(horizon * n),
+        obs: Vec::with_capacity(decisions * n * obs_len),
+        actions: Vec::with_capacity(decisions * n * a),
+        log_probs: Vec::with_capacity(decisions * n),
+        values: Vec::with_capacity(decisions * n),
+        rewards: Vec::with_capacity(decisions * n),
+        alive: Vec::with_capacity(decisions * n),
+        done: Vec::with_capacity(decisions * n),
+        truncated_values: Vec::with_capacity(decisions * n),
+        truncated: Vec::with_capacity(decisions * n),
         last_values: vec![0.0; n],
         success: vec![false; n],
         returns: vec![0.0; n],
         lengths: vec![0; n],
     };
     let mut running = vec![true; n];
-    for _ in 0..horizon {
+    for _ in 0..decisions {
         if !running.iter().any(|x| *x) {
             // Pad so every step has n entries; nothing is alive.
             r.obs.extend(std::iter::repeat_n(0.0, n * obs_len));
@@ -146,8 +148,8 @@ pub fn collect(
         }
         let out = policy.act_batch(spec, &obs, device);
         let (actions, log_probs) = sample(&out, rng);
-        let step = env.step(&actions, rng);
-        let next = push_frames(&obs, &step.obs, frame_len);
+        let mut next = obs.clone();
+        let (step, steps) = step_chunk(env, &actions, spec.chunk(), &mut next, frame_len, rng);
         let cut: Vec<bool> = (0..n)
             .map(|i| running[i] && step.done[i] && step.truncated[i])
             .collect();
@@ -171,7 +173,7 @@ pub fn collect(
                 .push(if cut[i] { cut_values[i] } else { 0.0 });
             if alive {
                 r.returns[i] += reward;
-                r.lengths[i] += 1;
+                r.lengths[i] += steps[i];
                 r.success[i] |= step.success[i];
                 *run = !step.done[i];
             }
@@ -188,6 +190,68 @@ pub fn collect(
         }
     }
     r
+}
+
+/// Plays each environment's chunk of `chunk` actions (`actions`: a row of `chunk` times the
+/// environment's action width per environment) one step after the other, as one step: the
+/// rewards summed, ended at the step that ends it (its observation, truncation and success
+/// that step's). `stack` (each environment's latest observations, `frame_len` each, as
+/// [`push_frames`] keeps them) takes every step's observation while the environment runs.
+/// Also returns the steps each environment took. With `chunk` 1 it is one `env.step`.
+pub fn step_chunk(
+    env: &mut dyn VecEnv,
+    actions: &[f32],
+    chunk: usize,
+    stack: &mut Vec<f32>,
+    frame_len: usize,
+    rng: &mut Pcg64,
+) -> (Step, Vec<usize>) {
+    if chunk <= 1 {
+        let step = env.step(actions, rng);
+        *stack = push_frames(stack, &step.obs, frame_len);
+        let steps = vec![1; step.done.len()];
+        return (step, steps);
+    }
+    let a = env.action_dim();
+    let n = actions.len() / (chunk * a).max(1);
+    let per = stack.len() / n.max(1);
+    let mut out = Step {
+        obs: vec![0.0; n * frame_len],
+        reward: vec![0.0; n],
+        done: vec![false; n],
+        truncated: vec![false; n],
+        success: vec![false; n],
+    };
+    let mut steps = vec![0; n];
+    for j in 0..chunk {
+        let these: Vec<f32> = (0..n)
+            .flat_map(|i| {
+                actions[(i * chunk + j) * a..(i * chunk + j + 1) * a]
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        let step = env.step(&these, rng);
+        for i in 0..n {
+            if out.done[i] {
+                continue;
+            }
+            let seen = &step.obs[i * frame_len..(i + 1) * frame_len];
+            out.obs[i * frame_len..(i + 1) * frame_len].copy_from_slice(seen);
+            let frames = &mut stack[i * per..(i + 1) * per];
+            frames.copy_within(frame_len.., 0);
+            frames[per - frame_len..].copy_from_slice(seen);
+            out.reward[i] += step.reward[i];
+            out.success[i] |= step.success[i];
+            out.done[i] = step.done[i];
+            out.truncated[i] = step.truncated[i];
+            steps[i] += 1;
+        }
+        if out.done.iter().all(|d| *d) {
+            break;
+        }
+    }
+    (out, steps)
 }
 
 /// Each of a batch's first observations (`len` each) repeated `frames` times: the input of a
@@ -288,5 +352,85 @@ impl Recording {
             success: self.success.iter().any(|s| *s),
             frames,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// Environment `i` counts its steps (its observation) and ends after `limit[i]` of them
+    /// (its time limit); each step's reward is the action played.
+    struct Count {
+        t: Vec<usize>,
+        limit: Vec<usize>,
+    }
+
+    impl VecEnv for Count {
+        fn obs_shape(&self) -> [usize; 3] {
+            [1, 1, 1]
+        }
+        fn action_dim(&self) -> usize {
+            1
+        }
+        fn reset(&mut self, _: usize, _: usize, _: &mut Pcg64) -> Vec<f32> {
+            self.t = vec![0; self.limit.len()];
+            vec![0.0; self.limit.len()]
+        }
+        fn step(&mut self, actions: &[f32], _: &mut Pcg64) -> Step {
+            let n = self.limit.len();
+            let mut reward = vec![0.0; n];
+            for i in 0..n {
+                if self.t[i] < self.limit[i] {
+                    self.t[i] += 1;
+                    reward[i] = actions[i];
+                }
+            }
+            let done: Vec<bool> = (0..n).map(|i| self.t[i] == self.limit[i]).collect();
+            Step {
+                obs: self.t.iter().map(|&t| t as f32).collect(),
+                reward,
+                truncated: done.clone(),
+                done,
+                success: vec![false; n],
+            }
+        }
+    }
+
+    #[test]
+    fn a_chunk_is_played_step_by_step_until_the_episode_ends() {
+        let mut env = Count {
+            t: vec![],
+            limit: vec![2, 5],
+        };
+        let mut rng = Pcg64::seed_from_u64(0);
+        let first = env.reset(2, 1, &mut rng);
+        // Two frames per environment in the policy's input.
+        let mut stack = repeat_frames(&first, 2, 1);
+        let chunks = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let (step, steps) = step_chunk(&mut env, &chunks, 3, &mut stack, 1, &mut rng);
+        // The first ends after its second step: the third action is never played.
+        assert_eq!(steps, vec![2, 3]);
+        assert_eq!(step.reward, vec![1.0 + 2.0, 4.0 + 5.0 + 6.0]);
+        assert_eq!(step.done, vec![true, false]);
+        assert_eq!(step.truncated, vec![true, false]);
+        assert_eq!(step.obs, vec![2.0, 3.0]);
+        // Each stack holds the last two observations it saw.
+        assert_eq!(stack, vec![1.0, 2.0, 2.0, 3.0]);
+        // The next chunk runs the second to its limit; the first, over, takes no more steps.
+        let (step, steps) = step_chunk(&mut env, &chunks, 3, &mut stack, 1, &mut rng);
+        assert_eq!(steps[1], 2);
+        assert_eq!(step.reward[1], 4.0 + 5.0);
+        assert_eq!(step.done, vec![true, true]);
+        assert_eq!(step.obs[1], 5.0);
+        // A chunk of one is one step of the environment.
+        let mut env = Count {
+            t: vec![],
+            limit: vec![2],
+        };
+        let mut stack = env.reset(1, 1, &mut rng);
+        let (step, steps) = step_chunk(&mut env, &[7.0], 1, &mut stack, 1, &mut rng);
+        assert_eq!((step.reward, steps, stack), (vec![7.0], vec![1], vec![1.0]));
     }
 }

@@ -58,7 +58,8 @@ impl Planner<'_> {
             seed: 0,
             t: 0,
         };
-        let a = self.spec.action_dim();
+        // A policy with chunks proposes the first step of each: the planner replans every step.
+        let a = self.spec.step_dim();
         let half: Vec<f32> = (0..a)
             .map(|d| (models.action_high[d] - models.action_low[d]) / 2.0)
             .collect();
@@ -82,7 +83,12 @@ impl Planner<'_> {
         for k in 0..horizon {
             let out = self.policy.act_batch(self.spec, &obs, &self.device);
             let eps = normal(rng, candidates * a);
-            let mut actions = out.mean.clone();
+            let width = self.spec.action_dim();
+            let mut actions: Vec<f32> = out
+                .mean
+                .chunks(width)
+                .flat_map(|row| row[..a].iter().copied())
+                .collect();
             for i in 0..n {
                 let m = i / futures;
                 if m == 0 {

@@ -4,7 +4,9 @@
 //! and a value head sharing the encoder. With `components` > 1 it is a mixture of that many
 //! Gaussians (one log-std, a mean and a weight each, as a mixture density network), so that
 //! where the demonstrations go two ways from nearly the same frame the policy takes one of
-//! them instead of their average; it then acts with the likeliest component's mean.
+//! them instead of their average; it then acts with the likeliest component's mean. With
+//! `chunk` > 1 its output is that many steps of action (an action chunk, as ACT and Diffusion
+//! Policy predict), played out before it looks again.
 //! Observations are planes `[C, H, W]` in [-1, 1], a policy's input its last `frames` of them
 //! side by side, oldest first; a vector observation is `C x 1 x 1`, and then the encoder has
 //! no convolutions.
@@ -17,7 +19,7 @@ use burn::nn::conv::Conv2d;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{log_softmax, silu, tanh};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +40,11 @@ pub struct PolicySpec {
     /// Gaussian components of the action distribution (1 for policies saved before).
     #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
     pub components: usize,
+    /// Steps of action the policy commits to at once (an action chunk, as ACT and Diffusion
+    /// Policy predict): its output is that many of the environment's actions, played one
+    /// after the other before it looks again (1 for policies saved before).
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub chunk: usize,
     /// Width of the first convolution (doubled once); 0 for vector observations.
     pub channels: usize,
     pub hidden: usize,
@@ -54,8 +61,25 @@ fn is_one_frame(frames: &usize) -> bool {
 }
 
 impl PolicySpec {
+    /// The width of the policy's output: [`Self::chunk`] of the environment's actions.
     pub fn action_dim(&self) -> usize {
+        self.step_dim() * self.chunk()
+    }
+
+    /// The width of one of the environment's actions.
+    pub fn step_dim(&self) -> usize {
         self.action_low.len()
+    }
+
+    /// Steps per decision (at least one).
+    pub fn chunk(&self) -> usize {
+        self.chunk.max(1)
+    }
+
+    /// The action bounds of the policy's output (the environment's, once per step of a chunk).
+    pub fn bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        let k = self.chunk();
+        (self.action_low.repeat(k), self.action_high.repeat(k))
     }
 
     /// Mixture components (at least one).
@@ -215,8 +239,9 @@ impl GaussianPolicy {
         let flat = h.reshape([b as i32, -1]);
         let z = silu(self.trunk2.forward(silu(self.trunk.forward(flat))));
         let a = spec.action_dim();
-        let low = Tensor::<1>::from_data(TensorData::new(spec.action_low.clone(), [a]), &device);
-        let high = Tensor::<1>::from_data(TensorData::new(spec.action_high.clone(), [a]), &device);
+        let (low, high) = spec.bounds();
+        let low = Tensor::<1>::from_data(TensorData::new(low, [a]), &device);
+        let high = Tensor::<1>::from_data(TensorData::new(high, [a]), &device);
         let mid = (low.clone() + high.clone()) / 2.0;
         let half = (high - low) / 2.0;
         let head = self.mean.forward(z.clone());
@@ -474,15 +499,22 @@ impl Policy for NeuralPolicy {
         self.name.clone()
     }
 
+    /// A policy with chunks of `k` steps decides at steps `0, k, 2k, ...` and plays the
+    /// chunk out: at step `t` it recomputes the chunk from the frames it saw at the step it
+    /// decided (`t - t % k`, which the history holds) and plays its element `t % k`. Sampled
+    /// chunks draw their noise from the episode and that step, so every step of a chunk plays
+    /// the same draw.
     fn act(&self, obs: &Observation, ctx: &ActContext<'_>, rng: &mut Pcg64) -> Vec<f32> {
+        let t = ctx.history.len();
+        let k = self.spec.chunk();
+        let decided = t - t % k;
         let mut x = Vec::with_capacity(self.spec.obs_len());
-        let seen = ctx.history.len();
-        let frame = |t: usize| {
+        let frame = |i: usize| {
             ctx.history
-                .get(t)
+                .get(i)
                 .map_or(obs.image.as_slice(), |f| f.as_slice())
         };
-        self.spec.push_input(seen, frame, &mut x);
+        self.spec.push_input(decided, frame, &mut x);
         let out = {
             let model = self
                 .model
@@ -490,13 +522,21 @@ impl Policy for NeuralPolicy {
                 .unwrap_or_else(|poisoned| poisoned.into_inner());
             model.act_batch(&self.spec, &x, &self.device)
         };
-        if self.deterministic {
+        let chunk = if self.deterministic {
             out.mean
-        } else {
+        } else if k == 1 {
             sample(&out, rng).0
-        }
+        } else {
+            let seed = crate::seed::mix(ctx.episode, CHUNK_NOISE, decided as u64);
+            sample(&out, &mut Pcg64::seed_from_u64(seed)).0
+        };
+        let (a, j) = (self.spec.step_dim(), t - decided);
+        chunk[j * a..(j + 1) * a].to_vec()
     }
 }
+
+/// The tag of a sampled chunk's noise stream.
+const CHUNK_NOISE: u64 = 0x6368_756e_6b00_0000;
 
 /// Loads any policy artifact: a learned one (`"type": "gaussian"`) or a scripted one. The
 /// simulator knows only the scripted kinds; this is where learned ones join them.
@@ -555,6 +595,7 @@ mod tests {
             obs_shape: [3, 8, 8],
             frames,
             components: 1,
+            chunk: 1,
             channels: 4,
             hidden: 8,
             action_low: vec![-1.0; 2],
@@ -599,11 +640,77 @@ mod tests {
         assert_eq!(act(2, &[]), act(2, &[frame(9), frame(200)]));
     }
 
+    #[test]
+    fn a_policy_with_chunks_plays_the_chunk_it_decided_at_its_last_decision() {
+        let device = crate::model::default_device();
+        let frame = |v: u8| vec![v; 8 * 8 * 3];
+        let s = PolicySpec {
+            chunk: 3,
+            ..spec(1)
+        };
+        assert_eq!((s.action_dim(), s.step_dim()), (6, 2));
+        let model = GaussianPolicy::new(&s, &device);
+        let input = |v: u8| {
+            let (image, mut x) = (frame(v), Vec::new());
+            s.push_input(0, |_| image.as_slice(), &mut x);
+            x
+        };
+        // What the network says at the frames of steps 0 and 3, where it decides.
+        let at_0 = model.act_batch(&s, &input(10), &device);
+        let at_3 = model.act_batch(&s, &input(240), &device);
+        let file = PolicyFile {
+            kind: POLICY_TYPE.into(),
+            name: "p".into(),
+            spec: s.clone(),
+            budget: Budget::default(),
+        };
+        let expert = Vec::new;
+        let act = |policy: &NeuralPolicy, history: &[Vec<u8>], now: u8, episode: u64| {
+            let ctx = ActContext {
+                expert: &expert,
+                low: &[-1.0, -1.0],
+                high: &[1.0, 1.0],
+                episode,
+                history,
+            };
+            let obs = Observation {
+                image: frame(now),
+                state: vec![],
+            };
+            policy.act(&obs, &ctx, &mut rand::SeedableRng::seed_from_u64(episode))
+        };
+        let mean = NeuralPolicy::new(file.clone(), model.clone(), device.clone(), true);
+        let seen = [frame(10), frame(60), frame(90), frame(240), frame(250)];
+        // Steps 0-2 play the chunk decided at step 0, whatever they see since; step 3 decides
+        // again from its own frame.
+        for t in 0..5 {
+            let (chunk, decided) = if t < 3 { (&at_0, 0) } else { (&at_3, 3) };
+            let j = t - decided;
+            assert_eq!(
+                act(&mean, &seen[..t], [10, 60, 90, 240, 250][t], 0),
+                chunk.mean[j * 2..(j + 1) * 2].to_vec(),
+                "step {t}"
+            );
+        }
+        // A sampled chunk is one draw too: the steps after a decision replay it exactly, and
+        // another episode draws another.
+        let sampled = NeuralPolicy::new(file, model, device.clone(), false);
+        let (first, second) = (
+            act(&sampled, &seen[..0], 10, 5),
+            act(&sampled, &seen[..1], 60, 5),
+        );
+        let again = act(&sampled, &seen[..1], 60, 5);
+        assert_eq!(second, again);
+        assert_ne!(first, second);
+        assert_ne!(act(&sampled, &seen[..1], 60, 6), second);
+    }
+
     fn vector_spec(components: usize) -> PolicySpec {
         PolicySpec {
             obs_shape: [1, 1, 1],
             frames: 1,
             components,
+            chunk: 1,
             channels: 0,
             hidden: 16,
             action_low: vec![-1.0; 2],

@@ -6,8 +6,9 @@
 //! behaviour policy's log-probability of that action as PPO's old one, so the clipped ratio
 //! is an importance ratio (exact where the sampled action was inside the bounds: the
 //! simulator records the clipped one) and the steps fade out of the update as the policy
-//! leaves the one that recorded them. Values are the learner's at each iteration, so advantages follow
-//! its critic.
+//! leaves the one that recorded them. Values are the learner's at each iteration, so
+//! advantages follow its critic. A policy with chunks learns from one step per chunk: the
+//! frame it decided at, the chunk's recorded actions and their rewards summed.
 
 use burn::prelude::*;
 
@@ -52,11 +53,11 @@ impl Recorded {
         device: &Device,
     ) -> Result<Recorded, RlError> {
         let obs_len = spec.obs_len();
-        let a = spec.action_dim();
+        let (chunk, a, width) = (spec.chunk(), spec.step_dim(), spec.action_dim());
         let n = episodes.len();
         let horizon = episodes
             .iter()
-            .map(|e| e.transitions().count())
+            .map(|e| e.transitions().count().div_ceil(chunk))
             .max()
             .unwrap_or(0);
         if n == 0 || horizon == 0 {
@@ -66,9 +67,9 @@ impl Recorded {
             n,
             horizon,
             obs_len,
-            action_dim: a,
+            action_dim: width,
             obs: vec![0.0; horizon * n * obs_len],
-            actions: vec![0.0; horizon * n * a],
+            actions: vec![0.0; horizon * n * width],
             behaviour_log_probs: vec![0.0; horizon * n],
             rewards: vec![0.0; horizon * n],
             alive: vec![false; horizon * n],
@@ -86,43 +87,58 @@ impl Recorded {
             };
             let image = |t: usize| e.frames.get(t).unwrap_or(last).image.as_slice();
             spec.push_input(steps.len(), image, &mut r.last_obs);
-            for (t, f) in steps.iter().enumerate() {
-                let idx = t * n + i;
-                let mut frame = Vec::with_capacity(obs_len);
-                spec.push_input(t, image, &mut frame);
-                r.obs[idx * obs_len..(idx + 1) * obs_len].copy_from_slice(&frame);
-                if f.action.len() != a {
-                    return Err(RlError::ActionWidth {
-                        episode: e.index,
-                        found: f.action.len(),
-                        expected: a,
-                    });
-                }
-                r.actions[idx * a..(idx + 1) * a].copy_from_slice(&f.action);
-                let next_state = &e.frames.get(t + 1).unwrap_or(last).state;
-                let shaped = match (task.progress(&f.state), task.progress(next_state)) {
+            let reward = |t: usize| -> Result<f32, RlError> {
+                let (f, next) = (&steps[t], &e.frames.get(t + 1).unwrap_or(last).state);
+                let shaped = match (task.progress(&f.state), task.progress(next)) {
                     (Some(before), Some(after)) if before.is_finite() && after.is_finite() => {
                         progress * (after - before)
                     }
                     _ if progress == 0.0 => 0.0,
                     _ => return Err(RlError::NoProgress(task.name())),
                 };
-                r.rewards[idx] = f32::from(u8::from(f.success)) + shaped;
-                r.alive[idx] = true;
-                let end = f.success || t + 1 == steps.len();
-                r.done[idx] = end;
-                r.truncated[idx] = end && !f.success;
-                r.success[i] |= f.success;
-                if f.success {
-                    break;
+                Ok(f32::from(u8::from(f.success)) + shaped)
+            };
+            // The steps the world played: to the first success, which ends the episode.
+            let played = steps
+                .iter()
+                .position(|f| f.success)
+                .map_or(steps.len(), |s| s + 1);
+            // One decision per chunk of steps; the last chunk's unplayed steps repeat its
+            // last played action.
+            for (d, t0) in (0..played).step_by(chunk).enumerate() {
+                let idx = d * n + i;
+                let mut frame = Vec::with_capacity(obs_len);
+                spec.push_input(t0, image, &mut frame);
+                r.obs[idx * obs_len..(idx + 1) * obs_len].copy_from_slice(&frame);
+                for j in 0..chunk {
+                    let f = steps[(t0 + j).min(played - 1)];
+                    if f.action.len() != a {
+                        return Err(RlError::ActionWidth {
+                            episode: e.index,
+                            found: f.action.len(),
+                            expected: a,
+                        });
+                    }
+                    let at = idx * width + j * a;
+                    r.actions[at..at + a].copy_from_slice(&f.action);
                 }
+                let end = (t0 + chunk).min(played);
+                for t in t0..end {
+                    r.rewards[idx] += reward(t)?;
+                }
+                r.alive[idx] = true;
+                let ended = end == played;
+                let solved = steps[end - 1].success;
+                r.done[idx] = ended;
+                r.truncated[idx] = ended && !solved;
+                r.success[i] |= solved;
             }
         }
         // The behaviour policy's log-probabilities, in one batch.
         let alive: Vec<usize> = (0..horizon * n).filter(|&k| r.alive[k]).collect();
         let out = behaviour.act_batch(spec, &r.gather_obs(&alive), device);
         for (j, &k) in alive.iter().enumerate() {
-            r.behaviour_log_probs[k] = out.log_prob(j, &r.actions[k * a..(k + 1) * a]);
+            r.behaviour_log_probs[k] = out.log_prob(j, &r.actions[k * width..(k + 1) * width]);
         }
         Ok(r)
     }
@@ -239,6 +255,7 @@ mod tests {
             obs_shape: [3, 8, 8],
             frames: 1,
             components: 1,
+            chunk: 1,
             channels: 4,
             hidden: 8,
             action_low: vec![-1.0; 2],
@@ -276,5 +293,53 @@ mod tests {
         let samples = r.samples(&policy, &spec, (0.99, 0.95), &device);
         assert_eq!(samples.len(), 3 + 4);
         assert!(samples.advantages.iter().all(|a| a.is_finite()));
+    }
+
+    #[test]
+    fn a_policy_with_chunks_learns_from_one_step_per_chunk_of_a_recorded_episode() {
+        let device = crate::model::default_device();
+        let spec = PolicySpec {
+            obs_shape: [3, 8, 8],
+            frames: 1,
+            components: 1,
+            chunk: 2,
+            channels: 4,
+            hidden: 8,
+            action_low: vec![-1.0; 2],
+            action_high: vec![1.0; 2],
+            init_log_std: -0.5,
+        };
+        let policy = GaussianPolicy::new(&spec, &device);
+        // Episode 0 succeeds at its third step: decisions at steps 0 and 2, the second's
+        // chunk cut short by the success. Episode 1 runs out of time after 5 steps: decisions
+        // at 0, 2 and 4.
+        let episodes = [episode(0, 4, Some(2)), episode(1, 5, None)];
+        let r = Recorded::new(&episodes, TaskKind::PushDisc, 5.0, &policy, &spec, &device)
+            .expect("built");
+        assert_eq!(r.horizon, 3);
+        assert_eq!(r.alive, vec![true, true, true, true, false, true]);
+        assert!(r.done[2] && !r.truncated[2] && !r.done[3]);
+        assert!(r.done[5] && r.truncated[5]);
+        // A chunk's reward is its steps' summed; the cut chunk's unplayed step repeats the
+        // last played action.
+        let step = TaskKind::PushDisc
+            .progress(&episodes[0].frames[1].state)
+            .unwrap()
+            - TaskKind::PushDisc
+                .progress(&episodes[0].frames[0].state)
+                .unwrap();
+        assert!(
+            (r.rewards[0] - 2.0 * 5.0 * step).abs() < 1e-5,
+            "{:?}",
+            r.rewards
+        );
+        assert!(
+            (r.rewards[2] - (1.0 + 5.0 * step)).abs() < 1e-5,
+            "{:?}",
+            r.rewards
+        );
+        assert_eq!(r.actions[2 * 4..3 * 4], [0.1, -0.2, 0.1, -0.2]);
+        let samples = r.samples(&policy, &spec, (0.99, 0.95), &device);
+        assert_eq!(samples.len(), 2 + 3);
     }
 }

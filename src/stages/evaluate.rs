@@ -28,7 +28,7 @@ use crate::data::trajectory::table_path;
 use crate::data::trajectory::{DataError, Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
-use crate::rl::env::{VecEnv, push_frames, repeat_frames};
+use crate::rl::env::{VecEnv, repeat_frames, step_chunk};
 use crate::rl::imagined::{ImaginedEnv, Judge, JudgeName, Models, RewardMode, starts};
 use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
@@ -557,16 +557,16 @@ fn imagined_success(
     let len = file.spec.frame_len();
     let mut obs = repeat_frames(&first, file.spec.frames.max(1), len);
     let mut solved = vec![false; p.imagined_episodes];
-    for _ in 0..config.max_steps {
+    let chunk = file.spec.chunk();
+    for _ in 0..(config.max_steps as usize).div_ceil(chunk) {
         let out = model.act_batch(&file.spec, &obs, &base);
-        let step = env.step(&out.mean, &mut rng);
+        let (step, _) = step_chunk(&mut env, &out.mean, chunk, &mut obs, len, &mut rng);
         for (s, hit) in solved.iter_mut().zip(&step.success) {
             *s |= *hit;
         }
         if step.done.iter().all(|d| *d) {
             break;
         }
-        obs = push_frames(&obs, &step.obs, len);
     }
     let share = |n: usize| n as f64 / solved.len().max(1) as f64;
     let size = config.image_size as usize;

@@ -3,9 +3,10 @@
 //! the mixture's means and weights maximise the demonstrations' likelihood at the log-std
 //! `init_log_std` instead (a mixture density network: where the demonstrator goes two ways
 //! from nearly the same frame, a component takes each way, where MSE averages them to a
-//! stop). The log-std stays at `init_log_std`, the exploration RL starts from; the value head
-//! regresses onto the discounted success return of each step (gamma^(steps to success), 0 on
-//! failed episodes), so PPO starts with a critic that already knows what success looks like.
+//! stop). With `chunk` > 1 the policy predicts the next `chunk` actions at once. The log-std
+//! stays at `init_log_std`, the exploration RL starts from; the value head regresses onto the
+//! discounted success return of each step (gamma^(steps to success), 0 on failed episodes),
+//! so PPO starts with a critic that already knows what success looks like.
 //!
 //! Inputs: `data` (a trajectory table). Outputs: `policy/` (`policy.json`, `policy.bpk`),
 //! `curves/` (`bc.parquet`, `training.rrd`).
@@ -64,6 +65,12 @@ pub struct PretrainPolicyParams {
     /// component's mean). Refinement keeps the mixture.
     #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
     pub components: NonZeroUsize,
+    /// Steps of action the policy predicts and plays at once (an action chunk, as ACT and
+    /// Diffusion Policy: 1, a step at a time). The targets are each step's next `chunk`
+    /// demonstrated actions (the last one repeated past the episode's end). Every stage that
+    /// runs the policy plays its chunks out; refinement keeps them.
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub chunk: NonZeroUsize,
 }
 
 fn expert() -> Vec<String> {
@@ -153,6 +160,7 @@ impl Stage for PretrainPolicyStage {
             obs_shape: [3, meta.image_height as usize, s],
             frames: p.frames.get(),
             components: p.components.get(),
+            chunk: p.chunk.get(),
             channels: p.channels,
             hidden: p.hidden.get(),
             action_low: meta.action_low.clone(),
@@ -187,7 +195,10 @@ impl Stage for PretrainPolicyStage {
                 let (e, t, v) = samples[rng.random_range(0..samples.len())];
                 let frames = &demos[e].frames;
                 spec.push_input(t, |k| frames[k].image.as_slice(), &mut obs);
-                act.extend_from_slice(&frames[t].action);
+                let last = demos[e].transitions().count() - 1;
+                for j in 0..spec.chunk() {
+                    act.extend_from_slice(&frames[(t + j).min(last)].action);
+                }
                 val.push(v);
             }
             let b = p.batch_size.get();

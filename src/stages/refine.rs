@@ -715,7 +715,8 @@ impl Stage for RefineStage {
 
         // The audit replays under the same time limit imagination keeps.
         let audit_limit = time_limit(&episodes).map_or(u32::MAX, |t| t as u32);
-        let steps_per_iteration = p.horizon.get() as u64;
+        // One progress step per decision (a policy with chunks decides once per chunk).
+        let steps_per_iteration = p.horizon.get().div_ceil(file.spec.chunk()) as u64;
         ctx.progress()
             .set_total(p.iterations.get() as u64 * steps_per_iteration);
         ctx.progress()
