@@ -2,8 +2,8 @@
 # policy's episodes on 200 validation seeds, acting with its mean as `evaluate` does. Then
 #   cargo run --release -- run examples/failure_modes.yaml
 #   cargo run --release -- status --json | python3 examples/failure_modes.py
-# (and again with `--set bc.params.frames=2` or `--set bc.params.components=3`: every later
-# policy inherits BC's frames and components)
+# (and again with `--set bc.params.frames=2`, `--set bc.params.components=3` or `--set
+# bc.params.chunk=2`: every later policy inherits BC's frames, components and chunk)
 # sorts every failed episode into escaped (the pusher outside the arena at the end), dithering
 # (in the last 20 steps an action component flips sign at least 10 times, at a mean speed
 # command of at least 0.2), stalled (the pusher moved under 0.05 in the last 20 steps) or other,
