@@ -1057,12 +1057,7 @@ fn the_ensembles_disagreement_halts_imagined_rollouts() {
 /// wins) and evaluated, with each artifact's spec naming the latent network.
 #[test]
 fn a_latent_world_model_runs_the_smoke_flywheel() {
-    let p = Project::new();
-    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
-    p.ok(&[
-        "run",
-        pipeline.to_str().unwrap(),
-        "--set",
+    let p = smoke_with(&[
         "world_model.params.latent={channels: 8, latent_channels: 4, hidden: 16, blocks: 1, unroll: 2}",
     ]);
     for stage in ["world_model", "finetune@1"] {
@@ -1088,22 +1083,27 @@ fn a_latent_world_model_runs_the_smoke_flywheel() {
     );
 }
 
+/// `pipelines/smoke.yaml` run in a new project with each of `sets` as a `--set`.
+fn smoke_with(sets: &[&str]) -> Project {
+    let p = Project::new();
+    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
+    let mut args = vec!["run", pipeline.to_str().unwrap()];
+    for set in sets {
+        args.extend(["--set", set]);
+    }
+    p.ok(&args);
+    p
+}
+
 /// The smoke flywheel with a policy that plays chunks of three actions: cloned, refined in
 /// imagination (with its fold's real episodes in round 2's update) and in the simulator,
 /// folded, trained online, planned with and evaluated for real and in imagination, every
 /// later policy keeping the chunk.
 #[test]
 fn a_policy_with_action_chunks_runs_the_smoke_flywheel() {
-    let p = Project::new();
-    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
-    p.ok(&[
-        "run",
-        pipeline.to_str().unwrap(),
-        "--set",
+    let p = smoke_with(&[
         "bc.params.chunk=3",
-        "--set",
         "refine.params.real_rollouts=true",
-        "--set",
         "refine.params.judge=pixels",
     ]);
     for stage in ["bc", "refine@1", "refine@2", "oracle", "online"] {
@@ -1122,20 +1122,17 @@ fn a_policy_with_action_chunks_runs_the_smoke_flywheel() {
     for policy in ["bc", "refined_2", "online_ppo"] {
         let rate = &summary["policies"][policy];
         assert!(rate["success_rate"].is_number(), "{policy}: {summary}");
-        assert!(rate["imagined_success_rate"].is_number(), "{policy}: {summary}");
+        assert!(
+            rate["imagined_success_rate"].is_number(),
+            "{policy}: {summary}"
+        );
     }
 }
 
 #[test]
 fn real_rollouts_join_refinement_once_the_data_holds_the_policys_own_episodes() {
-    let p = Project::new();
-    let pipeline = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/smoke.yaml");
-    p.ok(&[
-        "run",
-        pipeline.to_str().unwrap(),
-        "--set",
+    let p = smoke_with(&[
         "refine.params.real_rollouts=true",
-        "--set",
         "refine.params.judge=pixels",
     ]);
     let log = |stage: &str| std::fs::read_to_string(p.status_path(stage, "log")).unwrap();

@@ -248,20 +248,30 @@ mod tests {
         }
     }
 
-    #[test]
-    fn recorded_episodes_end_as_the_world_ended_them_and_score_as_it_scores() {
-        let device = crate::model::default_device();
-        let spec = PolicySpec {
+    fn spec(chunk: usize) -> PolicySpec {
+        PolicySpec {
             obs_shape: [3, 8, 8],
             frames: 1,
             components: 1,
-            chunk: 1,
+            chunk,
             channels: 4,
             hidden: 8,
             action_low: vec![-1.0; 2],
             action_high: vec![1.0; 2],
             init_log_std: -0.5,
-        };
+        }
+    }
+
+    /// The change of push_disc's progress potential over an episode's first step.
+    fn first_step_shaping(e: &Episode) -> f32 {
+        let potential = |t: usize| TaskKind::PushDisc.progress(&e.frames[t].state).unwrap();
+        potential(1) - potential(0)
+    }
+
+    #[test]
+    fn recorded_episodes_end_as_the_world_ended_them_and_score_as_it_scores() {
+        let device = crate::model::default_device();
+        let spec = spec(1);
         let policy = GaussianPolicy::new(&spec, &device);
         // Episode 0 succeeds at step 2 (its later rows are not learned from); episode 1 runs
         // out of time after 4 steps.
@@ -277,12 +287,7 @@ mod tests {
         assert!(r.done[3 * 2 + 1] && r.truncated[3 * 2 + 1]);
         assert!(!r.done[2 + 1]);
         // Every step's shaping is the potential's change; the success step adds 1.
-        let step = TaskKind::PushDisc
-            .progress(&episodes[0].frames[1].state)
-            .unwrap()
-            - TaskKind::PushDisc
-                .progress(&episodes[0].frames[0].state)
-                .unwrap();
+        let step = first_step_shaping(&episodes[0]);
         assert!(step > 0.0);
         assert!((r.rewards[0] - 5.0 * step).abs() < 1e-5, "{:?}", r.rewards);
         assert!((r.rewards[2 * 2] - (1.0 + 5.0 * step)).abs() < 1e-5);
@@ -298,17 +303,7 @@ mod tests {
     #[test]
     fn a_policy_with_chunks_learns_from_one_step_per_chunk_of_a_recorded_episode() {
         let device = crate::model::default_device();
-        let spec = PolicySpec {
-            obs_shape: [3, 8, 8],
-            frames: 1,
-            components: 1,
-            chunk: 2,
-            channels: 4,
-            hidden: 8,
-            action_low: vec![-1.0; 2],
-            action_high: vec![1.0; 2],
-            init_log_std: -0.5,
-        };
+        let spec = spec(2);
         let policy = GaussianPolicy::new(&spec, &device);
         // Episode 0 succeeds at its third step: decisions at steps 0 and 2, the second's
         // chunk cut short by the success. Episode 1 runs out of time after 5 steps: decisions
@@ -322,12 +317,7 @@ mod tests {
         assert!(r.done[5] && r.truncated[5]);
         // A chunk's reward is its steps' summed; the cut chunk's unplayed step repeats the
         // last played action.
-        let step = TaskKind::PushDisc
-            .progress(&episodes[0].frames[1].state)
-            .unwrap()
-            - TaskKind::PushDisc
-                .progress(&episodes[0].frames[0].state)
-                .unwrap();
+        let step = first_step_shaping(&episodes[0]);
         assert!(
             (r.rewards[0] - 2.0 * 5.0 * step).abs() < 1e-5,
             "{:?}",
