@@ -148,17 +148,17 @@ pub fn collect(
         }
         let out = policy.act_batch(spec, &obs, device);
         let (actions, log_probs) = sample(&out, rng);
-        let mut next = obs.clone();
-        let (step, steps) = step_chunk(env, &actions, spec.chunk(), &mut next, frame_len, rng);
+        r.obs.extend_from_slice(&obs);
+        // From here `obs` is the input after the step.
+        let (step, steps) = step_chunk(env, &actions, spec.chunk(), &mut obs, frame_len, rng);
         let cut: Vec<bool> = (0..n)
             .map(|i| running[i] && step.done[i] && step.truncated[i])
             .collect();
         let cut_values = if cut.iter().any(|c| *c) {
-            policy.act_batch(spec, &next, device).value
+            policy.act_batch(spec, &obs, device).value
         } else {
             vec![0.0; n]
         };
-        r.obs.extend_from_slice(&obs);
         r.actions.extend_from_slice(&actions);
         r.log_probs.extend_from_slice(&log_probs);
         r.values.extend_from_slice(&out.value);
@@ -178,7 +178,6 @@ pub fn collect(
                 *run = !step.done[i];
             }
         }
-        obs = next;
         on_step();
     }
     if running.iter().any(|x| *x) {
