@@ -1,10 +1,11 @@
-# The bound on every judge of imagined frames: pipelines/push.yaml's three rounds with each
+# A control for the judge of imagined frames: pipelines/push.yaml's three rounds with each
 # imagined frame judged by the task's own rules read from its colours (`judge: pixels`, a
 # control no policy can fool: it reads the block and the goal where the world model drew
 # them) instead of by the state the reward models read. Any learned judge of frames (the state
 # head, a classifier, DIAMOND's reward/termination head over frame, action and next frame)
-# can at best agree with what the frames show; what this control cannot reach, the world
-# model stops (docs/results/judge_bound.md). Validation split; the base stages are push.yaml's.
+# can at best agree with what the frames show, unless it has learned not to believe what the
+# world model draws wrong (at today's protocol push.yaml's judge beats it on seed 1:
+# docs/results/judge_bound.md). Validation split; the base stages are push.yaml's.
 # Beside the rounds, one round with the oracle's best protocol (KL 0, 120 iterations).
 #
 #   cargo run --release -- run examples/judge_bound.yaml    (and --set seed=2)
