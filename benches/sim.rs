@@ -9,7 +9,7 @@ use std::time::Instant;
 use flywheel::data::trajectory::{ImageEncoding, TrajectoryReader, TrajectoryWriter};
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::{EpisodeJob, run_episodes};
-use flywheel::sim::{Env, EnvConfig, TaskKind};
+use flywheel::sim::{Env, EnvConfig, TaskKind, World};
 use flywheel::stages::artifacts::dataset_meta;
 use rayon::prelude::*;
 
@@ -84,7 +84,11 @@ fn main() {
     for encoding in [ImageEncoding::Raw, ImageEncoding::Png] {
         let path = dir.path().join(format!("{encoding:?}.parquet"));
         let start = Instant::now();
-        let mut w = TrajectoryWriter::create(&path, dataset_meta(cfg, encoding)).expect("writer");
+        let mut w = TrajectoryWriter::create(
+            &path,
+            dataset_meta(&World::Builtin(cfg), encoding).expect("meta"),
+        )
+        .expect("writer");
         for e in &episodes {
             w.write(e.clone()).expect("write");
         }

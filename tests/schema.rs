@@ -31,7 +31,13 @@ fn every_shipped_pipeline_and_example_loads() {
         for entry in std::fs::read_dir(root.join(dir)).unwrap() {
             let path = entry.unwrap().path();
             if path.extension().is_some_and(|e| e == "yaml") {
-                if let Err(e) = flywheel::pipeline::Pipeline::load(&path, &[], &registry) {
+                let text = std::fs::read_to_string(&path).unwrap();
+                let gym = text.lines().any(|l| l.trim_start().starts_with("gym: "));
+                if gym || text.contains("{gym: ") {
+                    // A Gymnasium task loads by asking its worker: the binary, with the test
+                    // environment's Python, plans it.
+                    plans_with_the_test_python(root, &path);
+                } else if let Err(e) = flywheel::pipeline::Pipeline::load(&path, &[], &registry) {
                     panic!("{e}");
                 }
                 count += 1;
@@ -39,6 +45,25 @@ fn every_shipped_pipeline_and_example_loads() {
         }
     }
     assert!(count >= 4, "{count} pipelines");
+}
+
+fn plans_with_the_test_python(root: &Path, path: &Path) {
+    let store = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_flywheel"))
+        .arg("plan")
+        .arg(path)
+        .arg("--store")
+        .arg(store.path())
+        .current_dir(root)
+        .env("FLYWHEEL_PYTHON", support::venv().join("bin/python3"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}: {}",
+        path.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// Every committed pipeline validates against the committed schema in an independent validator

@@ -8,7 +8,7 @@ use flywheel::data::trajectory::{
 };
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::{EpisodeJob, run_episode, run_episodes};
-use flywheel::sim::{Env, EnvConfig, Split, TaskKind, episode_seed};
+use flywheel::sim::{Env, EnvConfig, Split, TaskKind, World, episode_seed};
 use flywheel::stages::artifacts::dataset_meta;
 
 fn config(task: TaskKind, size: u32) -> EnvConfig {
@@ -190,7 +190,7 @@ fn a_trajectory_table_round_trips_in_both_image_encodings() {
         .collect();
     for encoding in [ImageEncoding::Raw, ImageEncoding::Png] {
         let path = dir.path().join(format!("{encoding:?}.parquet"));
-        let meta = dataset_meta(cfg, encoding);
+        let meta = dataset_meta(&World::Builtin(cfg), encoding).expect("meta");
         let mut w = TrajectoryWriter::create(&path, meta.clone()).unwrap();
         for e in &episodes {
             w.write(e.clone()).unwrap();
@@ -214,7 +214,11 @@ fn a_bad_episode_is_refused_and_leaves_no_file() {
         ..config(TaskKind::Reach, 32)
     };
     let path = dir.path().join("t.parquet");
-    let mut w = TrajectoryWriter::create(&path, dataset_meta(cfg, ImageEncoding::Raw)).unwrap();
+    let mut w = TrajectoryWriter::create(
+        &path,
+        dataset_meta(&World::Builtin(cfg), ImageEncoding::Raw).expect("meta"),
+    )
+    .unwrap();
     let mut e = run_episode(cfg, &Scripted::Expert, 1, 0);
     e.frames[2].state.pop();
     let err = w.write(e).unwrap_err().to_string();
@@ -240,7 +244,11 @@ fn pyarrow_reads_the_documented_columns() {
     };
     for encoding in [ImageEncoding::Raw, ImageEncoding::Png] {
         let path = dir.path().join("t.parquet");
-        let mut w = TrajectoryWriter::create(&path, dataset_meta(cfg, encoding)).unwrap();
+        let mut w = TrajectoryWriter::create(
+            &path,
+            dataset_meta(&World::Builtin(cfg), encoding).expect("meta"),
+        )
+        .unwrap();
         let mut rows = 0;
         for i in 0..3 {
             let e = run_episode(cfg, &Scripted::Random, i, i as i64);
@@ -282,7 +290,11 @@ fn gym_pusht_replays_our_expert_episodes_as_they_went_here() {
         .collect();
     let episodes = run_episodes(cfg, &jobs, &|| {});
     let path = dir.path().join("pusht.parquet");
-    let mut w = TrajectoryWriter::create(&path, dataset_meta(cfg, ImageEncoding::Png)).unwrap();
+    let mut w = TrajectoryWriter::create(
+        &path,
+        dataset_meta(&World::Builtin(cfg), ImageEncoding::Png).expect("meta"),
+    )
+    .unwrap();
     for e in episodes {
         w.write(e).unwrap();
     }

@@ -10,7 +10,7 @@ use std::process::Command;
 use flywheel::data::trajectory::ImageEncoding;
 use flywheel::sim::policy::Scripted;
 use flywheel::sim::rollout::run_episode;
-use flywheel::sim::{EnvConfig, TaskKind};
+use flywheel::sim::{EnvConfig, TaskKind, World};
 use flywheel::stages::artifacts::dataset_meta;
 
 fn rerun(args: &[&str], home: &std::path::Path) -> String {
@@ -44,7 +44,7 @@ fn episode_recordings_verify_and_hold_every_frame() {
     flywheel::viz::save_episodes(
         &path,
         "test",
-        &dataset_meta(cfg, ImageEncoding::Png),
+        &dataset_meta(&World::Builtin(cfg), ImageEncoding::Png).expect("meta"),
         &[
             (String::new(), episodes[..2].to_vec()),
             ("policy/bc".to_owned(), episodes[2..].to_vec()),
@@ -56,7 +56,7 @@ fn episode_recordings_verify_and_hold_every_frame() {
     flywheel::viz::save_episodes(
         &imagined,
         "test",
-        &dataset_meta(cfg, ImageEncoding::Png),
+        &dataset_meta(&World::Builtin(cfg), ImageEncoding::Png).expect("meta"),
         &[("iteration/1".to_owned(), episodes[..1].to_vec())],
         flywheel::viz::Camera::Imagined,
     )

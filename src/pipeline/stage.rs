@@ -53,6 +53,14 @@ pub trait Stage: Send + Sync + 'static {
     fn revision(&self, _params: &Self::Params) -> Option<u32> {
         None
     }
+
+    /// What the artifact depends on outside this binary for these parameters (the versions of
+    /// the Python packages that define a Gymnasium task), found when the stage is prepared, so
+    /// `flywheel plan` fails before anything runs when it cannot be found. It joins the
+    /// canonical parameters as `environment`. Default: none.
+    fn environment(&self, _params: &Self::Params) -> Result<Option<serde_json::Value>, String> {
+        Ok(None)
+    }
 }
 
 /// Why a stage run failed.
@@ -149,6 +157,13 @@ impl<S: Stage> StageKind for Erased<S> {
             path: None,
             message,
         })?;
+        let environment = self.0.environment(&typed).map_err(|message| ParamError {
+            path: None,
+            message,
+        })?;
+        if let (Some(environment), serde_json::Value::Object(map)) = (environment, &mut canonical) {
+            map.insert("environment".into(), environment);
+        }
         let stage = Arc::clone(&self.0);
         let typed = Arc::new(typed);
         Ok(Prepared {

@@ -5,6 +5,7 @@
 
 pub mod env;
 pub mod grpo;
+pub mod gym_env;
 pub mod imagined;
 pub mod planner;
 pub mod policy;

@@ -5,6 +5,7 @@
 //! states and rewards, on any thread. Episodes run in parallel with [`rollout::run_episodes`].
 
 pub mod geometry;
+pub mod gym;
 pub mod physics;
 pub mod policy;
 pub mod push;
@@ -250,7 +251,8 @@ pub struct StepOutcome {
 /// Shapes of an environment's data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EnvSpec {
-    pub task: TaskKind,
+    /// The task's name (the trajectory table's `task` column).
+    pub task: String,
     pub image_size: u32,
     pub fps: f32,
     pub max_steps: u32,
@@ -286,7 +288,7 @@ impl Env {
 
     pub fn spec(&self) -> EnvSpec {
         EnvSpec {
-            task: self.config.task,
+            task: self.config.task.name().to_owned(),
             image_size: self.config.image_size,
             fps: self.task.fps(),
             max_steps: self.config.max_steps,
@@ -330,16 +332,7 @@ impl Env {
 
     /// Clips an action into the task's bounds; NaN becomes the middle of the range.
     pub fn clip(&self, action: &[f32]) -> Vec<f32> {
-        (0..self.low.len())
-            .map(|i| {
-                let a = action.get(i).copied().unwrap_or(f32::NAN);
-                if a.is_nan() {
-                    (self.low[i] + self.high[i]) / 2.0
-                } else {
-                    a.clamp(self.low[i], self.high[i])
-                }
-            })
-            .collect()
+        clip(&self.low, &self.high, action)
     }
 
     pub fn expert_action(&self) -> Vec<f32> {
@@ -357,6 +350,185 @@ impl Env {
         Observation {
             image,
             state: self.task.state(),
+        }
+    }
+}
+
+/// Clips an action into `low..=high`; NaN (or a missing number) becomes the middle.
+pub fn clip(low: &[f32], high: &[f32], action: &[f32]) -> Vec<f32> {
+    (0..low.len())
+        .map(|i| {
+            let a = action.get(i).copied().unwrap_or(f32::NAN);
+            if a.is_nan() {
+                (low[i] + high[i]) / 2.0
+            } else {
+                a.clamp(low[i], high[i])
+            }
+        })
+        .collect()
+}
+
+/// A pipeline's task: a built-in one by name (`task: push_disc`), or a Gymnasium environment
+/// (`task: {gym: ..., kwargs: {...}}`).
+#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
+#[serde(untagged)]
+pub enum TaskSpec {
+    Builtin(TaskKind),
+    Gym(gym::GymTask),
+}
+
+impl<'de> Deserialize<'de> for TaskSpec {
+    /// A string is a built-in task, a map a Gymnasium one; errors inside the map keep their
+    /// path (an untagged enum would say only that no variant matched).
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = TaskSpec;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a built-in task's name or a map with `gym:` (a Gymnasium environment)")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<TaskSpec, E> {
+                TaskKind::deserialize(serde::de::value::StrDeserializer::<E>::new(v))
+                    .map(TaskSpec::Builtin)
+            }
+            fn visit_map<M: serde::de::MapAccess<'de>>(self, m: M) -> Result<TaskSpec, M::Error> {
+                gym::GymTask::deserialize(serde::de::value::MapAccessDeserializer::new(m))
+                    .map(TaskSpec::Gym)
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
+impl From<TaskKind> for TaskSpec {
+    fn from(task: TaskKind) -> Self {
+        TaskSpec::Builtin(task)
+    }
+}
+
+impl TaskSpec {
+    /// The built-in task, if it is one.
+    pub fn builtin(&self) -> Option<TaskKind> {
+        match self {
+            TaskSpec::Builtin(task) => Some(*task),
+            TaskSpec::Gym(_) => None,
+        }
+    }
+
+    /// The trajectory table's `task` name.
+    pub fn name(&self) -> String {
+        match self {
+            TaskSpec::Builtin(task) => task.name().to_owned(),
+            TaskSpec::Gym(task) => task.name(),
+        }
+    }
+
+    /// A built-in task's revision ([`TaskKind::revision`]); a Gymnasium task's code is
+    /// versioned by its packages ([`Self::environment`]).
+    pub fn revision(&self) -> Option<u32> {
+        self.builtin().and_then(TaskKind::revision)
+    }
+
+    /// What a Gymnasium task's episodes depend on outside this binary: the versions of the
+    /// Python packages that define it, read from a worker started for it (so `flywheel plan`
+    /// says when the environment cannot be made). `None` for a built-in task.
+    pub fn environment(&self, image_size: u32) -> Result<Option<serde_json::Value>, String> {
+        match self {
+            TaskSpec::Builtin(_) => Ok(None),
+            TaskSpec::Gym(task) => {
+                let spec = gym::probe(task, image_size).map_err(|e| e.to_string())?;
+                Ok(Some(
+                    serde_json::to_value(spec.versions).unwrap_or_default(),
+                ))
+            }
+        }
+    }
+
+    /// The episode length when a pipeline sets none: the built-in task's, 50 for a
+    /// Gymnasium task (World4RL's episodes).
+    pub fn default_max_steps(&self) -> u32 {
+        match self {
+            TaskSpec::Builtin(task) => task.default_max_steps(),
+            TaskSpec::Gym(_) => 50,
+        }
+    }
+
+    /// Where this task's episodes run, with frames of `image_size` and episodes of at most
+    /// `max_steps` (default [`Self::default_max_steps`]).
+    pub fn world(&self, image_size: u32, max_steps: Option<u32>) -> World {
+        let max_steps = max_steps.unwrap_or(self.default_max_steps());
+        match self {
+            TaskSpec::Builtin(task) => World::Builtin(EnvConfig {
+                task: *task,
+                image_size,
+                max_steps,
+            }),
+            TaskSpec::Gym(task) => World::Gym {
+                task: task.clone(),
+                image_size,
+                max_steps,
+            },
+        }
+    }
+}
+
+/// Where episodes run: the built-in simulator, or a Gymnasium environment in Python workers.
+#[derive(Clone, Debug, PartialEq)]
+pub enum World {
+    Builtin(EnvConfig),
+    Gym {
+        task: gym::GymTask,
+        image_size: u32,
+        max_steps: u32,
+    },
+}
+
+impl World {
+    pub fn image_size(&self) -> u32 {
+        match self {
+            World::Builtin(config) => config.image_size,
+            World::Gym { image_size, .. } => *image_size,
+        }
+    }
+
+    pub fn max_steps(&self) -> u32 {
+        match self {
+            World::Builtin(config) => config.max_steps,
+            World::Gym { max_steps, .. } => *max_steps,
+        }
+    }
+
+    /// The built-in simulator's configuration, if the episodes run there.
+    pub fn builtin(&self) -> Option<EnvConfig> {
+        match self {
+            World::Builtin(config) => Some(*config),
+            World::Gym { .. } => None,
+        }
+    }
+
+    /// The shapes of the environment's data (a Gymnasium task's from its [`gym::probe`]).
+    pub fn spec(&self) -> Result<EnvSpec, gym::GymError> {
+        match self {
+            World::Builtin(config) => Ok(Env::new(*config).spec()),
+            World::Gym {
+                task,
+                image_size,
+                max_steps,
+            } => {
+                let spec = gym::probe(task, *image_size)?;
+                Ok(EnvSpec {
+                    task: task.name(),
+                    image_size: *image_size,
+                    fps: spec.fps,
+                    max_steps: *max_steps,
+                    state_names: (0..spec.state_dim).map(|i| format!("obs_{i}")).collect(),
+                    action_names: (0..spec.action_low.len())
+                        .map(|i| format!("action_{i}"))
+                        .collect(),
+                    action_low: spec.action_low,
+                    action_high: spec.action_high,
+                })
+            }
         }
     }
 }

@@ -6,8 +6,12 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use super::gym::{GymEnv, GymError};
 use super::policy::{ActContext, Policy};
-use super::{Env, EnvConfig, EnvSpec, Observation};
+use super::{Env, EnvConfig, EnvSpec, Observation, World, clip};
 use crate::data::trajectory::{Episode, Frame};
 
 /// One episode to run.
@@ -110,4 +114,127 @@ pub fn run_episodes(
             episode
         })
         .collect()
+}
+
+/// [`run_episodes`] wherever `world`'s episodes run: the built-in simulator in parallel with
+/// rayon, or a Gymnasium environment in as many workers as rayon has threads (at most one per
+/// episode), each taking the next job when it finishes one; the result keeps the order of
+/// `jobs` and does not depend on which worker ran which episode. `mark` is an environment
+/// variable the workers carry (the stage's writer token).
+pub fn run_world_episodes(
+    world: &World,
+    jobs: &[EpisodeJob<'_>],
+    on_done: &(dyn Fn() + Sync),
+    mark: Option<(&str, &str)>,
+) -> Result<Vec<Episode>, GymError> {
+    let (task, image_size, max_steps) = match world {
+        World::Builtin(config) => return Ok(run_episodes(*config, jobs, on_done)),
+        World::Gym {
+            task,
+            image_size,
+            max_steps,
+        } => (task, *image_size, *max_steps),
+    };
+    let workers = rayon::current_num_threads().min(jobs.len()).max(1);
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let done: Mutex<Vec<Option<Episode>>> = Mutex::new(vec![None; jobs.len()]);
+    let failures: Vec<GymError> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                s.spawn(|| -> Result<(), GymError> {
+                    let mut env = GymEnv::start(task, image_size, mark)?;
+                    while !stop.load(Ordering::Relaxed) {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(job) = jobs.get(i) else { break };
+                        let episode = run_gym_episode(&mut env, &task.name(), max_steps, job)
+                            .inspect_err(|_| stop.store(true, Ordering::Relaxed))?;
+                        if let Ok(mut done) = done.lock() {
+                            done[i] = Some(episode);
+                        }
+                        on_done();
+                    }
+                    Ok(())
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .filter_map(|h| match h.join() {
+                Ok(result) => result.err(),
+                Err(panic) => std::panic::resume_unwind(panic),
+            })
+            .collect()
+    });
+    if let Some(first) = failures.into_iter().next() {
+        return Err(first);
+    }
+    let done = done.into_inner().unwrap_or_else(|e| e.into_inner());
+    Ok(done.into_iter().flatten().collect())
+}
+
+/// One episode of `job` in a Gymnasium worker, to success, the environment's end or
+/// `max_steps`, in the table's layout (transitions, then a terminal row).
+fn run_gym_episode(
+    env: &mut GymEnv,
+    task: &str,
+    max_steps: u32,
+    job: &EpisodeJob<'_>,
+) -> Result<Episode, GymError> {
+    let spec = env.spec().clone();
+    let (low, high) = (&spec.action_low, &spec.action_high);
+    let mut rng = Pcg64::seed_from_u64(job.seed ^ 0xD1CE_5EED_0000_0001);
+    let mut obs = env.reset(job.seed)?;
+    let mut history: Vec<Vec<u8>> = Vec::new();
+    let mut frames = Vec::with_capacity(max_steps as usize + 1);
+    let mut success_seen = false;
+    let mut steps = 0;
+    loop {
+        let expert = obs.expert.clone();
+        let expert = move || expert.clone();
+        let ctx = ActContext {
+            expert: &expert,
+            low,
+            high,
+            episode: job.seed,
+            history: &history,
+        };
+        let action = clip(low, high, &job.policy.act(&obs.observation, &ctx, &mut rng));
+        history.push(obs.observation.image.clone());
+        let out = env.step(&action)?;
+        steps += 1;
+        success_seen |= out.success;
+        let done = out.success || out.terminated || out.truncated || steps >= max_steps;
+        frames.push(Frame {
+            image: obs.observation.image,
+            state: obs.observation.state,
+            action,
+            reward: out.reward,
+            done,
+            success: out.success,
+            terminal: false,
+        });
+        obs = out;
+        if done {
+            break;
+        }
+    }
+    frames.push(Frame {
+        image: obs.observation.image,
+        state: obs.observation.state,
+        action: vec![0.0; low.len()],
+        reward: 0.0,
+        done: true,
+        success: obs.success,
+        terminal: true,
+    });
+    Ok(Episode {
+        index: job.index,
+        task: task.to_owned(),
+        policy: job.policy.name(),
+        seed: job.seed,
+        fps: spec.fps,
+        success: success_seen,
+        frames,
+    })
 }

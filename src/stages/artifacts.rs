@@ -7,24 +7,27 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::trajectory::{DatasetMeta, Episode, ImageEncoding, TrajectoryWriter};
 use crate::pipeline::{StageContext, StageError};
-use crate::sim::{Env, EnvConfig};
+use crate::sim::World;
 use crate::viz;
 
 /// The dataset description of an environment.
-pub fn dataset_meta(config: EnvConfig, encoding: ImageEncoding) -> DatasetMeta {
-    let spec = Env::new(config).spec();
-    DatasetMeta {
+pub fn dataset_meta(
+    world: &World,
+    encoding: ImageEncoding,
+) -> Result<DatasetMeta, crate::sim::gym::GymError> {
+    let spec = world.spec()?;
+    Ok(DatasetMeta {
         version: 1,
-        image_height: config.image_size,
-        image_width: config.image_size,
+        image_height: world.image_size(),
+        image_width: world.image_size(),
         image_encoding: encoding,
         fps: spec.fps,
         state_names: spec.state_names,
         action_names: spec.action_names,
         action_low: spec.action_low,
         action_high: spec.action_high,
-        tasks: vec![config.task.name().to_owned()],
-    }
+        tasks: vec![spec.task],
+    })
 }
 
 /// Writes `data/trajectories.parquet` and `preview/episodes.rrd` (of `preview`), logging

@@ -13,8 +13,8 @@ use super::artifacts::{dataset_meta, write_dataset};
 use crate::data::trajectory::ImageEncoding;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::sim::policy::{Policy, Scripted};
-use crate::sim::rollout::{EpisodeJob, run_episodes};
-use crate::sim::{EnvConfig, Split, TaskKind, episode_seed};
+use crate::sim::rollout::{EpisodeJob, run_world_episodes};
+use crate::sim::{Split, TaskSpec, World, episode_seed};
 
 /// A group of episodes of one scripted behaviour.
 #[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
@@ -53,11 +53,13 @@ impl Behaviour {
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CollectParams {
-    pub task: TaskKind,
+    /// A built-in task (`push_disc`) or a Gymnasium environment (`{gym: ID, kwargs: {...},
+    /// expert: module:Class, ...}`).
+    pub task: TaskSpec,
     /// Frame size in pixels (square).
     #[serde(default = "default_image_size")]
     pub image_size: u32,
-    /// Episode length limit (default: 50 for reach/push, 300 for pusht).
+    /// Episode length limit (default: 50 for reach/push and Gymnasium tasks, 300 for pusht).
     #[serde(default)]
     pub max_steps: Option<u32>,
     /// Scripted episodes, e.g. `[{policy: expert, episodes: 50}, {policy: noisy, std: 0.3,
@@ -99,12 +101,8 @@ fn default_preview() -> usize {
 }
 
 impl CollectParams {
-    pub fn env_config(&self) -> EnvConfig {
-        EnvConfig {
-            task: self.task,
-            image_size: self.image_size,
-            max_steps: self.max_steps.unwrap_or(self.task.default_max_steps()),
-        }
+    pub fn world(&self) -> World {
+        self.task.world(self.image_size, self.max_steps)
     }
 }
 
@@ -121,6 +119,11 @@ impl Stage for CollectStage {
         p.task.revision()
     }
 
+    /// A Gymnasium task's packages and their versions.
+    fn environment(&self, p: &CollectParams) -> Result<Option<serde_json::Value>, String> {
+        p.task.environment(p.image_size)
+    }
+
     fn ports(&self, p: &CollectParams) -> Result<Ports, String> {
         if !(8..=256).contains(&p.image_size) {
             return Err(format!("image_size {} is outside 8..=256", p.image_size));
@@ -133,6 +136,19 @@ impl Stage for CollectStage {
             + u64::from(p.policy_episodes);
         if total == 0 {
             return Err("no episodes: give `behaviours` or `policy_episodes`".into());
+        }
+        if let TaskSpec::Gym(task) = &p.task {
+            let scripted = p
+                .behaviours
+                .iter()
+                .any(|b| !matches!(b, Behaviour::Random { .. }));
+            if scripted && task.expert.is_none() {
+                return Err(format!(
+                    "behaviours other than `random` need the task's scripted expert: \
+                     give `task.expert: module:Class` for `{}`",
+                    task.gym
+                ));
+            }
         }
         for b in &p.behaviours {
             let (name, std) = match b {
@@ -157,7 +173,7 @@ impl Stage for CollectStage {
     }
 
     fn run(&self, p: &CollectParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
-        let config = p.env_config();
+        let world = p.world();
         let mut policies: Vec<(Box<dyn Policy>, u32)> = p
             .behaviours
             .iter()
@@ -187,8 +203,9 @@ impl Stage for CollectStage {
         }
         ctx.progress().set_total(jobs.len() as u64);
         let progress = ctx.progress();
-        let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
-        let meta = dataset_meta(config, p.image_encoding);
+        let mark = (crate::store::WRITER_ENV, ctx.writer_token());
+        let episodes = run_world_episodes(&world, &jobs, &|| progress.inc(1), Some(mark))?;
+        let meta = dataset_meta(&world, p.image_encoding)?;
         let preview = episodes.iter().take(p.preview_episodes).cloned().collect();
         write_dataset(ctx, &meta, episodes, preview)
     }

@@ -33,8 +33,8 @@ use crate::rl::imagined::{ImaginedEnv, Judge, JudgeName, Models, RewardMode, sta
 use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
 use crate::rl::stats::{Z95, wilson};
-use crate::sim::rollout::{EpisodeJob, run_episodes};
-use crate::sim::{EnvConfig, Split, TaskKind, episode_seed};
+use crate::sim::rollout::{EpisodeJob, run_world_episodes};
+use crate::sim::{Split, TaskKind, TaskSpec, World, episode_seed};
 use crate::viz::report::Chart;
 
 const RESERVED: [&str; 3] = ["world_model", "reward", "starts"];
@@ -42,7 +42,9 @@ const RESERVED: [&str; 3] = ["world_model", "reward", "starts"];
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EvaluateParams {
-    pub task: TaskKind,
+    /// A built-in task or a Gymnasium environment (as `collect`'s `task`): success is the
+    /// environment's own.
+    pub task: TaskSpec,
     #[serde(default = "image_size")]
     pub image_size: u32,
     #[serde(default)]
@@ -193,6 +195,11 @@ impl Stage for EvaluateStage {
         p.task.revision()
     }
 
+    /// A Gymnasium task's packages and their versions.
+    fn environment(&self, p: &EvaluateParams) -> Result<Option<serde_json::Value>, String> {
+        p.task.environment(p.image_size)
+    }
+
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
         if p.split == Split::Train {
             return Err(
@@ -232,20 +239,16 @@ impl Stage for EvaluateStage {
                 "the imagination check needs all of {RESERVED:?}; only {wired:?} are wired"
             )));
         }
-        let config = EnvConfig {
-            task: p.task,
-            image_size: p.image_size,
-            max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
-        };
+        let world = p.task.world(p.image_size, p.max_steps);
         let meta =
-            super::artifacts::dataset_meta(config, crate::data::trajectory::ImageEncoding::Png);
+            super::artifacts::dataset_meta(&world, crate::data::trajectory::ImageEncoding::Png)?;
         let frozen = if wired.is_empty() {
             None
         } else {
             Some(Frozen::load(ctx, p, &crate::model::default_device())?)
         };
         let mut summary = Summary {
-            task: p.task.name().into(),
+            task: p.task.name(),
             seed_split: p.split.name().into(),
             policies: BTreeMap::new(),
         };
@@ -257,7 +260,7 @@ impl Stage for EvaluateStage {
         ctx.progress()
             .set_total(u64::from(p.episodes.get()) * names.len() as u64 + u64::from(planned));
         for name in &names {
-            let (line, episodes) = evaluate_policy(ctx, p, config, frozen.as_ref(), name)?;
+            let (line, episodes) = evaluate_policy(ctx, p, &world, frozen.as_ref(), name)?;
             summary.policies.insert(name.clone(), line);
             preview.push((
                 format!("policy/{name}"),
@@ -272,7 +275,7 @@ impl Stage for EvaluateStage {
             };
             let name = format!("planner({})", plan.policy);
             let started = std::time::Instant::now();
-            let episodes = run_planner(ctx, p, frozen, plan, config, &name)?;
+            let episodes = run_planner(ctx, p, frozen, plan, &world, &name)?;
             log_cost(ctx, &name, started, &episodes);
             let mut line = summarize(&episodes, None, name.clone());
             line.real_episodes = real_episodes(ctx.input(&plan.policy)?)?;
@@ -293,7 +296,7 @@ impl Stage for EvaluateStage {
 fn evaluate_policy(
     ctx: &StageContext<'_>,
     p: &EvaluateParams,
-    config: EnvConfig,
+    world: &World,
     frozen: Option<&Frozen>,
     name: &str,
 ) -> Result<(PolicySummary, Vec<Episode>), StageError> {
@@ -308,11 +311,12 @@ fn evaluate_policy(
         .collect();
     let progress = ctx.progress();
     let started = std::time::Instant::now();
-    let episodes = run_episodes(config, &jobs, &|| progress.inc(1));
+    let mark = (crate::store::WRITER_ENV, ctx.writer_token());
+    let episodes = run_world_episodes(world, &jobs, &|| progress.inc(1), Some(mark))?;
     log_cost(ctx, name, started, &episodes);
     let imagined = match frozen {
         Some(frozen) if policy::is_learned(&path) => {
-            Some(imagined_success(ctx, p, frozen, &path, config)?)
+            Some(imagined_success(ctx, p, frozen, &path, world)?)
         }
         _ => None,
     };
@@ -388,17 +392,26 @@ impl Frozen {
             JudgeName::State => {
                 let (spec, members) = crate::model::reward::load_members(reward_dir, base)?;
                 let scales = super::state_head(spec.state, reward_dir)?;
-                if p.task.solved(&vec![0.0; scales.len()]).is_none() {
-                    return Err(failed(format!(
-                        "judge: state needs a task with a success rule on a state as long as \
-                         the head reads ({}); {} has none",
-                        scales.len(),
-                        p.task.name()
-                    )));
-                }
-                FrozenJudge::State(members, scales, p.task)
+                let task = p
+                    .task
+                    .builtin()
+                    .filter(|t| t.solved(&vec![0.0; scales.len()]).is_some())
+                    .ok_or_else(|| {
+                        failed(format!(
+                            "judge: state needs a built-in task with a success rule on a state \
+                             as long as the head reads ({}); {} has none",
+                            scales.len(),
+                            p.task.name()
+                        ))
+                    })?;
+                FrozenJudge::State(members, scales, task)
             }
-            JudgeName::Pixels => FrozenJudge::Pixels(p.task),
+            JudgeName::Pixels => FrozenJudge::Pixels(p.task.builtin().ok_or_else(|| {
+                failed(format!(
+                    "judge: pixels reads a built-in task's frames; {} is not one",
+                    p.task.name()
+                ))
+            })?),
         };
         let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("starts")?))?;
         Ok(Frozen {
@@ -489,9 +502,12 @@ fn run_planner(
     p: &EvaluateParams,
     frozen: &Frozen,
     plan: &PlanningParams,
-    config: EnvConfig,
+    world: &World,
     name: &str,
 ) -> Result<Vec<Episode>, StageError> {
+    let config = world.builtin().ok_or_else(|| {
+        failed("planning runs in the built-in simulator only, not in a Gymnasium environment")
+    })?;
     let base = crate::model::default_device();
     let (file, model) = policy::load(ctx.input(&plan.policy)?, &base).map_err(|e| {
         failed(format!(
@@ -539,7 +555,7 @@ fn imagined_success(
     p: &EvaluateParams,
     frozen: &Frozen,
     policy_path: &std::path::Path,
-    config: EnvConfig,
+    world: &World,
 ) -> Result<Imagined, StageError> {
     let base = crate::model::default_device();
     let (file, model) = policy::load(policy_path, &base)?;
@@ -558,7 +574,7 @@ fn imagined_success(
     let mut obs = repeat_frames(&first, file.spec.frames.max(1), len);
     let mut solved = vec![false; p.imagined_episodes];
     let chunk = file.spec.chunk();
-    for _ in 0..(config.max_steps as usize).div_ceil(chunk) {
+    for _ in 0..(world.max_steps() as usize).div_ceil(chunk) {
         let out = model.act_batch(&file.spec, &obs, &base);
         let (step, _) = step_chunk(&mut env, &out.mean, chunk, &mut obs, len, &mut rng);
         for (s, hit) in solved.iter_mut().zip(&step.success) {
@@ -569,19 +585,16 @@ fn imagined_success(
         }
     }
     let share = |n: usize| n as f64 / solved.len().max(1) as f64;
-    let size = config.image_size as usize;
+    let size = world.image_size() as usize;
     // A frame whose objects cannot be found (drifted away) shows no success; a task with no
     // pixel reading has no rate.
     let (mut readable, mut shown) = (false, 0);
     for e in env.episodes("imagined", 0, 0) {
-        let Some((first, rest)) = e.frames.split_first() else {
+        let (Some((first, rest)), Some(task)) = (e.frames.split_first(), p.task.builtin()) else {
             continue;
         };
-        let seen = config.task.episode_shows_success(
-            &first.image,
-            rest.iter().map(|f| f.image.as_slice()),
-            size,
-        );
+        let seen =
+            task.episode_shows_success(&first.image, rest.iter().map(|f| f.image.as_slice()), size);
         readable |= seen.is_some();
         shown += usize::from(seen == Some(true));
     }

@@ -15,13 +15,14 @@ use super::failed;
 use crate::data::trajectory::TrajectoryReader;
 use crate::data::trajectory::table_path;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
-use crate::sim::rollout::{EpisodeJob, run_episodes};
-use crate::sim::{EnvConfig, Split, TaskKind, episode_seed};
+use crate::sim::rollout::{EpisodeJob, run_world_episodes};
+use crate::sim::{Split, TaskSpec, episode_seed};
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FoldParams {
-    pub task: TaskKind,
+    /// A built-in task or a Gymnasium environment (as `collect`'s `task`).
+    pub task: TaskSpec,
     #[serde(default = "image_size")]
     pub image_size: u32,
     #[serde(default)]
@@ -63,6 +64,11 @@ impl Stage for FoldStage {
         p.task.revision()
     }
 
+    /// A Gymnasium task's packages and their versions.
+    fn environment(&self, p: &FoldParams) -> Result<Option<serde_json::Value>, String> {
+        p.task.environment(p.image_size)
+    }
+
     fn ports(&self, _: &FoldParams) -> Result<Ports, String> {
         Ok(Ports {
             inputs: vec!["data".into(), "policy".into()],
@@ -73,14 +79,10 @@ impl Stage for FoldStage {
     }
 
     fn run(&self, p: &FoldParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
-        let config = EnvConfig {
-            task: p.task,
-            image_size: p.image_size,
-            max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
-        };
+        let world = p.task.world(p.image_size, p.max_steps);
         let data = table_path(ctx.input("data")?);
         let (meta, mut episodes) = TrajectoryReader::read_all(&data)?;
-        let expected = super::artifacts::dataset_meta(config, meta.image_encoding);
+        let expected = super::artifacts::dataset_meta(&world, meta.image_encoding)?;
         if meta.image_width != expected.image_width
             || meta.action_names != expected.action_names
             || meta.state_names != expected.state_names
@@ -108,7 +110,8 @@ impl Stage for FoldStage {
             .collect();
         ctx.progress().set_total(jobs.len() as u64);
         let progress = ctx.progress();
-        let new = run_episodes(config, &jobs, &|| progress.inc(1));
+        let mark = (crate::store::WRITER_ENV, ctx.writer_token());
+        let new = run_world_episodes(&world, &jobs, &|| progress.inc(1), Some(mark))?;
         let solved = new.iter().filter(|e| e.success).count();
         ctx.log(format!(
             "{}: {solved}/{} new episodes succeeded; dataset grows from {} to {} episodes",

@@ -103,6 +103,7 @@ library_errors!(
     crate::data::trajectory::DataError,
     crate::data::ingest::MergeError,
     crate::viz::VizError,
+    crate::sim::gym::GymError,
     serde_json::Error
 );
 

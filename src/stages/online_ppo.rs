@@ -19,17 +19,20 @@ use super::artifacts::{CurveRow, write_curve};
 use super::failed;
 use super::ppo_params::PpoParams;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::rl::env::VecEnv;
+use crate::rl::gym_env::GymVecEnv;
 use crate::rl::policy;
 use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate};
-use crate::sim::{EnvConfig, TaskKind};
+use crate::sim::{TaskSpec, World};
 use crate::viz::report::Chart;
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct OnlinePpoParams {
-    pub task: TaskKind,
+    /// A built-in task or a Gymnasium environment (as `collect`'s `task`).
+    pub task: TaskSpec,
     #[serde(default = "image_size")]
     pub image_size: u32,
     #[serde(default)]
@@ -83,6 +86,11 @@ impl Stage for OnlinePpoStage {
         p.task.revision()
     }
 
+    /// A Gymnasium task's packages and their versions.
+    fn environment(&self, p: &OnlinePpoParams) -> Result<Option<serde_json::Value>, String> {
+        p.task.environment(p.image_size)
+    }
+
     fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
         p.ppo.check()?;
         Ok(Ports {
@@ -122,13 +130,22 @@ impl Stage for OnlinePpoStage {
                 "the budget is 0 real episodes: nothing to learn from (give `episodes`)",
             ));
         }
-        let config = EnvConfig {
-            task: p.task,
-            image_size: p.image_size,
-            max_steps: p.max_steps.unwrap_or(p.task.default_max_steps()),
-        };
+        let world = p.task.world(p.image_size, p.max_steps);
+        let max_steps = world.max_steps();
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
-        let mut env = SimVecEnv::new(config, ctx.seed(), p.seed_offset);
+        let mut env = match &world {
+            World::Builtin(config) => Env::Sim(SimVecEnv::new(*config, ctx.seed(), p.seed_offset)),
+            World::Gym {
+                task, image_size, ..
+            } => Env::Gym(GymVecEnv::new(
+                task,
+                *image_size,
+                max_steps,
+                (ctx.seed(), p.seed_offset),
+                rayon::current_num_threads(),
+                Some((crate::store::WRITER_ENV, ctx.writer_token())),
+            )?),
+        };
         let mut curve = Vec::new();
         ctx.log(format!("budget: {budget} real episodes"));
         ctx.progress().set_total(budget);
@@ -140,7 +157,7 @@ impl Stage for OnlinePpoStage {
                     lambda: p.ppo.lambda,
                 },
                 starts,
-                horizon: config.max_steps as usize,
+                horizon: max_steps as usize,
                 update: UpdateSettings {
                     lr: p.ppo.lr,
                     epochs: p.ppo.epochs.get(),
@@ -162,7 +179,7 @@ impl Stage for OnlinePpoStage {
             ));
             let (_, report) = iterate(
                 &mut learner,
-                &mut env,
+                env.as_vec_env(),
                 &settings,
                 None,
                 &mut rng,
@@ -170,6 +187,11 @@ impl Stage for OnlinePpoStage {
                 &autodiff,
                 &mut || {},
             );
+            if let Env::Gym(gym) = &mut env
+                && let Some(failure) = gym.failure()
+            {
+                return Err(failure.into());
+            }
             let row = CurveRow::from_report(it + 1, &report);
             ctx.log(format!("{row:?}"));
             curve.push(row);
@@ -187,5 +209,27 @@ impl Stage for OnlinePpoStage {
             spent,
         )?;
         write_curve(&ctx.output("curves"), ctx.stage(), &curve)
+    }
+}
+
+/// Where the baseline's real episodes run.
+enum Env {
+    Sim(SimVecEnv),
+    Gym(GymVecEnv),
+}
+
+impl Env {
+    fn episodes(&self) -> u64 {
+        match self {
+            Env::Sim(env) => env.episodes(),
+            Env::Gym(env) => env.episodes(),
+        }
+    }
+
+    fn as_vec_env(&mut self) -> &mut dyn VecEnv {
+        match self {
+            Env::Sim(env) => env,
+            Env::Gym(env) => env,
+        }
     }
 }
