@@ -127,6 +127,10 @@ stages:
     kind: refine
     inputs: {{policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}}
     params: {{iterations: 1, starts: 2, horizon: 3, ppo: {{minibatch: 4}}}}
+  oracle:
+    kind: refine
+    inputs: {{policy: bc.policy, data: collect.data}}
+    params: {{dynamics: simulator, task: {task}, keyframes: false, iterations: 1, starts: 2, horizon: 3, keep_rollouts_every: 1, ppo: {{minibatch: 4}}}}
   fold:
     kind: fold
     inputs: {{data: collect.data, policy: refine.policy}}
@@ -141,6 +145,7 @@ stages:
       bc: bc.policy
       refined: refine.policy
       online: online.policy
+      oracle: oracle.policy
       world_model: world_model.model
       reward: reward.model
       starts: heldout.data
@@ -193,7 +198,7 @@ print(json.dumps({'tasks': sorted(set(t['task'])), 'state': len(t['observation.s
     )
     .unwrap();
     assert_eq!(summary["task"], "coffee-pull", "{summary}");
-    for policy in ["expert", "bc", "refined", "online"] {
+    for policy in ["expert", "bc", "refined", "online", "oracle"] {
         assert_eq!(summary["policies"][policy]["episodes"], 3, "{summary}");
     }
     assert!(

@@ -37,6 +37,8 @@ pub enum RlError {
     },
     #[error("task `{0}` has no progress potential for a dense reward")]
     NoProgress(&'static str),
+    #[error(transparent)]
+    Gym(#[from] crate::sim::gym::GymError),
     #[error("episode {episode}: actions of width {found}, the policy acts in {expected}")]
     ActionWidth {
         episode: i64,

@@ -432,15 +432,10 @@ impl TaskSpec {
     /// What a Gymnasium task's episodes depend on outside this binary: the versions of the
     /// Python packages that define it, read from a worker started for it (so `flywheel plan`
     /// says when the environment cannot be made). `None` for a built-in task.
-    pub fn environment(&self, image_size: u32) -> Result<Option<serde_json::Value>, String> {
+    pub fn environment(&self) -> Result<Option<serde_json::Value>, String> {
         match self {
             TaskSpec::Builtin(_) => Ok(None),
-            TaskSpec::Gym(task) => {
-                let spec = gym::probe(task, image_size).map_err(|e| e.to_string())?;
-                Ok(Some(
-                    serde_json::to_value(spec.versions).unwrap_or_default(),
-                ))
-            }
+            TaskSpec::Gym(task) => task.environment().map(Some),
         }
     }
 
@@ -515,7 +510,7 @@ impl World {
                 image_size,
                 max_steps,
             } => {
-                let spec = gym::probe(task, *image_size)?;
+                let spec = gym::probe(task, Some(*image_size))?;
                 Ok(EnvSpec {
                     task: task.name(),
                     image_size: *image_size,

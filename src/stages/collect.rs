@@ -121,7 +121,7 @@ impl Stage for CollectStage {
 
     /// A Gymnasium task's packages and their versions.
     fn environment(&self, p: &CollectParams) -> Result<Option<serde_json::Value>, String> {
-        p.task.environment(p.image_size)
+        p.task.environment()
     }
 
     fn ports(&self, p: &CollectParams) -> Result<Ports, String> {

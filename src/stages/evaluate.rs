@@ -197,7 +197,7 @@ impl Stage for EvaluateStage {
 
     /// A Gymnasium task's packages and their versions.
     fn environment(&self, p: &EvaluateParams) -> Result<Option<serde_json::Value>, String> {
-        p.task.environment(p.image_size)
+        p.task.environment()
     }
 
     fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {

@@ -66,7 +66,7 @@ impl Stage for FoldStage {
 
     /// A Gymnasium task's packages and their versions.
     fn environment(&self, p: &FoldParams) -> Result<Option<serde_json::Value>, String> {
-        p.task.environment(p.image_size)
+        p.task.environment()
     }
 
     fn ports(&self, _: &FoldParams) -> Result<Ports, String> {

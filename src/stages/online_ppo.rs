@@ -88,7 +88,7 @@ impl Stage for OnlinePpoStage {
 
     /// A Gymnasium task's packages and their versions.
     fn environment(&self, p: &OnlinePpoParams) -> Result<Option<serde_json::Value>, String> {
-        p.task.environment(p.image_size)
+        p.task.environment()
     }
 
     fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {

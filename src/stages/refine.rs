@@ -33,6 +33,7 @@ use crate::model::reward::{ProgressScale, RewardModel};
 use crate::model::world_model::{WorldModel, WorldModelSpec};
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
+use crate::rl::gym_env::GymVecEnv;
 use crate::rl::imagined::{
     Halt, ImaginedEnv, Judge, JudgeName, Models, ProgressReward, RewardMode, starts, time_limit,
 };
@@ -42,6 +43,7 @@ use crate::rl::recorded::Recorded;
 use crate::rl::sim_env::{SimVecEnv, replayed_success};
 use crate::rl::{Algorithm, IterationSettings, iterate};
 use crate::sim::TaskKind;
+use crate::sim::gym::GymTask;
 use crate::viz::report::Chart;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
@@ -61,7 +63,8 @@ pub enum Dynamics {
     /// The ground-truth simulator, replaying `data`'s episodes to the same starts, scored by
     /// true success: an oracle for ablations (what a perfect world model and reward model
     /// would give the same protocol). It spends simulator episodes, which a robot does not
-    /// have, and needs data the built-in simulator recorded.
+    /// have, and needs data the built-in simulator recorded, or a Gymnasium environment's
+    /// named by `task`.
     Simulator,
 }
 
@@ -73,6 +76,12 @@ pub struct RefineParams {
     /// `simulator` makes `world_model` and `reward` optional and unused.
     #[serde(default, skip_serializing_if = "super::is_default")]
     pub dynamics: Dynamics,
+    /// With `dynamics: simulator` on data recorded in a Gymnasium environment: that
+    /// environment (as `collect`'s `task: {gym: ...}`), reset to the recorded episodes' seeds
+    /// (`keyframes: false`) and judged by its own success. A built-in task is read from the
+    /// data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<GymTask>,
     #[serde(default = "iterations")]
     pub iterations: NonZeroUsize,
     /// Start states per iteration; GRPO runs `group` rollouts from each.
@@ -527,6 +536,7 @@ pub struct RefineStage;
 enum Rollouts<'a> {
     Imagined(ImaginedEnv<'a>),
     Simulated(SimVecEnv),
+    Gym(GymVecEnv),
 }
 
 impl Rollouts<'_> {
@@ -535,8 +545,15 @@ impl Rollouts<'_> {
         p: &RefineParams,
         image_width: u32,
         episodes: &[Episode],
-        data: &std::path::Path,
+        (data, writer): (&std::path::Path, &str),
     ) -> Result<Self, StageError> {
+        if let Some(task) = &p.task {
+            let mark = Some((crate::store::WRITER_ENV, writer));
+            let workers = rayon::current_num_threads();
+            return GymVecEnv::replaying(task, image_width, episodes, workers, mark)
+                .map(Rollouts::Gym)
+                .map_err(|e| failed(format!("{}: {e}", data.display())));
+        }
         SimVecEnv::replaying(image_width, episodes, p.keyframes)
             .and_then(|env| env.with_progress(p.progress_reward))
             .map(Rollouts::Simulated)
@@ -547,7 +564,7 @@ impl Rollouts<'_> {
     fn halted_share(&self) -> Option<f64> {
         match self {
             Rollouts::Imagined(env) => env.halted_share(),
-            Rollouts::Simulated(_) => None,
+            Rollouts::Simulated(_) | Rollouts::Gym(_) => None,
         }
     }
 
@@ -570,6 +587,7 @@ impl Rollouts<'_> {
         match self {
             Rollouts::Imagined(env) => env,
             Rollouts::Simulated(env) => env,
+            Rollouts::Gym(env) => env,
         }
     }
 
@@ -577,6 +595,15 @@ impl Rollouts<'_> {
         match self {
             Rollouts::Imagined(env) => env.episodes(name, 0, state_dims),
             Rollouts::Simulated(env) => env.recorded(name, 0),
+            Rollouts::Gym(env) => env.recorded(name, 0),
+        }
+    }
+
+    /// Why the Gymnasium environment stopped, if its worker failed.
+    fn failure(&mut self) -> Option<crate::sim::gym::GymError> {
+        match self {
+            Rollouts::Gym(env) => env.failure(),
+            _ => None,
         }
     }
 }
@@ -586,6 +613,11 @@ impl Stage for RefineStage {
     const KIND: &'static str = "refine";
     const VERSION: u32 = 6;
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
+
+    /// The Gymnasium task's packages and their versions, where one runs the rollouts.
+    fn environment(&self, p: &RefineParams) -> Result<Option<serde_json::Value>, String> {
+        p.task.as_ref().map(GymTask::environment).transpose()
+    }
 
     fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
         p.ppo.check()?;
@@ -663,6 +695,16 @@ impl Stage for RefineStage {
         if let Some(halt) = &p.halt {
             halt.check(p)?;
         }
+        if p.task.is_some()
+            && (p.dynamics != Dynamics::Simulator || p.keyframes || p.progress_reward != 0.0)
+        {
+            return Err(
+                "task names the Gymnasium environment that runs the rollouts with dynamics: \
+                 simulator, from the recorded episodes' first frames (keyframes: false), \
+                 judged by its success alone (progress_reward: 0)"
+                    .into(),
+            );
+        }
         let models: Vec<String> = vec!["world_model".into(), "reward".into()];
         let (mut inputs, optional) = match (p.dynamics, p.judge) {
             (Dynamics::WorldModel, JudgeName::Model | JudgeName::State) => (models, vec![]),
@@ -700,7 +742,9 @@ impl Stage for RefineStage {
         };
         let mut env = match &frozen {
             Some(frozen) => frozen.env(p, &meta, &episodes, &base)?,
-            None => Rollouts::simulated(p, meta.image_width, &episodes, &data)?,
+            None => {
+                Rollouts::simulated(p, meta.image_width, &episodes, (&data, ctx.writer_token()))?
+            }
         };
         let settings = p.settings();
         let real = recorded(p, ctx, &own, &file, &model, &base, &data)?;
@@ -741,6 +785,9 @@ impl Stage for RefineStage {
                 &autodiff,
                 &mut || progress_bar.inc(1),
             );
+            if let Some(failure) = env.failure() {
+                return Err(failure.into());
+            }
             let mut row = CurveRow::from_report(it + 1, &report);
             row.halted_rate = env.halted_share();
             if p.audit {

@@ -137,6 +137,13 @@ impl GymTask {
         }
     }
 
+    /// The versions of the Python packages that define the environment (and Python's), as a
+    /// worker reports them: what the fingerprints of the stages that run it hold.
+    pub fn environment(&self) -> Result<serde_json::Value, String> {
+        let spec = probe(self, None).map_err(|e| e.to_string())?;
+        Ok(serde_json::to_value(spec.versions).unwrap_or_default())
+    }
+
     /// What the worker is told: the task and the frame size.
     fn worker_json(&self, image_size: u32) -> String {
         let mut value = serde_json::to_value(self).unwrap_or_default();
@@ -261,6 +268,16 @@ impl GymEnv {
         image_size: u32,
         mark: Option<(&str, &str)>,
     ) -> Result<GymEnv, GymError> {
+        GymEnv::launch(task, image_size, mark, true)
+    }
+
+    /// [`Self::start`], checking the frame's size against `image_size` only if `check`.
+    fn launch(
+        task: &GymTask,
+        image_size: u32,
+        mark: Option<(&str, &str)>,
+        check: bool,
+    ) -> Result<GymEnv, GymError> {
         let label = task.name();
         let err = |problem| GymError {
             env: label.clone(),
@@ -354,7 +371,7 @@ impl GymEnv {
             _ => return Err(env.error(Problem::Protocol("no handshake".into()))),
         }
         let wanted = [image_size as usize, image_size as usize, 3];
-        if env.spec.frame_shape != wanted {
+        if check && env.spec.frame_shape != wanted {
             return Err(env.error(Problem::FrameShape {
                 found: env.spec.frame_shape.clone(),
                 wanted: image_size,
@@ -553,17 +570,25 @@ fn parse_observation(b: &[u8]) -> Result<(GymStep, [usize; 2]), String> {
     ))
 }
 
-/// The environment's spec, from a worker started for it once per process (`flywheel plan`
-/// and every stage that names the task share it); the error says why it cannot be made.
-pub fn probe(task: &GymTask, image_size: u32) -> Result<GymSpec, GymError> {
+/// The environment's spec with frames of `image_size`, from a worker started for it once per
+/// process and size; `None`: any size (for what does not depend on it: the versions, the
+/// action and state sizes), so `flywheel plan` and every stage that names the task share one
+/// worker. The error says why the environment cannot be made.
+pub fn probe(task: &GymTask, image_size: Option<u32>) -> Result<GymSpec, GymError> {
     static SEEN: OnceLock<Mutex<HashMap<String, Result<GymSpec, String>>>> = OnceLock::new();
-    let key = format!("{}\0{}", python(), task.worker_json(image_size));
+    let size = image_size.unwrap_or(32);
+    let key = format!(
+        "{}\0{}\0{}",
+        python(),
+        task.worker_json(size),
+        image_size.is_some()
+    );
     let seen = SEEN.get_or_init(Default::default);
     let known = seen.lock().ok().and_then(|s| s.get(&key).cloned());
     let found = match known {
         Some(found) => found,
         None => {
-            let found = GymEnv::start(task, image_size, None)
+            let found = GymEnv::launch(task, size, None, image_size.is_some())
                 .map(|env| env.spec().clone())
                 .map_err(|e| e.problem.to_string());
             if let Ok(mut s) = seen.lock() {
