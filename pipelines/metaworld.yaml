@@ -7,6 +7,7 @@
 #   round k: PPO in imagination over whole episodes from first frames, judged by the reward
 #            model -> fold 50 real episodes of the refined policy -> fine-tune the world model
 #   baseline: online PPO in Meta-World with as many real episodes as round 3 used
+#   oracle: round 1's refine protocol with Meta-World as the dynamics (the ceiling of round 1)
 #   evaluate: every policy on test-split seeds in Meta-World (`info["success"]`)
 #
 # The Python side, once: `python3 -m venv .venv && .venv/bin/pip install -r
@@ -80,6 +81,13 @@ stages:
   refine:
     kind: refine
     inputs: {policy: bc.policy, world_model: world_model.model, reward: reward.model, data: collect.data}
+  # The same protocol with Meta-World as the dynamics and its own success as the judge,
+  # from the same first frames: what a perfect world model and reward model would give
+  # round 1 (it spends environment episodes, which a robot does not have).
+  oracle:
+    kind: refine
+    inputs: {policy: bc.policy, data: collect.data}
+    params: {dynamics: simulator, task: *coffee_pull}
   fold:
     kind: fold
     inputs: {data: collect.data, policy: refine.policy}
@@ -98,6 +106,7 @@ stages:
       refined_round_2: refine@2.policy
       refined_round_3: refine@3.policy
       online_ppo: online.policy
+      oracle_round_1: oracle.policy
       expert: file:pipelines/policies/expert.json
       world_model: world_model.model
       reward: reward.model

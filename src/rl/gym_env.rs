@@ -177,12 +177,12 @@ impl GymVecEnv {
         let w = self.workers.len();
         let mut asked = vec![false; n];
         let result = (|| -> Result<(), GymError> {
-            for i in 0..n {
-                asked[i] = ask(&mut self.workers[i % w], (i / w) as u32, i)?;
+            for (i, asked) in asked.iter_mut().enumerate() {
+                *asked = ask(&mut self.workers[i % w], (i / w) as u32, i)?;
             }
-            for i in 0..n {
-                if asked[i] {
-                    out[i] = Some(self.workers[i % w].receive()?);
+            for (i, (out, asked)) in out.iter_mut().zip(&asked).enumerate() {
+                if *asked {
+                    *out = Some(self.workers[i % w].receive()?);
                 }
             }
             Ok(())

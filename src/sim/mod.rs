@@ -374,7 +374,7 @@ pub fn clip(low: &[f32], high: &[f32], action: &[f32]) -> Vec<f32> {
 #[serde(untagged)]
 pub enum TaskSpec {
     Builtin(TaskKind),
-    Gym(gym::GymTask),
+    Gym(Box<gym::GymTask>),
 }
 
 impl<'de> Deserialize<'de> for TaskSpec {
@@ -393,7 +393,7 @@ impl<'de> Deserialize<'de> for TaskSpec {
             }
             fn visit_map<M: serde::de::MapAccess<'de>>(self, m: M) -> Result<TaskSpec, M::Error> {
                 gym::GymTask::deserialize(serde::de::value::MapAccessDeserializer::new(m))
-                    .map(TaskSpec::Gym)
+                    .map(|task| TaskSpec::Gym(Box::new(task)))
             }
         }
         d.deserialize_any(Visit)
@@ -472,7 +472,7 @@ impl TaskSpec {
 pub enum World {
     Builtin(EnvConfig),
     Gym {
-        task: gym::GymTask,
+        task: Box<gym::GymTask>,
         image_size: u32,
         max_steps: u32,
     },
