@@ -7,6 +7,7 @@
 //! kinds, [`cli`] the `flywheel` command, and [`build`] the compute backend it was built with.
 
 pub mod build;
+pub mod child;
 pub mod cli;
 pub mod data;
 pub mod model;

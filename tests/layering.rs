@@ -80,7 +80,7 @@ fn no_stage_kind_file_uses_another() {
     assert!(found.is_empty(), "{found:#?}");
 }
 
-/// Each library module and the modules of ours it may use (`seed` and `build` are leaves
+/// Each library module and the modules of ours it may use (`seed`, `build` and `child` are leaves
 /// anyone may use): ARCHITECTURE.md's "Invariants".
 #[test]
 fn each_module_uses_only_the_modules_below_it() {
@@ -107,6 +107,7 @@ fn each_module_uses_only_the_modules_below_it() {
                     let fine = used == module
                         || used == "seed"
                         || used == "build"
+                        || used == "child"
                         || may.contains(&used.as_str());
                     if !fine {
                         found.push(format!("{}:{}: crate::{used}", path.display(), n + 1));

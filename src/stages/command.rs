@@ -207,7 +207,7 @@ impl Stage for CommandStage {
                 ctx.output(name),
             );
         }
-        kill_with_parent(&mut cmd);
+        crate::child::kill_with_parent(&mut cmd);
         let status = cmd
             .status()
             .map_err(|e| StageError::io("cannot start `sh`", e))?;
@@ -220,23 +220,6 @@ impl Stage for CommandStage {
         Ok(())
     }
 }
-
-/// `sh` gets SIGKILL if flywheel dies; what it started is found by `store::WRITER_ENV` and ended
-/// by the next holder of the artifact's lock.
-#[cfg(target_os = "linux")]
-fn kill_with_parent(cmd: &mut Command) {
-    use std::os::unix::process::CommandExt;
-    // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
-    unsafe {
-        cmd.pre_exec(|| {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-            Ok(())
-        });
-    }
-}
-
-#[cfg(not(target_os = "linux"))]
-fn kill_with_parent(_: &mut Command) {}
 
 #[cfg(test)]
 mod tests {

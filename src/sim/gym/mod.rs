@@ -305,7 +305,7 @@ impl GymEnv {
         if let Some((name, value)) = mark {
             cmd.env(name, value);
         }
-        kill_with_parent(&mut cmd);
+        crate::child::kill_with_parent(&mut cmd);
         let mut child = cmd.spawn().map_err(|source| {
             err(Problem::NoPython {
                 python: python.clone(),
@@ -602,23 +602,6 @@ pub fn probe(task: &GymTask, image_size: Option<u32>) -> Result<GymSpec, GymErro
         problem: Problem::Probe(problem),
     })
 }
-
-/// A worker gets SIGKILL when flywheel dies (its process group is flywheel's, so a Ctrl-C
-/// reaches it too).
-#[cfg(target_os = "linux")]
-fn kill_with_parent(cmd: &mut Command) {
-    use std::os::unix::process::CommandExt;
-    // SAFETY: prctl is async-signal-safe; it only sets this child's parent-death signal.
-    unsafe {
-        cmd.pre_exec(|| {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-            Ok(())
-        });
-    }
-}
-
-#[cfg(not(target_os = "linux"))]
-fn kill_with_parent(_: &mut Command) {}
 
 #[cfg(test)]
 mod tests {
