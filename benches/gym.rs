@@ -11,7 +11,7 @@ use std::time::Instant;
 use flywheel::sim::gym::{GymEnv, GymTask};
 
 const STEPS: usize = 400;
-const ROUNDS: usize = 3;
+const ROUNDS: usize = 7;
 
 const REFERENCE: &str = r#"
 import os, sys, time

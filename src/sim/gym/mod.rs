@@ -20,8 +20,7 @@
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
@@ -239,7 +238,9 @@ pub struct GymEnv {
     /// The worker's stdin: a socket, so a write to a worker that died fails with EPIPE
     /// instead of raising SIGPIPE (which the CLI leaves at its default, fatal action).
     stdin: UnixStream,
-    replies: Receiver<std::io::Result<Reply>>,
+    /// The worker's replies, read in the caller's thread (a reader thread's hand-over cost a
+    /// wake-up per step), after `poll` says they are there.
+    stdout: BufReader<ChildStdout>,
     stderr: Arc<Mutex<VecDeque<String>>>,
     timeout: Duration,
     image_size: u32,
@@ -332,22 +333,11 @@ impl GymEnv {
                 }
             }
         });
-        let (send, replies) = channel();
-        std::thread::spawn(move || {
-            let mut stdout = BufReader::with_capacity(1 << 16, stdout);
-            loop {
-                let reply = read_reply(&mut stdout);
-                let end = reply.is_err();
-                if send.send(reply).is_err() || end {
-                    return;
-                }
-            }
-        });
         let mut env = GymEnv {
             label,
             child,
             stdin,
-            replies,
+            stdout: BufReader::with_capacity(1 << 16, stdout),
             stderr,
             timeout: timeout(),
             image_size,
@@ -458,13 +448,36 @@ impl GymEnv {
     }
 
     fn reply(&mut self) -> Result<Reply, GymError> {
-        match self.replies.recv_timeout(self.timeout) {
-            Ok(Ok(Reply::Error(line))) => Err(self.error(Problem::Python(line))),
-            Ok(Ok(reply)) => Ok(reply),
-            Ok(Err(_)) | Err(RecvTimeoutError::Disconnected) => Err(self.crashed()),
-            Err(RecvTimeoutError::Timeout) => {
-                let secs = self.timeout.as_secs();
-                Err(self.error(Problem::Hung(secs)))
+        if self.stdout.buffer().is_empty() && !self.readable()? {
+            let secs = self.timeout.as_secs();
+            return Err(self.error(Problem::Hung(secs)));
+        }
+        match read_reply(&mut self.stdout) {
+            Ok(Reply::Error(line)) => Err(self.error(Problem::Python(line))),
+            Ok(reply) => Ok(reply),
+            Err(_) => Err(self.crashed()),
+        }
+    }
+
+    /// Whether the worker's stdout has bytes (or its end) within the timeout. A worker writes
+    /// each reply whole, so once its first bytes are there the rest follow.
+    fn readable(&mut self) -> Result<bool, GymError> {
+        use std::os::fd::AsRawFd;
+        let mut fds = libc::pollfd {
+            fd: self.stdout.get_ref().as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = i32::try_from(self.timeout.as_millis()).unwrap_or(i32::MAX);
+        loop {
+            // SAFETY: one pollfd that lives across the call.
+            let n = unsafe { libc::poll(&mut fds, 1, ms) };
+            if n >= 0 {
+                return Ok(n > 0);
+            }
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(self.error(Problem::Protocol(format!("poll: {e}"))));
             }
         }
     }
