@@ -143,7 +143,8 @@ pub fn run_world_episodes(
         let handles: Vec<_> = (0..workers)
             .map(|_| {
                 s.spawn(|| -> Result<(), GymError> {
-                    let mut env = GymEnv::start(task, image_size, mark)?;
+                    let mut env = GymEnv::start(task, image_size, mark)
+                        .inspect_err(|_| stop.store(true, Ordering::Relaxed))?;
                     while !stop.load(Ordering::Relaxed) {
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(job) = jobs.get(i) else { break };

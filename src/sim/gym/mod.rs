@@ -4,11 +4,10 @@
 //! A [`GymTask`] says which environment (`gym.make`'s id and kwargs), how its frames are drawn
 //! (camera, flip, MuJoCo's fast renderer), its scripted expert and how flywheel's step maps to
 //! the environment's (`action_repeat`). [`GymEnv`] is one worker (`python3 -c BOOTSTRAP TASK`,
-//! running `worker.py`),
-//! holding one environment per slot (so one process runs several episodes side by side),
-//! speaking the binary protocol described at the top of `worker.py` over its stdin and a
-//! duplicate of its stdout (frames, states, actions, rewards and flags as raw little-endian
-//! bytes; JSON only for the one handshake). A worker gets SIGKILL when flywheel dies, carries
+//! running `worker.py`) holding one environment per slot, so one process runs several episodes
+//! side by side. It speaks the binary protocol described at the top of `worker.py` over its
+//! stdin (a socket) and a duplicate of its stdout (frames, states, actions, rewards and flags
+//! as raw little-endian bytes; JSON only for the one handshake). A worker gets SIGKILL when flywheel dies, carries
 //! the stage's writer token so a killed run's leftovers are found, and is killed when its
 //! `GymEnv` drops. [`probe`] starts one worker to read the environment's shapes and the
 //! versions of the packages that define it (what stage fingerprints include), once per

@@ -1,8 +1,9 @@
-# flywheel's Gymnasium worker: one environment behind a small binary protocol on pipes.
+# flywheel's Gymnasium worker: environments behind a small binary protocol.
 #
 # Started by flywheel (`sim::gym`) as `python3 -c BOOTSTRAP <task JSON>`, BOOTSTRAP running this
-# file's text from the environment; it never runs on its own. stdin carries requests, a duplicate of the original stdout carries replies, and fd 1 is
-# pointed at stderr so that whatever the environment prints cannot corrupt the protocol.
+# file's text from the environment; it never runs on its own. stdin (a socket) carries
+# requests, a duplicate of the original stdout (a pipe) carries replies, and fd 1 is pointed
+# at stderr so that whatever the environment prints cannot corrupt the protocol.
 #
 # Every message is a tag byte, a little-endian u32 length and that many payload bytes.
 #   worker -> flywheel  H  JSON: the handshake (action bounds, state size, package versions)
