@@ -400,12 +400,6 @@ impl<'de> Deserialize<'de> for TaskSpec {
     }
 }
 
-impl From<TaskKind> for TaskSpec {
-    fn from(task: TaskKind) -> Self {
-        TaskSpec::Builtin(task)
-    }
-}
-
 impl TaskSpec {
     /// The built-in task, if it is one.
     pub fn builtin(&self) -> Option<TaskKind> {

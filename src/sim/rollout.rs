@@ -191,8 +191,7 @@ fn run_gym_episode(
     let mut success_seen = false;
     let mut steps = 0;
     loop {
-        let expert = obs.expert.clone();
-        let expert = move || expert.clone();
+        let expert = || obs.expert.clone();
         let ctx = ActContext {
             expert: &expert,
             low,

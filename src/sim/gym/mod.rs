@@ -59,8 +59,8 @@ pub struct GymTask {
     #[serde(default, skip_serializing_if = "is_default")]
     pub flip: Flip,
     /// How frames are drawn: `fast` (default) renders MuJoCo environments at the frame size
-    /// with shadows, reflections, skybox and multisampling off (10.4 ms against 120-146 ms a
-    /// 64x64 frame on 2 CPU cores); `env` calls the environment's own `render()` (it must be
+    /// with shadows, reflections, skybox and multisampling off (MuJoCo's defaults draw every
+    /// frame into a 640x480 buffer with 4x multisampling); `env` calls the environment's own `render()` (it must be
     /// made with `render_mode: rgb_array` and draw frames of `image_size`).
     #[serde(default, skip_serializing_if = "is_default")]
     pub render: Render,
