@@ -32,7 +32,7 @@ impl Project {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_flywheel"));
         cmd.args(args)
             .current_dir(self.dir.path())
-            .env("FLYWHEEL_PYTHON", support::venv().join("bin/python3"))
+            .env("FLYWHEEL_PYTHON", support::gym_python())
             .env(
                 "PYTHONPATH",
                 Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python"),

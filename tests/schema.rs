@@ -55,7 +55,7 @@ fn plans_with_the_test_python(root: &Path, path: &Path) {
         .arg("--store")
         .arg(store.path())
         .current_dir(root)
-        .env("FLYWHEEL_PYTHON", support::venv().join("bin/python3"))
+        .env("FLYWHEEL_PYTHON", support::gym_python())
         .output()
         .unwrap();
     assert!(

@@ -5,6 +5,7 @@
 mod support;
 
 use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
 use std::process::Command;
 
 use flywheel::data::trajectory::ImageEncoding;
@@ -190,7 +191,16 @@ fn a_run_streams_its_recordings_live_to_a_viewer() {
         .port();
     let received = dir.path().join("received.rrd");
     // A headless gRPC server standing in for the viewer, saving what reaches it.
-    let mut server = support::program("rerun")
+    // Started as the executable itself with SIGINT at its default, so the signal below reaches
+    // it even when this test process was started with SIGINT ignored (`cmd &` in a script).
+    let mut server = Command::new(support::rerun_executable());
+    unsafe {
+        server.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        })
+    };
+    let mut server = server
         .args(["--serve-grpc", "--port", &port.to_string(), "--save"])
         .arg(&received)
         .env("XDG_CONFIG_HOME", dir.path().join("config"))

@@ -33,6 +33,13 @@ pub fn python() -> Command {
     Command::new(venv().join("bin/python3"))
 }
 
+/// The Python that runs Gymnasium environments in the bridge's tests (`FLYWHEEL_PYTHON`):
+/// the test venv's, with Mesa's EGL there for MuJoCo's frames.
+pub fn gym_python() -> PathBuf {
+    require_egl();
+    venv().join("bin/python3")
+}
+
 /// A program the requirements install (e.g. `rerun`).
 pub fn program(name: &str) -> Command {
     Command::new(venv().join("bin").join(name))
@@ -48,18 +55,111 @@ pub fn path_with_venv() -> OsString {
     std::env::join_paths(dirs).unwrap_or_default()
 }
 
-/// Fails with one line naming the package when no Vulkan driver is installed (the headless
-/// viewer renders through one).
+/// A Vulkan driver for the headless viewer: Mesa's software one (Debian's
+/// `mesa-vulkan-drivers`) is installed when none is found, as the Slurm tests install Slurm.
 pub fn require_vulkan() {
-    let found = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d"]
-        .iter()
+    fn found() -> bool {
+        std::env::var_os("VK_ICD_FILENAMES").is_some()
+            || has_json(&["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d"])
+    }
+    if !found() {
+        install_debian(
+            &["mesa-vulkan-drivers"],
+            "the headless viewer renders through a Vulkan driver",
+        );
+        assert!(found(), "mesa-vulkan-drivers is installed but no Vulkan driver is listed");
+    }
+}
+
+/// Mesa's EGL, through which MuJoCo draws headless frames (the Gymnasium bridge's tests):
+/// Debian's `libegl1`, `libegl-mesa0` and `libgl1-mesa-dri`, installed when no EGL vendor is
+/// found.
+pub fn require_egl() {
+    fn found() -> bool {
+        has_json(&["/usr/share/glvnd/egl_vendor.d", "/etc/glvnd/egl_vendor.d"])
+    }
+    if !found() {
+        install_debian(
+            &["libegl1", "libegl-mesa0", "libgl1-mesa-dri"],
+            "MuJoCo draws headless frames through Mesa's EGL",
+        );
+        assert!(found(), "Mesa's EGL is installed but no EGL vendor is listed");
+    }
+}
+
+fn has_json(dirs: &[&str]) -> bool {
+    dirs.iter()
         .filter_map(|d| std::fs::read_dir(d).ok())
         .flatten()
-        .any(|e| e.is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json")));
-    assert!(
-        found || std::env::var_os("VK_ICD_FILENAMES").is_some(),
-        "no Vulkan driver: the headless viewer needs one (Debian: apt install mesa-vulkan-drivers)"
-    );
+        .any(|e| e.is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json")))
+}
+
+/// Installs Debian packages with `apt-get` (as root, or through `sudo -n`), one test binary at
+/// a time; fails with one line naming the command to run where it cannot.
+fn install_debian(packages: &[&str], why: &str) {
+    let by_hand = format!("{why} (Debian: apt install {})", packages.join(" "));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    std::fs::create_dir_all(dir).unwrap_or_else(|e| panic!("cannot create {}: {e}", dir.display()));
+    let lock = std::fs::File::create(dir.join("apt.lock"))
+        .and_then(|f| f.lock().map(|()| f))
+        .unwrap_or_else(|e| panic!("cannot lock {}/apt.lock: {e}", dir.display()));
+    let installed = || {
+        Command::new("dpkg")
+            .arg("-s")
+            .args(packages)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if installed() {
+        return;
+    }
+    let root = unsafe { libc::geteuid() } == 0;
+    let sudo = !root
+        && Command::new("sudo")
+            .args(["-n", "true"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+    assert!(root || sudo, "{by_hand}: not root and no passwordless sudo");
+    eprintln!("tests: {why}; installing {} with apt-get (once)", packages.join(" "));
+    let apt = |args: &[&str]| {
+        let mut cmd = Command::new(if root { "apt-get" } else { "sudo" });
+        if !root {
+            cmd.args(["-n", "apt-get"]);
+        }
+        cmd.args(args)
+            .env("DEBIAN_FRONTEND", "noninteractive")
+            .output()
+            .map_err(|e| e.to_string())
+            .and_then(|o| {
+                if o.status.success() {
+                    Ok(())
+                } else {
+                    Err(last_line(&o.stderr))
+                }
+            })
+    };
+    let mut install = vec!["install", "-y", "-qq"];
+    install.extend(packages);
+    if apt(&install).is_err() {
+        if let Err(e) = apt(&["update", "-qq"]).and_then(|()| apt(&install)) {
+            panic!("{by_hand}: apt-get failed: {e}");
+        }
+    }
+    drop(lock);
+}
+
+/// The `rerun` executable itself, not the Python wrapper `bin/rerun` that starts it as a
+/// child: a signal sent to the wrapper does not reach the viewer.
+pub fn rerun_executable() -> PathBuf {
+    let out = python()
+        .args([
+            "-c",
+            "import os, rerun_cli; print(os.path.join(os.path.dirname(rerun_cli.__file__), 'rerun'))",
+        ])
+        .output()
+        .expect("the test venv's python3 runs");
+    assert!(out.status.success(), "{}", last_line(&out.stderr));
+    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
 }
 
 fn set_up() -> Result<PathBuf, String> {
