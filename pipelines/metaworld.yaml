@@ -15,9 +15,9 @@
 # --release -- run pipelines/metaworld.yaml` (MuJoCo renders headless through Mesa's EGL:
 # Debian's libegl-mesa0 and libgl1-mesa-dri).
 #
-# Frames are 32x32, push.yaml's size, for a first run that fits an afternoon on 2 cores; the
-# arm, gripper and objects are visible but small there (64x64 is clearer and costs three to
-# four times as much per model stage: the next lever to measure on validation).
+# Frames are 32x32, push.yaml's size, from a free camera aimed at the workspace (the same for
+# all six tasks): Meta-World's `corner` camera shows the arm and mug a few pixels wide there,
+# and a world model trained on its frames ignored the action (docs/results/metaworld.md).
 # Two simulator steps per flywheel step (`action_repeat: 2`): the scripted experts need 100-200
 # simulator steps, and with 2 they solve 56 of 60 episodes (10 per task) within 50 flywheel
 # steps, with 4 55 of 60 (docs/results/metaworld.md). Starts differ per seed: Meta-World's
@@ -34,8 +34,7 @@ defaults:
       gym: "metaworld:Meta-World/goal_observable"
       kwargs: {env_name: coffee-pull-v3, seed: 0}
       name: coffee-pull
-      camera: corner
-      flip: vertical             # the corner camera draws upside down
+      camera: {lookat: [0, 0.65, 0.15], distance: 0.85, azimuth: 150, elevation: -35}
       expert: "metaworld.policies:SawyerCoffeePullV3Policy"
       action_repeat: 2
       seed_method: seed

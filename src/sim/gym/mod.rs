@@ -52,9 +52,12 @@ pub struct GymTask {
     /// `env_name` when the kwargs have one).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub name: Option<String>,
-    /// The MuJoCo camera frames are drawn from (default: the free camera).
+    /// The MuJoCo camera frames are drawn from: a camera of the model by name (Meta-World's
+    /// `corner`, `topview`, ...) or a free camera aimed at the workspace,
+    /// `{lookat: [x, y, z], distance: D, azimuth: DEG, elevation: DEG}` (default: the model's
+    /// free camera). With `render: env` the environment chooses.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub camera: Option<String>,
+    pub camera: Option<Camera>,
     /// Flip frames: Meta-World's `corner` camera draws upside down (`vertical`).
     #[serde(default, skip_serializing_if = "is_default")]
     pub flip: Flip,
@@ -102,6 +105,48 @@ fn success_key() -> String {
 }
 fn is_success_key(k: &String) -> bool {
     k == "success"
+}
+
+/// Where frames are drawn from (see [`GymTask::camera`]).
+#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
+#[serde(untagged)]
+pub enum Camera {
+    /// A camera the model defines.
+    Named(String),
+    /// MuJoCo's free camera, looking at `lookat` (metres, world frame) from `distance` metres,
+    /// turned by `azimuth` and tilted by `elevation` degrees (negative looks down).
+    Free(FreeCamera),
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FreeCamera {
+    pub lookat: [f64; 3],
+    pub distance: f64,
+    pub azimuth: f64,
+    pub elevation: f64,
+}
+
+/// A name or a map, with the map's own errors (an unknown or missing key by name) where an
+/// untagged enum would say only that nothing matched.
+impl<'de> Deserialize<'de> for Camera {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = Camera;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a camera's name or {lookat, distance, azimuth, elevation}")
+            }
+            fn visit_str<E: serde::de::Error>(self, name: &str) -> Result<Camera, E> {
+                Ok(Camera::Named(name.to_owned()))
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, map: A) -> Result<Camera, A::Error> {
+                FreeCamera::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(Camera::Free)
+            }
+        }
+        deserializer.deserialize_any(Visitor)
+    }
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -639,6 +684,23 @@ mod tests {
         assert_eq!(step.expert, vec![0.5]);
         assert_eq!(step.observation.image, vec![1, 2, 3, 4, 5, 6]);
         assert!(parse_observation(&b[..b.len() - 1]).is_err());
+    }
+
+    #[test]
+    fn a_camera_is_a_name_or_a_free_camera_whose_keys_are_checked() {
+        let named: Camera = serde_json::from_str(r#""corner""#).unwrap();
+        assert_eq!(named, Camera::Named("corner".into()));
+        let free = r#"{"lookat": [0, 0.65, 0.15], "distance": 0.85, "azimuth": 150, "elevation": -35}"#;
+        let Camera::Free(free) = serde_json::from_str(free).unwrap() else {
+            panic!("not a free camera")
+        };
+        assert_eq!((free.lookat[1], free.elevation), (0.65, -35.0));
+        // Serialized as written, so a named camera's fingerprint is what it was.
+        assert_eq!(serde_json::to_string(&named).unwrap(), r#""corner""#);
+        let err = serde_json::from_str::<Camera>(r#"{"lookat": [0, 0, 0], "distanse": 1}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("unknown field `distanse`"), "{err}");
     }
 
     #[test]

@@ -95,9 +95,17 @@ class FastMujoco:
         self.model.vis.quality.offsamples = 0
         self.renderer = mujoco.Renderer(self.model, size, size)
         self.camera = camera if camera is not None else -1
-        if camera is not None and isinstance(camera, str):
+        if isinstance(camera, str):
             if mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
                 raise ValueError(f"the model has no camera `{camera}`")
+        elif isinstance(camera, dict):
+            free = mujoco.MjvCamera()
+            free.type = mujoco.mjtCamera.mjCAMERA_FREE
+            free.lookat[:] = camera["lookat"]
+            free.distance = camera["distance"]
+            free.azimuth = camera["azimuth"]
+            free.elevation = camera["elevation"]
+            self.camera = free
 
     def __call__(self):
         flags = self.mujoco.mjtRndFlag
