@@ -781,6 +781,91 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
 }
 
 #[test]
+fn commands_take_the_artifact_status_prints_and_name_a_file_of_another_format() {
+    let t = Temp::new();
+    std::fs::write(
+        t.path("p.yaml"),
+        "name: one\nseed: 2\nstages:\n  collect:\n    kind: collect\n    params: {task: reach, \
+         image_size: 8, max_steps: 6, behaviours: [{policy: expert, episodes: 2}]}\n",
+    )
+    .unwrap();
+    ok(t.dir(), &["run", "p.yaml", "-q"]);
+    let status = flywheel(t.dir(), &["status", "--json"]);
+    let status: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
+    let artifact = status["stages"][0]["artifact"].as_str().unwrap().to_owned();
+    // The directory `status` prints (its table is under `data/`), for inspect and export.
+    ok(t.dir(), &["inspect", &artifact]);
+    let lerobot = t.path("exported");
+    let l = lerobot.to_str().unwrap();
+    ok(
+        t.dir(),
+        &["export", &artifact, "--format", "lerobot", "--out", l],
+    );
+    let mcap = t.path("exported.mcap");
+    let m = mcap.to_str().unwrap();
+    ok(
+        t.dir(),
+        &["export", &artifact, "--format", "mcap", "--out", m],
+    );
+    // Files and directories of other formats are named, with the command that reads them.
+    let never = t.path("never");
+    let n = never.to_str().unwrap();
+    for (named, needles) in [
+        (m, &["an MCAP file", "flywheel ingest --format mcap"][..]),
+        (
+            l,
+            &["a LeRobot dataset", "flywheel ingest --format lerobot"],
+        ),
+    ] {
+        fails(t.dir(), &["inspect", named], needles, &never);
+        fails(
+            t.dir(),
+            &["export", named, "--format", "lerobot", "--out", n],
+            needles,
+            &never,
+        );
+    }
+    let store = t.path("artifacts");
+    fails(
+        t.dir(),
+        &["inspect", store.to_str().unwrap()],
+        &["no trajectories.parquet here"],
+        &never,
+    );
+    // A table with no rows is refused at export, not written as an empty dataset.
+    let table = t.dir().join(&artifact).join("data/trajectories.parquet");
+    let empty = t.path("empty.parquet");
+    let out = support::python()
+        .args([
+            "-c",
+            "import sys, pyarrow.parquet as pq; t = pq.read_table(sys.argv[1]); \
+             pq.write_table(t.slice(0, 0), sys.argv[2])",
+        ])
+        .arg(&table)
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    fails(
+        t.dir(),
+        &[
+            "export",
+            empty.to_str().unwrap(),
+            "--format",
+            "lerobot",
+            "--out",
+            n,
+        ],
+        &["empty.parquet", "no episodes", "nothing to export"],
+        &never,
+    );
+}
+
+#[test]
 fn bad_inputs_fail_clearly_and_write_nothing() {
     let t = Temp::new();
     let bag = t.path("bag.mcap");

@@ -529,7 +529,13 @@ fn a_corrupted_artifact_is_detected_and_recomputed() {
     assert!(plan.contains("corrupt"), "{plan}");
     let out = p.run(&["run", "p.yaml"]);
     assert!(out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("is corrupt and will be recomputed"));
+    // Said once, though the run looks before and after taking the artifact's lock.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        stderr.matches("is corrupt and will be recomputed").count(),
+        1,
+        "{stderr}"
+    );
     assert_states(&p, &[("a", "cached"), ("b", "done"), ("c", "cached")]);
     assert_eq!(std::fs::read_to_string(b.join("up")).unwrap(), "ALPHA one");
     // A file dropped into an artifact is damage too.
@@ -638,6 +644,29 @@ fn the_last_round_skips_the_stages_that_only_prepare_a_next_round() {
     assert_eq!(plan.parents("report"), ["train@3", "fold@2"]);
     p.ok(&["run", "p.yaml"]);
     assert!(p.artifact_of("report").join("out").exists());
+}
+
+#[test]
+fn a_damaged_run_record_is_named_not_taken_for_no_run() {
+    let p = Project::new();
+    p.write("p.yaml", CHAIN);
+    p.ok(&["run", "p.yaml"]);
+    let runs: Vec<PathBuf> = std::fs::read_dir(p.path("artifacts/runs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    let run = runs[0].file_name().unwrap().to_string_lossy().into_owned();
+    std::fs::write(runs[0].join("state.json"), "{not json").unwrap();
+    for args in [&["status"][..], &["report"], &["gc", "p.yaml", "--dry-run"]] {
+        let out = p.run(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("a damaged run record")
+                && stderr.contains(&format!("{run}/state.json")),
+            "{args:?}: {stderr}"
+        );
+    }
 }
 
 #[test]

@@ -181,6 +181,13 @@ pub fn export(
             .map_err(|e| Usage(e.to_string()))?;
     }
     let (episodes, frames) = counts(&dataset);
+    if episodes == 0 {
+        return Err(Usage(format!(
+            "{}: the trajectory table has no episodes; there is nothing to export",
+            artifact.display()
+        ))
+        .into());
+    }
     match format {
         OutFormat::Lerobot => crate::data::lerobot::write(&dataset, out),
         OutFormat::Mcap => {

@@ -1094,19 +1094,17 @@ impl Removals {
 }
 
 fn inspect(dataset: &Path, json: bool) -> Result<ExitCode> {
-    let summary = crate::data::inspect::summarize(dataset).map_err(|e| Usage(e.to_string()))?;
+    let table = crate::data::trajectory::find_table(dataset).map_err(|e| Usage(e.to_string()))?;
+    let summary = crate::data::inspect::summarize(&table).map_err(|e| Usage(e.to_string()))?;
     if json {
         let mut value = summary.to_json();
-        value["path"] = crate::data::trajectory::table_path(dataset)
-            .display()
-            .to_string()
-            .into();
+        value["path"] = table.display().to_string().into();
         println!("{}", serde_json::to_string_pretty(&value)?);
         return Ok(ExitCode::SUCCESS);
     }
     println!(
         "{}: {} episodes, {} transitions",
-        crate::data::trajectory::table_path(dataset).display(),
+        table.display(),
         summary.episodes,
         summary.transitions
     );
@@ -1121,10 +1119,10 @@ fn run_record(store: &Store, target: Option<&str>) -> Result<crate::pipeline::Ru
     if let Some(target) = target {
         let state = store.runs_dir().join(target).join("state.json");
         if state.exists() {
-            return Ok(serde_json::from_str(&std::fs::read_to_string(state)?)?);
+            return Ok(runner::read_record(&state)?);
         }
     }
-    Ok(runner::last_run(store)
+    Ok(runner::last_run(store)?
         .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?)
 }
 

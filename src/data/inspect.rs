@@ -6,7 +6,7 @@ use std::path::Path;
 
 use polars::prelude::*;
 
-use super::trajectory::{DataError, TrajectoryReader, col, table_path};
+use super::trajectory::{DataError, TrajectoryReader, col, find_table};
 
 pub struct Summary {
     pub episodes: u32,
@@ -16,7 +16,7 @@ pub struct Summary {
 }
 
 pub fn summarize(path: &Path) -> Result<Summary, DataError> {
-    let file = table_path(path);
+    let file = find_table(path)?;
     // Opening with our reader first gives a clear error for a file that is not a dataset.
     let reader = TrajectoryReader::open(&file)?;
     let meta = reader.meta().clone();

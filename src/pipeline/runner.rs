@@ -51,6 +51,22 @@ pub enum RunError {
     /// Object storage failed to serve an `s3://` input (exit code 1).
     #[error(transparent)]
     Remote(#[from] RemoteError),
+    /// A run record (`runs/ID/state.json`) that exists but cannot be read (exit code 1).
+    #[error(
+        "{}: a damaged run record ({message}); remove its directory to read the run before it",
+        path.display()
+    )]
+    DamagedRecord { path: PathBuf, message: String },
+}
+
+/// Reads a run record, naming the file when it is damaged.
+pub fn read_record(path: &Path) -> Result<RunRecord, RunError> {
+    let damaged = |message: String| RunError::DamagedRecord {
+        path: path.to_path_buf(),
+        message,
+    };
+    let text = fs::read_to_string(path).map_err(|e| damaged(e.to_string()))?;
+    serde_json::from_str(&text).map_err(|e| damaged(e.to_string()))
 }
 
 /// What the selection options make of each node.
@@ -598,22 +614,25 @@ impl RunDir {
 
 /// The newest run record of a store, with `running` turned into `interrupted` when its
 /// process is gone.
-pub fn last_run(store: &Store) -> Option<RunRecord> {
+pub fn last_run(store: &Store) -> Result<Option<RunRecord>, RunError> {
     let runs = store.runs_dir();
-    let mut ids: Vec<String> = fs::read_dir(&runs)
-        .ok()?
+    let Ok(entries) = fs::read_dir(&runs) else {
+        return Ok(None);
+    };
+    let mut ids: Vec<String> = entries
         .filter_map(|e| e.ok())
         .filter_map(|e| e.file_name().into_string().ok())
         .collect();
     ids.sort();
     for id in ids.iter().rev() {
         let dir = runs.join(id);
-        let Ok(text) = fs::read_to_string(dir.join("state.json")) else {
+        // A directory whose record is not yet written (a run starting) is passed over; one
+        // whose record cannot be read is damage, said as such.
+        let state = dir.join("state.json");
+        if !state.exists() {
             continue;
-        };
-        let Ok(mut record) = serde_json::from_str::<RunRecord>(&text) else {
-            continue;
-        };
+        }
+        let mut record = read_record(&state)?;
         if record.state == "running" && run_is_dead(&dir) {
             record.state = "interrupted".into();
             for s in &mut record.stages {
@@ -623,9 +642,9 @@ pub fn last_run(store: &Store) -> Option<RunRecord> {
                 }
             }
         }
-        return Some(record);
+        return Ok(Some(record));
     }
-    None
+    Ok(None)
 }
 
 /// The newest run record of a store or of its bucket: the bucket's when it is newer than any
@@ -635,8 +654,8 @@ pub fn last_run(store: &Store) -> Option<RunRecord> {
 pub fn last_run_with(
     store: &Store,
     remote: Option<&Remote>,
-) -> Result<Option<RunRecord>, RemoteError> {
-    let local = last_run(store);
+) -> Result<Option<RunRecord>, RunError> {
+    let local = last_run(store)?;
     let Some(remote) = remote else {
         return Ok(local);
     };
@@ -994,7 +1013,9 @@ pub fn run_stage(
         let fingerprint = parts_of(pipeline, &nodes[i], &finished)?
             .parts
             .fingerprint();
-        match find(store, remote, &nodes[i], &fingerprint, reporter).map_err(RunError::Stage)? {
+        match find(store, remote, &nodes[i], &fingerprint, reporter, true)
+            .map_err(RunError::Stage)?
+        {
             Some(f) => finished[i] = Some(f),
             None => {
                 return Err(RunError::Usage(format!(
@@ -1018,7 +1039,7 @@ pub fn run_stage(
     }
     // A forced rerun recomputes what is cached, as it does in the submitting process.
     if !job.fresh
-        && find(store, remote, node, &fingerprint, reporter)
+        && find(store, remote, node, &fingerprint, reporter, true)
             .map_err(RunError::Stage)?
             .is_some()
     {
@@ -1091,9 +1112,10 @@ fn execute(
         Err(e) => return fail(&e),
     };
     let fingerprint = parts.fingerprint();
-    let cached = || find(store, remote, node, &fingerprint, reporter);
+    // The second look (after the lock) stays quiet about a corrupt copy the first reported.
+    let cached = |warn| find(store, remote, node, &fingerprint, reporter, warn);
     if mode != Mode::Forced {
-        match cached() {
+        match cached(true) {
             Ok(Some(f)) => return Outcome::Cached(f),
             Ok(None) if mode == Mode::CacheOnly => {
                 return Outcome::Failed(format!(
@@ -1112,7 +1134,7 @@ fn execute(
     };
     // Another run may have finished it while we waited.
     if mode != Mode::Forced
-        && let Ok(Some(f)) = cached()
+        && let Ok(Some(f)) = cached(false)
     {
         return Outcome::Cached(f);
     }
@@ -1209,17 +1231,19 @@ fn claim(
 
 /// A node's artifact if the store has it: the local one, else (with a bucket) the bucket's,
 /// fetched into the local store with every digest checked. A corrupt copy, local or in the
-/// bucket, is reported and reads as missing, so the stage is recomputed.
+/// bucket, is reported (when `warn`) and reads as missing, so the stage is recomputed.
 fn find(
     store: &Store,
     remote: Option<&Remote>,
     node: &StageNode,
     fingerprint: &str,
     reporter: &Reporter,
+    warn: bool,
 ) -> Result<Option<Finished>, String> {
     match store.lookup(&node.name, fingerprint) {
         Lookup::Valid(m) => return Ok(Some(Finished::from_manifest(store, node, &m))),
         Lookup::Missing => {}
+        Lookup::Corrupt(_) if !warn => {}
         Lookup::Corrupt(reason) => reporter.warn(&format!(
             "artifact {}/{fingerprint} is corrupt and will be recomputed: {reason}",
             node.name
@@ -1238,11 +1262,13 @@ fn find(
         },
         Fetched::Missing => Ok(None),
         Fetched::Corrupt(reason) => {
-            reporter.warn(&format!(
-                "artifact {}/{fingerprint} in {} is corrupt and will be recomputed: {reason}",
-                node.name,
-                remote.url()
-            ));
+            if warn {
+                reporter.warn(&format!(
+                    "artifact {}/{fingerprint} in {} is corrupt and will be recomputed: {reason}",
+                    node.name,
+                    remote.url()
+                ));
+            }
             remote
                 .forget(&node.name, fingerprint)
                 .map_err(|e| e.to_string())?;
@@ -1558,7 +1584,7 @@ fn submit(
     let tails = || format!("{}{}", log_tail(&request.output), log_tail(job.log_path));
     // The job published to the bucket, if there is one: fetch it into the local cache.
     let lookup = match job.remote {
-        Some(r) => match find(job.store, Some(r), node, job.fingerprint, reporter) {
+        Some(r) => match find(job.store, Some(r), node, job.fingerprint, reporter, true) {
             Ok(_) => job.store.lookup(&node.name, job.fingerprint),
             Err(e) => return Outcome::Failed(e),
         },

@@ -67,7 +67,10 @@ pub fn require_vulkan() {
             &["mesa-vulkan-drivers"],
             "the headless viewer renders through a Vulkan driver",
         );
-        assert!(found(), "mesa-vulkan-drivers is installed but no Vulkan driver is listed");
+        assert!(
+            found(),
+            "mesa-vulkan-drivers is installed but no Vulkan driver is listed"
+        );
     }
 }
 
@@ -83,7 +86,10 @@ pub fn require_egl() {
             &["libegl1", "libegl-mesa0", "libgl1-mesa-dri"],
             "MuJoCo draws headless frames through Mesa's EGL",
         );
-        assert!(found(), "Mesa's EGL is installed but no EGL vendor is listed");
+        assert!(
+            found(),
+            "Mesa's EGL is installed but no EGL vendor is listed"
+        );
     }
 }
 
@@ -120,7 +126,10 @@ fn install_debian(packages: &[&str], why: &str) {
             .output()
             .is_ok_and(|o| o.status.success());
     assert!(root || sudo, "{by_hand}: not root and no passwordless sudo");
-    eprintln!("tests: {why}; installing {} with apt-get (once)", packages.join(" "));
+    eprintln!(
+        "tests: {why}; installing {} with apt-get (once)",
+        packages.join(" ")
+    );
     let apt = |args: &[&str]| {
         let mut cmd = Command::new(if root { "apt-get" } else { "sudo" });
         if !root {
@@ -140,10 +149,10 @@ fn install_debian(packages: &[&str], why: &str) {
     };
     let mut install = vec!["install", "-y", "-qq"];
     install.extend(packages);
-    if apt(&install).is_err() {
-        if let Err(e) = apt(&["update", "-qq"]).and_then(|()| apt(&install)) {
-            panic!("{by_hand}: apt-get failed: {e}");
-        }
+    if apt(&install).is_err()
+        && let Err(e) = apt(&["update", "-qq"]).and_then(|()| apt(&install))
+    {
+        panic!("{by_hand}: apt-get failed: {e}");
     }
     drop(lock);
 }

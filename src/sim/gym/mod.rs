@@ -690,7 +690,8 @@ mod tests {
     fn a_camera_is_a_name_or_a_free_camera_whose_keys_are_checked() {
         let named: Camera = serde_json::from_str(r#""corner""#).unwrap();
         assert_eq!(named, Camera::Named("corner".into()));
-        let free = r#"{"lookat": [0, 0.65, 0.15], "distance": 0.85, "azimuth": 150, "elevation": -35}"#;
+        let free =
+            r#"{"lookat": [0, 0.65, 0.15], "distance": 0.85, "azimuth": 150, "elevation": -35}"#;
         let Camera::Free(free) = serde_json::from_str(free).unwrap() else {
             panic!("not a free camera")
         };
