@@ -1337,6 +1337,44 @@ fn the_smoke_pipeline_runs() {
         "--print",
     ]);
     assert!(view.trim_end().ends_with("report/rollouts.rrd"), "{view}");
+    // A copied store's `view` and `report` read the copy's files, whatever the run record
+    // says the store was called, and warn about nothing.
+    let copy = p.path("copied");
+    let copied = Command::new("cp")
+        .arg("-a")
+        .arg(&store)
+        .arg(&copy)
+        .status()
+        .unwrap();
+    assert!(copied.success());
+    let out = p.run(&[
+        "view",
+        "fidelity",
+        "--store",
+        copy.to_str().unwrap(),
+        "--print",
+    ]);
+    let (printed, said) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success() && said.is_empty(), "{said}");
+    assert!(
+        printed.trim_end().starts_with(copy.to_str().unwrap()),
+        "{printed}"
+    );
+    let moved = p.path("moved");
+    std::fs::rename(&copy, &moved).unwrap();
+    let report = p.path("moved-report");
+    p.ok(&[
+        "report",
+        "--store",
+        moved.to_str().unwrap(),
+        "--out",
+        report.to_str().unwrap(),
+    ]);
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("world-model fidelity"), "{md}");
     // After another pipeline's run, `view` finds the stage's newest artifact in the store.
     p.write("other.yaml", CHAIN);
     p.ok(&[

@@ -1114,16 +1114,21 @@ fn inspect(dataset: &Path, json: bool) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The run named `target` when it is a run id, else the last run.
+/// The run named `target` when it is a run id, else the last run, its artifacts in `store`
+/// as it is now (a copied or moved store's record names where the run wrote them).
 fn run_record(store: &Store, target: Option<&str>) -> Result<crate::pipeline::RunRecord> {
-    if let Some(target) = target {
-        let state = store.runs_dir().join(target).join("state.json");
-        if state.exists() {
-            return Ok(runner::read_record(&state)?);
+    let state = target.map(|t| store.runs_dir().join(t).join("state.json"));
+    let mut record = match state.filter(|s| s.exists()) {
+        Some(state) => runner::read_record(&state)?,
+        None => runner::last_run(store)?
+            .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?,
+    };
+    for s in &mut record.stages {
+        if let (Some(fp), Some(artifact)) = (&s.fingerprint, &mut s.artifact) {
+            *artifact = store.artifact_dir(&s.name, fp).display().to_string();
         }
     }
-    Ok(runner::last_run(store)?
-        .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?)
+    Ok(record)
 }
 
 fn report(run: Option<&str>, store: &Path, out: Option<PathBuf>) -> Result<ExitCode> {
