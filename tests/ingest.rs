@@ -541,9 +541,10 @@ fn lerobot_itself_loads_an_export() {
             exported.to_str().unwrap(),
         ],
     );
-    // Episode 1's third frame, by its index over the whole dataset.
+    // Episode 1's third frame, by its index over the whole dataset (LeRobot's rows are the
+    // transitions: episode 0's terminal frame is no row).
     let (episode, frame) = (&episodes[1], 2);
-    let index = episodes[0].frames.len() + frame;
+    let index = episodes[0].transitions().count() + frame;
     let (red, green) = red_green(episode, frame);
     let mut args = vec![
         Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -676,7 +677,8 @@ fn exports_open_in_independent_readers_and_read_back_unchanged() {
     );
     python(
         "check_exports.py",
-        &["lerobot", out.to_str().unwrap(), "3", "18", "12", "16"],
+        // 18 frames, 15 of them transitions (each episode's terminal frame is kept apart).
+        &["lerobot", out.to_str().unwrap(), "3", "15", "12", "16"],
     );
     let back = t.path("export.parquet");
     ok(

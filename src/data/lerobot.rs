@@ -585,6 +585,42 @@ fn read_rows(
     Ok(rows)
 }
 
+/// The terminal frames our export keeps apart ([`TERMINAL_FRAMES`]), by episode, with the
+/// data files and that file as the rows' origins. Only when they fit the data exactly: one per
+/// episode, each right after its episode's last row. A dataset LeRobot's tools rewrote (other
+/// episodes, renumbered) has none that fit, and its last rows are taken for terminal frames.
+fn terminal_frames(
+    root: &Path,
+    camera: &Camera,
+    columns: &Columns<'_>,
+    rows: &BTreeMap<i64, Vec<Row>>,
+    mut files: Vec<PathBuf>,
+) -> Result<(BTreeMap<i64, Row>, Vec<PathBuf>), DataError> {
+    let path = root.join(TERMINAL_FRAMES);
+    if !path.is_file() || camera.is_video || camera.key != "observation.image" {
+        return Ok((BTreeMap::new(), files));
+    }
+    let file_no = files.len();
+    let mut terminals = BTreeMap::new();
+    for (episode, mut found) in read_rows(std::slice::from_ref(&path), columns)? {
+        let fits = found.len() == 1
+            && rows
+                .get(&episode)
+                .is_some_and(|r| found[0].frame_index == r.len() as i64);
+        if !fits {
+            return Ok((BTreeMap::new(), files));
+        }
+        let mut row = found.remove(0);
+        row.origin.0 = file_no;
+        terminals.insert(episode, row);
+    }
+    if terminals.len() != rows.len() {
+        return Ok((BTreeMap::new(), files));
+    }
+    files.push(path);
+    Ok((terminals, files))
+}
+
 /// What every episode of one dataset is assembled with.
 struct Assembly<'a> {
     root: &'a Path,
@@ -606,6 +642,7 @@ fn assemble(
     position: usize,
     episode_index: i64,
     mut rows: Vec<Row>,
+    terminal: Option<Row>,
 ) -> Result<(Episode, [u32; 2]), DataError> {
     rows.sort_by_key(|r| r.frame_index);
     let origin = |r: &Row| format!("{} row {}", a.files[r.origin.0].display(), r.origin.1);
@@ -635,6 +672,9 @@ fn assemble(
             ),
         ));
     }
+    // Our export's terminal frame, after the last transition (else the last row is taken
+    // for the terminal frame, its action unused).
+    rows.extend(terminal);
     if rows.len() < 2 {
         return Err(invalid(
             a.root,
@@ -727,6 +767,7 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
         action: (&action_key, action_names.len()),
     };
     let rows = read_rows(&files, &columns)?;
+    let (mut terminals, files) = terminal_frames(root, &camera, &columns, &rows, files)?;
     let assembly = Assembly {
         root,
         files: &files,
@@ -745,7 +786,10 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     let episodes: Vec<(Episode, [u32; 2])> = rows
         .into_iter()
         .enumerate()
-        .map(|(position, (episode_index, rows))| assemble(&assembly, position, episode_index, rows))
+        .map(|(position, (episode_index, rows))| {
+            let terminal = terminals.remove(&episode_index);
+            assemble(&assembly, position, episode_index, rows, terminal)
+        })
         .collect::<Result<_, DataError>>()?;
     let (episodes, sizes): (Vec<Episode>, Vec<[u32; 2]>) = episodes.into_iter().unzip();
     let Some(&size) = sizes.first() else {
@@ -768,11 +812,17 @@ pub fn read(root: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     })
 }
 
-/// Writes a LeRobot v3.0 dataset directory at `out` (which must not exist): one data file,
-/// images as PNG in `{bytes, path}` structs, the episodes and tasks tables, `info.json` and
-/// `stats.json`. Our terminal rows are kept as each episode's last frame (zero action,
-/// `next.done`), so reading the export back gives the same episodes. The directory is built
-/// beside `out` and renamed into place.
+/// Where an export keeps each episode's terminal frame (the observation after its last
+/// action), which has no action and so is no row of LeRobot's: a file LeRobot does not read,
+/// and [`read`] puts back, so the export reads back as the same episodes.
+pub const TERMINAL_FRAMES: &str = "meta/flywheel/terminal_frames.parquet";
+
+/// Writes a LeRobot v3.0 dataset directory at `out` (which must not exist): one data file
+/// with a row per transition (the action taken; `next.done` on an episode's last), images as
+/// PNG in `{bytes, path}` structs, the episodes (with each one's `stats/*`, which LeRobot's
+/// editing tools aggregate) and tasks tables, `info.json` and `stats.json` over exactly those
+/// rows, and the terminal frames apart ([`TERMINAL_FRAMES`]). The directory is built beside
+/// `out` and renamed into place.
 pub fn write(dataset: &Dataset, out: &Path) -> Result<(), DataError> {
     if out.exists() {
         return Err(invalid(out, "already exists; choose a new directory"));
@@ -788,26 +838,47 @@ pub fn write(dataset: &Dataset, out: &Path) -> Result<(), DataError> {
 fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
     let data_dir = dir.join("data/chunk-000");
     let episodes_dir = dir.join("meta/episodes/chunk-000");
-    for d in [&data_dir, &episodes_dir] {
+    let ours = dir.join("meta/flywheel");
+    for d in [&data_dir, &episodes_dir, &ours] {
         std::fs::create_dir_all(d).map_err(DataError::io(d))?;
     }
-    write_frames(dataset, dir, &data_dir.join("file-000.parquet"))?;
+    let rows = |terminal: bool| -> Vec<(&Episode, usize)> {
+        dataset
+            .episodes
+            .iter()
+            .flat_map(|e| {
+                e.frames
+                    .iter()
+                    .enumerate()
+                    .filter(move |(_, f)| f.terminal == terminal)
+                    .map(move |(i, _)| (e, i))
+            })
+            .collect()
+    };
+    write_frames(
+        dataset,
+        dir,
+        &data_dir.join("file-000.parquet"),
+        &rows(false),
+    )?;
+    write_frames(dataset, dir, &dir.join(TERMINAL_FRAMES), &rows(true))?;
     write_episodes(dataset, &episodes_dir.join("file-000.parquet"))?;
     write_tasks(&dataset.meta, &dir.join("meta/tasks.parquet"))?;
     write_info_and_stats(dataset, &dir.join("meta"))
 }
 
-/// `data/chunk-000/file-000.parquet`: every frame, one row each (one data file is fine at our
-/// dataset sizes; LeRobot splits at ~100 MB). Errors name the dataset `dir`.
-fn write_frames(dataset: &Dataset, dir: &Path, file: &Path) -> Result<(), DataError> {
+/// A data file of `rows` (episode, frame): `data/chunk-000/file-000.parquet` with every
+/// transition (one data file is fine at our dataset sizes; LeRobot splits at ~100 MB), or
+/// [`TERMINAL_FRAMES`] with the terminal frames. Errors name the dataset `dir`.
+fn write_frames(
+    dataset: &Dataset,
+    dir: &Path,
+    file: &Path,
+    rows: &[(&Episode, usize)],
+) -> Result<(), DataError> {
     let meta = &dataset.meta;
     let (height, width) = (meta.image_height, meta.image_width);
     let task_index = |task: &str| meta.tasks.iter().position(|t| t == task).unwrap_or(0) as i64;
-    let rows: Vec<(&Episode, usize)> = dataset
-        .episodes
-        .iter()
-        .flat_map(|e| (0..e.frames.len()).map(move |i| (e, i)))
-        .collect();
     let pngs: Vec<Vec<u8>> = rows
         .par_iter()
         .map(|(e, i)| super::trajectory::encode_png(&e.frames[*i].image, width, height))
@@ -905,13 +976,16 @@ fn write_frames(dataset: &Dataset, dir: &Path, file: &Path) -> Result<(), DataEr
     write_table(file, columns, true)
 }
 
-/// `meta/episodes/chunk-000/file-000.parquet`: each episode's tasks, length and rows.
+/// `meta/episodes/chunk-000/file-000.parquet`: each episode's tasks, length, rows and
+/// statistics (`stats/FEATURE/STAT`, as LeRobot's `save_episode` writes them: what its
+/// `delete_episodes`, `split_dataset` and `merge_datasets` aggregate into a new `stats.json`).
 fn write_episodes(dataset: &Dataset, file: &Path) -> Result<(), DataError> {
+    let length = |e: &Episode| e.transitions().count() as i64;
     let mut from = 0i64;
     let mut bounds = Vec::new();
     for e in &dataset.episodes {
-        bounds.push((from, from + e.frames.len() as i64));
-        from += e.frames.len() as i64;
+        bounds.push((from, from + length(e)));
+        from += length(e);
     }
     let n = dataset.episodes.len();
     let zeros = || Arc::new(Int64Array::from(vec![0i64; n])) as ArrayRef;
@@ -920,37 +994,116 @@ fn write_episodes(dataset: &Dataset, file: &Path) -> Result<(), DataError> {
         tasks.values().append_value(&e.task);
         tasks.append(true);
     }
-    write_table(
-        file,
-        vec![
-            (
-                "episode_index",
-                Arc::new(Int64Array::from_iter_values(
-                    dataset.episodes.iter().map(|e| e.index),
-                )),
-            ),
-            ("tasks", Arc::new(tasks.finish())),
-            (
-                "length",
-                Arc::new(Int64Array::from_iter_values(
-                    dataset.episodes.iter().map(|e| e.frames.len() as i64),
-                )),
-            ),
-            ("data/chunk_index", zeros()),
-            ("data/file_index", zeros()),
-            (
-                "dataset_from_index",
-                Arc::new(Int64Array::from_iter_values(bounds.iter().map(|b| b.0))),
-            ),
-            (
-                "dataset_to_index",
-                Arc::new(Int64Array::from_iter_values(bounds.iter().map(|b| b.1))),
-            ),
-            ("meta/episodes/chunk_index", zeros()),
-            ("meta/episodes/file_index", zeros()),
-        ],
-        true,
-    )
+    let columns: Vec<(&str, ArrayRef)> = vec![
+        (
+            "episode_index",
+            Arc::new(Int64Array::from_iter_values(
+                dataset.episodes.iter().map(|e| e.index),
+            )),
+        ),
+        ("tasks", Arc::new(tasks.finish())),
+        (
+            "length",
+            Arc::new(Int64Array::from_iter_values(
+                dataset.episodes.iter().map(length),
+            )),
+        ),
+        ("data/chunk_index", zeros()),
+        ("data/file_index", zeros()),
+        (
+            "dataset_from_index",
+            Arc::new(Int64Array::from_iter_values(bounds.iter().map(|b| b.0))),
+        ),
+        (
+            "dataset_to_index",
+            Arc::new(Int64Array::from_iter_values(bounds.iter().map(|b| b.1))),
+        ),
+        ("meta/episodes/chunk_index", zeros()),
+        ("meta/episodes/file_index", zeros()),
+    ];
+    let stats = episode_stats_columns(dataset);
+    let stats = stats
+        .iter()
+        .map(|(name, column)| (name.as_str(), column.clone()));
+    write_table(file, columns.into_iter().chain(stats).collect(), true)
+}
+
+/// One `stats/FEATURE/STAT` column per statistic, a row per episode: lists of doubles
+/// (`[3][1][1]` nested for images), `count` a list of one integer.
+fn episode_stats_columns(dataset: &Dataset) -> Vec<(String, ArrayRef)> {
+    let (a, s) = (
+        dataset.meta.action_names.len(),
+        dataset.meta.state_names.len(),
+    );
+    let per_episode: Vec<serde_json::Map<String, Value>> = dataset
+        .episodes
+        .iter()
+        .map(|e| feature_stats_of(&e.transitions().collect::<Vec<_>>(), a, s))
+        .collect();
+    let Some(first) = per_episode.first() else {
+        return Vec::new();
+    };
+    let mut columns = Vec::new();
+    for (feature, stats) in first {
+        let Some(stats) = stats.as_object() else {
+            continue;
+        };
+        for stat in stats.keys() {
+            let values: Vec<&Value> = per_episode
+                .iter()
+                .map(|e| &e[feature][stat.as_str()])
+                .collect();
+            columns.push((
+                format!("stats/{feature}/{stat}"),
+                list_column(&values, stat == "count"),
+            ));
+        }
+    }
+    columns
+}
+
+/// A list column from JSON arrays of numbers, nested as deep as they are (1 or 3).
+fn list_column(values: &[&Value], integers: bool) -> ArrayRef {
+    use arrow::array::{Float64Builder, Int64Builder, ListBuilder};
+    let numbers = |v: &Value| -> Vec<f64> {
+        v.as_array()
+            .map(|a| a.iter().filter_map(Value::as_f64).collect())
+            .unwrap_or_default()
+    };
+    if integers {
+        let mut b = ListBuilder::new(Int64Builder::new());
+        for v in values {
+            b.values()
+                .append_slice(&numbers(v).iter().map(|&x| x as i64).collect::<Vec<_>>());
+            b.append(true);
+        }
+        return Arc::new(b.finish());
+    }
+    let nested = values
+        .first()
+        .and_then(|v| v.get(0))
+        .is_some_and(Value::is_array);
+    if !nested {
+        let mut b = ListBuilder::new(Float64Builder::new());
+        for v in values {
+            b.values().append_slice(&numbers(v));
+            b.append(true);
+        }
+        return Arc::new(b.finish());
+    }
+    // Images: [channel][1][1].
+    let mut b = ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
+    for v in values {
+        for channel in v.as_array().into_iter().flatten() {
+            for row in channel.as_array().into_iter().flatten() {
+                b.values().values().values().append_slice(&numbers(row));
+                b.values().values().append(true);
+            }
+            b.values().append(true);
+        }
+        b.append(true);
+    }
+    Arc::new(b.finish())
 }
 
 /// `meta/tasks.parquet`. LeRobot keeps its tasks as a pandas frame indexed by the task string
@@ -984,13 +1137,44 @@ fn write_tasks(meta: &super::trajectory::DatasetMeta, file: &Path) -> Result<(),
     )
 }
 
+/// The `action`, `observation.state` and `observation.image` statistics of `rows`, as
+/// LeRobot's `compute_stats` writes them.
+fn feature_stats_of(
+    rows: &[&super::trajectory::Frame],
+    action_dims: usize,
+    state_dims: usize,
+) -> serde_json::Map<String, Value> {
+    let mut stats = serde_json::Map::new();
+    let features = [
+        (
+            "action",
+            feature_stats::vectors(rows.iter().map(|f| f.action.as_slice()), action_dims),
+        ),
+        (
+            "observation.state",
+            feature_stats::vectors(rows.iter().map(|f| f.state.as_slice()), state_dims),
+        ),
+        (
+            "observation.image",
+            feature_stats::images(rows.iter().map(|f| f.image.as_slice())),
+        ),
+    ];
+    for (name, value) in features {
+        if let Some(value) = value {
+            stats.insert(name.into(), value);
+        }
+    }
+    stats
+}
+
 /// `meta/info.json` and `meta/stats.json` (in `meta_dir`).
 fn write_info_and_stats(dataset: &Dataset, meta_dir: &Path) -> Result<(), DataError> {
     let meta = &dataset.meta;
     let (height, width) = (meta.image_height, meta.image_width);
     let (s, a) = (meta.state_names.len(), meta.action_names.len());
     let n = dataset.episodes.len();
-    let frames = || dataset.episodes.iter().flat_map(|e| e.frames.iter());
+    // LeRobot's rows: the transitions (each episode's terminal frame is kept apart).
+    let frames = || dataset.episodes.iter().flat_map(|e| e.transitions());
     let scalar = |dtype: &str| json!({"dtype": dtype, "shape": [1], "names": null});
     let mut features = serde_json::Map::new();
     features.insert(
@@ -1034,33 +1218,9 @@ fn write_info_and_stats(dataset: &Dataset, meta_dir: &Path) -> Result<(), DataEr
         "video_path": null,
         "features": features,
     });
-    // What LeRobot's normaliser reads (meta/stats.json): actions and states over the
-    // transitions (a terminal row's zero action is not one), images over every frame.
-    let transitions: Vec<&super::trajectory::Frame> = dataset
-        .episodes
-        .iter()
-        .flat_map(|e| e.transitions())
-        .collect();
-    let mut stats = serde_json::Map::new();
-    let features = [
-        (
-            "action",
-            feature_stats::vectors(transitions.iter().map(|f| f.action.as_slice()), a),
-        ),
-        (
-            "observation.state",
-            feature_stats::vectors(transitions.iter().map(|f| f.state.as_slice()), s),
-        ),
-        (
-            "observation.image",
-            feature_stats::images(frames().map(|f| f.image.as_slice())),
-        ),
-    ];
-    for (name, value) in features {
-        if let Some(value) = value {
-            stats.insert(name.into(), value);
-        }
-    }
+    // What LeRobot's normaliser reads (meta/stats.json), over exactly the rows it loads.
+    let transitions: Vec<&super::trajectory::Frame> = frames().collect();
+    let stats = feature_stats_of(&transitions, a, s);
     for (name, value) in [("info.json", info), ("stats.json", Value::Object(stats))] {
         let path = meta_dir.join(name);
         let text = serde_json::to_string_pretty(&value).expect("JSON values serialise");

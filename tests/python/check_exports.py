@@ -1,6 +1,8 @@
 """Reads flywheel's exports with independent readers and checks them.
 Usage: check_exports.py mcap FILE EPISODES FRAMES H W raw|compressed
-       check_exports.py lerobot DIR EPISODES FRAMES H W"""
+       check_exports.py lerobot DIR EPISODES ROWS H W
+FRAMES counts every frame (an episode's terminal frame too), ROWS the transitions: LeRobot's
+rows, each with the action taken; neither format has an action at a terminal frame."""
 import io
 import json
 import sys
@@ -40,7 +42,7 @@ if kind == "mcap":
             body = json.loads(message.data)
             assert len(body["action"]) == len(body["names"])
     assert counts["/camera"] == frames, counts
-    assert counts["/action"] == frames and counts["/reward"] == frames, counts
+    assert counts["/action"] == frames - episodes and counts["/reward"] == frames, counts
     assert counts["/episode"] == episodes, counts
 else:
     import pyarrow.parquet as pq
@@ -63,6 +65,9 @@ else:
     assert eps.num_rows == episodes and sum(eps.column("length").to_pylist()) == frames
     ends = eps.column("dataset_to_index").to_pylist()
     assert ends[-1] == frames
+    # Each episode's last row is done (the terminal frame is no row), and no other is.
+    done = data.column("next.done").to_pylist()
+    assert [i + 1 for i, d in enumerate(done) if d] == ends, (done, ends)
     tasks = pq.read_table(f"{path}/meta/tasks.parquet")
     assert tasks.column_names == ["task_index", "task"]
     # LeRobotDataset's reads: pandas.read_parquet(tasks) is indexed by the task string, and an
@@ -83,6 +88,8 @@ else:
     keys = {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
     for name in ["action", "observation.state", "observation.image"]:
         assert set(stats[name]) == keys, (name, sorted(stats[name]))
+        # Over exactly the rows LeRobot loads.
+        assert stats[name]["count"] == [frames], (name, stats[name]["count"])
     dims = info["features"]["action"]["shape"][0]
     for key in keys - {"count"}:
         assert np.array(stats["action"][key]).shape == (dims,), key

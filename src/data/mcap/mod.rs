@@ -922,10 +922,10 @@ impl Streams<'_> {
             );
             (from < to).then(|| (times[from], times[to - 1]))
         };
-        let mut ranges = vec![
-            in_segment(&self.image_times),
-            in_segment(&self.actions.times),
-        ];
+        // The last camera frame may come a period after the last action: the terminal frame,
+        // the observation the last action led to (our export writes no action there).
+        let actions = in_segment(&self.actions.times).map(|(first, last)| (first, last + period));
+        let mut ranges = vec![in_segment(&self.image_times), actions];
         if let Some(state) = &self.state {
             ranges.push(in_segment(&state.times));
         }
@@ -1023,7 +1023,7 @@ pub const STATE_TOPIC: &str = "/state";
 pub const EPISODE_TOPIC: &str = "/episode";
 
 /// Writes trajectories as MCAP: `/camera` (Foxglove image, protobuf), `/action` (JSON
-/// `action` + `names`), `/state` (JSON `state` + `names`, when the data has state), `/reward` (JSON `reward`, `success`, `done`) and `/episode` (JSON,
+/// `action` + `names`; none at an episode's terminal frame, after its last action), `/state` (JSON `state` + `names`, when the data has state), `/reward` (JSON `reward`, `success`, `done`) and `/episode` (JSON,
 /// one message at each episode's start), on one timeline with a second between episodes, so
 /// `ingest` with `episodes: {topic: /episode}` reads it back. Written to `<out>.partial`,
 /// then renamed.
@@ -1083,8 +1083,11 @@ pub fn write(dataset: &Dataset, out: &Path, images: ImageChannel) -> Result<(), 
             let t = time + step as u64 * period;
             let image = image_message(compressed, data, width, height, t);
             put(&mut writer, channels.camera, t, &image).map_err(fail)?;
-            let a = json!({"episode": episode.index, "step": step, "action": frame.action, "names": meta.action_names});
-            put(&mut writer, channels.action, t, a.to_string().as_bytes()).map_err(fail)?;
+            // The terminal frame (the observation after the last action) has no action.
+            if !frame.terminal {
+                let a = json!({"episode": episode.index, "step": step, "action": frame.action, "names": meta.action_names});
+                put(&mut writer, channels.action, t, a.to_string().as_bytes()).map_err(fail)?;
+            }
             if let Some(channel) = channels.state {
                 let body = json!({"episode": episode.index, "step": step, "state": frame.state, "names": meta.state_names});
                 put(&mut writer, channel, t, body.to_string().as_bytes()).map_err(fail)?;
