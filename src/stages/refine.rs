@@ -468,6 +468,7 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     x: "iteration",
     y: "success_rate",
     y_range: Some((0.0, 1.0)),
+    log_panels: false,
 }];
 
 /// What refinement reads from the `data` input.
@@ -611,7 +612,7 @@ impl Rollouts<'_> {
 impl Stage for RefineStage {
     type Params = RefineParams;
     const KIND: &'static str = "refine";
-    const VERSION: u32 = 6;
+    const VERSION: u32 = 7;
     const ABOUT: &'static str = "refine a policy with PPO or GRPO inside the frozen world model";
 
     /// The Gymnasium task's packages and their versions, where one runs the rollouts.
