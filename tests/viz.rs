@@ -314,6 +314,12 @@ fn a_report_charts_the_run_in_markdown_and_png() {
         md.contains("## Training losses") && md.contains("world-model fidelity"),
         "{md}"
     );
+    // One H1, the report's title; every other heading below it.
+    assert_eq!(
+        md.lines().filter(|l| l.starts_with("# ")).count(),
+        1,
+        "{md}"
+    );
     let images: Vec<&str> = md
         .lines()
         .filter_map(|l| l.strip_prefix("![")?.split_once("](")?.1.strip_suffix(')'))
@@ -325,7 +331,8 @@ fn a_report_charts_the_run_in_markdown_and_png() {
     );
     for image in images {
         let chart = image::open(out.join(image)).expect("a PNG").into_rgb8();
-        assert_eq!((chart.width(), chart.height()), (900, 420));
+        // Losses get a panel per stage: taller than a one-panel chart.
+        assert!(chart.width() == 900 && chart.height() >= 420, "{image}");
         // Axes, labels and lines, not a blank canvas.
         let dark = chart
             .pixels()

@@ -70,6 +70,7 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     x: "iteration",
     y: "success_rate",
     y_range: Some((0.0, 1.0)),
+    log_panels: false,
 }];
 
 pub struct OnlinePpoStage;

@@ -200,6 +200,7 @@ pub const CHARTS: &[Chart] = &[Chart::Curve {
     x: "step",
     y: "loss",
     y_range: None,
+    log_panels: true,
 }];
 
 pub struct TrainWorldModelStage;

@@ -43,6 +43,9 @@ pub enum Chart {
         y: &'static str,
         /// A fixed y axis (a success rate: 0 to 1); `None`: the data's range.
         y_range: Option<(f64, f64)>,
+        /// Each stage's curve on a panel of its own with a log axis (losses of different
+        /// models, on scales of their own; a fine-tune's rounds share a panel).
+        log_panels: bool,
     },
     /// Open-loop PSNR by horizon against copying the last frame (and against another
     /// episode's actions), from a fidelity JSON (`horizons`, `psnr`, `psnr_copy_last`,
@@ -75,16 +78,25 @@ fn chart(
     path: &Path,
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String>,
 ) -> Result<(), VizError> {
+    chart_sized(path, HEIGHT, draw)
+}
+
+/// [`chart`], `height` pixels tall.
+fn chart_sized(
+    path: &Path,
+    height: u32,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String>,
+) -> Result<(), VizError> {
     register_font();
-    let mut pixels = vec![0u8; (WIDTH * HEIGHT * 3) as usize];
+    let mut pixels = vec![0u8; (WIDTH * height * 3) as usize];
     {
-        let root = BitMapBackend::with_buffer(&mut pixels, (WIDTH, HEIGHT)).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut pixels, (WIDTH, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(path, e))?;
         draw(&root).map_err(|e| fail(path, e))?;
         root.present().map_err(|e| fail(path, e))?;
     }
     let png =
-        crate::data::trajectory::encode_png(&pixels, WIDTH, HEIGHT).map_err(|e| fail(path, e))?;
+        crate::data::trajectory::encode_png(&pixels, WIDTH, height).map_err(|e| fail(path, e))?;
     std::fs::write(path, png).map_err(|e| fail(path, e))
 }
 
@@ -203,81 +215,225 @@ fn line_chart(
     })
 }
 
-/// One bar per policy with its 95% interval as a whisker.
+/// One panel per stage (a stage's rounds, `finetune@1`, `finetune@2`, share one), each on
+/// a log axis of its own: losses of different models are on different scales.
+fn panel_chart(
+    path: &Path,
+    title: &str,
+    (x_label, y_label): (&str, &str),
+    series: &Series,
+) -> Result<(), VizError> {
+    // (the panel's stage, its curves: (colour index, name, points))
+    type Curve<'a> = (usize, &'a String, &'a Vec<(f64, f64)>);
+    let mut panels: Vec<(String, Vec<Curve<'_>>)> = Vec::new();
+    for (i, (name, points)) in series.iter().enumerate() {
+        let group = name.split('@').next().unwrap_or(name).to_owned();
+        match panels.iter_mut().find(|(g, _)| *g == group) {
+            Some((_, members)) => members.push((i, name, points)),
+            None => panels.push((group, vec![(i, name, points)])),
+        }
+    }
+    if panels.is_empty() {
+        return Err(fail(path, "nothing to plot"));
+    }
+    let height = (60 + 240 * panels.len() as u32).max(HEIGHT);
+    chart_sized(path, height, |root| {
+        let e = |e: &dyn std::fmt::Display| e.to_string();
+        let root = root.titled(title, (FONT, 20)).map_err(|x| e(&x))?;
+        let areas = root.split_evenly((panels.len(), 1));
+        for (area, (group, members)) in areas.iter().zip(&panels) {
+            let points = || {
+                members
+                    .iter()
+                    .flat_map(|(_, _, p)| p.iter())
+                    .filter(|(x, y)| x.is_finite() && y.is_finite() && *y > 0.0)
+            };
+            let (x0, x1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (x, _)| {
+                (a.min(*x), b.max(*x))
+            });
+            let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (_, y)| {
+                (a.min(*y), b.max(*y))
+            });
+            if !x0.is_finite() {
+                continue;
+            }
+            // log10 of the loss on a linear axis, labelled with the loss: ticks at round
+            // values however narrow the range (a log axis labels only its decades).
+            let (l0, l1) = (y0.log10(), y1.log10());
+            let pad = ((l1 - l0) * 0.05).max(0.01);
+            let mut chart = ChartBuilder::on(area)
+                .caption(group, (FONT, 15))
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(60)
+                .build_cartesian_2d(x0..x1.max(x0 + 1.0), (l0 - pad)..(l1 + pad))
+                .map_err(|x| e(&x))?;
+            chart
+                .configure_mesh()
+                .x_desc(x_label)
+                .y_desc(format!("{y_label} (log scale)"))
+                .x_label_formatter(&|x| format!("{x:.0}"))
+                .y_labels(6)
+                .y_label_formatter(&|l| format!("{:.3}", 10f64.powf(*l)))
+                .label_style((FONT, 12))
+                .draw()
+                .map_err(|x| e(&x))?;
+            for (i, name, points) in members {
+                let colour = series_colour(*i);
+                chart
+                    .draw_series(LineSeries::new(
+                        points
+                            .iter()
+                            .filter(|(_, y)| *y > 0.0)
+                            .map(|&(x, y)| (x, y.log10())),
+                        colour.stroke_width(1),
+                    ))
+                    .map_err(|x| e(&x))?
+                    .label(name.as_str())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .label_font((FONT, 12))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|x| e(&x))?;
+        }
+        Ok(())
+    })
+}
+
+/// One bar per policy with its 95% interval as a whisker, and its success in imagination
+/// as a hollow diamond where the evaluation has one.
 struct Bar {
     label: String,
     value: f64,
     low: f64,
     high: f64,
+    imagined: Option<f64>,
 }
 
+/// A policy's family by its name, which sets its colour: BC, the rounds refined in
+/// imagination, the oracle, online PPO, the expert, anything else.
+fn family_colour(name: &str) -> RGBColor {
+    let families: [(&[&str], RGBColor); 5] = [
+        (&["oracle"], RGBColor(148, 103, 189)),
+        (&["online"], RGBColor(44, 160, 44)),
+        (&["expert", "scripted"], RGBColor(127, 127, 127)),
+        (&["refine", "round"], RGBColor(214, 39, 40)),
+        (&["bc", "pretrain"], RGBColor(31, 119, 180)),
+    ];
+    families
+        .iter()
+        .find(|(keys, _)| keys.iter().any(|k| name.contains(k)))
+        .map_or(RGBColor(140, 86, 75), |(_, c)| *c)
+}
+
+/// Horizontal bars, one row per policy (labels never run together), coloured by family.
 fn bar_chart(path: &Path, title: &str, bars: &[Bar]) -> Result<(), VizError> {
-    let n = bars.len() as f64;
-    chart(path, |root| {
+    let n = bars.len();
+    let height = (90 + 34 * n as u32).max(HEIGHT);
+    // Row i from the top: the first policy first.
+    let row = |i: usize| (n - 1 - i) as f64;
+    let imagined = bars.iter().any(|b| b.imagined.is_some());
+    chart_sized(path, height, |root| {
         let e = |e: &dyn std::fmt::Display| e.to_string();
-        let mut chart = framed(root, title)
-            .build_cartesian_2d(-0.5..(n - 0.5), 0.0..1.0)
+        let mut builder = ChartBuilder::on(root);
+        builder
+            .caption(title, (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(260);
+        let mut chart = builder
+            .build_cartesian_2d(0.0..1.08, -0.6..(n as f64 - 0.4))
             .map_err(|x| e(&x))?;
         let labels: Vec<String> = bars.iter().map(|b| b.label.clone()).collect();
         chart
             .configure_mesh()
-            .disable_x_mesh()
-            .x_labels(bars.len())
-            .x_label_formatter(&|x| {
-                let i = x.round();
-                if (x - i).abs() < 1e-6 && i >= 0.0 {
-                    labels.get(i as usize).cloned().unwrap_or_default()
+            .disable_y_mesh()
+            .y_labels(n.max(1))
+            .y_label_formatter(&|y| {
+                let r = y.round();
+                if (y - r).abs() < 1e-6 && r >= 0.0 && (r as usize) < n {
+                    labels[n - 1 - r as usize].clone()
                 } else {
                     String::new()
                 }
             })
-            .y_desc("success rate (95% Wilson interval)")
+            .x_labels(11)
+            .x_label_formatter(&|x| format!("{:.0}%", 100.0 * x))
+            .x_desc(if imagined {
+                "bars: success in the environment, 95% Wilson interval; diamonds: success in imagination"
+            } else {
+                "success in the environment, 95% Wilson interval"
+            })
             .label_style((FONT, 13))
             .draw()
             .map_err(|x| e(&x))?;
         for (i, bar) in bars.iter().enumerate() {
-            let x = i as f64;
-            let colour = series_colour(i);
+            let y = row(i);
+            let colour = family_colour(&bar.label);
+            let value = if bar.value.is_finite() {
+                bar.value
+            } else {
+                0.0
+            };
             chart
                 .draw_series(std::iter::once(Rectangle::new(
-                    [(x - 0.35, 0.0), (x + 0.35, bar.value)],
+                    [(0.0, y - 0.32), (value, y + 0.32)],
                     colour.mix(0.8).filled(),
                 )))
                 .map_err(|x| e(&x))?;
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(x, bar.low), (x, bar.high)],
-                    BLACK.stroke_width(2),
-                )))
-                .map_err(|x| e(&x))?;
-            chart
-                .draw_series([bar.low, bar.high].map(|y| {
-                    PathElement::new(vec![(x - 0.08, y), (x + 0.08, y)], BLACK.stroke_width(2))
-                }))
-                .map_err(|x| e(&x))?;
-            // The estimate as a line across the bar and as a number, so a 0% bar shows too.
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(x - 0.35, bar.value), (x + 0.35, bar.value)],
-                    colour.stroke_width(3),
-                )))
-                .map_err(|x| e(&x))?;
+            if bar.low.is_finite() && bar.high.is_finite() {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(bar.low, y), (bar.high, y)],
+                        BLACK.stroke_width(2),
+                    )))
+                    .map_err(|x| e(&x))?;
+                chart
+                    .draw_series([bar.low, bar.high].map(|x| {
+                        PathElement::new(vec![(x, y - 0.12), (x, y + 0.12)], BLACK.stroke_width(2))
+                    }))
+                    .map_err(|x| e(&x))?;
+            }
             let text = if bar.value.is_finite() {
                 format!("{:.1}%", 100.0 * bar.value)
             } else {
                 "-".to_owned()
             };
-            let above = if bar.high.is_finite() { bar.high } else { 0.0 };
+            let right = if bar.high.is_finite() {
+                bar.high
+            } else {
+                value
+            };
             chart
                 .draw_series(std::iter::once(Text::new(
                     text,
-                    (x + 0.1, (above + 0.06).min(0.97)),
+                    ((right + 0.01).min(1.0), y + 0.3),
                     (FONT, 13).into_font().color(&BLACK),
                 )))
                 .map_err(|x| e(&x))?;
+            if let Some(v) = bar.imagined {
+                chart
+                    .draw_series(std::iter::once(
+                        EmptyElement::at((v, y))
+                            + PathElement::new(diamond(0, 0), BLACK.stroke_width(2)),
+                    ))
+                    .map_err(|x| e(&x))?;
+            }
         }
         Ok(())
     })
+}
+
+/// A hollow diamond's outline around a point, in pixels.
+fn diamond(x: i32, y: i32) -> Vec<(i32, i32)> {
+    vec![(x, y - 7), (x + 7, y), (x, y + 7), (x - 7, y), (x, y - 7)]
 }
 
 fn read_json(path: &Path) -> Option<Value> {
@@ -333,11 +489,17 @@ fn success_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Re
         if let Some(policies) = summary["policies"].as_object() {
             for (name, p) in policies {
                 let get = |k: &str| p[k].as_f64().unwrap_or(f64::NAN);
+                // The real-episode budget in the label, where the policy spent one.
+                let label = match p["real_episodes"].as_u64() {
+                    Some(n) => format!("{name} ({n} real)"),
+                    None => name.clone(),
+                };
                 bars.push(Bar {
-                    label: name.clone(),
+                    label,
                     value: get("success_rate"),
                     low: get("ci_low"),
                     high: get("ci_high"),
+                    imagined: p["imagined_success_rate"].as_f64(),
                 });
             }
         }
@@ -361,7 +523,14 @@ fn success_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Re
             stage.name
         );
         if let Ok(table) = std::fs::read_to_string(stage.dir.join(table)) {
-            md.push_str(&table);
+            // Its headings under this section's.
+            for line in table.lines() {
+                if line.starts_with('#') {
+                    md.push_str("##");
+                }
+                md.push_str(line);
+                md.push('\n');
+            }
             md.push('\n');
         }
     }
@@ -376,6 +545,7 @@ fn curve_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Resu
         title: &'static str,
         axes: (&'static str, &'static str),
         y_range: Option<(f64, f64)>,
+        log_panels: bool,
         series: Series,
     }
     let mut figures: Vec<Figure> = Vec::new();
@@ -387,6 +557,7 @@ fn curve_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Resu
             x,
             y,
             y_range,
+            log_panels,
         } = chart
         else {
             continue;
@@ -402,6 +573,7 @@ fn curve_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Resu
                     title,
                     axes: (x, y),
                     y_range,
+                    log_panels,
                     series: Vec::new(),
                 });
                 figures.len() - 1
@@ -412,13 +584,18 @@ fn curve_sections(stages: &[StageArtifact], out: &Path, md: &mut String) -> Resu
     for figure in figures {
         let (file, title) = (format!("{}.png", figure.name), figure.title);
         let (x, y) = figure.axes;
-        line_chart(
-            &out.join(&file),
-            title,
-            (x, &y.replace('_', " ")),
-            figure.y_range,
-            &figure.series,
-        )?;
+        let y = y.replace('_', " ");
+        if figure.log_panels {
+            panel_chart(&out.join(&file), title, (x, &y), &figure.series)?;
+        } else {
+            line_chart(
+                &out.join(&file),
+                title,
+                (x, &y),
+                figure.y_range,
+                &figure.series,
+            )?;
+        }
         let _ = write!(md, "## {}\n\n![{title}]({file})\n\n", upper_first(title));
     }
     Ok(())
