@@ -1,7 +1,8 @@
 //! The dependency rules ARCHITECTURE.md states, checked on the source: a stage kind's file
 //! uses libraries, the `Stage` trait and the shared `stages` helpers (`mod.rs`, `artifacts`,
 //! `ppo_params`), never another kind's file; the orchestrator and the store know nothing of
-//! models, learners, the simulator, the stage kinds or the viewer.
+//! models, learners, the simulator, the stage kinds or the viewer; only `cli` ends the process
+//! (it alone decides exit codes).
 
 use std::path::{Path, PathBuf};
 
@@ -144,6 +145,24 @@ fn the_orchestrator_and_the_store_know_no_models_learners_simulator_or_kinds() {
         }
     }
     assert!(found.is_empty(), "{found:#?}");
+}
+
+#[test]
+fn only_the_cli_ends_the_process() {
+    let mut found = Vec::new();
+    for path in sources(&src()) {
+        if path.starts_with(src().join("cli")) || path.ends_with("main.rs") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        for (n, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or_default();
+            if code.contains("process::exit") {
+                found.push(format!("{}:{}", path.display(), n + 1));
+            }
+        }
+    }
+    assert!(found.is_empty(), "process::exit outside cli: {found:#?}");
 }
 
 #[test]

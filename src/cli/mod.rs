@@ -545,6 +545,8 @@ fn run(registry: &Registry, args: RunArgs) -> Result<ExitCode> {
         from,
         only,
         remote,
+        // Once a cluster run's jobs are cancelled, the signal's exit code (130 or 143).
+        on_interrupt: Some(|signal| std::process::exit(128 + signal)),
     };
     if dry_run {
         print_plan(&pipeline, &store, &opts, false)?;

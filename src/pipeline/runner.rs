@@ -33,6 +33,10 @@ pub struct RunOptions {
     /// The bucket whose local cache `store` is (`--store s3://...`): artifacts missing
     /// locally are fetched from it, and computed ones published to it.
     pub remote: Option<Remote>,
+    /// Called with the signal once SIGINT or SIGTERM has cancelled a cluster run's jobs (the
+    /// CLI ends the process with 128 + the signal). `None`: the run goes on to its end, its
+    /// cancelled jobs failed. The runner never ends the process itself.
+    pub on_interrupt: Option<fn(i32)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -756,7 +760,10 @@ pub fn run(
     // Ctrl-C or SIGTERM cancels the run's cluster jobs before it ends; a run without any
     // keeps the default (the process ends, and the next run resumes from the checkpoints).
     let signals = match &cluster {
-        Some(c) => Some(cancel_on_signal(std::sync::Arc::clone(c))?),
+        Some(c) => Some(cancel_on_signal(
+            std::sync::Arc::clone(c),
+            opts.on_interrupt,
+        )?),
         None => None,
     };
     let env = RunEnv {
@@ -1522,10 +1529,11 @@ impl Cluster {
     }
 }
 
-/// A thread that, on SIGINT or SIGTERM, cancels the cluster's jobs and ends the process with
-/// the signal's exit code (130 or 143). Closed when the run ends.
+/// A thread that, on SIGINT or SIGTERM, cancels the cluster's jobs and then calls
+/// `on_interrupt` with the signal. Closed when the run ends.
 fn cancel_on_signal(
     cluster: std::sync::Arc<Cluster>,
+    on_interrupt: Option<fn(i32)>,
 ) -> Result<signal_hook::iterator::Handle, RunError> {
     use signal_hook::consts::{SIGINT, SIGTERM};
     let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])
@@ -1540,7 +1548,9 @@ fn cancel_on_signal(
                 cluster.executor.name(),
                 ids.join(" ")
             );
-            std::process::exit(128 + signal);
+            if let Some(on_interrupt) = on_interrupt {
+                on_interrupt(signal);
+            }
         }
     });
     Ok(handle)
