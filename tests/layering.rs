@@ -147,6 +147,87 @@ fn the_orchestrator_and_the_store_know_no_models_learners_simulator_or_kinds() {
     assert!(found.is_empty(), "{found:#?}");
 }
 
+/// The modules of `model` each file of it uses (`super::X`, `crate::model::X`; a folder such
+/// as `kernels/` is one module, and `mod.rs`, the namespace, none).
+fn model_imports() -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
+    let dir = src().join("model");
+    let mut graph = std::collections::BTreeMap::new();
+    for path in sources(&dir) {
+        let rel = path.strip_prefix(&dir).unwrap();
+        let module = rel
+            .iter()
+            .next()
+            .unwrap()
+            .to_string_lossy()
+            .trim_end_matches(".rs")
+            .to_owned();
+        if module == "mod" {
+            continue;
+        }
+        let in_folder = rel.components().count() > 1;
+        let text = std::fs::read_to_string(&path).unwrap();
+        let used: &mut std::collections::BTreeSet<String> =
+            graph.entry(module.clone()).or_default();
+        for line in text.lines() {
+            let code = line.split("//").next().unwrap_or_default();
+            // Inside a folder, `super::` is the folder's own module.
+            let prefixes: &[&str] = if in_folder {
+                &["crate::model::"]
+            } else {
+                &["super::", "crate::model::"]
+            };
+            for prefix in prefixes {
+                for (at, _) in code.match_indices(prefix) {
+                    let rest = &code[at + prefix.len()..];
+                    let name: String = rest
+                        .chars()
+                        .take_while(|c| c.is_alphanumeric() || *c == '_')
+                        .collect();
+                    let is_module =
+                        dir.join(format!("{name}.rs")).exists() || dir.join(&name).is_dir();
+                    if !name.is_empty() && name != module && is_module {
+                        used.insert(name);
+                    }
+                }
+            }
+        }
+    }
+    graph
+}
+
+#[test]
+fn no_import_circle_inside_model() {
+    let graph = model_imports();
+    // Depth-first search for a path back to where it started.
+    fn reaches(
+        graph: &std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
+        from: &str,
+        to: &str,
+        seen: &mut std::collections::BTreeSet<String>,
+        path: &mut Vec<String>,
+    ) -> bool {
+        for next in graph.get(from).into_iter().flatten() {
+            path.push(next.clone());
+            if next == to || (seen.insert(next.clone()) && reaches(graph, next, to, seen, path)) {
+                return true;
+            }
+            path.pop();
+        }
+        false
+    }
+    for module in graph.keys() {
+        let mut path = vec![module.clone()];
+        if reaches(&graph, module, module, &mut Default::default(), &mut path) {
+            panic!("an import circle in model: {}", path.join(" -> "));
+        }
+    }
+    // And the check sees the edges it should.
+    assert!(
+        graph["latent"].contains("context") && graph["world_model"].contains("latent"),
+        "{graph:?}"
+    );
+}
+
 #[test]
 fn only_the_cli_ends_the_process() {
     let mut found = Vec::new();

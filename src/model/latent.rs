@@ -12,105 +12,12 @@ use burn::nn::interpolate::{Interpolate2dConfig, InterpolateMode};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use rand_pcg::Pcg64;
-use schemars::JsonSchema;
-use serde::{Deserialize, Serialize};
 
+pub use super::context::LatentConfig;
+use super::context::{Window, WorldModelSpec, noised_context_of, push_frame};
 use super::kernels::{conv2d as conv, norm_act, silu};
 use super::unet::{Activation, ResBlock, conv3};
-use super::world_model::{Window, WorldModelSpec, noised_context_of, push_frame};
 use crate::data::trajectory::Episode;
-
-/// Shape of a latent world model.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct LatentConfig {
-    /// Width of the encoder's and decoder's convolutions at full resolution (doubled below).
-    #[serde(default = "sixteen")]
-    pub channels: usize,
-    /// Channels of the latent grid, which has a quarter of the frame's side (8x8 at 32x32).
-    #[serde(default = "eight")]
-    pub latent_channels: usize,
-    /// Width of the dynamics blocks (a multiple of 8).
-    #[serde(default = "sixty_four")]
-    pub hidden: usize,
-    /// Residual blocks of the dynamics.
-    #[serde(default = "three")]
-    pub blocks: usize,
-    /// Steps of each training rollout from the real context (at least 1).
-    #[serde(default = "eight")]
-    pub unroll: usize,
-    /// Weight of a pixel that changes from one real frame to the next in the rollout's loss,
-    /// against 1 for one that does not: the agent and the block are a few percent of the
-    /// frame, and a plain mean squared error learns the background first and them hardly.
-    #[serde(default = "motion_weight")]
-    pub motion_weight: f32,
-}
-
-fn motion_weight() -> f32 {
-    10.0
-}
-
-fn sixteen() -> usize {
-    16
-}
-fn eight() -> usize {
-    8
-}
-fn sixty_four() -> usize {
-    64
-}
-fn three() -> usize {
-    3
-}
-
-impl Default for LatentConfig {
-    fn default() -> Self {
-        LatentConfig {
-            channels: sixteen(),
-            latent_channels: eight(),
-            hidden: sixty_four(),
-            blocks: three(),
-            unroll: eight(),
-            motion_weight: motion_weight(),
-        }
-    }
-}
-
-impl LatentConfig {
-    /// What can be checked before the frame size is known.
-    pub fn validate_shape(&self) -> Result<(), super::ModelError> {
-        let invalid = |m: String| Err(super::ModelError::Invalid(m));
-        if self.channels == 0 || self.latent_channels == 0 || self.blocks == 0 || self.unroll == 0 {
-            return invalid(
-                "latent: channels, latent_channels, blocks and unroll must be at least 1".into(),
-            );
-        }
-        if !(self.motion_weight >= 0.0 && self.motion_weight.is_finite()) {
-            return invalid(format!(
-                "latent: motion_weight must be finite and not negative, not {}",
-                self.motion_weight
-            ));
-        }
-        if self.hidden == 0 || !self.hidden.is_multiple_of(8) {
-            return invalid(format!(
-                "latent: hidden {} must be a positive multiple of 8",
-                self.hidden
-            ));
-        }
-        Ok(())
-    }
-
-    /// [`Self::validate_shape`], and that the frame halves twice.
-    pub fn validate(&self, image_size: usize) -> Result<(), super::ModelError> {
-        self.validate_shape()?;
-        if image_size < 4 || !image_size.is_multiple_of(4) {
-            return Err(super::ModelError::Invalid(format!(
-                "latent: image size {image_size} is not a multiple of 4"
-            )));
-        }
-        Ok(())
-    }
-}
 
 fn up2(x: Tensor<4>) -> Tensor<4> {
     let [_, _, h, w] = x.dims();

@@ -4,6 +4,7 @@
 //! parameters into these types.
 
 pub mod action_encoding;
+pub mod context;
 pub mod edm;
 pub mod kernels;
 pub mod latent;

@@ -5,11 +5,12 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::interpolate::{Interpolate2dConfig, InterpolateMode};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::{hard_swish, silu};
 use schemars::JsonSchema;
 
 use super::kernels::{conv2d as conv, norm_act};
 use serde::{Deserialize, Serialize};
+
+pub use super::kernels::Activation;
 
 const NOISE_FEATURES: usize = 64;
 
@@ -35,31 +36,6 @@ pub struct UNetConfig {
     /// The nonlinearity (DIAMOND's SiLU by default).
     #[serde(default, skip_serializing_if = "Activation::is_silu")]
     pub activation: Activation,
-}
-
-/// The U-Net's nonlinearity. SiLU is the published choice; hard-swish (x * relu6(x + 3) / 6,
-/// MobileNetV3's piecewise-linear SiLU) needs no exponential; since `model::kernels` computes
-/// SiLU's with a vectorised polynomial, the two cost about the same on `flex` (`cargo bench
-/// --bench world_model` reports both).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    #[default]
-    Silu,
-    HardSwish,
-}
-
-impl Activation {
-    pub fn is_silu(&self) -> bool {
-        *self == Activation::Silu
-    }
-
-    pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
-        match self {
-            Activation::Silu => silu(x),
-            Activation::HardSwish => hard_swish(x),
-        }
-    }
 }
 
 impl UNetConfig {

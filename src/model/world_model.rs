@@ -12,9 +12,12 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::action_encoding::ActionEncoder;
+pub use super::context::{
+    LatentConfig, Network, Window, WorldModelSpec, chw_to_rgb8, chw_to_unit_rgb, context_of,
+    noised_context_of, push_frame, windows,
+};
 use super::edm::{self, Sampler, TrainingNoise};
-use super::latent::{LatentConfig, LatentNet};
+use super::latent::LatentNet;
 use super::unet::{UNet, UNetConfig};
 use crate::data::trajectory::Episode;
 
@@ -43,33 +46,6 @@ pub fn load(
         }
     };
     Ok((spec, model))
-}
-
-/// Everything needed to rebuild a trained world model (saved next to its weights).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct WorldModelSpec {
-    pub image_size: usize,
-    pub context_frames: usize,
-    pub reference_frame: bool,
-    /// Diffuse the change from the last frame instead of the frame itself: the static
-    /// background then costs the model nothing, and copying the last frame is its zero.
-    #[serde(default)]
-    pub predict_residual: bool,
-    pub encoder: ActionEncoder,
-    /// Written as its one key (`unet` or `latent`), so a diffusion model's spec reads as it
-    /// did before there were two networks.
-    #[serde(flatten)]
-    pub network: Network,
-}
-
-/// The network a world model predicts with.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Network {
-    /// The EDM diffusion U-Net (DIAMOND's).
-    Unet(UNetConfig),
-    /// A deterministic encoder / latent dynamics / decoder.
-    Latent(LatentConfig),
 }
 
 /// Training settings.
@@ -108,12 +84,6 @@ pub enum ResidualBase {
     /// target includes undoing the noise, so the model learns to correct its input.
     #[default]
     Seen,
-}
-
-impl WorldModelSpec {
-    pub fn in_channels(&self) -> usize {
-        3 + 3 * self.context_frames + if self.reference_frame { 3 } else { 0 }
-    }
 }
 
 /// The diffusion world model's network.
@@ -169,88 +139,6 @@ impl WorldModel {
         match self {
             WorldModel::Diffusion(net) => net.predict(spec, context, actions, sampler, rng),
             WorldModel::Latent(net) => net.predict(spec, context, actions),
-        }
-    }
-}
-
-/// u8 RGB (HWC) -> f32 CHW in [-1, 1], appended to `out`.
-pub fn push_frame(image: &[u8], size: usize, out: &mut Vec<f32>) {
-    let plane = size * size;
-    let start = out.len();
-    out.resize(start + 3 * plane, 0.0);
-    for (i, px) in image.chunks_exact(3).enumerate().take(plane) {
-        for c in 0..3 {
-            out[start + c * plane + i] = f32::from(px[c]) / 127.5 - 1.0;
-        }
-    }
-}
-
-/// f32 CHW in [-1, 1] -> packed RGB in [0, 1] (for metrics).
-pub fn chw_to_unit_rgb(chw: &[f32], size: usize) -> Vec<f32> {
-    let plane = size * size;
-    let mut out = vec![0.0; 3 * plane];
-    for i in 0..plane {
-        for c in 0..3 {
-            out[i * 3 + c] = ((chw[c * plane + i] + 1.0) / 2.0).clamp(0.0, 1.0);
-        }
-    }
-    out
-}
-
-/// f32 CHW in [-1, 1] -> packed RGB u8, the trajectory table's pixel format.
-pub fn chw_to_rgb8(chw: &[f32], size: usize) -> Vec<u8> {
-    chw_to_unit_rgb(chw, size)
-        .iter()
-        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
-        .collect()
-}
-
-/// A training example: frame `t + 1` of episode `episode` given frames up to `t`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Window {
-    pub episode: usize,
-    pub t: usize,
-}
-
-/// Every (episode, t) with a next frame.
-pub fn windows(episodes: &[Episode]) -> Vec<Window> {
-    episodes
-        .iter()
-        .enumerate()
-        .flat_map(|(e, ep)| {
-            (0..ep.frames.len().saturating_sub(1)).map(move |t| Window { episode: e, t })
-        })
-        .collect()
-}
-
-/// The conditioning frames of window `t`: the last `context_frames` frames up to `t` (the first
-/// frame repeated before the start), then the reference frame if used.
-pub fn context_of(spec: &WorldModelSpec, episode: &Episode, t: usize, out: &mut Vec<f32>) {
-    for k in 0..spec.context_frames {
-        let idx = (t + k + 1).saturating_sub(spec.context_frames);
-        push_frame(&episode.frames[idx].image, spec.image_size, out);
-    }
-    if spec.reference_frame {
-        push_frame(&episode.frames[0].image, spec.image_size, out);
-    }
-}
-
-/// [`context_of`], with Gaussian noise of a standard deviation drawn from [0, `context_noise`)
-/// added to every value (none at 0): WoVR's augmentation of the context in training.
-pub fn noised_context_of(
-    spec: &WorldModelSpec,
-    episode: &Episode,
-    t: usize,
-    context_noise: f32,
-    rng: &mut Pcg64,
-    out: &mut Vec<f32>,
-) {
-    let start = out.len();
-    context_of(spec, episode, t, out);
-    if context_noise > 0.0 {
-        let level = rng.random_range(0.0..context_noise);
-        for v in &mut out[start..] {
-            *v += level * rng.sample::<f32, _>(rand_distr::StandardNormal);
         }
     }
 }
@@ -720,7 +608,7 @@ pub struct ImaginedFrame {
 mod tests {
     use super::*;
     use crate::data::trajectory::Frame;
-    use crate::model::action_encoding::EncodingKind;
+    use crate::model::action_encoding::{ActionEncoder, EncodingKind};
     use crate::model::unet::Activation;
 
     fn episode(size: usize) -> Episode {

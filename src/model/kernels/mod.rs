@@ -36,8 +36,6 @@ use burn::tensor::DType;
 use burn::tensor::ops::ConvOptions;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 
-use super::unet::Activation;
-
 /// The ops this module provides, on `flex` and on `Autodiff<Flex>` (with their backward
 /// passes). The functions below call them only on a `flex` build; any other backend runs
 /// burn's ops, exactly as before.
@@ -437,6 +435,41 @@ pub fn norm_act(
         activation,
     );
     Tensor::from_dispatch(out)
+}
+
+/// The U-Net's nonlinearity. SiLU is the published choice; hard-swish (x * relu6(x + 3) / 6,
+/// MobileNetV3's piecewise-linear SiLU) needs no exponential; since `model::kernels` computes
+/// SiLU's with a vectorised polynomial, the two cost about the same on `flex` (`cargo bench
+/// --bench world_model` reports both).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    #[default]
+    Silu,
+    HardSwish,
+}
+
+impl Activation {
+    pub fn is_silu(&self) -> bool {
+        *self == Activation::Silu
+    }
+
+    pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
+        match self {
+            Activation::Silu => burn::tensor::activation::silu(x),
+            Activation::HardSwish => burn::tensor::activation::hard_swish(x),
+        }
+    }
 }
 
 /// `x σ(x)` (burn's `silu`), in one pass each way.

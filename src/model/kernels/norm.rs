@@ -10,8 +10,8 @@
 use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
+use super::Activation;
 use super::pointwise::{act, act_grad, contiguous, tensor, values, wide};
-use crate::model::unet::Activation;
 
 /// Whether [`forward`] and [`backward`] take a `[B, C, H, W]` input in `groups` groups
 /// (else burn's ops do); [`super::norm_act`] sends only f32 tensors.

@@ -5,7 +5,7 @@ use burn::tensor::TensorData;
 use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
-use crate::model::unet::Activation;
+use super::Activation;
 
 /// `e^x` without a libm call, branch-free so that loops of it vectorise: `x = n ln 2 + r`
 /// with `|r| <= ln 2 / 2`, a degree-6 Taylor polynomial for `e^r` and `2^n` built from its
