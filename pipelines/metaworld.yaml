@@ -39,6 +39,7 @@ defaults:
       action_repeat: 2
       seed_method: seed
       unwrapped_attrs: {_freeze_rand_vec: false, seeded_rand_vec: true}
+      stop_on_success: false     # World4RL's 50-step episodes: the judge sees success on many frames
     image_size: 32
   fold: {task: *coffee_pull, image_size: 32, episodes: 50}
   online_ppo: {task: *coffee_pull, image_size: 32}

@@ -110,6 +110,8 @@ stages:
     kind: collect
     params:
       split: validation
+      # World4RL's fixed-length episodes: on past the first success to the step limit.
+      task: {run_on}
       behaviours: [{{policy: expert, episodes: 2}}, {{policy: random, episodes: 2}}]
   world_model:
     kind: train_world_model
@@ -150,7 +152,8 @@ stages:
       reward: reward.model
       starts: heldout.data
 ",
-        expert = expert.display()
+        expert = expert.display(),
+        run_on = format!("{}, stop_on_success: false}}", task.strip_suffix('}').unwrap_or(task)),
     );
     p.write("metaworld.yaml", &pipeline);
     p.ok(&["run", "metaworld.yaml", "--quiet"]);
@@ -191,6 +194,38 @@ print(json.dumps({'tasks': sorted(set(t['task'])), 'state': len(t['observation.s
         episodes.iter().any(|e| e[0] == "expert" && e[1] == true),
         "{table}"
     );
+
+    // With `stop_on_success: false` the expert's episodes run to the 50-step limit, every
+    // frame from the first success on flagged.
+    let runs_on = support::python()
+        .args([
+            "-c",
+            "import sys, json, pyarrow.parquet as pq
+t = pq.read_table(sys.argv[1]).to_pydict()
+eps = {}
+for e, p, s, x in zip(t['episode_index'], t['policy'], t['next.success'], t['is_terminal']):
+    if p == 'expert' and not x:
+        eps.setdefault(e, []).append(s)
+print(json.dumps([[len(f), f.index(True) if True in f else None, sum(f)] for f in eps.values()]))",
+        ])
+        .arg(p.artifact_of("heldout").join("data/trajectories.parquet"))
+        .output()
+        .unwrap();
+    assert!(
+        runs_on.status.success(),
+        "{}",
+        String::from_utf8_lossy(&runs_on.stderr)
+    );
+    let runs_on: Value = serde_json::from_slice(&runs_on.stdout).unwrap();
+    for e in runs_on.as_array().unwrap() {
+        let (len, first, flagged) = (&e[0], e[1].as_u64(), e[2].as_u64().unwrap());
+        assert_eq!(len, 50, "{runs_on}");
+        let first = first.expect("the expert succeeds");
+        assert!(
+            first < 49 && flagged > 1,
+            "success flagged after the first: {runs_on}"
+        );
+    }
 
     // Evaluated in the environment: the expert row is the scripted expert in Meta-World.
     let summary: Value = serde_json::from_str(

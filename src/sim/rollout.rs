@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-use super::gym::{GymEnv, GymError};
+use super::gym::{GymEnv, GymError, GymTask};
 use super::policy::{ActContext, Policy};
 use super::{Env, EnvConfig, EnvSpec, Observation, World, clip};
 use crate::data::trajectory::{Episode, Frame};
@@ -148,7 +148,7 @@ pub fn run_world_episodes(
                     while !stop.load(Ordering::Relaxed) {
                         let i = next.fetch_add(1, Ordering::Relaxed);
                         let Some(job) = jobs.get(i) else { break };
-                        let episode = run_gym_episode(&mut env, &task.name(), max_steps, job)
+                        let episode = run_gym_episode(&mut env, task, max_steps, job)
                             .inspect_err(|_| stop.store(true, Ordering::Relaxed))?;
                         if let Ok(mut done) = done.lock() {
                             done[i] = Some(episode);
@@ -174,11 +174,12 @@ pub fn run_world_episodes(
     Ok(done.into_iter().flatten().collect())
 }
 
-/// One episode of `job` in a Gymnasium worker, to success, the environment's end or
-/// `max_steps`, in the table's layout (transitions, then a terminal row).
+/// One episode of `job` in a Gymnasium worker, to success (unless the task runs on after it,
+/// `stop_on_success: false`), the environment's end or `max_steps`, in the table's layout
+/// (transitions, then a terminal row).
 fn run_gym_episode(
     env: &mut GymEnv,
-    task: &str,
+    task: &GymTask,
     max_steps: u32,
     job: &EpisodeJob<'_>,
 ) -> Result<Episode, GymError> {
@@ -204,7 +205,10 @@ fn run_gym_episode(
         let out = env.step(&action)?;
         steps += 1;
         success_seen |= out.success;
-        let done = out.success || out.terminated || out.truncated || steps >= max_steps;
+        let done = (out.success && task.stop_on_success)
+            || out.terminated
+            || out.truncated
+            || steps >= max_steps;
         frames.push(Frame {
             image: obs.observation.image,
             state: obs.observation.state,
@@ -230,7 +234,7 @@ fn run_gym_episode(
     });
     Ok(Episode {
         index: job.index,
-        task: task.to_owned(),
+        task: task.name(),
         policy: job.policy.name(),
         seed: job.seed,
         fps: spec.fps,

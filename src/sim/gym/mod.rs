@@ -89,6 +89,21 @@ pub struct GymTask {
     /// `is_success`).
     #[serde(default = "success_key", skip_serializing_if = "is_success_key")]
     pub success_key: String,
+    /// A recorded episode (`collect`, `fold`, `evaluate`) ends at its first success (default),
+    /// or, `false`, runs on to the step limit, every frame after it flagged with the
+    /// environment's success: World4RL's fixed-length episodes, which give a success
+    /// classifier the successful state on many frames, not one. Success is any step's either
+    /// way; the learners' episodes (`online_ppo`, `refine`'s oracle) end at success as
+    /// imagined ones do.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub stop_on_success: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {
