@@ -342,13 +342,9 @@ fn bar_chart(path: &Path, title: &str, bars: &[Bar]) -> Result<(), VizError> {
     let imagined = bars.iter().any(|b| b.imagined.is_some());
     chart_sized(path, height, |root| {
         let e = |e: &dyn std::fmt::Display| e.to_string();
-        let mut builder = ChartBuilder::on(root);
-        builder
-            .caption(title, (FONT, 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(260);
-        let mut chart = builder
+        // Room on the left for the policies' names.
+        let mut chart = framed(root, title)
+            .y_label_area_size(260)
             .build_cartesian_2d(0.0..1.08, -0.6..(n as f64 - 0.4))
             .map_err(|x| e(&x))?;
         let labels: Vec<String> = bars.iter().map(|b| b.label.clone()).collect();
