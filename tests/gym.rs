@@ -89,6 +89,10 @@ fn a_metaworld_task_runs_the_smoke_flywheel_through_the_bridge() {
     let p = Project::new();
     let task = COFFEE_PULL;
     let expert = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/policies/expert.json");
+    let run_on = format!(
+        "{}, stop_on_success: false}}",
+        task.strip_suffix('}').unwrap_or(task)
+    );
     let pipeline = format!(
         "name: metaworld_smoke
 seed: 7
@@ -153,7 +157,7 @@ stages:
       starts: heldout.data
 ",
         expert = expert.display(),
-        run_on = format!("{}, stop_on_success: false}}", task.strip_suffix('}').unwrap_or(task)),
+        run_on = run_on,
     );
     p.write("metaworld.yaml", &pipeline);
     p.ok(&["run", "metaworld.yaml", "--quiet"]);
