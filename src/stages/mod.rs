@@ -107,37 +107,48 @@ library_errors!(
     serde_json::Error
 );
 
-/// What `flywheel report` draws from an artifact of `kind` (each kind declares it in its
-/// file); nothing for kinds that declare no charts.
-pub fn charts(kind: &str) -> &'static [crate::viz::report::Chart] {
-    match kind {
-        evaluate::EvaluateStage::KIND => evaluate::CHARTS,
-        online_ppo::OnlinePpoStage::KIND => online_ppo::CHARTS,
-        pretrain_policy::PretrainPolicyStage::KIND => pretrain_policy::CHARTS,
-        refine::RefineStage::KIND => refine::CHARTS,
-        train_world_model::TrainWorldModelStage::KIND => train_world_model::CHARTS,
-        world_model_eval::WorldModelEvalStage::KIND => world_model_eval::CHARTS,
-        _ => &[],
-    }
+/// Every built-in kind, one line each: the stage, and what `flywheel report` draws from its
+/// artifacts (the `CHARTS` its file declares; `NONE` for none). Makes [`builtin`] and
+/// [`charts`], so a kind and its charts are registered once.
+macro_rules! kinds {
+    ($($stage:expr => $charts:expr),* $(,)?) => {
+        /// Every built-in kind.
+        pub fn builtin() -> Registry {
+            let mut registry = Registry::new();
+            $(registry.register($stage);)*
+            registry
+        }
+
+        /// What `flywheel report` draws from an artifact of `kind`; nothing for kinds that
+        /// declare no charts (or are not built in).
+        pub fn charts(kind: &str) -> &'static [crate::viz::report::Chart] {
+            $(if kind == kind_of(&$stage) {
+                return $charts;
+            })*
+            NONE
+        }
+    };
 }
 
-/// Every built-in kind.
-pub fn builtin() -> Registry {
-    let mut registry = Registry::new();
-    registry
-        .register(collect::CollectStage)
-        .register(command::CommandStage)
-        .register(concat::ConcatStage)
-        .register(echo::EchoStage)
-        .register(evaluate::EvaluateStage)
-        .register(fold::FoldStage)
-        .register(ingest::IngestStage)
-        .register(online_ppo::OnlinePpoStage)
-        .register(pretrain_policy::PretrainPolicyStage)
-        .register(refine::RefineStage)
-        .register(steps::StepsStage)
-        .register(train_reward::TrainRewardStage)
-        .register(train_world_model::TrainWorldModelStage)
-        .register(world_model_eval::WorldModelEvalStage);
-    registry
+const NONE: &[crate::viz::report::Chart] = &[];
+
+fn kind_of<S: Stage>(_: &S) -> &'static str {
+    S::KIND
+}
+
+kinds! {
+    collect::CollectStage => NONE,
+    command::CommandStage => NONE,
+    concat::ConcatStage => NONE,
+    echo::EchoStage => NONE,
+    evaluate::EvaluateStage => evaluate::CHARTS,
+    fold::FoldStage => NONE,
+    ingest::IngestStage => NONE,
+    online_ppo::OnlinePpoStage => online_ppo::CHARTS,
+    pretrain_policy::PretrainPolicyStage => pretrain_policy::CHARTS,
+    refine::RefineStage => refine::CHARTS,
+    steps::StepsStage => NONE,
+    train_reward::TrainRewardStage => NONE,
+    train_world_model::TrainWorldModelStage => train_world_model::CHARTS,
+    world_model_eval::WorldModelEvalStage => world_model_eval::CHARTS,
 }
