@@ -323,11 +323,6 @@ impl RewardModel {
         (to_vec(sigmoid(logits)), progress)
     }
 
-    /// Whether the model predicts progress ([`RewardModel::progress`]).
-    pub fn has_progress(&self) -> bool {
-        self.progress_head.is_some()
-    }
-
     /// The task's progress potential per frame, in its own units (`scale` is the spec's
     /// `progress`); `None` without the head.
     pub fn progress(&self, scale: ProgressScale, frames: Tensor<4>) -> Option<Vec<f32>> {
