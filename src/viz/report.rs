@@ -183,13 +183,31 @@ fn line_chart(
             .map_err(|x| e(&x))?;
         for (i, (name, points)) in series.iter().enumerate() {
             let colour = series_colour(i);
+            // A long noisy curve (a success rate per iteration) faint, and its moving average
+            // over 5 points on it, so several curves stay apart.
+            let smoothed = points.len() > 20;
+            if smoothed {
+                chart
+                    .draw_series(LineSeries::new(
+                        points.iter().copied(),
+                        colour.mix(0.25).stroke_width(1),
+                    ))
+                    .map_err(|x| e(&x))?;
+            }
+            let line: Vec<(f64, f64)> = if smoothed {
+                moving_average(points, 5)
+            } else {
+                points.clone()
+            };
+            let label = if smoothed {
+                format!("{name} (mean of 5)")
+            } else {
+                name.clone()
+            };
             chart
-                .draw_series(LineSeries::new(
-                    points.iter().copied(),
-                    colour.stroke_width(2),
-                ))
+                .draw_series(LineSeries::new(line, colour.stroke_width(2)))
                 .map_err(|x| e(&x))?
-                .label(name.as_str())
+                .label(label)
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
                 });
@@ -213,6 +231,19 @@ fn line_chart(
             .draw()
             .map_err(|x| e(&x))
     })
+}
+
+/// Each point's y replaced by the mean of the `window` points centred on it (fewer at the
+/// ends).
+fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
+    let half = window / 2;
+    (0..points.len())
+        .map(|i| {
+            let part = &points[i.saturating_sub(half)..(i + half + 1).min(points.len())];
+            let mean = part.iter().map(|p| p.1).sum::<f64>() / part.len() as f64;
+            (points[i].0, mean)
+        })
+        .collect()
 }
 
 /// One panel per stage (a stage's rounds, `finetune@1`, `finetune@2`, share one), each on
