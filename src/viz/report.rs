@@ -142,15 +142,9 @@ fn line_chart(
             .flat_map(|(_, p)| p.iter())
             .filter(|(x, y)| x.is_finite() && y.is_finite())
     };
-    let (x0, x1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (x, _)| {
-        (a.min(*x), b.max(*x))
-    });
-    let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (_, y)| {
-        (a.min(*y), b.max(*y))
-    });
-    if !x0.is_finite() {
+    let Some(((x0, x1), (y0, y1))) = extent(points()) else {
         return Err(fail(path, "nothing to plot"));
-    }
+    };
     let pad = ((y1 - y0) * 0.05).max(1e-3);
     let (low, high) = y_range.unwrap_or((y0 - pad, y1 + pad));
     // Steps and iterations are whole numbers: whole-number ticks, no more than there are.
@@ -233,6 +227,16 @@ fn line_chart(
     })
 }
 
+/// The x and y ranges of `points`; `None` for none.
+fn extent<'a>(points: impl Iterator<Item = &'a (f64, f64)>) -> Option<((f64, f64), (f64, f64))> {
+    let mut found = None;
+    for &(x, y) in points {
+        let ((x0, x1), (y0, y1)) = found.get_or_insert(((x, x), (y, y)));
+        (*x0, *x1, *y0, *y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    found
+}
+
 /// Each point's y replaced by the mean of the `window` points centred on it (fewer at the
 /// ends).
 fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
@@ -279,15 +283,9 @@ fn panel_chart(
                     .flat_map(|(_, _, p)| p.iter())
                     .filter(|(x, y)| x.is_finite() && y.is_finite() && *y > 0.0)
             };
-            let (x0, x1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (x, _)| {
-                (a.min(*x), b.max(*x))
-            });
-            let (y0, y1) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (_, y)| {
-                (a.min(*y), b.max(*y))
-            });
-            if !x0.is_finite() {
+            let Some(((x0, x1), (y0, y1))) = extent(points()) else {
                 continue;
-            }
+            };
             // log10 of the loss on a linear axis, labelled with the loss: ticks at round
             // values however narrow the range (a log axis labels only its decades).
             let (l0, l1) = (y0.log10(), y1.log10());
