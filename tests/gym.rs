@@ -163,27 +163,16 @@ stages:
     p.ok(&["run", "metaworld.yaml", "--quiet"]);
 
     // The collected table: the environment's own success, its state and action sizes.
-    let rows = support::python()
-        .args([
-            "-c",
-            "import sys, json, pyarrow.parquet as pq
+    let table = support::python_json(
+        "import sys, json, pyarrow.parquet as pq
 t = pq.read_table(sys.argv[1]).to_pydict()
-m = pq.read_schema(sys.argv[1]).metadata
 eps = {}
 for e, p, s in zip(t['episode_index'], t['policy'], t['next.success']):
     eps.setdefault(e, [p, False])[1] |= s
 print(json.dumps({'tasks': sorted(set(t['task'])), 'state': len(t['observation.state'][0]),
   'action': len(t['action'][0]), 'episodes': [eps[k] for k in sorted(eps)]}))",
-        ])
-        .arg(p.artifact_of("collect").join("data/trajectories.parquet"))
-        .output()
-        .unwrap();
-    assert!(
-        rows.status.success(),
-        "{}",
-        String::from_utf8_lossy(&rows.stderr)
+        &p.artifact_of("collect").join("data/trajectories.parquet"),
     );
-    let table: Value = serde_json::from_slice(&rows.stdout).unwrap();
     assert_eq!(
         table["tasks"],
         serde_json::json!(["coffee-pull"]),
@@ -201,26 +190,16 @@ print(json.dumps({'tasks': sorted(set(t['task'])), 'state': len(t['observation.s
 
     // With `stop_on_success: false` the expert's episodes run to the 50-step limit, every
     // frame from the first success on flagged.
-    let runs_on = support::python()
-        .args([
-            "-c",
-            "import sys, json, pyarrow.parquet as pq
+    let runs_on = support::python_json(
+        "import sys, json, pyarrow.parquet as pq
 t = pq.read_table(sys.argv[1]).to_pydict()
 eps = {}
 for e, p, s, x in zip(t['episode_index'], t['policy'], t['next.success'], t['is_terminal']):
     if p == 'expert' and not x:
         eps.setdefault(e, []).append(s)
 print(json.dumps([[len(f), f.index(True) if True in f else None, sum(f)] for f in eps.values()]))",
-        ])
-        .arg(p.artifact_of("heldout").join("data/trajectories.parquet"))
-        .output()
-        .unwrap();
-    assert!(
-        runs_on.status.success(),
-        "{}",
-        String::from_utf8_lossy(&runs_on.stderr)
+        &p.artifact_of("heldout").join("data/trajectories.parquet"),
     );
-    let runs_on: Value = serde_json::from_slice(&runs_on.stdout).unwrap();
     for e in runs_on.as_array().unwrap() {
         let (len, first, flagged) = (&e[0], e[1].as_u64(), e[2].as_u64().unwrap());
         assert_eq!(len, 50, "{runs_on}");

@@ -33,6 +33,22 @@ pub fn python() -> Command {
     Command::new(venv().join("bin/python3"))
 }
 
+/// What the test venv's Python prints as JSON running `code` on `file` (`sys.argv[1]`):
+/// an independent reader's view of one of our files. Fails with its stderr.
+pub fn python_json(code: &str, file: &Path) -> serde_json::Value {
+    let out = python()
+        .args(["-c", code])
+        .arg(file)
+        .output()
+        .expect("the test venv's python3 runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON value on stdout")
+}
+
 /// The Python that runs Gymnasium environments in the bridge's tests (`FLYWHEEL_PYTHON`):
 /// the test venv's, with Mesa's EGL there for MuJoCo's frames.
 pub fn gym_python() -> PathBuf {
