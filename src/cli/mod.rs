@@ -1096,7 +1096,7 @@ impl Removals {
 }
 
 fn inspect(dataset: &Path, json: bool) -> Result<ExitCode> {
-    let table = crate::data::trajectory::find_table(dataset).map_err(|e| Usage(e.to_string()))?;
+    let table = crate::data::locate::find_table(dataset).map_err(|e| Usage(e.to_string()))?;
     let summary = crate::data::inspect::summarize(&table).map_err(|e| Usage(e.to_string()))?;
     if json {
         let mut value = summary.to_json();

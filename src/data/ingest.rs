@@ -126,7 +126,7 @@ pub fn save(dataset: Dataset, path: &Path) -> Result<u64, DataError> {
 
 /// Reads our trajectory table (a file or a dataset directory).
 pub fn load(path: &Path) -> Result<Dataset, DataError> {
-    let (meta, episodes) = TrajectoryReader::read_all(&super::trajectory::find_table(path)?)?;
+    let (meta, episodes) = TrajectoryReader::read_all(&super::locate::find_table(path)?)?;
     Ok(Dataset {
         meta,
         episodes,

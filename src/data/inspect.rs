@@ -6,7 +6,8 @@ use std::path::Path;
 
 use polars::prelude::*;
 
-use super::trajectory::{DataError, TrajectoryReader, col, find_table};
+use super::locate::find_table;
+use super::trajectory::{DataError, TrajectoryReader, col};
 
 pub struct Summary {
     pub episodes: u32,

@@ -8,6 +8,7 @@ pub mod frames;
 pub mod ingest;
 pub mod inspect;
 pub mod lerobot;
+pub mod locate;
 pub mod mcap;
 pub mod scalars;
 pub mod trajectory;
