@@ -1,9 +1,17 @@
 //! Feature statistics as LeRobot writes them to `meta/stats.json` (its `compute_stats`): per
 //! dimension `min`, `max`, `mean`, `std` (population), `count` and the quantiles `q01`, `q10`,
 //! `q50`, `q90`, `q99` that its QUANTILES normalisation reads; images per channel on the
-//! [0, 1] scale, shaped `[3, 1, 1]` so they broadcast over a `[3, H, W]` frame.
+//! [0, 1] scale, shaped `[3, 1, 1]` so they broadcast over a `[3, H, W]` frame. Over a
+//! dataset's frames ([`of_frames`], `stats.json`) and per episode as the columns LeRobot's
+//! `meta/episodes` holds ([`episode_columns`], what its editing tools aggregate).
 
+use std::sync::Arc;
+
+use arrow::array::ArrayRef;
 use serde_json::{Value, json};
+
+use super::dataset::Dataset;
+use super::trajectory::Frame;
 
 /// The quantiles LeRobot records, with their keys.
 pub const QUANTILES: [(f64, &str); 5] = [
@@ -131,6 +139,114 @@ pub fn images<'a>(frames: impl IntoIterator<Item = &'a [u8]>) -> Option<Value> {
     }
     stats.insert("count".into(), json!([count]));
     Some(Value::Object(stats))
+}
+
+/// The `action`, `observation.state` and `observation.image` statistics of `rows`, as
+/// LeRobot's `compute_stats` writes them.
+pub fn of_frames(
+    rows: &[&Frame],
+    action_dims: usize,
+    state_dims: usize,
+) -> serde_json::Map<String, Value> {
+    let mut stats = serde_json::Map::new();
+    let features = [
+        (
+            "action",
+            vectors(rows.iter().map(|f| f.action.as_slice()), action_dims),
+        ),
+        (
+            "observation.state",
+            vectors(rows.iter().map(|f| f.state.as_slice()), state_dims),
+        ),
+        (
+            "observation.image",
+            images(rows.iter().map(|f| f.image.as_slice())),
+        ),
+    ];
+    for (name, value) in features {
+        if let Some(value) = value {
+            stats.insert(name.into(), value);
+        }
+    }
+    stats
+}
+
+/// One `stats/FEATURE/STAT` column per statistic, a row per episode: lists of doubles
+/// (`[3][1][1]` nested for images), `count` a list of one integer.
+pub fn episode_columns(dataset: &Dataset) -> Vec<(String, ArrayRef)> {
+    let (a, s) = (
+        dataset.meta.action_names.len(),
+        dataset.meta.state_names.len(),
+    );
+    let per_episode: Vec<serde_json::Map<String, Value>> = dataset
+        .episodes
+        .iter()
+        .map(|e| of_frames(&e.transitions().collect::<Vec<_>>(), a, s))
+        .collect();
+    let Some(first) = per_episode.first() else {
+        return Vec::new();
+    };
+    let mut columns = Vec::new();
+    for (feature, stats) in first {
+        let Some(stats) = stats.as_object() else {
+            continue;
+        };
+        for stat in stats.keys() {
+            let values: Vec<&Value> = per_episode
+                .iter()
+                .map(|e| &e[feature][stat.as_str()])
+                .collect();
+            columns.push((
+                format!("stats/{feature}/{stat}"),
+                list_column(&values, stat == "count"),
+            ));
+        }
+    }
+    columns
+}
+
+/// A list column from JSON arrays of numbers, nested as deep as they are (1 or 3).
+fn list_column(values: &[&Value], integers: bool) -> ArrayRef {
+    use arrow::array::{Float64Builder, Int64Builder, ListBuilder};
+    let numbers = |v: &Value| -> Vec<f64> {
+        v.as_array()
+            .map(|a| a.iter().filter_map(Value::as_f64).collect())
+            .unwrap_or_default()
+    };
+    if integers {
+        let mut b = ListBuilder::new(Int64Builder::new());
+        for v in values {
+            b.values()
+                .append_slice(&numbers(v).iter().map(|&x| x as i64).collect::<Vec<_>>());
+            b.append(true);
+        }
+        return Arc::new(b.finish());
+    }
+    let nested = values
+        .first()
+        .and_then(|v| v.get(0))
+        .is_some_and(Value::is_array);
+    if !nested {
+        let mut b = ListBuilder::new(Float64Builder::new());
+        for v in values {
+            b.values().append_slice(&numbers(v));
+            b.append(true);
+        }
+        return Arc::new(b.finish());
+    }
+    // Images: [channel][1][1].
+    let mut b = ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
+    for v in values {
+        for channel in v.as_array().into_iter().flatten() {
+            for row in channel.as_array().into_iter().flatten() {
+                b.values().values().values().append_slice(&numbers(row));
+                b.values().values().append(true);
+            }
+            b.values().append(true);
+        }
+        b.append(true);
+    }
+    Arc::new(b.finish())
 }
 
 #[cfg(test)]

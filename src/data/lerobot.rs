@@ -1021,89 +1021,11 @@ fn write_episodes(dataset: &Dataset, file: &Path) -> Result<(), DataError> {
         ("meta/episodes/chunk_index", zeros()),
         ("meta/episodes/file_index", zeros()),
     ];
-    let stats = episode_stats_columns(dataset);
+    let stats = feature_stats::episode_columns(dataset);
     let stats = stats
         .iter()
         .map(|(name, column)| (name.as_str(), column.clone()));
     write_table(file, columns.into_iter().chain(stats).collect(), true)
-}
-
-/// One `stats/FEATURE/STAT` column per statistic, a row per episode: lists of doubles
-/// (`[3][1][1]` nested for images), `count` a list of one integer.
-fn episode_stats_columns(dataset: &Dataset) -> Vec<(String, ArrayRef)> {
-    let (a, s) = (
-        dataset.meta.action_names.len(),
-        dataset.meta.state_names.len(),
-    );
-    let per_episode: Vec<serde_json::Map<String, Value>> = dataset
-        .episodes
-        .iter()
-        .map(|e| feature_stats_of(&e.transitions().collect::<Vec<_>>(), a, s))
-        .collect();
-    let Some(first) = per_episode.first() else {
-        return Vec::new();
-    };
-    let mut columns = Vec::new();
-    for (feature, stats) in first {
-        let Some(stats) = stats.as_object() else {
-            continue;
-        };
-        for stat in stats.keys() {
-            let values: Vec<&Value> = per_episode
-                .iter()
-                .map(|e| &e[feature][stat.as_str()])
-                .collect();
-            columns.push((
-                format!("stats/{feature}/{stat}"),
-                list_column(&values, stat == "count"),
-            ));
-        }
-    }
-    columns
-}
-
-/// A list column from JSON arrays of numbers, nested as deep as they are (1 or 3).
-fn list_column(values: &[&Value], integers: bool) -> ArrayRef {
-    use arrow::array::{Float64Builder, Int64Builder, ListBuilder};
-    let numbers = |v: &Value| -> Vec<f64> {
-        v.as_array()
-            .map(|a| a.iter().filter_map(Value::as_f64).collect())
-            .unwrap_or_default()
-    };
-    if integers {
-        let mut b = ListBuilder::new(Int64Builder::new());
-        for v in values {
-            b.values()
-                .append_slice(&numbers(v).iter().map(|&x| x as i64).collect::<Vec<_>>());
-            b.append(true);
-        }
-        return Arc::new(b.finish());
-    }
-    let nested = values
-        .first()
-        .and_then(|v| v.get(0))
-        .is_some_and(Value::is_array);
-    if !nested {
-        let mut b = ListBuilder::new(Float64Builder::new());
-        for v in values {
-            b.values().append_slice(&numbers(v));
-            b.append(true);
-        }
-        return Arc::new(b.finish());
-    }
-    // Images: [channel][1][1].
-    let mut b = ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
-    for v in values {
-        for channel in v.as_array().into_iter().flatten() {
-            for row in channel.as_array().into_iter().flatten() {
-                b.values().values().values().append_slice(&numbers(row));
-                b.values().values().append(true);
-            }
-            b.values().append(true);
-        }
-        b.append(true);
-    }
-    Arc::new(b.finish())
 }
 
 /// `meta/tasks.parquet`. LeRobot keeps its tasks as a pandas frame indexed by the task string
@@ -1135,36 +1057,6 @@ fn write_tasks(meta: &super::trajectory::DatasetMeta, file: &Path) -> Result<(),
         true,
         [("pandas".to_owned(), pandas.to_string())].into(),
     )
-}
-
-/// The `action`, `observation.state` and `observation.image` statistics of `rows`, as
-/// LeRobot's `compute_stats` writes them.
-fn feature_stats_of(
-    rows: &[&super::trajectory::Frame],
-    action_dims: usize,
-    state_dims: usize,
-) -> serde_json::Map<String, Value> {
-    let mut stats = serde_json::Map::new();
-    let features = [
-        (
-            "action",
-            feature_stats::vectors(rows.iter().map(|f| f.action.as_slice()), action_dims),
-        ),
-        (
-            "observation.state",
-            feature_stats::vectors(rows.iter().map(|f| f.state.as_slice()), state_dims),
-        ),
-        (
-            "observation.image",
-            feature_stats::images(rows.iter().map(|f| f.image.as_slice())),
-        ),
-    ];
-    for (name, value) in features {
-        if let Some(value) = value {
-            stats.insert(name.into(), value);
-        }
-    }
-    stats
 }
 
 /// `meta/info.json` and `meta/stats.json` (in `meta_dir`).
@@ -1220,7 +1112,7 @@ fn write_info_and_stats(dataset: &Dataset, meta_dir: &Path) -> Result<(), DataEr
     });
     // What LeRobot's normaliser reads (meta/stats.json), over exactly the rows it loads.
     let transitions: Vec<&super::trajectory::Frame> = frames().collect();
-    let stats = feature_stats_of(&transitions, a, s);
+    let stats = feature_stats::of_frames(&transitions, a, s);
     for (name, value) in [("info.json", info), ("stats.json", Value::Object(stats))] {
         let path = meta_dir.join(name);
         let text = serde_json::to_string_pretty(&value).expect("JSON values serialise");
