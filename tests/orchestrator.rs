@@ -1176,6 +1176,100 @@ fn real_rollouts_join_refinement_once_the_data_holds_the_policys_own_episodes() 
     );
 }
 
+/// The attribution rows at smoke size: refine's protocol on a fold of BC with no rollouts
+/// (`dynamics: real_only`), online PPO that learns the way refine does (progress reward,
+/// reuse of each batch), and the evaluation's agreement of imagined with real success.
+const ATTRIBUTION: &str = r#"
+name: attribution
+seed: 7
+defaults:
+  collect: {task: push, image_size: 16}
+  evaluate: {task: push, image_size: 16, episodes: 6, imagined_episodes: 4}
+stages:
+  collect:
+    kind: collect
+    params:
+      behaviours:
+        - {policy: expert, episodes: 3}
+        - {policy: random, episodes: 2}
+  world_model:
+    kind: train_world_model
+    inputs: {data: collect.data}
+    params: {steps: 4, batch_size: 4, channels: [8, 16], cond_dim: 16, context_frames: 2}
+  reward:
+    kind: train_reward
+    inputs: {data: collect.data, heldout: collect.data, world_model: world_model.model}
+    params: {steps: 4, channels: 8, batch_size: 8}
+  bc:
+    kind: pretrain_policy
+    inputs: {data: collect.data}
+    params: {steps: 4, batch_size: 8, channels: 4, hidden: 16}
+  fold_bc:
+    kind: fold
+    inputs: {data: collect.data, policy: bc.policy}
+    params: {task: push, image_size: 16, episodes: 3}
+  real_only:
+    kind: refine
+    inputs: {policy: bc.policy, data: fold_bc.data}
+    params: {dynamics: real_only, iterations: 3, progress_reward: 1.0, ppo: {minibatch: 8, kl_coef: 0.1}}
+  online:
+    kind: online_ppo
+    inputs: {policy: bc.policy, budget: real_only.policy}
+    params: {task: push, image_size: 16, max_steps: 10, starts: 2, reuse: 3, progress_reward: 1.0, ppo: {minibatch: 8, kl_coef: 0.1}}
+  evaluate:
+    kind: evaluate
+    inputs: {bc: bc.policy, real_only: real_only.policy, online: online.policy, world_model: world_model.model, reward: reward.model, starts: collect.data}
+"#;
+
+#[test]
+fn the_real_only_ablation_and_the_matched_baseline_learn_from_real_episodes_alone() {
+    let p = Project::new();
+    p.write("attribution.yaml", ATTRIBUTION);
+    p.ok(&["run", "attribution.yaml"]);
+    let log = |stage: &str| std::fs::read_to_string(p.status_path(stage, "log")).unwrap();
+    let refine = log("real_only");
+    assert!(
+        refine.contains("3 real episodes of `bc`") && refine.contains("join every update"),
+        "{refine}"
+    );
+    let policy = |stage: &str| -> Value {
+        serde_json::from_str(
+            &std::fs::read_to_string(p.artifact_of(stage).join("policy/policy.json")).unwrap(),
+        )
+        .unwrap()
+    };
+    // The fold's 3 episodes and collect's 2 random ones are beyond BC's demonstrations, and
+    // no rollout spent another; the baseline is allowed exactly as many, in batches of 2.
+    assert_eq!(policy("real_only")["budget"]["real_episodes"], 5);
+    assert_eq!(policy("online")["budget"]["real_episodes"], 5);
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(p.artifact_of("evaluate").join("summary/summary.json")).unwrap(),
+    )
+    .unwrap();
+    let agreement = &summary["judge_agreement"];
+    assert_eq!(agreement["policies"], 3, "{summary}");
+    assert_eq!(agreement["imagined_episodes"], 4, "{summary}");
+    // No rollouts: the real-only stage keeps none.
+    let rollouts = p.artifact_of("real_only").join("rollouts");
+    assert!(
+        !std::fs::read_dir(&rollouts).unwrap().any(|e| e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .ends_with(".parquet")),
+        "{rollouts:?}"
+    );
+    // Without episodes of the policy in its data, the ablation refuses to run.
+    let bad = ATTRIBUTION.replace("data: fold_bc.data", "data: collect.data");
+    p.write("bad.yaml", &bad);
+    let out = p.run(&["run", "bad.yaml"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("real_only learns from real episodes of `bc`"),
+        "{err}"
+    );
+}
+
 #[test]
 fn the_smoke_pipeline_runs() {
     let p = Project::new();

@@ -134,3 +134,27 @@ pub fn iterate(
     };
     (rollout, report)
 }
+
+/// One PPO update from recorded real episodes alone, no rollouts: refine's real-only
+/// ablation and online PPO's reuse of its own episodes. The clipped ratio against the policy
+/// that recorded them is the importance ratio, as for `iterate`'s `real`; the report's rates
+/// are the episodes' own.
+pub fn update_on_recorded(
+    learner: &mut Learner,
+    real: &recorded::Recorded,
+    (gamma, lambda): (f32, f32),
+    update: &UpdateSettings,
+    rng: &mut Pcg64,
+    (base, autodiff): (&Device, &Device),
+) -> IterationReport {
+    let acting = learner.model().clone().valid();
+    let samples = real.samples(&acting, &learner.spec, (gamma, lambda), base);
+    let stats = learner.update(&samples, update, rng, autodiff);
+    IterationReport {
+        success_rate: real.success_rate(),
+        mean_return: real.mean_return(),
+        mean_length: real.mean_length(),
+        samples: samples.len(),
+        update: stats,
+    }
+}

@@ -153,6 +153,20 @@ impl Recorded {
         self.success.iter().filter(|s| **s).count() as f64 / self.n.max(1) as f64
     }
 
+    /// The mean over episodes of the summed rewards of their played steps.
+    pub fn mean_return(&self) -> f64 {
+        let total: f64 = (0..self.rewards.len())
+            .filter(|&k| self.alive[k])
+            .map(|k| f64::from(self.rewards[k]))
+            .sum();
+        total / self.n.max(1) as f64
+    }
+
+    /// The mean number of decisions an episode played.
+    pub fn mean_length(&self) -> f64 {
+        self.alive.iter().filter(|a| **a).count() as f64 / self.n.max(1) as f64
+    }
+
     fn gather_obs(&self, steps: &[usize]) -> Vec<f32> {
         let l = self.obs_len;
         steps

@@ -32,7 +32,7 @@ use crate::rl::env::{VecEnv, repeat_frames, step_chunk};
 use crate::rl::imagined::{ImaginedEnv, Judge, JudgeName, Models, RewardMode, starts};
 use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
-use crate::rl::stats::{Z95, wilson};
+use crate::rl::stats::{Z95, pearson, spearman, wilson};
 use crate::sim::rollout::{EpisodeJob, run_world_episodes};
 use crate::sim::{Split, TaskKind, TaskSpec, World, episode_seed};
 use crate::viz::report::Chart;
@@ -59,7 +59,8 @@ pub struct EvaluateParams {
     /// Offset into the split's seeds.
     #[serde(default)]
     pub first_episode: u64,
-    /// Imagined episodes per learned policy (when the world model is wired).
+    /// Imagined episodes per learned policy (when the world model is wired), from the
+    /// `starts` table's first frames drawn at random (the same draws for every policy).
     #[serde(default = "imagined")]
     pub imagined_episodes: usize,
     #[serde(default = "one")]
@@ -129,8 +130,10 @@ fn test_split() -> Split {
 fn episodes() -> NonZeroU32 {
     NonZeroU32::new(200).expect("not 0")
 }
+/// Enough that each imagined rate's interval is narrow (+-6 points at worst) for the
+/// agreement across policies to mean something.
 fn imagined() -> usize {
-    64
+    256
 }
 fn one() -> NonZeroUsize {
     super::count(1)
@@ -173,6 +176,42 @@ pub struct Summary {
     pub task: String,
     pub seed_split: String,
     pub policies: BTreeMap<String, PolicySummary>,
+    /// How well success in imagination ranks the learned policies as the world does; null
+    /// with fewer than three policies played in imagination.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub judge_agreement: Option<Agreement>,
+}
+
+/// The world model as a judge of policies (WorldEval's test): the correlation across
+/// policies of imagined success with real success.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Agreement {
+    /// Policies with both rates.
+    pub policies: usize,
+    /// Imagined episodes behind each policy's imagined rate.
+    pub imagined_episodes: usize,
+    /// Null where one side is the same for every policy.
+    pub pearson: Option<f64>,
+    pub spearman: Option<f64>,
+}
+
+impl Agreement {
+    /// Over the policies that have an imagined rate; `None` with fewer than three.
+    pub fn of(
+        policies: &BTreeMap<String, PolicySummary>,
+        imagined_episodes: usize,
+    ) -> Option<Self> {
+        let (real, imagined): (Vec<f64>, Vec<f64>) = policies
+            .values()
+            .filter_map(|s| Some((s.success_rate, s.imagined_success_rate?)))
+            .unzip();
+        (real.len() >= 3).then(|| Agreement {
+            policies: real.len(),
+            imagined_episodes,
+            pearson: pearson(&imagined, &real),
+            spearman: spearman(&imagined, &real),
+        })
+    }
 }
 
 /// What `flywheel report` draws from an artifact of this kind.
@@ -186,7 +225,7 @@ pub struct EvaluateStage;
 impl Stage for EvaluateStage {
     type Params = EvaluateParams;
     const KIND: &'static str = "evaluate";
-    const VERSION: u32 = 5;
+    const VERSION: u32 = 6;
     const ABOUT: &'static str =
         "success rates (Wilson 95%) of policies on held-out simulator seeds";
 
@@ -251,6 +290,7 @@ impl Stage for EvaluateStage {
             task: p.task.name(),
             seed_split: p.split.name().into(),
             policies: BTreeMap::new(),
+            judge_agreement: None,
         };
         let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
         let planned = p
@@ -267,6 +307,8 @@ impl Stage for EvaluateStage {
                 episodes.into_iter().take(p.preview_episodes).collect(),
             ));
         }
+        // The learned policies only: the planner's line has no imagined rate.
+        summary.judge_agreement = Agreement::of(&summary.policies, p.imagined_episodes);
         if let Some(plan) = &p.planning {
             let Some(frozen) = &frozen else {
                 return Err(failed(
@@ -677,5 +719,70 @@ pub fn markdown(summary: &Summary) -> String {
             s.mean_length,
         ));
     }
+    if let Some(a) = &summary.judge_agreement {
+        let r = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
+        out.push_str(&format!(
+            "\nImagined against real success across {} policies ({} imagined episodes each): \
+             Pearson {}, Spearman {}.\n",
+            a.policies,
+            a.imagined_episodes,
+            r(a.pearson),
+            r(a.spearman)
+        ));
+    }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line(real: f64, imagined: Option<f64>) -> PolicySummary {
+        PolicySummary {
+            success_rate: real,
+            ci_low: 0.0,
+            ci_high: 1.0,
+            episodes: 100,
+            successes: (100.0 * real) as usize,
+            mean_return: 0.0,
+            mean_length: 0.0,
+            imagined_success_rate: imagined,
+            imagined_depicted_rate: None,
+            real_episodes: None,
+            policy: "p".into(),
+        }
+    }
+
+    #[test]
+    fn agreement_is_over_the_policies_played_in_imagination() {
+        let mut policies: BTreeMap<String, PolicySummary> = [
+            ("a", line(0.6, Some(0.7))),
+            ("b", line(0.8, Some(0.9))),
+            ("expert", line(1.0, None)),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v))
+        .collect();
+        assert_eq!(
+            Agreement::of(&policies, 256),
+            None,
+            "two policies rank nothing"
+        );
+        policies.insert("c".into(), line(0.7, Some(0.95)));
+        let a = Agreement::of(&policies, 256).expect("three policies");
+        assert_eq!((a.policies, a.imagined_episodes), (3, 256));
+        // Ranks: real a < c < b, imagined a < b < c: one swap in three.
+        assert!((a.spearman.unwrap() - 0.5).abs() < 1e-12, "{a:?}");
+        let summary = Summary {
+            task: "push".into(),
+            seed_split: "test".into(),
+            policies,
+            judge_agreement: Some(a),
+        };
+        assert!(
+            markdown(&summary).contains("across 3 policies (256 imagined episodes each)"),
+            "{}",
+            markdown(&summary)
+        );
+    }
 }

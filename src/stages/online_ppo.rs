@@ -4,6 +4,11 @@
 //! policy as `budget` (its `policy.json` carries the count), or give `episodes`. A trajectory
 //! table as `budget` allows its episodes that are not the starting policy's demonstrations.
 //!
+//! With `progress_reward`, `ppo.kl_coef` and `reuse` set as `refine`'s are, it learns the
+//! way refine does (the same dense reward, the same KL weight to its starting policy, each
+//! real episode in as many updates as a folded one joins there): the matched baseline, whose
+//! rollouts differ from refine's only in where they come from.
+//!
 //! Inputs: `policy` (the starting policy), `budget` (a policy or a trajectory table; unless
 //! `episodes` is set). Outputs: `policy/`, `curves/` (`learning.parquet`, `learning.rrd`).
 
@@ -19,12 +24,13 @@ use super::artifacts::{CurveRow, write_curve};
 use super::failed;
 use super::ppo_params::PpoParams;
 use crate::pipeline::{Ports, Stage, StageContext, StageError};
-use crate::rl::env::VecEnv;
+use crate::rl::env::{RolloutShape, VecEnv, collect};
 use crate::rl::gym_env::GymVecEnv;
 use crate::rl::policy;
 use crate::rl::ppo::{Learner, UpdateSettings};
+use crate::rl::recorded::Recorded;
 use crate::rl::sim_env::SimVecEnv;
-use crate::rl::{Algorithm, IterationSettings, iterate};
+use crate::rl::{Algorithm, IterationSettings, iterate, update_on_recorded};
 use crate::sim::{TaskSpec, World};
 use crate::viz::report::Chart;
 
@@ -49,6 +55,16 @@ pub struct OnlinePpoParams {
     /// Training-split seeds start here (past the data's and fold's).
     #[serde(default = "seed_offset")]
     pub seed_offset: u64,
+    /// Weight of the dense progress reward (the change of the task's progress potential each
+    /// step), as `refine`'s `progress_reward`; built-in tasks only. 0: success only.
+    #[serde(default, skip_serializing_if = "super::is_default")]
+    pub progress_reward: f32,
+    /// PPO updates per batch of real episodes, each on that batch alone with the clipped
+    /// ratio to the policy that played it (refine's `real_rollouts` reuse: a folded episode
+    /// joins each of the round's `iterations` updates); built-in tasks only. 1: one update
+    /// per batch, on-policy.
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
+    pub reuse: NonZeroUsize,
 }
 
 fn image_size() -> u32 {
@@ -94,6 +110,16 @@ impl Stage for OnlinePpoStage {
 
     fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
         p.ppo.check()?;
+        if !p.progress_reward.is_finite() {
+            return Err("progress_reward must be a finite number".into());
+        }
+        if (p.reuse.get() > 1 || p.progress_reward != 0.0) && p.task.builtin().is_none() {
+            return Err(format!(
+                "reuse and progress_reward score real episodes by a built-in task's rules; {} \
+                 is a Gymnasium environment",
+                p.task.name()
+            ));
+        }
         Ok(Ports {
             inputs: if p.episodes.is_some() {
                 vec!["policy".into()]
@@ -135,7 +161,11 @@ impl Stage for OnlinePpoStage {
         let max_steps = world.max_steps();
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let mut env = match &world {
-            World::Builtin(config) => Env::Sim(SimVecEnv::new(*config, ctx.seed(), p.seed_offset)),
+            World::Builtin(config) => Env::Sim(
+                SimVecEnv::new(*config, ctx.seed(), p.seed_offset)
+                    .with_progress(p.progress_reward)
+                    .map_err(|e| failed(e.to_string()))?,
+            ),
             World::Gym {
                 task, image_size, ..
             } => Env::Gym(GymVecEnv::new(
@@ -178,16 +208,28 @@ impl Stage for OnlinePpoStage {
                 crate::seed::TRAIN,
                 it as u64 ^ 0x4F50_0000_0000,
             ));
-            let (_, report) = iterate(
-                &mut learner,
-                env.as_vec_env(),
-                &settings,
-                None,
-                &mut rng,
-                &base,
-                &autodiff,
-                &mut || {},
-            );
+            let report = if p.reuse.get() == 1 {
+                iterate(
+                    &mut learner,
+                    env.as_vec_env(),
+                    &settings,
+                    None,
+                    &mut rng,
+                    &base,
+                    &autodiff,
+                    &mut || {},
+                )
+                .1
+            } else {
+                reused(
+                    &mut learner,
+                    &mut env,
+                    p,
+                    &settings,
+                    &mut rng,
+                    (&base, &autodiff),
+                )?
+            };
             if let Env::Gym(gym) = &mut env
                 && let Some(failure) = gym.failure()
             {
@@ -211,6 +253,51 @@ impl Stage for OnlinePpoStage {
         )?;
         write_curve(&ctx.output("curves"), ctx.stage(), &curve)
     }
+}
+
+/// One batch of real episodes played by the learner's policy, then `reuse` updates on it;
+/// the report is the batch's with the last update's losses.
+fn reused(
+    learner: &mut Learner,
+    env: &mut Env,
+    p: &OnlinePpoParams,
+    settings: &IterationSettings,
+    rng: &mut Pcg64,
+    (base, autodiff): (&Device, &Device),
+) -> Result<crate::rl::IterationReport, StageError> {
+    let (Env::Sim(sim), Some(task), Algorithm::Ppo { gamma, lambda }) =
+        (env, p.task.builtin(), settings.algorithm)
+    else {
+        return Err(failed("reuse needs a built-in task and PPO"));
+    };
+    let acting = learner.model().clone().valid();
+    let shape = RolloutShape {
+        starts: settings.starts,
+        group: 1,
+        horizon: settings.horizon,
+    };
+    collect(sim, &acting, &learner.spec, shape, rng, base, &mut || {});
+    let batch = Recorded::new(
+        &sim.recorded("online", 0),
+        task,
+        p.progress_reward,
+        &acting,
+        &learner.spec,
+        base,
+    )
+    .map_err(|e| failed(e.to_string()))?;
+    let mut report = crate::rl::IterationReport::default();
+    for _ in 0..p.reuse.get() {
+        report = update_on_recorded(
+            learner,
+            &batch,
+            (gamma, lambda),
+            &settings.update,
+            rng,
+            (base, autodiff),
+        );
+    }
+    Ok(report)
 }
 
 /// Where the baseline's real episodes run.

@@ -41,7 +41,7 @@ use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::rl::ppo::{Learner, UpdateSettings};
 use crate::rl::recorded::Recorded;
 use crate::rl::sim_env::{SimVecEnv, replayed_success};
-use crate::rl::{Algorithm, IterationSettings, iterate};
+use crate::rl::{Algorithm, IterationSettings, iterate, update_on_recorded};
 use crate::sim::TaskKind;
 use crate::sim::gym::GymTask;
 use crate::viz::report::Chart;
@@ -66,6 +66,12 @@ pub enum Dynamics {
     /// have, and needs data the built-in simulator recorded, or a Gymnasium environment's
     /// named by `task`.
     Simulator,
+    /// No rollouts at all: every update learns from the starting policy's real episodes in
+    /// `data` alone (a `fold` of it), scored as `real_rollouts` scores them. The ablation that
+    /// takes imagination out of the rounds and leaves their reuse of real episodes: with the
+    /// same folds, iterations and KL, the rounds' gain over it is the world model's.
+    /// `world_model` and `reward` are optional and unused.
+    RealOnly,
 }
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
@@ -413,7 +419,7 @@ impl RefineParams {
                 };
                 (self.iterations.get() * self.starts.get() * group) as u64
             }
-            Dynamics::WorldModel => 0,
+            Dynamics::WorldModel | Dynamics::RealOnly => 0,
         }
     }
 
@@ -481,7 +487,8 @@ struct Starts {
     /// policy was cloned from (the world and reward models learned from the same
     /// collection, or from less of it).
     beyond_demonstrations: u64,
-    /// With `real_rollouts`: the starting policy's own episodes, once each.
+    /// With `real_rollouts` or `dynamics: real_only`: the starting policy's own episodes,
+    /// once each.
     own: Vec<Episode>,
 }
 
@@ -498,7 +505,7 @@ fn read_starts(
         .iter()
         .filter(|e| !file.budget.demonstrations.contains(&e.policy))
         .count() as u64;
-    let own = if p.real_rollouts {
+    let own = if p.real_rollouts || p.dynamics == Dynamics::RealOnly {
         episodes
             .iter()
             .filter(|e| e.policy == file.name)
@@ -538,6 +545,8 @@ enum Rollouts<'a> {
     Imagined(ImaginedEnv<'a>),
     Simulated(SimVecEnv),
     Gym(GymVecEnv),
+    /// `dynamics: real_only`: none.
+    None,
 }
 
 impl Rollouts<'_> {
@@ -565,7 +574,7 @@ impl Rollouts<'_> {
     fn halted_share(&self) -> Option<f64> {
         match self {
             Rollouts::Imagined(env) => env.halted_share(),
-            Rollouts::Simulated(_) | Rollouts::Gym(_) => None,
+            Rollouts::Simulated(_) | Rollouts::Gym(_) | Rollouts::None => None,
         }
     }
 
@@ -584,11 +593,12 @@ impl Rollouts<'_> {
         Ok(hits as f64 / replayed.len().max(1) as f64)
     }
 
-    fn as_vec_env(&mut self) -> &mut dyn VecEnv {
+    fn as_vec_env(&mut self) -> Option<&mut dyn VecEnv> {
         match self {
-            Rollouts::Imagined(env) => env,
-            Rollouts::Simulated(env) => env,
-            Rollouts::Gym(env) => env,
+            Rollouts::Imagined(env) => Some(env),
+            Rollouts::Simulated(env) => Some(env),
+            Rollouts::Gym(env) => Some(env),
+            Rollouts::None => None,
         }
     }
 
@@ -597,6 +607,7 @@ impl Rollouts<'_> {
             Rollouts::Imagined(env) => env.episodes(name, 0, state_dims),
             Rollouts::Simulated(env) => env.recorded(name, 0),
             Rollouts::Gym(env) => env.recorded(name, 0),
+            Rollouts::None => Vec::new(),
         }
     }
 
@@ -630,6 +641,20 @@ impl Stage for RefineStage {
                 "failed_starts is a share in [0, 1), not {}",
                 p.failed_starts
             ));
+        }
+        if p.dynamics == Dynamics::RealOnly
+            && (p.algorithm != AlgorithmName::Ppo
+                || p.judge != JudgeName::Model
+                || p.audit
+                || p.halt.is_some()
+                || p.critic_warmup > 0
+                || p.task.is_some())
+        {
+            return Err(
+                "dynamics: real_only learns with PPO from real episodes the world scored: \
+                 algorithm: ppo, and no judge, audit, halt, critic_warmup or task"
+                    .into(),
+            );
         }
         if p.real_rollouts
             && (p.algorithm != AlgorithmName::Ppo || p.dynamics != Dynamics::WorldModel)
@@ -712,7 +737,7 @@ impl Stage for RefineStage {
             (Dynamics::WorldModel, JudgeName::Pixels) => {
                 (vec!["world_model".into()], vec!["reward".into()])
             }
-            (Dynamics::Simulator, _) => (vec![], models),
+            (Dynamics::Simulator | Dynamics::RealOnly, _) => (vec![], models),
         };
         inputs.extend(["policy".into(), "data".into()]);
         inputs.extend(p.halt.iter().flat_map(HaltParams::inputs));
@@ -739,16 +764,25 @@ impl Stage for RefineStage {
         let size = meta.image_width as usize;
         let frozen = match p.dynamics {
             Dynamics::WorldModel => Some(Frozen::load(p, ctx, &episodes, &data, size, &base)?),
-            Dynamics::Simulator => None,
+            Dynamics::Simulator | Dynamics::RealOnly => None,
         };
-        let mut env = match &frozen {
-            Some(frozen) => frozen.env(p, &meta, &episodes, &base)?,
-            None => {
+        let mut env = match (&frozen, p.dynamics) {
+            (Some(frozen), _) => frozen.env(p, &meta, &episodes, &base)?,
+            (None, Dynamics::RealOnly) => Rollouts::None,
+            (None, _) => {
                 Rollouts::simulated(p, meta.image_width, &episodes, (&data, ctx.writer_token()))?
             }
         };
         let settings = p.settings();
         let real = recorded(p, ctx, &own, &file, &model, &base, &data)?;
+        if p.dynamics == Dynamics::RealOnly && real.is_none() {
+            return Err(failed(format!(
+                "{}: dynamics: real_only learns from real episodes of `{}` (a fold of it); \
+                 the data has none",
+                data.display(),
+                file.name
+            )));
+        }
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
@@ -776,16 +810,34 @@ impl Stage for RefineStage {
             let progress_bar = ctx.progress();
             let mut settings = settings.clone();
             settings.update.train_policy = it >= p.critic_warmup;
-            let (_, report) = iterate(
-                &mut learner,
-                env.as_vec_env(),
-                &settings,
-                real.as_ref(),
-                &mut rng,
-                &base,
-                &autodiff,
-                &mut || progress_bar.inc(1),
-            );
+            let report = match (env.as_vec_env(), &real, settings.algorithm) {
+                (None, Some(real), Algorithm::Ppo { gamma, lambda }) => {
+                    let report = update_on_recorded(
+                        &mut learner,
+                        real,
+                        (gamma, lambda),
+                        &settings.update,
+                        &mut rng,
+                        (&base, &autodiff),
+                    );
+                    progress_bar.inc(steps_per_iteration);
+                    report
+                }
+                (Some(vec_env), ..) => {
+                    iterate(
+                        &mut learner,
+                        vec_env,
+                        &settings,
+                        real.as_ref(),
+                        &mut rng,
+                        &base,
+                        &autodiff,
+                        &mut || progress_bar.inc(1),
+                    )
+                    .1
+                }
+                _ => return Err(failed("dynamics: real_only needs algorithm: ppo")),
+            };
             if let Some(failure) = env.failure() {
                 return Err(failure.into());
             }
@@ -807,7 +859,8 @@ impl Stage for RefineStage {
             ctx.progress()
                 .set_position(progress.iteration as u64 * steps_per_iteration);
             let done = progress.iteration;
-            if done % p.keep_rollouts_every.get() == 0 || done == p.iterations.get() {
+            let kept = done % p.keep_rollouts_every.get() == 0 || done == p.iterations.get();
+            if kept && !matches!(env, Rollouts::None) {
                 keep_rollouts(&env, &ckpt, &table_meta, done)?;
             }
             if done % p.checkpoint_every.get() == 0 && done < p.iterations.get() {
