@@ -17,6 +17,28 @@ pub fn wilson(successes: usize, trials: usize, z: f64) -> (f64, f64) {
 
 pub const Z95: f64 = 1.959_963_984_540_054;
 
+/// Student's t 97.5% quantiles for 1 to 30 degrees of freedom (two-sided 95%).
+const T975: [f64; 30] = [
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+    2.052, 2.048, 2.045, 2.042,
+];
+
+/// The mean of `values` (e.g. one success rate per independent draw) with its two-sided 95%
+/// t-interval; `None` for fewer than two values. Past 30 degrees of freedom the normal
+/// quantile stands in.
+pub fn t_interval(values: &[f64]) -> Option<(f64, f64, f64)> {
+    let n = values.len();
+    if n < 2 {
+        return None;
+    }
+    let mean = values.iter().sum::<f64>() / n as f64;
+    let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1) as f64;
+    let q = T975.get(n - 2).copied().unwrap_or(Z95);
+    let half = q * (var / n as f64).sqrt();
+    Some((mean, mean - half, mean + half))
+}
+
 /// Pearson's correlation of paired values; `None` for fewer than 3 pairs or a constant side.
 pub fn pearson(xs: &[f64], ys: &[f64]) -> Option<f64> {
     let n = xs.len();
@@ -81,6 +103,18 @@ mod tests {
             );
         }
         assert_eq!(wilson(0, 0, Z95), (0.0, 1.0));
+    }
+
+    #[test]
+    fn the_t_interval_matches_a_hand_computed_one() {
+        // Mean 2, sample sd 1, n 3: 2 +- 4.303 / sqrt(3).
+        let (mean, low, high) = t_interval(&[1.0, 2.0, 3.0]).unwrap();
+        let half = 4.303 / 3f64.sqrt();
+        assert!((mean - 2.0).abs() < 1e-12);
+        assert!((low - (2.0 - half)).abs() < 1e-12 && (high - (2.0 + half)).abs() < 1e-12);
+        assert_eq!(t_interval(&[0.5]), None);
+        let (_, low, high) = t_interval(&[0.5; 40]).unwrap();
+        assert_eq!((low, high), (0.5, 0.5));
     }
 
     #[test]
