@@ -852,7 +852,7 @@ fn gc_bucket(
     for id in &ids[..ids.len().saturating_sub(keep_runs.max(1))] {
         let ended = match remote.run_file(id, "state.json")? {
             Some(bytes) => serde_json::from_slice::<crate::pipeline::RunRecord>(&bytes)
-                .map_or(true, |r| r.state != "running"),
+                .map_or(true, |r| r.state != crate::pipeline::RunState::Running),
             None => true,
         };
         if ended {

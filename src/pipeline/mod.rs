@@ -12,6 +12,6 @@ pub mod stage;
 
 pub use graph::{InputRef, Pipeline, StageNode};
 pub use progress::{Progress, Reporter};
-pub use runner::{PlanEntry, PlanState, RunOptions, RunRecord, RunSummary};
+pub use runner::{PlanEntry, PlanState, RunOptions, RunRecord, RunState, RunSummary};
 pub use spec::{Override, SpecError};
 pub use stage::{Ports, Registry, Stage, StageContext, StageError, StageKind};

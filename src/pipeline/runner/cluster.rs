@@ -1,25 +1,18 @@
 //! Submitting a stage to a cluster executor (Slurm) and following its job to the end;
 //! SIGINT or SIGTERM cancels the run's jobs.
 
-use super::Outcome;
-use super::RunError;
+use std::fs;
+use std::path::{Path, PathBuf};
+
 use super::local::find;
 use super::plan::Finished;
-use crate::pipeline::executor::Executor;
-use crate::pipeline::executor::JobEvent;
-use crate::pipeline::executor::JobRequest;
+use super::{Outcome, RunError};
 use crate::pipeline::executor::slurm::Slurm;
-use crate::pipeline::graph::Pipeline;
-use crate::pipeline::graph::StageNode;
+use crate::pipeline::executor::{Executor, JobEvent, JobRequest};
+use crate::pipeline::graph::{Pipeline, StageNode};
 use crate::pipeline::progress::Reporter;
-use crate::store;
-use crate::store::Lookup;
-use crate::store::Store;
-use crate::store::StoreError;
 use crate::store::remote::Remote;
-use std::fs;
-use std::path::Path;
-use std::path::PathBuf;
+use crate::store::{self, Lookup, Store, StoreError};
 
 /// A stage to hand to a cluster executor.
 pub(super) struct Job<'a> {
@@ -37,7 +30,7 @@ pub(super) struct Job<'a> {
 
 impl Job<'_> {
     /// `flywheel run-stage ...`: the same pipeline, overrides and store, this one stage.
-    pub(super) fn request(&self, binary: &Path, workdir: &Path) -> Result<JobRequest, String> {
+    pub(super) fn request(&self, binary: &Path, workdir: &Path) -> Result<JobRequest, StoreError> {
         let absolute = |p: &Path| {
             if p.is_absolute() {
                 p.to_path_buf()
@@ -47,7 +40,7 @@ impl Job<'_> {
         };
         let logs = self.log_path.parent().unwrap_or(Path::new("."));
         let jobs = logs.with_file_name("jobs");
-        fs::create_dir_all(&jobs).map_err(|e| StoreError::io(&jobs, e).to_string())?;
+        fs::create_dir_all(&jobs).map_err(|e| StoreError::io(&jobs, e))?;
         let mut argv = vec![
             binary.display().to_string(),
             "run-stage".to_owned(),
@@ -155,7 +148,7 @@ pub(super) fn submit(
     let node = job.node;
     let request = match job.request(&cluster.binary, &cluster.workdir) {
         Ok(r) => r,
-        Err(e) => return Outcome::Failed(e),
+        Err(e) => return Outcome::Failed(e.to_string()),
     };
     let name = cluster.executor.name();
     let mut on_event = |event: &JobEvent| {
@@ -183,7 +176,7 @@ pub(super) fn submit(
     let lookup = match job.remote {
         Some(r) => match find(job.store, Some(r), node, job.fingerprint, reporter, true) {
             Ok(_) => job.store.lookup(&node.name, job.fingerprint),
-            Err(e) => return Outcome::Failed(e),
+            Err(e) => return Outcome::Failed(e.to_string()),
         },
         None => job.store.lookup(&node.name, job.fingerprint),
     };

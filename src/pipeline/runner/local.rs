@@ -2,38 +2,23 @@
 //! after) and the stage itself in a staging directory committed atomically; also the
 //! command a cluster job runs (`run-stage`).
 
-use super::Mode;
-use super::Outcome;
-use super::RunError;
-use super::cluster::Cluster;
-use super::cluster::Job;
-use super::cluster::log_tail;
-use super::cluster::submit;
-use super::plan::Finished;
-use super::plan::ResolvedInputs;
-use super::plan::parts_of;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use super::cluster::{Cluster, Job, log_tail, submit};
+use super::plan::{Finished, ResolvedInputs, parts_of};
 use super::record::now;
-use super::with_files;
+use super::{Mode, Outcome, RunError, with_files};
 use crate::pipeline::cache::FLYWHEEL_VERSION;
 use crate::pipeline::executor::JobEvent;
-use crate::pipeline::graph::Pipeline;
-use crate::pipeline::graph::StageNode;
+use crate::pipeline::graph::{Pipeline, StageNode};
 use crate::pipeline::progress::Reporter;
 use crate::pipeline::spec::ExecutorKind;
 use crate::pipeline::stage::StageContext;
-use crate::store;
-use crate::store::LockEvent;
-use crate::store::Lookup;
-use crate::store::Manifest;
-use crate::store::Store;
-use crate::store::StoreError;
-use crate::store::remote::Fetched;
-use crate::store::remote::Leased;
-use crate::store::remote::Remote;
-use std::fs::File;
-use std::path::Path;
-use std::sync::Mutex;
-use std::time::Instant;
+use crate::store::remote::{Fetched, Leased, Remote, RemoteError};
+use crate::store::{self, LockEvent, Lookup, Manifest, Store, StoreError};
 
 /// What a cluster job asks `flywheel run-stage` to compute.
 #[derive(Debug)]
@@ -85,7 +70,7 @@ pub fn run_stage(
             .parts
             .fingerprint();
         match find(store, remote, &nodes[i], &fingerprint, reporter, true)
-            .map_err(RunError::Stage)?
+            .map_err(RunError::from)?
         {
             Some(f) => finished[i] = Some(f),
             None => {
@@ -111,7 +96,7 @@ pub fn run_stage(
     // A forced rerun recomputes what is cached, as it does in the submitting process.
     if !job.fresh
         && find(store, remote, node, &fingerprint, reporter, true)
-            .map_err(RunError::Stage)?
+            .map_err(RunError::from)?
             .is_some()
     {
         reporter.event(&format!("cached  {}", node.name));
@@ -129,9 +114,9 @@ pub fn run_stage(
         log_path: job.log,
         writer: &writer,
     };
-    let (f, secs) = here.run(resolved, reporter).map_err(RunError::Stage)?;
+    let (f, secs) = here.run(resolved, reporter).map_err(RunError::from)?;
     if let Some(r) = remote {
-        publish(r, store, node, &fingerprint, reporter).map_err(RunError::Stage)?;
+        publish(r, store, node, &fingerprint, reporter).map_err(RunError::from)?;
     }
     reporter.event(&format!(
         "done    {}  {secs:.1}s  {}",
@@ -195,13 +180,13 @@ pub(super) fn execute(
                 ));
             }
             Ok(None) => {}
-            Err(e) => return Outcome::Failed(e),
+            Err(e) => return fail(&e),
         }
     }
 
     let (lock, _lease) = match claim(store, remote, node, &fingerprint, reporter) {
         Ok(claimed) => claimed,
-        Err(e) => return Outcome::Failed(e),
+        Err(e) => return fail(&e),
     };
     // Another run may have finished it while we waited.
     if mode != Mode::Forced
@@ -245,13 +230,38 @@ pub(super) fn execute(
             };
             match here.run(resolved, reporter) {
                 Ok((f, secs)) => Outcome::Done(f, secs),
-                Err(e) => return Outcome::Failed(e),
+                Err(e) => return fail(&e),
             }
         }
     };
     match remote.map(|r| publish(r, store, node, &fingerprint, reporter)) {
-        Some(Err(e)) => Outcome::Failed(e),
+        Some(Err(e)) => fail(&e),
         _ => outcome,
+    }
+}
+
+/// Why a stage could not be computed here: the store or the bucket failed around it, or
+/// the stage itself failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StageFailure {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Remote(Box<RemoteError>),
+    #[error("committed in {} but not published to {bucket}: {source}", store.display())]
+    NotPublished {
+        store: PathBuf,
+        bucket: String,
+        source: Box<RemoteError>,
+    },
+    /// The stage's own error, with the last lines of its log.
+    #[error("{message}{log_tail}")]
+    Stage { message: String, log_tail: String },
+}
+
+impl From<RemoteError> for StageFailure {
+    fn from(e: RemoteError) -> Self {
+        StageFailure::Remote(Box::new(e))
     }
 }
 
@@ -264,7 +274,7 @@ fn claim(
     node: &StageNode,
     fingerprint: &str,
     reporter: &Reporter,
-) -> Result<(store::ArtifactLock, Option<store::remote::Lease>), String> {
+) -> Result<(store::ArtifactLock, Option<store::remote::Lease>), StageFailure> {
     let mut on_lock = |event: LockEvent| match event {
         LockEvent::Waiting { holder } => reporter.event(&format!(
             "wait    {}  another run ({holder}) is computing it",
@@ -275,9 +285,7 @@ fn claim(
             node.name
         )),
     };
-    let lock = store
-        .lock(&node.name, fingerprint, &mut on_lock)
-        .map_err(|e| e.to_string())?;
+    let lock = store.lock(&node.name, fingerprint, &mut on_lock)?;
     let lease = match remote {
         Some(r) => {
             let mut on_wait = |holder: &str| {
@@ -287,10 +295,7 @@ fn claim(
                     r.url()
                 ))
             };
-            match r
-                .lease(&node.name, fingerprint, &mut on_wait)
-                .map_err(|e| e.to_string())?
-            {
+            match r.lease(&node.name, fingerprint, &mut on_wait)? {
                 Leased::Held(lease) => Some(lease),
                 Leased::Published => None,
             }
@@ -310,7 +315,7 @@ pub(super) fn find(
     fingerprint: &str,
     reporter: &Reporter,
     warn: bool,
-) -> Result<Option<Finished>, String> {
+) -> Result<Option<Finished>, StageFailure> {
     match store.lookup(&node.name, fingerprint) {
         Lookup::Valid(m) => return Ok(Some(Finished::from_manifest(store, node, &m))),
         Lookup::Missing => {}
@@ -323,10 +328,7 @@ pub(super) fn find(
     let Some(remote) = remote else {
         return Ok(None);
     };
-    match remote
-        .fetch(store, &node.name, fingerprint)
-        .map_err(|e| e.to_string())?
-    {
+    match remote.fetch(store, &node.name, fingerprint)? {
         Fetched::Valid => match store.lookup(&node.name, fingerprint) {
             Lookup::Valid(m) => Ok(Some(Finished::from_manifest(store, node, &m))),
             _ => Ok(None),
@@ -340,9 +342,7 @@ pub(super) fn find(
                     remote.url()
                 ));
             }
-            remote
-                .forget(&node.name, fingerprint)
-                .map_err(|e| e.to_string())?;
+            remote.forget(&node.name, fingerprint)?;
             Ok(None)
         }
     }
@@ -355,7 +355,7 @@ fn publish(
     node: &StageNode,
     fingerprint: &str,
     reporter: &Reporter,
-) -> Result<(), String> {
+) -> Result<(), StageFailure> {
     match remote.publish(store, &node.name, fingerprint) {
         Ok(true) => Ok(()),
         Ok(false) => {
@@ -366,11 +366,11 @@ fn publish(
             ));
             Ok(())
         }
-        Err(e) => Err(format!(
-            "committed in {} but not published to {}: {e}",
-            store.root().display(),
-            remote.url()
-        )),
+        Err(source) => Err(StageFailure::NotPublished {
+            store: store.root().to_path_buf(),
+            bucket: remote.url().to_owned(),
+            source: Box::new(source),
+        }),
     }
 }
 
@@ -395,7 +395,7 @@ impl Here<'_> {
         &self,
         resolved: ResolvedInputs,
         reporter: &Reporter,
-    ) -> Result<(Finished, f64), String> {
+    ) -> Result<(Finished, f64), StageFailure> {
         let Here {
             node,
             store,
@@ -418,11 +418,9 @@ impl Here<'_> {
             Some(remote) => {
                 let mirror = remote.checkpoint_mirror(&node.name, fingerprint);
                 if self.fresh {
-                    store::Mirror::clear(&mirror).map_err(|e| e.to_string())?;
+                    store::Mirror::clear(&mirror)?;
                 }
-                let (checkpoints, restored) = checkpoints
-                    .mirrored(std::sync::Arc::new(mirror))
-                    .map_err(|e| e.to_string())?;
+                let (checkpoints, restored) = checkpoints.mirrored(std::sync::Arc::new(mirror))?;
                 if restored > 0 {
                     reporter.event(&format!(
                         "resume  {}  from its {restored} checkpoint files in {}",
@@ -433,14 +431,12 @@ impl Here<'_> {
                 checkpoints
             }
         };
-        let staging = store
-            .begin(&node.name, fingerprint)
-            .map_err(|e| e.to_string())?;
+        let staging = store.begin(&node.name, fingerprint)?;
         let log_file = match File::create(log_path) {
             Ok(f) => f,
             Err(e) => {
                 store.abort(staging);
-                return Err(StoreError::io(log_path, e).to_string());
+                return Err(StoreError::io(log_path, e).into());
             }
         };
         let progress = reporter.stage(&node.name);
@@ -467,13 +463,16 @@ impl Here<'_> {
         }
         if let Err(e) = result {
             store.abort(staging);
-            return Err(format!("{e}{}", log_tail(log_path)));
+            return Err(StageFailure::Stage {
+                message: e.to_string(),
+                log_tail: log_tail(log_path),
+            });
         }
         let outputs = match store.digest_staged(&staging, node.outputs()) {
             Ok(o) => o,
             Err(e) => {
                 store.abort(staging);
-                return Err(e.to_string());
+                return Err(e.into());
             }
         };
         let duration = started.elapsed().as_secs_f64();
@@ -492,9 +491,7 @@ impl Here<'_> {
             host: gethostname::gethostname().to_string_lossy().into_owned(),
             flywheel_version: FLYWHEEL_VERSION.to_owned(),
         };
-        store
-            .commit(staging, &manifest)
-            .map_err(|e| e.to_string())?;
+        store.commit(staging, &manifest)?;
         checkpoints.clear();
         Ok((Finished::from_manifest(store, node, &manifest), duration))
     }

@@ -20,7 +20,7 @@ mod record;
 
 use cluster::{Cluster, cancel_on_signal};
 use local::{RunEnv, execute};
-pub use local::{StageJob, run_stage};
+pub use local::{StageFailure, StageJob, run_stage};
 use plan::Finished;
 pub use plan::{PlanEntry, PlanState, plan, staleness};
 use record::{RunDir, now};
@@ -55,8 +55,8 @@ pub enum RunError {
     #[error("internal error: {0}")]
     Internal(String),
     /// The stage `run-stage` computes failed (exit code 1).
-    #[error("{0}")]
-    Stage(String),
+    #[error(transparent)]
+    Stage(#[from] Box<StageFailure>),
     /// Object storage failed to serve an `s3://` input (exit code 1).
     #[error(transparent)]
     Remote(#[from] RemoteError),
@@ -66,6 +66,12 @@ pub enum RunError {
         path.display()
     )]
     DamagedRecord { path: PathBuf, message: String },
+}
+
+impl From<StageFailure> for RunError {
+    fn from(e: StageFailure) -> Self {
+        RunError::Stage(Box::new(e))
+    }
 }
 
 /// Reads a run record, naming the file when it is damaged.
@@ -184,7 +190,7 @@ fn with_files(pipeline: &Pipeline) -> Result<Cow<'_, Pipeline>, RunError> {
 }
 
 pub use record::{
-    JobRecord, RunRecord, StageRecord, StageState, last_run, last_run_with, stale_runs,
+    JobRecord, RunRecord, RunState, StageRecord, StageState, last_run, last_run_with, stale_runs,
 };
 
 /// The outcome of a run.
@@ -362,7 +368,11 @@ fn open_run(
 fn close_run(run: &RunDir, failed: usize) -> Result<RunRecord, RunError> {
     run.update(|r| {
         r.finished_at = Some(now());
-        r.state = if failed == 0 { "ok" } else { "failed" }.into();
+        r.state = if failed == 0 {
+            RunState::Ok
+        } else {
+            RunState::Failed
+        };
     })?;
     run.record.lock().map(|r| r.clone()).map_err(|_| {
         RunError::Internal("the run record's lock was poisoned (a thread panicked)".into())

@@ -1,25 +1,15 @@
 //! Planning: each stage's fingerprint from its resolved inputs, and whether the store
 //! holds it (`flywheel plan`, `explain`, and the run's first step).
 
-use super::Mode;
-use super::RunError;
-use super::RunOptions;
-use super::modes;
-use super::with_files;
-use crate::pipeline::cache::FLYWHEEL_VERSION;
-use crate::pipeline::cache::FingerprintParts;
-use crate::pipeline::graph::InputRef;
-use crate::pipeline::graph::Pipeline;
-use crate::pipeline::graph::StageNode;
-use crate::store;
-use crate::store::Lookup;
-use crate::store::Manifest;
-use crate::store::Parent;
-use crate::store::Store;
-use crate::store::StoreError;
-use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::{Mode, RunError, RunOptions, modes, with_files};
+use crate::pipeline::cache::{FLYWHEEL_VERSION, FingerprintParts};
+use crate::pipeline::graph::{InputRef, Pipeline, StageNode};
+use crate::store::{self, Lookup, Manifest, Parent, Store, StoreError};
 
 /// A node whose artifact is known (cached or just computed).
 #[derive(Clone, Debug)]

@@ -1,24 +1,20 @@
 //! Run records: `STORE/runs/<id>/state.json`, written as stages change state, read by
 //! `status`, `view`, `report` and `gc`.
 
-use super::RunError;
-use super::read_record;
+use std::collections::HashSet;
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::SystemTime;
+
+use serde::{Deserialize, Serialize};
+
+use super::{RunError, read_record};
 use crate::pipeline::executor::JobEvent;
 use crate::pipeline::graph::Pipeline;
 use crate::pipeline::progress::Reporter;
-use crate::store;
-use crate::store::Store;
-use crate::store::StoreError;
 use crate::store::remote::Remote;
-use serde::Deserialize;
-use serde::Serialize;
-use std::collections::HashSet;
-use std::fs;
-use std::fs::File;
-use std::path::Path;
-use std::path::PathBuf;
-use std::sync::Mutex;
-use std::time::SystemTime;
+use crate::store::{self, Store, StoreError};
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
@@ -80,6 +76,31 @@ impl StageRecord {
     }
 }
 
+/// A run as its record says it stands.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum RunState {
+    Running,
+    /// Every stage done or cached.
+    Ok,
+    /// At least one stage failed (or was skipped for a failed upstream).
+    Failed,
+    /// Never written by a run: what `status` reads a `running` record as once its process is
+    /// gone.
+    Interrupted,
+}
+
+impl std::fmt::Display for RunState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RunState::Running => "running",
+            RunState::Ok => "ok",
+            RunState::Failed => "failed",
+            RunState::Interrupted => "interrupted",
+        })
+    }
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunRecord {
     pub run_id: String,
@@ -92,8 +113,7 @@ pub struct RunRecord {
     pub host: String,
     pub started_at: String,
     pub finished_at: Option<String>,
-    /// `running`, `ok`, `failed`; `status` reports a dead `running` run as `interrupted`.
-    pub state: String,
+    pub state: RunState,
     pub stages: Vec<StageRecord>,
 }
 
@@ -165,7 +185,7 @@ impl RunDir {
             host: gethostname::gethostname().to_string_lossy().into_owned(),
             started_at: now(),
             finished_at: None,
-            state: "running".into(),
+            state: RunState::Running,
             stages: pipeline
                 .nodes
                 .iter()
@@ -261,8 +281,8 @@ pub fn last_run(store: &Store) -> Result<Option<RunRecord>, RunError> {
             continue;
         }
         let mut record = read_record(&state)?;
-        if record.state == "running" && run_is_dead(&dir) {
-            record.state = "interrupted".into();
+        if record.state == RunState::Running && run_is_dead(&dir) {
+            record.state = RunState::Interrupted;
             for s in &mut record.stages {
                 if s.state == StageState::Running {
                     s.state = StageState::Failed;
