@@ -546,6 +546,29 @@ pub struct BucketArtifact {
     pub leased: bool,
 }
 
+impl BucketArtifact {
+    /// The objects `gc` may delete: every one of an artifact no pipeline keeps; of a kept
+    /// one, only the files of writers whose manifest lost the race (those outside the data
+    /// directory its manifest names, but not the manifest). Nothing while a writer holds a
+    /// lease.
+    pub fn removable(&self, kept: bool) -> Vec<&(String, u64)> {
+        if self.leased {
+            return Vec::new();
+        }
+        match (&self.published, kept) {
+            (_, false) => self.objects.iter().collect(),
+            (Some(data), true) => {
+                let ours = format!("{}/{}/{data}/", self.stage, self.fingerprint);
+                self.objects
+                    .iter()
+                    .filter(|(k, _)| !k.starts_with(&ours) && !k.ends_with("/manifest.json"))
+                    .collect()
+            }
+            (None, true) => Vec::new(),
+        }
+    }
+}
+
 impl Remote {
     /// Every artifact the bucket holds under the prefix (published or not), for `gc`.
     pub fn artifacts(&self) -> Result<Vec<BucketArtifact>> {
