@@ -311,7 +311,7 @@ fn spec_errors_name_file_line_column_and_exit_2() {
         (
             "ema.yaml",
             "name: x\nstages:\n  d:\n    kind: collect\n    params: {task: push, behaviours: [{policy: random, episodes: 1}]}\n  w:\n    kind: train_world_model\n    inputs: {data: d.data}\n    params: {steps: 2, ema_decay: 1.0}\n",
-            "ema.yaml:9:13: stage `w` (kind `train_world_model`): bad params: ema_decay must be in [0, 1), not 1",
+            "ema.yaml:9:35: stage `w` (kind `train_world_model`): bad params at `ema_decay`: ema_decay must be in [0, 1), not 1",
         ),
         (
             "kind.yaml",

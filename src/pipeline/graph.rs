@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use super::spec::{
     self, ExecutorKind, Located, Node, Override, Pos, Resources, SpecError, SpecFile, StageSpec,
 };
-use super::stage::{Prepared, Registry, StageKind};
+use super::stage::{ParamKey, Prepared, Registry, StageKind};
 use crate::store::RESERVED;
 
 /// Where an input comes from.
@@ -381,12 +381,13 @@ fn prepare(
     params: &Located<Node>,
 ) -> Result<Prepared, SpecError> {
     kind.prepare(params.value.to_json()).map_err(|e| {
-        let (pos, at) = match &e.path {
-            Some(path) if path.iter().next().is_some() => (
-                Node::locate(params, path).max_known(stage.kind.pos),
-                format!(" at `{path}`"),
-            ),
-            _ => (params.pos.max_known(stage.kind.pos), String::new()),
+        let (pos, at) = if e.path.is_empty() {
+            (params.pos.max_known(stage.kind.pos), String::new())
+        } else {
+            (
+                Node::locate(params, &e.path).max_known(stage.kind.pos),
+                format!(" at `{}`", ParamKey::display(&e.path)),
+            )
         };
         SpecError::new(
             file,

@@ -14,4 +14,4 @@ pub use graph::{InputRef, Pipeline, StageNode};
 pub use progress::{Progress, Reporter};
 pub use runner::{PlanEntry, PlanState, RunOptions, RunRecord, RunState, RunSummary};
 pub use spec::{Override, SpecError};
-pub use stage::{Ports, Registry, Stage, StageContext, StageError, StageKind};
+pub use stage::{Invalid, Ports, Registry, Stage, StageContext, StageError, StageKind};

@@ -12,6 +12,8 @@ use schemars::{JsonSchema, Schema, SchemaGenerator, json_schema};
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize};
 
+use super::stage::ParamKey;
+
 /// A position in a spec file. Line 0 means "not from the file" (e.g. a `--set` override).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct Pos {
@@ -202,24 +204,23 @@ impl Node {
     /// The position of the node at a serde path (`a.b[2].c`), or of its deepest ancestor
     /// with a known position when the path leads nowhere (e.g. a missing field) or into a
     /// value given by `--set`.
-    pub fn locate(node: &Located<Node>, path: &serde_path_to_error::Path) -> Pos {
-        use serde_path_to_error::Segment;
+    pub fn locate(node: &Located<Node>, path: &[ParamKey]) -> Pos {
         let mut current = node;
         let mut known = node.pos;
-        for segment in path.iter() {
+        for segment in path {
             if current.pos != Pos::UNKNOWN {
                 known = current.pos;
             }
             let next = match (segment, &current.value) {
-                (Segment::Map { key }, Node::Map(map)) => map.get(key),
-                (Segment::Seq { index }, Node::Seq(items)) => items.get(*index),
+                (ParamKey::Key(key), Node::Map(map)) => map.get(key),
+                (ParamKey::Index(index), Node::Seq(items)) => items.get(*index),
                 _ => None,
             };
             match next {
                 Some(n) => current = n,
                 None => {
                     // An unknown field is reported on its key, which we can find by name.
-                    if let (Segment::Map { key }, Node::Map(map)) = (segment, &current.value)
+                    if let (ParamKey::Key(key), Node::Map(map)) = (segment, &current.value)
                         && let Some((k, _)) = map.iter().find(|(k, _)| &k.value == key)
                         && k.pos != Pos::UNKNOWN
                     {
@@ -661,7 +662,10 @@ mod tests {
             params.value.to_json(),
         )
         .unwrap_err();
-        assert_eq!(Node::locate(params, path.path()).line, 8); // `nested` fails first
+        assert_eq!(
+            Node::locate(params, &ParamKey::of_serde(path.path())).line,
+            8
+        ); // `nested` fails first
     }
 
     #[test]

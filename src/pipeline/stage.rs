@@ -43,7 +43,14 @@ pub trait Stage: Send + Sync + 'static {
     /// One line for `flywheel kinds`.
     const ABOUT: &'static str;
 
-    fn ports(&self, params: &Self::Params) -> Result<Ports, String>;
+    /// Refuses parameter values that fit `Params` but that no run can use (a negative
+    /// weight, two options that exclude each other), naming the key when one is to blame;
+    /// the graph reports it at that key's line. Default: none.
+    fn check(&self, _params: &Self::Params) -> Result<(), Invalid> {
+        Ok(())
+    }
+    /// The inputs and outputs these (checked) parameters give.
+    fn ports(&self, params: &Self::Params) -> Ports;
     fn run(&self, params: &Self::Params, ctx: &mut StageContext<'_>) -> Result<(), StageError>;
 
     /// What else the artifact depends on for these parameters, beyond [`Self::VERSION`]: a
@@ -89,11 +96,110 @@ impl StageError {
     }
 }
 
-/// Parameters that do not fit the kind's type, with the path inside `params` that failed.
+/// A parameter value a kind refuses ([`Stage::check`]), with the key under `params` to
+/// blame where there is one.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{message}")]
+pub struct Invalid {
+    /// The key's path under `params`, dot-separated (`ppo.kl_coef`; an index as a number).
+    pub field: Option<String>,
+    pub message: String,
+}
+
+impl Invalid {
+    /// `field`'s value is refused.
+    pub fn at(field: &str, message: impl Into<String>) -> Invalid {
+        Invalid {
+            field: Some(field.to_owned()),
+            message: message.into(),
+        }
+    }
+
+    /// Several keys together are refused.
+    pub fn new(message: impl Into<String>) -> Invalid {
+        Invalid {
+            field: None,
+            message: message.into(),
+        }
+    }
+
+    /// The same refusal one level down, under `parent` (a nested params struct's own check).
+    pub fn under(self, parent: &str) -> Invalid {
+        Invalid {
+            field: Some(match self.field {
+                Some(f) => format!("{parent}.{f}"),
+                None => parent.to_owned(),
+            }),
+            message: self.message,
+        }
+    }
+}
+
+/// A refusal of the params as a whole.
+impl From<String> for Invalid {
+    fn from(message: String) -> Invalid {
+        Invalid::new(message)
+    }
+}
+
+impl From<&str> for Invalid {
+    fn from(message: &str) -> Invalid {
+        Invalid::new(message)
+    }
+}
+
+/// Parameters that do not fit the kind's type, or that its check refuses, with the path
+/// inside `params` to blame (empty: the params as a whole).
 #[derive(Debug)]
 pub struct ParamError {
-    pub path: Option<serde_path_to_error::Path>,
+    pub path: Vec<ParamKey>,
     pub message: String,
+}
+
+/// One step of a path inside `params`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ParamKey {
+    Key(String),
+    Index(usize),
+}
+
+impl ParamKey {
+    pub fn of_serde(path: &serde_path_to_error::Path) -> Vec<ParamKey> {
+        use serde_path_to_error::Segment;
+        path.iter()
+            .filter_map(|s| match s {
+                Segment::Map { key } => Some(ParamKey::Key(key.clone())),
+                Segment::Seq { index } => Some(ParamKey::Index(*index)),
+                Segment::Enum { .. } | Segment::Unknown => None,
+            })
+            .collect()
+    }
+
+    fn of_field(field: &str) -> Vec<ParamKey> {
+        field
+            .split('.')
+            .map(|k| match k.parse() {
+                Ok(i) => ParamKey::Index(i),
+                Err(_) => ParamKey::Key(k.to_owned()),
+            })
+            .collect()
+    }
+
+    /// `ppo.kl_coef`, `behaviours[0].policy`.
+    pub fn display(path: &[ParamKey]) -> String {
+        let mut out = String::new();
+        for key in path {
+            match key {
+                ParamKey::Key(k) if out.is_empty() => out.push_str(k),
+                ParamKey::Key(k) => {
+                    out.push('.');
+                    out.push_str(k);
+                }
+                ParamKey::Index(i) => out.push_str(&format!("[{i}]")),
+            }
+        }
+        out
+    }
 }
 
 type RunFn = dyn Fn(&mut StageContext<'_>) -> Result<(), StageError> + Send + Sync;
@@ -141,11 +247,19 @@ impl<S: Stage> StageKind for Erased<S> {
     fn prepare(&self, params: serde_json::Value) -> Result<Prepared, ParamError> {
         let typed: S::Params =
             serde_path_to_error::deserialize(params).map_err(|e| ParamError {
-                path: Some(e.path().clone()),
+                path: ParamKey::of_serde(e.path()),
                 message: e.inner().to_string(),
             })?;
+        self.0.check(&typed).map_err(|e| ParamError {
+            path: e
+                .field
+                .as_deref()
+                .map(ParamKey::of_field)
+                .unwrap_or_default(),
+            message: e.message,
+        })?;
         let mut canonical = serde_json::to_value(&typed).map_err(|e| ParamError {
-            path: None,
+            path: Vec::new(),
             message: e.to_string(),
         })?;
         if let (Some(revision), serde_json::Value::Object(map)) =
@@ -153,12 +267,9 @@ impl<S: Stage> StageKind for Erased<S> {
         {
             map.insert("revision".into(), revision.into());
         }
-        let ports = self.0.ports(&typed).map_err(|message| ParamError {
-            path: None,
-            message,
-        })?;
+        let ports = self.0.ports(&typed);
         let environment = self.0.environment(&typed).map_err(|message| ParamError {
-            path: None,
+            path: Vec::new(),
             message,
         })?;
         if let (Some(environment), serde_json::Value::Object(map)) = (environment, &mut canonical) {

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::artifacts::{dataset_meta, write_dataset};
 use crate::data::trajectory::ImageEncoding;
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::sim::policy::{Policy, Scripted};
 use crate::sim::rollout::{EpisodeJob, run_world_episodes};
 use crate::sim::{Split, TaskSpec, World, episode_seed};
@@ -124,9 +124,12 @@ impl Stage for CollectStage {
         p.task.environment()
     }
 
-    fn ports(&self, p: &CollectParams) -> Result<Ports, String> {
+    fn check(&self, p: &CollectParams) -> Result<(), Invalid> {
         if !(8..=256).contains(&p.image_size) {
-            return Err(format!("image_size {} is outside 8..=256", p.image_size));
+            return Err(Invalid::at(
+                "image_size",
+                format!("image_size {} is outside 8..=256", p.image_size),
+            ));
         }
         let total: u64 = p
             .behaviours
@@ -147,20 +150,28 @@ impl Stage for CollectStage {
                     "behaviours other than `random` need the task's scripted expert: \
                      give `task.expert: module:Class` for `{}`",
                     task.gym
-                ));
+                )
+                .into());
             }
         }
-        for b in &p.behaviours {
+        for (i, b) in p.behaviours.iter().enumerate() {
             let (name, std) = match b {
                 Behaviour::Noisy { std, .. } => ("noisy", std),
                 Behaviour::Drift { std, .. } => ("drift", std),
                 _ => continue,
             };
             if !(std.is_finite() && *std >= 0.0) {
-                return Err(format!("{name}: std must be a number >= 0, not {std}"));
+                return Err(Invalid::at(
+                    &format!("behaviours.{i}.std"),
+                    format!("{name}: std must be a number >= 0, not {std}"),
+                ));
             }
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, p: &CollectParams) -> Ports {
+        Ports {
             inputs: if p.policy_episodes > 0 {
                 vec!["policy".into()]
             } else {
@@ -169,7 +180,7 @@ impl Stage for CollectStage {
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["data".into(), "preview".into()],
-        })
+        }
     }
 
     fn run(&self, p: &CollectParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

@@ -18,7 +18,7 @@ use std::process::{Command, Stdio};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 pub struct CommandParams {
@@ -119,19 +119,19 @@ impl Stage for CommandStage {
     const ABOUT: &'static str =
         "run a program (sh -c) with {inputs.x} / {outputs.y} / {params.z} placeholders";
 
-    fn ports(&self, p: &CommandParams) -> Result<Ports, String> {
-        let mut inputs = Vec::new();
+    fn check(&self, p: &CommandParams) -> Result<(), Invalid> {
         for piece in pieces(&p.run) {
             match piece {
-                Piece::Input(n) if !inputs.iter().any(|i| i == n) => inputs.push(n.to_owned()),
                 Piece::Output(n) if !p.outputs.iter().any(|o| o == n) => {
-                    return Err(format!(
-                        "`run` uses {{outputs.{n}}} but `outputs` does not list `{n}`"
+                    return Err(Invalid::at(
+                        "run",
+                        format!("`run` uses {{outputs.{n}}} but `outputs` does not list `{n}`"),
                     ));
                 }
                 Piece::Param(n) if !p.vars.contains_key(n) => {
-                    return Err(format!(
-                        "`run` uses {{params.{n}}} but there is no parameter `{n}`"
+                    return Err(Invalid::at(
+                        "run",
+                        format!("`run` uses {{params.{n}}} but there is no parameter `{n}`"),
                     ));
                 }
                 _ => {}
@@ -140,15 +140,30 @@ impl Stage for CommandStage {
         for o in &p.outputs {
             if o.is_empty() || o.contains('/') || o.starts_with('.') || o == crate::store::MANIFEST
             {
-                return Err(format!("output name `{o}` must be a plain file name"));
+                return Err(Invalid::at(
+                    "outputs",
+                    format!("output name `{o}` must be a plain file name"),
+                ));
             }
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, p: &CommandParams) -> Ports {
+        let mut inputs: Vec<String> = Vec::new();
+        for piece in pieces(&p.run) {
+            if let Piece::Input(n) = piece
+                && !inputs.iter().any(|i| i == n)
+            {
+                inputs.push(n.to_owned());
+            }
+        }
+        Ports {
             inputs,
             optional: vec![],
             extra_inputs: true,
             outputs: p.outputs.clone(),
-        })
+        }
     }
 
     fn run(&self, p: &CommandParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
@@ -247,12 +262,14 @@ mod tests {
     fn undeclared_outputs_and_params_are_rejected() {
         let p: CommandParams =
             serde_json::from_value(serde_json::json!({"run": "x {outputs.y}"})).unwrap();
-        assert!(CommandStage.ports(&p).unwrap_err().contains("outputs"));
+        let refused = CommandStage.check(&p).unwrap_err();
+        assert!(refused.message.contains("outputs"), "{refused:?}");
+        assert_eq!(refused.field.as_deref(), Some("run"));
         let p: CommandParams =
             serde_json::from_value(serde_json::json!({"run": "x {params.lr}", "lr": 0.1})).unwrap();
-        assert!(CommandStage.ports(&p).is_ok());
+        assert!(CommandStage.check(&p).is_ok());
         let p: CommandParams =
             serde_json::from_value(serde_json::json!({"run": "x {params.lr}"})).unwrap();
-        assert!(CommandStage.ports(&p).unwrap_err().contains("lr"));
+        assert!(CommandStage.check(&p).unwrap_err().message.contains("lr"));
     }
 }

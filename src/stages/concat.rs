@@ -26,13 +26,13 @@ impl Stage for ConcatStage {
     const VERSION: u32 = 1;
     const ABOUT: &'static str = "concatenate the input files (by input name) into output `out`";
 
-    fn ports(&self, _: &ConcatParams) -> Result<Ports, String> {
-        Ok(Ports {
+    fn ports(&self, _: &ConcatParams) -> Ports {
+        Ports {
             inputs: vec![],
             optional: vec![],
             extra_inputs: true,
             outputs: vec!["out".into()],
-        })
+        }
     }
 
     fn run(&self, p: &ConcatParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

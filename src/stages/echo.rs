@@ -4,7 +4,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -28,20 +28,27 @@ impl Stage for EchoStage {
     const VERSION: u32 = 1;
     const ABOUT: &'static str = "write `text` (repeated `repeat` times) to output `out`";
 
-    fn ports(&self, p: &EchoParams) -> Result<Ports, String> {
+    fn check(&self, p: &EchoParams) -> Result<(), Invalid> {
         const LIMIT: u64 = 1 << 30;
         if p.repeat.saturating_mul(p.text.len() as u64) > LIMIT {
-            return Err(format!(
-                "repeat: {} copies of the text would exceed {LIMIT} bytes",
-                p.repeat
+            return Err(Invalid::at(
+                "repeat",
+                format!(
+                    "repeat: {} copies of the text would exceed {LIMIT} bytes",
+                    p.repeat
+                ),
             ));
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, _: &EchoParams) -> Ports {
+        Ports {
             inputs: vec![],
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["out".into()],
-        })
+        }
     }
 
     fn run(&self, p: &EchoParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

@@ -27,7 +27,7 @@ use super::failed;
 use crate::data::trajectory::table_path;
 use crate::data::trajectory::{DataError, Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::rl::env::{VecEnv, repeat_frames, step_chunk};
 use crate::rl::imagined::{ImaginedEnv, Judge, JudgeName, Models, RewardMode, starts};
 use crate::rl::planner::{Planner, PlannerSettings};
@@ -239,20 +239,24 @@ impl Stage for EvaluateStage {
         p.task.environment()
     }
 
-    fn ports(&self, p: &EvaluateParams) -> Result<Ports, String> {
+    fn check(&self, p: &EvaluateParams) -> Result<(), Invalid> {
         if p.split == Split::Train {
-            return Err(
+            return Err(Invalid::at(
+                "split",
                 "split: `train` holds the seeds the data was collected with; evaluate on \
-                 `validation` (choices) or `test` (reported figures)"
-                    .into(),
-            );
+                 `validation` (choices) or `test` (reported figures)",
+            ));
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, _: &EvaluateParams) -> Ports {
+        Ports {
             inputs: vec![],
             optional: vec![],
             extra_inputs: true,
             outputs: vec!["summary".into()],
-        })
+        }
     }
 
     fn run(&self, p: &EvaluateParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

@@ -69,13 +69,13 @@ impl Stage for FoldStage {
         p.task.environment()
     }
 
-    fn ports(&self, _: &FoldParams) -> Result<Ports, String> {
-        Ok(Ports {
+    fn ports(&self, _: &FoldParams) -> Ports {
+        Ports {
             inputs: vec!["data".into(), "policy".into()],
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["data".into(), "preview".into()],
-        })
+        }
     }
 
     fn run(&self, p: &FoldParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::dataset::Options;
 use crate::data::ingest::{self, Source};
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -46,21 +46,31 @@ impl Stage for IngestStage {
     const ABOUT: &'static str =
         "read LeRobot datasets, MCAP bags and trajectory tables into one table";
 
-    fn ports(&self, p: &IngestParams) -> Result<Ports, String> {
+    fn check(&self, p: &IngestParams) -> Result<(), Invalid> {
         if p.sources.is_empty() {
-            return Err("no `sources`: name at least one input and how to read it".into());
+            return Err(Invalid::at(
+                "sources",
+                "no `sources`: name at least one input and how to read it",
+            ));
         }
         if let Some([h, w]) = p.image_size
             && !(8..=512).contains(&h.min(w))
         {
-            return Err(format!("image_size [{h}, {w}] is outside 8..=512"));
+            return Err(Invalid::at(
+                "image_size",
+                format!("image_size [{h}, {w}] is outside 8..=512"),
+            ));
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, p: &IngestParams) -> Ports {
+        Ports {
             inputs: p.sources.keys().cloned().collect(),
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["data".into(), "preview".into()],
-        })
+        }
     }
 
     fn run(&self, p: &IngestParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

@@ -57,11 +57,14 @@ pub(crate) fn repeats_for_share(share: f32, chosen: usize, others: usize) -> usi
 }
 
 /// A learning rate (or any rate) must be a positive, finite number.
-pub(crate) fn positive(name: &str, value: f64) -> Result<(), String> {
+pub(crate) fn positive(name: &str, value: f64) -> Result<(), crate::pipeline::Invalid> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(format!("{name} must be a positive number, not {value}"))
+        Err(crate::pipeline::Invalid::at(
+            name,
+            format!("{name} must be a positive number, not {value}"),
+        ))
     }
 }
 

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use super::artifacts::{CurveRow, write_curve};
 use super::failed;
 use super::ppo_params::PpoParams;
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::rl::env::{RolloutShape, VecEnv, collect};
 use crate::rl::gym_env::GymVecEnv;
 use crate::rl::policy;
@@ -108,19 +108,27 @@ impl Stage for OnlinePpoStage {
         p.task.environment()
     }
 
-    fn ports(&self, p: &OnlinePpoParams) -> Result<Ports, String> {
+    fn check(&self, p: &OnlinePpoParams) -> Result<(), Invalid> {
         p.ppo.check()?;
         if !p.progress_reward.is_finite() {
-            return Err("progress_reward must be a finite number".into());
+            return Err(Invalid::at(
+                "progress_reward",
+                "progress_reward must be a finite number",
+            ));
         }
         if (p.reuse.get() > 1 || p.progress_reward != 0.0) && p.task.builtin().is_none() {
             return Err(format!(
                 "reuse and progress_reward score real episodes by a built-in task's rules; {} \
                  is a Gymnasium environment",
                 p.task.name()
-            ));
+            )
+            .into());
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, p: &OnlinePpoParams) -> Ports {
+        Ports {
             inputs: if p.episodes.is_some() {
                 vec!["policy".into()]
             } else {
@@ -129,7 +137,7 @@ impl Stage for OnlinePpoStage {
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["policy".into(), "curves".into()],
-        })
+        }
     }
 
     fn run(&self, p: &OnlinePpoParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

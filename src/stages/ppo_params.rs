@@ -66,7 +66,7 @@ impl Default for PpoParams {
 
 impl PpoParams {
     /// Refuses values no update can use, naming the field under `ppo`.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), crate::pipeline::Invalid> {
         super::positive("ppo.lr", self.lr)
     }
 }

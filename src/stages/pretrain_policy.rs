@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use super::failed;
 use crate::data::trajectory::table_path;
 use crate::data::trajectory::{Episode, TrajectoryReader};
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::viz::report::Chart;
 
@@ -136,17 +136,24 @@ impl Stage for PretrainPolicyStage {
     const VERSION: u32 = 4;
     const ABOUT: &'static str = "behaviour-clone the Gaussian policy (and its value head)";
 
-    fn ports(&self, p: &PretrainPolicyParams) -> Result<Ports, String> {
+    fn check(&self, p: &PretrainPolicyParams) -> Result<(), Invalid> {
         if p.demonstrations.is_empty() {
-            return Err("demonstrations: name at least one demonstration policy".into());
+            return Err(Invalid::at(
+                "demonstrations",
+                "demonstrations: name at least one demonstration policy",
+            ));
         }
         super::positive("lr", p.lr)?;
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, _: &PretrainPolicyParams) -> Ports {
+        Ports {
             inputs: vec!["data".into()],
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["policy".into(), "curves".into()],
-        })
+        }
     }
 
     fn run(&self, p: &PretrainPolicyParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

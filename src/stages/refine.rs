@@ -31,7 +31,7 @@ use crate::data::trajectory::{DatasetMeta, Episode, TrajectoryReader, table_path
 use crate::model::edm::Sampler;
 use crate::model::reward::{ProgressScale, RewardModel};
 use crate::model::world_model::{WorldModel, WorldModelSpec};
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::rl::env::VecEnv;
 use crate::rl::gym_env::GymVecEnv;
 use crate::rl::imagined::{
@@ -631,15 +631,21 @@ impl Stage for RefineStage {
         p.task.as_ref().map(GymTask::environment).transpose()
     }
 
-    fn ports(&self, p: &RefineParams) -> Result<Ports, String> {
+    fn check(&self, p: &RefineParams) -> Result<(), Invalid> {
         p.ppo.check()?;
         if !p.progress_reward.is_finite() {
-            return Err("progress_reward must be a finite number".into());
+            return Err(Invalid::at(
+                "progress_reward",
+                "progress_reward must be a finite number",
+            ));
         }
         if !(0.0..1.0).contains(&p.failed_starts) {
-            return Err(format!(
-                "failed_starts is a share in [0, 1), not {}",
-                p.failed_starts
+            return Err(Invalid::at(
+                "failed_starts",
+                format!(
+                    "failed_starts is a share in [0, 1), not {}",
+                    p.failed_starts
+                ),
             ));
         }
         if p.dynamics == Dynamics::RealOnly
@@ -673,15 +679,21 @@ impl Stage for RefineStage {
             );
         }
         if p.algorithm == AlgorithmName::Grpo && p.group < 2 {
-            return Err("GRPO needs a group of at least 2 rollouts per start".into());
+            return Err(Invalid::at(
+                "group",
+                "GRPO needs a group of at least 2 rollouts per start",
+            ));
         }
         if p.critic_warmup > 0 && p.algorithm == AlgorithmName::Grpo {
             return Err("critic_warmup fits PPO's critic; GRPO has none".into());
         }
         if p.critic_warmup >= p.iterations.get() && p.critic_warmup > 0 {
-            return Err(format!(
-                "critic_warmup ({}) leaves none of the {} iterations to train the policy",
-                p.critic_warmup, p.iterations
+            return Err(Invalid::at(
+                "critic_warmup",
+                format!(
+                    "critic_warmup ({}) leaves none of the {} iterations to train the policy",
+                    p.critic_warmup, p.iterations
+                ),
             ));
         }
         if p.audit && (p.dynamics == Dynamics::Simulator || p.keyframes) {
@@ -703,20 +715,20 @@ impl Stage for RefineStage {
                 || !p.judge_tolerance.is_finite()
                 || p.judge_tolerance <= 0.0)
         {
-            return Err(
+            return Err(Invalid::at(
+                "judge_tolerance",
                 "judge_tolerance is a positive fraction of the task's success distance, \
-                        for judge: state"
-                    .into(),
-            );
+                        for judge: state",
+            ));
         }
         if p.disagreement_penalty != 0.0
             && (p.judge != JudgeName::State || !p.disagreement_penalty.is_finite())
         {
-            return Err(
+            return Err(Invalid::at(
+                "disagreement_penalty",
                 "disagreement_penalty is a finite weight on the state judge's members \
-                 (judge: state)"
-                    .into(),
-            );
+                 (judge: state)",
+            ));
         }
         if let Some(halt) = &p.halt {
             halt.check(p)?;
@@ -731,6 +743,10 @@ impl Stage for RefineStage {
                     .into(),
             );
         }
+        Ok(())
+    }
+
+    fn ports(&self, p: &RefineParams) -> Ports {
         let models: Vec<String> = vec!["world_model".into(), "reward".into()];
         let (mut inputs, optional) = match (p.dynamics, p.judge) {
             (Dynamics::WorldModel, JudgeName::Model | JudgeName::State) => (models, vec![]),
@@ -741,12 +757,12 @@ impl Stage for RefineStage {
         };
         inputs.extend(["policy".into(), "data".into()]);
         inputs.extend(p.halt.iter().flat_map(HaltParams::inputs));
-        Ok(Ports {
+        Ports {
             inputs,
             optional,
             extra_inputs: false,
             outputs: vec!["policy".into(), "curves".into(), "rollouts".into()],
-        })
+        }
     }
 
     fn run(&self, p: &RefineParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

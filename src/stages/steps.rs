@@ -5,7 +5,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 
 #[derive(Debug, Deserialize, Serialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -37,19 +37,23 @@ impl Stage for StepsStage {
     const VERSION: u32 = 1;
     const ABOUT: &'static str = "iterate a seeded state with checkpoints (a stand-in for training)";
 
-    fn ports(&self, p: &StepsParams) -> Result<Ports, String> {
+    fn check(&self, p: &StepsParams) -> Result<(), Invalid> {
         if p.sleep_ms > 60_000 {
-            return Err(format!(
-                "sleep_ms: {} is more than a minute per step",
-                p.sleep_ms
+            return Err(Invalid::at(
+                "sleep_ms",
+                format!("sleep_ms: {} is more than a minute per step", p.sleep_ms),
             ));
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, _: &StepsParams) -> Ports {
+        Ports {
             inputs: vec![],
             optional: vec![],
             extra_inputs: true,
             outputs: vec!["out".into()],
-        })
+        }
     }
 
     fn run(&self, p: &StepsParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

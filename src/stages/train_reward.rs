@@ -27,7 +27,7 @@ use crate::model::edm::Sampler;
 use crate::model::metrics::auc;
 use crate::model::reward::{self, Labelled, RewardModel, RewardSpec, score, score_progress};
 use crate::model::world_model::ImaginedFrame;
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
 
 use crate::model::reward::SPEC;
@@ -290,23 +290,27 @@ impl Stage for TrainRewardStage {
     const VERSION: u32 = 4;
     const ABOUT: &'static str = "train the frame success classifier (reward model)";
 
-    fn ports(&self, p: &TrainRewardParams) -> Result<Ports, String> {
+    fn check(&self, p: &TrainRewardParams) -> Result<(), Invalid> {
         if p.batch_size < 2 {
-            return Err(format!(
-                "batch_size must be at least 2, not {}",
-                p.batch_size
+            return Err(Invalid::at(
+                "batch_size",
+                format!("batch_size must be at least 2, not {}", p.batch_size),
             ));
         }
         super::positive("lr", p.lr)?;
         if (p.keypoints.is_some() || !p.angles.is_empty()) && !p.state {
             return Err("keypoints and angles are the state head's: set `state: true`".into());
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, _: &TrainRewardParams) -> Ports {
+        Ports {
             inputs: vec!["data".into(), "heldout".into()],
             optional: vec!["world_model".into()],
             extra_inputs: false,
             outputs: vec!["model".into()],
-        })
+        }
     }
 
     fn run(&self, p: &TrainRewardParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

@@ -24,7 +24,7 @@ use crate::model::world_model::{
     WorldModelSpec, windows,
 };
 use crate::model::{LrSchedule, WeightAverage};
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::store::{Checkpoints, StateWriter};
 
 use crate::model::world_model::{SPEC, WEIGHTS};
@@ -218,15 +218,21 @@ impl Stage for TrainWorldModelStage {
     const VERSION: u32 = 4;
     const ABOUT: &'static str = "train the EDM diffusion world model on trajectories";
 
-    fn ports(&self, p: &TrainWorldModelParams) -> Result<Ports, String> {
+    fn check(&self, p: &TrainWorldModelParams) -> Result<(), Invalid> {
         if !(0.0..1.0).contains(&p.ema_decay) {
-            return Err(format!("ema_decay must be in [0, 1), not {}", p.ema_decay));
+            return Err(Invalid::at(
+                "ema_decay",
+                format!("ema_decay must be in [0, 1), not {}", p.ema_decay),
+            ));
         }
         super::positive("lr", p.lr)?;
         if let Some(n) = &p.newest
             && !(n.share > 0.0 && n.share < 1.0)
         {
-            return Err(format!("newest.share must be in (0, 1), not {}", n.share));
+            return Err(Invalid::at(
+                "newest.share",
+                format!("newest.share must be in (0, 1), not {}", n.share),
+            ));
         }
         match &p.latent {
             _ if p.fine_tune => {}
@@ -234,7 +240,11 @@ impl Stage for TrainWorldModelStage {
             None => UNetConfig::validate_shape(&p.channels, p.blocks, p.cond_dim)
                 .map_err(|e| e.to_string())?,
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, p: &TrainWorldModelParams) -> Ports {
+        Ports {
             inputs: if p.fine_tune {
                 vec!["data".into(), "init".into()]
             } else {
@@ -243,7 +253,7 @@ impl Stage for TrainWorldModelStage {
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["model".into(), "curves".into()],
-        })
+        }
     }
 
     fn run(&self, p: &TrainWorldModelParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {

@@ -24,7 +24,7 @@ use crate::model::edm::Sampler;
 use crate::model::metrics::{auc, mse, psnr, ssim};
 use crate::model::reward::{RewardModel, RewardSpec};
 use crate::model::world_model::{ImaginedFrame, Window, chw_to_rgb8, chw_to_unit_rgb};
-use crate::pipeline::{Ports, Stage, StageContext, StageError};
+use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
 use crate::viz::RolloutPair;
 use crate::viz::report::Chart;
@@ -131,16 +131,23 @@ impl Stage for WorldModelEvalStage {
     const VERSION: u32 = 5;
     const ABOUT: &'static str = "open-loop fidelity of the world model on held-out episodes";
 
-    fn ports(&self, p: &WorldModelEvalParams) -> Result<Ports, String> {
+    fn check(&self, p: &WorldModelEvalParams) -> Result<(), Invalid> {
         if p.horizons.is_empty() {
-            return Err("horizons must name at least one horizon".into());
+            return Err(Invalid::at(
+                "horizons",
+                "horizons must name at least one horizon",
+            ));
         }
-        Ok(Ports {
+        Ok(())
+    }
+
+    fn ports(&self, _: &WorldModelEvalParams) -> Ports {
+        Ports {
             inputs: vec!["world_model".into(), "reward".into(), "heldout".into()],
             optional: vec![],
             extra_inputs: false,
             outputs: vec!["report".into()],
-        })
+        }
     }
 
     fn run(&self, p: &WorldModelEvalParams, ctx: &mut StageContext<'_>) -> Result<(), StageError> {
