@@ -1,6 +1,11 @@
 # pipelines/push.yaml on the harder `push` task: success is the block's centre within 0.05 of
 # the goal's (1.6 px at 32x32), which the 32x32 world model rarely draws (docs/results/
-# imagination.md). Everything else as push.yaml, but two rounds (push.yaml now runs three):
+# imagination.md). It is push.yaml's protocol of an earlier revision, not today's: two rounds
+# (push.yaml: three), refine's KL 0.3 and 30 iterations (0.1 and 60), no real episodes in
+# refine's update (push.yaml's `real_rollouts: true`), one reward model as the judge (three),
+# one oracle link (three chained), and imagination judged by the reward model's classifier in
+# evaluate (push.yaml's `judge: state`). Its figure is from task revision 1
+# (docs/results/visible_success.md); at today's protocol it has not been measured.
 #
 #   collect (expert / noisy / random)  ->  world model, reward model (success, progress and
 #                                          the task state read from frames), fidelity report
