@@ -1,5 +1,5 @@
 //! The dependency rules ARCHITECTURE.md states, checked on the source: a stage kind's file
-//! uses libraries, the `Stage` trait and the shared `stages` helpers (`mod.rs`, `artifacts`,
+//! uses libraries, the `Stage` trait and the shared `stages` helpers (`mod.rs`, `artifacts`, `imagination`,
 //! `ppo_params`), never another kind's file; the orchestrator and the store know nothing of
 //! models, learners, the simulator, the stage kinds or the viewer; only `cli` ends the process
 //! (it alone decides exit codes).
@@ -61,7 +61,7 @@ fn stage_modules_used(text: &str) -> Vec<String> {
 #[test]
 fn no_stage_kind_file_uses_another() {
     let dir = src().join("stages");
-    let shared = ["artifacts", "ppo_params"];
+    let shared = ["artifacts", "imagination", "ppo_params"];
     let kinds: Vec<String> = sources(&dir)
         .iter()
         .filter_map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))

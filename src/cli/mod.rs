@@ -14,13 +14,12 @@ mod status;
 mod view;
 
 use gc::gc;
-use run::{explain, kinds, print_plan, run};
+use run::{explain, kinds, plan, run, run_stage};
 use status::status;
 use view::{report, view};
 
-use crate::pipeline::progress::Mode;
 use crate::pipeline::runner::{self, RunError};
-use crate::pipeline::{Override, Pipeline, Registry, Reporter, RunOptions, SpecError};
+use crate::pipeline::{Override, Pipeline, Registry, SpecError};
 use crate::stages;
 use crate::store::Store;
 use crate::store::remote::{self, Remote};
@@ -430,8 +429,6 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             log,
             fresh,
         } => {
-            let (pipeline, store, remote) = target.load(&registry, Access::Read)?;
-            let reporter = Reporter::new(Mode::Lines);
             let job = runner::StageJob {
                 stage: &stage,
                 fingerprint: &fingerprint,
@@ -439,18 +436,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 log: &log,
                 fresh,
             };
-            runner::run_stage(&pipeline, &store, remote.as_ref(), &job, &reporter)?;
-            Ok(ExitCode::SUCCESS)
+            run_stage(&registry, &target, &job)
         }
-        Command::Plan { target, json } => {
-            let (pipeline, store, remote) = target.load(&registry, Access::Read)?;
-            let opts = RunOptions {
-                remote,
-                ..RunOptions::default()
-            };
-            print_plan(&pipeline, &store, &opts, json)?;
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Plan { target, json } => plan(&registry, &target, json),
         Command::Explain { args, set, store } => explain(&registry, &args, &set, store.as_deref()),
         Command::Status { json, store } => status(&store, json),
         Command::Gc {
@@ -500,13 +488,8 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Completions { shell } => {
-            use clap::CommandFactory;
-            clap_complete::generate(
-                shell,
-                &mut Cli::command(),
-                "flywheel",
-                &mut std::io::stdout(),
-            );
+            let mut command = <Cli as clap::CommandFactory>::command();
+            clap_complete::generate(shell, &mut command, "flywheel", &mut std::io::stdout());
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -6,7 +6,8 @@ use std::process::ExitCode;
 use anyhow::Result;
 
 use super::{
-    Access, CLUSTER_JOBS, RunArgs, Usage, default_jobs, load_with_remote, open_remote, open_store,
+    Access, CLUSTER_JOBS, PipelineArgs, RunArgs, Usage, default_jobs, load_with_remote,
+    open_remote, open_store,
 };
 use crate::pipeline::progress::Mode;
 use crate::pipeline::runner::{self, StageState};
@@ -84,6 +85,29 @@ pub(super) fn run(registry: &Registry, args: RunArgs) -> Result<ExitCode> {
 }
 
 /// `flywheel kinds`: the stage kinds this binary knows.
+/// One stage of a pipeline, as a cluster job runs it (`flywheel run-stage`).
+pub(super) fn run_stage(
+    registry: &Registry,
+    target: &PipelineArgs,
+    job: &runner::StageJob<'_>,
+) -> Result<ExitCode> {
+    let (pipeline, store, remote) = target.load(registry, Access::Read)?;
+    let reporter = Reporter::new(Mode::Lines);
+    runner::run_stage(&pipeline, &store, remote.as_ref(), job, &reporter)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `flywheel plan`: which stages are cached, stale (and why) or new.
+pub(super) fn plan(registry: &Registry, target: &PipelineArgs, json: bool) -> Result<ExitCode> {
+    let (pipeline, store, remote) = target.load(registry, Access::Read)?;
+    let opts = RunOptions {
+        remote,
+        ..RunOptions::default()
+    };
+    print_plan(&pipeline, &store, &opts, json)?;
+    Ok(ExitCode::SUCCESS)
+}
+
 pub(super) fn kinds(registry: &Registry, json: bool) -> Result<ExitCode> {
     if json {
         let kinds: Vec<serde_json::Value> = registry

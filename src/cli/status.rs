@@ -22,6 +22,48 @@ pub(super) fn status(store: &Path, json: bool) -> Result<ExitCode> {
         );
         return Err(Usage(format!("no run recorded in {place}")).into());
     };
+    check_artifacts(&mut record, &store, remote.as_ref())?;
+    let problems = record.stages.iter().filter(|s| s.problem.is_some()).count();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&record)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    print_record(&record)?;
+    if problems > 0 {
+        println!(
+            "{problems} artifacts of this run are missing or damaged: the next run recomputes them"
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The run named `target` when it is a run id, else the last run, its artifacts in `store`
+/// as it is now (a copied or moved store's record names where the run wrote them).
+pub(super) fn run_record(
+    store: &Store,
+    target: Option<&str>,
+) -> Result<crate::pipeline::RunRecord> {
+    let state = target.map(|t| store.runs_dir().join(t).join("state.json"));
+    let mut record = match state.filter(|s| s.exists()) {
+        Some(state) => runner::read_record(&state)?,
+        None => runner::last_run(store)?
+            .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?,
+    };
+    for s in &mut record.stages {
+        if let (Some(fp), Some(artifact)) = (&s.fingerprint, &mut s.artifact) {
+            *artifact = store.artifact_dir(&s.name, fp).display().to_string();
+        }
+    }
+    Ok(record)
+}
+
+/// Points the record's artifacts at this store (a copied or moved store has its own) and
+/// notes each stage's problem: missing or damaged now.
+fn check_artifacts(
+    record: &mut crate::pipeline::RunRecord,
+    store: &Store,
+    remote: Option<&crate::store::remote::Remote>,
+) -> Result<()> {
     // The record is what the run saw; the store is what is there now. Paths are this store's
     // (a copied or moved store has its own), and every artifact is checked against its
     // manifest, as a run would before reusing it; an artifact only the bucket holds is one
@@ -37,7 +79,7 @@ pub(super) fn status(store: &Path, json: bool) -> Result<ExitCode> {
             continue;
         }
         s.artifact = Some(store.artifact_dir(&s.name, &fp).display().to_string());
-        s.problem = match (store.lookup(&s.name, &fp), &remote) {
+        s.problem = match (store.lookup(&s.name, &fp), remote) {
             (crate::store::Lookup::Valid(_), _) => None,
             (crate::store::Lookup::Missing, Some(remote)) if remote.has(&s.name, &fp)? => {
                 s.artifact = Some(remote.artifact_url(&s.name, &fp));
@@ -54,11 +96,12 @@ pub(super) fn status(store: &Path, json: bool) -> Result<ExitCode> {
             }
         };
     }
-    let problems = record.stages.iter().filter(|s| s.problem.is_some()).count();
-    if json {
-        println!("{}", serde_json::to_string_pretty(&record)?);
-        return Ok(ExitCode::SUCCESS);
-    }
+    Ok(())
+}
+
+/// The record as a table: one line per stage, its state, time, fingerprint and artifact or
+/// problem.
+fn print_record(record: &crate::pipeline::RunRecord) -> Result<()> {
     println!(
         "run {} of `{}` ({}): {}, started {}{}",
         record.run_id,
@@ -100,30 +143,5 @@ pub(super) fn status(store: &Path, json: bool) -> Result<ExitCode> {
                 .unwrap_or("")
         );
     }
-    if problems > 0 {
-        println!(
-            "{problems} artifacts of this run are missing or damaged: the next run recomputes them"
-        );
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// The run named `target` when it is a run id, else the last run, its artifacts in `store`
-/// as it is now (a copied or moved store's record names where the run wrote them).
-pub(super) fn run_record(
-    store: &Store,
-    target: Option<&str>,
-) -> Result<crate::pipeline::RunRecord> {
-    let state = target.map(|t| store.runs_dir().join(t).join("state.json"));
-    let mut record = match state.filter(|s| s.exists()) {
-        Some(state) => runner::read_record(&state)?,
-        None => runner::last_run(store)?
-            .ok_or_else(|| Usage(format!("no run recorded in {}", store.root().display())))?,
-    };
-    for s in &mut record.stages {
-        if let (Some(fp), Some(artifact)) = (&s.fingerprint, &mut s.artifact) {
-            *artifact = store.artifact_dir(&s.name, fp).display().to_string();
-        }
-    }
-    Ok(record)
+    Ok(())
 }

@@ -114,35 +114,7 @@ pub(super) fn view(
         return Ok(ExitCode::SUCCESS);
     }
     if let Some(png) = screenshot {
-        // Headless: an offscreen viewer on any Vulkan adapter (llvmpipe without a GPU), on a
-        // free port so it never meets another viewer.
-        let out = std::process::Command::new("rerun")
-            .args([
-                "--headless",
-                "--renderer",
-                "vulkan",
-                "--port",
-                "auto",
-                "--window-size",
-            ])
-            .arg(window_size)
-            .arg("--screenshot-to")
-            .arg(png)
-            .args(&files)
-            .output()?;
-        if !out.status.success() || !png.exists() {
-            return Err(anyhow!(
-                "the headless viewer could not take the screenshot ({}): {}",
-                out.status,
-                String::from_utf8_lossy(&out.stderr)
-                    .lines()
-                    .filter(|l| l.contains("panicked") || l.contains("rror"))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            ));
-        }
-        println!("{}", png.display());
-        return Ok(ExitCode::SUCCESS);
+        return take_screenshot(&files, png, window_size);
     }
     let status = std::process::Command::new("rerun").args(&files).status()?;
     Ok(if status.success() {
@@ -150,4 +122,37 @@ pub(super) fn view(
     } else {
         ExitCode::from(1)
     })
+}
+
+/// `files` rendered by a headless viewer into `png`, at `window_size` logical points.
+fn take_screenshot(files: &[PathBuf], png: &Path, window_size: &str) -> Result<ExitCode> {
+    // Headless: an offscreen viewer on any Vulkan adapter (llvmpipe without a GPU), on a
+    // free port so it never meets another viewer.
+    let out = std::process::Command::new("rerun")
+        .args([
+            "--headless",
+            "--renderer",
+            "vulkan",
+            "--port",
+            "auto",
+            "--window-size",
+        ])
+        .arg(window_size)
+        .arg("--screenshot-to")
+        .arg(png)
+        .args(files)
+        .output()?;
+    if !out.status.success() || !png.exists() {
+        return Err(anyhow!(
+            "the headless viewer could not take the screenshot ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .filter(|l| l.contains("panicked") || l.contains("rror"))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ));
+    }
+    println!("{}", png.display());
+    Ok(ExitCode::SUCCESS)
 }

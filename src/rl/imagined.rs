@@ -180,6 +180,31 @@ pub enum Judge<'a> {
     },
 }
 
+/// A judge's models, loaded once and owned; [`Judges::judge`] lends them as a [`Judge`].
+pub enum Judges {
+    Model(Box<RewardModel>),
+    State(Vec<RewardModel>, Vec<ProgressScale>, crate::sim::TaskKind),
+    Pixels(crate::sim::TaskKind),
+}
+
+impl Judges {
+    /// The judge over these models; `penalty` and `tolerance` as [`Judge::State`]'s (unused
+    /// by the others).
+    pub fn judge(&self, penalty: f32, tolerance: f32) -> Judge<'_> {
+        match self {
+            Judges::Model(reward) => Judge::Model(reward),
+            Judges::State(members, scales, task) => Judge::State {
+                members,
+                scales,
+                task: *task,
+                penalty,
+                tolerance,
+            },
+            Judges::Pixels(task) => Judge::Pixels(*task),
+        }
+    }
+}
+
 /// What the judge says of a batch of frames.
 struct Verdict {
     /// 1 or 0 (a rule), or a probability.

@@ -11,6 +11,7 @@ pub mod planner;
 pub mod policy;
 pub mod ppo;
 pub mod recorded;
+pub mod rollouts;
 pub mod sim_env;
 pub mod stats;
 pub mod toy;

@@ -1,11 +1,13 @@
-//! What several stage kinds write the same way: a dataset output (`collect`, `fold`, `ingest`)
-//! a learning curve (`refine`, `online_ppo`) and a loss curve (`train_world_model`,
-//! `pretrain_policy`). A kind file uses these and the `Stage` trait,
-//! never another kind's file.
+//! What stage kinds write: a dataset output (`collect`, `fold`, `ingest`), a learning curve
+//! (`refine`, `online_ppo`), a loss curve (`train_world_model`, `pretrain_policy`) and a
+//! learner's kept rollouts (`refine`). A kind file uses these and the `Stage` trait, never
+//! another kind's file.
 
 use serde::{Deserialize, Serialize};
 
+use crate::data::dataset::Dataset;
 use crate::data::trajectory::{DatasetMeta, Episode, ImageEncoding, TrajectoryWriter};
+use crate::data::{ingest, mcap};
 use crate::pipeline::{StageContext, StageError};
 use crate::sim::World;
 use crate::viz;
@@ -184,4 +186,69 @@ impl CurveRow {
             halted_rate: None,
         }
     }
+}
+
+/// The name of iteration `done`'s kept rollouts: their episodes' policy and their files'.
+pub fn iteration_name(done: usize) -> String {
+    format!("iteration_{done:04}")
+}
+
+/// Keeps one iteration's rollouts, named [`iteration_name`], in the checkpoint folder (`NAME.parquet`),
+/// for [`write_rollouts`]: a resumed run still writes them.
+pub fn keep_rollouts(
+    ckpt: &crate::store::Checkpoints,
+    meta: &DatasetMeta,
+    name: &str,
+    episodes: Vec<Episode>,
+) -> Result<(), StageError> {
+    let table = Dataset {
+        meta: meta.clone(),
+        episodes,
+        alignment: None,
+    };
+    ckpt.save_with(&format!("{name}.parquet"), |path| {
+        ingest::save(table, path).map(drop)
+    })??;
+    Ok(())
+}
+
+/// The `rollouts` output: the rollouts [`keep_rollouts`] kept of iterations 1 to `iterations`
+/// as Parquet and MCAP, and the first `preview` of each in one Rerun recording.
+pub fn write_rollouts(
+    ctx: &StageContext<'_>,
+    ckpt: &crate::store::Checkpoints,
+    (iterations, preview_count): (usize, usize),
+    meta: &DatasetMeta,
+) -> Result<(), StageError> {
+    let rollouts = ctx.output("rollouts");
+    std::fs::create_dir_all(&rollouts)
+        .map_err(|e| StageError::io(rollouts.display().to_string(), e))?;
+    let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
+    for done in 1..=iterations {
+        let name = iteration_name(done);
+        let Some(path) = ckpt.path(&format!("{name}.parquet")) else {
+            continue;
+        };
+        let target = rollouts.join(format!("{name}.parquet"));
+        std::fs::copy(&path, &target)
+            .map_err(|e| StageError::io(target.display().to_string(), e))?;
+        let kept = ingest::load(&target)?;
+        // The same rollouts for Foxglove and the `mcap` tools.
+        mcap::write(
+            &kept,
+            &rollouts.join(format!("{name}.mcap")),
+            mcap::ImageChannel::Raw,
+        )?;
+        let mut kept = kept.episodes;
+        kept.truncate(preview_count);
+        preview.push((format!("iteration/{done}"), kept));
+    }
+    viz::save_episodes(
+        &rollouts.join("rollouts.rrd"),
+        ctx.stage(),
+        meta,
+        &preview,
+        viz::Camera::Imagined,
+    )?;
+    Ok(())
 }

@@ -24,17 +24,18 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::failed;
+use super::imagination::{Frozen, JudgeSettings};
 use crate::data::trajectory::table_path;
 use crate::data::trajectory::{DataError, Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::rl::env::{VecEnv, repeat_frames, step_chunk};
-use crate::rl::imagined::{ImaginedEnv, Judge, JudgeName, Models, RewardMode, starts};
+use crate::rl::imagined::{ImaginedEnv, JudgeName, Models, RewardMode, starts};
 use crate::rl::planner::{Planner, PlannerSettings};
 use crate::rl::policy;
 use crate::rl::stats::{Z95, pearson, spearman, wilson};
 use crate::sim::rollout::{EpisodeJob, run_world_episodes};
-use crate::sim::{Split, TaskKind, TaskSpec, World, episode_seed};
+use crate::sim::{Split, TaskSpec, World, episode_seed};
 use crate::viz::report::Chart;
 
 const RESERVED: [&str; 3] = ["world_model", "reward", "starts"];
@@ -288,7 +289,7 @@ impl Stage for EvaluateStage {
         let frozen = if wired.is_empty() {
             None
         } else {
-            Some(Frozen::load(ctx, p, &crate::model::default_device())?)
+            Some(Imagination::load(ctx, p, &crate::model::default_device())?)
         };
         let mut summary = Summary {
             task: p.task.name(),
@@ -343,7 +344,7 @@ fn evaluate_policy(
     ctx: &StageContext<'_>,
     p: &EvaluateParams,
     world: &World,
-    frozen: Option<&Frozen>,
+    frozen: Option<&Imagination>,
     name: &str,
 ) -> Result<(PolicySummary, Vec<Episode>), StageError> {
     let path = ctx.input(name)?.to_path_buf();
@@ -401,70 +402,34 @@ fn write_summary(
 }
 
 /// The frozen models of the imagination check and the planner, loaded once per stage run.
-struct Frozen {
-    wm_spec: crate::model::world_model::WorldModelSpec,
-    world_model: crate::model::world_model::WorldModel,
-    judge: FrozenJudge,
+struct Imagination {
+    frozen: Frozen,
     /// Held-out first frames to start imagined episodes from.
     starts: Vec<crate::rl::imagined::Start>,
     action_low: Vec<f32>,
     action_high: Vec<f32>,
 }
 
-/// What [`Judge`] borrows, per `judge`.
-enum FrozenJudge {
-    Model(Box<crate::model::reward::RewardModel>),
-    State(
-        Vec<crate::model::reward::RewardModel>,
-        Vec<crate::model::reward::ProgressScale>,
-        TaskKind,
-    ),
-    Pixels(TaskKind),
-}
-
-impl Frozen {
+impl Imagination {
     fn load(
         ctx: &StageContext<'_>,
         p: &EvaluateParams,
         base: &burn::prelude::Device,
-    ) -> Result<Frozen, StageError> {
-        let (wm_spec, world_model) =
-            crate::model::world_model::load(ctx.input("world_model")?, base)?;
-        let reward_dir = ctx.input("reward")?;
-        let judge = match p.judge {
-            JudgeName::Model => {
-                FrozenJudge::Model(Box::new(crate::model::reward::load(reward_dir, base)?.1))
-            }
-            JudgeName::State => {
-                let (spec, members) = crate::model::reward::load_members(reward_dir, base)?;
-                let scales = super::state_head(spec.state, reward_dir)?;
-                let task = p
-                    .task
-                    .builtin()
-                    .filter(|t| t.solved(&vec![0.0; scales.len()]).is_some())
-                    .ok_or_else(|| {
-                        failed(format!(
-                            "judge: state needs a built-in task with a success rule on a state \
-                             as long as the head reads ({}); {} has none",
-                            scales.len(),
-                            p.task.name()
-                        ))
-                    })?;
-                FrozenJudge::State(members, scales, task)
-            }
-            JudgeName::Pixels => FrozenJudge::Pixels(p.task.builtin().ok_or_else(|| {
-                failed(format!(
-                    "judge: pixels reads a built-in task's frames; {} is not one",
-                    p.task.name()
-                ))
-            })?),
-        };
+    ) -> Result<Imagination, StageError> {
         let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("starts")?))?;
-        Ok(Frozen {
-            starts: starts(&wm_spec, &episodes, false),
-            wm_spec,
-            world_model,
-            judge,
+        let judge = JudgeSettings {
+            judge: p.judge,
+            task: p.task.builtin(),
+            task_source: &format!("the task is {}", p.task.name()),
+            size: meta.image_width as usize,
+            // Success is what evaluation counts: no shaping, no penalty.
+            progress_reward: 0.0,
+            disagreement_penalty: 0.0,
+        };
+        let frozen = Frozen::load(ctx, &judge, None, base)?;
+        Ok(Imagination {
+            starts: starts(&frozen.spec, &episodes, false),
+            frozen,
             action_low: meta.action_low,
             action_high: meta.action_high,
         })
@@ -472,19 +437,9 @@ impl Frozen {
 
     fn models(&self, p: &EvaluateParams, reward_mode: RewardMode) -> Models<'_> {
         Models {
-            world_model: &self.world_model,
-            spec: &self.wm_spec,
-            judge: match &self.judge {
-                FrozenJudge::Model(reward) => Judge::Model(reward),
-                FrozenJudge::State(members, scales, task) => Judge::State {
-                    members,
-                    scales,
-                    task: *task,
-                    penalty: 0.0,
-                    tolerance: 1.0,
-                },
-                FrozenJudge::Pixels(task) => Judge::Pixels(*task),
-            },
+            world_model: &self.frozen.world_model,
+            spec: &self.frozen.spec,
+            judge: self.frozen.judge.judge(0.0, 1.0),
             sampler: Sampler {
                 steps: p.sampler_steps.get(),
                 ..Sampler::default()
@@ -546,7 +501,7 @@ fn log_cost(ctx: &StageContext<'_>, name: &str, started: std::time::Instant, epi
 fn run_planner(
     ctx: &StageContext<'_>,
     p: &EvaluateParams,
-    frozen: &Frozen,
+    frozen: &Imagination,
     plan: &PlanningParams,
     world: &World,
     name: &str,
@@ -599,7 +554,7 @@ struct Imagined {
 fn imagined_success(
     ctx: &StageContext<'_>,
     p: &EvaluateParams,
-    frozen: &Frozen,
+    frozen: &Imagination,
     policy_path: &std::path::Path,
     world: &World,
 ) -> Result<Imagined, StageError> {

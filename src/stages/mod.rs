@@ -8,6 +8,7 @@ pub mod concat;
 pub mod echo;
 pub mod evaluate;
 pub mod fold;
+pub(crate) mod imagination;
 pub mod ingest;
 pub mod online_ppo;
 pub mod ppo_params;

@@ -24,11 +24,12 @@ use super::artifacts::{CurveRow, write_curve};
 use super::failed;
 use super::ppo_params::PpoParams;
 use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
-use crate::rl::env::{RolloutShape, VecEnv, collect};
+use crate::rl::env::{RolloutShape, collect};
 use crate::rl::gym_env::GymVecEnv;
 use crate::rl::policy;
-use crate::rl::ppo::{Learner, UpdateSettings};
+use crate::rl::ppo::Learner;
 use crate::rl::recorded::Recorded;
+use crate::rl::rollouts::Rollouts;
 use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate, update_on_recorded};
 use crate::sim::{TaskSpec, World};
@@ -145,51 +146,16 @@ impl Stage for OnlinePpoStage {
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
-        let budget = match p.episodes {
-            Some(n) => n.get(),
-            None => {
-                let input = ctx.input("budget")?;
-                if input.join(crate::sim::policy::POLICY_FILE).is_file() {
-                    policy::read_file(input)?.budget.real_episodes
-                } else {
-                    let table = crate::data::trajectory::table_path(input);
-                    crate::data::trajectory::TrajectoryReader::episode_policies(&table)?
-                        .iter()
-                        .filter(|policy| !file.budget.demonstrations.contains(policy))
-                        .count() as u64
-                }
-            }
-        };
-        if budget == 0 {
-            return Err(failed(
-                "the budget is 0 real episodes: nothing to learn from (give `episodes`)",
-            ));
-        }
+        let budget = real_budget(p, ctx, &file)?;
         let world = p.task.world(p.image_size, p.max_steps);
         let max_steps = world.max_steps();
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
-        let mut env = match &world {
-            World::Builtin(config) => Env::Sim(
-                SimVecEnv::new(*config, ctx.seed(), p.seed_offset)
-                    .with_progress(p.progress_reward)
-                    .map_err(|e| failed(e.to_string()))?,
-            ),
-            World::Gym {
-                task, image_size, ..
-            } => Env::Gym(GymVecEnv::new(
-                task,
-                *image_size,
-                max_steps,
-                (ctx.seed(), p.seed_offset),
-                rayon::current_num_threads(),
-                Some((crate::store::WRITER_ENV, ctx.writer_token())),
-            )?),
-        };
+        let mut env = real_rollouts(p, ctx, &world)?;
         let mut curve = Vec::new();
         ctx.log(format!("budget: {budget} real episodes"));
         ctx.progress().set_total(budget);
-        while env.episodes() < budget {
-            let starts = (p.starts.get() as u64).min(budget - env.episodes()) as usize;
+        while env.real_episodes() < budget {
+            let starts = (p.starts.get() as u64).min(budget - env.real_episodes()) as usize;
             let settings = IterationSettings {
                 algorithm: Algorithm::Ppo {
                     gamma: p.ppo.gamma,
@@ -197,18 +163,7 @@ impl Stage for OnlinePpoStage {
                 },
                 starts,
                 horizon: max_steps as usize,
-                update: UpdateSettings {
-                    lr: p.ppo.lr,
-                    epochs: p.ppo.epochs.get(),
-                    minibatch: p.ppo.minibatch.get(),
-                    clip_low: p.ppo.clip_low,
-                    clip_high: p.ppo.clip_high.unwrap_or(p.ppo.clip_low),
-                    value_coef: p.ppo.value_coef,
-                    entropy_coef: p.ppo.entropy_coef,
-                    normalize: true,
-                    kl_coef: p.ppo.kl_coef,
-                    train_policy: true,
-                },
+                update: p.ppo.update(p.ppo.clip_low, p.ppo.value_coef, true),
             };
             let it = curve.len();
             let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
@@ -216,41 +171,40 @@ impl Stage for OnlinePpoStage {
                 crate::seed::TRAIN,
                 it as u64 ^ 0x4F50_0000_0000,
             ));
-            let report = if p.reuse.get() == 1 {
-                iterate(
-                    &mut learner,
-                    env.as_vec_env(),
-                    &settings,
-                    None,
-                    &mut rng,
-                    &base,
-                    &autodiff,
-                    &mut || {},
-                )
-                .1
-            } else {
-                reused(
+            let report = match env.as_vec_env() {
+                Some(vec_env) if p.reuse.get() == 1 => {
+                    iterate(
+                        &mut learner,
+                        vec_env,
+                        &settings,
+                        None,
+                        &mut rng,
+                        &base,
+                        &autodiff,
+                        &mut || {},
+                    )
+                    .1
+                }
+                _ => reused(
                     &mut learner,
                     &mut env,
                     p,
                     &settings,
                     &mut rng,
                     (&base, &autodiff),
-                )?
+                )?,
             };
-            if let Env::Gym(gym) = &mut env
-                && let Some(failure) = gym.failure()
-            {
+            if let Some(failure) = env.failure() {
                 return Err(failure.into());
             }
             let row = CurveRow::from_report(it + 1, &report);
             ctx.log(format!("{row:?}"));
             curve.push(row);
-            ctx.progress().set_position(env.episodes());
+            ctx.progress().set_position(env.real_episodes());
         }
         let spent = policy::Budget {
             demonstrations: file.budget.demonstrations.clone(),
-            real_episodes: file.budget.real_episodes + env.episodes(),
+            real_episodes: file.budget.real_episodes + env.real_episodes(),
         };
         policy::save(
             &ctx.output("policy"),
@@ -263,17 +217,73 @@ impl Stage for OnlinePpoStage {
     }
 }
 
+/// How many real episodes the baseline may spend: `episodes`, or what the `budget` input
+/// spent (a policy artifact's count, or a table's episodes beyond the demonstrations).
+fn real_budget(
+    p: &OnlinePpoParams,
+    ctx: &StageContext<'_>,
+    file: &policy::PolicyFile,
+) -> Result<u64, StageError> {
+    let budget = match p.episodes {
+        Some(n) => n.get(),
+        None => {
+            let input = ctx.input("budget")?;
+            if input.join(crate::sim::policy::POLICY_FILE).is_file() {
+                policy::read_file(input)?.budget.real_episodes
+            } else {
+                let table = crate::data::trajectory::table_path(input);
+                crate::data::trajectory::TrajectoryReader::episode_policies(&table)?
+                    .iter()
+                    .filter(|policy| !file.budget.demonstrations.contains(policy))
+                    .count() as u64
+            }
+        }
+    };
+    if budget == 0 {
+        return Err(failed(
+            "the budget is 0 real episodes: nothing to learn from (give `episodes`)",
+        ));
+    }
+    Ok(budget)
+}
+
+/// The real episodes' environment: the built-in simulator on fresh seeds, or the Gymnasium
+/// environment's workers.
+fn real_rollouts(
+    p: &OnlinePpoParams,
+    ctx: &StageContext<'_>,
+    world: &World,
+) -> Result<Rollouts<'static>, StageError> {
+    Ok(match world {
+        World::Builtin(config) => Rollouts::Simulated(
+            SimVecEnv::new(*config, ctx.seed(), p.seed_offset)
+                .with_progress(p.progress_reward)
+                .map_err(|e| failed(e.to_string()))?,
+        ),
+        World::Gym {
+            task, image_size, ..
+        } => Rollouts::Gym(GymVecEnv::new(
+            task,
+            *image_size,
+            world.max_steps(),
+            (ctx.seed(), p.seed_offset),
+            rayon::current_num_threads(),
+            Some((crate::store::WRITER_ENV, ctx.writer_token())),
+        )?),
+    })
+}
+
 /// One batch of real episodes played by the learner's policy, then `reuse` updates on it;
 /// the report is the batch's with the last update's losses.
 fn reused(
     learner: &mut Learner,
-    env: &mut Env,
+    env: &mut Rollouts<'_>,
     p: &OnlinePpoParams,
     settings: &IterationSettings,
     rng: &mut Pcg64,
     (base, autodiff): (&Device, &Device),
 ) -> Result<crate::rl::IterationReport, StageError> {
-    let (Env::Sim(sim), Some(task), Algorithm::Ppo { gamma, lambda }) =
+    let (Rollouts::Simulated(sim), Some(task), Algorithm::Ppo { gamma, lambda }) =
         (env, p.task.builtin(), settings.algorithm)
     else {
         return Err(failed("reuse needs a built-in task and PPO"));
@@ -306,26 +316,4 @@ fn reused(
         );
     }
     Ok(report)
-}
-
-/// Where the baseline's real episodes run.
-enum Env {
-    Sim(SimVecEnv),
-    Gym(GymVecEnv),
-}
-
-impl Env {
-    fn episodes(&self) -> u64 {
-        match self {
-            Env::Sim(env) => env.episodes(),
-            Env::Gym(env) => env.episodes(),
-        }
-    }
-
-    fn as_vec_env(&mut self) -> &mut dyn VecEnv {
-        match self {
-            Env::Sim(env) => env,
-            Env::Gym(env) => env,
-        }
-    }
 }

@@ -8,6 +8,8 @@ use std::num::NonZeroUsize;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::rl::ppo::UpdateSettings;
+
 /// PPO's update: returns and advantages (`gamma`, `lambda`), the optimiser, the clipped
 /// surrogate and the loss's weights.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -68,6 +70,23 @@ impl PpoParams {
     /// Refuses values no update can use, naming the field under `ppo`.
     pub fn check(&self) -> Result<(), crate::pipeline::Invalid> {
         super::positive("ppo.lr", self.lr)
+    }
+
+    /// The update these settings make, with the kind's own upper clip when `clip_high` is
+    /// unset, its value weight and whether advantages are normalised per batch.
+    pub fn update(&self, clip_high: f32, value_coef: f32, normalize: bool) -> UpdateSettings {
+        UpdateSettings {
+            lr: self.lr,
+            epochs: self.epochs.get(),
+            minibatch: self.minibatch.get(),
+            clip_low: self.clip_low,
+            clip_high: self.clip_high.unwrap_or(clip_high),
+            value_coef,
+            entropy_coef: self.entropy_coef,
+            normalize,
+            kl_coef: self.kl_coef,
+            train_policy: true,
+        }
     }
 }
 

@@ -21,26 +21,20 @@ use rand_pcg::Pcg64;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::artifacts::{CurveRow, write_curve};
+use super::artifacts::{CurveRow, iteration_name, keep_rollouts, write_curve, write_rollouts};
 use super::failed;
+use super::imagination::{Frozen, HaltParams, JudgeSettings};
 use super::ppo_params::PpoParams;
-use crate::data::dataset::Dataset;
-use crate::data::ingest;
-use crate::data::mcap;
 use crate::data::trajectory::{DatasetMeta, Episode, TrajectoryReader, table_path};
 use crate::model::edm::Sampler;
-use crate::model::reward::{ProgressScale, RewardModel};
-use crate::model::world_model::{WorldModel, WorldModelSpec};
 use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
-use crate::rl::env::VecEnv;
 use crate::rl::gym_env::GymVecEnv;
-use crate::rl::imagined::{
-    Halt, ImaginedEnv, Judge, JudgeName, Models, ProgressReward, RewardMode, starts, time_limit,
-};
+use crate::rl::imagined::{Halt, ImaginedEnv, JudgeName, Models, RewardMode, starts, time_limit};
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
-use crate::rl::ppo::{Learner, UpdateSettings};
+use crate::rl::ppo::Learner;
 use crate::rl::recorded::Recorded;
-use crate::rl::sim_env::{SimVecEnv, replayed_success};
+use crate::rl::rollouts::Rollouts;
+use crate::rl::sim_env::SimVecEnv;
 use crate::rl::{Algorithm, IterationSettings, iterate, update_on_recorded};
 use crate::sim::TaskKind;
 use crate::sim::gym::GymTask;
@@ -202,58 +196,6 @@ pub struct RefineParams {
     pub preview_rollouts: usize,
 }
 
-/// refine's `halt`.
-#[derive(Clone, Debug, Deserialize, Serialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct HaltParams {
-    /// World models in the ensemble, `world_model` included (at least 2).
-    pub members: usize,
-    /// A step halts where the standard deviation of the goal distance read from the
-    /// members' frames exceeds this fraction of the task's success distance.
-    pub disagreement: f32,
-    /// Taken as the halting step's reward (MOReL's kappa).
-    #[serde(default = "one_f32")]
-    pub penalty: f32,
-}
-
-impl HaltParams {
-    /// The extra input ports, `world_model_2` to `world_model_N`.
-    fn inputs(&self) -> Vec<String> {
-        (2..=self.members)
-            .map(|k| format!("world_model_{k}"))
-            .collect()
-    }
-
-    fn check(&self, p: &RefineParams) -> Result<(), String> {
-        if self.members < 2 {
-            return Err(format!(
-                "halt.members counts the world models, `world_model` included: at least 2, not {}",
-                self.members
-            ));
-        }
-        if !(self.disagreement.is_finite() && self.disagreement > 0.0) {
-            return Err(format!(
-                "halt.disagreement is a positive fraction of the task's success distance, not {}",
-                self.disagreement
-            ));
-        }
-        if !(self.penalty.is_finite() && self.penalty >= 0.0) {
-            return Err(format!(
-                "halt.penalty is a finite reward taken away, at least 0, not {}",
-                self.penalty
-            ));
-        }
-        if p.judge != JudgeName::State || p.dynamics != Dynamics::WorldModel {
-            return Err(
-                "halt compares the goal distance the state judge reads from each world model's \
-                 frame: it needs judge: state and the world model's dynamics"
-                    .into(),
-            );
-        }
-        Ok(())
-    }
-}
-
 fn one_f32() -> f32 {
     1.0
 }
@@ -279,115 +221,6 @@ fn one() -> NonZeroUsize {
     super::count(1)
 }
 
-/// The judge of imagined frames `p.judge` names, with its progress reward: the reward model
-/// (checked against the frame size) for `model` and `state`, the built-in task (`task`, the
-/// data's) for `state` and `pixels`.
-fn load_judge(
-    p: &RefineParams,
-    ctx: &StageContext<'_>,
-    task: Option<&str>,
-    data: &std::path::Path,
-    size: usize,
-    base: &Device,
-) -> Result<(Loaded, Option<ProgressReward>), StageError> {
-    let named = task.and_then(TaskKind::named);
-    let reward = match p.judge {
-        JudgeName::Model | JudgeName::State => {
-            // The classifier's judge is the first member alone: the others are not read.
-            let dir = ctx.input("reward")?;
-            let (spec, members) = if p.judge == JudgeName::Model {
-                let (spec, model) = crate::model::reward::load(dir, base)?;
-                (spec, vec![model])
-            } else {
-                crate::model::reward::load_members(dir, base)?
-            };
-            if spec.image_size != size {
-                return Err(failed(format!(
-                    "image sizes differ: reward model {}, data {size}",
-                    spec.image_size
-                )));
-            }
-            Some((spec, members))
-        }
-        JudgeName::Pixels => None,
-    };
-    Ok(match (p.judge, reward) {
-        (JudgeName::Model, Some((spec, mut members))) => {
-            let model = members.swap_remove(0);
-            let progress = match (p.progress_reward, spec.progress) {
-                (0.0, _) => None,
-                (weight, Some(scale)) => Some(ProgressReward { weight, scale }),
-                (_, None) => {
-                    return Err(failed(format!(
-                        "progress_reward needs a reward model with a progress \
-                         head (train_reward's `progress: true`); {} has none",
-                        ctx.input("reward")?.display()
-                    )));
-                }
-            };
-            (Loaded::Model(Box::new(model)), progress)
-        }
-        (JudgeName::State, Some((spec, members))) => {
-            let reward_dir = ctx.input("reward")?.to_path_buf();
-            if p.disagreement_penalty != 0.0 && members.len() < 2 {
-                return Err(failed(format!(
-                    "disagreement_penalty needs a reward model of two or more members \
-                     (train_reward's `members`); {} has one",
-                    reward_dir.display()
-                )));
-            }
-            let scales = super::state_head(spec.state, &reward_dir)?;
-            let task = named
-                .filter(|t| {
-                    let state = vec![0.0; scales.len()];
-                    t.solved(&state).is_some() && t.progress(&state).is_some()
-                })
-                .ok_or_else(|| {
-                    failed(format!(
-                        "judge: state needs a built-in task with a success rule on \
-                         its state (push, push_disc, pusht) and a state head as long as \
-                         its state; {} holds {:?} and the head reads {} values",
-                        data.display(),
-                        task,
-                        scales.len()
-                    ))
-                })?;
-            (
-                Loaded::State(members, scales, task),
-                raw_units(p.progress_reward),
-            )
-        }
-        _ => {
-            let task = named
-                .filter(|t| matches!(t, TaskKind::Push | TaskKind::PushDisc))
-                .ok_or_else(|| {
-                    failed(format!(
-                        "judge: pixels reads only the built-in push tasks' frames; \
-                         {} holds {:?}",
-                        data.display(),
-                        task
-                    ))
-                })?;
-            (Loaded::Pixels(task), raw_units(p.progress_reward))
-        }
-    })
-}
-
-/// The judge `run` loads for `JudgeName`.
-enum Loaded {
-    Model(Box<RewardModel>),
-    State(Vec<RewardModel>, Vec<ProgressScale>, TaskKind),
-    Pixels(TaskKind),
-}
-
-/// A progress reward whose potential the judge computes in the task's own units.
-fn raw_units(weight: f32) -> Option<ProgressReward> {
-    (weight != 0.0).then_some(ProgressReward {
-        weight,
-        scale: ProgressScale::UNIT,
-    })
-}
-
 fn reward_mode() -> RewardMode {
     RewardMode::Success
 }
@@ -408,54 +241,99 @@ fn preview() -> usize {
 }
 
 impl RefineParams {
-    /// With the simulator standing in for the world model every rollout was a real episode
-    /// too: how many (counted from the settings, so a resumed run counts the same).
-    fn simulated_episodes(&self) -> u64 {
-        match self.dynamics {
-            Dynamics::Simulator => {
-                let group = match self.algorithm {
-                    AlgorithmName::Ppo => 1,
-                    AlgorithmName::Grpo => self.group,
-                };
-                (self.iterations.get() * self.starts.get() * group) as u64
-            }
+    /// What imagination's judge, audit, halt and a Gymnasium `task` need of the rest.
+    fn check_imagination(&self) -> Result<(), Invalid> {
+        let p = self;
+        if p.audit && (p.dynamics == Dynamics::Simulator || p.keyframes) {
+            return Err(
+                "audit replays imagined rollouts from first frames in the simulator: it needs \
+                 the world model's dynamics and keyframes: false"
+                    .into(),
+            );
+        }
+        if p.dynamics == Dynamics::Simulator && p.judge != JudgeName::Model {
+            return Err(
+                "judge: pixels and state score imagined frames; with dynamics: simulator the \
+                 simulator's own success and state are used"
+                    .into(),
+            );
+        }
+        if p.judge_tolerance != 1.0
+            && (p.judge != JudgeName::State
+                || !p.judge_tolerance.is_finite()
+                || p.judge_tolerance <= 0.0)
+        {
+            return Err(Invalid::at(
+                "judge_tolerance",
+                "judge_tolerance is a positive fraction of the task's success distance, for \
+                 judge: state",
+            ));
+        }
+        if p.disagreement_penalty != 0.0
+            && (p.judge != JudgeName::State || !p.disagreement_penalty.is_finite())
+        {
+            return Err(Invalid::at(
+                "disagreement_penalty",
+                "disagreement_penalty is a finite weight on the state judge's members (judge: \
+                 state)",
+            ));
+        }
+        if let Some(halt) = &p.halt {
+            halt.check(p.judge == JudgeName::State && p.dynamics == Dynamics::WorldModel)?;
+        }
+        if p.task.is_some()
+            && (p.dynamics != Dynamics::Simulator || p.keyframes || p.progress_reward != 0.0)
+        {
+            return Err(
+                "task names the Gymnasium environment that runs the rollouts with dynamics: \
+                 simulator, from the recorded episodes' first frames (keyframes: false), \
+                 judged by its success alone (progress_reward: 0)"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+
+    /// The refined policy's real budget: the starting policy's, or the data's episodes
+    /// `beyond` its demonstrations where more, and with the simulator standing in for the
+    /// world model every rollout too (counted from the settings, so a resumed run counts the
+    /// same).
+    fn spent(&self, start: &policy::Budget, beyond: u64) -> policy::Budget {
+        let group = match self.algorithm {
+            AlgorithmName::Ppo => 1,
+            AlgorithmName::Grpo => self.group,
+        };
+        let simulated = match self.dynamics {
+            Dynamics::Simulator => (self.iterations.get() * self.starts.get() * group) as u64,
             Dynamics::WorldModel | Dynamics::RealOnly => 0,
+        };
+        policy::Budget {
+            demonstrations: start.demonstrations.clone(),
+            real_episodes: start.real_episodes.max(beyond) + simulated,
         }
     }
 
     pub fn settings(&self) -> IterationSettings {
-        let (algorithm, clip_high, value_coef) = match self.algorithm {
+        let ppo = &self.ppo;
+        let (algorithm, update) = match self.algorithm {
             AlgorithmName::Ppo => (
                 Algorithm::Ppo {
-                    gamma: self.ppo.gamma,
-                    lambda: self.ppo.lambda,
+                    gamma: ppo.gamma,
+                    lambda: ppo.lambda,
                 },
-                self.ppo.clip_high.unwrap_or(0.2),
-                self.ppo.value_coef,
+                ppo.update(0.2, ppo.value_coef, true),
             ),
+            // GRPO's advantages are already normalised within each group.
             AlgorithmName::Grpo => (
                 Algorithm::Grpo { group: self.group },
-                self.ppo.clip_high.unwrap_or(0.28),
-                0.0,
+                ppo.update(0.28, 0.0, false),
             ),
         };
         IterationSettings {
             algorithm,
             starts: self.starts.get(),
             horizon: self.horizon.get(),
-            update: UpdateSettings {
-                lr: self.ppo.lr,
-                epochs: self.ppo.epochs.get(),
-                minibatch: self.ppo.minibatch.get(),
-                clip_low: self.ppo.clip_low,
-                clip_high,
-                value_coef,
-                entropy_coef: self.ppo.entropy_coef,
-                // GRPO's advantages are already normalised within each group.
-                normalize: self.algorithm == AlgorithmName::Ppo,
-                kl_coef: self.ppo.kl_coef,
-                train_policy: true,
-            },
+            update,
         }
     }
 }
@@ -540,84 +418,24 @@ fn read_starts(
 
 pub struct RefineStage;
 
-/// Where the rollouts run, with what each keeps for the record.
-enum Rollouts<'a> {
-    Imagined(ImaginedEnv<'a>),
-    Simulated(SimVecEnv),
-    Gym(GymVecEnv),
-    /// `dynamics: real_only`: none.
-    None,
-}
-
-impl Rollouts<'_> {
-    /// The simulator standing in for the world model, from `episodes`' recorded starts.
-    fn simulated(
-        p: &RefineParams,
-        image_width: u32,
-        episodes: &[Episode],
-        (data, writer): (&std::path::Path, &str),
-    ) -> Result<Self, StageError> {
-        if let Some(task) = &p.task {
-            let mark = Some((crate::store::WRITER_ENV, writer));
-            let workers = rayon::current_num_threads();
-            return GymVecEnv::replaying(task, image_width, episodes, workers, mark)
-                .map(Rollouts::Gym)
-                .map_err(|e| failed(format!("{}: {e}", data.display())));
-        }
-        SimVecEnv::replaying(image_width, episodes, p.keyframes)
-            .and_then(|env| env.with_progress(p.progress_reward))
-            .map(Rollouts::Simulated)
-            .map_err(|e| failed(format!("{}: {e}", data.display())))
+/// The simulator standing in for the world model, from `episodes`' recorded starts.
+fn simulated(
+    p: &RefineParams,
+    image_width: u32,
+    episodes: &[Episode],
+    (data, writer): (&std::path::Path, &str),
+) -> Result<Rollouts<'static>, StageError> {
+    if let Some(task) = &p.task {
+        let mark = Some((crate::store::WRITER_ENV, writer));
+        let workers = rayon::current_num_threads();
+        return GymVecEnv::replaying(task, image_width, episodes, workers, mark)
+            .map(Rollouts::Gym)
+            .map_err(|e| failed(format!("{}: {e}", data.display())));
     }
-
-    /// The share of the last iteration's imagined rollouts the ensemble halted (`halt`).
-    fn halted_share(&self) -> Option<f64> {
-        match self {
-            Rollouts::Imagined(env) => env.halted_share(),
-            Rollouts::Simulated(_) | Rollouts::Gym(_) | Rollouts::None => None,
-        }
-    }
-
-    /// The share of the last iteration's imagined action sequences that succeed when replayed
-    /// open loop in the simulator from the same starts (`audit`).
-    fn replayed_rate(
-        &self,
-        image_width: u32,
-        limit: u32,
-        data: &std::path::Path,
-    ) -> Result<f64, StageError> {
-        let imagined = self.episodes("audit", 0);
-        let replayed = replayed_success(image_width, &imagined, limit)
-            .map_err(|e| failed(format!("audit: {}: {e}", data.display())))?;
-        let hits = replayed.iter().filter(|s| **s).count();
-        Ok(hits as f64 / replayed.len().max(1) as f64)
-    }
-
-    fn as_vec_env(&mut self) -> Option<&mut dyn VecEnv> {
-        match self {
-            Rollouts::Imagined(env) => Some(env),
-            Rollouts::Simulated(env) => Some(env),
-            Rollouts::Gym(env) => Some(env),
-            Rollouts::None => None,
-        }
-    }
-
-    fn episodes(&self, name: &str, state_dims: usize) -> Vec<Episode> {
-        match self {
-            Rollouts::Imagined(env) => env.episodes(name, 0, state_dims),
-            Rollouts::Simulated(env) => env.recorded(name, 0),
-            Rollouts::Gym(env) => env.recorded(name, 0),
-            Rollouts::None => Vec::new(),
-        }
-    }
-
-    /// Why the Gymnasium environment stopped, if its worker failed.
-    fn failure(&mut self) -> Option<crate::sim::gym::GymError> {
-        match self {
-            Rollouts::Gym(env) => env.failure(),
-            _ => None,
-        }
-    }
+    SimVecEnv::replaying(image_width, episodes, p.keyframes)
+        .and_then(|env| env.with_progress(p.progress_reward))
+        .map(Rollouts::Simulated)
+        .map_err(|e| failed(format!("{}: {e}", data.display())))
 }
 
 impl Stage for RefineStage {
@@ -648,8 +466,9 @@ impl Stage for RefineStage {
                 ),
             ));
         }
+        let ppo = p.algorithm == AlgorithmName::Ppo;
         if p.dynamics == Dynamics::RealOnly
-            && (p.algorithm != AlgorithmName::Ppo
+            && (!ppo
                 || p.judge != JudgeName::Model
                 || p.audit
                 || p.halt.is_some()
@@ -662,9 +481,7 @@ impl Stage for RefineStage {
                     .into(),
             );
         }
-        if p.real_rollouts
-            && (p.algorithm != AlgorithmName::Ppo || p.dynamics != Dynamics::WorldModel)
-        {
+        if p.real_rollouts && (!ppo || p.dynamics != Dynamics::WorldModel) {
             return Err(
                 "real_rollouts mixes real episodes into PPO in imagination: it needs \
                  algorithm: ppo and the world model's dynamics"
@@ -678,13 +495,13 @@ impl Stage for RefineStage {
                     .into(),
             );
         }
-        if p.algorithm == AlgorithmName::Grpo && p.group < 2 {
+        if !ppo && p.group < 2 {
             return Err(Invalid::at(
                 "group",
                 "GRPO needs a group of at least 2 rollouts per start",
             ));
         }
-        if p.critic_warmup > 0 && p.algorithm == AlgorithmName::Grpo {
+        if p.critic_warmup > 0 && !ppo {
             return Err("critic_warmup fits PPO's critic; GRPO has none".into());
         }
         if p.critic_warmup >= p.iterations.get() && p.critic_warmup > 0 {
@@ -696,54 +513,7 @@ impl Stage for RefineStage {
                 ),
             ));
         }
-        if p.audit && (p.dynamics == Dynamics::Simulator || p.keyframes) {
-            return Err(
-                "audit replays imagined rollouts from first frames in the simulator: it needs \
-                 the world model's dynamics and keyframes: false"
-                    .into(),
-            );
-        }
-        if p.dynamics == Dynamics::Simulator && p.judge != JudgeName::Model {
-            return Err(
-                "judge: pixels and state score imagined frames; with dynamics: simulator the \
-                 simulator's own success and state are used"
-                    .into(),
-            );
-        }
-        if p.judge_tolerance != 1.0
-            && (p.judge != JudgeName::State
-                || !p.judge_tolerance.is_finite()
-                || p.judge_tolerance <= 0.0)
-        {
-            return Err(Invalid::at(
-                "judge_tolerance",
-                "judge_tolerance is a positive fraction of the task's success distance, \
-                        for judge: state",
-            ));
-        }
-        if p.disagreement_penalty != 0.0
-            && (p.judge != JudgeName::State || !p.disagreement_penalty.is_finite())
-        {
-            return Err(Invalid::at(
-                "disagreement_penalty",
-                "disagreement_penalty is a finite weight on the state judge's members \
-                 (judge: state)",
-            ));
-        }
-        if let Some(halt) = &p.halt {
-            halt.check(p)?;
-        }
-        if p.task.is_some()
-            && (p.dynamics != Dynamics::Simulator || p.keyframes || p.progress_reward != 0.0)
-        {
-            return Err(
-                "task names the Gymnasium environment that runs the rollouts with dynamics: \
-                 simulator, from the recorded episodes' first frames (keyframes: false), \
-                 judged by its success alone (progress_reward: 0)"
-                    .into(),
-            );
-        }
-        Ok(())
+        p.check_imagination()
     }
 
     fn ports(&self, p: &RefineParams) -> Ports {
@@ -770,35 +540,18 @@ impl Stage for RefineStage {
         let base = crate::model::default_device();
         let autodiff = base.clone().autodiff();
         let (file, model) = policy::load(ctx.input("policy")?, &autodiff)?;
-        let Starts {
-            data,
-            meta,
-            episodes,
-            beyond_demonstrations,
-            own,
-        } = read_starts(p, ctx, &file)?;
-        let size = meta.image_width as usize;
+        let starts = read_starts(p, ctx, &file)?;
         let frozen = match p.dynamics {
-            Dynamics::WorldModel => Some(Frozen::load(p, ctx, &episodes, &data, size, &base)?),
+            Dynamics::WorldModel => Some(load_frozen(p, ctx, &starts, &base)?),
             Dynamics::Simulator | Dynamics::RealOnly => None,
         };
-        let mut env = match (&frozen, p.dynamics) {
-            (Some(frozen), _) => frozen.env(p, &meta, &episodes, &base)?,
+        let (data, meta, episodes) = (&starts.data, &starts.meta, &starts.episodes);
+        let env = match (&frozen, p.dynamics) {
+            (Some(frozen), _) => imagined(frozen, p, meta, episodes, &base)?,
             (None, Dynamics::RealOnly) => Rollouts::None,
-            (None, _) => {
-                Rollouts::simulated(p, meta.image_width, &episodes, (&data, ctx.writer_token()))?
-            }
+            (None, _) => simulated(p, meta.image_width, episodes, (data, ctx.writer_token()))?,
         };
-        let settings = p.settings();
-        let real = recorded(p, ctx, &own, &file, &model, &base, &data)?;
-        if p.dynamics == Dynamics::RealOnly && real.is_none() {
-            return Err(failed(format!(
-                "{}: dynamics: real_only learns from real episodes of `{}` (a fold of it); \
-                 the data has none",
-                data.display(),
-                file.name
-            )));
-        }
+        let real = recorded(p, ctx, &starts.own, &file, &model, &base, data)?;
         let mut learner = Learner::new(file.spec.clone(), model).anchored(&base);
         let ckpt = ctx.checkpoints().clone();
         let mut progress = Progress::default();
@@ -806,99 +559,52 @@ impl Stage for RefineStage {
             progress = resume(&state, &mut learner, &file.spec, &autodiff)?;
             ctx.log(format!("resuming from iteration {}", progress.iteration));
         }
-        let table_meta = meta.clone();
-
-        // The audit replays under the same time limit imagination keeps.
-        let audit_limit = time_limit(&episodes).map_or(u32::MAX, |t| t as u32);
         // One progress step per decision (a policy with chunks decides once per chunk).
         let steps_per_iteration = p.horizon.get().div_ceil(file.spec.chunk()) as u64;
-        ctx.progress()
-            .set_total(p.iterations.get() as u64 * steps_per_iteration);
+        let mut refinement = Refinement {
+            p,
+            learner,
+            env,
+            real,
+            settings: p.settings(),
+            starts: &starts,
+            devices: (&base, &autodiff),
+            // The audit replays under the same time limit imagination keeps.
+            audit_limit: time_limit(episodes).map_or(u32::MAX, |t| t as u32),
+            steps_per_iteration,
+        };
+        let total = p.iterations.get();
+        ctx.progress().set_total(total as u64 * steps_per_iteration);
         ctx.progress()
             .set_position(progress.iteration as u64 * steps_per_iteration);
-        while progress.iteration < p.iterations.get() {
-            let it = progress.iteration;
-            let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
-                ctx.seed(),
-                crate::seed::TRAIN,
-                it as u64 ^ 0x5245_0000_0000,
-            ));
-            let progress_bar = ctx.progress();
-            let mut settings = settings.clone();
-            settings.update.train_policy = it >= p.critic_warmup;
-            let report = match (env.as_vec_env(), &real, settings.algorithm) {
-                (None, Some(real), Algorithm::Ppo { gamma, lambda }) => {
-                    let report = update_on_recorded(
-                        &mut learner,
-                        real,
-                        (gamma, lambda),
-                        &settings.update,
-                        &mut rng,
-                        (&base, &autodiff),
-                    );
-                    progress_bar.inc(steps_per_iteration);
-                    report
-                }
-                (Some(vec_env), ..) => {
-                    iterate(
-                        &mut learner,
-                        vec_env,
-                        &settings,
-                        real.as_ref(),
-                        &mut rng,
-                        &base,
-                        &autodiff,
-                        &mut || progress_bar.inc(1),
-                    )
-                    .1
-                }
-                _ => return Err(failed("dynamics: real_only needs algorithm: ppo")),
-            };
-            if let Some(failure) = env.failure() {
-                return Err(failure.into());
-            }
-            let mut row = CurveRow::from_report(it + 1, &report);
-            row.halted_rate = env.halted_share();
-            if p.audit {
-                row.replayed_success_rate =
-                    Some(env.replayed_rate(table_meta.image_width, audit_limit, &data)?);
-            }
-            ctx.log(format!("{row:?}"));
-            if !row.policy_loss.is_finite() {
-                return Err(failed(format!(
-                    "the policy loss diverged at iteration {}",
-                    it + 1
-                )));
-            }
+        while progress.iteration < total {
+            let row = refinement.iteration(progress.iteration, ctx)?;
             progress.curve.push(row);
             progress.iteration += 1;
-            ctx.progress()
-                .set_position(progress.iteration as u64 * steps_per_iteration);
             let done = progress.iteration;
-            let kept = done % p.keep_rollouts_every.get() == 0 || done == p.iterations.get();
-            if kept && !matches!(env, Rollouts::None) {
-                keep_rollouts(&env, &ckpt, &table_meta, done)?;
+            ctx.progress()
+                .set_position(done as u64 * steps_per_iteration);
+            let kept = done % p.keep_rollouts_every.get() == 0 || done == total;
+            if kept && !matches!(refinement.env, Rollouts::None) {
+                let name = iteration_name(done);
+                let episodes = refinement.env.recorded(&name, meta.state_names.len());
+                keep_rollouts(&ckpt, meta, &name, episodes)?;
             }
-            if done % p.checkpoint_every.get() == 0 && done < p.iterations.get() {
-                save_checkpoint(&ckpt, &progress, &learner)?;
+            if done % p.checkpoint_every.get() == 0 && done < total {
+                save_checkpoint(&ckpt, &progress, &refinement.learner)?;
             }
         }
-
-        let budget = policy::Budget {
-            demonstrations: file.budget.demonstrations.clone(),
-            real_episodes: file.budget.real_episodes.max(beyond_demonstrations)
-                + p.simulated_episodes(),
-        };
+        let refined = refinement.learner.model().clone().valid();
+        let budget = p.spent(&file.budget, starts.beyond_demonstrations);
         policy::save(
             &ctx.output("policy"),
             ctx.stage(),
             &file.spec,
-            &learner.model().clone().valid(),
+            &refined,
             budget,
         )?;
         write_curve(&ctx.output("curves"), ctx.stage(), &progress.curve)?;
-
-        write_rollouts(p, ctx, &ckpt, &table_meta)
+        write_rollouts(ctx, &ckpt, (total, p.preview_rollouts), meta)
     }
 }
 
@@ -914,6 +620,14 @@ fn recorded(
     data: &std::path::Path,
 ) -> Result<Option<Recorded>, StageError> {
     let Some(first) = own.first() else {
+        if p.dynamics == Dynamics::RealOnly {
+            return Err(failed(format!(
+                "{}: dynamics: real_only learns from real episodes of `{}` (a fold of it); \
+                 the data has none",
+                data.display(),
+                file.name
+            )));
+        }
         if p.real_rollouts {
             ctx.log(format!(
                 "no real episodes of `{}` in the data: imagined rollouts only",
@@ -941,153 +655,142 @@ fn recorded(
     Ok(Some(real))
 }
 
-/// What imagination runs on, loaded once: the world model and the judge of its frames.
-struct Frozen {
-    spec: WorldModelSpec,
-    world_model: WorldModel,
-    judge: Loaded,
-    progress: Option<ProgressReward>,
-    /// The halt's other ensemble members and its threshold in the task's units.
-    halt: Option<(Vec<(WorldModelSpec, WorldModel)>, f32)>,
+/// A refinement under way: the learner, where its rollouts run, the real episodes every update
+/// reuses.
+struct Refinement<'a> {
+    p: &'a RefineParams,
+    learner: Learner,
+    env: Rollouts<'a>,
+    real: Option<Recorded>,
+    settings: IterationSettings,
+    starts: &'a Starts,
+    /// The base device and its autodiff twin.
+    devices: (&'a Device, &'a Device),
+    audit_limit: u32,
+    steps_per_iteration: u64,
 }
 
-impl Frozen {
-    fn load(
-        p: &RefineParams,
-        ctx: &StageContext<'_>,
-        episodes: &[Episode],
-        data: &std::path::Path,
-        size: usize,
-        base: &Device,
-    ) -> Result<Frozen, StageError> {
-        let (spec, world_model) = crate::model::world_model::load(ctx.input("world_model")?, base)?;
-        if spec.image_size != size {
+impl Refinement<'_> {
+    /// Iteration `it` (from 0): rollouts and an update, or an update on the real episodes
+    /// alone (`dynamics: real_only`), and its row of the learning curve.
+    fn iteration(&mut self, it: usize, ctx: &StageContext<'_>) -> Result<CurveRow, StageError> {
+        let (p, (base, autodiff)) = (self.p, self.devices);
+        let mut rng = Pcg64::seed_from_u64(crate::seed::mix(
+            ctx.seed(),
+            crate::seed::TRAIN,
+            it as u64 ^ 0x5245_0000_0000,
+        ));
+        let progress_bar = ctx.progress();
+        let mut settings = self.settings.clone();
+        settings.update.train_policy = it >= p.critic_warmup;
+        let report = match (self.env.as_vec_env(), &self.real, settings.algorithm) {
+            (None, Some(real), Algorithm::Ppo { gamma, lambda }) => {
+                let report = update_on_recorded(
+                    &mut self.learner,
+                    real,
+                    (gamma, lambda),
+                    &settings.update,
+                    &mut rng,
+                    (base, autodiff),
+                );
+                progress_bar.inc(self.steps_per_iteration);
+                report
+            }
+            (Some(vec_env), ..) => {
+                iterate(
+                    &mut self.learner,
+                    vec_env,
+                    &settings,
+                    self.real.as_ref(),
+                    &mut rng,
+                    base,
+                    autodiff,
+                    &mut || progress_bar.inc(1),
+                )
+                .1
+            }
+            _ => return Err(failed("dynamics: real_only needs algorithm: ppo")),
+        };
+        if let Some(failure) = self.env.failure() {
+            return Err(failure.into());
+        }
+        let mut row = CurveRow::from_report(it + 1, &report);
+        row.halted_rate = self.env.halted_share();
+        if p.audit {
+            let rate = self
+                .env
+                .replayed_rate(self.starts.meta.image_width, self.audit_limit)
+                .map_err(|e| failed(format!("audit: {}: {e}", self.starts.data.display())))?;
+            row.replayed_success_rate = Some(rate);
+        }
+        ctx.log(format!("{row:?}"));
+        if !row.policy_loss.is_finite() {
             return Err(failed(format!(
-                "image sizes differ: world model {}, data {size}",
-                spec.image_size
+                "the policy loss diverged at iteration {}",
+                it + 1
             )));
         }
-        let task = episodes.first().map(|e| e.task.as_str());
-        let (judge, progress) = load_judge(p, ctx, task, data, size, base)?;
-        let halt = match (&p.halt, &judge) {
-            (Some(halt), Loaded::State(_, _, task)) => {
-                Some(load_halt(halt, ctx, &spec, *task, base)?)
-            }
-            _ => None,
-        };
-        Ok(Frozen {
-            spec,
-            world_model,
-            judge,
-            progress,
-            halt,
-        })
-    }
-
-    /// The imagined environment over the data's starts.
-    fn env<'a>(
-        &'a self,
-        p: &RefineParams,
-        meta: &DatasetMeta,
-        episodes: &[Episode],
-        base: &Device,
-    ) -> Result<Rollouts<'a>, StageError> {
-        let judge = match &self.judge {
-            Loaded::Model(reward) => Judge::Model(reward),
-            Loaded::State(members, scales, task) => Judge::State {
-                members,
-                scales,
-                task: *task,
-                penalty: p.disagreement_penalty,
-                tolerance: p.judge_tolerance,
-            },
-            Loaded::Pixels(task) => Judge::Pixels(*task),
-        };
-        let models = Models {
-            world_model: &self.world_model,
-            spec: &self.spec,
-            judge,
-            sampler: Sampler {
-                steps: p.sampler_steps.get(),
-                ..Sampler::default()
-            },
-            reward_mode: p.reward,
-            threshold: p.threshold,
-            confirm: p.confirm_frames.get(),
-            action_low: meta.action_low.clone(),
-            action_high: meta.action_high.clone(),
-            time_limit: time_limit(episodes),
-            progress: self.progress,
-            halt: self.halt.as_ref().map(|(members, disagreement)| Halt {
-                members,
-                disagreement: *disagreement,
-                penalty: p.halt.as_ref().map_or(0.0, |h| h.penalty),
-            }),
-        };
-        let starts = starts(&self.spec, episodes, p.keyframes);
-        Ok(Rollouts::Imagined(ImaginedEnv::new(
-            models,
-            starts,
-            base.clone(),
-        )?))
+        Ok(row)
     }
 }
 
-/// The halt's ensemble members (inputs `world_model_2`...), which must read the same inputs
-/// as `driver`, and its threshold in the task's distance units.
-fn load_halt(
-    halt: &HaltParams,
+/// The world model and its judge (`dynamics: world_model`), with the halt's members.
+fn load_frozen(
+    p: &RefineParams,
     ctx: &StageContext<'_>,
-    driver: &WorldModelSpec,
-    task: TaskKind,
+    starts: &Starts,
     base: &Device,
-) -> Result<(Vec<(WorldModelSpec, WorldModel)>, f32), StageError> {
-    let Some(success) = task.success_distance() else {
-        return Err(failed(format!(
-            "halt reads a goal distance; the task `{task:?}` has no such success rule"
-        )));
+) -> Result<Frozen, StageError> {
+    let task = starts.episodes.first().map(|e| e.task.as_str());
+    let judge = JudgeSettings {
+        judge: p.judge,
+        task: task.and_then(TaskKind::named),
+        task_source: &format!("{} holds {task:?}", starts.data.display()),
+        size: starts.meta.image_width as usize,
+        progress_reward: p.progress_reward,
+        disagreement_penalty: p.disagreement_penalty,
     };
-    let members = halt
-        .inputs()
-        .iter()
-        .map(|port| {
-            let dir = ctx.input(port)?;
-            let (spec, model) = crate::model::world_model::load(dir, base)?;
-            let same = spec.image_size == driver.image_size
-                && spec.context_frames == driver.context_frames
-                && spec.reference_frame == driver.reference_frame
-                && spec.encoder == driver.encoder;
-            if !same {
-                return Err(failed(format!(
-                    "{}: `{port}` reads other inputs than `world_model` (image size, context \
-                     frames, reference frame or action encoding differ)",
-                    dir.display()
-                )));
-            }
-            Ok((spec, model))
-        })
-        .collect::<Result<Vec<_>, StageError>>()?;
-    Ok((members, halt.disagreement * success))
+    Frozen::load(ctx, &judge, p.halt.as_ref(), base)
 }
 
-/// Keeps iteration `done`'s rollouts in the checkpoint folder (`iteration_NNNN.parquet`), for
-/// the artifact's `rollouts/`.
-fn keep_rollouts(
-    env: &Rollouts<'_>,
-    ckpt: &crate::store::Checkpoints,
+/// The imagined environment over the data's starts.
+fn imagined<'a>(
+    frozen: &'a Frozen,
+    p: &RefineParams,
     meta: &DatasetMeta,
-    done: usize,
-) -> Result<(), StageError> {
-    let name = format!("iteration_{done:04}");
-    let table = Dataset {
-        meta: meta.clone(),
-        episodes: env.episodes(&name, meta.state_names.len()),
-        alignment: None,
+    episodes: &[Episode],
+    base: &Device,
+) -> Result<Rollouts<'a>, StageError> {
+    let judge = frozen
+        .judge
+        .judge(p.disagreement_penalty, p.judge_tolerance);
+    let models = Models {
+        world_model: &frozen.world_model,
+        spec: &frozen.spec,
+        judge,
+        sampler: Sampler {
+            steps: p.sampler_steps.get(),
+            ..Sampler::default()
+        },
+        reward_mode: p.reward,
+        threshold: p.threshold,
+        confirm: p.confirm_frames.get(),
+        action_low: meta.action_low.clone(),
+        action_high: meta.action_high.clone(),
+        time_limit: time_limit(episodes),
+        progress: frozen.progress,
+        halt: frozen.halt.as_ref().map(|(members, disagreement)| Halt {
+            members,
+            disagreement: *disagreement,
+            penalty: p.halt.as_ref().map_or(0.0, |h| h.penalty),
+        }),
     };
-    ckpt.save_with(&format!("{name}.parquet"), |path| {
-        ingest::save(table, path).map(drop)
-    })??;
-    Ok(())
+    let starts = starts(&frozen.spec, episodes, p.keyframes);
+    Ok(Rollouts::Imagined(ImaginedEnv::new(
+        models,
+        starts,
+        base.clone(),
+    )?))
 }
 
 /// Keeps only the episodes of `names` (all when empty); an unknown name is an error naming
@@ -1173,47 +876,6 @@ fn save_checkpoint(
                 Box::new(move |path| optim.save(path).map_err(|e| format!("{e:?}"))),
             ),
         ],
-    )?;
-    Ok(())
-}
-
-/// The `rollouts` output: every kept iteration's rollouts as Parquet and MCAP, and the first
-/// `preview_rollouts` of each in one Rerun recording.
-fn write_rollouts(
-    p: &RefineParams,
-    ctx: &StageContext<'_>,
-    ckpt: &crate::store::Checkpoints,
-    table_meta: &crate::data::trajectory::DatasetMeta,
-) -> Result<(), StageError> {
-    let rollouts = ctx.output("rollouts");
-    std::fs::create_dir_all(&rollouts)
-        .map_err(|e| StageError::io(rollouts.display().to_string(), e))?;
-    let mut preview: Vec<(String, Vec<Episode>)> = Vec::new();
-    for done in 1..=p.iterations.get() {
-        let name = format!("iteration_{done:04}");
-        let Some(path) = ckpt.path(&format!("{name}.parquet")) else {
-            continue;
-        };
-        let target = rollouts.join(format!("{name}.parquet"));
-        std::fs::copy(&path, &target)
-            .map_err(|e| StageError::io(target.display().to_string(), e))?;
-        let kept = ingest::load(&target)?;
-        // The same rollouts for Foxglove and the `mcap` tools.
-        mcap::write(
-            &kept,
-            &rollouts.join(format!("{name}.mcap")),
-            mcap::ImageChannel::Raw,
-        )?;
-        let mut kept = kept.episodes;
-        kept.truncate(p.preview_rollouts);
-        preview.push((format!("iteration/{done}"), kept));
-    }
-    crate::viz::save_episodes(
-        &rollouts.join("rollouts.rrd"),
-        ctx.stage(),
-        table_meta,
-        &preview,
-        crate::viz::Camera::Imagined,
     )?;
     Ok(())
 }
