@@ -92,9 +92,9 @@ fn episode_recordings_verify_and_hold_every_frame() {
 }
 
 /// The imagined-beside-real recording names itself after its stage and carries its layout:
-/// one row per episode, the real frames' view beside the imagined ones', each titled.
+/// a grid of titled views, each episode's real frames beside its imagined ones.
 #[test]
-fn imagined_beside_real_is_laid_out_one_episode_per_row() {
+fn imagined_beside_real_is_laid_out_in_a_grid_of_pairs() {
     let dir = tempfile::tempdir().unwrap();
     let frame = vec![128u8; 8 * 8 * 3];
     let pairs: Vec<flywheel::viz::RolloutPair> = [4, 9]
@@ -129,13 +129,17 @@ fn imagined_beside_real_is_laid_out_one_episode_per_row() {
                 "no view {view} at {origin}"
             );
         }
-        // Their row: a container named after the episode holding two views.
+    }
+    // One grid holds the views, each real frame beside its imagined one (`viz`'s unit test
+    // checks the columns), with the side panels collapsed so the frames fill the window.
+    assert!(
+        layout.contains("ContainerBlueprint:grid_columns"),
+        "no grid in the layout"
+    );
+    for panel in ["/blueprint_panel", "/selection_panel", "/time_panel"] {
         assert!(
-            layout
-                .lines()
-                .any(|l| l.contains(&format!("[episode {episode}]"))
-                    && l.matches("/view/").count() == 2),
-            "no row for episode {episode}"
+            layout.lines().any(|l| l.contains(&format!(" - {panel} - "))),
+            "no {panel} state"
         );
     }
 }

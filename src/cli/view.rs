@@ -127,8 +127,10 @@ pub(super) fn view(
 /// `files` rendered by a headless viewer into `png`, at `window_size` logical points.
 fn take_screenshot(files: &[PathBuf], png: &Path, window_size: &str) -> Result<ExitCode> {
     // Headless: an offscreen viewer on any Vulkan adapter (llvmpipe without a GPU), on a
-    // free port so it never meets another viewer.
+    // free port so it never meets another viewer; its notices (the software renderer, the
+    // port, the files loading) would cover the frames, so only errors are shown.
     let out = std::process::Command::new("rerun")
+        .env("RUST_LOG", "error")
         .args([
             "--headless",
             "--renderer",

@@ -26,61 +26,42 @@ pub fn summarize(path: &Path) -> Result<Summary, DataError> {
         path: file.clone(),
         message: e.to_string(),
     };
-    let name = file.to_string_lossy().into_owned();
-    let lf = LazyFrame::scan_parquet(PlRefPath::from(name.as_str()), ScanArgsParquet::default())
-        .map_err(pl_err)?
-        .select([
-            col(col::EPISODE_INDEX),
-            col(col::POLICY),
-            col(col::SUCCESS),
-            col(col::TERMINAL),
-            col(col::ACTION),
-        ])
-        .filter(col(col::TERMINAL).not());
-    let episodes = lf
-        .clone()
-        .group_by([col(col::POLICY), col(col::EPISODE_INDEX)])
-        .agg([
-            col(col::SUCCESS).any(false).alias("success"),
-            len().alias("steps"),
-        ]);
+    // Polars' eager API: its lazy engine would double the build's critical path
+    // (benches/README.md, Build).
+    let handle = std::fs::File::open(&file).map_err(DataError::io(&file))?;
+    let columns = [
+        col::EPISODE_INDEX,
+        col::POLICY,
+        col::SUCCESS,
+        col::TERMINAL,
+        col::ACTION,
+    ];
+    let table = ParquetReader::new(handle)
+        .with_columns(Some(columns.map(str::to_owned).to_vec()))
+        .finish()
+        .map_err(pl_err)?;
+    let terminal = table
+        .column(col::TERMINAL)
+        .and_then(Column::bool)
+        .map_err(pl_err)?;
+    let transitions = table.filter(&!terminal).map_err(pl_err)?;
+    let episodes = transitions
+        .group_by_stable([col::POLICY, col::EPISODE_INDEX])
+        .and_then(|groups| groups.apply(|episode| per_episode(&episode)))
+        .map_err(pl_err)?;
     let per_policy = episodes
-        .clone()
-        .group_by([col(col::POLICY)])
-        .agg([
-            len().alias("episodes"),
-            col("steps").sum().alias("transitions"),
-            col("success")
-                .cast(DataType::Float64)
-                .mean()
-                .alias("success_rate"),
-            col("steps")
-                .cast(DataType::Float64)
-                .mean()
-                .alias("mean_length"),
-        ])
-        .sort([col::POLICY], SortMultipleOptions::default())
-        .collect()
+        .group_by_stable([col::POLICY])
+        .and_then(|groups| groups.apply(|policy| per_policy(&policy)))
+        .and_then(|frame| frame.sort([col::POLICY], SortMultipleOptions::default()))
         .map_err(pl_err)?;
-    let mut stats = Vec::new();
-    for (i, name) in meta.action_names.iter().enumerate() {
-        let a = col(col::ACTION).arr().get(lit(i as i64), false);
-        stats.push(a.clone().mean().alias(format!("{name}.mean")));
-        stats.push(a.clone().std(1).alias(format!("{name}.std")));
-        stats.push(a.clone().min().alias(format!("{name}.min")));
-        stats.push(a.max().alias(format!("{name}.max")));
-    }
-    let actions = lf.select(stats).collect().map_err(pl_err)?;
-    let episodes_n = per_policy
-        .column("episodes")
-        .map_err(pl_err)?
-        .sum_reduce()
-        .map_err(pl_err)?;
-    let transitions_n = per_policy
-        .column("transitions")
-        .map_err(pl_err)?
-        .sum_reduce()
-        .map_err(pl_err)?;
+    let actions = action_stats(&transitions, &meta.action_names).map_err(pl_err)?;
+    let total = |name: &str| -> Result<Scalar, DataError> {
+        per_policy
+            .column(name)
+            .and_then(Column::sum_reduce)
+            .map_err(pl_err)
+    };
+    let (episodes_n, transitions_n) = (total("episodes")?, total("transitions")?);
     let as_u32 = |s: Scalar| s.value().extract::<u32>().unwrap_or(0);
     Ok(Summary {
         episodes: as_u32(episodes_n),
@@ -88,6 +69,54 @@ pub fn summarize(path: &Path) -> Result<Summary, DataError> {
         per_policy,
         actions,
     })
+}
+
+/// One episode's row: its policy, whether it succeeded, its transitions.
+fn per_episode(episode: &DataFrame) -> PolarsResult<DataFrame> {
+    let policy = episode.column(col::POLICY)?.str()?.get(0).unwrap_or("");
+    let success = episode.column(col::SUCCESS)?.bool()?.any();
+    df!(
+        col::POLICY => [policy],
+        "success" => [success],
+        "steps" => [episode.height() as u32],
+    )
+}
+
+/// One policy's row: its episodes, transitions, success rate and mean episode length.
+fn per_policy(episodes: &DataFrame) -> PolarsResult<DataFrame> {
+    let policy = episodes.column(col::POLICY)?.str()?.get(0).unwrap_or("");
+    let n = episodes.height().max(1) as f64;
+    let steps = episodes.column("steps")?.u32()?.sum().unwrap_or(0);
+    let succeeded = episodes.column("success")?.bool()?.sum().unwrap_or(0);
+    df!(
+        col::POLICY => [policy],
+        "episodes" => [episodes.height() as u32],
+        "transitions" => [steps],
+        "success_rate" => [f64::from(succeeded) / n],
+        "mean_length" => [f64::from(steps) / n],
+    )
+}
+
+/// Each action field's mean, standard deviation, min and max over the transitions, as one row
+/// (`NAME.mean`, `NAME.std`, ...).
+fn action_stats(transitions: &DataFrame, names: &[String]) -> PolarsResult<DataFrame> {
+    let values = transitions.column(col::ACTION)?.array()?.get_inner();
+    let values = values.cast(&DataType::Float64)?;
+    let mut stats = Vec::new();
+    for (i, name) in names.iter().enumerate() {
+        let field = values.gather_every(names.len(), i)?;
+        let min = field.min::<f64>()?;
+        let max = field.max::<f64>()?;
+        for (what, value) in [
+            ("mean", field.mean()),
+            ("std", field.std(1)),
+            ("min", min),
+            ("max", max),
+        ] {
+            stats.push(Column::new(format!("{name}.{what}").into(), [value]));
+        }
+    }
+    DataFrame::new_infer_height(stats)
 }
 
 impl Summary {

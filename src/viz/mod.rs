@@ -2,7 +2,8 @@
 //! layout is stable (see ARCHITECTURE.md): per episode `episode/<index>/real/camera`,
 //! `.../action`, `.../reward`, `.../success`, on the `frame_index` timeline and a global `step`
 //! timeline. Each recording is named `flywheel <stage>`; the imagined-beside-real one carries
-//! its layout (a blueprint: one row per episode, real beside imagined).
+//! its layout (a blueprint: a grid of square-ish cells, each real frame beside its imagined
+//! one, the side panels collapsed).
 
 pub mod report;
 
@@ -265,8 +266,8 @@ pub struct RolloutPair {
 }
 
 /// Imagined vs real frames on one `frame_index` timeline: `episode/<i>/real/camera` and
-/// `episode/<i>/imagined/camera`, laid out one row per episode, the real frames beside the
-/// imagined ones ("episode N: real", "episode N: imagined").
+/// `episode/<i>/imagined/camera`, laid out as a grid of square-ish views ("episode N: real"
+/// beside "episode N: imagined"), the viewer's side panels collapsed.
 pub fn save_rollouts(
     path: &Path,
     name: &str,
@@ -274,21 +275,28 @@ pub fn save_rollouts(
     pairs: &[RolloutPair],
 ) -> Result<(), VizError> {
     let layout = || {
-        use rerun::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial2DView, Vertical};
-        let rows: Vec<ContainerLike> = pairs
+        use rerun::blueprint::components::PanelState;
+        use rerun::blueprint::{
+            Blueprint, BlueprintPanel, ContainerLike, Grid, SelectionPanel, Spatial2DView,
+            TimePanel,
+        };
+        let views: Vec<ContainerLike> = pairs
             .iter()
-            .map(|pair| {
-                let view = |which: &str| -> ContainerLike {
+            .flat_map(|pair| {
+                ["real", "imagined"].map(|which| -> ContainerLike {
                     Spatial2DView::new(format!("episode {}: {which}", pair.episode))
                         .with_origin(format!("episode/{}/{which}", pair.episode))
                         .into()
-                };
-                Horizontal::new([view("real"), view("imagined")])
-                    .with_name(format!("episode {}", pair.episode))
-                    .into()
+                })
             })
             .collect();
-        Blueprint::new(Vertical::new(rows))
+        // Square frames fill square cells: the pairs per row that make the cells nearest
+        // square in a 16:9 window, each real frame beside its imagined one.
+        let per_row = pairs_per_row(pairs.len(), 16.0 / 9.0);
+        Blueprint::new(Grid::new(views).with_grid_columns(2 * per_row as u32))
+            .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
+            .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
+            .with_time_panel(TimePanel::new().with_state(PanelState::Collapsed))
     };
     let rec = recording(path, name, Some(&layout))?;
     for pair in pairs {
@@ -304,6 +312,21 @@ pub fn save_rollouts(
         }
     }
     rec.finish()
+}
+
+/// How many real-beside-imagined pairs a row of the grid holds so that its cells, in a window
+/// `aspect` (width / height) wide, are nearest square.
+fn pairs_per_row(pairs: usize, aspect: f64) -> usize {
+    (1..=pairs.max(1))
+        .min_by(|&a, &b| {
+            let off = |k: usize| {
+                let rows = pairs.max(1).div_ceil(k) as f64;
+                // A cell's width over its height.
+                (aspect * rows / (2 * k) as f64).ln().abs()
+            };
+            off(a).total_cmp(&off(b))
+        })
+        .unwrap_or(1)
 }
 
 /// Rows of square RGB frames as one PNG, each frame scaled up 4x with a 2-pixel gutter, at
@@ -349,6 +372,18 @@ pub fn save_contact_sheet(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_rollout_grid_keeps_its_cells_near_square() {
+        // A 16:9 window: one pair a row until rows get flat, then more pairs side by side.
+        let wide = 16.0 / 9.0;
+        let cases = [(0, 1), (1, 1), (2, 1), (4, 2), (8, 3)];
+        for (pairs, per_row) in cases {
+            assert_eq!(pairs_per_row(pairs, wide), per_row, "{pairs} pairs");
+        }
+        // A tall window stacks them.
+        assert_eq!(pairs_per_row(4, 0.5), 1);
+    }
 
     #[test]
     fn a_contact_sheet_lays_frames_out_in_rows_scaled_up() {
