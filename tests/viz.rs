@@ -138,7 +138,9 @@ fn imagined_beside_real_is_laid_out_in_a_grid_of_pairs() {
     );
     for panel in ["/blueprint_panel", "/selection_panel", "/time_panel"] {
         assert!(
-            layout.lines().any(|l| l.contains(&format!(" - {panel} - "))),
+            layout
+                .lines()
+                .any(|l| l.contains(&format!(" - {panel} - "))),
             "no {panel} state"
         );
     }

@@ -253,7 +253,7 @@ impl Node {
     }
 
     /// Sets `value` at a dotted path, creating mappings on the way; used by `--set`.
-    pub fn set_path(&mut self, path: &[&str], value: Node) -> Result<(), String> {
+    pub fn set_path(&mut self, path: &[&str], value: Node) -> Result<(), OverrideError> {
         let Some((first, rest)) = path.split_first() else {
             *self = value;
             return Ok(());
@@ -262,7 +262,7 @@ impl Node {
             *self = Node::Map(OrderedMap::default());
         }
         let Node::Map(map) = self else {
-            return Err(format!("`{first}` is inside a value that is not a mapping"));
+            return Err(OverrideError::NotAMapping((*first).to_owned()));
         };
         if let Some((_, child)) = map.0.iter_mut().find(|(k, _)| k.value == *first) {
             return child.value.set_path(rest, value);
@@ -494,12 +494,21 @@ pub struct Override {
     pub value: String,
 }
 
+/// Why a `--set` cannot be read or applied.
+#[derive(Debug, thiserror::Error)]
+pub enum OverrideError {
+    #[error("`{0}` is not of the form STAGE.params.KEY=VALUE")]
+    Form(String),
+    #[error("`{0}` is inside a value that is not a mapping")]
+    NotAMapping(String),
+}
+
 impl std::str::FromStr for Override {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = OverrideError;
+    fn from_str(s: &str) -> Result<Self, OverrideError> {
         let (target, value) = s
             .split_once('=')
-            .ok_or_else(|| format!("`{s}` is not of the form STAGE.params.KEY=VALUE"))?;
+            .ok_or_else(|| OverrideError::Form(s.to_owned()))?;
         Ok(Override {
             target: target.trim().to_owned(),
             value: value.to_owned(),
@@ -601,7 +610,7 @@ pub fn apply_overrides(
                     .1
                     .value
                     .set_path(path, value)
-                    .map_err(bad)?;
+                    .map_err(|e| bad(e.to_string()))?;
             }
             [stage, "params", path @ ..] if !path.is_empty() => {
                 let Some((_, s)) = spec.stages.0.iter_mut().find(|(k, _)| k.value == *stage) else {
@@ -610,7 +619,10 @@ pub fn apply_overrides(
                 let params = s
                     .params
                     .get_or_insert_with(|| Located::new(Node::Null, Pos::UNKNOWN));
-                params.value.set_path(path, value).map_err(bad)?;
+                params
+                    .value
+                    .set_path(path, value)
+                    .map_err(|e| bad(e.to_string()))?;
             }
             [stage, "seed"] => {
                 let Some((_, s)) = spec.stages.0.iter_mut().find(|(k, _)| k.value == *stage) else {

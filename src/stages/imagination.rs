@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::{failed, state_head};
 use crate::model::reward::{self, ProgressScale};
 use crate::model::world_model::{self, WorldModel, WorldModelSpec};
-use crate::pipeline::{StageContext, StageError};
+use crate::pipeline::{Invalid, StageContext, StageError};
 use crate::rl::imagined::{JudgeName, Judges, ProgressReward};
 use crate::sim::TaskKind;
 
@@ -138,32 +138,44 @@ impl HaltParams {
             .collect()
     }
 
-    /// `state_judge_in_imagination`: the stage judges imagined frames by the state judge.
-    pub fn check(&self, state_judge_in_imagination: bool) -> Result<(), String> {
+    /// Refuses a halt that cannot apply, naming its key; `state_judge_in_imagination`: the
+    /// stage judges imagined frames by the state judge.
+    pub fn check(&self, state_judge_in_imagination: bool) -> Result<(), Invalid> {
         if self.members < 2 {
-            return Err(format!(
-                "halt.members counts the world models, `world_model` included: at least 2, not {}",
-                self.members
+            return Err(Invalid::at(
+                "halt.members",
+                format!(
+                    "halt.members counts the world models, `world_model` included: at least \
+                     2, not {}",
+                    self.members
+                ),
             ));
         }
         if !(self.disagreement.is_finite() && self.disagreement > 0.0) {
-            return Err(format!(
-                "halt.disagreement is a positive fraction of the task's success distance, not {}",
-                self.disagreement
+            return Err(Invalid::at(
+                "halt.disagreement",
+                format!(
+                    "halt.disagreement is a positive fraction of the task's success distance, \
+                     not {}",
+                    self.disagreement
+                ),
             ));
         }
         if !(self.penalty.is_finite() && self.penalty >= 0.0) {
-            return Err(format!(
-                "halt.penalty is a finite reward taken away, at least 0, not {}",
-                self.penalty
+            return Err(Invalid::at(
+                "halt.penalty",
+                format!(
+                    "halt.penalty is a finite reward taken away, at least 0, not {}",
+                    self.penalty
+                ),
             ));
         }
         if !state_judge_in_imagination {
-            return Err(
+            return Err(Invalid::at(
+                "halt",
                 "halt compares the goal distance the state judge reads from each world model's \
-                 frame: it needs judge: state and the world model's dynamics"
-                    .into(),
-            );
+                 frame: it needs judge: state and the world model's dynamics",
+            ));
         }
         Ok(())
     }

@@ -147,13 +147,7 @@ fn line_chart(
     };
     let pad = ((y1 - y0) * 0.05).max(1e-3);
     let (low, high) = y_range.unwrap_or((y0 - pad, y1 + pad));
-    // Steps and iterations are whole numbers: whole-number ticks, no more than there are.
-    let whole = points().all(|(x, _)| x.fract() == 0.0);
-    let x_ticks = if whole {
-        ((x1 - x0) as usize + 1).clamp(2, 10)
-    } else {
-        10
-    };
+    let (whole, x_ticks) = x_ticks(points().map(|(x, _)| *x), (x0, x1));
     let x1 = x1.max(x0 + 1.0);
     chart(path, |root| {
         let e = |e: &dyn std::fmt::Display| e.to_string();
@@ -252,6 +246,16 @@ fn moving_average(points: &[(f64, f64)], window: usize) -> Vec<(f64, f64)> {
 
 /// One panel per stage (a stage's rounds, `finetune@1`, `finetune@2`, share one), each on
 /// a log axis of its own: losses of different models are on different scales.
+/// Whether the `xs` (within `range`) are all whole numbers (steps, iterations) and how many
+/// x ticks to draw: for whole numbers no more than there are, so no label repeats.
+fn x_ticks(mut xs: impl Iterator<Item = f64>, (x0, x1): (f64, f64)) -> (bool, usize) {
+    if xs.all(|x| x.fract() == 0.0) {
+        (true, ((x1 - x0) as usize + 1).clamp(2, 10))
+    } else {
+        (false, 10)
+    }
+}
+
 fn panel_chart(
     path: &Path,
     title: &str,
@@ -301,6 +305,7 @@ fn panel_chart(
                 .configure_mesh()
                 .x_desc(x_label)
                 .y_desc(format!("{y_label} (log scale)"))
+                .x_labels(x_ticks(points().map(|(x, _)| *x), (x0, x1)).1)
                 .x_label_formatter(&|x| format!("{x:.0}"))
                 .y_labels(6)
                 .y_label_formatter(&|l| format!("{:.3}", 10f64.powf(*l)))
