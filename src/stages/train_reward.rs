@@ -26,7 +26,7 @@ use crate::data::trajectory::{Episode, TrajectoryReader};
 use crate::model::edm::Sampler;
 use crate::model::metrics::auc;
 use crate::model::reward::{self, Labelled, RewardModel, RewardSpec, score, score_progress};
-use crate::model::world_model::ImaginedFrame;
+use crate::model::world_model::{ImaginedFrame, WorldModel, WorldModelSpec};
 use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::sim::TaskKind;
 
@@ -337,37 +337,15 @@ impl Stage for TrainRewardStage {
             Some(dir) => Some(crate::model::world_model::load(dir, &device)?),
             None => None,
         };
-        let imagine = |episodes: &[Episode], seed: u64| -> Result<Vec<ImaginedFrame>, StageError> {
-            match &world_model {
-                Some((wm_spec, wm)) => {
-                    if wm_spec.image_size != image_size {
-                        return Err(failed(format!(
-                            "the world model imagines {} pixel frames, the data has {image_size}",
-                            wm_spec.image_size
-                        )));
-                    }
-                    wm.labelled_imagination(
-                        wm_spec,
-                        episodes,
-                        p.imagined.horizon.get(),
-                        p.imagined.every.get(),
-                        &Sampler {
-                            steps: p.imagined.sampler_steps.get(),
-                            ..Sampler::default()
-                        },
-                        seed,
-                    )
-                    .map_err(StageError::from)
-                }
-                None => Ok(Vec::new()),
-            }
-        };
         if world_model.is_some() {
             ctx.log(format!(
                 "imagining open-loop rollouts of {} steps from every {}th step of each episode",
                 p.imagined.horizon, p.imagined.every
             ));
         }
+        let imagine = |episodes: &[Episode], seed: u64| {
+            imagine(p, world_model.as_ref(), image_size, episodes, seed)
+        };
         let imagined_train = imagine(&train, ctx.seed())?;
         let mut data = reward::labelled_frames(&train, &label);
         let real_frames = data.len();
@@ -379,25 +357,7 @@ impl Stage for TrainRewardStage {
             imagined_train.len(),
             data.iter().filter(|d| d.success).count()
         ));
-        ctx.progress()
-            .set_total((p.steps.get() * p.members.get()) as u64);
-        let progress = ctx.progress();
-        let how = reward::RewardTraining {
-            steps: p.steps.get(),
-            batch_size: p.batch_size,
-            lr: p.lr,
-            seed: ctx.seed(),
-        };
-        if p.members.get() > 1 {
-            ctx.log(format!("{} members, each on its own thread", p.members));
-        }
-        let members: Vec<_> =
-            reward::train_members(&spec, &data, how, &device.clone().autodiff(), &|| {
-                progress.inc(1)
-            })?
-            .into_iter()
-            .map(|m| m.valid())
-            .collect();
+        let members = train_members(p, ctx, &spec, &data, &device)?;
 
         let judge = Judge {
             members: &members,
@@ -418,6 +378,62 @@ impl Stage for TrainRewardStage {
 
         save(&ctx.output("model"), members, &spec, &metrics)
     }
+}
+
+/// The reward model's members, each on its own thread, trained on `data`.
+fn train_members(
+    p: &TrainRewardParams,
+    ctx: &StageContext<'_>,
+    spec: &RewardSpec,
+    data: &[Labelled],
+    device: &Device,
+) -> Result<Vec<RewardModel>, StageError> {
+    ctx.progress()
+        .set_total((p.steps.get() * p.members.get()) as u64);
+    let progress = ctx.progress();
+    let how = reward::RewardTraining {
+        steps: p.steps.get(),
+        batch_size: p.batch_size,
+        lr: p.lr,
+        seed: ctx.seed(),
+    };
+    if p.members.get() > 1 {
+        ctx.log(format!("{} members, each on its own thread", p.members));
+    }
+    let members: Vec<RewardModel> =
+        reward::train_members(spec, data, how, &device.clone().autodiff(), &|| {
+            progress.inc(1)
+        })?
+        .into_iter()
+        .map(|m| m.valid())
+        .collect();
+    Ok(members)
+}
+
+/// Open-loop imagined frames of `episodes`, labelled as the frames they were imagined from,
+/// by the optional world model (none without one), which must draw `image_size` frames.
+fn imagine(
+    p: &TrainRewardParams,
+    world_model: Option<&(WorldModelSpec, WorldModel)>,
+    image_size: usize,
+    episodes: &[Episode],
+    seed: u64,
+) -> Result<Vec<ImaginedFrame>, StageError> {
+    let Some((wm_spec, wm)) = world_model else {
+        return Ok(Vec::new());
+    };
+    if wm_spec.image_size != image_size {
+        return Err(failed(format!(
+            "the world model imagines {} pixel frames, the data has {image_size}",
+            wm_spec.image_size
+        )));
+    }
+    let sampler = Sampler {
+        steps: p.imagined.sampler_steps.get(),
+        ..Sampler::default()
+    };
+    let (horizon, every) = (p.imagined.horizon.get(), p.imagined.every.get());
+    Ok(wm.labelled_imagination(wm_spec, episodes, horizon, every, &sampler, seed)?)
 }
 
 /// Imagined frames with the labels of the real frames they imagine.
