@@ -55,15 +55,20 @@ impl Project {
         String::from_utf8_lossy(&out.stdout).into_owned()
     }
 
-    /// The committed artifact directory of `stage` in the last run.
-    fn artifact_of(&self, stage: &str) -> PathBuf {
+    /// A path the last run recorded for `stage` (`artifact`, `log`).
+    fn status_path(&self, stage: &str, field: &str) -> PathBuf {
         let status: Value = serde_json::from_str(&self.ok(&["status", "--json"])).unwrap();
         let stages = status["stages"].as_array().unwrap();
         let found = stages
             .iter()
             .find(|s| s["name"] == stage)
             .unwrap_or_else(|| panic!("no stage {stage} in {status}"));
-        self.dir.path().join(found["artifact"].as_str().unwrap())
+        self.dir.path().join(found[field].as_str().unwrap())
+    }
+
+    /// The committed artifact directory of `stage` in the last run.
+    fn artifact_of(&self, stage: &str) -> PathBuf {
+        self.status_path(stage, "artifact")
     }
 
     /// Whether any artifact of `stage` was committed to the store.
@@ -140,6 +145,12 @@ stages:
   fold:
     kind: fold
     inputs: {{data: collect.data, policy: refine.policy}}
+  # The refined policy's folded Meta-World episodes in its next updates (Dyna), scored by
+  # the environment's recorded success.
+  again:
+    kind: refine
+    inputs: {{policy: refine.policy, world_model: world_model.model, reward: reward.model, data: fold.data}}
+    params: {{iterations: 1, starts: 2, horizon: 3, real_rollouts: true, ppo: {{minibatch: 4}}}}
   online:
     kind: online_ppo
     inputs: {{policy: bc.policy}}
@@ -228,9 +239,15 @@ print(json.dumps([[len(f), f.index(True) if True in f else None, sum(f)] for f i
         summary["policies"]["online"]["real_episodes"], 4,
         "{summary}"
     );
-    // The fold appended the refined policy's real episodes.
+    // The fold appended the refined policy's real episodes, and the next refinement learned
+    // from them beside its imagined rollouts.
     let fold = p.artifact_of("fold");
     assert!(fold.join("data/trajectories.parquet").exists());
+    let again = std::fs::read_to_string(p.status_path("again", "log")).unwrap();
+    assert!(
+        again.contains("2 real episodes of `refine`") && again.contains("join every update"),
+        "{again}"
+    );
 
     // The packages that define the environment are in the fingerprint's params.
     let manifest: Value = serde_json::from_str(

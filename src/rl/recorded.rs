@@ -39,15 +39,16 @@ pub struct Recorded {
 }
 
 impl Recorded {
-    /// `episodes` as learning steps: rewards as the simulator gives them (1 on the step that
-    /// succeeds, which ends the episode, plus `progress` times the change of `task`'s
-    /// potential on the recorded states), the actions' log-probabilities under `behaviour`
+    /// `episodes` as learning steps: rewards as the world gave them (1 on the step that
+    /// succeeds, which ends the episode: the recorded success flag, the simulator's or a
+    /// Gymnasium environment's own), plus, with `shaping: Some((task, weight))`, `weight` times
+    /// the change of a built-in `task`'s progress potential on the recorded states, as the
+    /// simulator scores a step; the actions' log-probabilities under `behaviour`
     /// (the policy that recorded them). An episode that ends without success hit its time
     /// limit: truncated, not terminated.
     pub fn new(
         episodes: &[Episode],
-        task: TaskKind,
-        progress: f32,
+        shaping: Option<(TaskKind, f32)>,
         behaviour: &GaussianPolicy,
         spec: &PolicySpec,
         device: &Device,
@@ -89,12 +90,15 @@ impl Recorded {
             spec.push_input(steps.len(), image, &mut r.last_obs);
             let reward = |t: usize| -> Result<f32, RlError> {
                 let (f, next) = (&steps[t], &e.frames.get(t + 1).unwrap_or(last).state);
-                let shaped = match (task.progress(&f.state), task.progress(next)) {
-                    (Some(before), Some(after)) if before.is_finite() && after.is_finite() => {
-                        progress * (after - before)
-                    }
-                    _ if progress == 0.0 => 0.0,
-                    _ => return Err(RlError::NoProgress(task.name())),
+                let shaped = match shaping {
+                    None => 0.0,
+                    Some((task, weight)) => match (task.progress(&f.state), task.progress(next)) {
+                        (Some(before), Some(after)) if before.is_finite() && after.is_finite() => {
+                            weight * (after - before)
+                        }
+                        _ if weight == 0.0 => 0.0,
+                        _ => return Err(RlError::NoProgress(task.name())),
+                    },
                 };
                 Ok(f32::from(u8::from(f.success)) + shaped)
             };
@@ -290,8 +294,14 @@ mod tests {
         // Episode 0 succeeds at step 2 (its later rows are not learned from); episode 1 runs
         // out of time after 4 steps.
         let episodes = [episode(0, 4, Some(2)), episode(1, 4, None)];
-        let r = Recorded::new(&episodes, TaskKind::PushDisc, 5.0, &policy, &spec, &device)
-            .expect("built");
+        let r = Recorded::new(
+            &episodes,
+            Some((TaskKind::PushDisc, 5.0)),
+            &policy,
+            &spec,
+            &device,
+        )
+        .expect("built");
         assert_eq!(r.episodes(), 2);
         assert_eq!(r.success_rate(), 0.5);
         let alive: Vec<bool> = (0..4).flat_map(|t| [t <= 2, true]).collect();
@@ -323,8 +333,14 @@ mod tests {
         // chunk cut short by the success. Episode 1 runs out of time after 5 steps: decisions
         // at 0, 2 and 4.
         let episodes = [episode(0, 4, Some(2)), episode(1, 5, None)];
-        let r = Recorded::new(&episodes, TaskKind::PushDisc, 5.0, &policy, &spec, &device)
-            .expect("built");
+        let r = Recorded::new(
+            &episodes,
+            Some((TaskKind::PushDisc, 5.0)),
+            &policy,
+            &spec,
+            &device,
+        )
+        .expect("built");
         assert_eq!(r.horizon, 3);
         assert_eq!(r.alive, vec![true, true, true, true, false, true]);
         assert!(r.done[2] && !r.truncated[2] && !r.done[3]);

@@ -297,8 +297,7 @@ fn reused(
     collect(sim, &acting, &learner.spec, shape, rng, base, &mut || {});
     let batch = Recorded::new(
         &sim.recorded("online", 0),
-        task,
-        p.progress_reward,
+        Some((task, p.progress_reward)),
         &acting,
         &learner.spec,
         base,

@@ -156,8 +156,9 @@ pub struct RefineParams {
     pub failed_starts: f32,
     /// Dyna (PPO, in imagination): where `data` holds real episodes of the policy being
     /// refined (a `fold` of it, which samples its actions), they join every iteration's update
-    /// beside the imagined rollouts, scored as the simulator scores a step (the task's success
-    /// and `progress_reward` on their recorded state), with the starting policy's probability
+    /// beside the imagined rollouts, scored as the world scored them (the recorded success: a
+    /// built-in task's or a Gymnasium environment's own; with a built-in task also
+    /// `progress_reward` on the recorded state), with the starting policy's probability
     /// of each action as PPO's old one: the update also learns from what the policy did in the
     /// world, and those steps fade out as it moves away from the policy that took them. No new
     /// real episode is spent (the fold's are counted already). Without such episodes (round 1)
@@ -609,7 +610,7 @@ impl Stage for RefineStage {
 }
 
 /// The starting policy's real episodes (`real_rollouts`) as steps for its updates, scored by
-/// their task's rules; `None` when there are none.
+/// their recorded success (and a built-in task's progress rule); `None` when there are none.
 fn recorded(
     p: &RefineParams,
     ctx: &StageContext<'_>,
@@ -636,15 +637,22 @@ fn recorded(
         }
         return Ok(None);
     };
-    let task = TaskKind::named(&first.task).ok_or_else(|| {
-        failed(format!(
-            "{}: real_rollouts scores episodes by a built-in task's rules; `{}` is not one",
-            data.display(),
-            first.task
-        ))
-    })?;
+    // A Gymnasium environment's episodes carry its own success flags; a progress reward needs
+    // a built-in task's potential on their recorded state.
+    let shaping = match TaskKind::named(&first.task) {
+        Some(task) => Some((task, p.progress_reward)),
+        None if p.progress_reward == 0.0 => None,
+        None => {
+            return Err(failed(format!(
+                "{}: progress_reward scores real steps by a built-in task's progress rule; \
+                 `{}` is not one (progress_reward: 0 learns from its recorded success alone)",
+                data.display(),
+                first.task
+            )));
+        }
+    };
     let behaviour = model.clone().valid();
-    let real = Recorded::new(own, task, p.progress_reward, &behaviour, &file.spec, base)
+    let real = Recorded::new(own, shaping, &behaviour, &file.spec, base)
         .map_err(|e| failed(format!("{}: {e}", data.display())))?;
     ctx.log(format!(
         "{} real episodes of `{}` ({:.1}% succeeded) join every update",
