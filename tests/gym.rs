@@ -376,11 +376,13 @@ fn a_worker_that_fails_mid_episode_fails_the_stage_with_no_artifact() {
         ),
     ] {
         faulty(&p, kwargs, extra);
-        let out = p
-            .cmd(&["run", "faulty.yaml", "--quiet"])
-            .env("FLYWHEEL_GYM_TIMEOUT_S", "3")
-            .output()
-            .unwrap();
+        let mut cmd = p.cmd(&["run", "faulty.yaml", "--quiet"]);
+        // A short wait for the hung worker only: on a busy machine starting a worker and
+        // rendering its first frame can take longer than 3 s.
+        if kwargs.contains("hang") {
+            cmd.env("FLYWHEEL_GYM_TIMEOUT_S", "3");
+        }
+        let out = cmd.output().unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(1), "{kwargs}: {stderr}");
         assert!(
