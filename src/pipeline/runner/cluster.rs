@@ -6,31 +6,25 @@ use std::path::{Path, PathBuf};
 
 use super::local::find;
 use super::plan::Finished;
-use super::{Outcome, RunError};
+use super::{Attempt, Outcome, RunError};
 use crate::pipeline::executor::slurm::Slurm;
 use crate::pipeline::executor::{Executor, JobEvent, JobRequest};
-use crate::pipeline::graph::{Pipeline, StageNode};
+use crate::pipeline::graph::Pipeline;
 use crate::pipeline::progress::Reporter;
-use crate::store::remote::Remote;
-use crate::store::{self, Lookup, Store, StoreError};
+use crate::store::{self, Lookup, StoreError};
 
 /// A stage to hand to a cluster executor.
 pub(super) struct Job<'a> {
+    pub(super) attempt: Attempt<'a>,
     pub(super) pipeline: &'a Pipeline,
-    pub(super) node: &'a StageNode,
-    pub(super) store: &'a Store,
-    pub(super) remote: Option<&'a Remote>,
-    pub(super) fingerprint: &'a str,
-    pub(super) fresh: bool,
-    pub(super) run_id: &'a str,
-    pub(super) log_path: &'a Path,
-    pub(super) writer: &'a str,
+    /// The run's `--set`s, which the job's `run-stage` repeats.
     pub(super) overrides: &'a [String],
 }
 
 impl Job<'_> {
     /// `flywheel run-stage ...`: the same pipeline, overrides and store, this one stage.
     pub(super) fn request(&self, binary: &Path, workdir: &Path) -> Result<JobRequest, StoreError> {
+        let a = &self.attempt;
         let absolute = |p: &Path| {
             if p.is_absolute() {
                 p.to_path_buf()
@@ -38,7 +32,7 @@ impl Job<'_> {
                 workdir.join(p)
             }
         };
-        let logs = self.log_path.parent().unwrap_or(Path::new("."));
+        let logs = a.log_path.parent().unwrap_or(Path::new("."));
         let jobs = logs.with_file_name("jobs");
         fs::create_dir_all(&jobs).map_err(|e| StoreError::io(&jobs, e))?;
         let mut argv = vec![
@@ -46,20 +40,20 @@ impl Job<'_> {
             "run-stage".to_owned(),
             absolute(&self.pipeline.source).display().to_string(),
             "--stage".to_owned(),
-            self.node.name.clone(),
+            a.node.name.clone(),
             "--fingerprint".to_owned(),
-            self.fingerprint.to_owned(),
+            a.fingerprint.to_owned(),
             "--run-id".to_owned(),
-            self.run_id.to_owned(),
+            a.run_id.to_owned(),
             "--store".to_owned(),
-            match self.remote {
+            match a.remote {
                 Some(r) => r.url().to_owned(),
-                None => absolute(self.store.root()).display().to_string(),
+                None => absolute(a.store.root()).display().to_string(),
             },
             "--log".to_owned(),
-            absolute(self.log_path).display().to_string(),
+            absolute(a.log_path).display().to_string(),
         ];
-        if self.fresh {
+        if a.fresh {
             argv.push("--fresh".to_owned());
         }
         for set in self.overrides {
@@ -67,13 +61,13 @@ impl Job<'_> {
             argv.push(set.clone());
         }
         Ok(JobRequest {
-            stage: self.node.name.clone(),
+            stage: a.node.name.clone(),
             argv,
-            env: vec![(store::WRITER_ENV.to_owned(), self.writer.to_owned())],
+            env: vec![(store::WRITER_ENV.to_owned(), a.writer.to_owned())],
             workdir: workdir.to_path_buf(),
-            output: absolute(&logs.join(format!("{}.job.log", self.node.name))),
-            script: absolute(&jobs.join(format!("{}.sh", self.node.name))),
-            resources: self.node.placement.resources.clone(),
+            output: absolute(&logs.join(format!("{}.job.log", a.node.name))),
+            script: absolute(&jobs.join(format!("{}.sh", a.node.name))),
+            resources: a.node.placement.resources.clone(),
         })
     }
 }
@@ -145,7 +139,8 @@ pub(super) fn submit(
     on_job: &(dyn Fn(&JobEvent) + Sync),
     reporter: &Reporter,
 ) -> Outcome {
-    let node = job.node;
+    let a = &job.attempt;
+    let node = a.node;
     let request = match job.request(&cluster.binary, &cluster.workdir) {
         Ok(r) => r,
         Err(e) => return Outcome::Failed(e.to_string()),
@@ -171,14 +166,14 @@ pub(super) fn submit(
         id: end.id.clone(),
         state: end.state.clone(),
     });
-    let tails = || format!("{}{}", log_tail(&request.output), log_tail(job.log_path));
+    let tails = || format!("{}{}", log_tail(&request.output), log_tail(a.log_path));
     // The job published to the bucket, if there is one: fetch it into the local cache.
-    let lookup = match job.remote {
-        Some(r) => match find(job.store, Some(r), node, job.fingerprint, reporter, true) {
-            Ok(_) => job.store.lookup(&node.name, job.fingerprint),
+    let lookup = match a.remote {
+        Some(r) => match find(a.store, Some(r), node, a.fingerprint, reporter, true) {
+            Ok(_) => a.store.lookup(&node.name, a.fingerprint),
             Err(e) => return Outcome::Failed(e.to_string()),
         },
-        None => job.store.lookup(&node.name, job.fingerprint),
+        None => a.store.lookup(&node.name, a.fingerprint),
     };
     match lookup {
         Lookup::Valid(m) => {
@@ -190,7 +185,7 @@ pub(super) fn submit(
                     node.name, end.id, end.state
                 ));
             }
-            Outcome::Done(Finished::from_manifest(job.store, node, &m), m.duration_s)
+            Outcome::Done(Finished::from_manifest(a.store, node, &m), m.duration_s)
         }
         _ if end.reason.is_some() => Outcome::Failed(format!(
             "{name} job {} would never start: {} holds it {} ({}), so it was cancelled; \

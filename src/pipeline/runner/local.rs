@@ -2,6 +2,7 @@
 //! after) and the stage itself in a staging directory committed atomically; also the
 //! command a cluster job runs (`run-stage`).
 
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -10,8 +11,8 @@ use std::time::Instant;
 use super::cluster::{Cluster, Job, log_tail, submit};
 use super::plan::{Finished, ResolvedInputs, parts_of};
 use super::record::now;
-use super::{Mode, Outcome, RunError, with_files};
-use crate::pipeline::cache::FLYWHEEL_VERSION;
+use super::{Attempt, Mode, Outcome, RunError, with_files};
+use crate::pipeline::cache::{FLYWHEEL_VERSION, FingerprintParts};
 use crate::pipeline::executor::JobEvent;
 use crate::pipeline::graph::{Pipeline, StageNode};
 use crate::pipeline::progress::Reporter;
@@ -55,34 +56,7 @@ pub fn run_stage(
                 pipeline.name, job.stage
             ))
         })?;
-    let mut needed = vec![false; nodes.len()];
-    needed[target] = true;
-    for i in (0..=target).rev() {
-        if needed[i] {
-            for p in nodes[i].parents() {
-                needed[p] = true;
-            }
-        }
-    }
-    let mut finished: Vec<Option<Finished>> = vec![None; nodes.len()];
-    for i in (0..target).filter(|&i| needed[i]) {
-        let fingerprint = parts_of(pipeline, &nodes[i], &finished)?
-            .parts
-            .fingerprint();
-        match find(store, remote, &nodes[i], &fingerprint, reporter, true)
-            .map_err(RunError::from)?
-        {
-            Some(f) => finished[i] = Some(f),
-            None => {
-                return Err(RunError::Usage(format!(
-                    "stage `{}` needs `{}`, which is not committed in {}",
-                    job.stage,
-                    nodes[i].name,
-                    store.root().display()
-                )));
-            }
-        }
-    }
+    let finished = committed_upstream(pipeline, store, remote, target, reporter)?;
     let node = &nodes[target];
     let resolved = parts_of(pipeline, node, &finished)?;
     let fingerprint = resolved.parts.fingerprint();
@@ -104,7 +78,7 @@ pub fn run_stage(
     }
     let writer = std::env::var(store::WRITER_ENV).unwrap_or_default();
     reporter.event(&format!("run     {}  ({})", node.name, node.kind));
-    let here = Here {
+    let attempt = Attempt {
         node,
         store,
         remote,
@@ -114,7 +88,9 @@ pub fn run_stage(
         log_path: job.log,
         writer: &writer,
     };
-    let (f, secs) = here.run(resolved, reporter).map_err(RunError::from)?;
+    let (f, secs) = attempt
+        .run_here(resolved, reporter)
+        .map_err(RunError::from)?;
     if let Some(r) = remote {
         publish(r, store, node, &fingerprint, reporter).map_err(RunError::from)?;
     }
@@ -124,6 +100,47 @@ pub fn run_stage(
         f.artifact.display()
     ));
     Ok(())
+}
+
+/// The committed artifacts of everything stage `target` needs (transitively), found in the
+/// store or the bucket; refused when one is missing.
+fn committed_upstream(
+    pipeline: &Pipeline,
+    store: &Store,
+    remote: Option<&Remote>,
+    target: usize,
+    reporter: &Reporter,
+) -> Result<Vec<Option<Finished>>, RunError> {
+    let nodes = &pipeline.nodes;
+    let mut needed = vec![false; nodes.len()];
+    needed[target] = true;
+    for i in (0..=target).rev() {
+        if needed[i] {
+            for p in nodes[i].parents() {
+                needed[p] = true;
+            }
+        }
+    }
+    let mut finished: Vec<Option<Finished>> = vec![None; nodes.len()];
+    for i in (0..target).filter(|&i| needed[i]) {
+        let fingerprint = parts_of(pipeline, &nodes[i], &finished)?
+            .parts
+            .fingerprint();
+        match find(store, remote, &nodes[i], &fingerprint, reporter, true)
+            .map_err(RunError::from)?
+        {
+            Some(f) => finished[i] = Some(f),
+            None => {
+                return Err(RunError::Usage(format!(
+                    "stage `{}` needs `{}`, which is not committed in {}",
+                    nodes[target].name,
+                    nodes[i].name,
+                    store.root().display()
+                )));
+            }
+        }
+    }
+    Ok(finished)
 }
 
 /// Brings one node's artifact into existence: from the cache, or by running the stage.
@@ -159,29 +176,15 @@ pub(super) fn execute(
     } = *env;
     let node = &pipeline.nodes[i];
     let fail = |e: &dyn std::fmt::Display| Outcome::Failed(e.to_string());
-    let ResolvedInputs {
-        parts,
-        paths: inputs,
-        parents,
-    } = match parts_of(pipeline, node, finished) {
+    let resolved = match parts_of(pipeline, node, finished) {
         Ok(x) => x,
         Err(e) => return fail(&e),
     };
-    let fingerprint = parts.fingerprint();
+    let fingerprint = resolved.parts.fingerprint();
     // The second look (after the lock) stays quiet about a corrupt copy the first reported.
     let cached = |warn| find(store, remote, node, &fingerprint, reporter, warn);
-    if mode != Mode::Forced {
-        match cached(true) {
-            Ok(Some(f)) => return Outcome::Cached(f),
-            Ok(None) if mode == Mode::CacheOnly => {
-                return Outcome::Failed(format!(
-                    "--only needs `{}` cached, and it is not; run without --only first",
-                    node.name
-                ));
-            }
-            Ok(None) => {}
-            Err(e) => return fail(&e),
-        }
+    if let Some(known) = first_look(mode, node, cached(true)) {
+        return known;
     }
 
     let (lock, _lease) = match claim(store, remote, node, &fingerprint, reporter) {
@@ -194,41 +197,28 @@ pub(super) fn execute(
     {
         return Outcome::Cached(f);
     }
-
-    let resolved = ResolvedInputs {
-        parts,
-        paths: inputs,
-        parents,
+    let attempt = Attempt {
+        node,
+        store,
+        remote,
+        fingerprint: &fingerprint,
+        fresh: mode == Mode::Forced,
+        run_id,
+        log_path,
+        writer: lock.writer_token(),
     };
     let outcome = match cluster {
         Some(executor) if node.placement.executor != ExecutorKind::Local => {
             let job = Job {
+                attempt,
                 pipeline,
-                node,
-                store,
-                remote,
-                fingerprint: &fingerprint,
-                fresh: mode == Mode::Forced,
-                run_id,
-                log_path,
-                writer: lock.writer_token(),
                 overrides,
             };
             return submit(executor, &job, on_job, reporter);
         }
         _ => {
             reporter.event(&format!("run     {}  ({})", node.name, node.kind));
-            let here = Here {
-                node,
-                store,
-                remote,
-                fingerprint: &fingerprint,
-                fresh: mode == Mode::Forced,
-                run_id,
-                log_path,
-                writer: lock.writer_token(),
-            };
-            match here.run(resolved, reporter) {
+            match attempt.run_here(resolved, reporter) {
                 Ok((f, secs)) => Outcome::Done(f, secs),
                 Err(e) => return fail(&e),
             }
@@ -237,6 +227,27 @@ pub(super) fn execute(
     match remote.map(|r| publish(r, store, node, &fingerprint, reporter)) {
         Some(Err(e)) => fail(&e),
         _ => outcome,
+    }
+}
+
+/// The outcome the cache decides before any lock is taken, if it decides one: the artifact
+/// is cached (and not `--force`d), or `--only` needs it and it is missing, or the cache failed.
+fn first_look(
+    mode: Mode,
+    node: &StageNode,
+    cached: Result<Option<Finished>, StageFailure>,
+) -> Option<Outcome> {
+    if mode == Mode::Forced {
+        return None;
+    }
+    match cached {
+        Ok(Some(f)) => Some(Outcome::Cached(f)),
+        Ok(None) if mode == Mode::CacheOnly => Some(Outcome::Failed(format!(
+            "--only needs `{}` cached, and it is not; run without --only first",
+            node.name
+        ))),
+        Ok(None) => None,
+        Err(e) => Some(Outcome::Failed(e.to_string())),
     }
 }
 
@@ -374,46 +385,16 @@ fn publish(
     }
 }
 
-/// A stage computed in this process, under a lock someone holds for it: this run's, or (for
-/// `run-stage`) the `flywheel run` that submitted the job.
-struct Here<'a> {
-    pub(super) node: &'a StageNode,
-    pub(super) store: &'a Store,
-    /// With a bucket, checkpoints are kept there too (an attempt elsewhere resumes them).
-    pub(super) remote: Option<&'a Remote>,
-    pub(super) fingerprint: &'a str,
-    /// Start from scratch, whatever checkpoint an earlier attempt left (`--force`).
-    pub(super) fresh: bool,
-    pub(super) run_id: &'a str,
-    pub(super) log_path: &'a Path,
-    pub(super) writer: &'a str,
-}
-
-impl Here<'_> {
-    /// Stages, runs, digests and commits the stage: its artifact and how long it took.
-    pub(super) fn run(
-        &self,
-        resolved: ResolvedInputs,
-        reporter: &Reporter,
-    ) -> Result<(Finished, f64), StageFailure> {
-        let Here {
-            node,
-            store,
-            fingerprint,
-            log_path,
-            ..
-        } = *self;
-        let ResolvedInputs {
-            parts,
-            paths: inputs,
-            parents,
-        } = resolved;
-        // The checkpoints first: an error here leaves no staging directory behind.
-        let checkpoints = store.checkpoints(&node.name, fingerprint);
+impl Attempt<'_> {
+    /// The stage's checkpoints from an earlier attempt (none when `fresh`), mirrored to the
+    /// bucket when there is one (and restored from it).
+    fn checkpoints(&self, reporter: &Reporter) -> Result<store::Checkpoints, StageFailure> {
+        let (node, fingerprint) = (self.node, self.fingerprint);
+        let checkpoints = self.store.checkpoints(&node.name, fingerprint);
         if self.fresh {
             checkpoints.clear();
         }
-        let checkpoints = match self.remote {
+        Ok(match self.remote {
             None => checkpoints,
             Some(remote) => {
                 let mirror = remote.checkpoint_mirror(&node.name, fingerprint);
@@ -430,7 +411,57 @@ impl Here<'_> {
                 }
                 checkpoints
             }
-        };
+        })
+    }
+
+    /// The manifest of what was computed from `parts` (with `parents`' artifacts) into
+    /// `outputs`, from `started_at` for `duration_s`, here and now.
+    fn manifest(
+        &self,
+        parts: &FingerprintParts,
+        parents: Vec<store::Parent>,
+        outputs: BTreeMap<String, store::OutputEntry>,
+        (started_at, duration_s): (String, f64),
+    ) -> Manifest {
+        let node = self.node;
+        Manifest {
+            stage: node.name.clone(),
+            kind: node.kind.clone(),
+            fingerprint: self.fingerprint.to_owned(),
+            fingerprint_parts: serde_json::to_value(parts).unwrap_or_default(),
+            params: node.prepared.params.clone(),
+            outputs,
+            parents,
+            run_id: self.run_id.to_owned(),
+            started_at,
+            finished_at: now(),
+            duration_s,
+            host: gethostname::gethostname().to_string_lossy().into_owned(),
+            flywheel_version: FLYWHEEL_VERSION.to_owned(),
+        }
+    }
+
+    /// Computes the stage in this process: stages, runs, digests and commits it; its
+    /// artifact and how long it took.
+    fn run_here(
+        &self,
+        resolved: ResolvedInputs,
+        reporter: &Reporter,
+    ) -> Result<(Finished, f64), StageFailure> {
+        let Attempt {
+            node,
+            store,
+            fingerprint,
+            log_path,
+            ..
+        } = *self;
+        let ResolvedInputs {
+            parts,
+            paths: inputs,
+            parents,
+        } = resolved;
+        // The checkpoints first: an error here leaves no staging directory behind.
+        let checkpoints = self.checkpoints(reporter)?;
         let staging = store.begin(&node.name, fingerprint)?;
         let log_file = match File::create(log_path) {
             Ok(f) => f,
@@ -476,21 +507,7 @@ impl Here<'_> {
             }
         };
         let duration = started.elapsed().as_secs_f64();
-        let manifest = Manifest {
-            stage: node.name.clone(),
-            kind: node.kind.clone(),
-            fingerprint: fingerprint.to_owned(),
-            fingerprint_parts: serde_json::to_value(&parts).unwrap_or_default(),
-            params: node.prepared.params.clone(),
-            outputs,
-            parents,
-            run_id: self.run_id.to_owned(),
-            started_at,
-            finished_at: now(),
-            duration_s: duration,
-            host: gethostname::gethostname().to_string_lossy().into_owned(),
-            flywheel_version: FLYWHEEL_VERSION.to_owned(),
-        };
+        let manifest = self.manifest(&parts, parents, outputs, (started_at, duration));
         store.commit(staging, &manifest)?;
         checkpoints.clear();
         Ok((Finished::from_manifest(store, node, &manifest), duration))

@@ -200,6 +200,25 @@ pub struct RunSummary {
     pub failed: usize,
 }
 
+/// One attempt at computing a node's artifact, under the lock someone holds for it (this
+/// run's, or for `run-stage` the `flywheel run` that submitted the job): what computing it
+/// here ([`local`]) and submitting it as a cluster job ([`cluster`]) both need.
+struct Attempt<'a> {
+    node: &'a super::graph::StageNode,
+    store: &'a Store,
+    /// With a bucket, checkpoints are kept there too (an attempt elsewhere resumes them), and
+    /// the artifact is published there.
+    remote: Option<&'a Remote>,
+    fingerprint: &'a str,
+    /// Start from scratch, whatever checkpoint an earlier attempt left (`--force`).
+    fresh: bool,
+    run_id: &'a str,
+    /// The stage's log (the run's `logs/STAGE.log`).
+    log_path: &'a Path,
+    /// The lock holder's token, which a committing writer shows.
+    writer: &'a str,
+}
+
 enum Outcome {
     Cached(Finished),
     Done(Finished, f64),
@@ -221,17 +240,6 @@ pub fn run(
     let _in_use = store.hold(&mut || reporter.warn("waiting for a `flywheel gc` on this store"))?;
     let (run, run_id) = open_run(pipeline, store, opts, overrides, &modes, reporter)?;
 
-    let n = pipeline.nodes.len();
-    let mut finished: Vec<Option<Finished>> = vec![None; n];
-    let mut state = vec![StageState::Pending; n];
-    for (i, m) in modes.iter().enumerate() {
-        if *m == Mode::Skip {
-            state[i] = StageState::Skipped;
-        }
-    }
-    let jobs = opts.jobs.max(1);
-    let (tx, rx) = mpsc::channel::<(usize, Outcome)>();
-    let mut failed = 0;
     let cluster = Cluster::for_pipeline(pipeline)?;
     // Ctrl-C or SIGTERM cancels the run's cluster jobs before it ends; a run without any
     // keeps the default (the process ends, and the next run resumes from the checkpoints).
@@ -251,14 +259,45 @@ pub fn run(
         overrides,
         remote: opts.remote.as_ref(),
     };
-    let env = &env;
-    let run_dir = &run;
+    let failed = schedule(&env, &run, &modes, opts.jobs.max(1))?;
 
+    if let Some(signals) = signals {
+        signals.close();
+    }
+    let record = close_run(&run, failed)?;
+    Ok(RunSummary {
+        run_id,
+        record,
+        failed,
+    })
+}
+
+/// Runs every stage `modes` does not skip, up to `jobs` at a time, each once its parents
+/// have their artifacts, on scoped threads; a stage whose parent failed is skipped. Returns
+/// how many stages failed.
+fn schedule(
+    env: &RunEnv<'_>,
+    run: &RunDir,
+    modes: &[Mode],
+    jobs: usize,
+) -> Result<usize, RunError> {
+    let pipeline = env.pipeline;
+    let n = pipeline.nodes.len();
+    let mut finished: Vec<Option<Finished>> = vec![None; n];
+    let mut state: Vec<StageState> = modes
+        .iter()
+        .map(|m| match m {
+            Mode::Skip => StageState::Skipped,
+            _ => StageState::Pending,
+        })
+        .collect();
+    let (tx, rx) = mpsc::channel::<(usize, Outcome)>();
+    let mut failed = 0;
     std::thread::scope(|scope| -> Result<(), RunError> {
         let mut running = 0;
         loop {
             // Skip what cannot run any more, then start what is ready.
-            skip_blocked(pipeline, &mut state, &run)?;
+            skip_blocked(pipeline, &mut state, run)?;
             for i in 0..n {
                 if running >= jobs {
                     break;
@@ -278,13 +317,11 @@ pub fn run(
                     r.stages[i].state = StageState::Running;
                     r.stages[i].log = Some(log.display().to_string());
                 })?;
-                let parents = finished.clone();
-                let tx = tx.clone();
-                let mode = modes[i];
+                let (parents, tx, mode) = (finished.clone(), tx.clone(), modes[i]);
                 scope.spawn(move || {
                     let on_job = |event: &JobEvent| {
                         let executor = env.cluster.map_or("", |c| c.executor.name());
-                        let _ = run_dir.update(|r| r.stages[i].job_event(executor, event));
+                        let _ = run.update(|r| r.stages[i].job_event(executor, event));
                     };
                     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         execute(env, i, &parents, mode, &log, &on_job)
@@ -300,30 +337,15 @@ pub fn run(
             }
             let Ok((i, outcome)) = rx.recv() else { break };
             running -= 1;
-            state[i] = record(
-                &run,
-                reporter,
-                &pipeline.nodes[i].name,
-                i,
-                outcome,
-                &mut finished,
-            )?;
+            let name = &pipeline.nodes[i].name;
+            state[i] = record(run, env.reporter, name, i, outcome, &mut finished)?;
             if state[i] == StageState::Failed {
                 failed += 1;
             }
         }
         Ok(())
     })?;
-
-    if let Some(signals) = signals {
-        signals.close();
-    }
-    let record = close_run(&run, failed)?;
-    Ok(RunSummary {
-        run_id,
-        record,
-        failed,
-    })
+    Ok(failed)
 }
 
 /// Creates the run's record with the stages `--only` leaves out marked skipped, and announces
