@@ -8,7 +8,7 @@ use rand::seq::SliceRandom;
 use rand_pcg::Pcg64;
 
 use super::env::Rollout;
-use super::policy::{GaussianPolicy, PolicySpec};
+use super::policy::{GaussianPolicy, HostOutput, PolicyOutput, PolicySpec};
 
 const LN_2PI: f32 = 1.837_877_1;
 
@@ -192,104 +192,129 @@ impl Learner {
         } else {
             samples.advantages.clone()
         };
-        let [c, h, w] = self.spec.input_shape();
-        let obs_len = self.spec.obs_len();
-        let ad = self.spec.action_dim();
+        let (obs_len, ad) = (self.spec.obs_len(), self.spec.action_dim());
         let mut batches = 0usize;
         let mut order: Vec<usize> = (0..n).collect();
         for _ in 0..settings.epochs {
             order.shuffle(rng);
             for chunk in order.chunks(settings.minibatch.max(1)) {
-                let m = chunk.len();
-                let Minibatch {
-                    obs,
-                    act,
-                    old,
-                    adv,
-                    ret,
-                } = Minibatch::gather(samples, &advantages, chunk, obs_len, ad);
-                let fixed = self
-                    .anchor
-                    .as_ref()
-                    .map(|(anchor, base)| anchor.act_batch(&self.spec, &obs, base));
-                let obs = Tensor::<4>::from_data(TensorData::new(obs, [m, c, h, w]), device);
-                let act_host = if self.spec.components() > 1 {
-                    act.clone()
-                } else {
-                    Vec::new()
-                };
-                let act = Tensor::<2>::from_data(TensorData::new(act, [m, ad]), device);
-                let old = Tensor::<1>::from_data(TensorData::new(old, [m]), device);
-                let adv = Tensor::<1>::from_data(TensorData::new(adv, [m]), device);
-                let ret = Tensor::<1>::from_data(TensorData::new(ret, [m]), device);
-
-                let model = self
-                    .model
-                    .take()
-                    .expect("the model is back after every update");
-                let out = model.forward(&self.spec, obs);
-                let log_prob = out.log_prob(act.clone());
-                let ratio = (log_prob.clone() - old).exp();
-                let clipped = ratio
-                    .clone()
-                    .clamp(1.0 - settings.clip_low, 1.0 + settings.clip_high);
-                let surrogate = (ratio.clone() * adv.clone()).min_pair(clipped * adv);
-                let policy_loss = -surrogate.mean();
-                let value_loss = (out.value - ret).powi_scalar(2).mean();
-                let kl = fixed.map(|fixed| match &out.mixture {
-                    None => {
-                        let mean = TensorData::new(fixed.mean, [m, ad]);
-                        let log_std = TensorData::new(fixed.log_std, [1, ad]);
-                        gaussian_kl(
-                            out.mean.clone(),
-                            out.log_std.clone().reshape([1, ad]),
-                            Tensor::<2>::from_data(mean, device),
-                            Tensor::<2>::from_data(log_std, device),
-                        )
-                        .mean()
-                    }
-                    // A mixture's KL has no closed form: Schulman's k3 estimate at the
-                    // minibatch's actions (drawn from a policy near this one), as GRPO does.
-                    Some(_) => {
-                        let anchor: Vec<f32> = act_host
-                            .chunks(ad)
-                            .enumerate()
-                            .map(|(row, a)| fixed.log_prob(row, a))
-                            .collect();
-                        let anchor = Tensor::<1>::from_data(TensorData::new(anchor, [m]), device);
-                        let log_ratio = anchor - log_prob;
-                        (log_ratio.clone().exp() - log_ratio - 1.0).mean()
-                    }
-                });
-                // (A mixture's: its components', a lower bound of the mixture's own.)
-                let entropy = (out.log_std + 0.5 * (1.0 + LN_2PI)).sum();
-                let mut loss = value_loss.clone() * settings.value_coef;
-                if settings.train_policy {
-                    loss = loss + policy_loss.clone() - entropy.clone() * settings.entropy_coef;
-                }
-                if let Some(kl) = &kl {
-                    stats.kl += f64::from(kl.clone().into_scalar::<f32>());
-                    if settings.kl_coef > 0.0 {
-                        loss = loss + kl.clone() * settings.kl_coef;
-                    }
-                }
-
-                let ratios = ratio.into_data().try_to_vec::<f32>().unwrap_or_default();
-                stats.clip_fraction += ratios
-                    .iter()
-                    .filter(|r| **r < 1.0 - settings.clip_low || **r > 1.0 + settings.clip_high)
-                    .count() as f64
-                    / m as f64;
-                stats.policy_loss += f64::from(policy_loss.into_scalar::<f32>());
-                stats.value_loss += f64::from(value_loss.into_scalar::<f32>());
-                stats.entropy += f64::from(entropy.into_scalar::<f32>());
+                let batch = Minibatch::gather(samples, &advantages, chunk, obs_len, ad);
+                self.step(batch, settings, &mut stats, device);
                 batches += 1;
-
-                let grads = GradientsParams::from_grads(loss.backward(), &model);
-                self.model = Some(self.optim.step(settings.lr, model, grads));
             }
         }
         stats.averaged(batches.max(1) as f64)
+    }
+
+    /// One gradient step of the clipped surrogate (and value loss, entropy bonus, KL to the
+    /// anchor) on a minibatch; its losses are added to `stats`.
+    fn step(
+        &mut self,
+        batch: Minibatch,
+        settings: &UpdateSettings,
+        stats: &mut UpdateStats,
+        device: &Device,
+    ) {
+        let [c, h, w] = self.spec.input_shape();
+        let ad = self.spec.action_dim();
+        let Minibatch {
+            obs,
+            act,
+            old,
+            adv,
+            ret,
+        } = batch;
+        let m = old.len();
+        let fixed = self
+            .anchor
+            .as_ref()
+            .map(|(anchor, base)| anchor.act_batch(&self.spec, &obs, base));
+        let obs = Tensor::<4>::from_data(TensorData::new(obs, [m, c, h, w]), device);
+        let act_host = if self.spec.components() > 1 {
+            act.clone()
+        } else {
+            Vec::new()
+        };
+        let act = Tensor::<2>::from_data(TensorData::new(act, [m, ad]), device);
+        let old = Tensor::<1>::from_data(TensorData::new(old, [m]), device);
+        let adv = Tensor::<1>::from_data(TensorData::new(adv, [m]), device);
+        let ret = Tensor::<1>::from_data(TensorData::new(ret, [m]), device);
+
+        let model = self
+            .model
+            .take()
+            .expect("the model is back after every update");
+        let out = model.forward(&self.spec, obs);
+        let log_prob = out.log_prob(act.clone());
+        let ratio = (log_prob.clone() - old).exp();
+        let clipped = ratio
+            .clone()
+            .clamp(1.0 - settings.clip_low, 1.0 + settings.clip_high);
+        let surrogate = (ratio.clone() * adv.clone()).min_pair(clipped * adv);
+        let policy_loss = -surrogate.mean();
+        let value_loss = (out.value.clone() - ret).powi_scalar(2).mean();
+        let kl = fixed.map(|fixed| kl_to_anchor(&out, fixed, (&act_host, log_prob), device));
+        // (A mixture's: its components', a lower bound of the mixture's own.)
+        let entropy = (out.log_std + 0.5 * (1.0 + LN_2PI)).sum();
+        let mut loss = value_loss.clone() * settings.value_coef;
+        if settings.train_policy {
+            loss = loss + policy_loss.clone() - entropy.clone() * settings.entropy_coef;
+        }
+        if let Some(kl) = &kl {
+            stats.kl += f64::from(kl.clone().into_scalar::<f32>());
+            if settings.kl_coef > 0.0 {
+                loss = loss + kl.clone() * settings.kl_coef;
+            }
+        }
+
+        let ratios = ratio.into_data().try_to_vec::<f32>().unwrap_or_default();
+        stats.clip_fraction += ratios
+            .iter()
+            .filter(|r| **r < 1.0 - settings.clip_low || **r > 1.0 + settings.clip_high)
+            .count() as f64
+            / m as f64;
+        stats.policy_loss += f64::from(policy_loss.into_scalar::<f32>());
+        stats.value_loss += f64::from(value_loss.into_scalar::<f32>());
+        stats.entropy += f64::from(entropy.into_scalar::<f32>());
+
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        self.model = Some(self.optim.step(settings.lr, model, grads));
+    }
+}
+
+/// The minibatch's mean KL divergence from the policy to its frozen anchor (`fixed`, the
+/// anchor's output on the same frames): in closed form between Gaussians; a mixture's has
+/// none, so Schulman's k3 estimate at the minibatch's actions (`act`, drawn from a policy
+/// near this one, with their `log_prob` under it), as GRPO does.
+fn kl_to_anchor(
+    out: &PolicyOutput,
+    fixed: HostOutput,
+    (act, log_prob): (&[f32], Tensor<1>),
+    device: &Device,
+) -> Tensor<1> {
+    let (m, ad) = (log_prob.dims()[0], out.log_std.dims()[0]);
+    match &out.mixture {
+        None => {
+            let mean = TensorData::new(fixed.mean, [m, ad]);
+            let log_std = TensorData::new(fixed.log_std, [1, ad]);
+            gaussian_kl(
+                out.mean.clone(),
+                out.log_std.clone().reshape([1, ad]),
+                Tensor::<2>::from_data(mean, device),
+                Tensor::<2>::from_data(log_std, device),
+            )
+            .mean()
+        }
+        Some(_) => {
+            let anchor: Vec<f32> = act
+                .chunks(ad)
+                .enumerate()
+                .map(|(row, a)| fixed.log_prob(row, a))
+                .collect();
+            let anchor = Tensor::<1>::from_data(TensorData::new(anchor, [m]), device);
+            let log_ratio = anchor - log_prob;
+            (log_ratio.clone().exp() - log_ratio - 1.0).mean()
+        }
     }
 }
 

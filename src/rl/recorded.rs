@@ -16,8 +16,28 @@ use super::RlError;
 use super::env::Rollout;
 use super::policy::{GaussianPolicy, PolicySpec};
 use super::ppo::{Samples, gae};
-use crate::data::trajectory::Episode;
+use crate::data::trajectory::{Episode, Frame};
 use crate::sim::TaskKind;
+
+/// A recorded step's reward: 1 if it succeeded, plus the shaping's weight times the change of
+/// its task's progress potential from the step's state to the next one.
+fn step_reward(
+    step: &Frame,
+    next: &[f32],
+    shaping: Option<(TaskKind, f32)>,
+) -> Result<f32, RlError> {
+    let shaped = match shaping {
+        None => 0.0,
+        Some((task, weight)) => match (task.progress(&step.state), task.progress(next)) {
+            (Some(before), Some(after)) if before.is_finite() && after.is_finite() => {
+                weight * (after - before)
+            }
+            _ if weight == 0.0 => 0.0,
+            _ => return Err(RlError::NoProgress(task.name())),
+        },
+    };
+    Ok(f32::from(u8::from(step.success)) + shaped)
+}
 
 /// Recorded episodes, time-major like a [`Rollout`] (index `t * n + i`: step `t` of episode
 /// `i`), with what does not change while the policy learns.
@@ -88,19 +108,9 @@ impl Recorded {
             };
             let image = |t: usize| e.frames.get(t).unwrap_or(last).image.as_slice();
             spec.push_input(steps.len(), image, &mut r.last_obs);
-            let reward = |t: usize| -> Result<f32, RlError> {
-                let (f, next) = (&steps[t], &e.frames.get(t + 1).unwrap_or(last).state);
-                let shaped = match shaping {
-                    None => 0.0,
-                    Some((task, weight)) => match (task.progress(&f.state), task.progress(next)) {
-                        (Some(before), Some(after)) if before.is_finite() && after.is_finite() => {
-                            weight * (after - before)
-                        }
-                        _ if weight == 0.0 => 0.0,
-                        _ => return Err(RlError::NoProgress(task.name())),
-                    },
-                };
-                Ok(f32::from(u8::from(f.success)) + shaped)
+            let reward = |t: usize| {
+                let next = &e.frames.get(t + 1).unwrap_or(last).state;
+                step_reward(steps[t], next, shaping)
             };
             // The steps the world played: to the first success, which ends the episode.
             let played = steps
@@ -322,6 +332,22 @@ mod tests {
         let samples = r.samples(&policy, &spec, (0.99, 0.95), &device);
         assert_eq!(samples.len(), 3 + 4);
         assert!(samples.advantages.iter().all(|a| a.is_finite()));
+    }
+
+    /// A Gymnasium environment's episodes have no built-in progress rule: without shaping a
+    /// step's reward is its recorded success alone.
+    #[test]
+    fn without_shaping_the_recorded_success_is_the_reward() {
+        let device = crate::model::default_device();
+        let spec = spec(1);
+        let policy = GaussianPolicy::new(&spec, &device);
+        let episodes = [episode(0, 4, Some(2)), episode(1, 4, None)];
+        let r = Recorded::new(&episodes, None, &policy, &spec, &device).expect("built");
+        let success: Vec<f32> = (0..4)
+            .flat_map(|t| [if t == 2 { 1.0 } else { 0.0 }, 0.0])
+            .collect();
+        assert_eq!(r.rewards, success);
+        assert_eq!(r.success_rate(), 0.5);
     }
 
     #[test]

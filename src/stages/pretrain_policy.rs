@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use super::failed;
 use crate::data::trajectory::table_path;
-use crate::data::trajectory::{Episode, TrajectoryReader};
+use crate::data::trajectory::{DatasetMeta, Episode, TrajectoryReader};
 use crate::pipeline::{Invalid, Ports, Stage, StageContext, StageError};
 use crate::rl::policy::{self, GaussianPolicy, PolicySpec};
 use crate::viz::report::Chart;
@@ -160,21 +160,7 @@ impl Stage for PretrainPolicyStage {
         let _exclusive = crate::model::exclusive();
         let (meta, episodes) = TrajectoryReader::read_all(&table_path(ctx.input("data")?))?;
         let demos = demonstrations(p, &episodes)?;
-        if meta.image_height != meta.image_width {
-            return Err(failed("the policy needs square frames"));
-        }
-        let s = meta.image_width as usize;
-        let spec = PolicySpec {
-            obs_shape: [3, meta.image_height as usize, s],
-            frames: p.frames.get(),
-            components: p.components.get(),
-            chunk: p.chunk.get(),
-            channels: p.channels,
-            hidden: p.hidden.get(),
-            action_low: meta.action_low.clone(),
-            action_high: meta.action_high.clone(),
-            init_log_std: p.init_log_std,
-        };
+        let spec = policy_spec(p, &meta)?;
         // (episode, t, value target) of every demonstrated transition.
         let mut samples: Vec<(usize, usize, f32)> = Vec::new();
         for (e, ep) in demos.iter().enumerate() {
@@ -198,18 +184,8 @@ impl Stage for PretrainPolicyStage {
         let mut losses = Vec::with_capacity(p.steps.get());
         ctx.progress().set_total(p.steps.get() as u64);
         for step in 0..p.steps.get() {
-            let (mut obs, mut act, mut val) = (Vec::new(), Vec::new(), Vec::new());
-            for _ in 0..p.batch_size.get() {
-                let (e, t, v) = samples[rng.random_range(0..samples.len())];
-                let frames = &demos[e].frames;
-                spec.push_input(t, |k| frames[k].image.as_slice(), &mut obs);
-                let last = demos[e].transitions().count() - 1;
-                for j in 0..spec.chunk() {
-                    act.extend_from_slice(&frames[(t + j).min(last)].action);
-                }
-                val.push(v);
-            }
             let b = p.batch_size.get();
+            let (obs, act, val) = draw_batch(&spec, &demos, &samples, b, &mut rng);
             let [c, h, w] = spec.input_shape();
             let obs = Tensor::<4>::from_data(TensorData::new(obs, [b, c, h, w]), &device);
             let act = Tensor::<2>::from_data(TensorData::new(act, [b, a]), &device);
@@ -249,6 +225,50 @@ impl Stage for PretrainPolicyStage {
             &losses,
         )
     }
+}
+
+/// The policy's network for `meta`'s frames and actions; refused for frames that are not
+/// square.
+fn policy_spec(p: &PretrainPolicyParams, meta: &DatasetMeta) -> Result<PolicySpec, StageError> {
+    if meta.image_height != meta.image_width {
+        return Err(failed("the policy needs square frames"));
+    }
+    let s = meta.image_width as usize;
+    Ok(PolicySpec {
+        obs_shape: [3, meta.image_height as usize, s],
+        frames: p.frames.get(),
+        components: p.components.get(),
+        chunk: p.chunk.get(),
+        channels: p.channels,
+        hidden: p.hidden.get(),
+        action_low: meta.action_low.clone(),
+        action_high: meta.action_high.clone(),
+        init_log_std: p.init_log_std,
+    })
+}
+
+/// `b` transitions drawn from `samples` (episode, step, value target): the policy's inputs,
+/// the demonstrated actions (a chunk's worth, the last one repeated past the episode's end)
+/// and the value targets, flat.
+fn draw_batch(
+    spec: &PolicySpec,
+    demos: &[&Episode],
+    samples: &[(usize, usize, f32)],
+    b: usize,
+    rng: &mut Pcg64,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (mut obs, mut act, mut val) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..b {
+        let (e, t, v) = samples[rng.random_range(0..samples.len())];
+        let frames = &demos[e].frames;
+        spec.push_input(t, |k| frames[k].image.as_slice(), &mut obs);
+        let last = demos[e].transitions().count() - 1;
+        for j in 0..spec.chunk() {
+            act.extend_from_slice(&frames[(t + j).min(last)].action);
+        }
+        val.push(v);
+    }
+    (obs, act, val)
 }
 
 /// The episodes of `p.demonstrations` (the first `p.episodes` of them, when set); none is an

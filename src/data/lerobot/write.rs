@@ -71,15 +71,12 @@ fn write_into(dataset: &Dataset, dir: &Path) -> Result<(), DataError> {
 /// A data file of `rows` (episode, frame): `data/chunk-000/file-000.parquet` with every
 /// transition (one data file is fine at our dataset sizes; LeRobot splits at ~100 MB), or
 /// [`TERMINAL_FRAMES`] with the terminal frames. Errors name the dataset `dir`.
-fn write_frames(
-    dataset: &Dataset,
+/// LeRobot's image struct column: each frame as PNG `bytes` and the `path` it would have.
+fn image_column(
     dir: &Path,
-    file: &Path,
     rows: &[(&Episode, usize)],
-) -> Result<(), DataError> {
-    let meta = &dataset.meta;
-    let (height, width) = (meta.image_height, meta.image_width);
-    let task_index = |task: &str| meta.tasks.iter().position(|t| t == task).unwrap_or(0) as i64;
+    (width, height): (u32, u32),
+) -> Result<StructArray, DataError> {
     let pngs: Vec<Vec<u8>> = rows
         .par_iter()
         .map(|(e, i)| crate::data::trajectory::encode_png(&e.frames[*i].image, width, height))
@@ -89,8 +86,8 @@ fn write_frames(
         Field::new("bytes", DataType::Binary, true),
         Field::new("path", DataType::Utf8, true),
     ];
-    let image = StructArray::try_new(
-        image_fields.clone().into(),
+    StructArray::try_new(
+        image_fields.into(),
         vec![
             Arc::new(BinaryArray::from_iter_values(pngs.iter())) as ArrayRef,
             Arc::new(StringArray::from(
@@ -101,7 +98,19 @@ fn write_frames(
         ],
         None,
     )
-    .map_err(DataError::arrow(dir))?;
+    .map_err(DataError::arrow(dir))
+}
+
+fn write_frames(
+    dataset: &Dataset,
+    dir: &Path,
+    file: &Path,
+    rows: &[(&Episode, usize)],
+) -> Result<(), DataError> {
+    let meta = &dataset.meta;
+    let (height, width) = (meta.image_height, meta.image_width);
+    let task_index = |task: &str| meta.tasks.iter().position(|t| t == task).unwrap_or(0) as i64;
+    let image = image_column(dir, rows, (width, height))?;
     let fixed = |values: Vec<f32>, len: usize| -> Result<ArrayRef, DataError> {
         FixedSizeListArray::try_new_with_length(
             Arc::new(Field::new_list_field(DataType::Float32, true)),

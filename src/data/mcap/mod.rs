@@ -413,30 +413,7 @@ pub fn read(path: &Path, mapping: &Mapping, options: &Options) -> Result<Dataset
     };
     let action_topic = mapping.action_topic.as_deref().unwrap_or_default();
     let image_topic = rec.image_topic(mapping)?;
-    let images = rec.on(&rec.find(&image_topic)?);
-    if images.len() < 2 {
-        return Err(invalid(
-            path,
-            format!(
-                "topic `{image_topic}` has {} messages; at least 2 are needed",
-                images.len()
-            ),
-        ));
-    }
-    // Decode the vector streams up front (they are small), checking their lengths.
-    let streams = Streams {
-        image_times: images.iter().map(|m| m.time).collect(),
-        images,
-        actions: rec.vectors(action_topic, mapping.joint_field)?,
-        state: match &mapping.state_topic {
-            Some(topic) => Some(rec.vectors(topic, mapping.joint_field)?),
-            None => None,
-        },
-        rewards: match &mapping.reward_topic {
-            Some(topic) => Some(rec.rewards(topic)?),
-            None => None,
-        },
-    };
+    let streams = rec.streams(mapping, &image_topic)?;
     let (starts, names) = rec.segments(mapping, &streams.image_times)?;
     let rate = frame_rate(path, mapping, &streams.image_times)?;
     let period = (1e9 / rate) as u64;
@@ -549,6 +526,35 @@ struct Kept<'a> {
 }
 
 impl<'a> Kept<'a> {
+    /// The image topic's messages (at least two) and the vector streams, decoded up front
+    /// (they are small) with their lengths checked.
+    fn streams(&self, mapping: &Mapping, image_topic: &str) -> Result<Streams<'a>, DataError> {
+        let images = self.on(&self.find(image_topic)?);
+        if images.len() < 2 {
+            return Err(invalid(
+                self.path,
+                format!(
+                    "topic `{image_topic}` has {} messages; at least 2 are needed",
+                    images.len()
+                ),
+            ));
+        }
+        let action_topic = mapping.action_topic.as_deref().unwrap_or_default();
+        Ok(Streams {
+            image_times: images.iter().map(|m| m.time).collect(),
+            images,
+            actions: self.vectors(action_topic, mapping.joint_field)?,
+            state: match &mapping.state_topic {
+                Some(topic) => Some(self.vectors(topic, mapping.joint_field)?),
+                None => None,
+            },
+            rewards: match &mapping.reward_topic {
+                Some(topic) => Some(self.rewards(topic)?),
+                None => None,
+            },
+        })
+    }
+
     fn topics(&self) -> Vec<&str> {
         let mut t: Vec<&str> = self.channels.values().map(|c| c.topic.as_str()).collect();
         t.dedup();

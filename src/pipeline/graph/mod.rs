@@ -722,6 +722,42 @@ fn check_edges(
     Ok(())
 }
 
+/// One input of a template's copy in `round` as a reference to a file or to the slot of the
+/// node it reads: a carried input of round k > 1 reads round k-1's carried output; an input
+/// from a stage of the rounds reads the round it names, else its own round, else the last.
+fn resolve_input(
+    source: &str,
+    round: Option<u32>,
+    rounds: &Rounds,
+    by_name: &HashMap<&str, usize>,
+    slot: &HashMap<(usize, Option<u32>), usize>,
+) -> InputRef {
+    if let Some(path) = source.strip_prefix("file:") {
+        return InputRef::File(PathBuf::from(path));
+    }
+    let r = parse_ref(source).expect("checked by check_edges");
+    let j = by_name[r.stage];
+    let carried = round
+        .filter(|&k| k > 1)
+        .and_then(|k| rounds.carry.get(&(j, r.output.to_owned())).map(|c| (k, c)));
+    match carried {
+        Some((k, (to, to_out))) => InputRef::Stage {
+            node: slot[&(*to, Some(k - 1))],
+            output: to_out.clone(),
+        },
+        None => {
+            let src_round = rounds
+                .in_group
+                .contains(&j)
+                .then(|| r.round.or(round).unwrap_or(rounds.count));
+            InputRef::Stage {
+                node: slot[&(j, src_round)],
+                output: r.output.to_owned(),
+            }
+        }
+    }
+}
+
 /// Every (template, round) pair becomes a node, in dependency order; its parents follow from
 /// the references, with carried inputs of later rounds read from the previous round. The
 /// references were checked by [`check_edges`].
@@ -731,57 +767,38 @@ fn unroll(
     by_name: &HashMap<&str, usize>,
     rounds: &Rounds,
 ) -> Vec<StageNode> {
-    let mut virtual_nodes: Vec<(usize, Option<u32>)> = Vec::new();
-    for i in 0..templates.len() {
-        if rounds.in_group.contains(&i) {
-            virtual_nodes.extend(
+    let virtual_nodes: Vec<(usize, Option<u32>)> = (0..templates.len())
+        .flat_map(|i| -> Vec<(usize, Option<u32>)> {
+            if rounds.in_group.contains(&i) {
                 (1..=rounds.count)
                     .filter(|&k| rounds.runs(i, k))
-                    .map(|k| (i, Some(k))),
-            );
-        } else {
-            virtual_nodes.push((i, None));
-        }
-    }
+                    .map(|k| (i, Some(k)))
+                    .collect()
+            } else {
+                vec![(i, None)]
+            }
+        })
+        .collect();
     let slot: HashMap<(usize, Option<u32>), usize> = virtual_nodes
         .iter()
         .enumerate()
         .map(|(v, key)| (*key, v))
         .collect();
     // Inputs with `InputRef::Stage::node` indexing `virtual_nodes` until the final order is known.
-    let mut virtual_inputs: Vec<Vec<(String, InputRef)>> = Vec::new();
-    for &(t_idx, round) in &virtual_nodes {
-        let mut inputs = Vec::new();
-        for (input, source) in templates[t_idx].spec.inputs.iter() {
-            let resolved = if let Some(path) = source.value.strip_prefix("file:") {
-                InputRef::File(PathBuf::from(path))
-            } else {
-                let r = parse_ref(&source.value).expect("checked by check_edges");
-                let j = by_name[r.stage];
-                let carried = round
-                    .filter(|&k| k > 1)
-                    .and_then(|k| rounds.carry.get(&(j, r.output.to_owned())).map(|c| (k, c)));
-                match carried {
-                    Some((k, (to, to_out))) => InputRef::Stage {
-                        node: slot[&(*to, Some(k - 1))],
-                        output: to_out.clone(),
-                    },
-                    None => {
-                        let src_round = rounds
-                            .in_group
-                            .contains(&j)
-                            .then(|| r.round.or(round).unwrap_or(rounds.count));
-                        InputRef::Stage {
-                            node: slot[&(j, src_round)],
-                            output: r.output.to_owned(),
-                        }
-                    }
-                }
-            };
-            inputs.push((input.value.clone(), resolved));
-        }
-        virtual_inputs.push(inputs);
-    }
+    let virtual_inputs: Vec<Vec<(String, InputRef)>> = virtual_nodes
+        .iter()
+        .map(|&(t_idx, round)| {
+            templates[t_idx]
+                .spec
+                .inputs
+                .iter()
+                .map(|(input, source)| {
+                    let resolved = resolve_input(&source.value, round, rounds, by_name, &slot);
+                    (input.value.clone(), resolved)
+                })
+                .collect()
+        })
+        .collect();
     let virtual_edges: Vec<Vec<(usize, Pos)>> = virtual_inputs
         .iter()
         .map(|ins| {
