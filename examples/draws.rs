@@ -4,8 +4,11 @@
 //! gain over BC, the real-only ablation and the matched baseline, paired within each draw,
 //! and the world model's agreement with real success per draw.
 //!
-//! `cargo run --release --example draws -- STORE [PIPELINE_NAME]` (default `attribution`);
-//! a draw is the newest finished run of each distinct set of overrides.
+//! `cargo run --release --example draws -- STORE [PIPELINE_NAME] [--keep DIR]` (default
+//! `attribution`); a draw is the newest finished run of each distinct set of overrides.
+//! `--keep DIR` also copies each draw's `summary.json` to `DIR/OVERRIDES.json` (the
+//! overrides joined by commas), and `draws -- DIR` reads such copies when the store is gone
+//! (the committed ones are in `docs/results/attribution/`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -14,13 +17,31 @@ use flywheel::rl::stats::{Z95, t_interval, wilson};
 use serde_json::Value;
 
 fn main() {
-    let mut args = std::env::args().skip(1);
-    let Some(store) = args.next().map(PathBuf::from) else {
-        eprintln!("usage: draws STORE [PIPELINE_NAME]");
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let keep = args
+        .iter()
+        .position(|a| a == "--keep")
+        .and_then(|i| args.get(i + 1))
+        .map(PathBuf::from);
+    let mut positional = args
+        .iter()
+        .enumerate()
+        .filter(|(i, a)| *a != "--keep" && (*i == 0 || args[i - 1] != "--keep"))
+        .map(|(_, a)| a);
+    let Some(store) = positional.next().map(PathBuf::from) else {
+        eprintln!("usage: draws STORE|DIR [PIPELINE_NAME] [--keep DIR]");
         std::process::exit(2);
     };
-    let name = args.next().unwrap_or_else(|| "attribution".into());
-    let draws = match draws(&store, &name) {
+    let name = positional
+        .next()
+        .cloned()
+        .unwrap_or_else(|| "attribution".into());
+    let found = if store.join("runs").is_dir() {
+        draws(&store, &name)
+    } else {
+        kept(&store)
+    };
+    let draws = match found {
         Ok(d) if !d.is_empty() => d,
         Ok(_) => {
             eprintln!("{}: no finished run of `{name}`", store.display());
@@ -31,7 +52,49 @@ fn main() {
             std::process::exit(1);
         }
     };
+    if let Some(dir) = keep
+        && let Err(e) = save(&dir, &draws)
+    {
+        eprintln!("{}: {e}", dir.display());
+        std::process::exit(1);
+    }
     print!("{}", table(&draws));
+}
+
+/// Each draw's summary as `dir/OVERRIDES.json`.
+fn save(dir: &Path, draws: &[Draw]) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| e.to_string())?;
+    for d in draws {
+        let file = dir.join(format!("{}.json", d.label.replace(' ', ",")));
+        let text = serde_json::to_string_pretty(&d.summary).map_err(|e| e.to_string())?;
+        std::fs::write(&file, text + "\n").map_err(|e| format!("{}: {e}", file.display()))?;
+    }
+    Ok(())
+}
+
+/// The summaries `save` kept in `dir`, in name order.
+fn kept(dir: &Path) -> Result<Vec<Draw>, String> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| e.to_string())?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    files
+        .into_iter()
+        .map(|file| {
+            let text =
+                std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+            let summary =
+                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
+            let stem = file.file_stem().unwrap_or_default().to_string_lossy();
+            Ok(Draw {
+                label: stem.replace(',', " "),
+                summary,
+            })
+        })
+        .collect()
 }
 
 /// One finished run: its overrides and its evaluation summary.
