@@ -171,8 +171,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         _ => Path::new("."),
     };
     let write = || -> std::io::Result<()> {
+        // Created as `File::create` creates (0o666 under the umask), not owner-only as
+        // tempfile's default: a store is shared by whoever may read it.
         let mut tmp = tempfile::Builder::new()
             .prefix(&format!(".{name}.tmp-"))
+            .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666))
             .tempfile_in(dir)?;
         tmp.write_all(bytes)?;
         tmp.as_file().sync_all()?;
@@ -642,5 +645,25 @@ impl Store {
 
     pub fn runs_dir(&self) -> PathBuf {
         self.root.join("runs")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    /// Files written atomically get the permissions a plain write gets, so others who may read
+    /// the store can read its manifests and records.
+    #[test]
+    fn an_atomic_write_is_as_readable_as_a_plain_one() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let (atomic, plain) = (dir.path().join("a.json"), dir.path().join("b.json"));
+        super::write_atomic(&atomic, b"{}").expect("written");
+        std::fs::write(&plain, b"{}").expect("written");
+        let mode = |p: &std::path::Path| p.metadata().expect("metadata").permissions().mode();
+        assert_eq!(mode(&atomic), mode(&plain));
+        assert_eq!(std::fs::read(&atomic).expect("read"), b"{}");
+        // Nothing but the file itself is left beside it.
+        assert_eq!(std::fs::read_dir(dir.path()).expect("listed").count(), 2);
     }
 }
