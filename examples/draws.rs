@@ -17,25 +17,25 @@ use flywheel::rl::stats::{Z95, t_interval, wilson};
 use serde_json::Value;
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let keep = args
-        .iter()
-        .position(|a| a == "--keep")
-        .and_then(|i| args.get(i + 1))
-        .map(PathBuf::from);
-    let mut positional = args
-        .iter()
-        .enumerate()
-        .filter(|(i, a)| *a != "--keep" && (*i == 0 || args[i - 1] != "--keep"))
-        .map(|(_, a)| a);
+    let (mut positional, mut keep) = (Vec::new(), None);
+    let mut args = std::env::args().skip(1);
+    while let Some(arg) = args.next() {
+        if arg == "--keep" {
+            let Some(dir) = args.next() else {
+                eprintln!("--keep needs a directory");
+                std::process::exit(2);
+            };
+            keep = Some(PathBuf::from(dir));
+        } else {
+            positional.push(arg);
+        }
+    }
+    let mut positional = positional.into_iter();
     let Some(store) = positional.next().map(PathBuf::from) else {
         eprintln!("usage: draws STORE|DIR [PIPELINE_NAME] [--keep DIR]");
         std::process::exit(2);
     };
-    let name = positional
-        .next()
-        .cloned()
-        .unwrap_or_else(|| "attribution".into());
+    let name = positional.next().unwrap_or_else(|| "attribution".into());
     let found = if store.join("runs").is_dir() {
         draws(&store, &name)
     } else {
@@ -72,6 +72,12 @@ fn save(dir: &Path, draws: &[Draw]) -> Result<(), String> {
     Ok(())
 }
 
+/// An evaluation summary, parsed.
+fn read_summary(file: &Path) -> Result<Value, String> {
+    let text = std::fs::read_to_string(file).map_err(|e| format!("{}: {e}", file.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))
+}
+
 /// The summaries `save` kept in `dir`, in name order.
 fn kept(dir: &Path) -> Result<Vec<Draw>, String> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -84,10 +90,7 @@ fn kept(dir: &Path) -> Result<Vec<Draw>, String> {
     files
         .into_iter()
         .map(|file| {
-            let text =
-                std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
-            let summary =
-                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
+            let summary = read_summary(&file)?;
             let stem = file.file_stem().unwrap_or_default().to_string_lossy();
             Ok(Draw {
                 label: stem.replace(',', " "),
@@ -161,10 +164,7 @@ fn draws(store: &Path, name: &str) -> Result<Vec<Draw>, String> {
     newest
         .into_iter()
         .map(|(label, (_, file))| {
-            let text =
-                std::fs::read_to_string(&file).map_err(|e| format!("{}: {e}", file.display()))?;
-            let summary =
-                serde_json::from_str(&text).map_err(|e| format!("{}: {e}", file.display()))?;
+            let summary = read_summary(&file)?;
             Ok(Draw { label, summary })
         })
         .collect()

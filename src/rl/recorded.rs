@@ -276,6 +276,13 @@ mod tests {
         }
     }
 
+    /// `episodes` as push_disc's steps with its progress reward at weight 5.
+    fn shaped_push(episodes: &[Episode], policy: &GaussianPolicy, spec: &PolicySpec) -> Recorded {
+        let device = crate::model::default_device();
+        let shaping = Some((TaskKind::PushDisc, 5.0));
+        Recorded::new(episodes, shaping, policy, spec, &device).expect("built")
+    }
+
     fn spec(chunk: usize) -> PolicySpec {
         PolicySpec {
             obs_shape: [3, 8, 8],
@@ -304,14 +311,7 @@ mod tests {
         // Episode 0 succeeds at step 2 (its later rows are not learned from); episode 1 runs
         // out of time after 4 steps.
         let episodes = [episode(0, 4, Some(2)), episode(1, 4, None)];
-        let r = Recorded::new(
-            &episodes,
-            Some((TaskKind::PushDisc, 5.0)),
-            &policy,
-            &spec,
-            &device,
-        )
-        .expect("built");
+        let r = shaped_push(&episodes, &policy, &spec);
         assert_eq!(r.episodes(), 2);
         assert_eq!(r.success_rate(), 0.5);
         let alive: Vec<bool> = (0..4).flat_map(|t| [t <= 2, true]).collect();
@@ -359,14 +359,7 @@ mod tests {
         // chunk cut short by the success. Episode 1 runs out of time after 5 steps: decisions
         // at 0, 2 and 4.
         let episodes = [episode(0, 4, Some(2)), episode(1, 5, None)];
-        let r = Recorded::new(
-            &episodes,
-            Some((TaskKind::PushDisc, 5.0)),
-            &policy,
-            &spec,
-            &device,
-        )
-        .expect("built");
+        let r = shaped_push(&episodes, &policy, &spec);
         assert_eq!(r.horizon, 3);
         assert_eq!(r.alive, vec![true, true, true, true, false, true]);
         assert!(r.done[2] && !r.truncated[2] && !r.done[3]);
